@@ -1,0 +1,1 @@
+"""Firmware profiles: one TOML file per motor firmware (data, read by tiltd.profiles)."""

@@ -1,0 +1,5 @@
+"""``python -m tiltd`` runs the CLI."""
+
+from tiltd.cli import main
+
+raise SystemExit(main())

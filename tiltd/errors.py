@@ -1,0 +1,52 @@
+"""The tiltd error tree. Library code raises these; only the CLI decides exit codes."""
+
+from __future__ import annotations
+
+
+class TiltdError(Exception):
+    """Base of every error tiltd raises on purpose."""
+
+
+class ConfigError(TiltdError):
+    """A configuration, profile, robot description or catalogue file is invalid.
+
+    The message names the file, the key and what was expected.
+    """
+
+    def __init__(self, source: str, key: str, reason: str) -> None:
+        self.source = source
+        self.key = key
+        self.reason = reason
+        super().__init__(f"{source}: {key}: {reason}")
+
+
+class ProfileError(ConfigError):
+    """A firmware profile is invalid."""
+
+
+class CodecError(TiltdError):
+    """A CAN frame could not be encoded or decoded (wrong length, unknown id, bad value)."""
+
+
+class BusError(TiltdError):
+    """The CAN bus failed (bus off, send failure, interface missing)."""
+
+
+class MotorFault(TiltdError):
+    """A motor stopped answering, reported an error code, or left its limits."""
+
+
+class ControlError(TiltdError):
+    """The controller refused a command or detected an unsafe state."""
+
+
+class PlanningError(TiltdError):
+    """The planner found no feasible answer for the question asked."""
+
+
+class TeleopError(TiltdError):
+    """A teleop message was refused (malformed, unknown, unauthorised, out of order)."""
+
+
+class RecordError(TiltdError):
+    """An MCAP log could not be written, read or recovered."""
