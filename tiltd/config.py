@@ -1,0 +1,461 @@
+"""The deployment configuration: layered sources parsed once into frozen dataclasses.
+
+Layers, later wins: built-in defaults (the simulator on the ``virtual`` bus, zenoh on loopback)
+< ``--config FILE`` (TOML) < ``TILTD_*`` environment variables < command-line overrides.
+
+Environment mapping: ``TILTD_<SECTION>__<FIELD>=value`` (double underscore between the parts,
+case-insensitive), e.g. ``TILTD_CAN__CHANNEL=can0``, ``TILTD_CONTROL__RATE_HZ=500``,
+``TILTD_REALTIME__CPU_AFFINITY=[1]``. A motor field is addressed by the motor's CAN id:
+``TILTD_MOTORS__2__DIRECTION=-1``. Values are read as TOML values where they parse as one
+(``true``, ``500``, ``[1, 2]``, ``"x"``) and as plain strings otherwise. ``TILTD_CONFIG`` names
+the config file when ``--config`` is not given. Command-line overrides use the same dotted
+keys: ``--set can.channel=can0`` or ``--set motors.2.direction=-1``.
+
+Every unknown key and bad value fails with :class:`tiltd.errors.ConfigError` naming the source
+(file path, environment variable or flag), the key and what was expected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tomllib
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tiltd.errors import ConfigError
+from tiltd.names import DEFAULT_ENDPOINT, DEFAULT_ROBOT
+
+ENV_PREFIX = "TILTD_"
+ENV_CONFIG_FILE = "TILTD_CONFIG"
+WAKE_MODES = ("sleep", "spin", "timerfd", "thread", "busy")
+
+
+@dataclass(frozen=True, slots=True)
+class RobotSection:
+    name: str = DEFAULT_ROBOT
+    description: str = "default"
+
+
+@dataclass(frozen=True, slots=True)
+class CanSection:
+    interface: str = "virtual"
+    channel: str = "tiltd-sim"
+    bitrate: int = 1_000_000
+    reply_timeout_us: int = 700
+    max_missed: int = 5
+
+
+@dataclass(frozen=True, slots=True)
+class MotorSection:
+    id: int = 1
+    profile: str = "ht8108-j6-mit"
+    direction: int = 1
+    zero_offset_rad: float = 0.0
+    zero_on_start: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class ControlSection:
+    rate_hz: int = 1000
+    max_consecutive_overruns: int = 10
+    wake: str = "timerfd"          # sleep | spin | timerfd | thread | busy (README, The daemon)
+    spin_us: int = 150             # busy-wait tail before each deadline
+    stop_ramp_s: float = 0.5       # controlled stop: torque/gains ramped to zero within this
+    hold_kp: float = 100.0         # hold controller: MIT gains around the start position
+    hold_kd: float = 2.4
+    watchdog_s: float = 0.0        # 0: use WATCHDOG_USEC from systemd; >0: feed period
+
+
+@dataclass(frozen=True, slots=True)
+class RealtimeSection:
+    sched_fifo: bool = False
+    priority: int = 80
+    cpu_affinity: tuple[int, ...] = ()
+    mlockall: bool = False
+    gc_freeze: bool = True
+    switch_interval_us: int = 0    # >0: sys.setswitchinterval, bounds GIL hand-off latency
+
+
+@dataclass(frozen=True, slots=True)
+class ZenohSection:
+    enabled: bool = True
+    mode: str = "peer"
+    listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    connect: tuple[str, ...] = ()
+    config_file: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class TeleopSection:
+    telemetry_hz: int = 100
+    deadman_s: float = 0.5
+    deadman_stop_s: float = 2.0
+    control_expiry_s: float = 300.0
+    rate_limit_hz: int = 100
+    jog_m1_rad: float = 0.04
+    jog_m2_torque_nm: float = 0.1
+    jog_m2_rad: float = 0.04
+
+
+@dataclass(frozen=True, slots=True)
+class RecordSection:
+    enabled: bool = True
+    dir: str = "logs"
+    chunk_size: int = 65536
+    flush_interval_s: float = 0.05
+    rotate_mb: int = 512
+    rotate_s: int = 3600
+    queue_size: int = 200_000
+    compression: str = "zstd"
+
+
+@dataclass(frozen=True, slots=True)
+class SimSection:
+    enabled: bool = True
+    plant: str = "palm"
+    scenario: str = "yoga-90"
+    seed: int = 0
+    lockstep: bool = False
+
+
+def _default_motors() -> tuple[MotorSection, ...]:
+    return (MotorSection(id=1), MotorSection(id=2))
+
+
+@dataclass(frozen=True, slots=True)
+class DaemonConfig:
+    robot: RobotSection = field(default_factory=RobotSection)
+    can: CanSection = field(default_factory=CanSection)
+    motors: tuple[MotorSection, ...] = field(default_factory=_default_motors)
+    control: ControlSection = field(default_factory=ControlSection)
+    realtime: RealtimeSection = field(default_factory=RealtimeSection)
+    zenoh: ZenohSection = field(default_factory=ZenohSection)
+    teleop: TeleopSection = field(default_factory=TeleopSection)
+    record: RecordSection = field(default_factory=RecordSection)
+    sim: SimSection = field(default_factory=SimSection)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON/TOML-safe nested dict (tuples become lists)."""
+        return _plain(dataclasses.asdict(self))
+
+    def motor(self, motor_id: int) -> MotorSection:
+        for m in self.motors:
+            if m.id == motor_id:
+                return m
+        raise KeyError(motor_id)
+
+
+_SECTIONS: dict[str, type] = {
+    f.name: typing.get_type_hints(DaemonConfig)[f.name]
+    for f in dataclasses.fields(DaemonConfig)
+    if f.name != "motors"
+}
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+# ---------------------------------------------------------------- validation of one value
+
+
+def _coerce(value: Any, hint: Any, source: str, key: str) -> Any:
+    """Check ``value`` against a field's type hint; return it in the dataclass's type."""
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        (item,) = {a for a in typing.get_args(hint) if a is not Ellipsis}
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(source, key, f"expected a list of {item.__name__}, got {value!r}")
+        return tuple(_coerce(v, item, source, f"{key}[{i}]") for i, v in enumerate(value))
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(source, key, f"expected true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(source, key, f"expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(source, key, f"expected a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(source, key, f"expected a string, got {value!r}")
+        return value
+    raise AssertionError(f"unsupported config type {hint!r}")  # pragma: no cover
+
+
+def _fields(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+# ---------------------------------------------------------------- layers
+
+
+class _Layered:
+    """Merged raw values, with the source of every key, built layer by layer."""
+
+    def __init__(self) -> None:
+        self.sections: dict[str, dict[str, Any]] = {name: {} for name in _SECTIONS}
+        self.motors: list[dict[str, Any]] = [dataclasses.asdict(m) for m in _default_motors()]
+        self.source: dict[str, str] = {}   # "section.key" or "motors.<id>.key" -> source
+
+    def set_value(self, section: str, key: str, value: Any, source: str) -> None:
+        dotted = f"{section}.{key}"
+        cls = _SECTIONS.get(section)
+        if cls is None:
+            raise ConfigError(source, section, f"unknown section (known: motors, "
+                              f"{', '.join(_SECTIONS)})")
+        hints = _fields(cls)
+        if key not in hints:
+            raise ConfigError(source, dotted, f"unknown key (known: {', '.join(hints)})")
+        self.sections[section][key] = _coerce(value, hints[key], source, dotted)
+        self.source[dotted] = source
+
+    def set_motor_value(self, motor_id: int, key: str, value: Any, source: str) -> None:
+        dotted = f"motors.{motor_id}.{key}"
+        hints = _fields(MotorSection)
+        if key not in hints or key == "id":
+            raise ConfigError(source, dotted, f"unknown motor key (known: "
+                              f"{', '.join(k for k in hints if k != 'id')})")
+        for motor in self.motors:
+            if motor["id"] == motor_id:
+                motor[key] = _coerce(value, hints[key], source, dotted)
+                self.source[dotted] = source
+                return
+        ids = ", ".join(str(m["id"]) for m in self.motors)
+        raise ConfigError(source, dotted, f"no motor with id {motor_id} (configured: {ids})")
+
+    def set_motors(self, value: Any, source: str) -> None:
+        if not isinstance(value, list) or not value:
+            raise ConfigError(source, "motors", "expected a non-empty array of tables [[motors]]")
+        hints = _fields(MotorSection)
+        motors: list[dict[str, Any]] = []
+        for i, table in enumerate(value):
+            where = f"motors[{i}]"
+            if not isinstance(table, dict):
+                raise ConfigError(source, where, "expected a table")
+            if "id" not in table:
+                raise ConfigError(source, f"{where}.id", "missing: every motor needs its CAN id")
+            entry = dataclasses.asdict(MotorSection())
+            for key, raw in table.items():
+                if key not in hints:
+                    raise ConfigError(source, f"{where}.{key}",
+                                      f"unknown key (known: {', '.join(hints)})")
+                entry[key] = _coerce(raw, hints[key], source, f"{where}.{key}")
+            motors.append(entry)
+        self.motors = motors
+        self.source["motors"] = source
+
+    def apply_tree(self, tree: Mapping[str, Any], source: str) -> None:
+        for section, body in tree.items():
+            if section == "motors":
+                self.set_motors(body, source)
+                continue
+            if section not in _SECTIONS:
+                raise ConfigError(source, section, f"unknown section (known: motors, "
+                                  f"{', '.join(_SECTIONS)})")
+            if not isinstance(body, dict):
+                raise ConfigError(source, section, "expected a table")
+            for key, value in body.items():
+                self.set_value(section, key, value, source)
+
+    def apply_dotted(self, dotted: str, value: Any, source: str) -> None:
+        parts = dotted.split(".")
+        if parts[0] == "motors":
+            if len(parts) != 3 or not parts[1].lstrip("-").isdigit():
+                raise ConfigError(source, dotted, "expected motors.<id>.<key>")
+            self.set_motor_value(int(parts[1]), parts[2], value, source)
+        elif len(parts) == 2:
+            self.set_value(parts[0], parts[1], value, source)
+        else:
+            raise ConfigError(source, dotted, "expected <section>.<key>")
+
+    def build(self) -> DaemonConfig:
+        sections = {name: cls(**self.sections[name]) for name, cls in _SECTIONS.items()}
+        motors = tuple(MotorSection(**m) for m in self.motors)
+        cfg = DaemonConfig(motors=motors, **sections)
+        _check(cfg, self.source)
+        return cfg
+
+
+def parse_value(text: str) -> Any:
+    """A TOML value if ``text`` parses as one, else the text itself (a bare string)."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a TOML file; a missing or malformed file is a ConfigError naming it."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(str(p), "(file)", "no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(p), "(syntax)", f"not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(str(p), "(file)", f"cannot read: {exc.strerror}") from None
+
+
+def env_overrides(environ: Mapping[str, str]) -> list[tuple[str, Any, str]]:
+    """The ``TILTD_*`` variables as (dotted key, value, source), sorted by variable name."""
+    out: list[tuple[str, Any, str]] = []
+    for name in sorted(environ):
+        if not name.upper().startswith(ENV_PREFIX) or name.upper() == ENV_CONFIG_FILE:
+            continue
+        rest = name[len(ENV_PREFIX):]
+        if "__" not in rest:
+            continue   # not a config variable (TILTD_SOMETHING_ELSE); left to others
+        dotted = ".".join(part.lower() for part in rest.split("__"))
+        out.append((dotted, parse_value(environ[name]), f"environment {name}"))
+    return out
+
+
+def load_config(
+    path: str | os.PathLike[str] | None = None,
+    environ: Mapping[str, str] | None = None,
+    overrides: Sequence[str] = (),
+) -> DaemonConfig:
+    """Build the effective config from every layer.
+
+    Args:
+        path: TOML file (``--config``); None uses ``$TILTD_CONFIG`` if set, else defaults only.
+        environ: environment to read ``TILTD_*`` from (default ``os.environ``; ``{}`` for none).
+        overrides: ``section.key=value`` strings from the command line, applied last.
+
+    Raises:
+        ConfigError: unknown key, bad value or unreadable file (names source, key, reason).
+    """
+    env = os.environ if environ is None else environ
+    layered = _Layered()
+    if path is None and env.get(ENV_CONFIG_FILE):
+        path = env[ENV_CONFIG_FILE]
+    if path is not None:
+        layered.apply_tree(read_toml(path), str(path))
+    for dotted, value, source in env_overrides(env):
+        layered.apply_dotted(dotted, value, source)
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError("command line --set", item, "expected section.key=value")
+        layered.apply_dotted(key.strip(), parse_value(text.strip()), f"command line --set {key}")
+    return layered.build()
+
+
+def check_file(path: str | os.PathLike[str]) -> DaemonConfig:
+    """Validate one file on top of the defaults only (no environment, no flags)."""
+    return load_config(path, environ={})
+
+
+# ---------------------------------------------------------------- cross-field checks
+
+
+def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
+    def fail(key: str, reason: str) -> None:
+        raise ConfigError(source.get(key, source.get(key.split(".")[0], "defaults")), key, reason)
+
+    def positive(section: Any, name: str, key_prefix: str) -> None:
+        if getattr(section, name) <= 0:
+            fail(f"{key_prefix}.{name}", f"expected > 0, got {getattr(section, name)!r}")
+
+    if not cfg.robot.name or "/" in cfg.robot.name or "*" in cfg.robot.name:
+        fail("robot.name", "expected a non-empty name without '/' or '*' (a zenoh key chunk)")
+    for name in ("bitrate", "reply_timeout_us", "max_missed"):
+        positive(cfg.can, name, "can")
+    for name in ("rate_hz", "max_consecutive_overruns", "stop_ramp_s"):
+        positive(cfg.control, name, "control")
+    c = cfg.control
+    if c.wake not in WAKE_MODES:
+        fail("control.wake", f"expected one of {', '.join(WAKE_MODES)}, got {c.wake!r}")
+    period_us = 1e6 / c.rate_hz
+    if not 0 <= c.spin_us < period_us:
+        fail("control.spin_us", f"expected 0 <= spin_us, less than the period ({period_us:.0f} us)")
+    if cfg.can.reply_timeout_us >= period_us:
+        fail("can.reply_timeout_us", f"expected less than the period ({period_us:.0f} us)")
+    if c.hold_kp < 0 or c.hold_kd < 0:
+        fail("control.hold_kp", "expected gains >= 0")
+    if c.watchdog_s < 0:
+        fail("control.watchdog_s", "expected >= 0")
+    r = cfg.realtime
+    if not 1 <= r.priority <= 99:
+        fail("realtime.priority", f"expected 1..99 (SCHED_FIFO), got {r.priority}")
+    if any(cpu < 0 for cpu in r.cpu_affinity):
+        fail("realtime.cpu_affinity", "expected CPU numbers >= 0")
+    if r.switch_interval_us < 0:
+        fail("realtime.switch_interval_us", "expected >= 0")
+    ids = [m.id for m in cfg.motors]
+    if len(set(ids)) != len(ids):
+        fail("motors", f"duplicate motor ids {ids}")
+    for m in cfg.motors:
+        if not 0 < m.id < 0x7FF:
+            fail("motors", f"motor id {m.id}: expected 1..2046 (an 11-bit CAN id)")
+        if m.direction not in (1, -1):
+            fail(f"motors.{m.id}.direction", f"expected 1 or -1, got {m.direction}")
+    if cfg.zenoh.mode not in ("peer", "client", "router"):
+        fail("zenoh.mode", f"expected peer, client or router, got {cfg.zenoh.mode!r}")
+    t = cfg.teleop
+    for name in ("telemetry_hz", "deadman_s", "deadman_stop_s", "control_expiry_s",
+                 "rate_limit_hz"):
+        positive(t, name, "teleop")
+    if t.deadman_stop_s < t.deadman_s:
+        fail("teleop.deadman_stop_s", "expected >= teleop.deadman_s")
+    rec = cfg.record
+    for name in ("chunk_size", "flush_interval_s", "rotate_mb", "rotate_s", "queue_size"):
+        positive(rec, name, "record")
+    if rec.compression not in ("zstd", "lz4", "none"):
+        fail("record.compression", f"expected zstd, lz4 or none, got {rec.compression!r}")
+    if cfg.sim.plant not in ("palm", "inertia"):
+        fail("sim.plant", f"expected palm or inertia, got {cfg.sim.plant!r}")
+    if cfg.sim.lockstep and not cfg.sim.enabled:
+        fail("sim.lockstep", "lockstep needs sim.enabled = true (virtual time drives the sim)")
+
+
+# ---------------------------------------------------------------- output
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(value)  # pragma: no cover
+
+
+def to_toml(cfg: DaemonConfig) -> str:
+    """The config as TOML text that :func:`load_config` reads back to an equal config."""
+    tree = cfg.to_dict()
+    lines: list[str] = []
+    for section, body in tree.items():
+        if section == "motors":
+            for motor in body:
+                lines.append("[[motors]]")
+                lines.extend(f"{k} = {_toml_value(v)}" for k, v in motor.items())
+                lines.append("")
+            continue
+        lines.append(f"[{section}]")
+        lines.extend(f"{k} = {_toml_value(v)}" for k, v in body.items())
+        lines.append("")
+    return "\n".join(lines)
+
+
+def to_json(cfg: DaemonConfig) -> str:
+    return json.dumps(cfg.to_dict(), indent=2)
+
