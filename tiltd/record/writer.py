@@ -1,0 +1,366 @@
+"""The MCAP recorder: a never-blocking ``record()`` for the tick, a writer thread behind it.
+
+``Recorder.record(topic, t_ns, message)`` appends to a bounded in-memory queue and returns; a
+full queue drops the message and counts it (per topic). One writer thread encodes messages as
+JSON, writes them into MCAP chunks, finishes a chunk at least every ``flush_interval_s`` (so a
+SIGKILL loses about that much plus one queue poll), rotates files by size or age, and writes
+its own statistics (``/tiltd/recorder``: written, dropped, queue depth) into the log every
+``stats_interval_s`` and at close, so drops are visible in the log itself.
+
+Ownership: the caller hands the message dict over; it must not mutate it after ``record``.
+Each file starts with the same metadata and attachments (config, firmware profiles, robot
+description, versions), so every rotated file explains itself.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import platform
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import mcap
+from mcap.writer import CompressionType, Writer
+
+import tiltd
+from tiltd import names
+from tiltd.errors import RecordError
+from tiltd.record import schemas
+
+log = logging.getLogger(__name__)
+
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE, "": CompressionType.NONE}
+_POLL_S = 0.002          # writer sleep when the queue is empty
+_BATCH = 64              # messages between voluntary GIL releases in the writer thread
+PROFILE = "tiltd"
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderOptions:
+    """Tuning of a recorder; field names match the ``[record]`` config section."""
+
+    chunk_size: int = 65536
+    flush_interval_s: float = 0.05
+    rotate_mb: float = 512.0
+    rotate_s: float = 3600.0
+    queue_size: int = 200_000
+    compression: str = "zstd"
+    stats_interval_s: float = 1.0
+    snapshot_interval_s: float = 1.0
+    validate: bool = False       # check every message against its schema (tests, not the robot)
+
+    @classmethod
+    def from_section(cls, section: Any, **overrides: Any) -> RecorderOptions:
+        """Options from a ``RecordSection`` (or any object with those attribute names)."""
+        kwargs: dict[str, Any] = {}
+        for name in cls.__dataclass_fields__:
+            if hasattr(section, name):
+                kwargs[name] = getattr(section, name)
+        kwargs.update(overrides)
+        return cls(**kwargs)
+
+
+@dataclass(slots=True)
+class RecorderStats:
+    """Counters of one recorder (cumulative over rotated files)."""
+
+    written: int = 0
+    dropped: int = 0
+    drops_by_topic: dict[str, int] = field(default_factory=dict)
+    files: list[Path] = field(default_factory=list)
+
+
+def _json_default(value: Any) -> Any:
+    # numpy scalars and arrays, bytes: the caller's dicts may carry them.
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, (bytes, bytearray)):
+        return value.hex()
+    raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
+
+
+def encode_message(message: Mapping[str, Any]) -> bytes:
+    """The JSON bytes tiltd stores for one message (compact, exact float repr)."""
+    return json.dumps(message, separators=(",", ":"), default=_json_default).encode()
+
+
+def _as_metadata(value: Any) -> dict[str, str]:
+    if isinstance(value, Mapping) and all(
+        isinstance(k, str) and isinstance(v, str) for k, v in value.items()
+    ):
+        return dict(value)
+    return {"json": json.dumps(value, sort_keys=True, default=_json_default)}
+
+
+def _media_type(name: str) -> str:
+    suffix = Path(name).suffix.lower()
+    return {".toml": "application/toml", ".json": "application/json", ".stl": "model/stl",
+            ".xml": "application/xml", ".txt": "text/plain"}.get(suffix, "text/plain")
+
+
+def default_versions() -> dict[str, str]:
+    """Versions the recorder stores in every file (``tiltd.versions`` metadata)."""
+    return {"tiltd": getattr(tiltd, "__version__", "0.1.0"), "python": platform.python_version(),
+            "mcap": getattr(mcap, "__version__", "unknown"), "platform": platform.platform()}
+
+
+class _File:
+    """One open MCAP file with its lazily registered channels."""
+
+    def __init__(self, path: Path, options: RecorderOptions,
+                 metadata: Mapping[str, dict[str, str]], attachments: Mapping[str, bytes],
+                 t_ns: int) -> None:
+        self.path = path
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.stream: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in close()
+        except OSError as exc:
+            raise RecordError(f"{path}: cannot open for writing: {exc}") from exc
+        self.writer = Writer(self.stream, chunk_size=options.chunk_size,
+                             compression=_COMPRESSION[options.compression])
+        self.writer.start(profile=PROFILE, library=f"tiltd {default_versions()['tiltd']}")
+        for name, data in metadata.items():
+            self.writer.add_metadata(name, data)
+        for name, blob in attachments.items():
+            self.writer.add_attachment(t_ns, t_ns, name, _media_type(name), blob)
+        self.stream.flush()
+        self.schema_ids: dict[str, int] = {}
+        self.channel_ids: dict[str, int] = {}
+        self.sequence: dict[int, int] = {}
+        self.opened_s = time.monotonic()
+
+    def channel(self, topic: str) -> int:
+        channel_id = self.channel_ids.get(topic)
+        if channel_id is None:
+            schema_name = schemas.schema_for_topic(topic)
+            schema_id = self.schema_ids.get(schema_name)
+            if schema_id is None:
+                schema_id = self.writer.register_schema(
+                    schema_name, "jsonschema", schemas.schema_bytes(schema_name))
+                self.schema_ids[schema_name] = schema_id
+            channel_id = self.writer.register_channel(topic, "json", schema_id)
+            self.channel_ids[topic] = channel_id
+            self.sequence[channel_id] = 0
+        return channel_id
+
+    def add(self, topic: str, t_ns: int, data: bytes) -> None:
+        channel_id = self.channel(topic)
+        seq = self.sequence[channel_id]
+        self.sequence[channel_id] = seq + 1
+        self.writer.add_message(channel_id, t_ns, data, t_ns, seq)
+
+    def size(self) -> int:
+        return self.stream.tell()
+
+    def close(self, metadata: Mapping[str, dict[str, str]] | None = None) -> None:
+        for name, data in (metadata or {}).items():
+            self.writer.add_metadata(name, data)
+        self.writer.finish()
+        self.stream.close()
+
+
+class Recorder:
+    """Records tiltd messages to MCAP without blocking the caller.
+
+    Args:
+        path: the file to write, or a directory (a ``tiltd-YYYYmmddTHHMMSSZ.mcap`` file is
+            made in it). Rotated files get ``_001``, ``_002``... before the suffix.
+        options: chunking, flush cadence, rotation, queue size, compression.
+        metadata: MCAP metadata written at the start of every file: name -> dict of strings,
+            or any JSON-safe value (stored as ``{"json": ...}``). Conventional names:
+            ``tiltd.config`` (effective config), ``tiltd.run`` (object, tilt_control, scenario,
+            mode), ``tiltd.controller`` (``factory = "module:callable"`` for replay).
+            ``tiltd.versions`` is always added (caller's entries override defaults).
+        attachments: files stored at the start of every file: name -> bytes or text
+            (e.g. ``config.toml``, ``firmware_profiles/ht8108-j6-mit.toml``, ``robot.toml``).
+        clock_ns: the time stamp for attachments (log times of messages are the caller's).
+
+    Raises:
+        RecordError: the file cannot be created.
+    """
+
+    def __init__(self, path: str | Path, options: RecorderOptions | None = None, *,
+                 metadata: Mapping[str, Any] | None = None,
+                 attachments: Mapping[str, bytes | str] | None = None,
+                 clock_ns: Callable[[], int] = time.time_ns) -> None:
+        self.options = options or RecorderOptions()
+        if self.options.compression not in _COMPRESSION:
+            raise RecordError(f"record.compression: expected one of zstd, lz4, none, "
+                              f"got {self.options.compression!r}")
+        path = Path(path)
+        if path.is_dir() or (not path.suffix and not path.exists()):
+            path.mkdir(parents=True, exist_ok=True)
+            path = path / time.strftime("tiltd-%Y%m%dT%H%M%SZ.mcap", time.gmtime())
+        self._base = path
+        versions = default_versions()
+        meta: dict[str, dict[str, str]] = {}
+        for name, value in (metadata or {}).items():
+            meta[name] = _as_metadata(value)
+        versions.update(meta.get("tiltd.versions", {}))
+        meta["tiltd.versions"] = versions
+        self._metadata = meta
+        self._attachments = {n: (b.encode() if isinstance(b, str) else bytes(b))
+                             for n, b in (attachments or {}).items()}
+        self._queue: collections.deque[tuple[str, int, Mapping[str, Any]]] = collections.deque()
+        self._limit = self.options.queue_size
+        self._stats = RecorderStats()
+        self._drop_lock = threading.Lock()
+        self._closing = threading.Event()
+        self._error: BaseException | None = None
+        self._last_t_ns = clock_ns()
+        self._file_index = 0
+        self._file_generation = 0          # bumped by the writer on rotation
+        self._snapshot_generation = -1
+        self._snapshot_t_ns: int | None = None
+        self._file = _File(self._base, self.options, self._metadata, self._attachments,
+                           self._last_t_ns)
+        self._stats.files.append(self._base)
+        self._thread = threading.Thread(target=self._run, name="tiltd-recorder", daemon=True)
+        self._thread.start()
+
+    # -- caller side (the tick) -------------------------------------------------------------
+
+    def record(self, topic: str, t_ns: int, message: Mapping[str, Any]) -> None:
+        """Queue one message; never blocks. A full queue (or a closed recorder) drops it."""
+        if len(self._queue) < self._limit and not self._closing.is_set():
+            self._queue.append((topic, t_ns, message))
+            return
+        with self._drop_lock:
+            self._stats.dropped += 1
+            self._stats.drops_by_topic[topic] = self._stats.drops_by_topic.get(topic, 0) + 1
+
+    def snapshot_due(self, t_ns: int) -> bool:
+        """True when the next tick should carry the controller ``state``.
+
+        True on the first call, after every file rotation, and when ``snapshot_interval_s``
+        of caller time has passed since the last True; each True resets the condition.
+        """
+        generation = self._file_generation
+        interval_ns = int(self.options.snapshot_interval_s * 1e9)
+        if (generation != self._snapshot_generation or self._snapshot_t_ns is None
+                or t_ns - self._snapshot_t_ns >= interval_ns):
+            self._snapshot_generation = generation
+            self._snapshot_t_ns = t_ns
+            return True
+        return False
+
+    @property
+    def stats(self) -> RecorderStats:
+        """A snapshot of the counters."""
+        with self._drop_lock:
+            return RecorderStats(self._stats.written, self._stats.dropped,
+                                 dict(self._stats.drops_by_topic), list(self._stats.files))
+
+    @property
+    def queue_depth(self) -> int:
+        return len(self._queue)
+
+    @property
+    def error(self) -> BaseException | None:
+        """The exception that stopped the writer thread, if any."""
+        return self._error
+
+    def close(self, timeout_s: float = 30.0) -> RecorderStats:
+        """Drain the queue, write final statistics, finish the file.
+
+        Raises:
+            RecordError: the writer thread failed or did not finish in ``timeout_s``.
+        """
+        self._closing.set()
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            raise RecordError(f"{self._base}: writer did not finish within {timeout_s} s")
+        if self._error is not None:
+            raise RecordError(f"{self._base}: writer failed: {self._error}") from self._error
+        return self.stats
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- writer thread ------------------------------------------------------------------------
+
+    def _stats_message(self) -> dict[str, Any]:
+        with self._drop_lock:
+            return {"t_ns": self._last_t_ns, "written": self._stats.written,
+                    "dropped": self._stats.dropped, "queue_depth": len(self._queue),
+                    "file_index": self._file_index,
+                    "drops_by_topic": dict(self._stats.drops_by_topic)}
+
+    def _write_one(self, topic: str, t_ns: int, message: Mapping[str, Any]) -> None:
+        try:
+            if self.options.validate:
+                schemas.validate(schemas.schema_for_topic(topic), message)
+            data = encode_message(message)
+            self._file.add(topic, t_ns, data)
+        except (TypeError, ValueError, RecordError) as exc:
+            log.warning("recorder: dropped a message on %s: %s", topic, exc)
+            with self._drop_lock:
+                self._stats.dropped += 1
+                self._stats.drops_by_topic[topic] = self._stats.drops_by_topic.get(topic, 0) + 1
+            return
+        self._last_t_ns = max(self._last_t_ns, t_ns)
+        self._stats.written += 1
+
+    def _next_path(self) -> Path:
+        return self._base.with_name(f"{self._base.stem}_{self._file_index:03d}{self._base.suffix}")
+
+    def _rotate(self) -> None:
+        self._file.add(names.TOPIC_RECORDER, self._last_t_ns, encode_message(self._stats_message()))
+        self._file.close()
+        self._file_index += 1
+        path = self._next_path()
+        self._file = _File(path, self.options, self._metadata, self._attachments, self._last_t_ns)
+        with self._drop_lock:
+            self._stats.files.append(path)
+        self._file_generation += 1
+
+    def _run(self) -> None:
+        opts = self.options
+        queue = self._queue
+        last_flush = last_stats = time.monotonic()
+        rotate_bytes = opts.rotate_mb * 1e6
+        try:
+            while True:
+                closing = self._closing.is_set()
+                n = 0
+                while queue and n < _BATCH:
+                    topic, t_ns, message = queue.popleft()
+                    self._write_one(topic, t_ns, message)
+                    n += 1
+                now = time.monotonic()
+                if now - last_stats >= opts.stats_interval_s:
+                    self._file.add(names.TOPIC_RECORDER, self._last_t_ns,
+                                   encode_message(self._stats_message()))
+                    last_stats = now
+                if now - last_flush >= opts.flush_interval_s:
+                    self._file.writer.flush()
+                    last_flush = now
+                    if (self._file.size() >= rotate_bytes
+                            or now - self._file.opened_s >= opts.rotate_s):
+                        self._rotate()
+                if n == 0:
+                    if closing:
+                        break
+                    time.sleep(_POLL_S)
+                else:
+                    time.sleep(0)   # let the tick thread have the GIL between batches
+            self._file.add(names.TOPIC_RECORDER, self._last_t_ns,
+                           encode_message(self._stats_message()))
+            stats = self._stats_message()
+            self._file.close({"tiltd.recorder": {
+                "written": str(stats["written"]), "dropped": str(stats["dropped"]),
+                "drops_by_topic": json.dumps(stats["drops_by_topic"]), "clean_close": "true"}})
+        except BaseException as exc:   # noqa: BLE001 - reported through close()
+            log.exception("recorder writer thread failed")
+            self._error = exc
+            self._closing.set()
