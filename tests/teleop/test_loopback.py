@@ -1,0 +1,159 @@
+"""Server and client in one process over loopback: acks, refusals, arbitration, telemetry."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from tests.teleop.harness import call, make_client, served, until
+from tiltd.teleop import schemas
+from tiltd.teleop.server import TeleopSettings
+
+
+def run(coro: object) -> None:
+    asyncio.run(asyncio.wait_for(coro, 60))  # type: ignore[arg-type]
+
+
+def test_jogs_apply_and_clamp() -> None:
+    async def body() -> None:
+        async with served() as (server, fake, ep):
+            client = await call(make_client, ep)
+            try:
+                assert (await call(client.take)).ok
+                r = await call(client.jog, "m1_pos", 1)
+                assert r.ok and r.data["q1_rad"] == pytest.approx(0.04)
+                for _ in range(3):
+                    assert (await call(client.jog, "m2_torque", -1)).ok
+                assert fake.tau2_nm == pytest.approx(-0.3)
+                # Clamped at the fake limit.
+                assert (await call(client.jog, "m2_torque", -1)).ok
+                assert fake.tau2_nm == pytest.approx(-0.3)
+                # m2_pos needs POS-POS: the daemon refuses, the server forwards the reason.
+                r = await call(client.jog, "m2_pos", 1)
+                assert not r.ok and r.code == schemas.DAEMON and "pos_pos" in r.reason
+                assert (await call(client.mode)).data["mode"] == "pos_pos"
+                r = await call(client.jog, "m2_pos", 1, 3)
+                assert r.ok and fake.q2_rad == pytest.approx(0.12)
+                assert (await call(client.phase, "tilt")).ok and fake.phase == "tilt"
+                assert not (await call(client.phase, "fly")).ok
+                assert server.counters["acked"] >= 8
+                assert server.refusals[schemas.DAEMON] == 2
+            finally:
+                await call(client.close)
+    run(body())
+
+
+def test_arbitration_and_estop_from_watcher() -> None:
+    async def body() -> None:
+        async with served() as (server, fake, ep):
+            a = await call(make_client, ep)
+            b = await call(make_client, ep)
+            try:
+                r = await call(b.jog, "m1_pos", 1)
+                assert not r.ok and r.code == schemas.NOT_HOLDER
+                assert (await call(a.take)).ok
+                r = await call(b.take)
+                assert not r.ok and r.code == schemas.HELD and a.client_id in r.reason
+                assert not (await call(b.jog, "m1_pos", 1)).ok
+                assert not (await call(b.release_control)).ok
+                assert (await call(a.jog, "m1_pos", 1)).ok
+                # Emergency stop from a watcher goes through.
+                assert (await call(b.estop)).ok and fake.estopped
+                assert (await call(a.release_control)).ok
+                assert (await call(b.take)).ok
+                assert [c.client for c in fake.commands] == [a.client_id, b.client_id]
+            finally:
+                await call(a.close)
+                await call(b.close)
+    run(body())
+
+
+def test_garbage_is_refused_counted_and_daemon_keeps_running() -> None:
+    async def body() -> None:
+        async with served() as (server, fake, ep):
+            c = await call(make_client, ep)
+            try:
+                assert (await call(c.send_raw, b"\xff\x00not json")).code == schemas.MALFORMED
+                assert (await call(c.send_raw, b"[1,2]")).code == schemas.MALFORMED
+                bad_v = b'{"v":2,"client":"x","seq":1,"op":"abort"}'
+                assert (await call(c.send_raw, bad_v)).code == schemas.VERSION
+                unk = b'{"v":1,"client":"x","seq":1,"op":"selfdestruct"}'
+                r = await call(c.send_raw, unk)
+                assert r.code == schemas.UNKNOWN_OP and "selfdestruct" in r.reason
+                rng = b'{"v":1,"client":"x","seq":1,"op":"jog","axis":"m1_pos","dir":1,"steps":99}'
+                r = await call(c.send_raw, rng)
+                assert r.code == schemas.OUT_OF_RANGE and "steps" in r.reason
+                extra = b'{"v":1,"client":"x","seq":1,"op":"abort","axis":"m1_pos"}'
+                assert (await call(c.send_raw, extra)).code == schemas.INVALID
+                assert (await call(c.take)).ok
+                # Out of order: replay seq 1.
+                old = schemas.encode_command(c.client_id, 1, "abort")
+                r = await call(c.send_raw, old)
+                assert r.code == schemas.OUT_OF_ORDER and "seq 1" in r.reason
+                assert (await call(c.jog, "m1_pos", -1)).ok
+                st = await call(c.query, "status")
+                assert st["teleop"]["refusals"][schemas.MALFORMED] == 2
+                assert st["teleop"]["counters"]["refused"] == 7
+                assert st["q1_rad"] == pytest.approx(-0.04)
+                assert fake.commands and all(cmd.client == c.client_id for cmd in fake.commands)
+                assert (await call(c.query, "config"))["robot"]["name"] == "palm"
+            finally:
+                await call(c.close)
+    run(body())
+
+
+def test_rate_limit_per_sender() -> None:
+    async def body() -> None:
+        settings = TeleopSettings(rate_limit_hz=2.0)  # burst 1, then one per 0.5 s
+        async with served(settings) as (server, fake, ep):
+            a = await call(make_client, ep)
+            b = await call(make_client, ep)
+            try:
+                codes = [(await call(a.take)).code for _ in range(4)]
+                assert codes[0] == "ack" and schemas.RATE_LIMITED in codes[1:]
+                # Another sender has its own bucket; e-stop is never rate limited.
+                assert (await call(b.estop)).ok
+                assert (await call(b.estop)).ok
+                assert (await call(b.estop)).ok
+                assert server.refusals[schemas.RATE_LIMITED] >= 1
+            finally:
+                await call(a.close)
+                await call(b.close)
+    run(body())
+
+
+def test_telemetry_ring_and_events() -> None:
+    async def body() -> None:
+        async with served(TeleopSettings(telemetry_hz=1000)) as (server, fake, ep):
+            c = await call(make_client, ep)
+            try:
+                assert (await call(c.take)).ok
+                sent = 0
+                for i in range(200):
+                    sent += server.publish_telemetry({"i": i, "q1_rad": 0.0})
+                    await asyncio.sleep(0.001)
+                await asyncio.sleep(0.2)
+                t = await call(c.latest_telemetry)
+                assert t is not None and t["v"] == 1 and t["i"] == 199
+                assert t["teleop"]["holder"] == c.client_id
+                # The ring kept only the newest samples: nothing more to read.
+                assert await call(c.latest_telemetry) is None
+                assert 0 < sent <= 200
+                events = await call(c.events)
+                assert any(e["event"] == "control_taken" for e in events)
+            finally:
+                await call(c.close)
+    run(body())
+
+
+def test_telemetry_is_decimated() -> None:
+    async def body() -> None:
+        now = [0]
+        async with served(TeleopSettings(telemetry_hz=100), clock_ns=lambda: now[0]) as (s, _, _e):
+            sent = []
+            for t_ms in range(100):  # 1 kHz calls for 100 ms of fake time
+                now[0] = t_ms * 1_000_000
+                sent.append(s.publish_telemetry({"t": t_ms}))
+            assert sum(sent) == 10 and sent[0] and sent[10] and not sent[5]
+    run(body())

@@ -1,0 +1,352 @@
+"""The daemon's side of teleop: commands in, telemetry and events out, over one zenoh session.
+
+``TeleopServer`` declares, under ``tiltd/<robot>/``:
+``cmd`` (queryable: one JSON command per query, one JSON reply), ``heartbeat`` (subscriber),
+``clients/**`` (liveliness subscriber), ``status`` / ``config`` / ``plan`` (queryables),
+``telemetry`` and ``events`` (publishers, congestion control DROP so the loop never blocks),
+and the daemon's liveliness token ``alive``.
+
+Threading: zenoh callbacks run on zenoh's threads and only call
+``loop.call_soon_threadsafe``; decoding, arbitration, rate limits, the deadman and the
+daemon's ``on_command`` all run on the event loop. ``on_command(cmd)`` returns a ``Reply``
+or an awaitable of one; it is called only for schema-valid, in-order, rate-allowed commands,
+and for motion commands only from the control holder (``estop`` from anyone who reaches the
+queryable: access control decides who that is).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import inspect
+import json
+import logging
+import time
+from collections import Counter, OrderedDict
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, fields
+from typing import Any
+
+import zenoh
+
+from tiltd import names
+from tiltd.teleop import schemas
+from tiltd.teleop.arbitration import Arbiter
+from tiltd.teleop.deadman import Deadman, DeadmanState
+from tiltd.teleop.link import open_session
+from tiltd.teleop.ratelimit import RateLimiter
+from tiltd.teleop.schemas import Command, Refusal, Reply
+
+log = logging.getLogger(__name__)
+
+OnCommand = Callable[[Command], "Reply | Awaitable[Reply]"]
+StopAction = Callable[[str], None]
+Provider = Callable[[], dict[str, Any]]
+
+
+@dataclass(frozen=True, slots=True)
+class TeleopSettings:
+    """The ``[teleop]`` config section's fields (same names as ``TeleopSection``)."""
+
+    telemetry_hz: float = 100.0
+    deadman_s: float = 0.5
+    deadman_stop_s: float = 2.0
+    control_expiry_s: float = 300.0
+    rate_limit_hz: float = 100.0
+    jog_m1_rad: float = 0.04
+    jog_m2_torque_nm: float = 0.1
+    jog_m2_rad: float = 0.04
+
+    @staticmethod
+    def from_section(section: Any) -> TeleopSettings:
+        """Read the fields present on any object (the daemon's ``TeleopSection``)."""
+        kw = {f.name: float(getattr(section, f.name)) for f in fields(TeleopSettings)
+              if hasattr(section, f.name)}
+        return TeleopSettings(**kw)
+
+
+class TeleopServer:
+    """Serve one robot's teleop key space. Build on the event loop's thread, then ``close``."""
+
+    def __init__(self, session: zenoh.Session | zenoh.Config, robot: str,
+                 loop: asyncio.AbstractEventLoop, on_command: OnCommand, *,
+                 settings: TeleopSettings | None = None,
+                 on_protective_stop: StopAction | None = None,
+                 on_controlled_stop: StopAction | None = None,
+                 status: Provider | None = None, config: Provider | None = None,
+                 plan: Provider | None = None,
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        self._owns_session = isinstance(session, zenoh.Config)
+        self.session = open_session(session) if isinstance(session, zenoh.Config) else session
+        self.robot = robot
+        self.loop = loop
+        self.settings = settings or TeleopSettings()
+        self._on_command = on_command
+        self._on_protective = on_protective_stop
+        self._on_controlled = on_controlled_stop
+        self._providers = {names.KEY_STATUS: status, names.KEY_CONFIG: config,
+                           names.KEY_PLAN: plan}
+        self._now_ns = clock_ns
+        s = self.settings
+        self.arbiter = Arbiter(s.control_expiry_s)
+        self.deadman = Deadman(s.deadman_s, s.deadman_stop_s)
+        self.limiter = RateLimiter(s.rate_limit_hz)
+        self._last_seq: OrderedDict[str, int] = OrderedDict()
+        self.counters: Counter[str] = Counter()     # received, acked, refused, heartbeats, ...
+        self.refusals: Counter[str] = Counter()     # by refusal code
+        self._telemetry_period_ns = int(1e9 / s.telemetry_hz) if s.telemetry_hz > 0 else 0
+        self._last_telemetry_ns: int | None = None
+        self._closed = False
+        self._poll_handle: asyncio.TimerHandle | None = None
+
+        def key(leaf: str) -> str:
+            return names.key(robot, leaf)
+        ses = self.session
+        drop = zenoh.CongestionControl.DROP
+        self._pub_telemetry = ses.declare_publisher(key(names.KEY_TELEMETRY),
+                                                    congestion_control=drop,
+                                                    priority=zenoh.Priority.DATA)
+        self._pub_events = ses.declare_publisher(key(names.KEY_EVENTS), congestion_control=drop,
+                                                 priority=zenoh.Priority.DATA_HIGH, express=True)
+        self._decls: list[Any] = [
+            ses.declare_queryable(key(names.KEY_CMD), self._zcb_cmd),
+            ses.declare_subscriber(key(names.KEY_HEARTBEAT), self._zcb_heartbeat),
+            ses.liveliness().declare_subscriber(key(names.KEY_CLIENT_ALIVE) + "/**",
+                                                self._zcb_client_alive, history=True),
+        ]
+        for leaf in self._providers:
+            self._decls.append(ses.declare_queryable(key(leaf), self._make_zcb_provider(leaf)))
+        self._token = ses.liveliness().declare_token(key(names.KEY_ALIVE))
+        self._cmd_key = key(names.KEY_CMD)
+        self._schedule_poll()
+
+    # ---- zenoh threads: hand off only -------------------------------------------------
+    def _zcb_cmd(self, query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        self._handoff(self._handle_cmd, query, payload, self._now_ns())
+
+    def _zcb_heartbeat(self, sample: zenoh.Sample) -> None:
+        self._handoff(self._handle_heartbeat, sample.payload.to_bytes(), self._now_ns())
+
+    def _zcb_client_alive(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            client = str(sample.key_expr).rsplit("/", 1)[-1]
+            self._handoff(self._handle_vanished, client)
+
+    def _make_zcb_provider(self, leaf: str) -> Callable[[zenoh.Query], None]:
+        def zcb(query: zenoh.Query) -> None:
+            self._handoff(self._handle_provider, query, leaf)
+        return zcb
+
+    def _handoff(self, fn: Callable[..., None], *args: Any) -> None:
+        try:
+            self.loop.call_soon_threadsafe(fn, *args)
+        except RuntimeError:  # loop closed: the daemon is going down
+            pass
+
+    # ---- event loop -------------------------------------------------------------------
+    def _handle_cmd(self, query: zenoh.Query, payload: bytes, t_ns: int) -> None:
+        self.counters["received"] += 1
+        try:
+            cmd = self._admit(payload, t_ns)
+        except Refusal as r:
+            self._refused(r.code, r.reason, r.client, r.seq)
+            self._reply(query, Reply.refuse(r.reason, r.code), r.client, r.seq)
+            return
+        if cmd is None:
+            return
+        if cmd.op in schemas.CONTROL_OPS:
+            self._reply(query, self._control(cmd), cmd.client, cmd.seq)
+            return
+        try:
+            result = self._on_command(cmd)
+        except Exception as exc:
+            log.exception("on_command raised for %s", cmd)
+            result = Reply.refuse(f"handler error: {exc}", schemas.INTERNAL)
+        if inspect.isawaitable(result):
+            self.loop.create_task(self._finish(query, cmd, result))
+        else:
+            self._complete(query, cmd, result)
+
+    async def _finish(self, query: zenoh.Query, cmd: Command, pending: Awaitable[Reply]) -> None:
+        try:
+            reply = await pending
+        except Exception as exc:
+            log.exception("on_command raised for %s", cmd)
+            reply = Reply.refuse(f"handler error: {exc}", schemas.INTERNAL)
+        self._complete(query, cmd, reply)
+
+    def _complete(self, query: zenoh.Query, cmd: Command, reply: Any) -> None:
+        if not isinstance(reply, Reply):
+            reply = Reply.refuse(f"handler returned {type(reply).__name__}", schemas.INTERNAL)
+        if reply.ok:
+            self.counters["acked"] += 1
+            self.counters["accepted_" + cmd.op] += 1
+        else:
+            self._refused(reply.code, reply.reason, cmd.client, cmd.seq)
+        self._reply(query, reply, cmd.client, cmd.seq)
+
+    def _admit(self, payload: bytes, t_ns: int) -> Command | None:
+        s = self.settings
+        cmd = schemas.decode_command(payload, t_ns=t_ns, jog_m1_rad=s.jog_m1_rad,
+                                     jog_m2_torque_nm=s.jog_m2_torque_nm, jog_m2_rad=s.jog_m2_rad)
+        last = self._last_seq.get(cmd.client)
+        if last is not None and cmd.seq <= last:
+            raise Refusal(schemas.OUT_OF_ORDER, f"seq {cmd.seq} is not above the last accepted "
+                          f"seq {last} from {cmd.client}", cmd.client, cmd.seq)
+        if cmd.op != "estop" and not self.limiter.allow(cmd.client, t_ns):
+            raise Refusal(schemas.RATE_LIMITED, f"more than {s.rate_limit_hz:g} commands/s from "
+                          f"{cmd.client}", cmd.client, cmd.seq)
+        self._last_seq.pop(cmd.client, None)
+        self._last_seq[cmd.client] = cmd.seq
+        while len(self._last_seq) > 4096:
+            self._last_seq.popitem(last=False)
+        if cmd.op in schemas.MOTION_OPS and not self.arbiter.check(cmd.client, t_ns):
+            holder = self.arbiter.holder(t_ns)
+            who = f"{holder.client} holds control" if holder else "nobody holds control"
+            raise Refusal(schemas.NOT_HOLDER, f"{cmd.op} needs control ({who}); send "
+                          "control_take first", cmd.client, cmd.seq)
+        return cmd
+
+    def _control(self, cmd: Command) -> Reply:
+        if cmd.op == "control_take":
+            ok, reason = self.arbiter.take(cmd.client, cmd.t_ns)
+            if ok:
+                self.deadman.arm(cmd.client, cmd.t_ns)
+                self.publish_event({"event": "control_taken", "client": cmd.client})
+        else:
+            ok, reason = self.arbiter.release(cmd.client, cmd.t_ns)
+            if ok:
+                self.deadman.disarm()
+                self.publish_event({"event": "control_released", "client": cmd.client})
+        if ok:
+            self.counters["acked"] += 1
+            return Reply.ack({"holder": cmd.client if cmd.op == "control_take" else None,
+                              "deadman_s": self.settings.deadman_s}, reason)
+        code = schemas.HELD if cmd.op == "control_take" else schemas.NOT_HOLDER
+        self._refused(code, reason, cmd.client, cmd.seq)
+        return Reply.refuse(reason, code)
+
+    def _refused(self, code: str, reason: str, client: str | None, seq: int | None) -> None:
+        self.counters["refused"] += 1
+        self.refusals[code] += 1
+        n = self.counters["refused"]
+        if n <= 20 or n % 100 == 0:  # a flood of garbage must not flood the log
+            log.warning("teleop refusal #%d from %s seq %s: %s: %s", n, client, seq, code, reason)
+
+    def _reply(self, query: zenoh.Query, reply: Reply, client: str | None,
+               seq: int | None) -> None:
+        try:
+            query.reply(self._cmd_key, reply.to_json(client, seq))
+        except Exception as exc:  # the querier may have gone away
+            log.debug("reply failed: %s", exc)
+        finally:
+            query.drop()
+
+    def _handle_heartbeat(self, payload: bytes, t_ns: int) -> None:
+        try:
+            client, _seq = schemas.decode_heartbeat(payload)
+        except Refusal as r:
+            self.counters["bad_heartbeats"] += 1
+            self.refusals["heartbeat_" + r.code] += 1
+            return
+        self.counters["heartbeats"] += 1
+        if self.deadman.beat(client, t_ns) is DeadmanState.ARMED:
+            self.publish_event({"event": "deadman_rearmed", "client": client})
+
+    def _handle_vanished(self, client: str) -> None:
+        if self.deadman.vanished(client) is DeadmanState.PROTECTIVE:
+            self._protective(f"liveliness token of {client} vanished")
+
+    def _schedule_poll(self) -> None:
+        if not self._closed:
+            period_s = min(0.02, self.settings.deadman_s / 10)
+            self._poll_handle = self.loop.call_later(period_s, self._poll)
+
+    def _poll(self) -> None:
+        t_ns = self._now_ns()
+        state = self.deadman.poll(t_ns)
+        if state is DeadmanState.PROTECTIVE:
+            self._protective(f"no heartbeat from {self.deadman.client} for "
+                             f"{self.settings.deadman_s:g} s")
+        elif state is DeadmanState.STOPPED:
+            client = self.arbiter.revoke()
+            self.counters["controlled_stops"] += 1
+            reason = f"no heartbeat from {client} for {self.settings.deadman_stop_s:g} s"
+            log.warning("deadman: controlled stop: %s", reason)
+            self.publish_event({"event": "deadman_controlled_stop", "client": client,
+                                "reason": reason})
+            self._call_action(self._on_controlled, reason)
+            self.deadman.disarm()
+        self._schedule_poll()
+
+    def _protective(self, reason: str) -> None:
+        self.counters["protective_stops"] += 1
+        log.warning("deadman: protective stop: %s", reason)
+        self.publish_event({"event": "deadman_protective_stop", "client": self.deadman.client,
+                            "reason": reason})
+        self._call_action(self._on_protective, reason)
+
+    def _call_action(self, action: StopAction | None, reason: str) -> None:
+        if action is None:
+            return
+        try:
+            action(reason)
+        except Exception:
+            log.exception("deadman action raised")
+
+    def _handle_provider(self, query: zenoh.Query, leaf: str) -> None:
+        try:
+            provider = self._providers[leaf]
+            data = provider() if provider is not None else {}
+            if leaf == names.KEY_STATUS:
+                data = {**data, "teleop": self.stats()}
+            query.reply(names.key(self.robot, leaf), json.dumps(data, default=str).encode())
+        except Exception as exc:
+            log.exception("%s provider failed", leaf)
+            query.reply_err(json.dumps({"error": str(exc)}).encode())
+        finally:
+            query.drop()
+
+    # ---- public API (call on the loop's thread) ---------------------------------------
+    def stats(self) -> dict[str, Any]:
+        """Counters, refusals by code, holder and deadman state (JSON-safe)."""
+        holder = self.arbiter.holder(self._now_ns())
+        return {"counters": dict(self.counters), "refusals": dict(self.refusals),
+                "holder": holder.client if holder else None,
+                "deadman": self.deadman.state.value}
+
+    def publish_telemetry(self, message: dict[str, Any], *, force: bool = False) -> bool:
+        """Publish telemetry, decimated to ``telemetry_hz``; never blocks. True if sent."""
+        t_ns = self._now_ns()
+        last = self._last_telemetry_ns
+        if not force and last is not None and t_ns - last < self._telemetry_period_ns:
+            return False
+        self._last_telemetry_ns = t_ns
+        holder = self.arbiter.holder(t_ns)
+        msg = {"v": schemas.SCHEMA_VERSION, **message,
+               "teleop": {"holder": holder.client if holder else None,
+                          "deadman": self.deadman.state.value,
+                          "acked": self.counters["acked"], "refused": self.counters["refused"]}}
+        self._pub_telemetry.put(json.dumps(msg, separators=(",", ":"), default=str).encode())
+        self.counters["telemetry"] += 1
+        return True
+
+    def publish_event(self, message: dict[str, Any]) -> None:
+        """Publish one event (phase change, fault, deadman); never blocks."""
+        msg = {"v": schemas.SCHEMA_VERSION, "t_ns": self._now_ns(), **message}
+        self._pub_events.put(json.dumps(msg, separators=(",", ":"), default=str).encode())
+
+    def close(self) -> None:
+        """Undeclare everything (and close the session if this server opened it)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._poll_handle is not None:
+            self._poll_handle.cancel()
+        for d in (*self._decls, self._token, self._pub_telemetry, self._pub_events):
+            try:
+                d.undeclare()
+            except Exception:
+                pass
+        if self._owns_session:
+            self.session.close()
