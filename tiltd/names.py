@@ -41,3 +41,4 @@ TOPIC_SCENE = "/scene"                     # foxglove.SceneUpdate
 TOPIC_TF = "/tf"                           # foxglove.FrameTransforms
 TOPIC_LOG = "/log"                         # foxglove.Log
 TOPIC_RECORDER = "/tiltd/recorder"         # writer statistics: drops, queue depth
+TOPIC_TELEMETRY = "/tiltd/telemetry"       # what was published on KEY_TELEMETRY (for --publish)
