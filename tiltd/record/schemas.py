@@ -29,6 +29,8 @@ The message layout per topic (what the daemon must record, and what replay and r
     ``reply.ok`` true when accepted).
 ``/tiltd/faults`` (``tiltd.Fault.v1``): ``source``, ``kind``, ``message``, optional ``motor_id``.
 ``/sim/truth`` (``tiltd.Truth.v1``): free-form ground truth from the simulator.
+``/tiltd/telemetry`` (``tiltd.Telemetry.v1``): each telemetry dict exactly as published on
+    ``tiltd/<robot>/telemetry`` (``replay --publish`` re-publishes it).
 ``/tiltd/recorder`` (``tiltd.RecorderStats.v1``): written by the recorder itself.
 
 All tiltd messages carry ``t_ns`` (int); the MCAP log time of a message is that ``t_ns``.
@@ -102,6 +104,7 @@ TILTD_SCHEMAS: dict[str, dict[str, Any]] = {
         "source": _STR, "kind": _STR, "message": _STR, "motor_id": _INT},
         ["source", "kind", "message"]),
     "tiltd.Truth.v1": _msg("simulator ground truth", {}, []),
+    "tiltd.Telemetry.v1": _msg("telemetry as published on zenoh", {}, []),
     "tiltd.RecorderStats.v1": _msg("recorder statistics", {
         "written": _INT, "dropped": _INT, "queue_depth": _INT, "file_index": _INT,
         "drops_by_topic": {"type": "object", "additionalProperties": _INT}},
@@ -175,6 +178,7 @@ TOPIC_SCHEMAS: dict[str, str] = {
     names.TOPIC_FAULTS: "tiltd.Fault.v1",
     names.TOPIC_TRUTH: "tiltd.Truth.v1",
     names.TOPIC_RECORDER: "tiltd.RecorderStats.v1",
+    names.TOPIC_TELEMETRY: "tiltd.Telemetry.v1",
     names.TOPIC_SCENE: "foxglove.SceneUpdate",
     names.TOPIC_TF: "foxglove.FrameTransforms",
     names.TOPIC_LOG: "foxglove.Log",

@@ -214,13 +214,14 @@ class Recorder:
         self._drop_lock = threading.Lock()
         self._closing = threading.Event()
         self._error: BaseException | None = None
-        self._last_t_ns = clock_ns()
+        self._attach_t_ns = clock_ns()
+        self._last_t_ns: int | None = None     # newest message time seen (caller's clock)
         self._file_index = 0
         self._file_generation = 0          # bumped by the writer on rotation
         self._snapshot_generation = -1
         self._snapshot_t_ns: int | None = None
         self._file = _File(self._base, self.options, self._metadata, self._attachments,
-                           self._last_t_ns)
+                           self._attach_t_ns)
         self._stats.files.append(self._base)
         self._thread = threading.Thread(target=self._run, name="tiltd-recorder", daemon=True)
         self._thread.start()
@@ -289,9 +290,12 @@ class Recorder:
 
     # -- writer thread ------------------------------------------------------------------------
 
+    def _stats_t_ns(self) -> int:
+        return self._attach_t_ns if self._last_t_ns is None else self._last_t_ns
+
     def _stats_message(self) -> dict[str, Any]:
         with self._drop_lock:
-            return {"t_ns": self._last_t_ns, "written": self._stats.written,
+            return {"t_ns": self._stats_t_ns(), "written": self._stats.written,
                     "dropped": self._stats.dropped, "queue_depth": len(self._queue),
                     "file_index": self._file_index,
                     "drops_by_topic": dict(self._stats.drops_by_topic)}
@@ -308,18 +312,21 @@ class Recorder:
                 self._stats.dropped += 1
                 self._stats.drops_by_topic[topic] = self._stats.drops_by_topic.get(topic, 0) + 1
             return
-        self._last_t_ns = max(self._last_t_ns, t_ns)
+        if self._last_t_ns is None or t_ns > self._last_t_ns:
+            self._last_t_ns = t_ns
         self._stats.written += 1
 
     def _next_path(self) -> Path:
         return self._base.with_name(f"{self._base.stem}_{self._file_index:03d}{self._base.suffix}")
 
     def _rotate(self) -> None:
-        self._file.add(names.TOPIC_RECORDER, self._last_t_ns, encode_message(self._stats_message()))
+        self._file.add(names.TOPIC_RECORDER, self._stats_t_ns(),
+                       encode_message(self._stats_message()))
         self._file.close()
         self._file_index += 1
         path = self._next_path()
-        self._file = _File(path, self.options, self._metadata, self._attachments, self._last_t_ns)
+        self._file = _File(path, self.options, self._metadata, self._attachments,
+                           self._stats_t_ns())
         with self._drop_lock:
             self._stats.files.append(path)
         self._file_generation += 1
@@ -339,7 +346,7 @@ class Recorder:
                     n += 1
                 now = time.monotonic()
                 if now - last_stats >= opts.stats_interval_s:
-                    self._file.add(names.TOPIC_RECORDER, self._last_t_ns,
+                    self._file.add(names.TOPIC_RECORDER, self._stats_t_ns(),
                                    encode_message(self._stats_message()))
                     last_stats = now
                 if now - last_flush >= opts.flush_interval_s:
@@ -354,7 +361,7 @@ class Recorder:
                     time.sleep(_POLL_S)
                 else:
                     time.sleep(0)   # let the tick thread have the GIL between batches
-            self._file.add(names.TOPIC_RECORDER, self._last_t_ns,
+            self._file.add(names.TOPIC_RECORDER, self._stats_t_ns(),
                            encode_message(self._stats_message()))
             stats = self._stats_message()
             self._file.close({"tiltd.recorder": {

@@ -1,0 +1,128 @@
+"""Reading tiltd MCAP logs: decoded messages, metadata and attachments, for whole or cut files.
+
+``read_log`` uses the seeking reader on a complete file and falls back to the stream reader
+(every record of the complete chunks, then stop) on a truncated one, telling the caller which
+happened. Messages come back as ``LoggedMessage`` with the JSON already decoded.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import zlib
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mcap.exceptions import McapError
+from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+from tiltd.errors import RecordError
+
+# What a cut file raises inside mcap's stream reader (short reads, bad lengths, bad zstd).
+TRUNCATION_ERRORS: tuple[type[BaseException], ...] = (
+    McapError, struct.error, ValueError, EOFError, zlib.error, UnicodeDecodeError, MemoryError,
+    IndexError, KeyError,
+)
+try:  # zstandard raises its own error type on a cut frame
+    import zstandard
+
+    TRUNCATION_ERRORS = (*TRUNCATION_ERRORS, zstandard.ZstdError)
+except ImportError:  # pragma: no cover - mcap needs it for zstd anyway
+    pass
+
+
+@dataclass(frozen=True, slots=True)
+class LoggedMessage:
+    """One decoded message of a log."""
+
+    topic: str
+    schema: str
+    t_ns: int          # MCAP log time
+    sequence: int
+    message: dict[str, Any]
+
+
+@dataclass(slots=True)
+class LogContents:
+    """Everything read from one file."""
+
+    path: Path
+    messages: list[LoggedMessage] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    attachments: dict[str, bytes] = field(default_factory=dict)
+    complete: bool = True          # False: the file was cut (no footer), only whole chunks read
+    error: str = ""                # why reading stopped early
+
+    def topic(self, name: str) -> list[LoggedMessage]:
+        """Messages of one topic, in log order."""
+        return [m for m in self.messages if m.topic == name]
+
+    def metadata_json(self, name: str) -> Any:
+        """A metadata record stored as ``{"json": ...}``, decoded; None when absent."""
+        entry = self.metadata.get(name)
+        if entry is None:
+            return None
+        if set(entry) == {"json"}:
+            return json.loads(entry["json"])
+        return dict(entry)
+
+
+def iter_records(path: Path) -> Iterator[Any]:
+    """Every record of ``path`` in file order (chunks broken up, CRCs checked).
+
+    Stops with the first error: callers catch ``TRUNCATION_ERRORS``.
+    """
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        reader = StreamReader(f, validate_crcs=True, record_size_limit=max(size, 1))
+        yield from reader.records
+
+
+def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogContents:
+    """Read a log (whole or cut) into memory.
+
+    Args:
+        path: the MCAP file.
+        topics: only keep messages of these topics (all when None).
+
+    Raises:
+        RecordError: the file is missing or is not an MCAP file at all.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise RecordError(f"{path}: no such file")
+    wanted = set(topics) if topics is not None else None
+    contents = LogContents(path)
+    schema_names: dict[int, str] = {}
+    channels: dict[int, Channel] = {}
+    seen_footer = False
+    count = 0
+    try:
+        for record in iter_records(path):
+            count += 1
+            if isinstance(record, Schema):
+                schema_names[record.id] = record.name
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                channel = channels[record.channel_id]
+                if wanted is not None and channel.topic not in wanted:
+                    continue
+                contents.messages.append(LoggedMessage(
+                    channel.topic, schema_names.get(channel.schema_id, ""), record.log_time,
+                    record.sequence, json.loads(record.data)))
+            elif isinstance(record, Metadata):
+                contents.metadata[record.name] = dict(record.metadata)
+            elif isinstance(record, Attachment):
+                contents.attachments[record.name] = bytes(record.data)
+            elif isinstance(record, Footer):
+                seen_footer = True
+    except TRUNCATION_ERRORS as exc:
+        if count == 0:
+            raise RecordError(f"{path}: not an MCAP file ({exc or type(exc).__name__})") from exc
+        contents.error = f"{type(exc).__name__}: {exc}"
+    contents.complete = seen_footer and not contents.error
+    return contents
