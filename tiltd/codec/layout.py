@@ -1,0 +1,172 @@
+"""Bit-field packing driven by a profile's :class:`~tiltd.profiles.Layout`, and the codec base.
+
+Fields sit at bit offsets counted from the most significant bit of data byte 0; fixed-point
+fields clamp, then truncate or round as the profile says. Every failure is a CodecError.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Mapping
+
+from tiltd.codec.types import FirmwareCommand, Frame, MotorCommand, MotorReply
+from tiltd.errors import CodecError
+from tiltd.profiles import FieldSpec, FirmwareProfile, Layout
+
+
+def _encode_field(f: FieldSpec, x: float, rounding: str) -> int:
+    mask = (1 << f.bits) - 1
+    if f.kind == "const":
+        return f.value
+    if not isinstance(x, (int, float)) or not math.isfinite(x):
+        raise CodecError(f"field {f.name}: expected a finite number, got {x!r}")
+    if f.kind == "float32":
+        try:
+            return int.from_bytes(struct.pack(">f", x), "big")
+        except OverflowError as exc:
+            raise CodecError(f"field {f.name}: {x!r} does not fit a float32") from exc
+    if f.kind == "uint":
+        u = round((x - f.offset) / f.scale)
+        return min(max(u, 0), mask)
+    v = min(max(x / f.scale, f.min), f.max)
+    u_f = (v - f.min) * mask / (f.max - f.min)
+    u = int(u_f) if rounding == "truncate" else int(u_f + 0.5)
+    return min(max(u, 0), mask)
+
+
+def _decode_field(f: FieldSpec, u: int) -> float:
+    if f.kind == "fixed":
+        return (u * (f.max - f.min) / ((1 << f.bits) - 1) + f.min) * f.scale
+    if f.kind == "uint":
+        return u * f.scale + f.offset
+    if f.kind == "float32":
+        x: float = struct.unpack(">f", u.to_bytes(4, "big"))[0]
+        if not math.isfinite(x):
+            raise CodecError(f"field {f.name}: not a finite float32 ({x!r})")
+        return x
+    if u != f.value:
+        raise CodecError(f"field {f.name}: expected 0x{f.value:X}, got 0x{u:X}")
+    return float(u)
+
+
+def pack(layout: Layout, values: Mapping[str, float], rounding: str) -> bytes:
+    """Pack named physical values into the layout's bytes (missing fields are 0)."""
+    total = 8 * layout.length
+    n = 0
+    for f in layout.fields:
+        u = _encode_field(f, values.get(f.name, 0.0), rounding)
+        if f.byte_order == "little":
+            u = int.from_bytes(u.to_bytes(f.bits // 8, "big"), "little")
+        n |= u << (total - f.bit - f.bits)
+    return n.to_bytes(layout.length, "big")
+
+
+def unpack(layout: Layout, data: bytes) -> dict[str, float]:
+    """Unpack bytes into named physical values; the length must match exactly."""
+    if len(data) != layout.length:
+        raise CodecError(f"expected {layout.length} data bytes, got {len(data)}")
+    total = 8 * layout.length
+    n = int.from_bytes(data, "big")
+    out: dict[str, float] = {}
+    for f in layout.fields:
+        u = (n >> (total - f.bit - f.bits)) & ((1 << f.bits) - 1)
+        if f.byte_order == "little":
+            u = int.from_bytes(u.to_bytes(f.bits // 8, "big"), "little")
+        out[f.name] = _decode_field(f, u)
+    return out
+
+
+class MotorCodec:
+    """Encode and decode every frame of one profile, host side and firmware side."""
+
+    def __init__(self, profile: FirmwareProfile) -> None:
+        self.profile = profile
+        self._cmd = profile.command_layout
+        self._specials = {f.data: name for name, f in profile.frames.items()}
+
+    # ---- host side -----------------------------------------------------------------------
+    def _check_id(self, motor_id: int) -> None:
+        ids = self.profile.ids
+        limit = (1 << 29) - 1 if ids.extended else 0x7FF
+        if not isinstance(motor_id, int) or not 0 <= ids.command_id(motor_id) <= limit \
+                or motor_id < 0 or motor_id > 0xFF:
+            raise CodecError(f"motor id {motor_id!r} out of range for {self.profile.name}")
+
+    def encode_command(self, motor_id: int, cmd: MotorCommand) -> Frame:
+        raise NotImplementedError
+
+    def encode_torque(self, motor_id: int, tau_nm: float) -> Frame:
+        """A pure-torque command (kp = kd = 0)."""
+        return self.encode_command(motor_id, MotorCommand(t_ff_nm=tau_nm))
+
+    def encode_special(self, motor_id: int, name: str) -> Frame:
+        """A special frame by name: ``enter``, ``exit`` or ``zero``."""
+        self._check_id(motor_id)
+        frame = self.profile.frames.get(name)
+        if frame is None:
+            raise CodecError(f"profile {self.profile.name} has no {name!r} frame")
+        return Frame(self.profile.ids.command_id(motor_id), frame.data)
+
+    def reply_motor_id(self, frame: Frame) -> int | None:
+        """The motor a frame is a reply from, or None if it is no reply of this profile."""
+        ids = self.profile.ids
+        if ids.reply_adds_motor_id:
+            m = frame.arbitration_id - ids.reply_base
+            return m if 0 <= m <= 0xFF else None
+        if frame.arbitration_id != ids.reply_base or not frame.data:
+            return None
+        f = self.profile.reply.field("motor_id")
+        assert f is not None  # validated by the loader
+        return (int.from_bytes(frame.data, "big") >> (8 * len(frame.data) - f.bit - f.bits)) \
+            & ((1 << f.bits) - 1) if 8 * len(frame.data) >= f.bit + f.bits else None
+
+    def decode_reply(self, frame: Frame) -> MotorReply:
+        """Decode a status reply. Raises CodecError on a wrong id, length or value."""
+        motor_id = self.reply_motor_id(frame)
+        if motor_id is None:
+            raise CodecError(f"id 0x{frame.arbitration_id:03X} is no reply of "
+                             f"{self.profile.name}")
+        v = unpack(self.profile.reply, frame.data)
+        if "motor_id" in v and int(v["motor_id"]) != motor_id:
+            raise CodecError(f"reply on id of motor {motor_id} names motor {int(v['motor_id'])}")
+        temp = v.get("temperature_c")
+        err = v.get("error_code")
+        volt = v.get("voltage_v")
+        op = v.get("opcode")
+        return MotorReply(motor_id, v["p_rad"], v["v_rad_s"], v["tau_nm"], temp,
+                          None if err is None else int(err), volt,
+                          None if op is None else int(op))
+
+    # ---- firmware side (the simulator) ---------------------------------------------------
+    def command_motor_id(self, frame: Frame) -> int | None:
+        """The motor a command frame is addressed to, or None if it is none of this profile's."""
+        m = frame.arbitration_id - self.profile.ids.command_base
+        return m if 0 <= m <= 0xFF else None
+
+    def decode_command(self, frame: Frame) -> FirmwareCommand:
+        """Decode a command frame as the firmware would. Raises CodecError if malformed."""
+        motor_id = self.command_motor_id(frame)
+        if motor_id is None:
+            raise CodecError(f"id 0x{frame.arbitration_id:03X} is no command id")
+        special = self._specials.get(bytes(frame.data))
+        if special is not None:
+            return FirmwareCommand(motor_id, special, opcode=frame.data[0])
+        v = unpack(self._cmd, frame.data)
+        cmd = MotorCommand(v.get("p_rad", 0.0), v.get("v_rad_s", 0.0), v.get("kp", 0.0),
+                           v.get("kd", 0.0), v.get("t_ff_nm", 0.0))
+        op = v.get("opcode")
+        return FirmwareCommand(motor_id, "command", cmd, v.get("duration_s"),
+                               None if op is None else int(op))
+
+    def encode_reply(self, motor_id: int, reply: MotorReply, opcode: int = 0) -> Frame:
+        """Encode a status reply as the firmware would (values clamped to the ranges)."""
+        self._check_id(motor_id)
+        values: dict[str, float] = {
+            "motor_id": motor_id, "p_rad": reply.p_rad, "v_rad_s": reply.v_rad_s,
+            "tau_nm": reply.tau_nm, "temperature_c": reply.temperature_c or 0.0,
+            "error_code": reply.error_code or 0, "voltage_v": reply.voltage_v or 0.0,
+            "opcode": opcode, "reserved": 0,
+        }
+        data = pack(self.profile.reply, values, self.profile.rounding)
+        return Frame(self.profile.ids.reply_id(motor_id), data)

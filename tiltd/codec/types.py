@@ -1,0 +1,80 @@
+"""Plain records the codec produces and consumes: commands, frames, decoded replies.
+
+All quantities are at the motor's output shaft, SI units. Pure data: no I/O, no python-can.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, slots=True)
+class MotorCommand:
+    """MIT impedance command, output-shaft units: tau = kp*(p - q) + kd*(v - dq) + t_ff."""
+
+    p_rad: float = 0.0
+    v_rad_s: float = 0.0
+    kp: float = 0.0
+    kd: float = 0.0
+    t_ff_nm: float = 0.0
+
+    def to_dict(self) -> dict[str, float]:
+        return {"p_rad": self.p_rad, "v_rad_s": self.v_rad_s, "kp": self.kp, "kd": self.kd,
+                "t_ff_nm": self.t_ff_nm}
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One classic CAN frame: arbitration id and 0 to 8 data bytes."""
+
+    arbitration_id: int
+    data: bytes
+
+    def cansend(self, extended: bool = False) -> str:
+        """The frame in cansend form ``ID#HEX`` (3 hex digits for a standard id, 8 extended)."""
+        width = 8 if extended else 3
+        return f"{self.arbitration_id:0{width}X}#{self.data.hex().upper()}"
+
+    @classmethod
+    def parse(cls, text: str) -> Frame:
+        """Parse cansend form ``ID#HEX``; raises ValueError on bad text."""
+        ident, sep, data = text.strip().partition("#")
+        if not sep or not ident:
+            raise ValueError(f"expected ID#HEXDATA, got {text!r}")
+        return cls(int(ident, 16), bytes.fromhex(data.replace(".", "")))
+
+
+@dataclass(frozen=True, slots=True)
+class MotorReply:
+    """A decoded status reply. ``p_rad`` is as reported (wrapped at the profile's range);
+    the motor layer unwraps it. Fields a profile does not report are None."""
+
+    motor_id: int
+    p_rad: float
+    v_rad_s: float
+    tau_nm: float
+    temperature_c: float | None = None
+    error_code: int | None = None
+    voltage_v: float | None = None
+    opcode: int | None = None
+
+    def to_dict(self) -> dict[str, float | int | None]:
+        return {"motor_id": self.motor_id, "p_rad": self.p_rad, "v_rad_s": self.v_rad_s,
+                "tau_nm": self.tau_nm, "temperature_c": self.temperature_c,
+                "error_code": self.error_code, "voltage_v": self.voltage_v,
+                "opcode": self.opcode}
+
+
+@dataclass(frozen=True, slots=True)
+class FirmwareCommand:
+    """A command frame as the firmware sees it (the simulator decodes these).
+
+    ``kind`` is ``"command"`` (impedance or torque) or a special frame name: ``"enter"``,
+    ``"exit"``, ``"zero"``. ``duration_s`` is set by torque protocols that carry one.
+    """
+
+    motor_id: int
+    kind: str
+    command: MotorCommand | None = None
+    duration_s: float | None = None
+    opcode: int | None = None
