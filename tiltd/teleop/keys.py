@@ -1,0 +1,37 @@
+"""The operator's key scheme (the authors' teleop keys, plus phases and stops).
+
+Arrows up/down: motor 1 position +/- one step (0.04 rad by default). ``w``/``s``: motor 2
+torque -/+ one step (0.1 N m) in POS-T mode, or motor 2 position -/+ one step in POS-POS
+mode. Space: switch mode. The rest is tiltd's: phases, pick, abort, release, e-stop, control.
+Each key maps to one script line (``script.py``), so a key press is exactly one command.
+"""
+
+from __future__ import annotations
+
+PHASE_KEYS = {"1": "approach", "2": "tilt", "3": "tuck", "4": "lift"}
+
+KEY_HELP = (
+    "up/down: motor 1 +/-   w/s: motor 2 -/+ (torque in pos_t, position in pos_pos)   "
+    "space: mode   t: take control   y: yield control   p: pick   1-4: phase "
+    "(approach, tilt, tuck, lift)   n: next phase   a: abort   r: release   e: E-STOP   q: quit"
+)
+
+# Escape sequences of the arrow keys in a terminal.
+ARROW_UP = "\x1b[A"
+ARROW_DOWN = "\x1b[B"
+
+
+def line_for_key(key: str, mode: str) -> str | None:
+    """The script line one key press sends in the current mode ("pos_t" or "pos_pos")."""
+    m2 = "m2_torque" if mode == "pos_t" else "m2_pos"
+    fixed = {
+        ARROW_UP: "jog m1_pos +1", ARROW_DOWN: "jog m1_pos -1",
+        "w": f"jog {m2} -1", "s": f"jog {m2} +1", " ": "mode",
+        "t": "take", "y": "release-control", "p": "pick", "n": "phase next",
+        "a": "abort", "r": "release", "e": "estop", "E": "estop",
+    }
+    if key in fixed:
+        return fixed[key]
+    if key in PHASE_KEYS:
+        return f"phase {PHASE_KEYS[key]}"
+    return None

@@ -1,0 +1,100 @@
+"""Scripted teleop: one command per line, for automation and tests.
+
+Grammar (``#`` starts a comment; blank lines are skipped)::
+
+    take | release-control          control arbitration
+    jog m1_pos|m2_torque|m2_pos +1|-1 [STEPS]
+    mode [pos_t|pos_pos]            no argument: switch mode
+    phase NAME                      a phase transition by hand (``phase next`` if supported)
+    pick [OBJECT] | abort | estop | release
+    sleep SECONDS                   (heartbeats keep running)
+    status                          print the daemon's status reply
+    expect ok|refused               the previous command's outcome must be this
+
+The same lines are what the interactive client's keys produce (``keys.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+from tiltd.errors import TeleopError
+from tiltd.teleop.client import TeleopClient
+from tiltd.teleop.schemas import Reply
+
+
+class ScriptError(TeleopError):
+    """A script line could not be parsed, or an ``expect`` failed."""
+
+
+@dataclass
+class ScriptResult:
+    sent: int = 0
+    acked: int = 0
+    refused: int = 0
+
+
+def execute(client: TeleopClient, line: str) -> Reply | None:
+    """Run one line. Returns the reply (None for sleep/status/blank lines)."""
+    words = shlex.split(line, comments=True)
+    if not words:
+        return None
+    verb, args = words[0].lower(), words[1:]
+    try:
+        if verb == "take":
+            return client.take()
+        if verb in ("release-control", "release_control", "yield"):
+            return client.release_control()
+        if verb == "jog":
+            steps = int(args[2]) if len(args) > 2 else None
+            return client.jog(args[0], int(args[1]), steps)
+        if verb == "mode":
+            return client.mode(args[0] if args else None)
+        if verb == "phase":
+            return client.phase(args[0])
+        if verb == "pick":
+            return client.pick_start(args[0] if args else None)
+        if verb in ("abort", "estop", "release"):
+            return client.send(verb)
+        if verb == "sleep":
+            time.sleep(float(args[0]))
+            return None
+    except (IndexError, ValueError) as exc:
+        raise ScriptError(f"bad arguments in {line.strip()!r}: {exc}") from None
+    raise ScriptError(f"unknown script verb {verb!r} in {line.strip()!r}")
+
+
+def run_script(client: TeleopClient, lines: Iterable[str],
+               out: Callable[[str], None] = lambda _s: None,
+               stop_on_refusal: bool = False) -> ScriptResult:
+    """Run lines in order, reporting each reply through ``out``."""
+    result = ScriptResult()
+    last: Reply | None = None
+    for n, line in enumerate(lines, 1):
+        words = shlex.split(line, comments=True)
+        if words and words[0].lower() == "expect":
+            want = words[1].lower() if len(words) > 1 else "ok"
+            if last is None or last.ok != (want == "ok"):
+                raise ScriptError(f"line {n}: expected {want}, got "
+                                  f"{'nothing' if last is None else last.code}")
+            continue
+        if words and words[0].lower() == "status":
+            out(json.dumps(client.query("status"), sort_keys=True))
+            continue
+        reply = execute(client, line)
+        if reply is None:
+            continue
+        last = reply
+        result.sent += 1
+        if reply.ok:
+            result.acked += 1
+        else:
+            result.refused += 1
+        out(f"{n}: {line.strip()} -> {reply.code}{': ' + reply.reason if reply.reason else ''}")
+        if stop_on_refusal and not reply.ok:
+            raise ScriptError(f"line {n}: refused: {reply.code}: {reply.reason}")
+    return result
