@@ -1,0 +1,247 @@
+"""``tiltd report``: the paper's results table and figures from one or many run logs.
+
+Per run (one MCAP file): the outcome (the last ``/tiltd/events`` ``"result"`` event,
+``detail.success``), the maximum |torque| of each motor (``/tiltd/motor/state``), the number of
+commands (accepted ``/tiltd/teleop`` commands, or ``"command"`` events for autonomous runs),
+the phase timeline (``phase`` of ``/tiltd/tick``) and the (theta, delta) path
+(``/tiltd/estimate``). Runs group by (object, tilt control) from the ``tiltd.run`` metadata
+(keys ``object``, ``tilt_control``) like the paper's table (Fig. 5c).
+
+Plots (PNG, matplotlib Agg): torque of both motors against command number (the paper's
+Fig. 5b), the phase timeline, and the (theta, delta) path, over the force-closure map when
+``tiltd.mechanics`` offers one (optional: see ``_force_closure_map``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import statistics
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tiltd import names
+from tiltd.errors import RecordError
+from tiltd.record.reader import read_log
+
+_TOPICS = (names.TOPIC_TICK, names.TOPIC_MOTOR_STATE, names.TOPIC_EVENTS, names.TOPIC_TELEOP,
+           names.TOPIC_ESTIMATE)
+
+
+@dataclass(slots=True)
+class RunSummary:
+    """What one log says about its run."""
+
+    path: str
+    object: str = "?"
+    tilt_control: str = "?"
+    success: bool | None = None
+    max_tau_nm: dict[int, float] = field(default_factory=dict)
+    commands: int = 0
+    command_t_ns: list[int] = field(default_factory=list)
+    tau_at_command_nm: dict[int, list[float]] = field(default_factory=dict)
+    phases: list[tuple[str, int, int]] = field(default_factory=list)   # (phase, t0_ns, t1_ns)
+    path_theta_delta: list[tuple[float, float]] = field(default_factory=list)
+
+
+@dataclass(frozen=True, slots=True)
+class GroupRow:
+    """One row of the results table."""
+
+    object: str
+    tilt_control: str
+    successes: int
+    trials: int
+    max_tau_mean_nm: dict[int, float]
+    max_tau_sd_nm: dict[int, float]
+    commands_mean: float
+    commands_sd: float
+
+
+def _ticks_phase(ticks: list[Any]) -> list[tuple[str, int, int]]:
+    spans: list[tuple[str, int, int]] = []
+    for m in ticks:
+        phase = m.message.get("phase") or m.message.get("outputs", {}).get("phase")
+        if phase is None:
+            continue
+        if spans and spans[-1][0] == phase:
+            spans[-1] = (phase, spans[-1][1], m.t_ns)
+        else:
+            if spans:
+                spans[-1] = (spans[-1][0], spans[-1][1], m.t_ns)
+            spans.append((str(phase), m.t_ns, m.t_ns))
+    return spans
+
+
+def summarise_run(path: str | Path) -> RunSummary:
+    """Read one log and compute its run summary.
+
+    Raises:
+        RecordError: the log cannot be read.
+    """
+    contents = read_log(path, topics=_TOPICS)
+    run = RunSummary(str(path))
+    meta = contents.metadata_json("tiltd.run") or {}
+    config = contents.metadata_json("tiltd.config") or {}
+    run.object = str(meta.get("object", config.get("sim", {}).get("scenario", "?")))
+    run.tilt_control = str(meta.get("tilt_control", meta.get("mode", "?")))
+
+    state_t: list[int] = []
+    state_tau: list[dict[int, float]] = []
+    for m in contents.topic(names.TOPIC_MOTOR_STATE):
+        taus = {int(s["motor_id"]): float(s["tau_nm"]) for s in m.message.get("states", [])}
+        state_t.append(m.t_ns)
+        state_tau.append(taus)
+        for motor_id, tau in taus.items():
+            run.max_tau_nm[motor_id] = max(run.max_tau_nm.get(motor_id, 0.0), abs(tau))
+
+    events = contents.topic(names.TOPIC_EVENTS)
+    for m in events:
+        if m.message.get("kind") == "result":
+            run.success = bool(m.message.get("detail", {}).get("success"))
+    teleop = [m.t_ns for m in contents.topic(names.TOPIC_TELEOP)
+              if m.message.get("reply", {}).get("ok")]
+    command_events = [m.t_ns for m in events if m.message.get("kind") == "command"]
+    run.command_t_ns = teleop if teleop else command_events
+    run.commands = len(run.command_t_ns)
+    for t_ns in run.command_t_ns:
+        i = bisect.bisect_right(state_t, t_ns) - 1
+        if i < 0:
+            continue
+        for motor_id, tau in state_tau[i].items():
+            run.tau_at_command_nm.setdefault(motor_id, []).append(tau)
+
+    run.phases = _ticks_phase(contents.topic(names.TOPIC_TICK))
+    run.path_theta_delta = [(float(m.message["theta_rad"]), float(m.message["delta_m"]))
+                            for m in contents.topic(names.TOPIC_ESTIMATE)]
+    return run
+
+
+def _mean_sd(values: Sequence[float]) -> tuple[float, float]:
+    if not values:
+        return math.nan, math.nan
+    return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0
+
+
+def results_table(runs: Sequence[RunSummary]) -> list[GroupRow]:
+    """Group runs by (object, tilt control) as in the paper's table."""
+    groups: dict[tuple[str, str], list[RunSummary]] = {}
+    for run in runs:
+        groups.setdefault((run.object, run.tilt_control), []).append(run)
+    rows = []
+    for (obj, mode), members in sorted(groups.items()):
+        motors = sorted({m for r in members for m in r.max_tau_nm})
+        means, sds = {}, {}
+        for motor_id in motors:
+            means[motor_id], sds[motor_id] = _mean_sd(
+                [r.max_tau_nm[motor_id] for r in members if motor_id in r.max_tau_nm])
+        c_mean, c_sd = _mean_sd([float(r.commands) for r in members])
+        rows.append(GroupRow(obj, mode, sum(1 for r in members if r.success),
+                             sum(1 for r in members if r.success is not None), means, sds,
+                             c_mean, c_sd))
+    return rows
+
+
+def format_table(rows: Sequence[GroupRow]) -> str:
+    """The table as text (one line per object and tilt control)."""
+    header = (f"{'object':<16} {'tilt control':<14} {'succ/trials':>11}  "
+              f"{'max torque m1 (Nm)':>18}  {'max torque m2 (Nm)':>18}  {'commands':>12}")
+    lines = [header, "-" * len(header)]
+    for r in rows:
+        def tau(motor_id: int, row: GroupRow = r) -> str:
+            if motor_id not in row.max_tau_mean_nm:
+                return "-"
+            return f"{row.max_tau_mean_nm[motor_id]:.2f} ± {row.max_tau_sd_nm[motor_id]:.2f}"
+        lines.append(f"{r.object:<16} {r.tilt_control:<14} {f'{r.successes}/{r.trials}':>11}  "
+                     f"{tau(1):>18}  {tau(2):>18}  "
+                     f"{f'{r.commands_mean:.0f} ± {r.commands_sd:.0f}':>12}")
+    return "\n".join(lines)
+
+
+def _force_closure_map() -> Callable[..., Any] | None:
+    """The planner's map builder if ``tiltd.mechanics`` exposes one, else None.
+
+    Looked up by duck typing so reports work without the planner: a callable
+    ``force_closure_map()`` returning ``(theta_rad_grid, delta_m_grid, closed_bool_grid)``.
+    """
+    try:
+        import tiltd.mechanics as mechanics
+    except ImportError:
+        return None
+    fn = getattr(mechanics, "force_closure_map", None)
+    return fn if callable(fn) else None
+
+
+def plot_runs(runs: Sequence[RunSummary], out_dir: str | Path) -> list[Path]:
+    """Write the report's PNGs into ``out_dir``; returns their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RecordError(f"{out}: cannot create plot directory: {exc}") from exc
+    written: list[Path] = []
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for ax, motor_id in zip(axes, (1, 2), strict=True):
+        for run in runs:
+            taus = run.tau_at_command_nm.get(motor_id, [])
+            ax.plot(range(1, len(taus) + 1), taus, lw=1, label=Path(run.path).stem)
+        ax.set_title(f"motor #{motor_id}")
+        ax.set_xlabel("command number")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("torque (Nm)")
+    if len(runs) <= 8:
+        axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    written.append(out / "torque_vs_command.png")
+    fig.savefig(written[-1], dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(10, 0.6 * len(runs) + 1.5))
+    colours: dict[str, Any] = {}
+    cmap = plt.get_cmap("tab10")
+    for row, run in enumerate(runs):
+        t0 = run.phases[0][1] if run.phases else 0
+        for phase, a, b in run.phases:
+            new = phase not in colours
+            colour = colours.setdefault(phase, cmap(len(colours) % 10))
+            ax.broken_barh([((a - t0) / 1e9, max(b - a, 1) / 1e9)], (row - 0.4, 0.8),
+                           color=colour, label=phase if new else None)
+    ax.set_yticks(range(len(runs)), [Path(r.path).stem for r in runs], fontsize=7)
+    ax.set_xlabel("time since start (s)")
+    ax.set_title("phase timeline")
+    if colours:
+        ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    written.append(out / "phase_timeline.png")
+    fig.savefig(written[-1], dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    fc_map = _force_closure_map()
+    if fc_map is not None:
+        try:
+            theta, delta, closed = fc_map()
+            ax.contourf(theta, delta, closed, levels=[0.5, 1.5], colors=["#cfe8cf"])
+        except Exception:  # noqa: BLE001 - the map is decoration; the path is the point
+            pass
+    for run in runs:
+        if run.path_theta_delta:
+            th, de = zip(*run.path_theta_delta, strict=True)
+            ax.plot(th, de, lw=1, label=Path(run.path).stem)
+    ax.set_xlabel("theta (rad)")
+    ax.set_ylabel("delta (m)")
+    ax.set_title("(theta, delta) path" + (" over force-closure map" if fc_map else ""))
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    written.append(out / "theta_delta_path.png")
+    fig.savefig(written[-1], dpi=120)
+    plt.close(fig)
+    return written
