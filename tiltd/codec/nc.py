@@ -6,6 +6,8 @@ Torque only: the firmware has no impedance law, so the motor layer computes
 
 from __future__ import annotations
 
+import math
+
 from tiltd.codec.layout import MotorCodec, pack
 from tiltd.codec.types import Frame, MotorCommand
 from tiltd.errors import CodecError
@@ -25,7 +27,7 @@ class NcCodec(MotorCodec):
         """The torque frame, clamped to the firmware's torque limit, with its duration."""
         self._check_id(motor_id)
         lim = self.profile.torque_limit_nm
-        if isinstance(tau_nm, (int, float)) and tau_nm == tau_nm:  # NaN is left to pack()
+        if isinstance(tau_nm, (int, float)) and math.isfinite(tau_nm):  # pack() rejects others
             tau_nm = min(max(tau_nm, -lim), lim)
         d = self.profile.command_duration_s if duration_s is None else duration_s
         data = pack(self._cmd, {"t_ff_nm": tau_nm, "duration_s": d}, self.profile.rounding)
