@@ -1,0 +1,168 @@
+"""The control loop on virtual time (deterministic) and briefly on wall time per wake mode."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+import pytest
+
+from tiltd.codec.types import MotorCommand
+from tiltd.runtime.clock import VirtualClock, WallClock
+from tiltd.runtime.controller import HoldController
+from tiltd.runtime.scheduler import PROTECTIVE_STOP, ControlLoop, TickRecord
+from tiltd.runtime.wake import make_waker
+from tests.runtime.fakes import FakeMotors
+
+PERIOD_NS = 1_000_000
+
+
+def make_loop(clock, motors: FakeMotors, **kw) -> ControlLoop:
+    args = dict(clock=clock, exchange=motors.exchange, controller=HoldController(20.0, 0.5),
+                motor_ids=(1, 2), rate_hz=1000, reply_timeout_ns=700_000,
+                max_consecutive_overruns=10, stop_ramp_s=0.05)
+    args.update(kw)
+    return ControlLoop(**args)
+
+
+def run(loop: ControlLoop, duration_s: float | None, timeout_s: float = 20.0) -> None:
+    asyncio.run(asyncio.wait_for(loop.run(duration_s), timeout_s))
+
+
+def test_lockstep_run_is_exact_and_holds_position() -> None:
+    clock = VirtualClock()
+    motors = FakeMotors(clock, {1: 0.3, 2: -1.2})
+    loop = make_loop(clock, motors)
+    records: list[TickRecord] = []
+    loop.add_sink(records.append)
+    run(loop, 0.5)
+    # Ticks at 1..500 ms, the ramp from 500 ms to 550 ms (where zero is decided), then the
+    # zero command is sent once more outside the tick count.
+    assert loop.stats.ticks == 550
+    assert len(motors.sent) == 551
+    assert loop.stats.lateness.max_ns == 0
+    assert loop.stats.overruns == 0 and loop.stats.skipped_ticks == 0
+    assert [r.deadline_ns for r in records[:3]] == [PERIOD_NS, 2 * PERIOD_NS, 3 * PERIOD_NS]
+    # First exchange sends zero-torque commands (no state yet), then the hold at q0.
+    assert motors.sent[0] == {1: MotorCommand(), 2: MotorCommand()}
+    assert motors.sent[1][1].p_rad == pytest.approx(0.3) and motors.sent[1][1].kp == 20.0
+    assert motors.q[1] == pytest.approx(0.3, abs=1e-6)
+    assert loop.steady.is_set()
+    assert loop.mode == "stopped"
+
+
+def test_lockstep_runs_are_deterministic() -> None:
+    def once() -> list[dict[int, MotorCommand]]:
+        clock = VirtualClock()
+        motors = FakeMotors(clock, {1: 0.1, 2: 0.2})
+        run(make_loop(clock, motors), 0.1)
+        return motors.sent
+
+    assert once() == once()
+
+
+def test_controlled_stop_ramps_to_zero_then_sends_zero() -> None:
+    clock = VirtualClock()
+    motors = FakeMotors(clock, {1: 0.0, 2: 0.0})
+    loop = make_loop(clock, motors, stop_ramp_s=0.02)
+
+    def stopper(record: TickRecord) -> None:
+        if record.tick == 100:
+            loop.request_stop("test")
+
+    loop.add_sink(stopper)
+    run(loop, None)
+    ramp = [cmds[1] for cmds in motors.sent[102:]]
+    kps = [c.kp for c in ramp]
+    assert kps[0] < 20.0
+    assert all(a >= b for a, b in zip(kps, kps[1:]))
+    assert motors.sent[-1] == {1: MotorCommand(), 2: MotorCommand()}
+    assert 0.0 < motors.sent[-2][1].kp < 2.0          # the ramp's last step, then the zero
+    assert len(ramp) <= 20 + 3                           # bounded: the ramp plus the zero
+    assert [e.kind for e in loop.events] == ["stopping", "stopped"]
+
+
+def test_overruns_are_counted_and_latch_a_protective_stop() -> None:
+    clock = VirtualClock()
+    motors = FakeMotors(clock, {1: 0.5, 2: 0.5})
+    # Exchanges 50..69 take 1.2 periods: 20 consecutive overruns, threshold 10.
+    motors.slow = {i: 1_200_000 for i in range(50, 70)}
+    loop = make_loop(clock, motors, max_consecutive_overruns=10)
+    modes: list[str] = []
+    loop.add_sink(lambda r: modes.append(r.mode))
+    run(loop, 0.3)
+    assert loop.stats.overruns == 20
+    assert loop.stats.max_consecutive_overruns == 20
+    assert loop.protective
+    assert PROTECTIVE_STOP in modes
+    assert modes.index(PROTECTIVE_STOP) == 50 + 11       # the tick after the 11th overrun
+    assert any(e.kind == "protective_stop" for e in loop.events)
+    assert loop.clear_protective_stop() and not loop.protective
+
+
+def test_a_long_stall_skips_slots_instead_of_bursting() -> None:
+    clock = VirtualClock()
+    motors = FakeMotors(clock, {1: 0.0, 2: 0.0})
+    motors.slow = {20: 5_500_000}        # one exchange stalls 5.5 periods
+    loop = make_loop(clock, motors)
+    records: list[TickRecord] = []
+    loop.add_sink(records.append)
+    run(loop, 0.05)
+    assert loop.stats.overruns == 1
+    assert loop.stats.skipped_ticks == 4     # slots at 22..25 ms; the 26 ms slot runs late
+    gaps = [b.wake_ns - a.wake_ns for a, b in zip(records, records[1:])]
+    assert min(gaps) >= 500_000          # never two ticks back to back
+    late = [r for r in records if r.wake_ns > r.deadline_ns]
+    assert len(late) == 1                # only the tick right after the stall is late
+    assert not loop.protective
+
+
+def test_operator_commands_reach_the_controller_once() -> None:
+    clock = VirtualClock()
+    motors = FakeMotors(clock, {1: 0.0, 2: 0.0})
+    loop = make_loop(clock, motors)
+    seen: list[object] = []
+
+    def sink(record: TickRecord) -> None:
+        seen.append(record.inputs.command)
+        if record.tick == 5:
+            loop.submit_command("jog")
+
+    loop.add_sink(sink)
+    run(loop, 0.02)
+    assert seen[6] == "jog" and seen.count("jog") == 1
+
+
+def test_sink_errors_end_the_run() -> None:
+    clock = VirtualClock()
+    loop = make_loop(clock, FakeMotors(clock, {1: 0.0, 2: 0.0}))
+
+    def bad(record: TickRecord) -> None:
+        if record.tick == 3:
+            raise RuntimeError("sink broke")
+
+    loop.add_sink(bad)
+    with pytest.raises(RuntimeError, match="sink broke"):
+        run(loop, 1.0)
+    assert loop.mode == "stopped"
+
+
+@pytest.mark.parametrize("wake", ["sleep", "spin", "timerfd", "thread", "busy"])
+def test_wall_clock_loop_runs_with_each_wake_mode(wake: str) -> None:
+    clock = WallClock()
+    waker = make_waker(wake, 100)
+    loop = make_loop(clock, FakeMotors(clock, {1: 0.0, 2: 0.0}), waker=waker,
+                     stop_ramp_s=0.01)
+    try:
+        run(loop, 0.1)
+    finally:
+        waker.close()
+    stats = loop.stats.to_dict()
+    json.dumps(stats)
+    assert 0 < stats["ticks"] <= 111
+    assert stats["lateness_us"]["p50"] >= 0
+    assert stats["lateness_us"]["max"] >= stats["lateness_us"]["p99"]
+    for key in ("ticks", "rate_hz", "late_over_1ms", "overruns", "cpu_percent"):
+        assert key in stats
+    assert set(stats["compute_us"]) >= {"p50", "p99"}
+    assert set(stats["lateness_us"]) >= {"p50", "p99", "p999", "max"}

@@ -1,0 +1,295 @@
+"""The control loop: one task ticking on absolute deadlines at ``control.rate_hz``.
+
+Each tick: wake at the deadline (``tiltd.runtime.wake`` on wall time, ``Clock.sleep_until`` on
+virtual time), one batched motor exchange sending the commands decided on the previous tick,
+one pure controller step, hand-off of a :class:`TickRecord` to every sink (non-blocking
+callables: the recorder's and teleop's adapters). Nothing on the tick awaits anything but the
+wake and the exchange.
+
+Timing policy: a tick whose work ends after the next deadline is an *overrun*. The next tick
+then runs at once, but a stall longer than a period drops the missed grid slots (counted as
+``skipped_ticks``): late ticks are never caught up in a burst. More than
+``max_consecutive_overruns`` overruns in a row latch a *protective stop*: the loop holds the
+motors where they are (hold controller) until :meth:`ControlLoop.clear_protective_stop`.
+
+:meth:`ControlLoop.request_stop` starts the controlled stop: stiffness, damping and torque
+ramp to zero over ``stop_ramp_s`` (damping kept so the motors come to rest), then one zero
+command, then :meth:`ControlLoop.run` returns. Exiting motor mode is the daemon's job.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import gc
+import logging
+import time
+from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from tiltd.codec.types import MotorCommand
+from tiltd.runtime.clock import Clock
+from tiltd.runtime.controller import (
+    ZERO_COMMAND,
+    HoldOutputs,
+    HoldState,
+    hold_commands,
+    hold_state_from,
+    ramp_commands,
+)
+from tiltd.runtime.stats import LoopStats
+from tiltd.runtime.wake import Waker
+
+log = logging.getLogger(__name__)
+
+Exchange = Callable[[Mapping[int, MotorCommand], int], Awaitable[Mapping[int, Any]]]
+
+# Loop modes (also the phase shown in STATUS= while the controller has not said otherwise).
+STARTING = "starting"
+RUNNING = "running"
+PROTECTIVE_STOP = "protective_stop"
+STOPPING = "stopping"
+STOPPED = "stopped"
+
+STEADY_TICKS = 100          # consecutive good ticks before the loop counts as steady
+_GC_SLACK_NS = 300_000      # run a young-generation collection only with this much slack
+
+
+@dataclass(frozen=True, slots=True)
+class TickRecord:
+    """What the sinks get once per tick. References only: sinks convert off the tick."""
+
+    tick: int
+    deadline_ns: int
+    wake_ns: int
+    motors: Mapping[int, Any]               # motor id -> MotorState from this tick's exchange
+    sent: Mapping[int, MotorCommand]        # the commands this tick's exchange sent
+    commands: Mapping[int, MotorCommand]    # the commands decided now (sent next tick)
+    inputs: Any
+    outputs: Any
+    mode: str
+
+    @property
+    def lateness_ns(self) -> int:
+        return self.wake_ns - self.deadline_ns
+
+
+Sink = Callable[[TickRecord], None]
+
+
+@dataclass(frozen=True, slots=True)
+class LoopEvent:
+    t_ns: int
+    kind: str           # "protective_stop", "protective_stop_cleared", "stopping", "stopped"
+    detail: str
+
+
+class ControlLoop:
+    """The 1 kHz loop. Build it, then ``await run()``; other tasks call the public methods."""
+
+    def __init__(
+        self,
+        *,
+        clock: Clock,
+        exchange: Exchange,
+        controller: Any,
+        motor_ids: tuple[int, ...],
+        rate_hz: int,
+        reply_timeout_ns: int,
+        max_consecutive_overruns: int,
+        waker: Waker | None = None,
+        hold_kp: float = 100.0,
+        hold_kd: float = 2.4,
+        stop_ramp_s: float = 0.5,
+        gc_in_slack: bool = False,
+        sinks: tuple[Sink, ...] = (),
+        event_sink: Callable[[LoopEvent], None] | None = None,
+    ) -> None:
+        self.clock = clock
+        self._exchange = exchange
+        self.controller = controller
+        self.motor_ids = motor_ids
+        self.period_ns = round(1e9 / rate_hz)
+        self.reply_timeout_ns = reply_timeout_ns
+        self.max_consecutive_overruns = max_consecutive_overruns
+        self._waker = waker
+        self.hold_kp, self.hold_kd = hold_kp, hold_kd
+        self.stop_ramp_ns = round(stop_ramp_s * 1e9)
+        self._gc_in_slack = gc_in_slack
+        self._sinks: list[Sink] = list(sinks)
+        self._event_sink = event_sink
+        self.stats = LoopStats(rate_hz=rate_hz)
+        self.mode = STARTING
+        self.phase = STARTING
+        self.last_tick_mono_ns = 0            # wall-clock monotonic time of the last tick
+        self.steady = asyncio.Event()
+        self._good_ticks = 0
+        self._consecutive_overruns = 0
+        self._pending_command: Any | None = None
+        self._stop_requested_ns: int | None = None
+        self._protect_state: HoldState | None = None
+        self.events: list[LoopEvent] = []
+        self.last_motors: Mapping[int, Any] = {}
+        self.last_sent: Mapping[int, MotorCommand] = {}
+        self._ramp_base: dict[int, MotorCommand] | None = None
+
+    # ---------------------------------------------------------------- control from other tasks
+
+    def add_sink(self, sink: Sink) -> None:
+        self._sinks.append(sink)
+
+    def submit_command(self, command: Any) -> None:
+        """Hand an operator command to the controller's next step (latest one wins)."""
+        self._pending_command = command
+
+    def request_stop(self, reason: str = "requested") -> None:
+        """Begin the controlled stop (idempotent)."""
+        if self._stop_requested_ns is None:
+            self._stop_requested_ns = self.clock.now_ns()
+            self._event(STOPPING, reason)
+
+    @property
+    def stop_requested(self) -> bool:
+        return self._stop_requested_ns is not None
+
+    def protective_stop(self, reason: str) -> None:
+        """Latch a protective stop: hold the motors where they are now."""
+        if self._protect_state is None and self.last_motors:
+            self._protect_state = hold_state_from(self.last_motors)
+            self._event("protective_stop", reason)
+            log.warning("protective stop: %s", reason)
+
+    def clear_protective_stop(self) -> bool:
+        """Release a protective stop; False if none was latched."""
+        if self._protect_state is None:
+            return False
+        self._protect_state = None
+        self._consecutive_overruns = 0
+        self._event("protective_stop_cleared", "cleared")
+        return True
+
+    @property
+    def protective(self) -> bool:
+        return self._protect_state is not None
+
+    def _event(self, kind: str, detail: str) -> None:
+        ev = LoopEvent(self.clock.now_ns(), kind, detail)
+        self.events.append(ev)
+        if self._event_sink is not None:
+            self._event_sink(ev)
+
+    # ---------------------------------------------------------------- the loop
+
+    async def _wait(self, deadline_ns: int) -> None:
+        if self._waker is None:
+            await self.clock.sleep_until(deadline_ns)
+        else:
+            await self._waker.wait_until(deadline_ns)
+
+    async def run(self, duration_s: float | None = None) -> None:
+        """Tick until the controlled stop completes (``duration_s``: request it after that)."""
+        clock, period = self.clock, self.period_ns
+        stats = self.stats
+        controller = self.controller
+        exchange = self._exchange
+        now = clock.now_ns
+        mono = time.monotonic_ns
+        stop_at = None if duration_s is None else now() + round(duration_s * 1e9)
+        sent: Mapping[int, MotorCommand] = {i: ZERO_COMMAND for i in self.motor_ids}
+        state: Any = None
+        deadline = now() + period
+        stats.start()
+        self.mode = RUNNING
+        try:
+            while True:
+                await self._wait(deadline)
+                wake = now()
+                self.last_tick_mono_ns = mono()
+                stats.lateness.add(wake - deadline)
+
+                motors = await exchange(sent, wake + self.reply_timeout_ns)
+                t_ex = now()
+                stats.exchange.add(t_ex - wake)
+                self.last_motors = motors
+                self.last_sent = sent
+
+                command, self._pending_command = self._pending_command, None
+                inputs = controller.make_inputs(wake, motors, command)
+                if state is None:
+                    state = controller.initial_state(inputs)
+                state, outputs = controller.step(state, inputs)
+                self.phase = outputs.phase
+                commands: Mapping[int, MotorCommand] = outputs.commands
+
+                if stop_at is not None and wake >= stop_at:
+                    self.request_stop("duration elapsed")
+                if self._stop_requested_ns is not None:
+                    self.mode = STOPPING
+                    left = 1.0 - (wake - self._stop_requested_ns) / self.stop_ramp_ns
+                    if left <= 0.0:
+                        commands = {i: ZERO_COMMAND for i in self.motor_ids}
+                    else:
+                        if self._ramp_base is None:
+                            self._ramp_base = dict(sent)
+                        commands = ramp_commands(self._ramp_base, left, self.hold_kd)
+                elif self._protect_state is not None:
+                    self.mode = PROTECTIVE_STOP
+                    commands = hold_commands(self._protect_state, self.hold_kp, self.hold_kd)
+                    outputs = HoldOutputs(commands, PROTECTIVE_STOP)
+                else:
+                    self.mode = RUNNING
+
+                record = TickRecord(stats.ticks, deadline, wake, motors, sent, commands,
+                                    inputs, outputs, self.mode)
+                for sink in self._sinks:
+                    sink(record)
+                end = now()
+                stats.compute.add(end - t_ex)
+                stats.tick.add(end - wake)
+                stats.ticks += 1
+                sent = commands
+
+                if self._stop_requested_ns is not None and commands and all(
+                    c is ZERO_COMMAND for c in commands.values()
+                ):
+                    # Send the zero command once, then hand back to the daemon.
+                    self.last_motors = await exchange(commands, now() + self.reply_timeout_ns)
+                    self.last_sent = commands
+                    break
+
+                deadline += period
+                self._account(end, deadline)
+                if end >= deadline:
+                    missed = (end - deadline) // period
+                    if missed:
+                        stats.skipped_ticks += missed
+                        deadline += missed * period
+                elif self._gc_in_slack and deadline - end > _GC_SLACK_NS:
+                    self._collect(stats.ticks)
+        finally:
+            stats.finish()
+            self.mode = STOPPED
+            self._event(STOPPED, f"after {stats.ticks} ticks")
+
+    def _account(self, end_ns: int, next_deadline_ns: int) -> None:
+        stats = self.stats
+        if end_ns > next_deadline_ns:
+            stats.overruns += 1
+            self._consecutive_overruns += 1
+            self._good_ticks = 0
+            if self._consecutive_overruns > stats.max_consecutive_overruns:
+                stats.max_consecutive_overruns = self._consecutive_overruns
+            if self._consecutive_overruns > self.max_consecutive_overruns:
+                self.protective_stop(f"{self._consecutive_overruns} consecutive overruns")
+        else:
+            self._consecutive_overruns = 0
+            self._good_ticks += 1
+            if self._good_ticks >= STEADY_TICKS and not self.steady.is_set():
+                self.steady.set()
+
+    def _collect(self, tick: int) -> None:
+        # Young collections in the slack after the tick; an older one now and then.
+        if tick % 64 == 0:
+            gen = 2 if tick % 65536 == 0 else (1 if tick % 4096 == 0 else 0)
+            gc.collect(gen)
+            self.stats.gc_collections += 1
