@@ -19,9 +19,9 @@ T = TypeVar("T")
 TIMEOUT_S = 10.0
 
 
-async def call(fn: Callable[..., T], *args: Any, timeout: float = TIMEOUT_S) -> T:
+async def call(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     """Run a blocking client call off the loop, under a timeout."""
-    return await asyncio.wait_for(asyncio.to_thread(fn, *args), timeout)
+    return await asyncio.wait_for(asyncio.to_thread(fn, *args, **kwargs), TIMEOUT_S)
 
 
 async def until(pred: Callable[[], bool], timeout: float = 5.0, step_s: float = 0.01) -> None:
