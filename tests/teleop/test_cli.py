@@ -1,0 +1,80 @@
+"""``tiltd teleop --script`` end to end against a served fake daemon, in a separate process."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.teleop.harness import served
+from tiltd.teleop.keys import ARROW_DOWN, ARROW_UP, line_for_key
+
+REPO = Path(__file__).resolve().parents[2]
+
+SCRIPT = """\
+# the authors' scheme as script lines
+take
+jog m1_pos +1
+jog m1_pos +1
+jog m2_torque -1
+expect ok
+jog m2_pos +1      # refused: POS-T mode
+expect refused
+mode
+jog m2_pos -1 2
+phase tilt
+status
+"""
+
+
+def _run(args: list[str], stdin: str | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "tiltd", "teleop", *args], cwd=REPO,
+                          input=stdin, capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+
+
+@pytest.mark.parametrize("from_stdin", [False, True])
+def test_script_from_file_or_stdin(tmp_path: Path, from_stdin: bool) -> None:
+    async def body() -> None:
+        async with served() as (server, fake, ep):
+            path = tmp_path / "cmds.txt"
+            path.write_text(SCRIPT)
+            args = ["--connect", ep] + ([] if from_stdin else ["--script", str(path)])
+            proc = await asyncio.wait_for(asyncio.to_thread(
+                _run, args, SCRIPT if from_stdin else None), 60)
+            assert proc.returncode == 0, proc.stderr
+            assert "commands: 8 sent, 7 acked, 1 refused" in proc.stdout
+            assert fake.q1_rad == pytest.approx(0.08)
+            assert fake.tau2_nm == pytest.approx(-0.1)
+            assert fake.q2_rad == pytest.approx(-0.08) and fake.phase == "tilt"
+            assert '"q1_rad": 0.08' in proc.stdout  # the status line
+    asyncio.run(asyncio.wait_for(body(), 90))
+
+
+def test_failed_expect_and_missing_daemon_exit_nonzero(tmp_path: Path) -> None:
+    async def body() -> None:
+        async with served() as (_server, _fake, ep):
+            bad = tmp_path / "bad.txt"
+            bad.write_text("jog m1_pos +1\nexpect ok\n")  # nobody took control
+            proc = await asyncio.wait_for(asyncio.to_thread(
+                _run, ["--connect", ep, "--script", str(bad)]), 60)
+            assert proc.returncode == 1 and "expected ok, got not_holder" in proc.stderr
+    asyncio.run(asyncio.wait_for(body(), 90))
+    proc = _run(["--connect", "tcp/127.0.0.1:1", "--mode", "client", "--script", "-"], "")
+    assert proc.returncode == 1 and "cannot open zenoh session" in proc.stderr
+
+
+def test_key_scheme() -> None:
+    assert line_for_key(ARROW_UP, "pos_t") == "jog m1_pos +1"
+    assert line_for_key(ARROW_DOWN, "pos_pos") == "jog m1_pos -1"
+    assert line_for_key("w", "pos_t") == "jog m2_torque -1"
+    assert line_for_key("s", "pos_t") == "jog m2_torque +1"
+    assert line_for_key("w", "pos_pos") == "jog m2_pos -1"
+    assert line_for_key(" ", "pos_t") == "mode"
+    assert line_for_key("e", "pos_t") == "estop"
+    assert line_for_key("2", "pos_t") == "phase tilt"
+    assert line_for_key("z", "pos_t") is None
