@@ -15,8 +15,7 @@ from typing import Any
 from mcap.records import Attachment, Channel, Footer, Header, Message, Metadata, Schema
 
 from tiltd import names
-from tiltd.errors import RecordError
-from tiltd.record.reader import TRUNCATION_ERRORS, iter_records
+from tiltd.record.reader import TRUNCATION_ERRORS, check_magic, iter_records
 
 
 @dataclass(slots=True)
@@ -66,16 +65,13 @@ def log_info(path: str | Path) -> LogInfo:
         RecordError: the file is missing or not MCAP.
     """
     path = Path(path)
-    if not path.is_file():
-        raise RecordError(f"{path}: no such file")
+    check_magic(path)
     info = LogInfo(str(path), path.stat().st_size)
     schema_names: dict[int, str] = {}
     by_channel: dict[int, TopicInfo] = {}
     last_stats: dict[str, Any] | None = None
-    n = 0
     try:
         for record in iter_records(path):
-            n += 1
             if isinstance(record, Message):
                 ti = by_channel[record.channel_id]
                 ti.messages += 1
@@ -102,8 +98,6 @@ def log_info(path: str | Path) -> LogInfo:
             elif isinstance(record, Footer):
                 info.complete = True
     except TRUNCATION_ERRORS as exc:
-        if n == 0:
-            raise RecordError(f"{path}: not an MCAP file ({exc or type(exc).__name__})") from exc
         info.error = f"{type(exc).__name__}: {exc}"
         info.complete = False
     info.topics = sorted(by_channel.values(), key=lambda t: t.topic)

@@ -21,6 +21,8 @@ from mcap.stream_reader import StreamReader
 
 from tiltd.errors import RecordError
 
+MCAP0_MAGIC = b"\x89MCAP0\r\n"     # the 8 bytes every MCAP file starts (and ends) with
+
 # What a cut file raises inside mcap's stream reader (short reads, bad lengths, bad zstd).
 TRUNCATION_ERRORS: tuple[type[BaseException], ...] = (
     McapError, struct.error, ValueError, EOFError, zlib.error, UnicodeDecodeError, MemoryError,
@@ -70,11 +72,27 @@ class LogContents:
         return dict(entry)
 
 
+def check_magic(path: Path) -> None:
+    """Raise unless ``path`` starts with the MCAP magic.
+
+    Raises:
+        RecordError: missing file, or not an MCAP file.
+    """
+    if not path.is_file():
+        raise RecordError(f"{path}: no such file")
+    with open(path, "rb") as f:
+        head = f.read(len(MCAP0_MAGIC))
+    if head != MCAP0_MAGIC:
+        raise RecordError(f"{path}: not an MCAP file (no MCAP magic at the start)")
+
+
 def iter_records(path: Path) -> Iterator[Any]:
     """Every record of ``path`` in file order (chunks broken up, CRCs checked).
 
-    Stops with the first error: callers catch ``TRUNCATION_ERRORS``.
+    Checks the magic first (``RecordError``), then stops with the first error: callers catch
+    ``TRUNCATION_ERRORS``.
     """
+    check_magic(path)
     size = path.stat().st_size
     with open(path, "rb") as f:
         reader = StreamReader(f, validate_crcs=True, record_size_limit=max(size, 1))
@@ -92,17 +110,14 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogConten
         RecordError: the file is missing or is not an MCAP file at all.
     """
     path = Path(path)
-    if not path.is_file():
-        raise RecordError(f"{path}: no such file")
+    check_magic(path)
     wanted = set(topics) if topics is not None else None
     contents = LogContents(path)
     schema_names: dict[int, str] = {}
     channels: dict[int, Channel] = {}
     seen_footer = False
-    count = 0
     try:
         for record in iter_records(path):
-            count += 1
             if isinstance(record, Schema):
                 schema_names[record.id] = record.name
             elif isinstance(record, Channel):
@@ -121,8 +136,6 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogConten
             elif isinstance(record, Footer):
                 seen_footer = True
     except TRUNCATION_ERRORS as exc:
-        if count == 0:
-            raise RecordError(f"{path}: not an MCAP file ({exc or type(exc).__name__})") from exc
         contents.error = f"{type(exc).__name__}: {exc}"
     contents.complete = seen_footer and not contents.error
     return contents

@@ -15,7 +15,7 @@ from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
 from tiltd.errors import RecordError
-from tiltd.record.reader import TRUNCATION_ERRORS, iter_records
+from tiltd.record.reader import TRUNCATION_ERRORS, check_magic, iter_records
 from tiltd.record.writer import PROFILE
 
 
@@ -40,15 +40,14 @@ def recover(src: str | Path, dst: str | Path, chunk_size: int = 1 << 20) -> Reco
         RecordError: ``src`` is missing or not MCAP, or ``dst`` is ``src``.
     """
     src, dst = Path(src), Path(dst)
-    if not src.is_file():
-        raise RecordError(f"{src}: no such file")
+    check_magic(src)
     if dst.exists() and dst.resolve() == src.resolve():
         raise RecordError(f"{dst}: the output must not be the input")
     schema_map: dict[int, int] = {}
     channel_map: dict[int, int] = {}
     pending_channels: dict[int, Channel] = {}
     schemas: dict[int, Schema] = {}
-    n_msgs = n_att = n_meta = n_records = 0
+    n_msgs = n_att = n_meta = 0
     first: int | None = None
     last: int | None = None
     complete = False
@@ -79,7 +78,6 @@ def recover(src: str | Path, dst: str | Path, chunk_size: int = 1 << 20) -> Reco
 
         try:
             for record in iter_records(src):
-                n_records += 1
                 if isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel):
@@ -100,12 +98,6 @@ def recover(src: str | Path, dst: str | Path, chunk_size: int = 1 << 20) -> Reco
                 elif isinstance(record, Footer):
                     complete = True
         except TRUNCATION_ERRORS as exc:
-            if n_records == 0:
-                writer.finish()
-                out.close()
-                dst.unlink(missing_ok=True)
-                raise RecordError(f"{src}: not an MCAP file ({exc or type(exc).__name__})") \
-                    from exc
             error = f"{type(exc).__name__}: {exc}"
         writer.finish()
     return RecoverResult(n_msgs, len(channel_map), n_att, n_meta, first, last,

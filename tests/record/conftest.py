@@ -1,0 +1,35 @@
+"""Fixtures of the recording tests: toy run logs written through the real Recorder."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tiltd.record import toy
+from tiltd.record.writer import Recorder, RecorderOptions
+
+ToyLog = Callable[..., Path]
+
+
+@pytest.fixture
+def toy_log(tmp_path: Path) -> ToyLog:
+    """Make a toy run log: ``toy_log(name, n_ticks=..., controller=..., metadata=...)``."""
+
+    def make(name: str = "run", n_ticks: int = 1500, controller: toy.ToyController | None = None,
+             metadata: dict[str, Any] | None = None, success: bool = True,
+             **options: Any) -> Path:
+        meta = {"tiltd.controller": {"factory": "tiltd.record.toy:make_controller"},
+                "tiltd.config": {"toy": {}}}
+        meta.update(metadata or {})
+        path = tmp_path / f"{name}.mcap"
+        rec = Recorder(path, RecorderOptions(validate=True, **options), metadata=meta,
+                       attachments={"config.toml": "[robot]\nname = \"palm\"\n"})
+        toy.simulate(rec, n_ticks, controller, success=success)
+        stats = rec.close()
+        assert stats.dropped == 0
+        return path
+
+    return make
