@@ -124,60 +124,78 @@ def make_controller(config: Mapping[str, Any] | None = None) -> ToyController:
     return ToyController(**{k: float(v) for k, v in gains.items() if k in ("kp", "ki", "kd")})
 
 
-def simulate(recorder: Recorder, n_ticks: int, controller: ToyController | None = None,
-             t0_ns: int = 0, dt_ns: int = 1_000_000, raw_frames: bool = True,
-             success: bool = True) -> ToyState:
-    """Run the toy controller on two unit inertias and record every tick the daemon's way."""
-    ctl = controller or ToyController()
-    state = ctl.initial_state()
-    q = [0.0, 0.0]
-    dq = [0.0, 0.0]
-    inertia = 0.01      # kg*m^2 at the output shaft
-    dt_s = dt_ns / 1e9
-    for k in range(n_ticks):
-        t_ns = t0_ns + k * dt_ns
+class ToyRun:
+    """The toy controller on two inertias, recording each tick the daemon's way."""
+
+    def __init__(self, recorder: Recorder, controller: ToyController | None = None,
+                 raw_frames: bool = True) -> None:
+        self.recorder = recorder
+        self.ctl = controller or ToyController()
+        self.state = self.ctl.initial_state()
+        self.raw_frames = raw_frames
+        self.q = [0.0, 0.0]
+        self.dq = [0.0, 0.0]
+        self.k = 0
+        self.inertia = 0.01     # kg*m^2 at the output shaft
+
+    def tick(self, t_ns: int, dt_s: float = 0.001) -> None:
+        """One control tick at ``t_ns``: step, record every per-tick topic, advance the plant."""
+        rec, k, q, dq = self.recorder, self.k, self.q, self.dq
         inputs = ToyInputs(t_ns, (q[0], q[1]), (dq[0], dq[1]),
                            {"op": "jog", "id": k} if k % 100 == 50 else None)
-        snapshot = recorder.snapshot_due(t_ns)
-        before = state
-        state, out = ctl.step(state, inputs)
+        snapshot = rec.snapshot_due(t_ns)
+        before = self.state
+        self.state, out = self.ctl.step(before, inputs)
         tick: dict[str, Any] = {"t_ns": t_ns, "tick": k, "inputs": inputs.to_dict(),
                                 "outputs": out.to_dict(), "phase": out.phase,
                                 "timing": {"wake_late_ns": 12_000, "exchange_ns": 410_000,
                                            "step_ns": 35_000}}
         if snapshot:
             tick["state"] = before.to_dict()
-        recorder.record(names.TOPIC_TICK, t_ns, tick)
+        rec.record(names.TOPIC_TICK, t_ns, tick)
         taus = []
         for i, motor_id in enumerate(MOTOR_IDS):
             c = out.commands[motor_id]
             taus.append(c["t_ff_nm"] + c["kd"] * (c["v_rad_s"] - dq[i]))
-        recorder.record(names.TOPIC_MOTOR_CMD, t_ns, {"t_ns": t_ns, "tick": k, "commands": [
+        rec.record(names.TOPIC_MOTOR_CMD, t_ns, {"t_ns": t_ns, "tick": k, "commands": [
             {"motor_id": m, **out.commands[m]} for m in MOTOR_IDS]})
         for i in range(2):
-            dq[i] += taus[i] / inertia * dt_s
+            dq[i] += taus[i] / self.inertia * dt_s
             q[i] += dq[i] * dt_s
-        recorder.record(names.TOPIC_MOTOR_STATE, t_ns, {"t_ns": t_ns, "tick": k, "states": [
+        rec.record(names.TOPIC_MOTOR_STATE, t_ns, {"t_ns": t_ns, "tick": k, "states": [
             {"motor_id": m, "q_rad": q[i], "dq_rad_s": dq[i], "tau_nm": taus[i],
              "temperature_c": 31.0, "error_code": 0, "t_ns": t_ns + 400_000, "missed": 0}
             for i, m in enumerate(MOTOR_IDS)]})
-        if raw_frames:
-            recorder.record(names.TOPIC_CAN_RAW, t_ns, {"t_ns": t_ns, "tick": k, "frames": [
-                {"dir": d, "arbitration_id": m, "data_hex": "7fff7ff000000fff"[: 16],
+        if self.raw_frames:
+            rec.record(names.TOPIC_CAN_RAW, t_ns, {"t_ns": t_ns, "tick": k, "frames": [
+                {"dir": d, "arbitration_id": m, "data_hex": "7fff7ff000000fff",
                  "t_ns": t_ns + (0 if d == "tx" else 400_000)}
                 for m in MOTOR_IDS for d in ("tx", "rx")]})
-        recorder.record(names.TOPIC_ESTIMATE, t_ns, {"t_ns": t_ns, "theta_rad": out.theta_rad,
-                                                     "delta_m": out.delta_m})
+        rec.record(names.TOPIC_ESTIMATE, t_ns, {"t_ns": t_ns, "theta_rad": out.theta_rad,
+                                                "delta_m": out.delta_m})
         for ev in out.events:
-            recorder.record(names.TOPIC_EVENTS, t_ns, {"t_ns": t_ns, **ev})
+            rec.record(names.TOPIC_EVENTS, t_ns, {"t_ns": t_ns, **ev})
         if inputs.operator is not None:
-            recorder.record(names.TOPIC_TELEOP, t_ns, {"t_ns": t_ns, "sender": "toy",
-                                                       "command": inputs.operator,
-                                                       "reply": {"ok": True}})
+            rec.record(names.TOPIC_TELEOP, t_ns, {"t_ns": t_ns, "sender": "toy",
+                                                  "command": inputs.operator,
+                                                  "reply": {"ok": True}})
         if k % 10 == 0:
-            recorder.record(names.TOPIC_TELEMETRY, t_ns, {"t_ns": t_ns, "phase": out.phase,
-                                                          "q_rad": list(q)})
-    recorder.record(names.TOPIC_EVENTS, t0_ns + n_ticks * dt_ns,
-                    {"t_ns": t0_ns + n_ticks * dt_ns, "kind": "result",
-                     "detail": {"success": success}})
-    return state
+            rec.record(names.TOPIC_TELEMETRY, t_ns, {"t_ns": t_ns, "phase": out.phase,
+                                                     "q_rad": list(q)})
+        self.k = k + 1
+
+    def finish(self, t_ns: int, success: bool = True) -> None:
+        """Record the run's result event."""
+        self.recorder.record(names.TOPIC_EVENTS, t_ns, {"t_ns": t_ns, "kind": "result",
+                                                        "detail": {"success": success}})
+
+
+def simulate(recorder: Recorder, n_ticks: int, controller: ToyController | None = None,
+             t0_ns: int = 0, dt_ns: int = 1_000_000, raw_frames: bool = True,
+             success: bool = True) -> ToyState:
+    """Run ``n_ticks`` of ``ToyRun`` in virtual time (as fast as possible) and finish."""
+    run = ToyRun(recorder, controller, raw_frames)
+    for k in range(n_ticks):
+        run.tick(t0_ns + k * dt_ns, dt_ns / 1e9)
+    run.finish(t0_ns + n_ticks * dt_ns, success)
+    return run.state

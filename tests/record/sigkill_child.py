@@ -1,0 +1,40 @@
+"""Child process of the SIGKILL test: record the toy run at 1 kHz wall time until killed.
+
+Usage: python -m tests.record.sigkill_child OUT.mcap PROGRESS_FILE
+After every tick the child writes the tick's t_ns (wall clock, int64) into PROGRESS_FILE
+(memory-mapped), so the parent knows what had been handed to the recorder at the kill.
+"""
+
+from __future__ import annotations
+
+import mmap
+import struct
+import sys
+import time
+
+from tiltd.record.toy import ToyRun
+from tiltd.record.writer import Recorder, RecorderOptions
+
+
+def main(out: str, progress: str) -> None:
+    with open(progress, "r+b") as f:
+        mem = mmap.mmap(f.fileno(), 8)
+    rec = Recorder(out, RecorderOptions(),
+                   metadata={"tiltd.controller": {"factory": "tiltd.record.toy:make_controller"}})
+    run = ToyRun(rec)
+    period_ns = 1_000_000
+    next_ns = time.time_ns()
+    while True:
+        t_ns = time.time_ns()
+        run.tick(t_ns)
+        mem[:8] = struct.pack("<q", t_ns)
+        next_ns += period_ns
+        delay = (next_ns - time.time_ns()) / 1e9
+        if delay > 0:
+            time.sleep(delay)
+        else:
+            next_ns = time.time_ns()
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], sys.argv[2])
