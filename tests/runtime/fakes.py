@@ -49,3 +49,25 @@ class FakeMotors:
         if extra and hasattr(self.clock, "advance"):
             self.clock.advance(extra)                # type: ignore[attr-defined]
         return out
+
+
+class FakeBus(FakeMotors):
+    """FakeMotors with the motor layer's life cycle: start(), stop(), and a failure switch."""
+
+    def __init__(self, clock: Clock, q0_rad: Mapping[int, float], fail_at: int | None = None,
+                 **kw: object) -> None:
+        super().__init__(clock, q0_rad, **kw)  # type: ignore[arg-type]
+        self.calls: list[str] = []
+        self.fail_at = fail_at
+
+    async def start(self) -> None:
+        self.calls.append("start")
+
+    async def exchange(self, commands: Mapping[int, MotorCommand],
+                       deadline_ns: int) -> dict[int, FakeState]:
+        if self.fail_at is not None and len(self.sent) >= self.fail_at:
+            raise RuntimeError("exchange blew up")
+        return await super().exchange(commands, deadline_ns)
+
+    async def stop(self) -> None:
+        self.calls.append("stop")

@@ -1,0 +1,290 @@
+"""The daemon's life cycle: build, start the motors, run the loop, stop safely, report.
+
+:class:`Daemon` owns the order of things. Start: real-time settings, the motor interface
+(the simulated deployment or the real bus, ``tiltd.runtime.deploy``), ``start()`` (motor
+mode), the loop, GC frozen. ``READY=1`` once the loop is steady (motors answered, 100 good
+ticks). ``WATCHDOG=1`` only while the loop ticks. Stop: the first SIGTERM/SIGINT asks the
+loop for the controlled stop (torque ramped to zero in ``control.stop_ramp_s``); a second one
+cancels the loop at once. Whatever ends the run (duration, signal, an exception in any task),
+the motors leave motor mode (``stop()``), ``STOPPING=1`` is sent and every closer runs (the
+recorder's flush). :meth:`Daemon.run` returns the exit code: 0 for a clean stop, 1 after an
+unexpected exception, 2 when a second signal cut the stop short.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+import time
+from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from tiltd.codec.types import MotorCommand
+from tiltd.config import DaemonConfig
+from tiltd.errors import TiltdError
+from tiltd.runtime.clock import Clock, VirtualClock, WallClock
+from tiltd.runtime.controller import HoldController
+from tiltd.runtime.rt import RealtimeReport, apply_process_settings, freeze_gc, unfreeze_gc
+from tiltd.runtime.scheduler import ControlLoop, LoopEvent, Sink
+from tiltd.runtime.sdnotify import Notifier
+from tiltd.runtime.wake import Waker, make_waker
+
+log = logging.getLogger(__name__)
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_ABORTED = 2
+
+START_TIMEOUT_S = 10.0
+STOP_TIMEOUT_S = 3.0
+STATUS_PERIOD_S = 1.0
+
+
+class MotorInterface(Protocol):
+    """What the daemon needs from the motor layer (``tiltd.bus.MotorBus`` has this shape)."""
+
+    async def start(self) -> Any: ...
+
+    async def exchange(self, commands: Mapping[int, MotorCommand],
+                       deadline_ns: int) -> Mapping[int, Any]: ...
+
+    async def stop(self) -> Any: ...
+
+
+@dataclass
+class Extras:
+    """What other parts plug into a run: sinks on the tick, tasks beside the loop, closers."""
+
+    sinks: list[Sink] = field(default_factory=list)
+    event_sinks: list[Callable[[LoopEvent], None]] = field(default_factory=list)
+    tasks: list[Callable[[Daemon], Awaitable[None]]] = field(default_factory=list)
+    closers: list[Callable[[], Any]] = field(default_factory=list)
+
+
+def make_clock(cfg: DaemonConfig) -> Clock:
+    return VirtualClock() if cfg.sim.lockstep else WallClock()
+
+
+def make_loop_waker(cfg: DaemonConfig, clock: Clock) -> Waker | None:
+    """The configured waker on wall time (None on virtual time: the clock sleeps)."""
+    if isinstance(clock, VirtualClock):
+        return None
+    try:
+        return make_waker(cfg.control.wake, cfg.control.spin_us)
+    except TiltdError as exc:
+        log.warning("wake %s unavailable (%s); using spin", cfg.control.wake, exc)
+        return make_waker("spin", cfg.control.spin_us)
+
+
+class Daemon:
+    """One run of tiltd. ``motors``/``clock``/``controller`` default to the configured ones."""
+
+    def __init__(
+        self,
+        cfg: DaemonConfig,
+        *,
+        motors: MotorInterface | None = None,
+        clock: Clock | None = None,
+        controller: Any | None = None,
+        notifier: Notifier | None = None,
+        extras: Extras | None = None,
+        install_signals: bool = True,
+    ) -> None:
+        self.cfg = cfg
+        self.clock = clock if clock is not None else make_clock(cfg)
+        self._motors = motors
+        self.controller = controller or HoldController(cfg.control.hold_kp, cfg.control.hold_kd)
+        self.notifier = notifier if notifier is not None else Notifier()
+        self.extras = extras or Extras()
+        self.install_signals = install_signals
+        self.loop: ControlLoop | None = None
+        self.realtime = RealtimeReport()
+        self.signals_received = 0
+        self.error: BaseException | None = None
+        self._control_task: asyncio.Task[None] | None = None
+        self._closers: list[Callable[[], Any]] = []
+
+    @property
+    def motors(self) -> MotorInterface:
+        assert self._motors is not None, "motors are built in run()"
+        return self._motors
+
+    # ---------------------------------------------------------------- signals
+
+    def on_signal(self, signum: int) -> None:
+        """First signal: controlled stop. Second: stop at once (motors still leave motor mode)."""
+        self.signals_received += 1
+        name = signal.Signals(signum).name
+        if self.signals_received == 1 and self.loop is not None:
+            log.warning("%s: controlled stop", name)
+            self.loop.request_stop(name)
+            self.notifier.stopping(f"stopping ({name})")
+        else:
+            log.warning("%s again: stopping at once", name)
+            if self._control_task is not None:
+                self._control_task.cancel()
+
+    # ---------------------------------------------------------------- run
+
+    async def run(self, duration_s: float | None = None) -> int:
+        """Run until the duration, a signal or a failure; returns the exit code."""
+        aio = asyncio.get_running_loop()
+        cfg = self.cfg
+        if self.install_signals:
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                aio.add_signal_handler(sig, self.on_signal, sig)
+        started = False
+        waker: Waker | None = None
+        side_tasks: list[asyncio.Task[None]] = []
+        exit_code = EXIT_OK
+        try:
+            self.realtime = apply_process_settings(cfg.realtime)
+            if self._motors is None:
+                from tiltd.runtime.deploy import build_motors   # the sim import stays lazy
+
+                self._motors, closers = build_motors(cfg, self.clock)
+                self._closers.extend(closers)
+            self.notifier.status("starting motors")
+            started = True                     # from here on, stop() runs whatever happens
+            await asyncio.wait_for(self.motors.start(), START_TIMEOUT_S)
+            waker = make_loop_waker(cfg, self.clock)
+            self.loop = ControlLoop(
+                clock=self.clock,
+                exchange=self.motors.exchange,
+                controller=self.controller,
+                motor_ids=tuple(m.id for m in cfg.motors),
+                rate_hz=cfg.control.rate_hz,
+                reply_timeout_ns=cfg.can.reply_timeout_us * 1000,
+                max_consecutive_overruns=cfg.control.max_consecutive_overruns,
+                waker=waker,
+                hold_kp=cfg.control.hold_kp,
+                hold_kd=cfg.control.hold_kd,
+                stop_ramp_s=cfg.control.stop_ramp_s,
+                gc_in_slack=cfg.realtime.gc_freeze,
+                sinks=tuple(self.extras.sinks),
+                event_sink=self._on_event,
+            )
+            if self.signals_received:          # a signal during start-up: stop right away
+                self.loop.request_stop("signal during start-up")
+            freeze_gc(cfg.realtime, self.realtime)
+            self._control_task = aio.create_task(self.loop.run(duration_s), name="control")
+            side_tasks.append(aio.create_task(self._supervise(), name="notify"))
+            for factory in self.extras.tasks:
+                side_tasks.append(aio.create_task(factory(self), name=getattr(
+                    factory, "__name__", "extra")))
+            await self._wait(side_tasks)
+        except asyncio.CancelledError:
+            if self.signals_received >= 2:
+                exit_code = EXIT_ABORTED
+            else:
+                raise
+        except Exception as exc:  # noqa: BLE001 -- any failure ends in the same safe stop
+            self.error = exc
+            log.error("daemon failed: %s: %s", type(exc).__name__, exc, exc_info=exc)
+            exit_code = EXIT_FAILED
+        finally:
+            exit_code = await self._shutdown(started, waker, side_tasks, exit_code)
+        return exit_code
+
+    async def _wait(self, side_tasks: list[asyncio.Task[None]]) -> None:
+        """Until the control task ends; a failing side task ends the run too."""
+        assert self._control_task is not None
+        pending = {self._control_task, *side_tasks}
+        while self._control_task in pending:
+            done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
+            for task in done:
+                if task is self._control_task:
+                    if task.cancelled() and self.signals_received >= 2:
+                        raise asyncio.CancelledError
+                    task.result()                   # re-raises the loop's exception
+                elif not task.cancelled() and task.exception() is not None:
+                    raise task.exception()          # type: ignore[misc]
+
+    async def _shutdown(self, started: bool, waker: Waker | None,
+                        side_tasks: list[asyncio.Task[None]], exit_code: int) -> int:
+        self.notifier.stopping("stopping")
+        task = self._control_task
+        if task is not None and not task.done():
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+        for t in side_tasks:
+            t.cancel()
+        await asyncio.gather(*side_tasks, return_exceptions=True)
+        unfreeze_gc()
+        if started:
+            try:
+                await asyncio.wait_for(self.motors.stop(), STOP_TIMEOUT_S)
+                log.info("motors out of motor mode")
+            except Exception as exc:  # noqa: BLE001
+                log.error("could not leave motor mode cleanly: %s", exc)
+                exit_code = exit_code or EXIT_FAILED
+        if waker is not None:
+            waker.close()
+        for close in [*self.extras.closers, *self._closers]:
+            try:
+                result = close()
+                if asyncio.iscoroutine(result):
+                    await asyncio.wait_for(result, STOP_TIMEOUT_S)
+            except Exception as exc:  # noqa: BLE001
+                log.error("closing %r failed: %s", close, exc)
+                exit_code = exit_code or EXIT_FAILED
+        if self.install_signals:
+            aio = asyncio.get_running_loop()
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                aio.remove_signal_handler(sig)
+        self.notifier.close()
+        return exit_code
+
+    # ---------------------------------------------------------------- systemd and events
+
+    def _on_event(self, event: LoopEvent) -> None:
+        log.info("loop event %s: %s", event.kind, event.detail)
+        for sink in self.extras.event_sinks:
+            sink(event)
+
+    def healthy(self, now_mono_ns: int | None = None) -> bool:
+        """The loop ticked recently (within 50 periods, at least 100 ms) and is not stopped."""
+        loop = self.loop
+        if loop is None or loop.last_tick_mono_ns == 0 or loop.mode == "stopped":
+            return False
+        now = time.monotonic_ns() if now_mono_ns is None else now_mono_ns
+        limit_ns = max(100_000_000, 50 * loop.period_ns)
+        if isinstance(self.clock, VirtualClock):
+            return True
+        return now - loop.last_tick_mono_ns < limit_ns
+
+    def status_text(self) -> str:
+        loop = self.loop
+        if loop is None:
+            return "starting"
+        s = loop.stats
+        return (f"{loop.mode} phase={loop.phase} ticks={s.ticks} overruns={s.overruns} "
+                f"late>1ms={s.lateness.count_over_us(1000)} "
+                f"p99={s.lateness.percentile_us(99):.0f}us")
+
+    async def _supervise(self) -> None:
+        """READY once steady, then WATCHDOG=1 while healthy and STATUS= every second."""
+        loop = self.loop
+        assert loop is not None
+        if self.cfg.control.watchdog_s > 0:
+            feed_s = self.cfg.control.watchdog_s
+        elif self.notifier.watchdog_usec > 0:
+            feed_s = self.notifier.watchdog_usec * 1e-6 / 2
+        else:
+            feed_s = STATUS_PERIOD_S
+        await loop.steady.wait()
+        self.notifier.ready(self.status_text())
+        log.info("ready: %s", self.status_text())
+        next_status = 0.0
+        while True:
+            if self.healthy():
+                self.notifier.watchdog()
+            else:
+                log.warning("loop not healthy: watchdog not fed")
+            now = time.monotonic()
+            if now >= next_status:
+                self.notifier.status(self.status_text())
+                next_status = now + STATUS_PERIOD_S
+            await asyncio.sleep(min(feed_s, STATUS_PERIOD_S))
