@@ -1,0 +1,88 @@
+"""Seeded fault injection for the emulated firmware: dropped commands and replies, delayed and
+corrupted replies, dead motors, forced error codes. Same seed, same faults, frame for frame.
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True, slots=True)
+class FaultConfig:
+    """What goes wrong. Probabilities are per frame; ``motors`` limits the random faults to
+    some motors (None: all). ``error_codes`` forces a code into a motor's state (and switches
+    its output off, as a firmware fault does)."""
+
+    drop_command_p: float = 0.0
+    drop_reply_p: float = 0.0
+    delay_reply_p: float = 0.0
+    delay_reply_s: float = 0.0
+    corrupt_reply_p: float = 0.0
+    dead_motors: frozenset[int] = frozenset()
+    error_codes: Mapping[int, int] = field(default_factory=dict)
+    motors: frozenset[int] | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("drop_command_p", "drop_reply_p", "delay_reply_p", "corrupt_reply_p"):
+            p = getattr(self, name)
+            if not 0.0 <= p <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {p}")
+        if self.delay_reply_s < 0:
+            raise ValueError("delay_reply_s must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class ReplyFate:
+    drop: bool
+    delay_s: float
+    corrupt: bool
+
+
+class FaultInjector:
+    """Draws every random decision from one seeded generator, in frame order."""
+
+    def __init__(self, config: FaultConfig | None, seed: int) -> None:
+        self.config = config or FaultConfig()
+        self._rng = random.Random(seed)
+        self.counts = {"commands_dropped": 0, "replies_dropped": 0, "replies_delayed": 0,
+                       "replies_corrupted": 0}
+
+    def _applies(self, motor_id: int) -> bool:
+        return self.config.motors is None or motor_id in self.config.motors
+
+    def is_dead(self, motor_id: int) -> bool:
+        return motor_id in self.config.dead_motors
+
+    def forced_error(self, motor_id: int) -> int | None:
+        return self.config.error_codes.get(motor_id)
+
+    def drop_command(self, motor_id: int) -> bool:
+        c = self.config
+        if c.drop_command_p and self._applies(motor_id) and self._rng.random() < c.drop_command_p:
+            self.counts["commands_dropped"] += 1
+            return True
+        return False
+
+    def reply_fate(self, motor_id: int) -> ReplyFate:
+        c = self.config
+        if not self._applies(motor_id) or not (c.drop_reply_p or c.delay_reply_p
+                                               or c.corrupt_reply_p):
+            return ReplyFate(False, 0.0, False)
+        drop = self._rng.random() < c.drop_reply_p
+        delay = c.delay_reply_s if self._rng.random() < c.delay_reply_p else 0.0
+        corrupt = self._rng.random() < c.corrupt_reply_p
+        self.counts["replies_dropped"] += drop
+        self.counts["replies_delayed"] += (not drop) and delay > 0
+        self.counts["replies_corrupted"] += (not drop) and corrupt
+        return ReplyFate(drop, delay, corrupt)
+
+    def corrupt(self, data: bytes) -> bytes:
+        """Truncate the frame by one byte or flip one bit, chosen at random."""
+        if len(data) > 1 and self._rng.random() < 0.5:
+            return data[:-1]
+        b = bytearray(data)
+        i = self._rng.randrange(len(b))
+        b[i] ^= 1 << self._rng.randrange(8)
+        return bytes(b)
