@@ -271,8 +271,13 @@ def publish_log(messages: Sequence[LoggedMessage], put: Callable[[str, bytes], N
 
 
 def publish_file(path: str, connect: Sequence[str], listen: Sequence[str] = (),
-                 robot: str | None = None, speed: float = 1.0) -> PublishResult:
-    """``tiltd replay FILE --publish``: open a loopback zenoh session and publish the log."""
+                 robot: str | None = None, speed: float = 1.0,
+                 settle_s: float = 0.5) -> PublishResult:
+    """``tiltd replay FILE --publish``: open a loopback zenoh session and publish the log.
+
+    ``settle_s`` waits after opening so that subscribers' declarations arrive before the
+    first put (zenoh drops puts nobody is known to want yet).
+    """
     import zenoh
 
     contents = read_log(path, topics=list(PUBLISHED_TOPICS))
@@ -282,6 +287,10 @@ def publish_file(path: str, connect: Sequence[str], listen: Sequence[str] = (),
     session = zenoh.open(loopback_zenoh_config(connect, listen))
     try:
         publishers: dict[str, Any] = {}
+        for leaf in PUBLISHED_TOPICS.values():
+            key = names.key(robot, leaf)
+            publishers[key] = session.declare_publisher(key)
+        time.sleep(settle_s)
 
         def put(key: str, data: bytes) -> None:
             pub = publishers.get(key)
