@@ -1,0 +1,92 @@
+"""Reports (table and plots) and the log CLI (info, recover) on toy runs."""
+
+from __future__ import annotations
+
+import json
+import statistics
+from pathlib import Path
+
+import pytest
+
+from tests.record.conftest import ToyLog
+from tiltd import names
+from tiltd.cli import main
+from tiltd.record import report
+from tiltd.record.reader import read_log
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _max_tau(path: Path, motor_id: int) -> float:
+    return max(abs(s["tau_nm"]) for m in read_log(path).topic(names.TOPIC_MOTOR_STATE)
+               for s in m.message["states"] if s["motor_id"] == motor_id)
+
+
+def test_results_table_groups_runs_like_the_paper(toy_log: ToyLog) -> None:
+    from tiltd.record.toy import ToyController
+
+    motion = {"tiltd.run": {"object": "yoga", "tilt_control": "motion"}}
+    force = {"tiltd.run": {"object": "yoga", "tilt_control": "motion-force"}}
+    paths = [toy_log("m1", 700, metadata=motion),
+             toy_log("m2", 700, ToyController(kp=12.0), metadata=motion, success=False),
+             toy_log("m3", 900, ToyController(kp=10.0), metadata=motion),
+             toy_log("f1", 600, metadata=force)]
+    runs = [report.summarise_run(p) for p in paths]
+    rows = report.results_table(runs)
+    assert [(r.object, r.tilt_control, r.successes, r.trials) for r in rows] == [
+        ("yoga", "motion", 2, 3), ("yoga", "motion-force", 1, 1)]
+    taus = [_max_tau(p, 1) for p in paths[:3]]
+    assert rows[0].max_tau_mean_nm[1] == pytest.approx(statistics.fmean(taus))
+    assert rows[0].max_tau_sd_nm[1] == pytest.approx(statistics.stdev(taus))
+    assert rows[1].max_tau_sd_nm[2] == 0.0
+    # commands: accepted teleop commands (one every 100 ticks at tick 50, 150, ...)
+    assert [r.commands for r in runs] == [7, 7, 9, 6]
+    assert len(runs[0].tau_at_command_nm[1]) == 7
+    assert [p for p, _, _ in runs[0].phases] == ["approach", "tilt", "tuck"]
+    text = report.format_table(rows)
+    assert "2/3" in text and "motion-force" in text
+
+
+def test_plots_are_written(toy_log: ToyLog, tmp_path: Path) -> None:
+    runs = [report.summarise_run(toy_log("p1", 800)), report.summarise_run(toy_log("p2", 500))]
+    paths = report.plot_runs(runs, tmp_path / "plots")
+    assert [p.name for p in paths] == ["torque_vs_command.png", "phase_timeline.png",
+                                       "theta_delta_path.png"]
+    for p in paths:
+        data = p.read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 5000
+
+
+def test_cli_report_json_and_plots(toy_log: ToyLog, tmp_path: Path,
+                                   capsys: pytest.CaptureFixture[str]) -> None:
+    path = toy_log("r", 400, metadata={"tiltd.run": {"object": "box", "tilt_control": "motion"}})
+    assert main(["report", str(path), "--json", "--plot", str(tmp_path / "pl")]) == 0
+    out = capsys.readouterr().out
+    rows = json.loads(out[: out.rindex("}") + 1])["rows"]
+    assert rows[0]["object"] == "box" and rows[0]["successes"] == 1
+    assert (tmp_path / "pl" / "phase_timeline.png").exists()
+
+
+def test_cli_info_and_recover(toy_log: ToyLog, tmp_path: Path,
+                              capsys: pytest.CaptureFixture[str]) -> None:
+    path = toy_log("i", 500, chunk_size=4096)
+    assert main(["log", "info", str(path), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    counts = {t["topic"]: t["messages"] for t in info["topics"]}
+    assert counts[names.TOPIC_TICK] == 500 and counts[names.TOPIC_MOTOR_STATE] == 500
+    assert info["complete"] and info["dropped"] == 0
+    assert info["duration_s"] == pytest.approx(0.5)
+    assert "config.toml" in info["attachments"]
+
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    assert main(["log", "info", str(cut)]) == 0
+    assert "CUT" in capsys.readouterr().out
+    fixed = tmp_path / "fixed.mcap"
+    assert main(["log", "recover", str(cut), str(fixed)]) == 0
+    assert "input was cut" in capsys.readouterr().out
+    assert main(["log", "info", str(fixed)]) == 0
+    assert "status:    complete" in capsys.readouterr().out
+    assert main(["log", "info", str(tmp_path / "none.mcap")]) == 1
+    assert "no such file" in capsys.readouterr().err
