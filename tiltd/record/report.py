@@ -15,6 +15,7 @@ Fig. 5b), the phase timeline, and the (theta, delta) path, over the force-closur
 from __future__ import annotations
 
 import bisect
+import logging
 import math
 import statistics
 from collections.abc import Callable, Sequence
@@ -25,6 +26,8 @@ from typing import Any
 from tiltd import names
 from tiltd.errors import RecordError
 from tiltd.record.reader import read_log
+
+log = logging.getLogger(__name__)
 
 _TOPICS = (names.TOPIC_TICK, names.TOPIC_MOTOR_STATE, names.TOPIC_EVENTS, names.TOPIC_TELEOP,
            names.TOPIC_ESTIMATE)
@@ -167,7 +170,7 @@ def _force_closure_map() -> Callable[..., Any] | None:
     ``force_closure_map()`` returning ``(theta_rad_grid, delta_m_grid, closed_bool_grid)``.
     """
     try:
-        import tiltd.mechanics as mechanics
+        from tiltd import mechanics
     except ImportError:
         return None
     fn = getattr(mechanics, "force_closure_map", None)
@@ -230,8 +233,8 @@ def plot_runs(runs: Sequence[RunSummary], out_dir: str | Path) -> list[Path]:
         try:
             theta, delta, closed = fc_map()
             ax.contourf(theta, delta, closed, levels=[0.5, 1.5], colors=["#cfe8cf"])
-        except Exception:  # noqa: BLE001 - the map is decoration; the path is the point
-            pass
+        except Exception:  # the map is decoration; the path is the point
+            log.warning("force-closure map failed; plotting the path alone", exc_info=True)
     for run in runs:
         if run.path_theta_delta:
             th, de = zip(*run.path_theta_delta, strict=True)

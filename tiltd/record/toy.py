@@ -121,7 +121,9 @@ class ToyController:
 def make_controller(config: Mapping[str, Any] | None = None) -> ToyController:
     """Replay factory: a ToyController with gains from ``config["toy"]``."""
     gains = dict((config or {}).get("toy", {}))
-    return ToyController(**{k: float(v) for k, v in gains.items() if k in ("kp", "ki", "kd")})
+    base = ToyController()
+    return ToyController(kp=float(gains.get("kp", base.kp)), ki=float(gains.get("ki", base.ki)),
+                         kd=float(gains.get("kd", base.kd)))
 
 
 class ToyRun:

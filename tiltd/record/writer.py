@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Self
 
 import mcap
 from mcap.writer import CompressionType, Writer
@@ -282,7 +282,7 @@ class Recorder:
             raise RecordError(f"{self._base}: writer failed: {self._error}") from self._error
         return self.stats
 
-    def __enter__(self) -> Recorder:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -367,7 +367,7 @@ class Recorder:
             self._file.close({"tiltd.recorder": {
                 "written": str(stats["written"]), "dropped": str(stats["dropped"]),
                 "drops_by_topic": json.dumps(stats["drops_by_topic"]), "clean_close": "true"}})
-        except BaseException as exc:   # noqa: BLE001 - reported through close()
+        except BaseException as exc:   # reported through close()
             log.exception("recorder writer thread failed")
             self._error = exc
             self._closing.set()
