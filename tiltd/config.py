@@ -121,6 +121,7 @@ class SimSection:
     scenario: str = "yoga-90"
     seed: int = 0
     lockstep: bool = False
+    responder: str = "inline"      # wall clock: "inline" (firmware on the loop) or "thread"
 
 
 def _default_motors() -> tuple[MotorSection, ...]:
@@ -420,6 +421,8 @@ def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
         fail("record.compression", f"expected zstd, lz4 or none, got {rec.compression!r}")
     if cfg.sim.plant not in ("palm", "inertia"):
         fail("sim.plant", f"expected palm or inertia, got {cfg.sim.plant!r}")
+    if cfg.sim.responder not in ("inline", "thread"):
+        fail("sim.responder", f"expected inline or thread, got {cfg.sim.responder!r}")
     if cfg.sim.lockstep and not cfg.sim.enabled:
         fail("sim.lockstep", "lockstep needs sim.enabled = true (virtual time drives the sim)")
 

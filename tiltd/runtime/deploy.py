@@ -1,0 +1,130 @@
+"""Build the motor interface a config describes: the real CAN bus, or the simulated deployment.
+
+Simulated (``sim.enabled``, needs ``can.interface = "virtual"``): the emulated firmware
+(``tiltd_sim.firmware.EmulatedMotors``) answers on a second python-can ``virtual`` bus on the
+same channel, in this process. On a VirtualClock (``sim.lockstep``) its ``advance_to`` is the
+clock's advance hook (deterministic, as fast as possible). On the wall clock ``sim.responder``
+chooses: ``"inline"`` (default) runs the firmware on the event loop right after each frame the
+daemon sends (the daemon's bus is a ``virtual`` bus whose ``send`` then calls
+``advance_to(now)``): the replies are in the queue before the bus looks, with no thread hop, so
+the exchange costs what the firmware emulation costs; ``"thread"`` lets the firmware serve from
+its own thread, as a separate device would (replies then cross two threads and the GIL: a few
+hundred us on a 2-core machine, see README). The load is ``sim.plant``: ``"inertia"`` (plain inertia) or ``"palm"`` (the MuJoCo
+palm from ``tiltd_sim.plant.plant_from_config(cfg)``, falling back to the inertia with a
+warning while that module is absent). This is the only place tiltd imports ``tiltd_sim``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+from collections.abc import Callable
+from typing import Any
+
+import can
+from can.interfaces.virtual import VirtualBus
+
+from tiltd.bus import MotorBus
+from tiltd.config import DaemonConfig
+from tiltd.errors import BusError, ConfigError, TiltdError
+from tiltd.motors import MotorSpec
+from tiltd.profiles import load_profile
+from tiltd.runtime.clock import Clock, VirtualClock
+
+log = logging.getLogger(__name__)
+
+
+def motor_specs(cfg: DaemonConfig) -> list[MotorSpec]:
+    specs = []
+    for m in cfg.motors:
+        try:
+            profile = load_profile(m.profile)
+        except ConfigError:
+            raise
+        except (OSError, TiltdError) as exc:
+            raise ConfigError("config", f"motors.{m.id}.profile", f"{m.profile!r}: {exc}") from exc
+        specs.append(MotorSpec(m.id, profile, m.direction, m.zero_offset_rad, m.zero_on_start))
+    return specs
+
+
+def build_load(cfg: DaemonConfig, specs: list[MotorSpec]) -> Any:
+    """The simulator's load for ``sim.plant``."""
+    from tiltd_sim.loads import InertiaLoad
+
+    if cfg.sim.plant == "palm":
+        try:
+            plant = importlib.import_module("tiltd_sim.plant")
+        except ModuleNotFoundError as exc:
+            if exc.name != "tiltd_sim.plant":
+                raise
+            plant = None
+        factory = getattr(plant, "plant_from_config", None)
+        if factory is not None:
+            return factory(cfg)
+        log.warning("sim.plant = palm, but tiltd_sim.plant.plant_from_config is not available; "
+                    "driving a plain inertia instead")
+    return InertiaLoad({s.motor_id: s.profile.mechanics for s in specs})
+
+
+class _InlineVirtualBus(VirtualBus):
+    """A ``virtual`` bus that, after each send, lets a hook run (the inline firmware)."""
+
+    def __init__(self, channel: str, **kwargs: Any) -> None:
+        super().__init__(channel=channel, **kwargs)
+        self.after_send: Callable[[], None] | None = None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        super().send(msg, timeout)
+        hook = self.after_send
+        if hook is not None:
+            hook()
+
+
+def build_motors(cfg: DaemonConfig, clock: Clock) -> tuple[MotorBus, list[Callable[[], Any]]]:
+    """The MotorBus for ``cfg`` (plus the simulator when enabled) and what closes them."""
+    specs = motor_specs(cfg)
+    closers: list[Callable[[], Any]] = []
+    if cfg.sim.enabled:
+        if cfg.can.interface != "virtual":
+            raise ConfigError("config", "sim.enabled",
+                              f"the simulator needs can.interface = \"virtual\", got "
+                              f"{cfg.can.interface!r} (set sim.enabled = false on the robot)")
+        from tiltd_sim.firmware import EmulatedMotors
+
+        sim_bus = can.Bus(interface="virtual", channel=cfg.can.channel)
+        emu = EmulatedMotors(sim_bus, {s.motor_id: s.profile for s in specs},
+                             build_load(cfg, specs), seed=cfg.sim.seed, start_ns=clock.now_ns())
+        kwargs: dict[str, Any] = dict(reply_timeout_ns=cfg.can.reply_timeout_us * 1000,
+                                      max_missed=cfg.can.max_missed)
+        if isinstance(clock, VirtualClock):
+            clock.add_advance_hook(emu.advance_to)
+            how = "lockstep"
+        elif cfg.sim.responder == "inline":
+            inline = _InlineVirtualBus(cfg.can.channel)
+            now = clock.now_ns
+            inline.after_send = lambda: emu.advance_to(now())
+            emu.t_ns = now()
+            bus = MotorBus(inline, specs, clock, receive="poll", owns_bus=True, **kwargs)
+            how = "wall clock, firmware inline on the loop"
+        else:
+            emu.start()
+            closers.append(emu.stop)
+            how = "wall clock, firmware thread"
+        closers.append(sim_bus.shutdown)
+        log.info("simulated motors %s on virtual:%s (%s)", [s.motor_id for s in specs],
+                 cfg.can.channel, how)
+        if how.endswith("inline on the loop"):
+            closers.insert(0, bus.close)
+            return bus, closers
+    elif cfg.sim.lockstep:
+        raise ConfigError("config", "sim.lockstep", "lockstep needs sim.enabled = true")
+    try:
+        bus = MotorBus.open(cfg.can.interface, cfg.can.channel, cfg.can.bitrate, specs, clock,
+                            reply_timeout_ns=cfg.can.reply_timeout_us * 1000,
+                            max_missed=cfg.can.max_missed)
+    except BusError:
+        for close in reversed(closers):
+            close()
+        raise
+    closers.insert(0, bus.close)          # the daemon's bus first, then the simulator
+    return bus, closers
