@@ -61,8 +61,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     code = asyncio.run(daemon.run(args.duration))
     if daemon.loop is not None:
         print(f"tiltd: {daemon.loop.stats.text()}", file=sys.stderr)
-        if args.stats_json:
-            Path(args.stats_json).write_text(json.dumps(daemon.loop.stats.to_dict(), indent=2))
+    if args.stats_json:
+        Path(args.stats_json).write_text(json.dumps(daemon.report(), indent=2))
     for failed in daemon.realtime.failed:
         print(f"tiltd: realtime setting not applied: {failed}", file=sys.stderr)
     if daemon.error is not None:

@@ -122,6 +122,8 @@ class SimSection:
     seed: int = 0
     lockstep: bool = False
     responder: str = "inline"      # wall clock: "inline" (firmware on the loop) or "thread"
+    fault_motor: int = 0           # >0: this motor dies (stops answering) ...
+    fault_after_s: float = 1.0     # ... this long into the run (fault-path checks)
 
 
 def _default_motors() -> tuple[MotorSection, ...]:
@@ -423,6 +425,10 @@ def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
         fail("sim.plant", f"expected palm or inertia, got {cfg.sim.plant!r}")
     if cfg.sim.responder not in ("inline", "thread"):
         fail("sim.responder", f"expected inline or thread, got {cfg.sim.responder!r}")
+    if cfg.sim.fault_motor and cfg.sim.fault_motor not in ids:
+        fail("sim.fault_motor", f"expected 0 or a configured motor id {ids}")
+    if cfg.sim.fault_after_s < 0:
+        fail("sim.fault_after_s", "expected >= 0")
     if cfg.sim.lockstep and not cfg.sim.enabled:
         fail("sim.lockstep", "lockstep needs sim.enabled = true (virtual time drives the sim)")
 

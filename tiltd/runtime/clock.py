@@ -33,15 +33,16 @@ class Clock(Protocol):
 class WallClock:
     """``CLOCK_MONOTONIC`` time; ``sleep_until`` sleeps on the running event loop.
 
-    ``spin_ns`` > 0 makes ``sleep_until`` sleep until ``spin_ns`` before the target and then
-    busy-wait the tail (yielding to the loop on each pass), trading CPU for precision. The
-    control loop's own precise waking lives in ``tiltd.runtime.scheduler``; this is the plain
-    clock other parts use for deadlines.
+    asyncio's selector rounds its timeout up to a whole millisecond, so ``sleep_until`` sleeps
+    on the loop only until ``spin_ns`` before the target (default 1.5 ms) and then waits out the
+    tail yielding to the loop on each pass (other tasks and callbacks keep running): deadlines
+    inside a tick (a missing reply) end within a few us instead of up to 1 ms late, at the cost
+    of CPU during the tail only. The control loop's own waking is ``tiltd.runtime.wake``.
     """
 
     __slots__ = ("_spin_ns",)
 
-    def __init__(self, spin_ns: int = 0) -> None:
+    def __init__(self, spin_ns: int = 1_500_000) -> None:
         if spin_ns < 0:
             raise ValueError("spin_ns must be >= 0")
         self._spin_ns = spin_ns

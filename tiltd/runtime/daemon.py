@@ -103,6 +103,9 @@ class Daemon:
         self.realtime = RealtimeReport()
         self.signals_received = 0
         self.error: BaseException | None = None
+        self.deployment: Any = None           # tiltd.runtime.deploy.Deployment when built here
+        self.motors_stopped = False           # stop() (exit motor mode) returned cleanly
+        self.stop_reason = ""
         self._control_task: asyncio.Task[None] | None = None
         self._closers: list[Callable[[], Any]] = []
 
@@ -118,10 +121,12 @@ class Daemon:
         self.signals_received += 1
         name = signal.Signals(signum).name
         if self.signals_received == 1 and self.loop is not None:
+            self.stop_reason = name
             log.warning("%s: controlled stop", name)
             self.loop.request_stop(name)
             self.notifier.stopping(f"stopping ({name})")
         else:
+            self.stop_reason = f"{name}, then stopped at once by a second signal"
             log.warning("%s again: stopping at once", name)
             if self._control_task is not None:
                 self._control_task.cancel()
@@ -144,8 +149,9 @@ class Daemon:
             if self._motors is None:
                 from tiltd.runtime.deploy import build_motors   # the sim import stays lazy
 
-                self._motors, closers = build_motors(cfg, self.clock)
-                self._closers.extend(closers)
+                self.deployment = build_motors(cfg, self.clock)
+                self._motors = self.deployment.bus
+                self._closers.extend(self.deployment.closers)
             self.notifier.status("starting motors")
             started = True                     # from here on, stop() runs whatever happens
             await asyncio.wait_for(self.motors.start(), START_TIMEOUT_S)
@@ -182,10 +188,14 @@ class Daemon:
                 raise
         except Exception as exc:  # noqa: BLE001 -- any failure ends in the same safe stop
             self.error = exc
+            self.stop_reason = "error"
             log.error("daemon failed: %s: %s", type(exc).__name__, exc, exc_info=exc)
             exit_code = EXIT_FAILED
         finally:
             exit_code = await self._shutdown(started, waker, side_tasks, exit_code)
+            if not self.stop_reason and self.loop is not None:
+                stops = [e.detail for e in self.loop.events if e.kind == "stopping"]
+                self.stop_reason = stops[0] if stops else ""
         return exit_code
 
     async def _wait(self, side_tasks: list[asyncio.Task[None]]) -> None:
@@ -216,6 +226,7 @@ class Daemon:
         if started:
             try:
                 await asyncio.wait_for(self.motors.stop(), STOP_TIMEOUT_S)
+                self.motors_stopped = True
                 log.info("motors out of motor mode")
             except Exception as exc:  # noqa: BLE001
                 log.error("could not leave motor mode cleanly: %s", exc)
@@ -236,6 +247,22 @@ class Daemon:
                 aio.remove_signal_handler(sig)
         self.notifier.close()
         return exit_code
+
+    def report(self) -> dict[str, Any]:
+        """The run's outcome and timing (the ``--stats-json`` object)."""
+        out: dict[str, Any] = self.loop.stats.to_dict() if self.loop is not None else {}
+        out["exit"] = {
+            "reason": self.stop_reason,
+            "error": None if self.error is None else f"{type(self.error).__name__}: "
+                                                     f"{self.error}",
+            "signals": self.signals_received,
+            "motors_stopped": self.motors_stopped,
+            "sim_motor_mode": (self.deployment.sim_motor_mode()
+                               if self.deployment is not None else None),
+            "realtime_applied": self.realtime.applied,
+            "realtime_failed": self.realtime.failed,
+        }
+        return out
 
     # ---------------------------------------------------------------- systemd and events
 

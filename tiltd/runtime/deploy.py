@@ -19,6 +19,7 @@ from __future__ import annotations
 import importlib
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import can
@@ -80,10 +81,45 @@ class _InlineVirtualBus(VirtualBus):
             hook()
 
 
-def build_motors(cfg: DaemonConfig, clock: Clock) -> tuple[MotorBus, list[Callable[[], Any]]]:
+@dataclass
+class Deployment:
+    """What :func:`build_motors` made: the bus, what closes it all, the simulator if any."""
+
+    bus: MotorBus
+    closers: list[Callable[[], Any]]
+    sim: Any | None = None            # tiltd_sim.firmware.EmulatedMotors
+
+    def sim_motor_mode(self) -> dict[int, bool] | None:
+        """The emulated firmware's own view: which motors are in motor mode now."""
+        if self.sim is None:
+            return None
+        return {m: bool(st.motor_mode) for m, st in self.sim.motors.items()}
+
+
+def _fault_hook(cfg: DaemonConfig, emu: Any, start_ns: int) -> Callable[[int], None] | None:
+    """``sim.fault_motor`` dies (stops answering) ``sim.fault_after_s`` into the run."""
+    if cfg.sim.fault_motor == 0:
+        return None
+    from tiltd_sim.faults import FaultConfig
+
+    at_ns = start_ns + round(cfg.sim.fault_after_s * 1e9)
+    fired = False
+
+    def hook(t_ns: int) -> None:
+        nonlocal fired
+        if not fired and t_ns >= at_ns:
+            fired = True
+            log.warning("sim: motor %d dies now (sim.fault_motor)", cfg.sim.fault_motor)
+            emu.set_faults(FaultConfig(dead_motors=frozenset({cfg.sim.fault_motor})))
+
+    return hook
+
+
+def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
     """The MotorBus for ``cfg`` (plus the simulator when enabled) and what closes them."""
     specs = motor_specs(cfg)
     closers: list[Callable[[], Any]] = []
+    emu: Any = None
     if cfg.sim.enabled:
         if cfg.can.interface != "virtual":
             raise ConfigError("config", "sim.enabled",
@@ -96,17 +132,30 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> tuple[MotorBus, list[Callab
                              build_load(cfg, specs), seed=cfg.sim.seed, start_ns=clock.now_ns())
         kwargs: dict[str, Any] = dict(reply_timeout_ns=cfg.can.reply_timeout_us * 1000,
                                       max_missed=cfg.can.max_missed)
+        fault = _fault_hook(cfg, emu, clock.now_ns())
         if isinstance(clock, VirtualClock):
+            if fault is not None:
+                clock.add_advance_hook(fault)
             clock.add_advance_hook(emu.advance_to)
             how = "lockstep"
         elif cfg.sim.responder == "inline":
             inline = _InlineVirtualBus(cfg.can.channel)
             now = clock.now_ns
-            inline.after_send = lambda: emu.advance_to(now())
+
+            def after_send() -> None:
+                t = now()
+                if fault is not None:
+                    fault(t)
+                emu.advance_to(t)
+
+            inline.after_send = after_send
             emu.t_ns = now()
             bus = MotorBus(inline, specs, clock, receive="poll", owns_bus=True, **kwargs)
             how = "wall clock, firmware inline on the loop"
         else:
+            if fault is not None:
+                raise ConfigError("config", "sim.fault_motor",
+                                  "fault injection needs sim.responder = \"inline\" or lockstep")
             emu.start()
             closers.append(emu.stop)
             how = "wall clock, firmware thread"
@@ -115,7 +164,7 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> tuple[MotorBus, list[Callab
                  cfg.can.channel, how)
         if how.endswith("inline on the loop"):
             closers.insert(0, bus.close)
-            return bus, closers
+            return Deployment(bus, closers, emu)
     elif cfg.sim.lockstep:
         raise ConfigError("config", "sim.lockstep", "lockstep needs sim.enabled = true")
     try:
@@ -127,4 +176,4 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> tuple[MotorBus, list[Callab
             close()
         raise
     closers.insert(0, bus.close)          # the daemon's bus first, then the simulator
-    return bus, closers
+    return Deployment(bus, closers, emu if cfg.sim.enabled else None)
