@@ -86,9 +86,14 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
 
 
+# One encoder for all messages: json.dumps with non-default options builds a new encoder per
+# call, which costs about as much as encoding a tick message.
+_ENCODER = json.JSONEncoder(separators=(",", ":"), default=_json_default, check_circular=False)
+
+
 def encode_message(message: Mapping[str, Any]) -> bytes:
     """The JSON bytes tiltd stores for one message (compact, exact float repr)."""
-    return json.dumps(message, separators=(",", ":"), default=_json_default).encode()
+    return _ENCODER.encode(message).encode()
 
 
 def _as_metadata(value: Any) -> dict[str, str]:

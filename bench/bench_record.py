@@ -1,0 +1,143 @@
+"""Benchmark of recording: cost on the tick, writer throughput, file size per minute at 1 kHz.
+
+    python bench/bench_record.py [--seconds 5] [--minute-ticks 60000]
+
+1. A 1 kHz wall-clock loop runs the toy controller and records its realistic per-tick set
+   (tick with controller inputs/outputs, motor commands, motor states, 4 raw CAN frames,
+   estimate; telemetry every 10 ticks; teleop and events now and then), twice in the same run:
+   with a null recorder (baseline) and with the real Recorder. Printed: the time of the
+   tick's record() calls (median, p99, max), and the wake-up lateness of the loop (what the
+   writer thread's GIL use costs the tick), both against the baseline.
+2. Writer throughput: a flood of the same messages into a large queue, time to drain.
+3. File size of one minute of 1 kHz ticks (virtual time), zstd, default 64 KiB chunks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tiltd.record.toy import ToyRun, simulate
+from tiltd.record.writer import Recorder, RecorderOptions
+
+
+class TimedRecorder:
+    """Wraps a recorder (or nothing) and times every record() call made within a tick."""
+
+    def __init__(self, inner: Recorder | None) -> None:
+        self.inner = inner
+        self.tick_ns = 0
+
+    def record(self, topic: str, t_ns: int, message: dict[str, Any]) -> None:
+        t0 = time.perf_counter_ns()
+        if self.inner is not None:
+            self.inner.record(topic, t_ns, message)
+        self.tick_ns += time.perf_counter_ns() - t0
+
+    def snapshot_due(self, t_ns: int) -> bool:
+        return self.inner.snapshot_due(t_ns) if self.inner is not None else t_ns == 0
+
+
+def pct(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+
+
+def paced_loop(recorder: Recorder | None, seconds: float) -> tuple[list[float], list[float]]:
+    """Run at 1 kHz; return per-tick record() cost and wake lateness, in microseconds.
+
+    A tick that wakes more than one period late resynchronises (as the daemon's overrun
+    handling does), so one stall of the process counts once, not for every tick after it.
+    """
+    timed = TimedRecorder(recorder)
+    run = ToyRun(timed)  # type: ignore[arg-type]
+    cost_us: list[float] = []
+    late_us: list[float] = []
+    period = 1_000_000
+    start = time.monotonic_ns()
+    deadline = start
+    n = int(seconds * 1000)
+    for _ in range(n):
+        deadline += period
+        timed.tick_ns = 0
+        run.tick(time.monotonic_ns() - start)
+        cost_us.append(timed.tick_ns / 1e3)
+        delay = deadline - time.monotonic_ns()
+        if delay > 0:
+            time.sleep(delay / 1e9)
+        late_ns = max(0, time.monotonic_ns() - deadline)
+        late_us.append(late_ns / 1e3)
+        if late_ns > period:
+            deadline = time.monotonic_ns()
+    return cost_us, late_us
+
+
+def summary(name: str, values: list[float]) -> str:
+    return (f"{name:<34} median {statistics.median(values):8.1f}  p99 {pct(values, 0.99):8.1f}"
+            f"  max {max(values):9.1f}  us")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=5.0, help="length of each paced run")
+    parser.add_argument("--minute-ticks", type=int, default=60_000,
+                        help="ticks for the file-size run (60000 = one minute at 1 kHz)")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        print(f"1. paced 1 kHz loop, {args.seconds:.0f} s each (in two alternating halves), "
+              f"toy per-tick message set")
+        # alternate baseline and recorder halves so load changes on the machine hit both
+        base_cost, base_late, cost, late = [], [], [], []
+        rec = Recorder(out / "paced.mcap")
+        for _ in range(2):
+            c, w = paced_loop(None, args.seconds / 2)
+            base_cost += c
+            base_late += w
+            c, w = paced_loop(rec, args.seconds / 2)
+            cost += c
+            late += w
+        stats = rec.close()
+        print(summary("record() calls per tick, baseline", base_cost))
+        print(summary("record() calls per tick, Recorder", cost))
+        print(summary("wake lateness, baseline", base_late))
+        print(summary("wake lateness, Recorder", late))
+        added = statistics.median(cost) - statistics.median(base_cost)
+        print(f"   added per tick (median): {added:.1f} us; p99 lateness ratio "
+              f"{pct(late, 0.99) / max(pct(base_late, 0.99), 1e-9):.2f}x baseline; "
+              f"{stats.written} written, {stats.dropped} dropped")
+
+        print("2. writer throughput (flood, queue 10^6)")
+        rec = Recorder(out / "flood.mcap", RecorderOptions(queue_size=1_000_000))
+        t0 = time.perf_counter()
+        simulate(rec, 20_000)
+        t_enqueue = time.perf_counter() - t0
+        stats = rec.close()
+        t_total = time.perf_counter() - t0
+        print(f"   {stats.written} messages (20000 ticks) enqueued in {t_enqueue:.2f} s, "
+              f"written and closed in {t_total:.2f} s: {stats.written / t_total:,.0f} msg/s, "
+              f"{20_000 / t_total:,.0f} ticks/s ({20_000 / t_total / 1000:.1f}x real time "
+              f"at 1 kHz); dropped {stats.dropped}")
+
+        print(f"3. file size, {args.minute_ticks} ticks at 1 kHz (virtual time)")
+        for compression in ("zstd", "lz4", "none"):
+            path = out / f"minute-{compression}.mcap"
+            rec = Recorder(path, RecorderOptions(queue_size=2_000_000, compression=compression))
+            simulate(rec, args.minute_ticks)
+            stats = rec.close()
+            size_mb = path.stat().st_size / 1e6
+            per_min = size_mb * 60_000 / args.minute_ticks
+            print(f"   {compression:<5} {size_mb:8.2f} MB for {stats.written} messages: "
+                  f"{per_min:.1f} MB/min, {per_min * 60 / 1000:.2f} GB/h")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
