@@ -22,14 +22,14 @@ import threading
 import time
 
 import can
+from tiltd_sim.firmware import EmulatedMotors
+from tiltd_sim.loads import InertiaLoad
 
 from tiltd.bus import MotorBus
 from tiltd.codec import MotorCommand
 from tiltd.motors import MotorSpec
 from tiltd.profiles import FirmwareProfile, load_profile
 from tiltd.runtime.clock import VirtualClock, WallClock
-from tiltd_sim.firmware import EmulatedMotors
-from tiltd_sim.loads import InertiaLoad
 
 
 def frame_bits(n_bytes: int, extended: bool = False) -> int:

@@ -29,13 +29,13 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import can
+from tiltd_sim.faults import FaultConfig, FaultInjector
+from tiltd_sim.loads import Load
+from tiltd_sim.motor_model import quantize_encoder, step_temperature, wrap_position
 
 from tiltd.codec import FirmwareCommand, Frame, MotorCodec, MotorCommand, MotorReply, codec_for
 from tiltd.errors import CodecError
 from tiltd.profiles import FirmwareProfile
-from tiltd_sim.faults import FaultConfig, FaultInjector
-from tiltd_sim.loads import Load
-from tiltd_sim.motor_model import quantize_encoder, step_temperature, wrap_position
 
 log = logging.getLogger(__name__)
 
@@ -118,9 +118,9 @@ class EmulatedMotors:
             st.frames_malformed += 1  # real firmware ignores what it cannot parse
             return
         self._apply(st, cmd)
-        if st.profile.every_frame_answered or cmd.kind == "command":
-            if self.t_ns >= st.silent_until_ns:
-                self._reply(st, cmd.opcode or 0)
+        answers = st.profile.every_frame_answered or cmd.kind == "command"
+        if answers and self.t_ns >= st.silent_until_ns:  # zeroing starts its silence at once
+            self._reply(st, cmd.opcode or 0)
 
     def _apply(self, st: MotorFirmwareState, cmd: FirmwareCommand) -> None:
         prof = st.profile
@@ -137,8 +137,7 @@ class EmulatedMotors:
             st.zero_offset_rad = quantize_encoder(q, prof.mechanics)
             frame = prof.frames["zero"]
             st.silent_until_ns = self.t_ns + round(frame.silence_s * 1e9)
-        elif st.motor_mode:
-            assert cmd.command is not None
+        elif st.motor_mode and cmd.command is not None:
             st.command, st.limp, st.last_command_ns = cmd.command, False, self.t_ns
             timeout_s = cmd.duration_s if cmd.duration_s is not None else prof.watchdog.timeout_s
             st.timeout_ns = round(timeout_s * 1e9)
@@ -196,11 +195,11 @@ class EmulatedMotors:
         if not st.motor_mode or st.limp or self._error_code(st) or self.faults.is_dead(
                 st.motor_id):
             return 0.0
-        if self.t_ns - st.last_command_ns > st.timeout_ns:
-            if st.profile.watchdog.behaviour == "limp":
-                st.limp, st.command = True, MotorCommand()
-                st.watchdog_trips += 1
-                return 0.0
+        if self.t_ns - st.last_command_ns > st.timeout_ns \
+                and st.profile.watchdog.behaviour == "limp":
+            st.limp, st.command = True, MotorCommand()
+            st.watchdog_trips += 1
+            return 0.0
         c = st.command
         _, dq = self.load.joint_state(st.motor_id)
         q = self._encoder_rad(st)  # the firmware's own multi-turn position, not the wrapped one

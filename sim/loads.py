@@ -11,8 +11,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Protocol, runtime_checkable
 
-from tiltd.profiles import MotorMechanics
 from tiltd_sim.motor_model import step_joint, total_inertia_kg_m2
+
+from tiltd.profiles import MotorMechanics
 
 
 @runtime_checkable

@@ -11,12 +11,12 @@ import threading
 from collections.abc import Sequence
 
 import can
-
-from tiltd.errors import BusError
-from tiltd.profiles import load_profile
 from tiltd_sim.faults import FaultConfig
 from tiltd_sim.firmware import EmulatedMotors
 from tiltd_sim.loads import InertiaLoad
+
+from tiltd.errors import BusError
+from tiltd.profiles import load_profile
 
 
 def build(bus: can.BusABC, profile: str, motors: Sequence[int], seed: int = 0,

@@ -25,7 +25,7 @@ from __future__ import annotations
 import asyncio
 import logging
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, Protocol
+from typing import Any, Protocol, Self
 
 import can
 
@@ -290,7 +290,7 @@ class MotorBus:
         if self._owns_bus:
             self.can_bus.shutdown()
 
-    async def __aenter__(self) -> MotorBus:
+    async def __aenter__(self) -> Self:
         await self.start()
         return self
 

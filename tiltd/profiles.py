@@ -13,6 +13,7 @@ are found through :mod:`importlib.resources`; a path to a TOML file works too.
 from __future__ import annotations
 
 import importlib.resources
+import itertools
 import math
 import tomllib
 from collections.abc import Mapping
@@ -310,7 +311,7 @@ def _layout(r: _Reader, allowed: frozenset[str], required: frozenset[str]) -> La
     if missing := required - set(names):
         raise r.fail("fields", f"missing required fields {sorted(missing)}")
     used = [(f.bit, f.bit + f.bits, f.name) for f in sorted(fields, key=lambda f: f.bit)]
-    for (_, end, a), (start, _, b) in zip(used, used[1:]):
+    for (_, end, a), (start, _, b) in itertools.pairwise(used):
         if start < end:
             raise r.fail("fields", f"fields {a!r} and {b!r} overlap")
     r.done()

@@ -10,14 +10,14 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import can
+from tiltd_sim.faults import FaultConfig
+from tiltd_sim.firmware import EmulatedMotors
+from tiltd_sim.loads import InertiaLoad
 
 from tiltd.bus import MotorBus
 from tiltd.motors import MotorSpec
 from tiltd.profiles import FirmwareProfile, load_profile
 from tiltd.runtime.clock import VirtualClock, WallClock
-from tiltd_sim.faults import FaultConfig
-from tiltd_sim.firmware import EmulatedMotors
-from tiltd_sim.loads import InertiaLoad
 
 T = TypeVar("T")
 _channels = itertools.count()
@@ -35,6 +35,11 @@ class Rig:
     sim: EmulatedMotors
     load: InertiaLoad
     clock: VirtualClock | WallClock
+
+    @property
+    def vclock(self) -> VirtualClock:
+        assert isinstance(self.clock, VirtualClock)
+        return self.clock
 
     async def tick(self, commands: Mapping[int, Any], n: int = 1) -> Any:
         """n control ticks: exchange, then sleep to the next 1 ms boundary."""

@@ -59,8 +59,8 @@ def test_reply_round_trip(name: str, data: st.DataObject) -> None:
     temp = float(data.draw(st.integers(0, 150)))
     err = data.draw(st.integers(0, 6))
     motor_id = data.draw(st.integers(1, 32))
-    back = codec.decode_reply(codec.encode_reply(motor_id, MotorReply(motor_id, **vals,
-                                                  temperature_c=temp, error_code=err)))
+    sent = MotorReply(motor_id, vals["p_rad"], vals["v_rad_s"], vals["tau_nm"], temp, err)
+    back = codec.decode_reply(codec.encode_reply(motor_id, sent))
     assert back.motor_id == motor_id
     for k, v in vals.items():
         assert abs(getattr(back, k) - v) <= _step(name, k, "reply") * (1 + 1e-9), k

@@ -3,6 +3,7 @@ encoder quantization, fault determinism, and serving a channel from a thread."""
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 import tomllib
@@ -10,16 +11,16 @@ from pathlib import Path
 
 import can
 import pytest
+from conftest import needs_af_can
+from tiltd_sim.faults import FaultConfig, FaultInjector
+from tiltd_sim.motor_model import quantize_encoder, step_joint
+from tiltd_sim.serve import serve
 
 from tiltd.codec import Frame, MotorCommand, codec_for
 from tiltd.errors import MotorFault
 from tiltd.motors import MotorSpec
 from tiltd.profiles import load_profile, parse_profile
-from tiltd_sim.faults import FaultConfig, FaultInjector
-from tiltd_sim.motor_model import quantize_encoder, step_joint
-from tiltd_sim.serve import serve
 
-from conftest import needs_af_can
 from .rig import rig, run
 
 PROFILES = Path(__file__).resolve().parents[2] / "firmware_profiles"
@@ -43,8 +44,8 @@ def test_temperature_rises_then_error_code() -> None:
                     s = await r.tick({1: MotorCommand(t_ff_nm=10.0)})
                     temps.append(s[1].temperature_c)
             assert temps[0] == 25.0 and temps[-1] is not None and temps[-1] > 29.0
-            assert all(b >= a for a, b in zip(temps, temps[1:]))  # type: ignore[operator]
-            r.clock.advance(2_000_000)
+            assert all(b >= a for a, b in itertools.pairwise(temps))  # type: ignore[operator]
+            r.vclock.advance(2_000_000)
             assert r.sim.motor(1).error_code == 1 and r.sim.motor(1).tau_nm == 0.0
             await r.bus.stop()
     run(go())
@@ -62,9 +63,9 @@ def test_nc_duration_is_the_watchdog() -> None:
             # a 5 ms command by hand: limp 5 ms later
             r.bus.can_bus.send(can.Message(arbitration_id=1, is_extended_id=False,
                                            data=codec.encode_torque(1, 2.0, 0.005).data))
-            r.clock.advance(4_000_000)
+            r.vclock.advance(4_000_000)
             assert not r.sim.motor(1).limp
-            r.clock.advance(3_000_000)
+            r.vclock.advance(3_000_000)
             assert r.sim.motor(1).limp and r.sim.motor(1).tau_nm == 0.0
             await r.bus.stop()
     run(go())
@@ -77,7 +78,7 @@ def test_commands_ignored_out_of_motor_mode_and_malformed_counted() -> None:
                                            data=bytes.fromhex("7FFF7FF000000954")))
             r.bus.can_bus.send(can.Message(arbitration_id=1, is_extended_id=False,
                                            data=b"\x01\x02"))
-            r.clock.advance(5_000_000)
+            r.vclock.advance(5_000_000)
             fw = r.sim.motor(1)
             assert not fw.motor_mode and fw.tau_nm == 0.0 and fw.frames_malformed == 1
             assert fw.replies_sent == 1  # the well-formed frame is answered even so

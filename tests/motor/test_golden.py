@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from tiltd.codec import Frame, MotorCommand, MotorReply, codec_for
+from tiltd.codec import Frame, MotorCommand, codec_for
 from tiltd.profiles import load_profile
 
 MIT = codec_for(load_profile("ht8108-j6-mit"))

@@ -5,16 +5,16 @@ from __future__ import annotations
 import math
 
 import pytest
+from tiltd_sim.faults import FaultConfig
 
 from tiltd.codec import MotorCommand
 from tiltd.errors import BusError, MotorFault
 from tiltd.motors import MotorSpec
 from tiltd.profiles import load_profile
-from tiltd_sim.faults import FaultConfig
 
 from .rig import rig, run
 
-HOLD = dict(kp=100.0, kd=2.4)
+HOLD = {"kp": 100.0, "kd": 2.4}
 
 
 def test_enable_hold_move_read_back() -> None:
@@ -42,9 +42,9 @@ def test_watchdog_goes_limp_and_recovers() -> None:
             await r.tick({1: MotorCommand(0.5, **HOLD), 2: MotorCommand(0.0, **HOLD)}, 300)
             assert not r.sim.motor(1).limp
             trips = r.sim.motor(1).watchdog_trips  # it also tripped while start() waited
-            r.clock.advance(20_000_000)  # 20 ms: still within the 25 ms watchdog
+            r.vclock.advance(20_000_000)  # 20 ms: still within the 25 ms watchdog
             assert not r.sim.motor(1).limp and r.sim.motor(1).tau_nm != 0.0
-            r.clock.advance(30_000_000)  # 50 ms without commands
+            r.vclock.advance(30_000_000)  # 50 ms without commands
             fw = r.sim.motor(1)
             assert fw.limp and fw.watchdog_trips == trips + 1 and fw.tau_nm == 0.0
             assert fw.command == MotorCommand()
@@ -125,7 +125,7 @@ def test_error_code_is_fault() -> None:
             r.sim.set_faults(FaultConfig(error_codes={1: 2}))
             with pytest.raises(MotorFault, match=r"error code 2 \(over-current\)"):
                 await r.tick({1: MotorCommand(0.0, **HOLD), 2: MotorCommand(0.0, **HOLD)})
-            r.clock.advance(2_000_000)
+            r.vclock.advance(2_000_000)
             assert r.sim.motor(1).tau_nm == 0.0  # a faulted firmware switches off
             await r.bus.stop()
             assert not r.sim.motor(1).motor_mode

@@ -96,8 +96,9 @@ class MotorCodec:
     def encode_command(self, motor_id: int, cmd: MotorCommand) -> Frame:
         raise NotImplementedError
 
-    def encode_torque(self, motor_id: int, tau_nm: float) -> Frame:
-        """A pure-torque command (kp = kd = 0)."""
+    def encode_torque(self, motor_id: int, tau_nm: float, duration_s: float | None = None
+                      ) -> Frame:
+        """A pure-torque command (kp = kd = 0); ``duration_s`` only where the protocol has it."""
         return self.encode_command(motor_id, MotorCommand(t_ff_nm=tau_nm))
 
     def encode_special(self, motor_id: int, name: str) -> Frame:
