@@ -205,3 +205,23 @@ def test_foxglove_times_are_sec_nsec() -> None:
     assert tf["rotation"]["y"] == pytest.approx(1.0)
     ent = foxglove.stl_model_entity(0, "palm", "mesh", b"solid x")
     schemas.validate("foxglove.SceneUpdate", foxglove.scene_update([ent]))
+
+
+def test_shipped_foxglove_layout_names_real_topics_and_panels() -> None:
+    import json
+    import re
+
+    layout = json.loads((Path(__file__).resolve().parents[2] / "docs" /
+                         "foxglove-layout.json").read_text())
+    panels = set(layout["configById"])
+
+    def leaves(node: Any) -> list[str]:
+        if isinstance(node, str):
+            return [node]
+        return leaves(node["first"]) + leaves(node["second"])
+
+    assert set(leaves(layout["layout"])) == panels
+    text = json.dumps(layout["configById"])
+    topics = set(re.findall(r'"(/[a-z/]+)[.":]', text))
+    assert topics <= set(schemas.TOPIC_SCHEMAS), topics - set(schemas.TOPIC_SCHEMAS)
+    assert {"/scene", "/tf", names.TOPIC_MOTOR_STATE, names.TOPIC_TICK} <= topics
