@@ -90,3 +90,15 @@ def test_cli_info_and_recover(toy_log: ToyLog, tmp_path: Path,
     assert "status:    complete" in capsys.readouterr().out
     assert main(["log", "info", str(tmp_path / "none.mcap")]) == 1
     assert "no such file" in capsys.readouterr().err
+
+
+def test_force_closure_map_of_a_catalogue_object(toy_log: ToyLog) -> None:
+    run = report.summarise_run(toy_log("fc", 300, metadata={"tiltd.run": {
+        "object": "yoga-block", "tilt_control": "motion", "friction": {"mu_c": 0.2}}}))
+    fc = report.force_closure_map_for(run, n_grid=20)
+    assert fc is not None
+    theta, delta, closed = fc
+    assert closed.shape == (len(theta), len(delta)) == (20, 20)
+    assert 0 < closed.sum() < closed.size
+    run.object = "not-in-the-catalogue"
+    assert report.force_closure_map_for(run) is None

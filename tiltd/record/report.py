@@ -8,8 +8,9 @@ the phase timeline (``phase`` of ``/tiltd/tick``) and the (theta, delta) path
 (keys ``object``, ``tilt_control``) like the paper's table (Fig. 5c).
 
 Plots (PNG, matplotlib Agg): torque of both motors against command number (the paper's
-Fig. 5b), the phase timeline, and the (theta, delta) path, over the force-closure map when
-``tiltd.mechanics`` offers one (optional: see ``_force_closure_map``).
+Fig. 5b), the phase timeline, and the (theta, delta) path, over the planner's force-closure map
+of the first run's object when ``tiltd.mechanics`` knows it (optional import: see
+``force_closure_map_for``).
 """
 
 from __future__ import annotations
@@ -18,13 +19,13 @@ import bisect
 import logging
 import math
 import statistics
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from tiltd import names
-from tiltd.errors import RecordError
+from tiltd.errors import RecordError, TiltdError
 from tiltd.record.reader import read_log
 
 log = logging.getLogger(__name__)
@@ -40,6 +41,8 @@ class RunSummary:
     path: str
     object: str = "?"
     tilt_control: str = "?"
+    alpha_deg: float = 90.0                 # angle between the supports
+    friction: dict[str, float] = field(default_factory=dict)
     success: bool | None = None
     max_tau_nm: dict[int, float] = field(default_factory=dict)
     commands: int = 0
@@ -90,6 +93,8 @@ def summarise_run(path: str | Path) -> RunSummary:
     config = contents.metadata_json("tiltd.config") or {}
     run.object = str(meta.get("object", config.get("sim", {}).get("scenario", "?")))
     run.tilt_control = str(meta.get("tilt_control", meta.get("mode", "?")))
+    run.alpha_deg = float(meta.get("alpha_deg", 90.0))
+    run.friction = {k: float(v) for k, v in dict(meta.get("friction", {})).items()}
 
     state_t: list[int] = []
     state_tau: list[dict[int, float]] = []
@@ -163,18 +168,30 @@ def format_table(rows: Sequence[GroupRow]) -> str:
     return "\n".join(lines)
 
 
-def _force_closure_map() -> Callable[..., Any] | None:
-    """The planner's map builder if ``tiltd.mechanics`` exposes one, else None.
+def force_closure_map_for(run: RunSummary, n_grid: int = 60) -> tuple[Any, Any, Any] | None:
+    """The planner's force-closure map for the run's object, or None.
 
-    Looked up by duck typing so reports work without the planner: a callable
-    ``force_closure_map()`` returning ``(theta_rad_grid, delta_m_grid, closed_bool_grid)``.
+    Needs ``tiltd.mechanics`` (optional import) and a run object that is in its catalogue;
+    friction and support angle come from ``tiltd.run`` metadata (``friction`` =
+    ``{mu_a, mu_b, mu_c}``, ``alpha_deg``), defaulting to the paper's planning figure
+    (0.1 at A and B, 0.2 at C, 90 degrees). Returns ``(theta_rad, delta_m, closed[theta, delta])``.
     """
     try:
-        from tiltd import mechanics
+        from tiltd.mechanics.force_closure import Friction
+        from tiltd.mechanics.maps import force_closure_map, grid_axes
+        from tiltd.mechanics.objects import get_object
     except ImportError:
         return None
-    fn = getattr(mechanics, "force_closure_map", None)
-    return fn if callable(fn) else None
+    try:
+        profile = get_object(run.object)
+    except (TiltdError, KeyError):
+        return None
+    mu = {"mu_a": 0.1, "mu_b": 0.1, "mu_c": 0.2, **run.friction}
+    theta, delta = grid_axes(profile, n_grid)
+    fc = force_closure_map(profile, math.radians(run.alpha_deg),
+                           Friction(float(mu["mu_a"]), float(mu["mu_b"]), float(mu["mu_c"])),
+                           theta, delta, workers=1)
+    return fc.theta_rad, fc.delta_m, fc.closed
 
 
 def plot_runs(runs: Sequence[RunSummary], out_dir: str | Path) -> list[Path]:
@@ -228,13 +245,17 @@ def plot_runs(runs: Sequence[RunSummary], out_dir: str | Path) -> list[Path]:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    fc_map = _force_closure_map()
-    if fc_map is not None:
+    fc_map = None
+    if runs:
         try:
-            theta, delta, closed = fc_map()
-            ax.contourf(theta, delta, closed, levels=[0.5, 1.5], colors=["#cfe8cf"])
+            fc_map = force_closure_map_for(runs[0])
         except Exception:  # the map is decoration; the path is the point
             log.warning("force-closure map failed; plotting the path alone", exc_info=True)
+    if fc_map is not None:
+        theta, delta, closed = fc_map
+        ax.contourf(theta, delta, closed.T.astype(float), levels=[0.5, 1.5],
+                    colors=["#cfe8cf"])
+        ax.plot([], [], color="#cfe8cf", lw=6, label=f"force closure ({runs[0].object})")
     for run in runs:
         if run.path_theta_delta:
             th, de = zip(*run.path_theta_delta, strict=True)
@@ -242,6 +263,7 @@ def plot_runs(runs: Sequence[RunSummary], out_dir: str | Path) -> list[Path]:
     ax.set_xlabel("theta (rad)")
     ax.set_ylabel("delta (m)")
     ax.set_title("(theta, delta) path" + (" over force-closure map" if fc_map else ""))
+    ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     written.append(out / "theta_delta_path.png")
