@@ -50,31 +50,73 @@ def _decode_field(f: FieldSpec, u: int) -> float:
     return float(u)
 
 
+class Packer:
+    """A layout compiled once for speed: pack and unpack in one pass, no attribute lookups.
+
+    Arithmetic is written exactly as in the reference firmware's float_to_uint/uint_to_float
+    (``(x - min) * mask / (max - min)``), so rounding at exact boundaries is reproducible.
+    """
+
+    __slots__ = ("_fields", "_truncate", "layout", "length")
+
+    def __init__(self, layout: Layout, rounding: str = "truncate") -> None:
+        self.layout = layout
+        self.length = layout.length
+        self._truncate = rounding == "truncate"
+        total = 8 * layout.length
+        self._fields = tuple(
+            (f, f.name, f.kind, total - f.bit - f.bits, (1 << f.bits) - 1,
+             f.bits // 8 if f.byte_order == "little" else 0, f.min, f.max, f.max - f.min,
+             f.scale, f.offset)
+            for f in layout.fields)
+
+    def pack(self, values: Mapping[str, float]) -> bytes:
+        """Pack named physical values into bytes (missing fields are 0). Raises CodecError."""
+        n = 0
+        get = values.get
+        for f, name, kind, shift, mask, little, lo, hi, span, scale, offset in self._fields:
+            if kind == "fixed":
+                x = get(name, 0.0)
+                if not isinstance(x, (int, float)) or not math.isfinite(x):
+                    raise CodecError(f"field {name}: expected a finite number, got {x!r}")
+                v = x / scale if scale != 1.0 else x
+                v = lo if v < lo else min(v, hi)
+                u_f = (v - lo) * mask / span
+                u = int(u_f) if self._truncate else int(u_f + 0.5)
+                u = min(u, mask)
+            else:
+                u = _encode_field(f, get(name, 0.0), "round")
+            if little:
+                u = int.from_bytes(u.to_bytes(little, "big"), "little")
+            n |= u << shift
+        return n.to_bytes(self.length, "big")
+
+    def unpack(self, data: bytes) -> dict[str, float]:
+        """Unpack bytes into named physical values; the length must match exactly."""
+        if len(data) != self.length:
+            raise CodecError(f"expected {self.length} data bytes, got {len(data)}")
+        n = int.from_bytes(data, "big")
+        out: dict[str, float] = {}
+        for f, name, kind, shift, mask, little, lo, _hi, span, scale, _off in self._fields:
+            u = (n >> shift) & mask
+            if little:
+                u = int.from_bytes(u.to_bytes(little, "big"), "little")
+            if kind == "fixed":
+                x = u * span / mask + lo
+                out[name] = x * scale if scale != 1.0 else x
+            else:
+                out[name] = _decode_field(f, u)
+        return out
+
+
 def pack(layout: Layout, values: Mapping[str, float], rounding: str) -> bytes:
     """Pack named physical values into the layout's bytes (missing fields are 0)."""
-    total = 8 * layout.length
-    n = 0
-    for f in layout.fields:
-        u = _encode_field(f, values.get(f.name, 0.0), rounding)
-        if f.byte_order == "little":
-            u = int.from_bytes(u.to_bytes(f.bits // 8, "big"), "little")
-        n |= u << (total - f.bit - f.bits)
-    return n.to_bytes(layout.length, "big")
+    return Packer(layout, rounding).pack(values)
 
 
 def unpack(layout: Layout, data: bytes) -> dict[str, float]:
     """Unpack bytes into named physical values; the length must match exactly."""
-    if len(data) != layout.length:
-        raise CodecError(f"expected {layout.length} data bytes, got {len(data)}")
-    total = 8 * layout.length
-    n = int.from_bytes(data, "big")
-    out: dict[str, float] = {}
-    for f in layout.fields:
-        u = (n >> (total - f.bit - f.bits)) & ((1 << f.bits) - 1)
-        if f.byte_order == "little":
-            u = int.from_bytes(u.to_bytes(f.bits // 8, "big"), "little")
-        out[f.name] = _decode_field(f, u)
-    return out
+    return Packer(layout).unpack(data)
 
 
 class MotorCodec:
@@ -82,7 +124,8 @@ class MotorCodec:
 
     def __init__(self, profile: FirmwareProfile) -> None:
         self.profile = profile
-        self._cmd = profile.command_layout
+        self._cmd = Packer(profile.command_layout, profile.rounding)
+        self._reply = Packer(profile.reply, profile.rounding)
         self._specials = {f.data: name for name, f in profile.frames.items()}
 
     # ---- host side -----------------------------------------------------------------------
@@ -128,7 +171,7 @@ class MotorCodec:
         if motor_id is None:
             raise CodecError(f"id 0x{frame.arbitration_id:03X} is no reply of "
                              f"{self.profile.name}")
-        v = unpack(self.profile.reply, frame.data)
+        v = self._reply.unpack(frame.data)
         if "motor_id" in v and int(v["motor_id"]) != motor_id:
             raise CodecError(f"reply on id of motor {motor_id} names motor {int(v['motor_id'])}")
         temp = v.get("temperature_c")
@@ -153,7 +196,7 @@ class MotorCodec:
         special = self._specials.get(bytes(frame.data))
         if special is not None:
             return FirmwareCommand(motor_id, special, opcode=frame.data[0])
-        v = unpack(self._cmd, frame.data)
+        v = self._cmd.unpack(frame.data)
         cmd = MotorCommand(v.get("p_rad", 0.0), v.get("v_rad_s", 0.0), v.get("kp", 0.0),
                            v.get("kd", 0.0), v.get("t_ff_nm", 0.0))
         op = v.get("opcode")
@@ -169,5 +212,5 @@ class MotorCodec:
             "error_code": reply.error_code or 0, "voltage_v": reply.voltage_v or 0.0,
             "opcode": opcode, "reserved": 0,
         }
-        data = pack(self.profile.reply, values, self.profile.rounding)
+        data = self._reply.pack(values)
         return Frame(self.profile.ids.reply_id(motor_id), data)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from tiltd.codec.layout import MotorCodec, pack
+from tiltd.codec.layout import MotorCodec
 from tiltd.codec.types import Frame, MotorCommand
 
 
@@ -14,5 +14,5 @@ class MitCodec(MotorCodec):
         self._check_id(motor_id)
         values = {"p_rad": cmd.p_rad, "v_rad_s": cmd.v_rad_s, "kp": cmd.kp, "kd": cmd.kd,
                   "t_ff_nm": cmd.t_ff_nm}
-        data = pack(self._cmd, values, self.profile.rounding)
+        data = self._cmd.pack(values)
         return Frame(self.profile.ids.command_id(motor_id), data)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from tiltd.codec.layout import MotorCodec, pack
+from tiltd.codec.layout import MotorCodec
 from tiltd.codec.types import Frame, MotorCommand
 from tiltd.errors import CodecError
 
@@ -30,5 +30,5 @@ class NcCodec(MotorCodec):
         if isinstance(tau_nm, (int, float)) and math.isfinite(tau_nm):  # pack() rejects others
             tau_nm = min(max(tau_nm, -lim), lim)
         d = self.profile.command_duration_s if duration_s is None else duration_s
-        data = pack(self._cmd, {"t_ff_nm": tau_nm, "duration_s": d}, self.profile.rounding)
+        data = self._cmd.pack({"t_ff_nm": tau_nm, "duration_s": d})
         return Frame(self.profile.ids.command_id(motor_id), data)
