@@ -225,3 +225,31 @@ def test_shipped_foxglove_layout_names_real_topics_and_panels() -> None:
     topics = set(re.findall(r'"(/[a-z/]+)[.":]', text))
     assert topics <= set(schemas.TOPIC_SCHEMAS), topics - set(schemas.TOPIC_SCHEMAS)
     assert {"/scene", "/tf", names.TOPIC_MOTOR_STATE, names.TOPIC_TICK} <= topics
+
+
+def test_open_run_log_from_the_config_section(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from tiltd.config import RecordSection
+    from tiltd.record.runlog import open_run_log
+
+    section = RecordSection(dir="runs", chunk_size=4096)
+    assert open_run_log(replace(section, enabled=False)) is None
+    rec = open_run_log(section, base_dir=tmp_path, config={"robot": {"name": "palm"}},
+                       config_toml="[robot]\n", firmware_profiles={"ht8108-j6-mit": "x = 1"},
+                       robot_description=("default.toml", "l1_m = 0.1"),
+                       controller_factory="tiltd.record.toy:make_controller",
+                       run={"object": "yoga-block", "tilt_control": "motion"},
+                       versions={"firmware_1": "J6 v3"})
+    assert rec is not None
+    assert rec.options.chunk_size == 4096
+    stats = rec.close()
+    (path,) = stats.files
+    assert path.parent == tmp_path / "runs"
+    log = read_log(path)
+    assert log.metadata_json("tiltd.run") == {"object": "yoga-block", "tilt_control": "motion"}
+    assert log.metadata["tiltd.controller"] == {"factory": "tiltd.record.toy:make_controller"}
+    assert log.metadata["tiltd.versions"]["firmware_1"] == "J6 v3"
+    assert log.metadata["tiltd.versions"]["python"]
+    assert set(log.attachments) == {"config.toml", "firmware_profiles/ht8108-j6-mit.toml",
+                                    "robot/default.toml"}
