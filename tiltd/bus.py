@@ -97,9 +97,9 @@ class MotorBus:
         return {m: t.stats() for m, t in self.trackers.items()}
 
     # ---- frames --------------------------------------------------------------------------
-    def _send(self, frame: Frame, what: str) -> None:
+    def _send(self, frame: Frame, what: str, t: MotorTracker) -> None:
         msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
-                          is_extended_id=frame.arbitration_id > 0x7FF)
+                          is_extended_id=t.spec.profile.ids.extended)
         try:
             self.can_bus.send(msg)
         except can.CanError as exc:
@@ -194,7 +194,7 @@ class MotorBus:
                 frame = t.command_frame(cmd)
             except CodecError as exc:
                 raise MotorFault(f"motor {m}: command {cmd} not encodable: {exc}") from exc
-            self._send(frame, f"command to motor {m}")
+            self._send(frame, f"command to motor {m}", t)
             pending.add(m)
         await self._collect(pending, deadline_ns)
         for m in pending:
@@ -221,7 +221,8 @@ class MotorBus:
             return set()
         pending = set()
         for t in motors:
-            self._send(t.codec.encode_special(t.motor_id, name), f"{name} to motor {t.motor_id}")
+            self._send(t.codec.encode_special(t.motor_id, name), f"{name} to motor {t.motor_id}",
+                       t)
             pending.add(t.motor_id)
         delay_s = max(t.spec.profile.frames[name].delay_s for t in motors)
         deadline = self.clock.now_ns() + round(delay_s * 1e9)
@@ -266,7 +267,7 @@ class MotorBus:
         sent = []
         for t in self._order:
             try:
-                self._send(t.codec.encode_special(t.motor_id, "exit"), f"exit to {t.motor_id}")
+                self._send(t.codec.encode_special(t.motor_id, "exit"), f"exit to {t.motor_id}", t)
                 sent.append(t)
             except BusError as exc:
                 first = first or exc
