@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
+from tests.runtime.fakes import FakeBus
 from tiltd.config import load_config
 from tiltd.runtime.clock import VirtualClock
 from tiltd.runtime.daemon import EXIT_FAILED, EXIT_OK, Daemon, Extras
 from tiltd.runtime.sdnotify import Notifier
-from tests.runtime.fakes import FakeBus
 
 
 class FakeSystemd:

@@ -4,23 +4,24 @@ from __future__ import annotations
 
 import asyncio
 import json
+from itertools import pairwise
 
 import pytest
 
+from tests.runtime.fakes import FakeMotors
 from tiltd.codec.types import MotorCommand
 from tiltd.runtime.clock import VirtualClock, WallClock
 from tiltd.runtime.controller import HoldController
 from tiltd.runtime.scheduler import PROTECTIVE_STOP, ControlLoop, TickRecord
 from tiltd.runtime.wake import make_waker
-from tests.runtime.fakes import FakeMotors
 
 PERIOD_NS = 1_000_000
 
 
 def make_loop(clock, motors: FakeMotors, **kw) -> ControlLoop:
-    args = dict(clock=clock, exchange=motors.exchange, controller=HoldController(20.0, 0.5),
-                motor_ids=(1, 2), rate_hz=1000, reply_timeout_ns=700_000,
-                max_consecutive_overruns=10, stop_ramp_s=0.05)
+    args = {"clock": clock, "exchange": motors.exchange,
+            "controller": HoldController(20.0, 0.5), "motor_ids": (1, 2), "rate_hz": 1000,
+            "reply_timeout_ns": 700_000, "max_consecutive_overruns": 10, "stop_ramp_s": 0.05}
     args.update(kw)
     return ControlLoop(**args)
 
@@ -75,7 +76,7 @@ def test_controlled_stop_ramps_to_zero_then_sends_zero() -> None:
     ramp = [cmds[1] for cmds in motors.sent[102:]]
     kps = [c.kp for c in ramp]
     assert kps[0] < 20.0
-    assert all(a >= b for a, b in zip(kps, kps[1:]))
+    assert all(a >= b for a, b in pairwise(kps))
     assert motors.sent[-1] == {1: MotorCommand(), 2: MotorCommand()}
     assert 0.0 < motors.sent[-2][1].kp < 2.0          # the ramp's last step, then the zero
     assert len(ramp) <= 20 + 3                           # bounded: the ramp plus the zero
@@ -110,7 +111,7 @@ def test_a_long_stall_skips_slots_instead_of_bursting() -> None:
     run(loop, 0.05)
     assert loop.stats.overruns == 1
     assert loop.stats.skipped_ticks == 4     # slots at 22..25 ms; the 26 ms slot runs late
-    gaps = [b.wake_ns - a.wake_ns for a, b in zip(records, records[1:])]
+    gaps = [b.wake_ns - a.wake_ns for a, b in pairwise(records)]
     assert min(gaps) >= 500_000          # never two ticks back to back
     late = [r for r in records if r.wake_ns > r.deadline_ns]
     assert len(late) == 1                # only the tick right after the stall is late

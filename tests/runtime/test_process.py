@@ -133,7 +133,7 @@ def test_run_with_no_arguments_but_a_duration_works(tmp_path: Path) -> None:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("TILTD_", "NOTIFY_"))}
     out = subprocess.run([sys.executable, "-m", "tiltd", "run", "--duration", "0.5",
                           "--stats-json", "s.json"], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=60)
+                         capture_output=True, text=True, check=False, timeout=60)
     assert out.returncode == 0, out.stderr[-2000:]
     report = json.loads((tmp_path / "s.json").read_text())
     for key in ("ticks", "rate_hz", "lateness_us", "late_over_1ms", "overruns", "compute_us",
@@ -147,7 +147,7 @@ def test_lockstep_runs_are_identical(tmp_path: Path) -> None:
     def once(name: str) -> dict:
         out = subprocess.run([sys.executable, "-m", "tiltd", "run", "--lockstep", "--duration",
                               "2", "--stats-json", name], cwd=tmp_path, capture_output=True,
-                             text=True, timeout=60)
+                             text=True, check=False, timeout=60)
         assert out.returncode == 0, out.stderr[-2000:]
         return json.loads((tmp_path / name).read_text())
 
@@ -161,6 +161,6 @@ def test_bad_config_fails_before_anything_starts(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("[control]\nwake = \"never\"\n")
     out = subprocess.run([sys.executable, "-m", "tiltd", "run", "--config", str(bad)],
-                         capture_output=True, text=True, timeout=60)
+                         capture_output=True, text=True, check=False, timeout=60)
     assert out.returncode == 1
     assert str(bad) in out.stderr and "control.wake" in out.stderr

@@ -47,7 +47,7 @@ def test_systemd_analyze_verify_passes(tmp_path: Path) -> None:
     unit = tmp_path / "tiltd.service"
     unit.write_text(text)
     out = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True,
-                         text=True, timeout=60)
+                         text=True, check=False, timeout=60)
     assert out.returncode == 0, out.stderr
     assert "tiltd.service" not in out.stderr, out.stderr    # no warning about our unit
 

@@ -69,7 +69,7 @@ class VirtualClock:
     Time never goes backwards; sleeping to a past time only yields.
     """
 
-    __slots__ = ("_t_ns", "_hooks")
+    __slots__ = ("_hooks", "_t_ns")
 
     def __init__(self, start_ns: int = 0) -> None:
         if start_ns < 0:

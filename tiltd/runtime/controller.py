@@ -24,7 +24,7 @@ from tiltd.codec.types import MotorCommand
 
 StateT = TypeVar("StateT")
 InputsT = TypeVar("InputsT")
-OutputsT = TypeVar("OutputsT", bound="ControllerOutputsLike")
+OutputsT = TypeVar("OutputsT", bound="ControllerOutputsLike", covariant=True)
 
 
 class ControllerOutputsLike(Protocol):

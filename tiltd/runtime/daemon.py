@@ -17,7 +17,7 @@ import asyncio
 import logging
 import signal
 import time
-from collections.abc import Awaitable, Callable, Mapping
+from collections.abc import Callable, Coroutine, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -59,7 +59,7 @@ class Extras:
 
     sinks: list[Sink] = field(default_factory=list)
     event_sinks: list[Callable[[LoopEvent], None]] = field(default_factory=list)
-    tasks: list[Callable[[Daemon], Awaitable[None]]] = field(default_factory=list)
+    tasks: list[Callable[[Daemon], Coroutine[Any, Any, None]]] = field(default_factory=list)
     closers: list[Callable[[], Any]] = field(default_factory=list)
 
 
@@ -147,7 +147,7 @@ class Daemon:
         try:
             self.realtime = apply_process_settings(cfg.realtime)
             if self._motors is None:
-                from tiltd.runtime.deploy import build_motors   # the sim import stays lazy
+                from tiltd.runtime.deploy import build_motors  # the sim import stays lazy
 
                 self.deployment = build_motors(cfg, self.clock)
                 self._motors = self.deployment.bus
@@ -186,7 +186,7 @@ class Daemon:
                 exit_code = EXIT_ABORTED
             else:
                 raise
-        except Exception as exc:  # noqa: BLE001 -- any failure ends in the same safe stop
+        except Exception as exc:
             self.error = exc
             self.stop_reason = "error"
             log.error("daemon failed: %s: %s", type(exc).__name__, exc, exc_info=exc)

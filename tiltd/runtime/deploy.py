@@ -130,8 +130,8 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
         sim_bus = can.Bus(interface="virtual", channel=cfg.can.channel)
         emu = EmulatedMotors(sim_bus, {s.motor_id: s.profile for s in specs},
                              build_load(cfg, specs), seed=cfg.sim.seed, start_ns=clock.now_ns())
-        kwargs: dict[str, Any] = dict(reply_timeout_ns=cfg.can.reply_timeout_us * 1000,
-                                      max_missed=cfg.can.max_missed)
+        kwargs: dict[str, Any] = {"reply_timeout_ns": cfg.can.reply_timeout_us * 1000,
+                                  "max_missed": cfg.can.max_missed}
         fault = _fault_hook(cfg, emu, clock.now_ns())
         if isinstance(clock, VirtualClock):
             if fault is not None:

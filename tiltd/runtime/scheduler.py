@@ -277,8 +277,7 @@ class ControlLoop:
             stats.overruns += 1
             self._consecutive_overruns += 1
             self._good_ticks = 0
-            if self._consecutive_overruns > stats.max_consecutive_overruns:
-                stats.max_consecutive_overruns = self._consecutive_overruns
+            stats.max_consecutive_overruns = max(stats.max_consecutive_overruns, self._consecutive_overruns)
             if self._consecutive_overruns > self.max_consecutive_overruns:
                 self.protective_stop(f"{self._consecutive_overruns} consecutive overruns")
         else:

@@ -27,7 +27,7 @@ def _cpu_s() -> float:
 class Histogram:
     """Counts of durations (ns in, us out); exact max; percentiles to a bin's upper edge."""
 
-    __slots__ = ("counts", "n", "max_ns", "sum_ns")
+    __slots__ = ("counts", "max_ns", "n", "sum_ns")
 
     def __init__(self) -> None:
         self.counts = [0] * (_LINEAR_US + _PER_OCTAVE * _OCTAVES + 1)
@@ -38,7 +38,7 @@ class Histogram:
     @staticmethod
     def bin_of(us: int) -> int:
         if us < _LINEAR_US:
-            return us if us > 0 else 0
+            return max(0, us)
         k = _LINEAR_US + int(math.log2(us / _LINEAR_US) * _PER_OCTAVE)
         return min(k, _LINEAR_US + _PER_OCTAVE * _OCTAVES)
 
@@ -50,13 +50,11 @@ class Histogram:
         return _LINEAR_US * 2.0 ** ((index - _LINEAR_US + 1) / _PER_OCTAVE)
 
     def add(self, ns: int) -> None:
-        if ns < 0:
-            ns = 0
+        ns = max(ns, 0)
         self.counts[self.bin_of(ns // 1000)] += 1
         self.n += 1
         self.sum_ns += ns
-        if ns > self.max_ns:
-            self.max_ns = ns
+        self.max_ns = max(self.max_ns, ns)
 
     def percentile_us(self, q: float) -> float:
         """The ``q``-th percentile (0..100) in us; 0.0 when empty; never above the max."""
