@@ -66,3 +66,11 @@ def test_frame_decode(capsys: pytest.CaptureFixture[str]) -> None:
     assert rc == 1 and "expected 6 data bytes" in err
     rc, _, err = run(capsys, "frame", "decode", "--profile", "ht8108-j6-mit", "zz")
     assert rc == 1
+
+
+def test_sim_serve_command_on_virtual(capsys: pytest.CaptureFixture[str]) -> None:
+    rc, _, err = run(capsys, "sim", "serve", "--interface", "virtual", "--channel",
+                     "tiltd-cli-serve", "--motors", "1", "--duration", "0.1")
+    assert rc == 0 and "serving motors [1]" in err
+    rc, _, err = run(capsys, "sim", "serve", "--interface", "no-such-iface", "--duration", "0")
+    assert rc == 1 and "cannot open CAN bus" in err

@@ -246,3 +246,28 @@ def test_unknown_motor_is_refused() -> None:
                 await r.bus.exchange({1: MotorCommand(p_rad=math.nan)})
             await r.bus.stop()
     run(go())
+
+
+def test_mixed_profiles_on_one_bus() -> None:
+    async def go() -> None:
+        mit, nc = load_profile("ht8108-j6-mit"), load_profile("ht8108-j6-nc")
+        with rig(mit, specs=[MotorSpec(1, mit), MotorSpec(2, nc)]) as r:
+            s = await r.bus.start()
+            assert s[1].temperature_c is None and s[2].temperature_c == 25.0
+            s = await r.tick({1: MotorCommand(0.3, **HOLD), 2: MotorCommand(-0.3, **HOLD)}, 800)
+            assert s[1].q_rad == pytest.approx(0.3, abs=0.01)
+            assert s[2].q_rad == pytest.approx(-0.3, abs=0.01)
+            await r.bus.stop()
+    run(go())
+
+
+def test_async_context_manager_stops_after_fault() -> None:
+    async def go() -> None:
+        with rig(max_missed=2) as r:
+            with pytest.raises(MotorFault):
+                async with r.bus:
+                    r.sim.set_faults(FaultConfig(dead_motors=frozenset({1})))
+                    await r.tick({1: MotorCommand(), 2: MotorCommand()}, 5)
+            r.sim.set_faults(None)
+            assert not r.sim.motor(2).motor_mode  # exit reached the live motor
+    run(go())
