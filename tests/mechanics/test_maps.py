@@ -76,3 +76,16 @@ def test_necessary_conditions_never_drop_a_closed_configuration() -> None:
         need = necessary_mask(arr.points, arr.normals, mu).reshape(full.shape)
         assert np.all(need[full])
         assert not np.all(need)       # and they do prune something
+
+
+def test_fast_map_is_exact_on_random_objects_and_frictions() -> None:
+    rng = np.random.default_rng(11)
+    for _ in range(8):
+        bottom = rng.uniform(0.04, 0.3)
+        obj = make_profile("r", bottom, bottom + rng.uniform(0.0, 0.06), rng.uniform(0.03, 0.3))
+        alpha = np.radians(rng.uniform(50, 90))
+        fr = Friction(*rng.uniform(0.02, 0.7, 3))
+        th, de = grid_axes(obj, 45, 31)
+        full = margin_map(obj, alpha, fr, th, de) > MARGIN_TOL
+        fast = force_closure_map(obj, alpha, fr, th, de, workers=1, stride=6)
+        assert np.array_equal(fast.closed, full)

@@ -9,12 +9,15 @@ normals are fixed and only C slides along the edge, ``C = C0 + delta e``. If int
 f1 at delta1 and f2 at delta2 have friction reserves >= t, a positive combination of them is
 an internal force at any delta between, with reserve >= t (the moment of the C force varies
 with delta through its normal component ``cross2(e, f_C) = f_nC >= 0`` only). So the margin
-is quasi-concave in delta, and each row's force-closure set is one interval. Per row the map
-(1) drops points that fail cheap necessary conditions (:func:`necessary_mask`), (2) solves
-the LP on every ``stride``-th point, (3) finds the interval's ends by bisection between a
-negative and a positive sample, or, when no sample is positive, searches the two cells around
-the best sample (unimodality). All LPs of a stage are batched (``BatchSolver``), and rows are
-split across worker processes (``workers``, fork start method).
+is quasi-concave in delta, and each row's force-closure set is one interval. The map
+(1) drops points that fail cheap necessary conditions (:func:`necessary_mask`); (2) on key
+rows (every 8th) solves the LP on every ``stride``-th point, or, when no sample is positive,
+on the two cells around the best sample (unimodality); (3) on the rows between, tries the
+interval interpolated from the neighbouring key rows (its middle and ends), falling back to
+(2) when that finds no positive point; (4) finds each interval's ends by bisection between
+the outermost positive and the nearest negative samples. All LPs of a stage are batched
+(``BatchSolver``), and blocks of rows are split across worker processes (``workers``, fork
+start method).
 """
 
 from __future__ import annotations
@@ -87,101 +90,147 @@ def necessary_mask(points: np.ndarray, normals: np.ndarray, mu: np.ndarray) -> n
     return ok
 
 
-@dataclass(slots=True)
-class _Row:
-    lo: int                 # first index that passes the necessary conditions
-    hi: int                 # last one
-    samples: list[int]
-    closed: np.ndarray      # (n_delta,) result
+class _RowSearch:
+    """Evaluated margins of a block of rows and the interval search on them."""
 
+    def __init__(self, profile: ObjectProfile, alpha_rad: float, friction: Friction,
+                 theta: np.ndarray, delta: np.ndarray) -> None:
+        self.solver = BatchSolver()
+        self.n_t, self.n_d = theta.size, delta.size
+        th, de = np.meshgrid(theta, delta, indexing="ij")
+        arr = contact_arrays(profile, alpha_rad, th.ravel(), de.ravel())
+        self.mu = friction.as_array()
+        self.valid = arr.valid.reshape(self.n_t, self.n_d)
+        need = arr.valid & necessary_mask(arr.points, arr.normals, self.mu)
+        self.need = need.reshape(self.n_t, self.n_d)
+        self.pts = arr.points.reshape(self.n_t, self.n_d, 3, 2)
+        self.nrm = arr.normals.reshape(self.n_t, self.n_d, 3, 2)
+        self.known: list[dict[int, float]] = [{} for _ in range(self.n_t)]   # LP margins
+        self.dead: list[set[int]] = [set() for _ in range(self.n_t)]   # pruned: negative
+        self.lo = np.full(self.n_t, -1)
+        self.hi = np.full(self.n_t, -2)
+        for i in range(self.n_t):
+            idx = np.flatnonzero(self.need[i])
+            if idx.size:
+                self.lo[i], self.hi[i] = idx[0], idx[-1]
+        self.closed = np.zeros((self.n_t, self.n_d), bool)
 
-def _rows_closed(profile: ObjectProfile, alpha_rad: float, friction: Friction,
-                 theta: np.ndarray, delta: np.ndarray, stride: int) -> tuple[np.ndarray, int]:
-    """The staged interval search for a block of rows; returns (closed, number of LPs)."""
-    solver = BatchSolver()
-    n_t, n_d = theta.size, delta.size
-    th, de = np.meshgrid(theta, delta, indexing="ij")
-    arr = contact_arrays(profile, alpha_rad, th.ravel(), de.ravel())
-    mu = friction.as_array()
-    need = arr.valid & necessary_mask(arr.points, arr.normals, mu)
-    need = need.reshape(n_t, n_d)
-    pts = arr.points.reshape(n_t, n_d, 3, 2)
-    nrm = arr.normals.reshape(n_t, n_d, 3, 2)
-    known: dict[tuple[int, int], float] = {}
-
-    def evaluate(cells: list[tuple[int, int]]) -> None:
-        todo = [c for c in dict.fromkeys(cells) if c not in known]
-        lp = [c for c in todo if need[c]]
-        for c in todo:
-            if not need[c]:
-                known[c] = -np.inf
+    def evaluate(self, cells: list[tuple[int, int]], force: bool = False) -> None:
+        """Margins of ``cells`` (row, column). Cells failing the necessary conditions are
+        marked dead (negative) without an LP unless ``force`` (valid poses only): the unimodal
+        search needs true values at its samples."""
+        lp = []
+        for i, j in dict.fromkeys(cells):
+            if j in self.known[i] or (j in self.dead[i] and not force):
+                continue
+            if self.need[i, j] or (force and self.valid[i, j]):
+                lp.append((i, j))
+            elif force:
+                self.known[i][j] = -np.inf      # invalid pose: its true value
+            else:
+                self.dead[i].add(j)
         if lp:
             ii = np.array([c[0] for c in lp])
             jj = np.array([c[1] for c in lp])
-            vals = solver.margins(pts[ii, jj], nrm[ii, jj], mu[None, :])
-            known.update(zip(lp, vals.tolist()))
+            vals = self.solver.margins(self.pts[ii, jj], self.nrm[ii, jj], self.mu[None, :])
+            for (i, j), v in zip(lp, vals.tolist()):
+                self.known[i][j] = v
+                self.dead[i].discard(j)
 
-    rows: list[_Row] = []
-    for i in range(n_t):
-        idx = np.flatnonzero(need[i])
-        closed = np.zeros(n_d, bool)
-        if idx.size == 0:
-            rows.append(_Row(-1, -1, [], closed))
-            continue
-        lo, hi = int(idx[0]), int(idx[-1])
-        samples = sorted(set(range(lo, hi + 1, stride)) | {hi})
-        rows.append(_Row(lo, hi, samples, closed))
-    # Stage 1: coarse samples (evaluated by LP even where pruned inside [lo, hi]: the
-    # unimodal search below needs values, not only signs).
-    cells = [(i, j) for i, r in enumerate(rows) for j in r.samples]
-    for c in cells:
-        if not need[c]:
-            need[c] = arr.valid.reshape(n_t, n_d)[c]
-    evaluate(cells)
-    # Stage 2: per row, bracket the interval's ends or the cells around the best sample.
-    brackets: list[tuple[int, int, int, bool]] = []   # (row, negative j, positive j, is_left)
-    scan: list[tuple[int, int]] = []
-    for i, r in enumerate(rows):
-        if not r.samples:
-            continue
-        vals = np.array([known[(i, j)] for j in r.samples])
-        pos = np.flatnonzero(vals > MARGIN_TOL)
-        if pos.size:
-            first, last = r.samples[pos[0]], r.samples[pos[-1]]
-            r.closed[first:last + 1] = True
-            if pos[0] > 0:
-                brackets.append((i, r.samples[pos[0] - 1], first, True))
-            if pos[-1] < len(r.samples) - 1:
-                brackets.append((i, r.samples[pos[-1] + 1], last, False))
-            continue
-        best = vals.max()
-        if not np.isfinite(best):
-            continue
-        for k in np.flatnonzero(vals >= best - 1e-12):
-            a = r.samples[max(k - 1, 0)]
-            b = r.samples[min(k + 1, len(r.samples) - 1)]
-            scan += [(i, j) for j in range(a + 1, b) if j not in r.samples]
-    evaluate(scan)
-    for c in scan:
-        if known[c] > MARGIN_TOL:
-            rows[c[0]].closed[c[1]] = True
-    # Stage 3: bisection rounds, every open bracket advanced in one batch per round.
-    while brackets:
-        mids = [(i, (neg + pos) // 2) for i, neg, pos, _ in brackets if abs(pos - neg) > 1]
-        evaluate(mids)
-        nxt = []
-        for i, neg, pos, left in brackets:
-            if abs(pos - neg) <= 1:
+    def coarse(self, rows: list[int], stride: int) -> None:
+        """Every ``stride``-th point of each row's candidate range; then, for rows with no
+        positive sample, every point of the two cells around the best sample (the margin is
+        unimodal along a row)."""
+        cells = []
+        for i in rows:
+            if self.lo[i] >= 0:
+                js = set(range(int(self.lo[i]), int(self.hi[i]) + 1, stride)) | {int(self.hi[i])}
+                cells += [(i, j) for j in sorted(js)]
+        self.evaluate(cells, force=True)
+        scan = []
+        for i in rows:
+            if self.lo[i] < 0 or self.positive(i):
                 continue
-            mid = (neg + pos) // 2
-            if known[(i, mid)] > MARGIN_TOL:
-                lo_j, hi_j = (mid, pos) if left else (pos, mid)
-                rows[i].closed[lo_j:hi_j + 1] = True
-                nxt.append((i, neg, mid, left))
-            else:
-                nxt.append((i, mid, pos, left))
-        brackets = nxt
-    return np.stack([r.closed for r in rows]), solver.lp_count
+            samples = sorted(j for j in self.known[i] if j not in self.dead[i])
+            vals = np.array([self.known[i][j] for j in samples])
+            if not np.isfinite(vals.max()):
+                continue
+            for k in np.flatnonzero(vals >= vals.max() - 1e-12):
+                a = samples[max(k - 1, 0)]
+                b = samples[min(k + 1, len(samples) - 1)]
+                scan += [(i, j) for j in range(a + 1, b)]
+        self.evaluate(scan, force=True)
+
+    def positive(self, i: int) -> list[int]:
+        return sorted(j for j, v in self.known[i].items() if v > MARGIN_TOL)
+
+    def bisect(self, rows: list[int]) -> None:
+        """Close each row's interval: bisection between the outermost positive samples and
+        the nearest negative ones (outside [lo, hi] everything is negative)."""
+        brackets = []          # (row, negative j, positive j)
+        for i in rows:
+            pos = self.positive(i)
+            if not pos:
+                continue
+            first, last = pos[0], pos[-1]
+            self.closed[i, first:last + 1] = True
+            neg = [j for j, v in self.known[i].items() if v <= MARGIN_TOL] + list(self.dead[i])
+            neg_left = [j for j in neg if j < first]
+            neg_right = [j for j in neg if j > last]
+            left = max(neg_left) if neg_left else int(self.lo[i]) - 1
+            right = min(neg_right) if neg_right else int(self.hi[i]) + 1
+            brackets += [(i, left, first), (i, right, last)]
+        while brackets:
+            brackets = [b for b in brackets if abs(b[2] - b[1]) > 1]
+            self.evaluate([(i, (neg + pos) // 2) for i, neg, pos in brackets])
+            nxt = []
+            for i, neg, pos in brackets:
+                mid = (neg + pos) // 2
+                if self.known[i].get(mid, -np.inf) > MARGIN_TOL:
+                    self.closed[i, min(mid, pos):max(mid, pos) + 1] = True
+                    nxt.append((i, neg, mid))
+                else:
+                    nxt.append((i, mid, pos))
+            brackets = nxt
+
+    def interval(self, i: int) -> tuple[int, int] | None:
+        idx = np.flatnonzero(self.closed[i])
+        return (int(idx[0]), int(idx[-1])) if idx.size else None
+
+
+def _rows_closed(profile: ObjectProfile, alpha_rad: float, friction: Friction,
+                 theta: np.ndarray, delta: np.ndarray, stride: int,
+                 key_every: int = 8) -> tuple[np.ndarray, int]:
+    """The staged interval search for a block of rows; returns (closed, number of LPs).
+
+    Key rows (every ``key_every``-th) get the coarse scan; the rows between them first try
+    the interval predicted from their key neighbours (its middle and both ends, one step in
+    and out), and fall back to the coarse scan only when that finds no positive point.
+    """
+    rs = _RowSearch(profile, alpha_rad, friction, theta, delta)
+    keys = sorted(set(range(0, rs.n_t, key_every)) | {rs.n_t - 1})
+    rs.coarse(keys, stride)
+    rs.bisect(keys)
+    others = [i for i in range(rs.n_t) if i not in set(keys)]
+    cells = []
+    for i in others:
+        k0 = max(k for k in keys if k < i)
+        k1 = min(k for k in keys if k > i)
+        a, b = rs.interval(k0), rs.interval(k1)
+        if a is None and b is None:
+            continue
+        a = a or b
+        b = b or a
+        assert a is not None and b is not None
+        w = (i - k0) / (k1 - k0)
+        lo_g = int(round((1 - w) * a[0] + w * b[0]))
+        hi_g = int(round((1 - w) * a[1] + w * b[1]))
+        guesses = {(lo_g + hi_g) // 2, lo_g - 1, lo_g, lo_g + 1, hi_g - 1, hi_g, hi_g + 1}
+        cells += [(i, j) for j in guesses if 0 <= j < rs.n_d]
+    rs.evaluate(cells)
+    rs.coarse([i for i in others if not rs.positive(i)], stride)
+    rs.bisect(others)
+    return rs.closed, rs.solver.lp_count
 
 
 def _worker(args: tuple[ObjectProfile, float, Friction, np.ndarray, np.ndarray, int]
@@ -215,8 +264,8 @@ def force_closure_map(profile: ObjectProfile, alpha_rad: float, friction: Fricti
         workers = max(1, getattr(pool, "_max_workers", workers))
     n_blocks = 1 if workers == 1 and not progress else max(workers * 4, 1)
     n_blocks = min(n_blocks, theta.size)
-    # Interleave rows across blocks so that each block gets a fair share of hard rows.
-    blocks = [np.arange(k, theta.size, n_blocks) for k in range(n_blocks)]
+    # Contiguous blocks of rows: the rows between key rows are predicted from their neighbours.
+    blocks = [b for b in np.array_split(np.arange(theta.size), n_blocks) if b.size]
     tasks = [(profile, alpha_rad, friction, theta[b], delta, stride) for b in blocks]
     closed = np.zeros((theta.size, delta.size), bool)
     lp_count = 0
