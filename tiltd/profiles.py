@@ -256,6 +256,13 @@ class _Reader:
         t = self.get(k, dict, None if optional else ..., "a table")
         return None if t is None else _Reader(self.source, t, self.key(k) + ".")
 
+    def estimated(self) -> None:
+        """``estimated = [...]``: which keys of this table are estimates (each must exist)."""
+        keys = self.get("estimated", list, [], "a list of the keys that are estimates")
+        for k in keys:
+            if k not in self.table or k == "estimated":
+                raise self.fail("estimated", f"names {k!r}, which is no key of this table")
+
     def done(self) -> None:
         extra = sorted(set(self.table) - self.used)
         if extra:
@@ -395,7 +402,7 @@ def parse_profile(data: Mapping[str, Any], source: str) -> FirmwareProfile:
         coulomb_nm=rm.num("coulomb_nm", lo=0.0, hi=1e3),
         encoder_bits=rm.integer("encoder_bits", lo=4, hi=24),
     )
-    rm.get("estimated", list, [], "a list of the keys that are estimates")
+    rm.estimated()
     rm.done()
     if mech.peak_torque_nm < mech.rated_torque_nm:
         raise rm.fail("peak_torque_nm", "expected peak >= rated torque")
@@ -408,7 +415,7 @@ def parse_profile(data: Mapping[str, Any], source: str) -> FirmwareProfile:
                           rt.num("thermal_resistance_c_w", positive=True),
                           rt.num("time_constant_s", positive=True),
                           rt.num("limit_c", lo=0, hi=300), rt.integer("error_code", hi=255))
-        rt.get("estimated", list, [], "a list of the keys that are estimates")
+        rt.estimated()
         rt.done()
         if thermal.error_code not in error_codes:
             raise rt.fail("error_code", "expected a code listed in [error_codes]")

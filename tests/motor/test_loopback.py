@@ -271,3 +271,18 @@ def test_async_context_manager_stops_after_fault() -> None:
             r.sim.set_faults(None)
             assert not r.sim.motor(2).motor_mode  # exit reached the live motor
     run(go())
+
+
+def test_frame_hook_sees_raw_frames() -> None:
+    seen: list[tuple[str, int, str]] = []
+
+    async def go() -> None:
+        with rig(frame_hook=lambda d, t, f: seen.append((d, t, f.cansend()))) as r:
+            await r.bus.start()
+            await r.tick({1: MotorCommand(0.0, **HOLD), 2: MotorCommand(0.0, **HOLD)})
+            await r.bus.stop()
+    run(go())
+    assert seen[0][0] == "tx" and seen[0][2] == "001#FFFFFFFFFFFFFFFC"
+    assert ("tx", 100_000_000, "001#7FFF7FF3337AD7FF") in seen
+    rx = [s for s in seen if s[0] == "rx"]
+    assert len(rx) == 6 and all(s[2].startswith("000#0") for s in rx)

@@ -86,3 +86,14 @@ def test_bad_file(tmp_path: Path) -> None:
         load_profile("does-not-exist")
     with pytest.raises(ProfileError, match="cannot read"):
         load_profile(tmp_path / "missing.toml")
+
+
+def test_estimates_name_real_keys() -> None:
+    d = _data()
+    d["mechanics"]["estimated"].append("rotor_mass_kg")
+    with pytest.raises(ProfileError) as info:
+        parse_profile(d, "bad.toml")
+    assert info.value.key == "mechanics.estimated" and "rotor_mass_kg" in info.value.reason
+    for name in list_profiles():  # and the shipped files do mark their estimates
+        raw = tomllib.loads((SHIPPED / f"{name}.toml").read_text())
+        assert "rotor_inertia_kg_m2" in raw["mechanics"]["estimated"]
