@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from tiltd.mechanics.force_closure import (
-    MARGIN_TOL, BatchSolver, ForceClosureSolver, Friction, force_closure, holding_force,
+    MARGIN_TOL,
+    BatchSolver,
+    ForceClosureSolver,
+    Friction,
+    force_closure,
+    holding_force,
     margins_batch,
 )
 from tiltd.mechanics.geometry import contact_geometry

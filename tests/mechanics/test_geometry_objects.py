@@ -61,7 +61,7 @@ def test_trapezoid_overhang_keeps_a_off_the_corner() -> None:
 def test_contacts_lie_on_their_surfaces_for_random_poses() -> None:
     rng = np.random.default_rng(0)
     for _ in range(300):
-        prof, g = random_config(rng)
+        _prof, g = random_config(rng)
         n2 = np.array([np.sin(g.alpha_rad), -np.cos(g.alpha_rad)])
         assert g.p_a[1] == pytest.approx(0.0, abs=1e-12)
         assert float(g.p_b @ n2) == pytest.approx(0.0, abs=1e-12)

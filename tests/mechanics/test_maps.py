@@ -8,7 +8,11 @@ import pytest
 from tiltd.mechanics.force_closure import MARGIN_TOL, Friction
 from tiltd.mechanics.geometry import contact_arrays
 from tiltd.mechanics.maps import (
-    force_closure_map, grid_axes, margin_map, naive_map, necessary_mask,
+    force_closure_map,
+    grid_axes,
+    margin_map,
+    naive_map,
+    necessary_mask,
 )
 from tiltd.mechanics.objects import get_object, make_profile
 

@@ -32,7 +32,12 @@ import numpy as np
 from tqdm import tqdm
 
 from tiltd.mechanics.force_closure import (
-    MARGIN_TOL, BatchSolver, ForceClosureSolver, Friction, force_closure, margins_for,
+    MARGIN_TOL,
+    BatchSolver,
+    ForceClosureSolver,
+    Friction,
+    force_closure,
+    margins_for,
 )
 from tiltd.mechanics.geometry import contact_arrays, contact_geometry, cross2, perp
 from tiltd.mechanics.objects import ObjectProfile
@@ -147,15 +152,15 @@ class _RowSearch:
                 js = set(range(int(self.lo[i]), int(self.hi[i]) + 1, stride)) | {int(self.hi[i])}
                 cells += [(i, j) for j in sorted(js)]
         self.evaluate(cells, force=True)
-        scan = []
+        scan: list[tuple[int, int]] = []
         for i in rows:
             if self.lo[i] < 0 or self.positive(i):
                 continue
-            samples = sorted(j for j in self.known[i] if j not in self.dead[i])
+            samples: list[int] = sorted(j for j in self.known[i] if j not in self.dead[i])
             vals = np.array([self.known[i][j] for j in samples])
             if not np.isfinite(vals.max()):
                 continue
-            for k in np.flatnonzero(vals >= vals.max() - 1e-12):
+            for k in np.flatnonzero(vals >= vals.max() - 1e-12).tolist():
                 a = samples[max(k - 1, 0)]
                 b = samples[min(k + 1, len(samples) - 1)]
                 scan += [(i, j) for j in range(a + 1, b)]
@@ -167,14 +172,15 @@ class _RowSearch:
     def bisect(self, rows: list[int]) -> None:
         """Close each row's interval: bisection between the outermost positive samples and
         the nearest negative ones (outside [lo, hi] everything is negative)."""
-        brackets = []          # (row, negative j, positive j)
+        brackets: list[tuple[int, int, int]] = []          # (row, negative j, positive j)
         for i in rows:
             pos = self.positive(i)
             if not pos:
                 continue
             first, last = pos[0], pos[-1]
             self.closed[i, first:last + 1] = True
-            neg = [j for j, v in self.known[i].items() if v <= MARGIN_TOL] + list(self.dead[i])
+            neg: list[int] = [j for j, v in self.known[i].items() if v <= MARGIN_TOL]
+            neg += list(self.dead[i])
             neg_left = [j for j in neg if j < first]
             neg_right = [j for j in neg if j > last]
             left = max(neg_left) if neg_left else int(self.lo[i]) - 1
@@ -182,15 +188,15 @@ class _RowSearch:
             brackets += [(i, left, first), (i, right, last)]
         while brackets:
             brackets = [b for b in brackets if abs(b[2] - b[1]) > 1]
-            self.evaluate([(i, (neg + pos) // 2) for i, neg, pos in brackets])
-            nxt = []
-            for i, neg, pos in brackets:
-                mid = (neg + pos) // 2
+            self.evaluate([(i, (n_j + p_j) // 2) for i, n_j, p_j in brackets])
+            nxt: list[tuple[int, int, int]] = []
+            for i, neg_j, pos_j in brackets:
+                mid = (neg_j + pos_j) // 2
                 if self.known[i].get(mid, -np.inf) > MARGIN_TOL:
-                    self.closed[i, min(mid, pos):max(mid, pos) + 1] = True
-                    nxt.append((i, neg, mid))
+                    self.closed[i, min(mid, pos_j):max(mid, pos_j) + 1] = True
+                    nxt.append((i, neg_j, mid))
                 else:
-                    nxt.append((i, mid, pos))
+                    nxt.append((i, mid, pos_j))
             brackets = nxt
 
     def interval(self, i: int) -> tuple[int, int] | None:
@@ -223,8 +229,8 @@ def _rows_closed(profile: ObjectProfile, alpha_rad: float, friction: Friction,
         b = b or a
         assert a is not None and b is not None
         w = (i - k0) / (k1 - k0)
-        lo_g = int(round((1 - w) * a[0] + w * b[0]))
-        hi_g = int(round((1 - w) * a[1] + w * b[1]))
+        lo_g = round((1 - w) * a[0] + w * b[0])
+        hi_g = round((1 - w) * a[1] + w * b[1])
         guesses = {(lo_g + hi_g) // 2, lo_g - 1, lo_g, lo_g + 1, hi_g - 1, hi_g, hi_g + 1}
         cells += [(i, j) for j in guesses if 0 <= j < rs.n_d]
     rs.evaluate(cells)
@@ -238,8 +244,15 @@ def _worker(args: tuple[ObjectProfile, float, Friction, np.ndarray, np.ndarray, 
     return _rows_closed(*args)
 
 
-def default_workers() -> int:
-    """Worker processes used by maps: both cores of the target machine, at most."""
+POOL_MIN_POINTS = 60_000   # below this, forking costs more than the second core gains
+
+
+def default_workers(points: int) -> int:
+    """Worker processes for a map of ``points`` grid points: both cores (at most 2) for
+    large maps, this process alone for small ones (bench/bench_fc_map.py: break-even near
+    200 x 200)."""
+    if points < POOL_MIN_POINTS:
+        return 1
     return max(1, min(2, os.cpu_count() or 1))
 
 
@@ -251,15 +264,15 @@ def force_closure_map(profile: ObjectProfile, alpha_rad: float, friction: Fricti
     up to LP accuracy; see the module docstring).
 
     Args:
-        workers: processes to split the rows over (default: up to 2). ``1`` stays in this
-            process (use that inside the daemon: the pool forks).
+        workers: processes to split the rows over (default: :func:`default_workers`).
+            ``1`` stays in this process (use that inside the daemon: the pool forks).
         progress: show a tqdm bar over row blocks.
         pool: an existing pool to reuse (its size is then taken as ``workers``).
     """
     t0 = time.perf_counter()
     theta = np.asarray(theta_rad, float)
     delta = np.asarray(delta_m, float)
-    workers = default_workers() if workers is None else max(1, workers)
+    workers = default_workers(theta.size * delta.size) if workers is None else max(1, workers)
     if pool is not None:
         workers = max(1, getattr(pool, "_max_workers", workers))
     n_blocks = 1 if workers == 1 and not progress else max(workers * 4, 1)
