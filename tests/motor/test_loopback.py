@@ -286,3 +286,20 @@ def test_frame_hook_sees_raw_frames() -> None:
     assert ("tx", 100_000_000, "001#7FFF7FF3337AD7FF") in seen
     rx = [s for s in seen if s[0] == "rx"]
     assert len(rx) == 6 and all(s[2].startswith("000#0") for s in rx)
+
+
+def test_open_reports_interface_errors() -> None:
+    from conftest import kernel_has_af_can
+
+    from tiltd.bus import MotorBus
+    from tiltd.runtime.clock import WallClock
+
+    spec = [MotorSpec(1, load_profile("ht8108-j6-mit"))]
+    with pytest.raises(BusError, match="cannot open CAN bus no-such:can0"):
+        MotorBus.open("no-such", "can0", 1_000_000, spec, WallClock())
+    if not kernel_has_af_can():  # the real socketcan code path, chosen by config
+        with pytest.raises(BusError, match="socketcan:vcan-missing"):
+            MotorBus.open("socketcan", "vcan-missing", 1_000_000, spec, WallClock())
+    bus = MotorBus.open("virtual", "tiltd-open-test", 1_000_000, spec, WallClock())
+    assert bus.receive == "notify"
+    run(bus.close())
