@@ -155,3 +155,19 @@ def test_sim_serve_on_vcan0() -> None:  # pragma: no cover - needs a kernel with
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_inertia_load_follows_the_protocol() -> None:
+    from tiltd_sim.loads import InertiaLoad, Load
+
+    mech = load_profile("ht8108-j6-mit").mechanics
+    load = InertiaLoad({1: mech, 2: mech}, {1: 0.01})
+    assert isinstance(load, Load) and load.motor_ids == (1, 2)
+    assert load.inertia_kg_m2(1) == pytest.approx(0.01 + mech.reflected_inertia_kg_m2)
+    assert load.inertia_kg_m2(2) == pytest.approx(mech.reflected_inertia_kg_m2)
+    for _ in range(1000):  # 1 s at 1 Nm: ~ (1 - Coulomb) / J, less viscous losses
+        load.step({1: 1.0}, 0.001)
+    q, dq = load.joint_state(1)
+    j = load.inertia_kg_m2(1)
+    assert 0.8 * (1.0 - mech.coulomb_nm) / j < dq < (1.0 - mech.coulomb_nm) / j
+    assert load.joint_state(2) == (0.0, 0.0)
