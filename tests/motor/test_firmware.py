@@ -4,6 +4,7 @@ encoder quantization, fault determinism, and serving a channel from a thread."""
 from __future__ import annotations
 
 import itertools
+import math
 import threading
 import time
 import tomllib
@@ -165,9 +166,11 @@ def test_inertia_load_follows_the_protocol() -> None:
     assert isinstance(load, Load) and load.motor_ids == (1, 2)
     assert load.inertia_kg_m2(1) == pytest.approx(0.01 + mech.reflected_inertia_kg_m2)
     assert load.inertia_kg_m2(2) == pytest.approx(mech.reflected_inertia_kg_m2)
-    for _ in range(1000):  # 1 s at 1 Nm: ~ (1 - Coulomb) / J, less viscous losses
+    for _ in range(1000):  # 1 s at 1 Nm from rest
         load.step({1: 1.0}, 0.001)
     q, dq = load.joint_state(1)
-    j = load.inertia_kg_m2(1)
-    assert 0.8 * (1.0 - mech.coulomb_nm) / j < dq < (1.0 - mech.coulomb_nm) / j
+    j, b, c = load.inertia_kg_m2(1), mech.viscous_nm_s_rad, mech.coulomb_nm
+    expected = (1.0 - c) / b * (1.0 - math.exp(-b * 1.0 / j))  # first-order analytic speed
+    assert dq == pytest.approx(expected, rel=0.02)
+    assert 0.0 < q < dq * 1.0
     assert load.joint_state(2) == (0.0, 0.0)
