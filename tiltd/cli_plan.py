@@ -88,9 +88,7 @@ def run_plan(args: argparse.Namespace) -> int:
     from tiltd.mechanics.force_closure import Friction
     from tiltd.mechanics.geometry import theta_range_rad
     from tiltd.mechanics.maps import force_closure_map, grid_axes
-    from tiltd.mechanics.mobility import mobility_at_target
-    from tiltd.mechanics.modes import classify
-    from tiltd.mechanics.planning import best_plan, evaluate_path
+    from tiltd.mechanics.plan_report import PlanReport, make_plan
 
     t0 = time.perf_counter()
     obj, alpha, mu_a, mu_b = _setup(args)
@@ -115,15 +113,14 @@ def run_plan(args: argparse.Namespace) -> int:
               f"({fmap.elapsed_s:.3f} s, {fmap.lp_count} LPs)")
     mu_plan = min(mu_cs)       # the smallest region: a path inside it is inside all others
     fr = Friction(mu_a, mu_b, mu_plan)
-    plan = None
+    report: PlanReport | None = None
     error = ""
     try:
-        if args.delta0 is not None and args.theta1 is not None:
-            plan = evaluate_path(obj, alpha, fr, args.delta0, math.radians(args.theta1))
-        else:
-            plan = best_plan(obj, alpha, fr)
+        report = make_plan(obj, alpha, fr, delta0_m=args.delta0,
+                           theta1_rad=None if args.theta1 is None else math.radians(args.theta1))
     except PlanningError as exc:
         error = str(exc)
+    plan = None if report is None else report.plan
     result: dict[str, Any] = {
         "object": obj.to_dict(), "support_angle_deg": args.support_angle,
         "mu_a": mu_a, "mu_b": mu_b, "mu_c": mu_cs,
@@ -131,11 +128,10 @@ def run_plan(args: argparse.Namespace) -> int:
         "maps": {k: m.to_lists() for k, m in maps.items()},
         "path": [], "mode": None,
     }
-    if plan is None:
+    if report is None or plan is None:
         print(f"no secure path: {error}")
     else:
-        mode = classify(obj, alpha, fr, plan.delta0_m)
-        mob = mobility_at_target(obj, alpha, plan.theta1_rad)
+        mode, mob = report.mode, report.mobility
         verdict = "secure" if plan.secure else "NOT secure"
         print(f"path (mu_C={mu_plan:g}): initial theta 0 deg, delta {plan.delta0_m:.4f} m -> "
               f"target theta {math.degrees(plan.theta1_rad):.1f} deg, delta 0 m: {verdict}, "
@@ -149,9 +145,10 @@ def run_plan(args: argparse.Namespace) -> int:
               f"{math.degrees(mob.palm_normal_rad):.1f} deg): ungrasp "
               f"{'possible' if mob.ungrasp_possible else 'not possible'}; critical palm normal "
               f"{math.degrees(mob.critical_palm_normal_rad):.1f} deg (restrained {side} it)")
+        full = report.to_dict()
         result.update(path=plan.to_dict()["path"], mode=mode.mode.value,
-                      mode_analysis=mode.to_dict(), plan=plan.to_dict(),
-                      mobility=mob.to_dict(), plan_mu_c=mu_plan)
+                      mode_analysis=full["mode"], plan=full["plan"],
+                      mobility=full["mobility"], plan_mu_c=mu_plan)
     if error:
         result["path_error"] = error
     if args.plot:

@@ -117,3 +117,22 @@ def test_ungrasp_flips_at_the_critical_palm_orientation() -> None:
         # At the critical angle the three normal lines meet: the depth vanishes.
         nrm = np.stack([g.n_a, g.n_b, [np.cos(crit), np.sin(crit)]])
         assert ungrasp_depth(g.points, nrm) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_make_plan_reports_everything_as_json() -> None:
+    import json
+
+    from tiltd.mechanics.plan_report import make_plan
+
+    box = get_object("steel-box-4")
+    fr = Friction(0.1, 0.1, 0.1)
+    right = make_plan(box, np.pi / 2, fr)
+    acute = make_plan(box, np.radians(61.0), fr)
+    # The acute support (paper: 0/5 at 90 deg, 5/5 at 61 deg) gives the larger margin and
+    # three-contact tilting {C B'1 B'2}.
+    assert acute.plan.min_margin > right.plan.min_margin > 0
+    assert acute.mode.mode is TiltMode.THREE_CONTACT
+    data = json.loads(json.dumps(acute.to_dict(), allow_nan=False))
+    assert data["plan"]["secure"] is True and data["mode"]["mode"] == "{C B'1 B'2}"
+    given = make_plan(box, np.pi / 2, fr, delta0_m=0.005, theta1_rad=np.radians(5.0))
+    assert not given.plan.secure
