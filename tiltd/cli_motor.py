@@ -81,7 +81,7 @@ def decode_any(profile: FirmwareProfile, frame: Frame) -> dict[str, Any]:
 
 def _frame_decode(args: argparse.Namespace) -> int:
     try:
-        frame = Frame.parse(args.frame)
+        frame = Frame.parse(" ".join(args.frame))
     except ValueError as exc:
         raise CodecError(str(exc)) from exc
     print(json.dumps(decode_any(load_profile(args.profile), frame)))
@@ -138,7 +138,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     enc.set_defaults(handler=_frame_encode)
     dec = fs.add_parser("decode", help="decode ID#HEXDATA into one JSON object")
     dec.add_argument("--profile", required=True)
-    dec.add_argument("frame", help="frame in cansend form, e.g. 000#017FFF7FF7FF")
+    dec.add_argument("frame", nargs="+",
+                     help="frame in cansend form (000#017FFF7FF7FF) or a candump line")
     dec.set_defaults(handler=_frame_decode)
 
     serve = sim_command_group(subparsers).add_parser(

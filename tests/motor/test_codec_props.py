@@ -117,5 +117,9 @@ def test_wrong_length_and_id() -> None:
 
 def test_frame_parse() -> None:
     assert Frame.parse("001#7FFF") == Frame(1, b"\x7f\xff")
-    with pytest.raises(ValueError):
-        Frame.parse("7FFF")
+    assert Frame.parse("(1700000000.000001) can0 000#017FFF7FFABC") == \
+        Frame(0, bytes.fromhex("017FFF7FFABC"))
+    assert Frame.parse("  can0  002   [3]  0A 0B 0C") == Frame(2, b"\x0a\x0b\x0c")
+    for bad in ("7FFF", "#12", "can0 001 [3] 0A", "zz#00", ""):
+        with pytest.raises(ValueError):
+            Frame.parse(bad)

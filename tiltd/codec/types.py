@@ -37,11 +37,29 @@ class Frame:
 
     @classmethod
     def parse(cls, text: str) -> Frame:
-        """Parse cansend form ``ID#HEX``; raises ValueError on bad text."""
-        ident, sep, data = text.strip().partition("#")
-        if not sep or not ident:
-            raise ValueError(f"expected ID#HEXDATA, got {text!r}")
-        return cls(int(ident, 16), bytes.fromhex(data.replace(".", "")))
+        """Parse cansend form ``ID#HEX``, or a line as ``candump`` prints it
+        (``can0  001   [8]  7F FF ...`` or ``candump -L``'s ``(t) can0 001#7FFF...``).
+        Raises ValueError on bad text."""
+        tokens = text.split()
+        hashed = [t for t in tokens if "#" in t]
+        try:
+            if hashed:
+                ident, _, hexdata = hashed[-1].partition("#")
+                if not ident:
+                    raise ValueError("no id")
+                return cls(int(ident, 16), bytes.fromhex(hexdata.replace(".", "")))
+            brackets = [i for i, t in enumerate(tokens) if t.startswith("[") and t.endswith("]")]
+            if brackets and brackets[0] >= 1:
+                i = brackets[0]
+                n = int(tokens[i][1:-1])
+                data = bytes.fromhex("".join(tokens[i + 1:i + 1 + n]))
+                if len(data) != n:
+                    raise ValueError(f"[{n}] but {len(data)} bytes")
+                return cls(int(tokens[i - 1], 16), data)
+        except ValueError as exc:
+            raise ValueError(f"expected ID#HEXDATA or a candump line, got {text!r}: {exc}"
+                             ) from exc
+        raise ValueError(f"expected ID#HEXDATA or a candump line, got {text!r}")
 
 
 @dataclass(frozen=True, slots=True)
