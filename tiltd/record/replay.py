@@ -8,13 +8,17 @@ and, on the first tick of a file and whenever ``Recorder.snapshot_due`` is true,
 names the replay factory: ``{"factory": "package.module:callable"}``; the factory is called
 with the effective config (metadata ``tiltd.config``, decoded JSON) and returns an object with
 ``step(state, inputs) -> (state, outputs)``, ``state_from_dict(d)`` and ``inputs_from_dict(d)``
-(``DataclassController`` adapts classes that have ``from_dict``).
+(``DataclassController`` adapts classes that have ``from_dict``); with ``initial_state(inputs)``
+as well, a log that starts at tick 0 replays without a logged state, as the daemon's loop
+starts (``tiltd.record.attach`` logs run that way).
 
-``check_log`` starts at the first tick that carries a state, steps the controller with every
+``check_log`` starts at the first tick that carries a state (or tick 0, see above), steps the controller with every
 logged input and compares ``outputs.to_dict()`` with the logged outputs and, where a later tick
 carries a state, the replayed state with it. Comparison is exact: floats by their IEEE bits
 (after the same JSON round trip the log applied, which is lossless for floats). A gap in tick
-numbers (dropped records) stops exact replay until the next tick with a state.
+numbers (dropped records) stops exact replay until the next tick with a state. Ticks logged
+in loop mode ``protective_stop`` are stepped but not compared (the loop logged its hold
+outputs there).
 """
 
 from __future__ import annotations
@@ -33,6 +37,9 @@ from tiltd import names
 from tiltd.errors import RecordError
 from tiltd.record.reader import LogContents, LoggedMessage, read_log
 from tiltd.record.writer import encode_message
+
+# Loop modes in which the daemon logs its own outputs instead of the controller's.
+OVERRIDDEN_MODES = frozenset({"protective_stop"})
 
 
 class ReplayController(Protocol):
@@ -81,6 +88,7 @@ class CheckResult:
     ticks_skipped: int = 0           # before the first state, or in gaps until a state
     state_checks: int = 0
     gaps: int = 0
+    ticks_overridden: int = 0        # stepped, but the log holds the loop's outputs
     divergences: list[Divergence] = field(default_factory=list)
 
     @property
@@ -181,18 +189,27 @@ def check_ticks(ticks: Iterable[Mapping[str, Any]], controller: ReplayController
                     if len(result.divergences) >= max_divergences:
                         return result
             state = controller.state_from_dict(logged_state)
+        inputs = None
+        if state is None and tick == 0 and hasattr(controller, "initial_state"):
+            inputs = controller.inputs_from_dict(msg["inputs"])
+            state = controller.initial_state(inputs)     # what the daemon's loop does
         if state is None:
             result.ticks_skipped += 1
             expected_tick = tick + 1
             continue
-        state, outputs = controller.step(state, controller.inputs_from_dict(msg["inputs"]))
+        if inputs is None:
+            inputs = controller.inputs_from_dict(msg["inputs"])
+        state, outputs = controller.step(state, inputs)
+        expected_tick = tick + 1
+        if msg.get("mode") in OVERRIDDEN_MODES:
+            result.ticks_overridden += 1      # the loop replaced the outputs: nothing to compare
+            continue
         result.ticks_checked += 1
         diff = first_difference(msg["outputs"], _as_logged(outputs), "outputs")
         if diff is not None:
             result.divergences.append(Divergence(tick, *diff))
             if len(result.divergences) >= max_divergences:
                 return result
-        expected_tick = tick + 1
     return result
 
 

@@ -82,7 +82,7 @@ class ToyController:
     dt_s: float = 0.001
     ticks_per_phase: int = 250
 
-    def initial_state(self) -> ToyState:
+    def initial_state(self, inputs: ToyInputs | None = None) -> ToyState:
         return ToyState()
 
     def target(self, tick: int) -> tuple[float, float]:

@@ -20,7 +20,7 @@ import logging
 import platform
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Self
@@ -38,8 +38,11 @@ log = logging.getLogger(__name__)
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE, "": CompressionType.NONE}
 _POLL_S = 0.002          # writer sleep when the queue is empty
-_BATCH = 64              # messages between voluntary GIL releases in the writer thread
+_BATCH = 16              # messages between voluntary GIL releases in the writer thread
 PROFILE = "tiltd"
+_DEFERRED = "\0deferred"   # queue marker of record_deferred items (never a real topic)
+
+Item = tuple[str, int, Mapping[str, Any]]   # (topic, t_ns, message)
 
 
 @dataclass(frozen=True, slots=True)
@@ -242,6 +245,20 @@ class Recorder:
             self._stats.dropped += 1
             self._stats.drops_by_topic[topic] = self._stats.drops_by_topic.get(topic, 0) + 1
 
+    def record_deferred(self, topic: str, build: Callable[[], Iterable[Item]]) -> None:
+        """Queue ``build``; the writer thread calls it and writes the messages it returns.
+
+        For a tick sink that holds only immutable references (frozen dataclasses): the
+        conversion to dicts then costs the tick nothing. ``topic`` names the drop counter
+        used if the queue is full. An exception in ``build`` drops (and counts) its messages.
+        """
+        if len(self._queue) < self._limit and not self._closing.is_set():
+            self._queue.append((_DEFERRED, 0, (topic, build)))  # type: ignore[arg-type]
+            return
+        with self._drop_lock:
+            self._stats.dropped += 1
+            self._stats.drops_by_topic[topic] = self._stats.drops_by_topic.get(topic, 0) + 1
+
     def snapshot_due(self, t_ns: int) -> bool:
         """True when the next tick should carry the controller ``state``.
 
@@ -321,6 +338,18 @@ class Recorder:
             self._last_t_ns = t_ns
         self._stats.written += 1
 
+    def _write_deferred(self, topic: str, build: Callable[[], Iterable[Item]]) -> None:
+        try:
+            items = list(build())
+        except Exception as exc:  # noqa: BLE001 - a bad builder must not stop the recording
+            log.warning("recorder: deferred build for %s failed: %s", topic, exc)
+            with self._drop_lock:
+                self._stats.dropped += 1
+                self._stats.drops_by_topic[topic] = self._stats.drops_by_topic.get(topic, 0) + 1
+            return
+        for item_topic, t_ns, message in items:
+            self._write_one(item_topic, t_ns, message)
+
     def _next_path(self) -> Path:
         return self._base.with_name(f"{self._base.stem}_{self._file_index:03d}{self._base.suffix}")
 
@@ -347,7 +376,10 @@ class Recorder:
                 n = 0
                 while queue and n < _BATCH:
                     topic, t_ns, message = queue.popleft()
-                    self._write_one(topic, t_ns, message)
+                    if topic is _DEFERRED:
+                        self._write_deferred(*message)   # type: ignore[arg-type,misc]
+                    else:
+                        self._write_one(topic, t_ns, message)
                     n += 1
                 now = time.monotonic()
                 if now - last_stats >= opts.stats_interval_s:

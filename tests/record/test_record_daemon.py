@@ -1,0 +1,107 @@
+"""Recording plugged into ``tiltd run`` (attach), the TickRecord conversion, hold replay."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+from tiltd import names
+from tiltd.codec.types import MotorCommand
+from tiltd.record import replay
+from tiltd.record.attach import HoldReplay, hold_replay_controller
+from tiltd.record.convert import TickConverter, loop_event_message, to_jsonable
+from tiltd.record.info import log_info
+from tiltd.record.reader import read_log
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _run_daemon(tmp_path: Path, *extra: str) -> Path:
+    env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    env.pop("TILTD_CONFIG", None)
+    proc = subprocess.run(
+        [sys.executable, "-m", "tiltd", "run", "--duration", "0.2", "--lockstep",
+         "--set", f"record.dir={tmp_path / 'logs'}", *extra],
+        check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    (path,) = (tmp_path / "logs").glob("tiltd-*.mcap")
+    return path
+
+
+def test_tiltd_run_records_a_log_that_replays_exactly(tmp_path: Path) -> None:
+    path = _run_daemon(tmp_path, "--set", "control.hold_kp=80.0")
+    info = log_info(path)
+    assert info.complete and info.dropped == 0
+    counts = {t.topic: t.messages for t in info.topics}
+    n_ticks = counts[names.TOPIC_TICK]
+    assert n_ticks > 300
+    assert counts[names.TOPIC_MOTOR_CMD] == counts[names.TOPIC_MOTOR_STATE] == n_ticks
+    log = read_log(path)
+    assert log.metadata["tiltd.controller"]["factory"] == "tiltd.record.attach:hold_replay_controller"
+    assert log.metadata_json("tiltd.config")["control"]["hold_kp"] == 80.0
+    assert "config.toml" in log.attachments
+    assert any(n.startswith("firmware_profiles/") for n in log.attachments)
+    kinds = [m.message["kind"] for m in log.topic(names.TOPIC_EVENTS)]
+    assert "stopping" in kinds and "stopped" in kinds
+    ticks = [m.message["tick"] for m in log.topic(names.TOPIC_TICK)]
+    assert ticks == list(range(n_ticks))
+
+    result = replay.check_log(str(path))             # factory and gains from the log
+    assert result.ok and result.ticks_checked == n_ticks
+    changed = replay.check_log(str(path), controller=HoldReplay(kp=100.0, kd=2.4))
+    assert changed.first is not None
+    assert (changed.first.tick, changed.first.field) == (0, "outputs.commands.1.kp")
+    assert (changed.first.logged, changed.first.replayed) == (80.0, 100.0)
+
+
+def test_record_disabled_writes_nothing(tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.run(
+        [sys.executable, "-m", "tiltd", "run", "--duration", "0.05", "--lockstep", "--set",
+         "record.enabled=false", "--set", f"record.dir={tmp_path / 'logs'}"],
+        check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert not (tmp_path / "logs").exists()
+
+
+def test_tick_conversion_of_a_tick_record() -> None:
+    state = SimpleNamespace(motor_id=1, q_rad=0.5, dq_rad_s=0.0, tau_nm=1.25,
+                            temperature_c=None, error_code=None, t_ns=7, missed=0)
+    outputs = SimpleNamespace(
+        phase="tilt", commands={1: MotorCommand(p_rad=0.5, kp=10.0)},
+        to_dict=lambda: {"phase": "tilt", "estimate": {"theta_rad": 0.2, "delta_m": 0.01},
+                         "events": [{"kind": "command", "phase": "tilt"}]})
+    record = SimpleNamespace(tick=3, deadline_ns=3_000_000, wake_ns=3_000_050,
+                             motors={1: state}, sent={1: MotorCommand(t_ff_nm=0.1)},
+                             commands=outputs.commands, inputs={"t_ns": 3_000_000, "x": (1, 2)},
+                             outputs=outputs, mode="running")
+    conv = TickConverter()
+    items = conv.tick_messages(record)
+    topics = [t for t, _, _ in items]
+    assert topics == [names.TOPIC_TICK, names.TOPIC_MOTOR_CMD, names.TOPIC_MOTOR_STATE,
+                      names.TOPIC_ESTIMATE, names.TOPIC_EVENTS, names.TOPIC_EVENTS]
+    tick = items[0][2]
+    assert tick["inputs"] == {"t_ns": 3_000_000, "x": [1, 2]}
+    assert tick["timing"] == {"wake_late_ns": 50} and tick["mode"] == "running"
+    assert items[1][2]["commands"][0]["t_ff_nm"] == 0.1
+    assert items[2][2]["states"][0]["tau_nm"] == 1.25
+    assert items[3][2] == {"t_ns": 3_000_000, "theta_rad": 0.2, "delta_m": 0.01}
+    assert items[4][2]["kind"] == "phase" and items[5][2]["kind"] == "command"
+    # no phase event on the next tick in the same phase
+    assert [t for t, _, _ in conv.tick_messages(record)].count(names.TOPIC_EVENTS) == 1
+    ev = loop_event_message(SimpleNamespace(t_ns=5, kind="protective_stop", detail="x"))
+    assert ev == (names.TOPIC_EVENTS, 5, {"t_ns": 5, "kind": "protective_stop",
+                                          "detail": {"text": "x"}})
+    assert to_jsonable({1: (2.5,), "o": object}) == {"1": [2.5], "o": str(object)}
+
+
+def test_hold_replay_factory_reads_the_logged_gains() -> None:
+    ctl = hold_replay_controller({"control": {"hold_kp": 55.0, "hold_kd": 1.5}})
+    inputs = ctl.inputs_from_dict({"t_ns": 0, "motors": {"1": {"q_rad": 0.25}}, "command": None})
+    state = ctl.initial_state(inputs)
+    _, out = ctl.step(state, inputs)
+    assert out.commands[1] == MotorCommand(p_rad=0.25, kp=55.0, kd=1.5)
+    assert ctl.state_from_dict(to_jsonable(state)) == state

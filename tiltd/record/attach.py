@@ -1,0 +1,159 @@
+"""Recording plugged into ``tiltd run``: ``attach(daemon)`` (see ``tiltd.runtime.daemon``).
+
+When ``[record] enabled``, opens the run log (``tiltd.record.runlog``) with the effective
+config (JSON and TOML), the firmware profile files of the configured motors, the robot
+description file when there is one, the replay factory of the daemon's controller and the
+run facts (``daemon.run_info`` if another part set it: object, tilt_control, ...), then adds
+a tick sink, a loop-event sink and a closer to ``daemon.extras``.
+
+The tick sink costs the tick one closure and one deque append: the ``TickRecord`` holds
+immutable references, and ``tiltd.record.convert`` turns it into messages on the writer
+thread. The controller state is not part of ``TickRecord``: replay of these logs starts from
+``initial_state(inputs)`` of tick 0 (what the loop itself does); a controller that wants
+snapshots in rotated files can expose ``last_state_before_step`` (read when
+``snapshot_due``).
+
+Replay factory of the hold controller: ``tiltd.record.attach:hold_replay_controller``.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tiltd.record.convert import TickConverter, loop_event_message
+from tiltd.record.runlog import open_run_log
+from tiltd.record.writer import Recorder
+
+log = logging.getLogger(__name__)
+
+HOLD_FACTORY = "tiltd.record.attach:hold_replay_controller"
+
+
+def _profile_text(name_or_path: str) -> tuple[str, str] | None:
+    try:
+        if name_or_path.endswith(".toml") or "/" in name_or_path:
+            p = Path(name_or_path)
+            return p.name, p.read_text(encoding="utf-8")
+        try:
+            res = importlib.resources.files("tiltd.firmware_profiles").joinpath(
+                f"{name_or_path}.toml")
+            return f"{name_or_path}.toml", res.read_text(encoding="utf-8")
+        except (ModuleNotFoundError, FileNotFoundError):
+            p = Path(__file__).resolve().parents[2] / "firmware_profiles" / f"{name_or_path}.toml"
+            return p.name, p.read_text(encoding="utf-8")
+    except OSError as exc:
+        log.warning("firmware profile %s not attached: %s", name_or_path, exc)
+        return None
+
+
+def _robot_text(description: str) -> tuple[str, str] | None:
+    candidates = [Path(description)] if description.endswith(".toml") or "/" in description \
+        else [Path(__file__).resolve().parents[1] / "data" / "robots" / f"{description}.toml"]
+    for p in candidates:
+        if p.is_file():
+            return p.name, p.read_text(encoding="utf-8")
+    return None
+
+
+class RecordingSink:
+    """The daemon-facing adapter: tick and event sinks feeding one ``Recorder``."""
+
+    def __init__(self, recorder: Recorder, controller: Any = None) -> None:
+        self.recorder = recorder
+        self.controller = controller
+        self._converter = TickConverter()
+
+    def on_tick(self, record: Any) -> None:
+        """Tick sink: defer the conversion to the writer thread."""
+        state = None
+        if self.controller is not None and self.recorder.snapshot_due(int(record.deadline_ns)):
+            state = getattr(self.controller, "last_state_before_step", None)
+        convert = self._converter.tick_messages
+        self.recorder.record_deferred("/tiltd/tick", lambda: convert(record, state))
+
+    def on_event(self, event: Any) -> None:
+        topic, t_ns, message = loop_event_message(event)
+        self.recorder.record(topic, t_ns, message)
+
+    def close(self) -> None:
+        stats = self.recorder.close()
+        log.info("recorded %d messages (%d dropped) to %s", stats.written, stats.dropped,
+                 ", ".join(str(p) for p in stats.files))
+
+
+def attach(daemon: Any) -> None:
+    """Open the run log and plug the recorder into the daemon (no-op when disabled)."""
+    cfg = daemon.cfg
+    if not cfg.record.enabled:
+        return
+    from tiltd.config import to_toml
+    from tiltd.runtime.controller import HoldController
+
+    controller = daemon.controller
+    factory = getattr(controller, "replay_factory", None)
+    if factory is None and isinstance(controller, HoldController):
+        factory = HOLD_FACTORY
+    profiles = {}
+    for motor in cfg.motors:
+        found = _profile_text(motor.profile)
+        if found is not None:
+            profiles[found[0]] = found[1]
+    run: dict[str, Any] = {"mode": "sim" if cfg.sim.enabled else "robot"}
+    if cfg.sim.enabled:
+        run["scenario"] = cfg.sim.scenario
+    run.update(getattr(daemon, "run_info", None) or {})
+    recorder = open_run_log(cfg.record, config=cfg.to_dict(), config_toml=to_toml(cfg),
+                            firmware_profiles=profiles,
+                            robot_description=_robot_text(cfg.robot.description),
+                            controller_factory=factory, run=run)
+    if recorder is None:
+        return
+    sink = RecordingSink(recorder, controller)
+    daemon.extras.sinks.append(sink.on_tick)
+    daemon.extras.event_sinks.append(sink.on_event)
+    daemon.extras.closers.append(sink.close)
+    log.info("recording to %s", recorder.stats.files[0])
+
+
+# -- replay of the hold controller ----------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class _LoggedMotor:
+    q_rad: float
+
+
+class HoldReplay:
+    """``ReplayController`` over ``tiltd.runtime.controller.HoldController``."""
+
+    def __init__(self, kp: float, kd: float) -> None:
+        from tiltd.runtime.controller import HoldController
+
+        self.inner = HoldController(kp, kd)
+
+    def inputs_from_dict(self, d: Mapping[str, Any]) -> Any:
+        from tiltd.runtime.controller import HoldInputs
+
+        motors = {int(k): _LoggedMotor(float(v["q_rad"])) for k, v in d["motors"].items()}
+        return HoldInputs(int(d["t_ns"]), motors, d.get("command"))
+
+    def state_from_dict(self, d: Mapping[str, Any]) -> Any:
+        from tiltd.runtime.controller import HoldState
+
+        return HoldState(tuple(sorted((int(k), float(v)) for k, v in d["q_hold_rad"].items())))
+
+    def initial_state(self, inputs: Any) -> Any:
+        return self.inner.initial_state(inputs)
+
+    def step(self, state: Any, inputs: Any) -> tuple[Any, Any]:
+        return self.inner.step(state, inputs)
+
+
+def hold_replay_controller(config: Mapping[str, Any]) -> HoldReplay:
+    """Replay factory: the hold controller with the logged ``control.hold_kp/hold_kd``."""
+    control = dict(config.get("control", {}))
+    return HoldReplay(float(control.get("hold_kp", 100.0)), float(control.get("hold_kd", 2.4)))

@@ -1,0 +1,103 @@
+"""From the daemon's per-tick objects to the logged messages (runs on the writer thread).
+
+``tick_messages`` maps one ``tiltd.runtime.scheduler.TickRecord`` to the per-tick topics of
+``tiltd.record.schemas``: ``/tiltd/tick`` (inputs, outputs, phase, loop mode, timing),
+``/tiltd/motor/command`` (the commands this tick's exchange sent), ``/tiltd/motor/state``
+(the replies), ``/tiltd/estimate`` (when the outputs carry theta/delta) and ``/tiltd/events``
+(the outputs' events and phase changes). ``to_jsonable`` turns controller objects into JSON
+values: ``to_dict()`` where defined, dataclass fields otherwise, mapping keys as strings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from tiltd import names
+
+Item = tuple[str, int, dict[str, Any]]
+
+
+def to_jsonable(obj: Any) -> Any:
+    """A JSON-safe copy of ``obj`` (floats kept exactly; plain objects by their public
+    attributes; anything else as ``str``)."""
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    to_dict = getattr(obj, "to_dict", None)
+    if callable(to_dict):
+        return to_jsonable(to_dict())
+    if isinstance(obj, Mapping):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple, set, frozenset)):
+        return [to_jsonable(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    if hasattr(obj, "__dict__") and not isinstance(obj, type) and not callable(obj):
+        return {k: to_jsonable(v) for k, v in vars(obj).items() if not k.startswith("_")}
+    return str(obj)
+
+
+def _estimate(outputs: dict[str, Any]) -> tuple[float, float] | None:
+    est = outputs.get("estimate")
+    source = est if isinstance(est, dict) else outputs
+    theta, delta = source.get("theta_rad"), source.get("delta_m")
+    if (isinstance(theta, (int, float)) and isinstance(delta, (int, float))
+            and math.isfinite(theta) and math.isfinite(delta)):
+        return float(theta), float(delta)
+    return None
+
+
+class TickConverter:
+    """Stateful across ticks (phase changes), used from the writer thread only."""
+
+    def __init__(self) -> None:
+        self.last_phase: str | None = None
+
+    def tick_messages(self, record: Any, state: Any = None) -> list[Item]:
+        """The messages of one tick (``record`` is a ``TickRecord``; ``state`` the controller
+        state before the step when the caller has it, else None)."""
+        t_ns = int(record.deadline_ns)
+        outputs = to_jsonable(record.outputs)
+        if not isinstance(outputs, dict):
+            outputs = {"value": outputs}
+        phase = str(getattr(record.outputs, "phase", outputs.get("phase", "")))
+        tick: dict[str, Any] = {
+            "t_ns": t_ns, "tick": int(record.tick), "inputs": to_jsonable(record.inputs),
+            "outputs": outputs, "phase": phase, "mode": str(record.mode),
+            "timing": {"wake_late_ns": int(record.wake_ns - record.deadline_ns)},
+        }
+        if not isinstance(tick["inputs"], dict):
+            tick["inputs"] = {"value": tick["inputs"]}
+        if state is not None:
+            tick["state"] = to_jsonable(state)
+        items: list[Item] = [(names.TOPIC_TICK, t_ns, tick)]
+        items.append((names.TOPIC_MOTOR_CMD, t_ns, {"t_ns": t_ns, "tick": int(record.tick),
+                      "commands": [{"motor_id": int(i), **to_jsonable(c)}
+                                   for i, c in sorted(record.sent.items())]}))
+        items.append((names.TOPIC_MOTOR_STATE, t_ns, {"t_ns": t_ns, "tick": int(record.tick),
+                      "states": [{"motor_id": int(i), **to_jsonable(s)}
+                                 for i, s in sorted(record.motors.items())]}))
+        est = _estimate(outputs)
+        if est is not None:
+            items.append((names.TOPIC_ESTIMATE, t_ns, {"t_ns": t_ns, "theta_rad": est[0],
+                                                       "delta_m": est[1]}))
+        if phase != self.last_phase:
+            items.append((names.TOPIC_EVENTS, t_ns, {"t_ns": t_ns, "kind": "phase",
+                                                     "phase": phase,
+                                                     "detail": {"from": self.last_phase}}))
+            self.last_phase = phase
+        for ev in outputs.get("events", []) or []:
+            if isinstance(ev, dict) and isinstance(ev.get("kind"), str):
+                items.append((names.TOPIC_EVENTS, t_ns, {"t_ns": t_ns, **ev}))
+        return items
+
+
+def loop_event_message(event: Any) -> Item:
+    """A ``LoopEvent`` (protective stop, stopping, stopped) as an ``/tiltd/events`` message."""
+    t_ns = int(event.t_ns)
+    return (names.TOPIC_EVENTS, t_ns, {"t_ns": t_ns, "kind": str(event.kind),
+                                       "detail": {"text": str(event.detail)}})
