@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -26,7 +27,17 @@ from typing import Any
 TARGETS = {"p99": 50.0, "p999": 250.0}
 
 
+def _cpu_jiffies() -> tuple[int, int, int]:
+    """(busy, steal, total) jiffies of the whole machine from /proc/stat."""
+    with open("/proc/stat") as fh:
+        parts = [int(x) for x in fh.readline().split()[1:]]
+    user, nice, system, _idle, _iowait, irq, softirq, steal = (parts + [0] * 8)[:8]
+    total = sum(parts[:8])
+    return user + nice + system + irq + softirq, steal, total
+
+
 def run_mode(mode: str, spin_us: int, duration_s: float, sets: list[str]) -> dict[str, Any]:
+    busy0, steal0, total0 = _cpu_jiffies()
     with tempfile.TemporaryDirectory() as tmp:
         stats = Path(tmp) / "stats.json"
         cmd = [sys.executable, "-m", "tiltd", "run", "--duration", str(duration_s),
@@ -38,7 +49,18 @@ def run_mode(mode: str, spin_us: int, duration_s: float, sets: list[str]) -> dic
                              timeout=duration_s + 120)
         if out.returncode != 0:
             raise SystemExit(f"{mode}: tiltd run failed ({out.returncode}):\n{out.stderr[-3000:]}")
-        return json.loads(stats.read_text())
+        result: dict[str, Any] = json.loads(stats.read_text())
+    busy1, steal1, total1 = _cpu_jiffies()
+    ncpu = os.cpu_count() or 1
+    span = max(total1 - total0, 1)
+    # Machine load during the run, in cores: everything busy minus this daemon's own share.
+    result["machine"] = {
+        "busy_cores": round((busy1 - busy0) / span * ncpu, 2),
+        "others_cores": round((busy1 - busy0) / span * ncpu - result["cpu_percent"] / 100, 2),
+        "steal_percent": round(100 * (steal1 - steal0) / span, 2),
+        "loadavg_1m": os.getloadavg()[0],
+    }
+    return result
 
 
 def row(name: str, r: dict[str, Any]) -> str:
@@ -46,7 +68,8 @@ def row(name: str, r: dict[str, Any]) -> str:
     return (f"{name:<14} {r['ticks']:>7} {lat['p50']:>7.0f} {lat['p99']:>7.0f} "
             f"{lat['p999']:>7.0f} {lat['max']:>8.0f} {r['late_over_1ms']:>6} {r['overruns']:>6} "
             f"{comp['p50']:>6.0f} {comp['p99']:>6.0f} {ex['p50']:>6.0f} {ex['p99']:>6.0f} "
-            f"{r['cpu_percent']:>6.1f}")
+            f"{r['cpu_percent']:>6.1f} {r['machine']['others_cores']:>6.2f} "
+            f"{r['machine']['steal_percent']:>5.1f}")
 
 
 def main() -> int:
@@ -66,9 +89,11 @@ def main() -> int:
     results: dict[str, dict[str, Any]] = {}
     head = (f"{'wake:spin_us':<14} {'ticks':>7} {'p50':>7} {'p99':>7} {'p99.9':>7} {'max':>8} "
             f"{'>1ms':>6} {'overr':>6} {'cmp50':>6} {'cmp99':>6} {'ex50':>6} {'ex99':>6} "
-            f"{'cpu%':>6}")
+            f"{'cpu%':>6} {'others':>6} {'steal':>5}")
     print(f"tiltd loop benchmark: {args.duration:.0f} s per mode at 1 kHz, simulated motors; "
-          f"lateness/compute/exchange in us; cpu in % of one core; overrides {args.sets}")
+          f"lateness/compute/exchange in us; cpu in % of one core; others: cores used by other "
+          f"processes meanwhile; steal: % of CPU time the hypervisor took; "
+          f"overrides {args.sets}")
     print(head)
     for mode, spin in modes:
         name = f"{mode}:{spin}"

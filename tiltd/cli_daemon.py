@@ -57,7 +57,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from tiltd.runtime.daemon import Daemon
 
     cfg = load_config(args.config, overrides=_overrides(args))
-    daemon = Daemon(cfg)
+    daemon = Daemon(cfg, attach=True)
     code = asyncio.run(daemon.run(args.duration))
     if daemon.loop is not None:
         print(f"tiltd: {daemon.loop.stats.text()}", file=sys.stderr)

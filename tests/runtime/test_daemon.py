@@ -142,3 +142,79 @@ def test_watchdog_pid_for_another_process_disables_watchdog() -> None:
     n = Notifier({"NOTIFY_SOCKET": "@x", "WATCHDOG_USEC": "1000", "WATCHDOG_PID": "1"})
     assert n.watchdog_usec == 0
     n.close()
+
+
+def test_attach_modules_plug_sinks_tasks_closers_and_controller(monkeypatch) -> None:
+    import types
+
+    from tiltd.runtime.controller import HoldController
+
+    seen: dict[str, int] = {"ticks": 0, "task": 0, "closed": 0}
+
+    class Stiffer(HoldController):
+        pass
+
+    def attach(d: Daemon) -> None:
+        d.controller = Stiffer(50.0, 1.0)
+
+        def sink(record: object) -> None:
+            seen["ticks"] += 1
+
+        async def task(daemon: Daemon) -> None:
+            seen["task"] += 1
+            await asyncio.sleep(3600)
+
+        d.extras.sinks.append(sink)
+        d.extras.tasks.append(task)
+        d.extras.closers.append(lambda: seen.__setitem__("closed", 1))
+
+    module = types.ModuleType("tiltd.teleop.attach")
+    module.attach = attach  # type: ignore[attr-defined]
+    monkeypatch.setitem(__import__("sys").modules, "tiltd.teleop.attach", module)
+    clock = VirtualClock()
+    bus = FakeBus(clock, {1: 0.0, 2: 0.0})
+    daemon = Daemon(lockstep_cfg(), motors=bus, clock=clock, notifier=Notifier({}),
+                    install_signals=False, attach=True)
+    assert run(daemon, 0.1) == EXIT_OK
+    assert isinstance(daemon.controller, Stiffer)
+    assert bus.sent[5][1].kp == 50.0
+    assert seen["ticks"] == daemon.loop.stats.ticks > 100
+    assert seen["task"] == 1 and seen["closed"] == 1
+
+
+def test_watchdog_health_follows_the_loop(systemd: FakeSystemd) -> None:
+    """On the wall clock, a loop stuck in its exchange stops the watchdog being fed."""
+    from tiltd.runtime.clock import WallClock
+
+    clock = WallClock()
+    bus = FakeBus(clock, {1: 0.0, 2: 0.0})
+    hang = asyncio.Event()
+    original = bus.exchange
+
+    async def exchange(commands, deadline_ns):  # type: ignore[no-untyped-def]
+        if len(bus.sent) == 400:
+            hang.set()
+            await asyncio.sleep(0.6)             # the loop stalls; the event loop does not
+        return await original(commands, deadline_ns)
+
+    bus.exchange = exchange  # type: ignore[method-assign]
+    cfg = load_config(environ={}, overrides=["control.watchdog_s=0.02",
+                                             "control.stop_ramp_s=0.01"])
+    notifier = Notifier({"NOTIFY_SOCKET": systemd.path})
+    daemon = Daemon(cfg, motors=bus, clock=clock, notifier=notifier, install_signals=False)
+    health: list[tuple[float, bool]] = []
+
+    async def probe(d: Daemon) -> None:
+        await hang.wait()
+        t0 = asyncio.get_running_loop().time()
+        while True:
+            health.append((asyncio.get_running_loop().time() - t0, d.healthy()))
+            await asyncio.sleep(0.05)
+
+    daemon.extras.tasks.append(probe)
+    assert run(daemon, 2.0) == EXIT_OK
+    stalled = [ok for t, ok in health if 0.2 < t < 0.5]
+    after = [ok for t, ok in health if t > 0.75]
+    assert stalled and not any(stalled)
+    assert after and all(after[:3])
+    assert daemon.healthy() is False                  # stopped loops are never healthy

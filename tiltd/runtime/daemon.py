@@ -14,6 +14,7 @@ unexpected exception, 2 when a second signal cut the stop short.
 from __future__ import annotations
 
 import asyncio
+import importlib
 import logging
 import signal
 import time
@@ -36,6 +37,13 @@ log = logging.getLogger(__name__)
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_ABORTED = 2
+
+# Other areas plug into ``tiltd run`` without editing this file: each of these modules, when it
+# exists, has ``attach(daemon: Daemon) -> None``, called after the motors are built and before
+# the loop starts; it may add sinks, event sinks, tasks and closers to ``daemon.extras`` and
+# may replace ``daemon.controller`` (the pick's phase controller). Tasks get the daemon and
+# reach the running loop as ``daemon.loop`` (submit_command, protective_stop, ...).
+ATTACH_MODULES = ("tiltd.control.attach", "tiltd.record.attach", "tiltd.teleop.attach")
 
 START_TIMEOUT_S = 10.0
 STOP_TIMEOUT_S = 3.0
@@ -91,6 +99,7 @@ class Daemon:
         notifier: Notifier | None = None,
         extras: Extras | None = None,
         install_signals: bool = True,
+        attach: bool = False,
     ) -> None:
         self.cfg = cfg
         self.clock = clock if clock is not None else make_clock(cfg)
@@ -99,6 +108,7 @@ class Daemon:
         self.notifier = notifier if notifier is not None else Notifier()
         self.extras = extras or Extras()
         self.install_signals = install_signals
+        self.attach = attach
         self.loop: ControlLoop | None = None
         self.realtime = RealtimeReport()
         self.signals_received = 0
@@ -152,6 +162,8 @@ class Daemon:
                 self.deployment = build_motors(cfg, self.clock)
                 self._motors = self.deployment.bus
                 self._closers.extend(self.deployment.closers)
+            if self.attach:
+                self._attach_plugins()
             self.notifier.status("starting motors")
             started = True                     # from here on, stop() runs whatever happens
             await asyncio.wait_for(self.motors.start(), START_TIMEOUT_S)
@@ -197,6 +209,17 @@ class Daemon:
                 stops = [e.detail for e in self.loop.events if e.kind == "stopping"]
                 self.stop_reason = stops[0] if stops else ""
         return exit_code
+
+    def _attach_plugins(self) -> None:
+        for name in ATTACH_MODULES:
+            try:
+                module = importlib.import_module(name)
+            except ModuleNotFoundError as exc:
+                if exc.name != name:
+                    raise
+                continue
+            module.attach(self)
+            log.info("attached %s", name)
 
     async def _wait(self, side_tasks: list[asyncio.Task[None]]) -> None:
         """Until the control task ends; a failing side task ends the run too."""
