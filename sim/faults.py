@@ -8,6 +8,8 @@ import random
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+from tiltd.errors import ConfigError
+
 
 @dataclass(frozen=True, slots=True)
 class FaultConfig:
@@ -28,9 +30,9 @@ class FaultConfig:
         for name in ("drop_command_p", "drop_reply_p", "delay_reply_p", "corrupt_reply_p"):
             p = getattr(self, name)
             if not 0.0 <= p <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {p}")
+                raise ConfigError("FaultConfig", name, f"expected a probability in [0, 1], got {p}")
         if self.delay_reply_s < 0:
-            raise ValueError("delay_reply_s must be >= 0")
+            raise ConfigError("FaultConfig", "delay_reply_s", "expected >= 0")
 
 
 @dataclass(frozen=True, slots=True)

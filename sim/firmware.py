@@ -34,7 +34,7 @@ from tiltd_sim.loads import Load
 from tiltd_sim.motor_model import quantize_encoder, step_temperature, wrap_position
 
 from tiltd.codec import FirmwareCommand, Frame, MotorCodec, MotorCommand, MotorReply, codec_for
-from tiltd.errors import CodecError
+from tiltd.errors import CodecError, ConfigError
 from tiltd.profiles import FirmwareProfile
 
 log = logging.getLogger(__name__)
@@ -70,7 +70,8 @@ class EmulatedMotors:
                  faults: FaultConfig | None = None, seed: int = 0, dt_s: float = 0.001,
                  start_ns: int = 0) -> None:
         if set(profiles) - set(load.motor_ids):
-            raise ValueError(f"load drives {load.motor_ids}, profiles name {sorted(profiles)}")
+            raise ConfigError("EmulatedMotors", "profiles",
+                              f"load drives {load.motor_ids}, profiles name {sorted(profiles)}")
         self.bus = bus
         self.load = load
         self.dt_s = dt_s

@@ -30,7 +30,7 @@ from typing import Any, Protocol, Self
 import can
 
 from tiltd.codec import Frame, MotorCommand
-from tiltd.errors import BusError, CodecError, MotorFault
+from tiltd.errors import BusError, CodecError, ConfigError, MotorFault
 from tiltd.motors import MotorSpec, MotorState, MotorTracker
 
 log = logging.getLogger(__name__)
@@ -51,11 +51,11 @@ class MotorBus:
                  fault_on_error_code: bool = True, start_attempts: int = 3,
                  frame_hook: FrameHook | None = None, owns_bus: bool = False) -> None:
         if not motors:
-            raise ValueError("no motors")
+            raise ConfigError("motor bus", "motors", "expected at least one motor")
         if receive == "auto":
             receive = "poll" if hasattr(clock, "add_advance_hook") else "notify"
         if receive not in ("poll", "notify"):
-            raise ValueError(f"receive must be auto, poll or notify, got {receive!r}")
+            raise ConfigError("motor bus", "receive", f"expected auto, poll or notify, got {receive!r}")
         self.can_bus = can_bus
         self.clock = clock
         self.reply_timeout_ns = reply_timeout_ns
@@ -68,8 +68,14 @@ class MotorBus:
         self.trackers: dict[int, MotorTracker] = {}
         for spec in motors:
             if spec.motor_id in self.trackers:
-                raise ValueError(f"motor id {spec.motor_id} given twice")
+                raise ConfigError("motor bus", f"motors.{spec.motor_id}", "motor id given twice")
             self.trackers[spec.motor_id] = MotorTracker(spec)
+        replies = {s.profile.ids.reply_id(s.motor_id) for s in motors}
+        for spec in motors:
+            if spec.profile.ids.command_id(spec.motor_id) in replies:
+                raise ConfigError("motor bus", f"motors.{spec.motor_id}",
+                                  f"command id 0x{spec.profile.ids.command_id(spec.motor_id):03X} "
+                                  "is also a reply id on this bus")
         self._order = tuple(self.trackers.values())
         self._notifier: can.Notifier | None = None
         self._reader: can.AsyncBufferedReader | None = None

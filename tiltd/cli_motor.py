@@ -11,7 +11,6 @@ import sys
 from typing import Any
 
 from tiltd.codec import Frame, MotorCommand, codec_for
-from tiltd.errors import CodecError, TiltdError
 from tiltd.profiles import FirmwareProfile, list_profiles, load_profile, load_profile_file
 
 
@@ -80,10 +79,7 @@ def decode_any(profile: FirmwareProfile, frame: Frame) -> dict[str, Any]:
 
 
 def _frame_decode(args: argparse.Namespace) -> int:
-    try:
-        frame = Frame.parse(" ".join(args.frame))
-    except ValueError as exc:
-        raise CodecError(str(exc)) from exc
+    frame = Frame.parse(" ".join(args.frame))
     print(json.dumps(decode_any(load_profile(args.profile), frame)))
     return 0
 
@@ -154,4 +150,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.set_defaults(handler=_sim_serve)
 
 
-__all__ = ["TiltdError", "decode_any", "profile_summary", "register", "sim_command_group"]
+__all__ = ["decode_any", "profile_summary", "register", "sim_command_group"]

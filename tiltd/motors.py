@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from tiltd.codec import Frame, MotorCodec, MotorCommand, MotorReply, codec_for
+from tiltd.errors import ConfigError
 from tiltd.profiles import FirmwareProfile
 
 
@@ -28,7 +29,8 @@ class MotorSpec:
 
     def __post_init__(self) -> None:
         if self.direction not in (1, -1):
-            raise ValueError(f"motor {self.motor_id}: direction must be +1 or -1")
+            raise ConfigError("motors", f"motors.{self.motor_id}.direction",
+                              f"expected +1 or -1, got {self.direction!r}")
 
 
 @dataclass(frozen=True, slots=True)

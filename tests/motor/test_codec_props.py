@@ -121,5 +121,5 @@ def test_frame_parse() -> None:
         Frame(0, bytes.fromhex("017FFF7FFABC"))
     assert Frame.parse("  can0  002   [3]  0A 0B 0C") == Frame(2, b"\x0a\x0b\x0c")
     for bad in ("7FFF", "#12", "can0 001 [3] 0A", "zz#00", ""):
-        with pytest.raises(ValueError):
+        with pytest.raises(CodecError):
             Frame.parse(bad)

@@ -18,7 +18,7 @@ from tiltd_sim.motor_model import quantize_encoder, step_joint
 from tiltd_sim.serve import serve
 
 from tiltd.codec import Frame, MotorCommand, codec_for
-from tiltd.errors import MotorFault
+from tiltd.errors import ConfigError, MotorFault
 from tiltd.motors import MotorSpec
 from tiltd.profiles import load_profile, parse_profile
 
@@ -109,7 +109,7 @@ def test_fault_injection_is_seeded() -> None:
         return [(f.drop_command(1), f.reply_fate(1), f.corrupt(bytes(6))) for _ in range(200)]
     assert draws(5) == draws(5)
     assert draws(5) != draws(6)
-    with pytest.raises(ValueError):
+    with pytest.raises(ConfigError, match="drop_reply_p"):
         FaultConfig(drop_reply_p=1.5)
 
 

@@ -303,3 +303,17 @@ def test_open_reports_interface_errors() -> None:
     bus = MotorBus.open("virtual", "tiltd-open-test", 1_000_000, spec, WallClock())
     assert bus.receive == "notify"
     run(bus.close())
+
+
+def test_bad_motor_specs_are_config_errors() -> None:
+    from tiltd.bus import MotorBus
+    from tiltd.errors import ConfigError
+    from tiltd.runtime.clock import WallClock
+
+    prof = load_profile("ht8108-j6-mit")
+    with pytest.raises(ConfigError, match="direction"):
+        MotorSpec(1, prof, direction=2)
+    for specs, what in (([], "at least one"), ([MotorSpec(1, prof)] * 2, "given twice"),
+                        ([MotorSpec(0, prof)], "also a reply id")):
+        with pytest.raises(ConfigError, match=what):
+            MotorBus(None, specs, WallClock())  # type: ignore[arg-type]

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from tiltd.errors import CodecError
+
 
 @dataclass(frozen=True, slots=True)
 class MotorCommand:
@@ -39,7 +41,7 @@ class Frame:
     def parse(cls, text: str) -> Frame:
         """Parse cansend form ``ID#HEX``, or a line as ``candump`` prints it
         (``can0  001   [8]  7F FF ...`` or ``candump -L``'s ``(t) can0 001#7FFF...``).
-        Raises ValueError on bad text."""
+        Raises CodecError on bad text."""
         tokens = text.split()
         hashed = [t for t in tokens if "#" in t]
         try:
@@ -57,9 +59,9 @@ class Frame:
                     raise ValueError(f"[{n}] but {len(data)} bytes")
                 return cls(int(tokens[i - 1], 16), data)
         except ValueError as exc:
-            raise ValueError(f"expected ID#HEXDATA or a candump line, got {text!r}: {exc}"
+            raise CodecError(f"expected ID#HEXDATA or a candump line, got {text!r}: {exc}"
                              ) from exc
-        raise ValueError(f"expected ID#HEXDATA or a candump line, got {text!r}")
+        raise CodecError(f"expected ID#HEXDATA or a candump line, got {text!r}")
 
 
 @dataclass(frozen=True, slots=True)
