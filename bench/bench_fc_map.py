@@ -12,6 +12,7 @@ beyond (marked "sampled": per-LP time x grid size). Both maps are compared where
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -34,9 +35,10 @@ def main() -> None:
     alpha = np.pi / 2
     fr = Friction(0.1, 0.1, 0.1)
     rng = np.random.default_rng(0)
-    print(f"object {obj.name}, alpha 90 deg, mu = (0.1, 0.1, 0.1); median of {args.repeat}")
+    print(f"object {obj.name}, alpha 90 deg, mu = (0.1, 0.1, 0.1); median of {args.repeat}; "
+          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     print(f"{'grid':>8} {'fast 2p (s)':>12} {'fast 1p (s)':>12} {'LPs':>7} {'naive (s)':>10} "
-          f"{'reuse (s)':>10} {'naive/fast':>10}  note")
+          f"{'reuse (s)':>10} {'naive/fast':>10}  note (ratio: naive / the faster fast column)")
     for n in [int(v) for v in args.sizes.split(",")]:
         th, de = grid_axes(obj, n)
         t2 = [force_closure_map(obj, alpha, fr, th, de, workers=2).elapsed_s
@@ -61,8 +63,9 @@ def main() -> None:
             t_naive = (time.perf_counter() - t0) / args.sample * n * n
             t_reuse = float("nan")
             note = f"naive sampled on {args.sample} points"
-        best = statistics.median(t2)
-        print(f"{n:>4}^2 {best:>12.3f} {statistics.median(t1):>12.3f} {fast.lp_count:>7d} "
+        best = min(statistics.median(t2), statistics.median(t1))
+        print(f"{n:>4}^2 {statistics.median(t2):>12.3f} {statistics.median(t1):>12.3f} "
+              f"{fast.lp_count:>7d} "
               f"{t_naive:>10.2f} {t_reuse:>10.2f} {t_naive / best:>10.1f}  {note}")
 
 
