@@ -25,22 +25,11 @@ import can
 from tiltd_sim.firmware import EmulatedMotors
 from tiltd_sim.loads import InertiaLoad
 
-from tiltd.bus import MotorBus
+from tiltd.bus import MotorBus, can_frame_bits, tick_bits
 from tiltd.codec import MotorCommand
 from tiltd.motors import MotorSpec
 from tiltd.profiles import FirmwareProfile, load_profile
 from tiltd.runtime.clock import VirtualClock, WallClock
-
-
-def frame_bits(n_bytes: int, extended: bool = False) -> int:
-    """Bits on the wire for one data frame incl. worst-case stuffing and the 3-bit IFS.
-
-    Stuffed region: SOF, arbitration, control, data, CRC (34 + 8n bits standard, 54 + 8n
-    extended); worst case one stuff bit per 4 bits after the first: floor((L - 1) / 4).
-    Unstuffed tail: CRC delimiter, ACK slot, ACK delimiter, 7-bit EOF, 3-bit IFS = 13.
-    """
-    stuffed = (54 if extended else 34) + 8 * n_bytes
-    return stuffed + (stuffed - 1) // 4 + 13
 
 
 def pct(values: list[float], p: float) -> float:
@@ -159,9 +148,9 @@ def main() -> None:
     print(f"wall clock: replies missed at the 2 ms deadline {missed}, late {late}")
 
     ext = prof.ids.extended
-    cmd_bits = frame_bits(prof.command_layout.length, ext)
-    rep_bits = frame_bits(prof.reply.length, ext)
-    per_tick = 2 * (cmd_bits + rep_bits)
+    cmd_bits = can_frame_bits(prof.command_layout.length, ext)
+    rep_bits = can_frame_bits(prof.reply.length, ext)
+    per_tick = tick_bits([MotorSpec(1, prof), MotorSpec(2, prof)])
     rate = 1000.0
     print(f"CAN frame bits (worst-case stuffing, incl. IFS): command {prof.command_layout.length} "
           f"B = {cmd_bits} bit, reply {prof.reply.length} B = {rep_bits} bit")

@@ -38,6 +38,27 @@ log = logging.getLogger(__name__)
 FrameHook = Callable[[str, int, Frame], None]  # ("tx" | "rx", t_ns, frame)
 
 
+def can_frame_bits(n_bytes: int, extended: bool = False) -> int:
+    """Bits one classic CAN data frame takes on the wire, worst-case bit stuffing, with IFS.
+
+    Stuffed region: SOF, arbitration, control, data, CRC: 34 + 8n bits (standard id) or
+    54 + 8n (extended); worst case one stuff bit per 4 bits after the first: (L - 1) // 4.
+    Unstuffed tail: CRC delimiter, ACK slot, ACK delimiter, 7-bit EOF, 3-bit IFS = 13 bits.
+    """
+    stuffed = (54 if extended else 34) + 8 * n_bytes
+    return stuffed + (stuffed - 1) // 4 + 13
+
+
+def tick_bits(motors: Sequence[MotorSpec]) -> int:
+    """Bits on the wire for one exchange: every motor's command and reply."""
+    total = 0
+    for s in motors:
+        ext = s.profile.ids.extended
+        total += can_frame_bits(s.profile.command_layout.length, ext)
+        total += can_frame_bits(s.profile.reply.length, ext)
+    return total
+
+
 class Clock(Protocol):
     def now_ns(self) -> int: ...
     async def sleep_until(self, t_ns: int) -> None: ...

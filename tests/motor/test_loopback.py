@@ -317,3 +317,16 @@ def test_bad_motor_specs_are_config_errors() -> None:
                         ([MotorSpec(0, prof)], "also a reply id")):
         with pytest.raises(ConfigError, match=what):
             MotorBus(None, specs, WallClock())  # type: ignore[arg-type]
+
+
+def test_frame_bits_worst_case_stuffing() -> None:
+    from tiltd.bus import can_frame_bits, tick_bits
+
+    # 8 data bytes: 34 + 64 = 98 stuffable bits, 97 // 4 = 24 stuff bits, + 13 = 135
+    assert can_frame_bits(8) == 135
+    # 6 data bytes: 82 stuffable, 81 // 4 = 20, + 13 = 115
+    assert can_frame_bits(6) == 115
+    assert can_frame_bits(8, extended=True) == 54 + 64 + 117 // 4 + 13
+    mit, nc = load_profile("ht8108-j6-mit"), load_profile("ht8108-j6-nc")
+    assert tick_bits([MotorSpec(1, mit), MotorSpec(2, mit)]) == 500
+    assert tick_bits([MotorSpec(1, nc), MotorSpec(2, nc)]) == 540
