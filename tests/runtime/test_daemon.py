@@ -218,3 +218,30 @@ def test_watchdog_health_follows_the_loop(systemd: FakeSystemd) -> None:
     assert stalled and not any(stalled)
     assert after and all(after[:3])
     assert daemon.healthy() is False                  # stopped loops are never healthy
+
+
+def test_signals_during_start_up() -> None:
+    """One signal while the motors start: stop as soon as the loop runs. Two: abort the start,
+    still calling stop() on the motors."""
+    import signal as sig
+
+    for count, expected in ((1, EXIT_OK), (2, 2)):
+        clock = VirtualClock()
+        bus = FakeBus(clock, {1: 0.0, 2: 0.0})
+        daemon = Daemon(lockstep_cfg(), motors=bus, clock=clock, notifier=Notifier({}),
+                        install_signals=False)
+        original_start = bus.start
+
+        async def start(n: int = count, d: Daemon = daemon) -> None:
+            await original_start()
+            for _ in range(n):
+                d.on_signal(sig.SIGTERM)
+            await asyncio.sleep(0.01)
+
+        bus.start = start  # type: ignore[method-assign]
+        assert run(daemon, 60.0) == expected
+        assert bus.calls == ["start", "stop"]
+        if count == 1:
+            assert daemon.loop is not None and daemon.loop.stats.ticks <= 60   # the ramp only
+        else:
+            assert daemon.loop is None

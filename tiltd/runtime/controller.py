@@ -24,7 +24,7 @@ from tiltd.codec.types import MotorCommand
 
 StateT = TypeVar("StateT")
 InputsT = TypeVar("InputsT")
-OutputsT = TypeVar("OutputsT", bound="ControllerOutputsLike", covariant=True)
+OutputsT_co = TypeVar("OutputsT_co", bound="ControllerOutputsLike", covariant=True)
 
 
 class ControllerOutputsLike(Protocol):
@@ -35,13 +35,13 @@ class ControllerOutputsLike(Protocol):
     def phase(self) -> str: ...
 
 
-class Controller(Protocol[StateT, InputsT, OutputsT]):
+class Controller(Protocol[StateT, InputsT, OutputsT_co]):
     def make_inputs(self, t_ns: int, motors: Mapping[int, Any], command: Any | None) -> InputsT:
         ...
 
     def initial_state(self, inputs: InputsT) -> StateT: ...
 
-    def step(self, state: StateT, inputs: InputsT) -> tuple[StateT, OutputsT]: ...
+    def step(self, state: StateT, inputs: InputsT) -> tuple[StateT, OutputsT_co]: ...
 
 
 @dataclass(frozen=True, slots=True)

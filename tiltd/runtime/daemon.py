@@ -117,6 +117,7 @@ class Daemon:
         self.motors_stopped = False           # stop() (exit motor mode) returned cleanly
         self.stop_reason = ""
         self._control_task: asyncio.Task[None] | None = None
+        self._run_task: asyncio.Task[Any] | None = None
         self._closers: list[Callable[[], Any]] = []
 
     @property
@@ -130,22 +131,27 @@ class Daemon:
         """First signal: controlled stop. Second: stop at once (motors still leave motor mode)."""
         self.signals_received += 1
         name = signal.Signals(signum).name
-        if self.signals_received == 1 and self.loop is not None:
+        if self.signals_received == 1:
             self.stop_reason = name
-            log.warning("%s: controlled stop", name)
-            self.loop.request_stop(name)
+            if self.loop is not None:
+                log.warning("%s: controlled stop", name)
+                self.loop.request_stop(name)
+            else:
+                log.warning("%s during start-up: stopping once the motors are up", name)
             self.notifier.stopping(f"stopping ({name})")
-        else:
-            self.stop_reason = f"{name}, then stopped at once by a second signal"
-            log.warning("%s again: stopping at once", name)
-            if self._control_task is not None:
-                self._control_task.cancel()
+            return
+        self.stop_reason = f"{name}, then stopped at once by a second signal"
+        log.warning("%s again: stopping at once", name)
+        target = self._control_task if self._control_task is not None else self._run_task
+        if target is not None and not target.done():
+            target.cancel()
 
     # ---------------------------------------------------------------- run
 
     async def run(self, duration_s: float | None = None) -> int:
         """Run until the duration, a signal or a failure; returns the exit code."""
         aio = asyncio.get_running_loop()
+        self._run_task = asyncio.current_task()
         cfg = self.cfg
         if self.install_signals:
             for sig in (signal.SIGTERM, signal.SIGINT):
@@ -194,10 +200,12 @@ class Daemon:
                     factory, "__name__", "extra")))
             await self._wait(side_tasks)
         except asyncio.CancelledError:
-            if self.signals_received >= 2:
-                exit_code = EXIT_ABORTED
-            else:
+            if self.signals_received < 2:
                 raise
+            exit_code = EXIT_ABORTED
+            current = asyncio.current_task()
+            if current is not None and current.cancelling():
+                current.uncancel()             # the cancel was ours (second signal): handled
         except Exception as exc:
             self.error = exc
             self.stop_reason = "error"
