@@ -25,7 +25,8 @@ def toy_log(tmp_path: Path) -> ToyLog:
                 "tiltd.config": {"toy": {}}}
         meta.update(metadata or {})
         path = tmp_path / f"{name}.mcap"
-        rec = Recorder(path, RecorderOptions(validate=True, **options), metadata=meta,
+        options.setdefault("validate", False)    # schema checks cost ~10x the write
+        rec = Recorder(path, RecorderOptions(**options), metadata=meta,
                        attachments={"config.toml": "[robot]\nname = \"palm\"\n"})
         toy.simulate(rec, n_ticks, controller, success=success)
         stats = rec.close()

@@ -69,7 +69,7 @@ def test_cli_report_json_and_plots(toy_log: ToyLog, tmp_path: Path,
 
 def test_cli_info_and_recover(toy_log: ToyLog, tmp_path: Path,
                               capsys: pytest.CaptureFixture[str]) -> None:
-    path = toy_log("i", 500, chunk_size=4096)
+    path = toy_log("i", 500, chunk_size=4096, validate=True)   # every toy message checked
     assert main(["log", "info", str(path), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     counts = {t["topic"]: t["messages"] for t in info["topics"]}
