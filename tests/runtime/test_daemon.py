@@ -9,6 +9,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -232,8 +233,9 @@ def test_signals_during_start_up() -> None:
                         install_signals=False)
         original_start = bus.start
 
-        async def start(n: int = count, d: Daemon = daemon) -> None:
-            await original_start()
+        async def start(n: int = count, d: Daemon = daemon,
+                        first: Any = original_start) -> None:
+            await first()
             for _ in range(n):
                 d.on_signal(sig.SIGTERM)
             await asyncio.sleep(0.01)
