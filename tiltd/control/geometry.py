@@ -1,0 +1,99 @@
+"""Object-on-supports geometry for the pick: the object's pose from its tilt angle theta.
+
+The scene plane: support #1 (table) is z = 0; support #2 (wall) is the line through the origin
+at ``support_angle_rad`` from the table (pi/2: vertical; less: leaning over the object); the
+object sits to the wall's right (x > 0) and the palm comes from the right. The object is the
+planner's trapezoid (``tiltd.mechanics.objects.ObjectProfile``: origin at its bottom-left
+corner, u along the bottom edge). Tilting turns it counter-clockwise by theta, its bottom-left
+corner A on the table, a top corner B on the wall; the palm touches its right side at C, at
+distance delta from the bottom-right corner D along that side (the paper's theta, delta).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+class ObjectLike(Protocol):
+    """The fields of the planner's ObjectProfile the pick uses."""
+
+    name: str
+    bottom_m: float
+    top_m: float
+    height_m: float
+    depth_m: float
+    mass_kg: float
+    com_m: tuple[float, float]
+    mu_support: float
+    mu_palm: float
+    shape: str
+
+
+@dataclass(frozen=True, slots=True)
+class ObjectPose:
+    """Object pose in the scene: position of corner A (bottom-left) and tilt angle."""
+
+    ax_m: float
+    az_m: float
+    theta_rad: float
+
+    def world(self, p_body: np.ndarray) -> np.ndarray:
+        c, s = math.cos(self.theta_rad), math.sin(self.theta_rad)
+        p = np.asarray(p_body, dtype=float)
+        return np.array([self.ax_m + c * p[..., 0] - s * p[..., 1],
+                         self.az_m + s * p[..., 0] + c * p[..., 1]]).T
+
+
+class SceneGeometry:
+    """Closed-form geometry of one object between the two supports."""
+
+    def __init__(self, obj: ObjectLike, support_angle_rad: float = math.pi / 2,
+                 wall_gap_m: float = 0.0) -> None:
+        self.obj = obj
+        self.alpha = support_angle_rad
+        self.gap = wall_gap_m
+        d = 0.5 * (obj.top_m - obj.bottom_m)
+        self.corners_body = np.array([[0.0, 0.0], [obj.bottom_m, 0.0],
+                                      [obj.bottom_m + d, obj.height_m], [-d, obj.height_m]])
+        side = np.array([d, obj.height_m])
+        self.side_len = float(np.hypot(side[0], side[1]))
+        self.side_dir_body = side / self.side_len                      # D -> top-right
+        self.side_normal_body = np.array([side[1], -side[0]]) / self.side_len   # outward
+        self.wall_normal = np.array([math.sin(self.alpha), -math.cos(self.alpha)])  # into room
+
+    def pose(self, theta_rad: float) -> ObjectPose:
+        """Object pose at tilt theta with A on the table and the object touching the wall."""
+        c, s = math.cos(theta_rad), math.sin(theta_rad)
+        n = self.wall_normal
+        best = min((c * p[0] - s * p[1]) * n[0] + (s * p[0] + c * p[1]) * n[1]
+                   for p in self.corners_body)
+        ax = (self.gap - best) / n[0]
+        return ObjectPose(ax, 0.0, theta_rad)
+
+    def corner_d(self, theta_rad: float) -> np.ndarray:
+        """Bottom-right corner D (the end of the palm-side edge) in the scene."""
+        return self.pose(theta_rad).world(self.corners_body[1])
+
+    def side_frame(self, theta_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(D, unit direction D->top along the palm side, outward unit normal of that side)."""
+        c, s = math.cos(theta_rad), math.sin(theta_rad)
+        r = np.array([[c, -s], [s, c]])
+        return self.corner_d(theta_rad), r @ self.side_dir_body, r @ self.side_normal_body
+
+    def contact_c(self, theta_rad: float, delta_m: float) -> np.ndarray:
+        d, t, _ = self.side_frame(theta_rad)
+        return d + delta_m * t
+
+    def bottom_dir(self, theta_rad: float) -> np.ndarray:
+        """Unit direction from D towards A along the bottom edge."""
+        return np.array([-math.cos(theta_rad), -math.sin(theta_rad)])
+
+    def polygon(self, theta_rad: float) -> np.ndarray:
+        return self.pose(theta_rad).world(self.corners_body)
+
+    def theta_from_pose(self, pose: ObjectPose) -> float:
+        return pose.theta_rad

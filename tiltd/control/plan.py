@@ -1,0 +1,371 @@
+"""Geometric planning of the whole pick in joint space: slam, tilt, tuck, lift.
+
+Each phase becomes a ``JointPath``: motor angles sampled along a path parameter sigma in
+[0, 1]; the controller runs a Ruckig time law along sigma. Paths come from the object model
+and the robot's kinematics only:
+
+- tilt: the secure straight line in (theta, delta) from (0, delta0) to (theta_T, 0); at each
+  point the palm's arc is tangent to the object's side at C and the pin J on its crank circle.
+- tuck: the palm turns outwards about the object's corner D (which sits at Y at the end of
+  tilt) until its flat tail lies flush under the object's bottom edge, the contact sliding
+  from Y to the arc's end; the object may slide on its supports as the linkage requires (two
+  DOF cannot pin D exactly; see ``tiltd robot check``). Then the "about the tip" segment: the
+  tail stays flush and the object is lowered to a shallower angle.
+- lift: raise the pin along its crank circle and turn the tail a little more level.
+
+Every sample is checked for joint limits, the parallelogram's distance from its singular
+(collinear) configurations, the table, the wall and palm/object overlap.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tiltd.control.estimator import estimate_tilt
+from tiltd.control.geometry import SceneGeometry
+from tiltd.errors import PlanningError
+from tiltd.kinematics import Kinematics, PalmPose, arc_point, outline, rot, tail_direction
+
+
+@dataclass(frozen=True)
+class JointPath:
+    """Motor angles (crank, palm) sampled on sigma in [0, 1]."""
+
+    name: str
+    sigma: np.ndarray
+    q: np.ndarray                       # (N, 2)
+    theta_rad: np.ndarray               # planned object tilt along the path (N,)
+    length_rad: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "length_rad",
+                           float(np.sum(np.abs(np.diff(self.q, axis=0)).max(axis=1))))
+
+    def at(self, s: float) -> np.ndarray:
+        s = min(1.0, max(0.0, s))
+        return np.array([np.interp(s, self.sigma, self.q[:, 0]),
+                         np.interp(s, self.sigma, self.q[:, 1])])
+
+    def slope(self, s: float) -> np.ndarray:
+        """dq/dsigma at s (finite difference of the table)."""
+        i = int(min(len(self.sigma) - 2, max(0, np.searchsorted(self.sigma, s) - 1)))
+        ds = self.sigma[i + 1] - self.sigma[i]
+        return (self.q[i + 1] - self.q[i]) / ds
+
+    def theta_at(self, s: float) -> float:
+        return float(np.interp(min(1.0, max(0.0, s)), self.sigma, self.theta_rad))
+
+
+def _root(f: object, lo: float, hi: float, guess: float | None = None) -> float:
+    """Secant from a guess, then bisection on [lo, hi]. ``f`` maps float -> float."""
+    fn = f  # type: ignore[assignment]
+    if guess is not None:
+        x0, x1 = guess, guess + 1e-4
+        f0, f1 = fn(x0), fn(x1)  # type: ignore[operator]
+        for _ in range(30):
+            if abs(f1 - f0) < 1e-14:
+                break
+            x2 = x1 - f1 * (x1 - x0) / (f1 - f0)
+            if not lo - 0.5 <= x2 <= hi + 0.5:
+                break
+            x0, f0, x1 = x1, f1, x2
+            f1 = fn(x1)  # type: ignore[operator]
+            if abs(f1) < 1e-10:
+                return x1
+    flo, fhi = fn(lo), fn(hi)  # type: ignore[operator]
+    if flo * fhi > 0:
+        raise PlanningError("no solution in bracket")
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        fm = fn(mid)  # type: ignore[operator]
+        if fm * flo <= 0:
+            hi = mid
+        else:
+            lo, flo = mid, fm
+    return 0.5 * (lo + hi)
+
+
+def _scan_root(f: object, lo: float, hi: float, guess: float | None, n: int = 64) -> float:
+    """The root of ``f`` on [lo, hi] nearest ``guess`` (the middle if None), by a grid scan
+    for sign changes and bisection."""
+    fn = f  # type: ignore[assignment]
+    xs = np.linspace(lo, hi, n)
+    fs = [fn(x) for x in xs]  # type: ignore[operator]
+    roots = [_root(fn, xs[i], xs[i + 1]) for i in range(n - 1) if fs[i] * fs[i + 1] <= 0]
+    if not roots:
+        raise PlanningError("no pose: the pin cannot reach its crank circle here")
+    ref = 0.5 * (lo + hi) if guess is None else guess
+    return min(roots, key=lambda r: abs(r - ref))
+
+
+def _touch(f: object, a_prev: float, span: float = 0.5, n: int = 41) -> float:
+    """The crank angle near ``a_prev`` where the gap ``f`` is smallest but not negative: the
+    palm keeps touching the corner if it can, never pushes into the object, and where it
+    cannot reach, comes as close as it can (the object then settles onto it)."""
+    fn = f  # type: ignore[assignment]
+    xs = np.linspace(a_prev - span, a_prev + span, n)
+    fs = np.array([fn(x) for x in xs])  # type: ignore[operator]
+    cands = []
+    for i in range(n - 1):
+        if fs[i] * fs[i + 1] <= 0:
+            cands.append(_root(fn, xs[i], xs[i + 1]))
+    if cands:
+        return min(cands, key=lambda a: abs(a - a_prev))
+    return float(xs[int(np.argmin(np.abs(fs)))])
+
+
+class PickPlanner:
+    """Plans the pick's joint paths for one robot, object and support angle."""
+
+    def __init__(self, kin: Kinematics, geom: SceneGeometry, *, clearance_m: float = 0.003,
+                 n: int = 120) -> None:
+        self.kin = kin
+        self.geom = geom
+        self.clear = clearance_m
+        self.n = n
+        self.palm = kin.robot.palm
+        self.rho = self.palm.arc_radius_m
+        self.pin = kin.pin
+        self._outline = outline(self.palm)
+
+    # --- single poses ---------------------------------------------------------------------
+    def _q_from(self, j: np.ndarray, phi: float, q_ref: np.ndarray | None) -> np.ndarray:
+        a1 = math.atan2(j[1] - self.kin.o[1], j[0] - self.kin.o[0])
+        q = self.kin.motor_angles(a1, phi - self.kin.mount)
+        return q if q_ref is None else self.kin.unwrap_near(q, q_ref)
+
+    def tilt_pose(self, theta: float, delta: float, q_ref: np.ndarray | None = None,
+                  c_guess: float | None = None) -> tuple[np.ndarray, float]:
+        """Motor angles with the arc tangent to the side at C(theta, delta); returns (q, c)
+        where c is the arc's normal angle (palm frame) at the contact."""
+        c_pt = self.geom.contact_c(theta, delta)
+        _, _, nf = self.geom.side_frame(theta)
+        nw = math.atan2(-nf[1], -nf[0])           # palm outward normal at C, world
+        pc = c_pt + self.rho * nf
+
+        def resid(c: float) -> float:
+            j = pc + rot(nw - c) @ self.pin
+            return float(np.hypot(*(j - self.kin.o))) - self.kin.l1
+
+        c = _scan_root(resid, self.palm.arc_from_rad, self.palm.arc_to_rad, c_guess)
+        phi = nw - c
+        return self._q_from(pc + rot(phi) @ self.pin, phi, q_ref), c
+
+    def pose_with_point(self, theta: float, p_local: np.ndarray, psi: float,
+                        theta_lo: float, theta_hi: float, theta_guess: float,
+                        q_ref: np.ndarray | None) -> tuple[np.ndarray, float]:
+        """Palm point ``p_local`` on corner D(theta) with palm angle phi = theta + psi; solves
+        theta so that the pin is on its crank circle. Returns (q, theta)."""
+        def resid(th: float) -> float:
+            d = self.geom.corner_d(th)
+            j = d + rot(th + psi) @ (self.pin - p_local)
+            return float(np.hypot(*(j - self.kin.o))) - self.kin.l1
+
+        th = _scan_root(resid, theta_lo, theta_hi, theta_guess)
+        phi = th + psi
+        j = self.geom.corner_d(th) + rot(phi) @ (self.pin - p_local)
+        return self._q_from(j, phi, q_ref), th
+
+    # --- phases ---------------------------------------------------------------------------
+    def rolling_pose(self, c: float, delta: float, theta_guess: float,
+                     q_ref: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+        """Motor angles with arc point c (palm-frame normal angle) touching the side at
+        distance ``delta`` from D, tangent; solves theta. Returns (q, theta)."""
+        p_local = arc_point(self.palm, c)
+
+        def resid(th: float) -> float:
+            c_pt = self.geom.contact_c(th, delta)
+            _, _, nf = self.geom.side_frame(th)
+            phi = math.atan2(-nf[1], -nf[0]) - c
+            j = c_pt + rot(phi) @ (self.pin - p_local)
+            return float(np.hypot(*(j - self.kin.o))) - self.kin.l1
+
+        th = _scan_root(resid, -0.3, 1.5, theta_guess, 48)
+        _, _, nf = self.geom.side_frame(th)
+        phi = math.atan2(-nf[1], -nf[0]) - c
+        j = self.geom.contact_c(th, delta) + rot(phi) @ (self.pin - p_local)
+        return self._q_from(j, phi, q_ref), th
+
+    def tilt(self, theta_t: float, delta0: float, q_ref: np.ndarray | None = None) -> JointPath:
+        """The tilt from (theta 0, delta0, contact at X) to (theta_T, delta 0, contact near
+        Y), straight in joint space; the object's tilt along it comes from the tangency
+        model (the same one the live estimator uses).
+
+        Raises:
+            PlanningError: an end pose is out of reach or the tilt is not monotonic.
+        """
+        p = self.palm
+        q0, _ = self.tilt_pose(0.0, delta0, q_ref, p.x_normal_rad)
+        q1, _ = self.tilt_pose(theta_t, 0.0, q0, p.y_normal_rad)
+        sig = np.linspace(0.0, 1.0, self.n)
+        qs = q0[None, :] + sig[:, None] * (q1 - q0)[None, :]
+        ths = []
+        th = 0.0
+        for q in qs:
+            th, _, _ = estimate_tilt(self.kin, self.geom, q, th)
+            ths.append(th)
+        arr = np.array(ths)
+        if np.any(np.diff(arr) < -1e-4):
+            raise PlanningError("the tilt path is not monotonic in theta")
+        return JointPath("tilt", sig, qs, arr)
+
+    def approach(self, delta0: float, standoff_m: float, overtravel_m: float,
+                 q_ref: np.ndarray | None = None) -> JointPath:
+        """Slam approach: the contact point moves along the side's normal from ``standoff_m``
+        outside the object to ``overtravel_m`` inside it (contact stops it before)."""
+        q0, c = self.tilt_pose(0.0, delta0, q_ref, self.palm.x_normal_rad)
+        pose0 = self.kin.fk(q0)
+        p_local = arc_point(self.palm, c)
+        _, _, nf = self.geom.side_frame(0.0)
+        c_world = pose0.point(p_local)
+        sig = np.linspace(0.0, 1.0, 40)
+        qs = []
+        for s in sig:
+            off = standoff_m + s * (-overtravel_m - standoff_m)
+            q = self.kin.ik_point(p_local, c_world + off * nf, pose0.phi_rad)
+            qs.append(self.kin.unwrap_near(q, q0))
+        return JointPath("approach", sig, np.array(qs), np.zeros(len(sig)))
+
+    def surface_gap(self, pose: PalmPose, point_world: np.ndarray) -> tuple[float, float]:
+        """(signed distance of a scene point outside the palm's working face, where along it:
+        arc normal angle or, past the arc, pi*10 + tail distance)."""
+        p = self.palm
+        loc = pose.local(point_world)
+        ang = math.atan2(loc[1], loc[0])
+        ang = p.arc_from_rad + (ang - p.arc_from_rad) % (2 * math.pi)
+        if ang <= p.arc_to_rad:
+            return float(np.hypot(loc[0], loc[1])) - self.rho, ang
+        junction = arc_point(p, p.arc_to_rad)
+        t = tail_direction(p)
+        n = np.array([math.cos(p.arc_to_rad), math.sin(p.arc_to_rad)])
+        rel = loc - junction
+        return float(rel @ n), 10 * math.pi + float(rel @ t)
+
+    def tuck(self, theta_end: float, q_end: np.ndarray, theta_shallow: float,
+             max_turn_rad: float = 2.2) -> tuple[JointPath, JointPath]:
+        """The tuck from the end-of-tilt state (object at ``theta_end``): (about_y, about_tip).
+
+        about_y: the object stays put; the palm turns outwards (clockwise) starting as a
+        rotation about Y (Y is on line OJ), its corner contact sliding from Y along the arc
+        onto the tail, until the tail lies flush under the object's bottom edge.
+        about_tip: the tail stays flush and the object is lowered to ``theta_shallow``.
+        """
+        p = self.palm
+        d = self.geom.corner_d(theta_end)
+        pose_end = self.kin.fk(q_end)
+        t_loc = tail_direction(p)
+        tail_ang_loc = math.atan2(t_loc[1], t_loc[0])
+        flush_phi = theta_end + math.pi - tail_ang_loc        # tail along D -> A
+        turn = pose_end.phi_rad - flush_phi
+        turn = turn % (2 * math.pi)
+        if turn > max_turn_rad:
+            raise PlanningError(f"the tuck needs {math.degrees(turn):.0f} deg of palm turn")
+        lam = np.linspace(0.0, 1.0, self.n)
+        qs = []
+        a_prev = self.kin.crank_angles(q_end)[0]
+        q_prev = q_end
+        for s in lam:
+            phi = pose_end.phi_rad - s * turn
+
+            def resid(a1: float, phi: float = phi) -> float:
+                j = self.kin.o + self.kin.l1 * np.array([math.cos(a1), math.sin(a1)])
+                pose = PalmPose(*(j - rot(phi) @ self.pin), phi)
+                return self.surface_gap(pose, d)[0]
+
+            a1 = _touch(resid, a_prev)
+            q = self.kin.unwrap_near(self.kin.motor_angles(a1, phi - self.kin.mount), q_prev)
+            qs.append(q)
+            a_prev, q_prev = a1, q
+        about_y = JointPath("tuck-y", lam, np.array(qs), np.full(self.n, theta_end))
+        return about_y, self.tuck_tip(theta_end, q_prev, theta_shallow)
+
+    def tuck_tip(self, theta_start: float, q_start: np.ndarray, theta_shallow: float
+                 ) -> JointPath:
+        """Second tuck segment: the palm's tail under the bottom edge; the pin goes down its
+        circle (away from the wall) while the palm keeps turning so the tail stays level with
+        the object's bottom edge as the object settles to ``theta_shallow``."""
+        p = self.palm
+        t_loc = tail_direction(p)
+        tail_ang_loc = math.atan2(t_loc[1], t_loc[0])
+        lam = np.linspace(0.0, 1.0, self.n)
+        q_prev = q_start
+        junction = arc_point(p, p.arc_to_rad)
+        ths2 = np.linspace(theta_start, theta_shallow, self.n)
+        qs2 = []
+        for th in ths2:
+            phi = th + math.pi - tail_ang_loc
+            dd = self.geom.corner_d(th)
+
+            def resid2(sl: float, dd: np.ndarray = dd, phi: float = phi) -> float:
+                j = dd + rot(phi) @ (self.pin - (junction + sl * t_loc))
+                return float(np.hypot(*(j - self.kin.o))) - self.kin.l1
+
+            sl = _scan_root(resid2, -0.03, 0.8 * p.tail_length_m, 0.0, 24)
+            j = dd + rot(phi) @ (self.pin - (junction + sl * t_loc))
+            q = self._q_from(j, phi, q_prev)
+            qs2.append(q)
+            q_prev = q
+        return JointPath("tuck-tip", lam, np.array(qs2), ths2)
+
+    def lift(self, q_start: np.ndarray, lift_m: float, level_rad: float,
+             theta_start: float) -> JointPath:
+        """Raise the pin by ``lift_m`` along its circle, turning the palm by ``-level_rad``."""
+        j0 = self.kin.pin_world(q_start)
+        a0 = math.atan2(j0[1] - self.kin.o[1], j0[0] - self.kin.o[0])
+        zt = j0[1] + lift_m
+        sz = (zt - self.kin.o[1]) / self.kin.l1
+        if abs(sz) > 1.0:
+            raise PlanningError("lift height out of reach of the crank")
+        cands = [math.asin(sz), math.pi - math.asin(sz)]
+        a1 = min(cands, key=lambda a: abs(math.remainder(a - a0, 2 * math.pi)))
+        a1 = a0 + math.remainder(a1 - a0, 2 * math.pi)
+        pose = self.kin.fk(q_start)
+        qt = self.kin.unwrap_near(
+            self.kin.motor_angles(a1, pose.phi_rad - level_rad - self.kin.mount), q_start)
+        sig = np.linspace(0.0, 1.0, self.n)
+        # raise first (first 40 %), level the palm while finishing the raise
+        w1 = np.clip(sig / 0.6, 0.0, 1.0)
+        w2 = np.clip((sig - 0.3) / 0.7, 0.0, 1.0)
+        qs = np.c_[q_start[0] + w1 * (qt[0] - q_start[0]), q_start[1] + w2 * (qt[1] - q_start[1])]
+        return JointPath("lift", sig, qs, np.full(len(sig), theta_start))
+
+    # --- checks ---------------------------------------------------------------------------
+    def check(self, path: JointPath, skip_object: bool = False) -> list[str]:
+        """Problems along a path (empty when it is clean)."""
+        problems: list[str] = []
+        for i in range(0, len(path.sigma), max(1, len(path.sigma) // 40)):
+            q = path.q[i]
+            where = f"{path.name} sigma={path.sigma[i]:.2f}"
+            if not self.kin.within_limits(q):
+                problems.append(f"{where}: joint limits {np.round(q, 3).tolist()}")
+            if self.kin.parallelogram_angle(q) < self.kin.robot.min_parallelogram_rad:
+                problems.append(f"{where}: parallelogram near singular "
+                                f"({math.degrees(self.kin.parallelogram_angle(q)):.1f} deg)")
+            pose = self.kin.fk(q)
+            pts = np.array([pose.point(p) for p in self._outline])
+            if pts[:, 1].min() < self.clear:
+                problems.append(f"{where}: palm {1000 * pts[:, 1].min():.1f} mm from the table")
+            wall = pts @ self.geom.wall_normal
+            if wall.min() < self.clear:
+                problems.append(f"{where}: palm {1000 * wall.min():.1f} mm from the wall")
+            if not skip_object:
+                depth = self.penetration_m(pose, float(path.theta_rad[i]))
+                if depth > 0.002:
+                    problems.append(f"{where}: palm {1000 * depth:.1f} mm into the object")
+        return problems
+
+    def penetration_m(self, pose: PalmPose, theta: float) -> float:
+        """Deepest palm outline point inside the object polygon (0 if none)."""
+        poly = self.geom.polygon(theta)
+        pts = np.array([pose.point(p) for p in self._outline])
+        worst = 0.0
+        edges = np.roll(poly, -1, axis=0) - poly
+        normals = np.c_[edges[:, 1], -edges[:, 0]] / np.hypot(edges[:, 0], edges[:, 1])[:, None]
+        for p in pts:
+            d = np.einsum("ij,ij->i", p[None, :] - poly, normals)
+            if np.all(d < 0):
+                worst = max(worst, float(-d.max()))
+        return worst
