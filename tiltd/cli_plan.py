@@ -41,21 +41,28 @@ def _common(p: argparse.ArgumentParser, many_mu_c: bool) -> None:
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     plan = subparsers.add_parser(
-        "plan", help="force-closure maps and a secure tilt path",
+        "plan", help="force-closure maps and a secure tilt path", allow_abbrev=False,
         description="Force-closure maps over (theta, delta), the initial tilting mode and a "
                     "straight tilt path inside the force-closure set (paper, Sec. Planning).")
     _common(plan, many_mu_c=True)
     plan.add_argument("--grid", type=int, default=200, help="grid points per axis (default 200)")
     plan.add_argument("--delta0", type=float, default=None, metavar="M",
-                      help="initial palm contact (m); with --theta1: check this path only")
-    plan.add_argument("--theta1", type=float, default=None, metavar="DEG", help="target tilt")
+                      help="initial palm contact (m); with --theta1: check this path only; "
+                           "alone: search the target for it")
+    plan.add_argument("--theta1", type=float, default=None, metavar="DEG",
+                      help="target tilt (deg); alone: search the initial contact for it")
+    plan.add_argument("--delta0-range", type=_floats, default=None, metavar="LO,HI",
+                      help="allowed initial palm contacts (m) for the search")
+    plan.add_argument("--theta1-range", type=_floats, default=None, metavar="LO,HI",
+                      help="allowed target tilts (deg) for the search")
     plan.add_argument("--workers", type=int, default=None, help="processes (default: 2)")
     plan.add_argument("--plot", default=None, metavar="FILE.png", help="write the figure")
     plan.add_argument("--json", default=None, metavar="FILE", help="write maps and path")
     plan.add_argument("--no-progress", action="store_true", help="no progress bar")
     plan.set_defaults(handler=run_plan)
     sub = plan.add_subparsers(dest="plan_command", metavar="point")
-    point = sub.add_parser("point", help="the verdict and margin of one configuration (JSON)")
+    point = sub.add_parser("point", help="the verdict and margin of one configuration (JSON)",
+                           allow_abbrev=False)
     _common(point, many_mu_c=False)
     point.add_argument("--theta", type=float, required=True, metavar="DEG", help="tilt")
     point.add_argument("--delta", type=float, required=True, metavar="M", help="palm contact")
@@ -117,7 +124,9 @@ def run_plan(args: argparse.Namespace) -> int:
     error = ""
     try:
         report = make_plan(obj, alpha, fr, delta0_m=args.delta0,
-                           theta1_rad=None if args.theta1 is None else math.radians(args.theta1))
+                           theta1_rad=None if args.theta1 is None else math.radians(args.theta1),
+                           theta_target_deg=_pair(args.theta1_range, "--theta1-range"),
+                           delta_initial_m=_pair(args.delta0_range, "--delta0-range"))
     except PlanningError as exc:
         error = str(exc)
     plan = None if report is None else report.plan
@@ -198,6 +207,16 @@ def run_point(args: argparse.Namespace) -> int:
         out["mobility"] = mob
     print(json.dumps(out, indent=2))
     return 0
+
+
+def _pair(values: list[float] | None, option: str) -> tuple[float, float] | None:
+    from tiltd.errors import ConfigError
+
+    if values is None:
+        return None
+    if len(values) != 2 or values[0] > values[1]:
+        raise ConfigError("command line", option, f"expected LO,HI with LO <= HI, got {values}")
+    return (values[0], values[1])
 
 
 def _finite(x: object) -> object:

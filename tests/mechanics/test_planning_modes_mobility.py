@@ -136,3 +136,20 @@ def test_make_plan_reports_everything_as_json() -> None:
     assert data["plan"]["secure"] is True and data["mode"]["mode"] == "{C B'1 B'2}"
     given = make_plan(box, np.pi / 2, fr, delta0_m=0.005, theta1_rad=np.radians(5.0))
     assert not given.plan.secure
+
+
+def test_one_end_fixed_and_sticky_c() -> None:
+    from tiltd.mechanics.plan_report import make_plan
+
+    obj = get_object("yoga-block")
+    fr = Friction(0.1, 0.1, 0.2)
+    fixed0 = make_plan(obj, np.pi / 2, fr, delta0_m=0.06)
+    assert fixed0.plan.delta0_m == pytest.approx(0.06) and fixed0.plan.secure
+    fixed1 = make_plan(obj, np.pi / 2, fr, theta1_rad=np.radians(45.0))
+    assert np.degrees(fixed1.plan.theta1_rad) == pytest.approx(45.0) and fixed1.plan.secure
+    # {B'1 B'2 C} needs a "sticky" C: infeasible with ordinary palm friction, feasible when
+    # mu_C is very large.
+    block = get_object("yoga-block-upright")
+    assert not classify(block, np.pi / 2, Friction(0.1, 0.1, 1.0), 0.05).three_contact_feasible
+    sticky = classify(block, np.pi / 2, Friction(0.1, 0.1, 5.0), 0.05)
+    assert sticky.mode is TiltMode.STICKY and sticky.three_contact_feasible

@@ -51,7 +51,8 @@ def make_plan(profile: ObjectProfile, alpha_rad: float, friction: Friction, *,
               theta_target_deg: tuple[float, float] | None = None,
               delta_initial_m: tuple[float, float] | None = None,
               samples: int = 101) -> PlanReport:
-    """Plan a tilt: the given path (both ``delta0_m`` and ``theta1_rad``) or the best one.
+    """Plan a tilt: the given path (both ``delta0_m`` and ``theta1_rad``), or the best one
+    with whichever of them is given held fixed, within the optional ranges.
 
     Raises:
         PlanningError: best-path search found no secure path (a given path is evaluated and
@@ -60,6 +61,11 @@ def make_plan(profile: ObjectProfile, alpha_rad: float, friction: Friction, *,
     if delta0_m is not None and theta1_rad is not None:
         plan = evaluate_path(profile, alpha_rad, friction, delta0_m, theta1_rad, samples)
     else:
+        if delta0_m is not None:           # fixed initial contact: search the target only
+            delta_initial_m = (delta0_m, delta0_m)
+        if theta1_rad is not None:         # fixed target: search the initial contact only
+            t = float(np.degrees(theta1_rad))
+            theta_target_deg = (t, t)
         plan = best_plan(profile, alpha_rad, friction, theta_target_deg=theta_target_deg,
                          delta_initial_m=delta_initial_m, samples=samples)
     mode = classify(profile, alpha_rad, friction, plan.delta0_m)

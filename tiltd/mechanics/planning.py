@@ -122,10 +122,16 @@ def best_plan(profile: ObjectProfile, alpha_rad: float, friction: Friction, *,
     lo_t, hi_t = (0.0, theta_max) if theta_target_deg is None else (
         np.radians(theta_target_deg[0]), min(np.radians(theta_target_deg[1]), theta_max))
     lo_d, hi_d = (0.0, profile.side_length_m) if delta_initial_m is None else delta_initial_m
-    cand_t = th[(th >= lo_t - 1e-12) & (th <= hi_t + 1e-12) & (th > 0)]
-    cand_d = de[(de >= lo_d - 1e-12) & (de <= hi_d + 1e-12) & (de > 0)]
+    lo_d, hi_d = max(lo_d, 0.0), min(hi_d, profile.side_length_m)
+    if lo_t > hi_t or lo_d > hi_d:
+        raise PlanningError("the requested initial/target ranges are empty for this object")
+    # Candidates: the grid points inside each range, and the range's ends.
+    cand_t = np.unique(np.concatenate([th[(th >= lo_t) & (th <= hi_t)], [lo_t, hi_t]]))
+    cand_d = np.unique(np.concatenate([de[(de >= lo_d) & (de <= hi_d)], [lo_d, hi_d]]))
+    cand_t = cand_t[cand_t > 0]
+    cand_d = cand_d[cand_d > 0]
     if cand_t.size == 0 or cand_d.size == 0:
-        raise PlanningError("the requested initial/target ranges hold no grid point")
+        raise PlanningError("a tilt needs a target theta > 0 and an initial delta > 0")
     s = np.linspace(0.0, 1.0, 2 * grid)
     tt, dd = np.meshgrid(cand_t, cand_d, indexing="ij")          # (n_t, n_d) pairs
     q_th = tt[..., None] * s
