@@ -25,18 +25,26 @@ def _floats(text: str) -> list[float]:
     return values
 
 
-def _common(p: argparse.ArgumentParser, many_mu_c: bool) -> None:
-    p.add_argument("--object", default="yoga-block", help="catalogue name (default yoga-block)")
-    p.add_argument("--catalogue", default=None, help="an objects.toml other than the packaged one")
-    p.add_argument("--support-angle", type=float, default=90.0, metavar="DEG",
+def _common(p: argparse.ArgumentParser, many_mu_c: bool, inherit: bool = False) -> None:
+    """Options shared by ``plan`` and ``plan point``. With ``inherit`` (the point parser) the
+    defaults are suppressed, so values given before ``point`` are kept."""
+
+    def d(value: object) -> object:
+        return argparse.SUPPRESS if inherit else value
+
+    p.add_argument("--object", default=d("yoga-block"),
+                   help="catalogue name (default yoga-block)")
+    p.add_argument("--catalogue", default=d(None),
+                   help="an objects.toml other than the packaged one")
+    p.add_argument("--support-angle", type=float, default=d(90.0), metavar="DEG",
                    help="angle between the supports (default 90)")
-    p.add_argument("--mu-a", type=float, default=None, help="friction at A (default: catalogue)")
-    p.add_argument("--mu-b", type=float, default=None, help="friction at B (default: catalogue)")
+    p.add_argument("--mu-a", type=float, default=d(None), help="friction at A (default: catalogue)")
+    p.add_argument("--mu-b", type=float, default=d(None), help="friction at B (default: catalogue)")
     if many_mu_c:
-        p.add_argument("--mu-c", type=_floats, default=None, metavar="X[,X...]",
+        p.add_argument("--mu-c", type=_floats, default=d(None), metavar="X[,X...]",
                        help="friction at C, one map per value (default: catalogue)")
     else:
-        p.add_argument("--mu-c", type=float, default=None, help="friction at C")
+        p.add_argument("--mu-c", type=float, default=d(None), help="friction at C")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -55,7 +63,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                       help="allowed initial palm contacts (m) for the search")
     plan.add_argument("--theta1-range", type=_floats, default=None, metavar="LO,HI",
                       help="allowed target tilts (deg) for the search")
-    plan.add_argument("--workers", type=int, default=None, help="processes (default: 2)")
+    plan.add_argument("--workers", type=int, default=None,
+                      help="processes (default: 2 from 60000 grid points, else 1)")
     plan.add_argument("--plot", default=None, metavar="FILE.png", help="write the figure")
     plan.add_argument("--json", default=None, metavar="FILE", help="write maps and path")
     plan.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -63,7 +72,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     sub = plan.add_subparsers(dest="plan_command", metavar="point")
     point = sub.add_parser("point", help="the verdict and margin of one configuration (JSON)",
                            allow_abbrev=False)
-    _common(point, many_mu_c=False)
+    _common(point, many_mu_c=False, inherit=True)
     point.add_argument("--theta", type=float, required=True, metavar="DEG", help="tilt")
     point.add_argument("--delta", type=float, required=True, metavar="M", help="palm contact")
     point.add_argument("--palm-normal", type=float, default=None, metavar="DEG",
@@ -183,6 +192,8 @@ def run_point(args: argparse.Namespace) -> int:
 
     obj, alpha, mu_a, mu_b = _setup(args)
     mu_c = obj.mu_palm if args.mu_c is None else args.mu_c
+    if isinstance(mu_c, list):       # given before "point", parsed by the plan parser
+        mu_c = mu_c[0]
     fr = Friction(mu_a, mu_b, mu_c)
     geom = contact_geometry(obj, alpha, math.radians(args.theta), args.delta)
     res = force_closure(geom, fr)

@@ -59,3 +59,12 @@ def test_plan_with_no_secure_path_and_bad_input(tmp_path: Path,
     rc = main(["plan", "--object", "no-such-object", "--grid", "10"])
     assert rc == 1
     assert "objects.no-such-object" in capsys.readouterr().err
+
+
+def test_options_before_point_are_kept(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["plan", "--object", "steel-box-4", "--support-angle", "61", "point",
+               "--theta", "10", "--delta", "0.02", "--mu-c", "0.3"])
+    data = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    assert data["object"] == "steel-box-4" and data["support_angle_deg"] == 61.0
+    assert data["mu_c"] == 0.3 and data["mu_a"] == 0.2      # catalogue default for mu_A
