@@ -12,7 +12,6 @@ import sys
 from typing import Any
 
 from tiltd import names
-from tiltd.errors import RecordError
 
 
 def _cmd_recover(args: argparse.Namespace) -> int:
@@ -66,7 +65,26 @@ def _cmd_replay(args: argparse.Namespace) -> int:
               f"{json.dumps(pub.by_key)}")
         return 0
     if args.sim:
-        raise RecordError("replay --sim needs the pick's simulator wiring (not yet available)")
+        from tiltd.record.simreplay import replay_in_sim
+
+        cmp = replay_in_sim(args.file, args.out)
+        print(f"{args.file}: rerun in the simulator ({cmp.ticks_sim} ticks, logged "
+              f"{cmp.ticks_logged}; {cmp.commands_replayed} operator commands replayed)"
+              + (f" -> {cmp.sim_path}" if args.out else ""))
+        print(f"outcome: logged {cmp.outcome_logged}, sim {cmp.outcome_sim}; phases logged "
+              f"{' > '.join(cmp.phases_logged)}; sim {' > '.join(cmp.phases_sim)}")
+        for motor_id in sorted(cmp.max_dq_rad):
+            print(f"motor {motor_id}: max |dq| {cmp.max_dq_rad[motor_id]:.3e} rad, max |dtau| "
+                  f"{cmp.max_dtau_nm[motor_id]:.3e} Nm over {cmp.ticks_compared} ticks")
+        if not cmp.same_outcome:
+            print("DIFFERENT OUTCOME", file=sys.stderr)
+            return 1
+        worst = max(cmp.max_dq_rad.values(), default=0.0)
+        if args.tolerance_rad is not None and not worst <= args.tolerance_rad:
+            print(f"trajectory differs by {worst:.3e} rad > {args.tolerance_rad}",
+                  file=sys.stderr)
+            return 1
+        return 0
     print("replay: choose one of --check, --publish, --sim", file=sys.stderr)
     return 2
 
@@ -114,7 +132,8 @@ def register(subparsers: Any) -> None:
                       help="replay the controller step on the logged inputs, compare exactly")
     mode.add_argument("--publish", action="store_true",
                       help="publish the logged telemetry and events on zenoh")
-    mode.add_argument("--sim", action="store_true", help="drive the simulator (not yet)")
+    mode.add_argument("--sim", action="store_true",
+                      help="rerun in the simulator (logged operator commands) and compare")
     rp.add_argument("--controller", default=None,
                     help="replay factory package.module:callable (default: from the log)")
     rp.add_argument("--max-divergences", type=int, default=1,
@@ -127,6 +146,9 @@ def register(subparsers: Any) -> None:
                     help="zenoh endpoint to listen on; repeatable (default, when no --connect: "
                          f"{names.DEFAULT_ENDPOINT}, where the daemon would listen)")
     rp.add_argument("--robot", default=None, help="robot name (default: from the log)")
+    rp.add_argument("--out", default=None, help="--sim: keep the rerun's log here")
+    rp.add_argument("--tolerance-rad", type=float, default=None,
+                    help="--sim: exit 1 if a motor position differs by more than this")
     rp.set_defaults(handler=_cmd_replay)
 
     rep = subparsers.add_parser("report", help="results table and plots from run logs")

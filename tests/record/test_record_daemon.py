@@ -105,3 +105,41 @@ def test_hold_replay_factory_reads_the_logged_gains() -> None:
     _, out = ctl.step(state, inputs)
     assert out.commands[1] == MotorCommand(p_rad=0.25, kp=55.0, kd=1.5)
     assert ctl.state_from_dict(to_jsonable(state)) == state
+
+
+def test_replay_sim_reruns_a_lockstep_run_identically(tmp_path: Path) -> None:
+    from tiltd.cli import main
+    from tiltd.record.simreplay import replay_in_sim
+
+    path = _run_daemon(tmp_path)
+    out = tmp_path / "rerun.mcap"
+    cmp = replay_in_sim(path, out)
+    assert out.is_file() and cmp.sim_path == str(out)
+    assert cmp.ticks_sim == cmp.ticks_logged == cmp.ticks_compared > 300
+    assert cmp.same_outcome and cmp.phases_sim == ["hold"]
+    assert cmp.max_dq_rad == {1: 0.0, 2: 0.0} and cmp.max_dtau_nm == {1: 0.0, 2: 0.0}
+    # the rerun's log replays through the controller check too
+    assert replay.check_log(str(out)).ok
+    assert main(["replay", str(path), "--sim", "--tolerance-rad", "0"]) == 0
+
+
+def test_command_replayer_feeds_logged_commands_by_tick() -> None:
+    from tiltd.record.simreplay import _CommandReplayer
+
+    seen: list[object] = []
+
+    class Inner:
+        def make_inputs(self, t_ns: int, motors: object, command: object) -> int:
+            seen.append(command)
+            return t_ns
+
+        def command_from_dict(self, d: dict[str, object]) -> tuple[str, object]:
+            return ("cmd", d["op"])
+
+    stops: list[str] = []
+    daemon = SimpleNamespace(loop=SimpleNamespace(request_stop=stops.append))
+    wrapper = _CommandReplayer(Inner(), {1: {"op": "jog"}, 3: {"op": "tilt"}}, 2, daemon)
+    for k in range(4):
+        wrapper.make_inputs(k, {}, "live")
+    assert seen == ["live", ("cmd", "jog"), "live", ("cmd", "tilt")]
+    assert wrapper.replayed == 2 and stops == ["replay: the log stopped here"]

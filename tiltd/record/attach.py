@@ -86,18 +86,26 @@ class RecordingSink:
                  ", ".join(str(p) for p in stats.files))
 
 
+def replay_factory_of(controller: Any) -> str | None:
+    """The replay factory spec of a controller: its ``replay_factory`` attribute, the hold
+    controller's, or None."""
+    from tiltd.runtime.controller import HoldController
+
+    factory = getattr(controller, "replay_factory", None)
+    if factory is None and isinstance(controller, HoldController):
+        factory = HOLD_FACTORY
+    return str(factory) if factory is not None else None
+
+
 def attach(daemon: Any) -> None:
     """Open the run log and plug the recorder into the daemon (no-op when disabled)."""
     cfg = daemon.cfg
     if not cfg.record.enabled:
         return
     from tiltd.config import to_toml
-    from tiltd.runtime.controller import HoldController
 
     controller = daemon.controller
-    factory = getattr(controller, "replay_factory", None)
-    if factory is None and isinstance(controller, HoldController):
-        factory = HOLD_FACTORY
+    factory = replay_factory_of(controller)
     profiles = {}
     for motor in cfg.motors:
         found = _profile_text(motor.profile)
