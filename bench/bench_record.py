@@ -136,7 +136,37 @@ def main() -> int:
             per_min = size_mb * 60_000 / args.minute_ticks
             print(f"   {compression:<5} {size_mb:8.2f} MB for {stats.written} messages: "
                   f"{per_min:.1f} MB/min, {per_min * 60 / 1000:.2f} GB/h")
+        print("4. the daemon's tick sink (tiltd.record.attach.RecordingSink.on_tick)")
+        on_tick_us, ticks_per_s = bench_daemon_sink(out / "sink.mcap", 20_000)
+        print(summary("on_tick() per tick", on_tick_us))
+        print(f"   writer converts and writes {ticks_per_s:,.0f} ticks/s "
+              f"({ticks_per_s / 1000:.1f}x real time at 1 kHz)")
     return 0
+
+
+def bench_daemon_sink(path: Path, n: int) -> tuple[list[float], float]:
+    """Per-call cost of the daemon's tick sink, and the writer's conversion rate."""
+    from tiltd.codec.types import MotorCommand
+    from tiltd.motors import MotorState
+    from tiltd.record.attach import RecordingSink
+    from tiltd.runtime.controller import HoldInputs, HoldOutputs
+    from tiltd.runtime.scheduler import TickRecord
+
+    rec = Recorder(path, RecorderOptions(queue_size=1_000_000))
+    sink = RecordingSink(rec)
+    cmd = {1: MotorCommand(0.1, 0.0, 100.0, 2.4, 0.0), 2: MotorCommand(0.2, 0.0, 100.0, 2.4, 0.0)}
+    costs: list[float] = []
+    t0 = time.perf_counter()
+    for k in range(n):
+        t_ns = k * 1_000_000
+        motors = {i: MotorState(i, 0.1 * i, 0.0, 0.5, 30.0, 0, t_ns + 400_000, 0) for i in (1, 2)}
+        record = TickRecord(k, t_ns, t_ns + 20_000, motors, cmd, cmd,
+                            HoldInputs(t_ns, motors, None), HoldOutputs(cmd), "running")
+        a = time.perf_counter_ns()
+        sink.on_tick(record)
+        costs.append((time.perf_counter_ns() - a) / 1e3)
+    rec.close()
+    return costs, n / (time.perf_counter() - t0)
 
 
 if __name__ == "__main__":
