@@ -69,5 +69,38 @@ def main() -> None:
               f"{t_naive:>10.2f} {t_reuse:>10.2f} {t_naive / best:>10.1f}  {note}")
 
 
+def single_calls(repeat: int = 2000) -> None:
+    """Per-call times of the functions the pick calls one configuration at a time."""
+    from tiltd.mechanics.force_closure import ForceClosureSolver
+    from tiltd.mechanics.mobility import mobility_at_target
+    from tiltd.mechanics.modes import classify
+    from tiltd.mechanics.plan_report import make_plan
+
+    obj = get_object("yoga-block")
+    alpha = np.pi / 2
+    fr = Friction(0.1, 0.1, 0.2)
+    solver = ForceClosureSolver()
+    g = contact_geometry(obj, alpha, 0.5, 0.03)
+    cases = [
+        ("contact_geometry", lambda: contact_geometry(obj, alpha, 0.5, 0.03), repeat),
+        ("ForceClosureSolver.solve (reused)", lambda: solver.solve(g, fr), repeat),
+        ("force_closure (fresh solver)", lambda: force_closure(g, fr), repeat // 4),
+        ("modes.classify", lambda: classify(obj, alpha, fr, 0.07), repeat // 4),
+        ("mobility_at_target", lambda: mobility_at_target(obj, alpha, 1.0), repeat // 4),
+        ("make_plan (best path)", lambda: make_plan(obj, alpha, fr), 5),
+    ]
+    print("\nsingle calls (yoga block, 90 deg, mu = (0.1, 0.1, 0.2))")
+    print(f"{'call':>36} {'median (us)':>12} {'p99 (us)':>10} {'n':>6}")
+    for name, fn, n in cases:
+        ts = []
+        for _ in range(n):
+            t0 = time.perf_counter_ns()
+            fn()
+            ts.append(time.perf_counter_ns() - t0)
+        ts_us = np.array(ts) / 1e3
+        print(f"{name:>36} {np.median(ts_us):>12.1f} {np.percentile(ts_us, 99):>10.1f} {n:>6}")
+
+
 if __name__ == "__main__":
     main()
+    single_calls()
