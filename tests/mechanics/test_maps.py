@@ -93,3 +93,11 @@ def test_fast_map_is_exact_on_random_objects_and_frictions() -> None:
         full = margin_map(obj, alpha, fr, th, de) > MARGIN_TOL
         fast = force_closure_map(obj, alpha, fr, th, de, workers=1, stride=6)
         assert np.array_equal(fast.closed, full)
+
+
+def test_map_without_friction_is_empty() -> None:
+    obj = get_object("yoga-block")
+    th, de = grid_axes(obj, 25)
+    fr = Friction(0.0, 0.0, 0.0)
+    assert not force_closure_map(obj, np.pi / 2, fr, th, de, workers=1).closed.any()
+    assert np.all(margin_map(obj, np.pi / 2, fr, th, de) <= MARGIN_TOL)
