@@ -202,7 +202,7 @@ def run_point(args: argparse.Namespace) -> int:
         "support_angle_deg": args.support_angle, "mu_a": mu_a, "mu_b": mu_b, "mu_c": mu_c,
         "valid": geom.valid, "closed": res.closed,
         "margin": res.margin if math.isfinite(res.margin) else None,
-        "status": res.status, "forces": res.forces_n.tolist(),
+        "status": res.status, "internal_force": res.internal_force.tolist(),
         "holding_force_n": _finite(holding_force(geom, fr, obj.mass_kg)),
         "geometry": geom.to_dict(),
     }

@@ -101,7 +101,7 @@ def test_wedged_configuration_by_hand() -> None:
     assert not force_closure(g, Friction(0.0, 0.0, 0.0)).closed
     # The internal force the LP returns is self-balanced and inside every cone.
     res = force_closure(g, Friction(0.3, 0.3, 0.5))
-    f = res.forces_n
+    f = res.internal_force
     assert f[:, 0].sum() == pytest.approx(1.0, abs=1e-6)
     assert np.all(np.abs(f[:, 1]) <= np.array([0.3, 0.3, 0.5]) * f[:, 0] + 1e-7)
 

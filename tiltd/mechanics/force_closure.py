@@ -32,8 +32,9 @@ normal force that holds the object against gravity in a configuration, and (b) t
 classification's three-contact tilting check (``tiltd.mechanics.modes``).
 
 Speed. :class:`ForceClosureSolver` builds the clarabel problem once and only updates the
-numeric values of ``A`` (fixed sparsity pattern, presolve off) for each query.
-:func:`margins_batch` stacks K problems block-diagonally into one clarabel solve.
+numeric values of ``A`` (fixed sparsity pattern, presolve off) for each query (about 0.1 ms).
+:class:`BatchSolver` does the same for a stack of ``chunk`` problems (block-diagonal, one
+solve per chunk, the fastest per LP); :func:`margins_batch` stacks K problems into one solve.
 """
 
 from __future__ import annotations
@@ -70,18 +71,19 @@ class Friction:
 class ForceClosureResult:
     """Verdict and margin of one configuration.
 
-    ``forces_n`` is the optimal internal force, (3, 2): per contact (normal, tangential)
-    component, scaled to unit total normal force (so dimensionless); zeros when infeasible.
+    ``internal_force`` is the optimal internal force, (3, 2): per contact A, B, C its
+    (normal, tangential) components, scaled to unit total normal force (dimensionless);
+    zeros when infeasible.
     """
 
     closed: bool
     margin: float
-    forces_n: np.ndarray
+    internal_force: np.ndarray
     status: str
 
     def to_dict(self) -> dict[str, object]:
         return {"closed": self.closed, "margin": self.margin,
-                "forces": self.forces_n.tolist(), "status": self.status}
+                "internal_force": self.internal_force.tolist(), "status": self.status}
 
 
 def wrench_matrices(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
