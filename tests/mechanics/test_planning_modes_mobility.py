@@ -153,3 +153,15 @@ def test_one_end_fixed_and_sticky_c() -> None:
     assert not classify(block, np.pi / 2, Friction(0.1, 0.1, 1.0), 0.05).three_contact_feasible
     sticky = classify(block, np.pi / 2, Friction(0.1, 0.1, 5.0), 0.05)
     assert sticky.mode is TiltMode.STICKY and sticky.three_contact_feasible
+
+
+def test_restraining_palm_normal_restrains() -> None:
+    from tiltd.mechanics.mobility import restraining_palm_normal
+
+    obj = get_object("steel-box-4")
+    for alpha_deg, theta_deg in ((90.0, 40.0), (90.0, 70.0), (61.0, 50.0)):
+        a, th = np.radians(alpha_deg), np.radians(theta_deg)
+        phi = restraining_palm_normal(obj, a, th)
+        assert not mobility_at_target(obj, a, th, phi).ungrasp_possible
+        crit = mobility_at_target(obj, a, th).critical_palm_normal_rad
+        assert mobility_at_target(obj, a, th, 2 * crit - phi).ungrasp_possible

@@ -29,6 +29,7 @@ normal) is ``n + mu * t``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -176,12 +177,33 @@ class ContactGeometry:
 
 def contact_geometry(profile: ObjectProfile, alpha_rad: float, theta_rad: float,
                      delta_m: float) -> ContactGeometry:
-    """Contact geometry of one configuration (theta, delta) with supports at ``alpha_rad``."""
-    g = contact_arrays(profile, alpha_rad, np.array([theta_rad]), np.array([delta_m]))
+    """Contact geometry of one configuration (theta, delta) with supports at ``alpha_rad``.
+
+    The same numbers as :func:`contact_arrays`, computed with scalar arithmetic (a few tens
+    of microseconds less per call: this is what the controller calls).
+    """
+    th, de = float(theta_rad), float(delta_m)
+    c, s = math.cos(th), math.sin(th)
+    body = profile.corners_body_m()
+    rel = body @ np.array([[c, s], [-s, c]])          # rows: R(theta) @ corner
+    n2 = np.array([math.sin(alpha_rad), -math.cos(alpha_rad)])
+    tl = rel[3]
+    a_x = -(n2[1] * tl[1] + n2[0] * tl[0]) / n2[0]
+    corners = rel + np.array([a_x, 0.0])
+    edge = corners[2] - corners[1]
+    e_hat = edge / math.hypot(edge[0], edge[1])
+    p_c = corners[1] + de * e_hat
+    n_c = np.array([-e_hat[1], e_hat[0]])
+    u, v = profile.com_m
+    com = np.array([a_x + c * u - s * v, s * u + c * v])
+    tol = _VALID_TOL_M
+    valid = bool(corners[:, 1].min() >= -tol and (corners @ n2).min() >= -tol
+                 and -tol <= de <= profile.side_length_m + tol
+                 and -1e-12 <= th <= 0.5 * math.pi + 1e-12)
     return ContactGeometry(
-        theta_rad=float(theta_rad), delta_m=float(delta_m), alpha_rad=float(alpha_rad),
-        corners_m=g.corners_m[0], p_a=g.p_a[0], p_b=g.p_b[0], p_c=g.p_c[0], n_a=g.n_a[0],
-        n_b=g.n_b[0], n_c=g.n_c[0], com_m=g.com_m[0], valid=bool(g.valid[0]),
+        theta_rad=th, delta_m=de, alpha_rad=float(alpha_rad), corners_m=corners,
+        p_a=corners[0].copy(), p_b=corners[3].copy(), p_c=p_c, n_a=np.array([0.0, 1.0]),
+        n_b=n2, n_c=n_c, com_m=com, valid=valid,
     )
 
 

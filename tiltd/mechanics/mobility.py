@@ -101,3 +101,11 @@ def mobility_at_target(profile: ObjectProfile, alpha_rad: float, theta_rad: floa
     eps = np.radians(0.5)
     side = 1 if depth(crit + eps) > depth(crit - eps) else -1
     return MobilityResult(float(theta_rad), phi, bool(d < 0.0), d, crit, side)
+
+
+def restraining_palm_normal(profile: ObjectProfile, alpha_rad: float, theta_rad: float,
+                            margin_rad: float = np.radians(5.0)) -> float:
+    """A palm normal angle at the target (rad) that restrains the object: the critical
+    orientation turned by ``margin_rad`` towards the restrained side."""
+    res = mobility_at_target(profile, alpha_rad, theta_rad)
+    return res.critical_palm_normal_rad + res.restrained_side * margin_rad
