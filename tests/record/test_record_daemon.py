@@ -10,7 +10,7 @@ from types import SimpleNamespace
 
 from tiltd import names
 from tiltd.codec.types import MotorCommand
-from tiltd.record import replay
+from tiltd.record import replay, schemas
 from tiltd.record.attach import HoldReplay, hold_replay_controller
 from tiltd.record.convert import TickConverter, loop_event_message, to_jsonable
 from tiltd.record.info import log_info
@@ -48,6 +48,15 @@ def test_tiltd_run_records_a_log_that_replays_exactly(tmp_path: Path) -> None:
     assert "stopping" in kinds and "stopped" in kinds
     ticks = [m.message["tick"] for m in log.topic(names.TOPIC_TICK)]
     assert ticks == list(range(n_ticks))
+    # the Foxglove scene from the robot description: /tf at 50 Hz, /scene at 10 Hz
+    tfs, scenes = log.topic(names.TOPIC_TF), log.topic(names.TOPIC_SCENE)
+    assert len(tfs) == (n_ticks + 19) // 20 and len(scenes) == (n_ticks + 99) // 100
+    schemas.validate("foxglove.FrameTransforms", tfs[0].message)
+    schemas.validate("foxglove.SceneUpdate", scenes[0].message)
+    (linkage,) = scenes[0].message["entities"][0]["lines"]
+    first, last = linkage["points"][0], linkage["points"][-1]
+    assert first == last                     # the parallelogram O-J-P-K closes
+    assert tfs[0].message["transforms"][0]["child_frame_id"] == "palm"
 
     result = replay.check_log(str(path))             # factory and gains from the log
     assert result.ok and result.ticks_checked == n_ticks

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -201,8 +202,12 @@ def test_numpy_values_are_encoded(tmp_path: Path) -> None:
 
 def test_foxglove_times_are_sec_nsec() -> None:
     assert foxglove.ns_to_time(1_500_000_001) == {"sec": 1, "nsec": 500_000_001}
-    tf = foxglove.frame_transform(0, "world", "palm", 0.0, 0.0, 3.141592653589793)
-    assert tf["rotation"]["y"] == pytest.approx(1.0)
+    # a quarter turn counter-clockwise in the (x, z) plane takes +x to +z
+    q = foxglove.frame_transform(0, "world", "palm", 0.0, 0.0, math.pi / 2)["rotation"]
+    x, y, z, w = q["x"], q["y"], q["z"], q["w"]
+    # rotate (1, 0, 0) by the quaternion: first column of its rotation matrix
+    col = (1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y))
+    assert col == pytest.approx((0.0, 0.0, 1.0), abs=1e-12)
     ent = foxglove.stl_model_entity(0, "palm", "mesh", b"solid x")
     schemas.validate("foxglove.SceneUpdate", foxglove.scene_update([ent]))
 

@@ -4,7 +4,10 @@ When ``[record] enabled``, opens the run log (``tiltd.record.runlog``) with the 
 config (JSON and TOML), the firmware profile files of the configured motors, the robot
 description file when there is one, the replay factory of the daemon's controller and the
 run facts (``daemon.run_info`` if another part set it: object, tilt_control, ...), then adds
-a tick sink, a loop-event sink and a closer to ``daemon.extras``.
+a tick sink, a loop-event sink and a closer to ``daemon.extras``, and sets
+``daemon.recorder`` so that plug-ins attached later (teleop) can ``record()`` their topics
+(``/tiltd/teleop``, ``/tiltd/telemetry``, ``/tiltd/faults``). With a loadable robot
+description the log also gets the Foxglove scene (``/tf`` 50 Hz, ``/scene`` 10 Hz).
 
 The tick sink costs the tick one closure and one deque append: the ``TickRecord`` holds
 immutable references, and ``tiltd.record.convert`` turns it into messages on the writer
@@ -25,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tiltd.record.convert import TickConverter, loop_event_message
+from tiltd.record.convert import SceneConverter, TickConverter, loop_event_message
 from tiltd.record.runlog import open_run_log
 from tiltd.record.writer import Recorder
 
@@ -63,10 +66,11 @@ def _robot_text(description: str) -> tuple[str, str] | None:
 class RecordingSink:
     """The daemon-facing adapter: tick and event sinks feeding one ``Recorder``."""
 
-    def __init__(self, recorder: Recorder, controller: Any = None) -> None:
+    def __init__(self, recorder: Recorder, controller: Any = None,
+                 scene: SceneConverter | None = None) -> None:
         self.recorder = recorder
         self.controller = controller
-        self._converter = TickConverter()
+        self._converter = TickConverter(scene)
 
     def on_tick(self, record: Any) -> None:
         """Tick sink: defer the conversion to the writer thread."""
@@ -84,6 +88,16 @@ class RecordingSink:
         stats = self.recorder.close()
         log.info("recorded %d messages (%d dropped) to %s", stats.written, stats.dropped,
                  ", ".join(str(p) for p in stats.files))
+
+
+def _scene_for(description: str) -> SceneConverter | None:
+    try:
+        from tiltd.robot import load_robot
+
+        return SceneConverter(load_robot(description))
+    except Exception as exc:  # noqa: BLE001 - the scene is optional; the log is not
+        log.warning("no Foxglove scene in the log (robot %r): %s", description, exc)
+        return None
 
 
 def replay_factory_of(controller: Any) -> str | None:
@@ -121,7 +135,8 @@ def attach(daemon: Any) -> None:
                             controller_factory=factory, run=run)
     if recorder is None:
         return
-    sink = RecordingSink(recorder, controller)
+    sink = RecordingSink(recorder, controller, _scene_for(cfg.robot.description))
+    daemon.recorder = recorder          # for later plug-ins (teleop: /tiltd/teleop, telemetry)
     daemon.extras.sinks.append(sink.on_tick)
     daemon.extras.event_sinks.append(sink.on_event)
     daemon.extras.closers.append(sink.close)

@@ -4,7 +4,8 @@
 ``tiltd.record.schemas``: ``/tiltd/tick`` (inputs, outputs, phase, loop mode, timing),
 ``/tiltd/motor/command`` (the commands this tick's exchange sent), ``/tiltd/motor/state``
 (the replies), ``/tiltd/estimate`` (when the outputs carry theta/delta) and ``/tiltd/events``
-(the outputs' events and phase changes). ``to_jsonable`` turns controller objects into JSON
+(the outputs' events and phase changes), and with a ``SceneConverter`` the Foxglove scene
+(``/tf``, ``/scene``) from the motor positions. ``to_jsonable`` turns controller objects into JSON
 values: ``to_dict()`` where defined, dataclass fields otherwise, mapping keys as strings.
 """
 
@@ -15,7 +16,10 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 from tiltd import names
+from tiltd.record import foxglove
 
 Item = tuple[str, int, dict[str, Any]]
 
@@ -51,11 +55,51 @@ def _estimate(outputs: dict[str, Any]) -> tuple[float, float] | None:
     return None
 
 
+class SceneConverter:
+    """``/tf`` (world -> palm) and ``/scene`` (linkage, palm outline) from motor positions.
+
+    Uses ``tiltd.kinematics`` on a ``tiltd.robot.RobotDescription``; ``/tf`` every
+    ``tf_every`` ticks, ``/scene`` every ``scene_every`` ticks (defaults: 50 Hz and 10 Hz).
+    """
+
+    def __init__(self, robot: Any, tf_every: int = 20, scene_every: int = 100) -> None:
+        from tiltd.kinematics import Kinematics, outline
+
+        self.kin = Kinematics(robot)
+        self.parallel_m = float(robot.parallel_m)
+        self.outline = [(float(x), float(z)) for x, z in outline(robot.palm)]
+        self.tf_every, self.scene_every = tf_every, scene_every
+
+    def messages(self, t_ns: int, tick: int, motors: Mapping[int, Any]) -> list[Item]:
+        if tick % self.tf_every and tick % self.scene_every:
+            return []
+        i_crank, i_palm = self.kin.ids
+        if i_crank not in motors or i_palm not in motors:
+            return []
+        q = (float(motors[i_crank].q_rad), float(motors[i_palm].q_rad))
+        pose = self.kin.fk(q)
+        items: list[Item] = []
+        if tick % self.tf_every == 0:
+            items.append((names.TOPIC_TF, t_ns, foxglove.frame_transforms(
+                t_ns, (float(pose.x_m), float(pose.z_m), float(pose.phi_rad)))))
+        if tick % self.scene_every == 0:
+            o = self.kin.o
+            j = self.kin.pin_world(q)
+            _, a_palm = self.kin.crank_angles(q)
+            k = o + self.parallel_m * np.array([math.cos(a_palm), math.sin(a_palm)])
+            p = j + (k - o)
+            linkage = [(float(v[0]), float(v[1])) for v in (o, j, p, k, o)]
+            items.append((names.TOPIC_SCENE, t_ns, foxglove.palm_scene(
+                t_ns, linkage, self.outline)))
+        return items
+
+
 class TickConverter:
     """Stateful across ticks (phase changes), used from the writer thread only."""
 
-    def __init__(self) -> None:
+    def __init__(self, scene: SceneConverter | None = None) -> None:
         self.last_phase: str | None = None
+        self.scene = scene
 
     def tick_messages(self, record: Any, state: Any = None) -> list[Item]:
         """The messages of one tick (``record`` is a ``TickRecord``; ``state`` the controller
@@ -93,6 +137,8 @@ class TickConverter:
         for ev in outputs.get("events", []) or []:
             if isinstance(ev, dict) and isinstance(ev.get("kind"), str):
                 items.append((names.TOPIC_EVENTS, t_ns, {"t_ns": t_ns, **ev}))
+        if self.scene is not None:
+            items.extend(self.scene.messages(t_ns, int(record.tick), record.motors))
         return items
 
 

@@ -4,10 +4,11 @@ Builders return plain dicts for ``Recorder.record`` on ``/tf`` (``foxglove.Frame
 ``/scene`` (``foxglove.SceneUpdate``) and ``/log`` (``foxglove.Log``). Times are ``{sec, nsec}``
 so Foxglove renders them natively.
 
-Frames: the paper's tilting plane is the world x-z plane (x away from the wall, z up, y out of
-the plane); ``world`` is the table corner at the wall's foot. ``palm`` is the effector frame,
-``object`` the object's centre. Planar poses are ``(x_m, z_m, pitch_rad)``, a rotation about
-world +y. Lengths in metres.
+Frames: the scene plane of ``tiltd.kinematics`` (x, z) is the world x-z plane (z up, y into
+the picture so that x-y-z is right-handed); ``world`` is that plane's origin, ``palm`` the
+effector frame (``PalmPose``), ``object`` the object's centre. Planar poses are
+``(x_m, z_m, angle_rad)`` with the angle counter-clockwise from +x towards +z, as in the
+kinematics; in 3D that is a rotation about world +y by ``-angle_rad``. Lengths in metres.
 """
 
 from __future__ import annotations
@@ -31,21 +32,24 @@ def ns_to_time(t_ns: int) -> dict[str, int]:
     return {"sec": sec, "nsec": nsec}
 
 
-def _quat_y(pitch_rad: float) -> dict[str, float]:
-    half = 0.5 * pitch_rad
+def _quat_planar(angle_rad: float) -> dict[str, float]:
+    # counter-clockwise in (x, z) = rotation about +y by -angle
+    half = -0.5 * angle_rad
     return {"x": 0.0, "y": math.sin(half), "z": 0.0, "w": math.cos(half)}
 
 
-def planar_pose(x_m: float, z_m: float, pitch_rad: float = 0.0) -> dict[str, Any]:
-    """A Foxglove pose in the tilting plane."""
-    return {"position": {"x": x_m, "y": 0.0, "z": z_m}, "orientation": _quat_y(pitch_rad)}
+def planar_pose(x_m: float, z_m: float, angle_rad: float = 0.0) -> dict[str, Any]:
+    """A Foxglove pose in the scene plane."""
+    return {"position": {"x": float(x_m), "y": 0.0, "z": float(z_m)},
+            "orientation": _quat_planar(angle_rad)}
 
 
 def frame_transform(t_ns: int, parent: str, child: str, x_m: float, z_m: float,
-                    pitch_rad: float = 0.0) -> dict[str, Any]:
+                    angle_rad: float = 0.0) -> dict[str, Any]:
     """One ``foxglove.FrameTransform`` of a planar pose."""
     return {"timestamp": ns_to_time(t_ns), "parent_frame_id": parent, "child_frame_id": child,
-            "translation": {"x": x_m, "y": 0.0, "z": z_m}, "rotation": _quat_y(pitch_rad)}
+            "translation": {"x": float(x_m), "y": 0.0, "z": float(z_m)},
+            "rotation": _quat_planar(angle_rad)}
 
 
 def frame_transforms(t_ns: int, palm_pose: tuple[float, float, float],
@@ -118,7 +122,7 @@ def palm_scene(t_ns: int, linkage_xz_m: Sequence[tuple[float, float]],
         linkage_xz_m: the five-bar's joint points in ``world`` (ground joints, elbows, tip).
         effector_profile_xz_m: the palm's outline in the ``palm`` frame.
         object_size_m: (width, height) of the object, drawn centred on the ``object`` frame.
-        supports: (id, pose (x, z, pitch) in world, (width, height)) for the wall and table.
+        supports: (id, pose (x, z, angle) in world, (width, height)) for the wall and table.
     """
     entities = [polyline_entity(t_ns, FRAME_WORLD, "linkage", linkage_xz_m),
                 polyline_entity(t_ns, FRAME_PALM, "effector", effector_profile_xz_m,
