@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tiltd.mechanics.force_closure import (
     MARGIN_TOL,
@@ -15,7 +17,7 @@ from tiltd.mechanics.force_closure import (
     margins_batch,
 )
 from tiltd.mechanics.geometry import contact_geometry
-from tiltd.mechanics.objects import get_object
+from tiltd.mechanics.objects import get_object, make_profile
 
 from .helpers import closed_by_edges, margin_by_linprog, random_config
 
@@ -122,3 +124,26 @@ def test_holding_force_scales_with_mass_and_is_finite_in_force_closure() -> None
     f2 = holding_force(g, fr, 2.0)
     assert 0.0 < f1 < np.inf
     assert f2 == pytest.approx(2.0 * f1, rel=1e-5)
+
+
+@settings(max_examples=150, deadline=None)
+@given(bottom=st.floats(0.04, 0.3), extra=st.floats(0.0, 0.08), height=st.floats(0.03, 0.3),
+       alpha_deg=st.floats(50.0, 90.0), theta_deg=st.floats(0.0, 90.0), s=st.floats(0.0, 1.0),
+       scale=st.floats(0.1, 10.0), mu=st.tuples(*[st.floats(0.0, 1.0)] * 3))
+def test_margin_does_not_depend_on_size_or_mass(bottom: float, extra: float, height: float,
+                                               alpha_deg: float, theta_deg: float, s: float,
+                                               scale: float,
+                                               mu: tuple[float, float, float]) -> None:
+    small = make_profile("a", bottom, bottom + extra, height, mass_kg=1.0)
+    big = make_profile("b", scale * bottom, scale * (bottom + extra), scale * height,
+                       mass_kg=7.0)
+    alpha, theta = np.radians(alpha_deg), np.radians(theta_deg)
+    g1 = contact_geometry(small, alpha, theta, s * small.side_length_m)
+    g2 = contact_geometry(big, alpha, theta, s * big.side_length_m)
+    assert g1.valid == g2.valid
+    r1 = force_closure(g1, Friction(*mu))
+    r2 = force_closure(g2, Friction(*mu))
+    if np.isfinite(r1.margin) and np.isfinite(r2.margin):
+        assert r1.margin == pytest.approx(r2.margin, abs=1e-6)
+    if abs(r1.margin) > 1e-5:
+        assert r1.closed == r2.closed
