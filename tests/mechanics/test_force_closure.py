@@ -144,6 +144,22 @@ def test_margin_does_not_depend_on_size_or_mass(bottom: float, extra: float, hei
     r1 = force_closure(g1, Friction(*mu))
     r2 = force_closure(g2, Friction(*mu))
     if np.isfinite(r1.margin) and np.isfinite(r2.margin):
-        assert r1.margin == pytest.approx(r2.margin, abs=1e-6)
+        assert r1.margin == pytest.approx(r2.margin, rel=1e-6, abs=1e-6)
     if abs(r1.margin) > 1e-5:
         assert r1.closed == r2.closed
+
+
+@settings(max_examples=300, deadline=None)
+@given(bottom=st.floats(0.04, 0.3), extra=st.floats(0.0, 0.08), height=st.floats(0.03, 0.3),
+       alpha_deg=st.floats(50.0, 90.0), theta_deg=st.floats(0.0, 90.0), s=st.floats(0.0, 1.0),
+       mu=st.tuples(*[st.floats(0.01, 1.0)] * 3))
+def test_verdict_agrees_with_highs_including_edge_poses(bottom: float, extra: float,
+                                                       height: float, alpha_deg: float,
+                                                       theta_deg: float, s: float,
+                                                       mu: tuple[float, float, float]) -> None:
+    obj = make_profile("h", bottom, bottom + extra, height)
+    g = contact_geometry(obj, np.radians(alpha_deg), np.radians(theta_deg),
+                         s * obj.side_length_m)
+    res = force_closure(g, Friction(*mu))
+    if g.valid and abs(res.margin) > 1e-5:
+        assert res.closed == closed_by_edges(g, np.array(mu))

@@ -20,7 +20,8 @@ counts: that rank is checked separately). The LP decides (ii), with a margin:
 The optimum ``t*`` is the **margin**: for the best self-balanced way of squeezing the object,
 the share of the total squeeze (total normal force) that every contact could lose from its
 normal force without slipping or separating. Dimensionless, at most 1/3. The object is in
-force closure iff ``t* > MARGIN_TOL`` (and the rank condition holds). Zero friction
+force closure iff ``t* > MARGIN_TOL`` (and the rank condition holds). Coefficients below
+``MU_MIN`` (1e-4) count as zero. Zero friction
 everywhere gives no force closure (three frictionless contacts cannot restrain a planar
 body); raising any ``mu_i`` relaxes a constraint, so it never lowers ``t*``.
 
@@ -49,6 +50,8 @@ from tiltd.errors import PlanningError
 from tiltd.mechanics.geometry import ContactArrays, ContactGeometry, cross2, perp
 
 MARGIN_TOL = 1e-7
+MU_MIN = 1e-4   # friction coefficients below this count as zero (frictionless): with tiny
+                # mu the LP's negative margins grow like 1/mu and clarabel loses accuracy
 N_VAR = 7       # f_n (3), f_t (3), t
 N_EQ = 4        # G f = 0 (3), sum f_n = 1
 N_INEQ = 12     # friction reserve (6), f_n >= t (3), f_n >= 0 (3)
@@ -105,6 +108,12 @@ def wrench_matrices(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     g[:, 2, 0:3] = cross2(lever, normals) / scale
     g[:, 2, 3:6] = cross2(lever, tangents) / scale
     return g
+
+
+def effective_mu(mu: np.ndarray) -> np.ndarray:
+    """Friction coefficients as the LP uses them: below ``MU_MIN`` they are zero."""
+    mu = np.asarray(mu, float)
+    return np.where(mu < MU_MIN, 0.0, mu)
 
 
 def full_rank(g: np.ndarray, mu: np.ndarray) -> bool:
@@ -206,7 +215,7 @@ class ForceClosureSolver:
     def solve_arrays(self, points: np.ndarray, normals: np.ndarray,
                      mu: np.ndarray) -> ForceClosureResult:
         """Force closure of contacts at ``points`` (3, 2) with inward ``normals`` (3, 2)."""
-        mu = np.asarray(mu, float)
+        mu = effective_mu(mu)
         g = wrench_matrices(points, normals)
         if (mu <= 0.0).any() and not full_rank(g[0], mu):
             return ForceClosureResult(False, -np.inf, np.zeros((3, 2)), "RankDeficient")
@@ -214,6 +223,11 @@ class ForceClosureSolver:
         self._solver.update(A=vals.ravel())
         sol = self._solver.solve()
         status = _status_name(sol.status)
+        if status not in _SOLVED | _INFEASIBLE:
+            # Rare numerical trouble: solve this one problem afresh (own equilibration).
+            p, q, b, a, cones = _problem(1, vals)
+            sol = clarabel.DefaultSolver(p, q, a, b, cones, _settings()).solve()
+            status = _status_name(sol.status)
         if status in _SOLVED:
             x = np.asarray(sol.x)
             margin = float(x[6])
@@ -252,7 +266,7 @@ def margins_batch(points: np.ndarray, normals: np.ndarray, mu: np.ndarray) -> np
     k = points.shape[0]
     if k == 0:
         return np.zeros(0)
-    mu = np.broadcast_to(np.asarray(mu, float), (k, 3))
+    mu = np.broadcast_to(effective_mu(mu), (k, 3))
     vals = _block_values(wrench_matrices(points, normals), mu)
     p, q, b, a, cones = _problem(k, vals)
     sol = clarabel.DefaultSolver(p, q, a, b, cones, _settings()).solve()
@@ -299,7 +313,7 @@ class BatchSolver:
         out = np.empty(k)
         if k == 0:
             return out
-        mu = np.broadcast_to(np.asarray(mu, float), (k, 3))
+        mu = np.broadcast_to(effective_mu(mu), (k, 3))
         g_all = wrench_matrices(points, normals)
         for start in range(0, k, self.chunk):
             stop = min(start + self.chunk, k)
@@ -338,7 +352,7 @@ def holding_force(geom: ContactGeometry, friction: Friction, mass_kg: float) -> 
     scale = max(float(np.linalg.norm(lever, axis=-1).max()), 1e-9)
     w = geom.gravity_wrench(mass_kg)
     w_ref = np.array([w[0], w[1], (w[2] - float(cross2(ref, w[:2]))) / scale])
-    mu = friction.as_array()
+    mu = effective_mu(friction.as_array())
     # x = (f_n (3), f_t (3)); G x = -w; mu f_n -+ f_t >= 0; f_n >= 0.
     a_eq = g
     rows = []
