@@ -10,6 +10,7 @@ from typing import Any
 import can
 import pytest
 
+from tests.conftest import needs_af_can
 from tiltd.cli import main as cli_main
 from tiltd.config import load_config
 from tiltd.errors import BusError, ConfigError
@@ -18,8 +19,6 @@ from tiltd.runtime.daemon import EXIT_OK, Daemon, Extras
 from tiltd.runtime.deploy import build_motors
 from tiltd.runtime.scheduler import TickRecord
 from tiltd.runtime.sdnotify import Notifier
-
-from tests.conftest import needs_af_can
 
 
 def lockstep_trace(seed: int) -> list[tuple[float, ...]]:
