@@ -178,7 +178,7 @@ def run_plan(args: argparse.Namespace) -> int:
         print(f"figure written to {args.plot}")
     result["elapsed_s"] = time.perf_counter() - t0
     if args.json:
-        Path(args.json).write_text(json.dumps(result))
+        Path(args.json).write_text(json.dumps(result, allow_nan=False))
         print(f"JSON written to {args.json}")
     print(f"elapsed {result['elapsed_s']:.2f} s")
     return 0 if plan is not None and plan.secure else 3
@@ -216,7 +216,7 @@ def run_point(args: argparse.Namespace) -> int:
         mob = mobility_at_target(obj, alpha, math.radians(args.theta), phi).to_dict()
         mob["depth"] = _finite(mob["depth"])
         out["mobility"] = mob
-    print(json.dumps(out, indent=2))
+    print(json.dumps(out, indent=2, allow_nan=False))
     return 0
 
 

@@ -68,3 +68,13 @@ def test_options_before_point_are_kept(capsys: pytest.CaptureFixture[str]) -> No
     assert rc == 0
     assert data["object"] == "steel-box-4" and data["support_angle_deg"] == 61.0
     assert data["mu_c"] == 0.3 and data["mu_a"] == 0.2      # catalogue default for mu_A
+
+
+def test_given_path_through_invalid_poses_is_reported_not_secure(tmp_path: Path) -> None:
+    js = tmp_path / "p.json"
+    rc = main(["plan", "--object", "steel-box-4", "--support-angle", "61", "--grid", "20",
+               "--delta0", "0.05", "--theta1", "85", "--workers", "1", "--json", str(js)])
+    assert rc == 3
+    data = json.loads(js.read_text())       # strict JSON: no Infinity
+    assert data["plan"]["secure"] is False and data["plan"]["min_margin"] is None
+    assert len(data["path"]) == 101

@@ -54,13 +54,14 @@ class TiltPlan:
         return (self.theta1_rad, 0.0)
 
     def to_dict(self) -> dict[str, object]:
-        """JSON-safe: degrees for theta, metres for delta."""
+        """JSON-safe: degrees for theta, metres for delta; None for -inf margins (invalid
+        poses or infeasible LPs)."""
         return {
             "initial": {"theta_deg": 0.0, "delta_m": self.delta0_m},
             "target": {"theta_deg": float(np.degrees(self.theta1_rad)), "delta_m": 0.0},
             "path": [[float(np.degrees(t)), float(d)] for t, d in self.path],
-            "margins": [float(m) for m in self.margins],
-            "min_margin": self.min_margin,
+            "margins": [float(m) if np.isfinite(m) else None for m in self.margins],
+            "min_margin": self.min_margin if np.isfinite(self.min_margin) else None,
             "secure": self.secure,
         }
 
