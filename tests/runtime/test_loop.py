@@ -167,3 +167,21 @@ def test_wall_clock_loop_runs_with_each_wake_mode(wake: str) -> None:
         assert key in stats
     assert set(stats["compute_us"]) >= {"p50", "p99"}
     assert set(stats["lateness_us"]) >= {"p50", "p99", "p999", "max"}
+
+
+def test_histogram_percentiles_and_counts() -> None:
+    from tiltd.runtime.stats import Histogram
+
+    h = Histogram()
+    assert h.percentile_us(99) == 0.0
+    for us in range(1, 1001):                 # 1..1000 us, one each
+        h.add(us * 1000)
+    h.add(5_000_000)                           # one 5 ms outlier
+    assert h.percentile_us(50) == 502.0        # 501 us lies in [501, 502): the upper edge
+    assert h.percentile_us(99) == 992.0
+    assert h.percentile_us(100) == 5000.0      # capped at the exact max
+    assert h.count_over_us(1000) == 1
+    assert h.count_over_us(999) == 2
+    assert h.summary()["max"] == 5000.0
+    big = Histogram.bin_of(10**9)              # 1000 s: the last bin, no overflow
+    assert big == len(h.counts) - 1

@@ -8,6 +8,8 @@ quantity plus the counters, and renders the ``--stats-json`` object.
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import math
 import resource
 import time
@@ -61,12 +63,9 @@ class Histogram:
         if self.n == 0:
             return 0.0
         rank = max(1, math.ceil(self.n * q / 100.0))
-        seen = 0
-        for index, count in enumerate(self.counts):
-            seen += count
-            if seen >= rank:
-                return min(self.upper_us(index), self.max_ns / 1000.0)
-        return self.max_ns / 1000.0  # pragma: no cover
+        # accumulate/bisect run in C: ~30 us for the 2129 bins, cheap enough for STATUS=.
+        index = bisect.bisect_left(list(itertools.accumulate(self.counts)), rank)
+        return min(self.upper_us(index), self.max_ns / 1000.0)
 
     def count_over_us(self, us: float) -> int:
         """How many samples are above ``us`` (exact for thresholds on 1 us bins below 2 ms)."""
