@@ -130,11 +130,15 @@ class Kinematics:
         return self.o + self.l1 * np.array([math.cos(a1), math.sin(a1)])
 
     def parallelogram_angle(self, q: tuple[float, float] | np.ndarray) -> float:
-        """Angle between the two cranks folded into [0, pi/2]... measured as distance from
-        collinear: 0 means singular (cranks aligned or opposite)."""
+        """How far the linkage is from a dead point (rad, 0 = singular). The palm motor's crank
+        has two arms 90 deg apart, each closing a parallelogram; the better loop counts, so
+        the value never drops below pi/4."""
         a1, a2 = self.crank_angles(q)
-        d = (a1 - a2) % math.pi
-        return min(d, math.pi - d)
+        best = 0.0
+        for arm in (0.0, math.pi / 2):
+            d = (a1 - a2 - arm) % math.pi
+            best = max(best, min(d, math.pi - d))
+        return best
 
     # Jacobian and statics -----------------------------------------------------------------------
     def jacobian(self, q: tuple[float, float] | np.ndarray,

@@ -26,55 +26,63 @@ def _gap(geom: SceneGeometry, pc: np.ndarray, rho: float, theta: float) -> tuple
 
 
 def estimate_tilt(kin: Kinematics, geom: SceneGeometry, q: np.ndarray | tuple[float, float],
-                  theta_guess_rad: float = 0.0, iterations: int = 8) -> tuple[float, float, bool]:
+                  theta_guess_rad: float = 0.0, delta0_m: float | None = None,
+                  c0_rad: float | None = None, iterations: int = 6
+                  ) -> tuple[float, float, bool]:
     """(theta, delta, valid) for motor angles ``q``.
 
-    ``valid`` is false when no tilt in [-0.3, 1.6] rad makes the side tangent to the palm's arc
-    within the arc's extent (the palm is not where a tilted object could touch it).
+    The side is tangent to the arc at C, so theta = c + phi - pi where c is the contact's
+    normal angle on the arc and phi the palm angle (FK). The contact c follows from C lying on
+    the object's side with the object's corners on the supports; near the start of tilt that
+    condition alone is ill-conditioned (the palm barely moves as theta changes), so the
+    estimate also uses rolling without slipping from the slam contact (c0 = X, delta0):
+    delta = delta0 - rho (c - c0). Gauss-Newton on c, from the last estimate. ``valid`` is
+    false when the residual (slip or a lost contact) exceeds 6 mm or c leaves the arc.
     """
     pose = kin.fk(q)
     pc = np.array([pose.x_m, pose.z_m])
-    rho = kin.robot.palm.arc_radius_m
-    th = float(theta_guess_rad)
-    ok = False
-    # Newton with a numerical derivative, from the last estimate (2-4 steps per tick).
+    palm = kin.robot.palm
+    rho = palm.arc_radius_m
+    d0 = palm.arc_radius_m * 0 + (delta0_m if delta0_m is not None else 0.0)
+    c0 = palm.x_normal_rad if c0_rad is None else c0_rad
+    phi = pose.phi_rad
+
+    def resid(c: float) -> np.ndarray:
+        th = c + phi - math.pi
+        d, t, _ = geom.side_frame(max(th, 0.0))
+        delta = d0 - rho * (c - c0)
+        p = pc + rho * np.array([math.cos(c + phi), math.sin(c + phi)])
+        return p - (d + delta * t)
+
+    c = max(c0, theta_guess_rad - phi + math.pi)
     for _ in range(iterations):
-        g, _ = _gap(geom, pc, rho, th)
-        h = 1e-5
-        g2, _ = _gap(geom, pc, rho, th + h)
-        dg = (g2 - g) / h
-        if abs(dg) < 1e-9:
+        r = resid(c)
+        h = 1e-6
+        jr = (resid(c + h) - r) / h
+        den = float(jr @ jr)
+        if den < 1e-12:
             break
-        step = -g / dg
-        step = max(-0.2, min(0.2, step))
-        th += step
-        if abs(step) < 1e-7:
-            ok = True
+        step = -float(jr @ r) / den
+        c += max(-0.2, min(0.2, step))
+        if abs(step) < 1e-8:
             break
-    if not ok or not -0.3 <= th <= 1.6:
-        # bisection fallback on a bracket
-        lo, hi = -0.3, 1.6
-        glo, _ = _gap(geom, pc, rho, lo)
-        ghi, _ = _gap(geom, pc, rho, hi)
-        if glo * ghi > 0:
-            return float(theta_guess_rad), 0.0, False
-        for _ in range(50):
-            mid = 0.5 * (lo + hi)
-            gm, _ = _gap(geom, pc, rho, mid)
-            if gm * glo <= 0:
-                hi = mid
-            else:
-                lo, glo = mid, gm
-        th = 0.5 * (lo + hi)
-    _, delta = _gap(geom, pc, rho, th)
-    # the tangent point must lie on the arc (palm frame normal angle of the contact)
+    th = max(0.0, c + phi - math.pi)
+    # delta where C really is along the side (slip included), given theta
+    d, t, _ = geom.side_frame(th)
+    p_c = pc + rho * np.array([math.cos(c + phi), math.sin(c + phi)])
+    delta = float((p_c - d) @ t)
+    err = float(np.hypot(*resid(c)))
+    valid = err < 0.006 and palm.arc_from_rad - 0.05 <= c <= palm.arc_to_rad + 0.05
+    return th, float(delta), bool(valid)
+
+
+def _on_arc(kin: Kinematics, geom: SceneGeometry, phi: float, th: float) -> bool:
+    """Whether the tangent point at tilt ``th`` lies on the palm's arc (palm angle ``phi``)."""
     _, _, n = geom.side_frame(th)
     normal_world = math.atan2(-n[1], -n[0])
-    c_local = normal_world - pose.phi_rad
     p = kin.robot.palm
-    c_local = p.arc_from_rad + (c_local - p.arc_from_rad) % (2 * math.pi)
-    valid = c_local <= p.arc_to_rad + 0.05
-    return th, float(delta), bool(valid)
+    c_local = p.arc_from_rad + (normal_world - phi - p.arc_from_rad) % (2 * math.pi)
+    return bool(c_local <= p.arc_to_rad + 0.05)
 
 
 @dataclass(frozen=True, slots=True)

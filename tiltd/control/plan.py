@@ -205,12 +205,38 @@ class PickPlanner:
         ths = []
         th = 0.0
         for q in qs:
-            th, _, _ = estimate_tilt(self.kin, self.geom, q, th)
+            th, _, _ = estimate_tilt(self.kin, self.geom, q, th, delta0)
             ths.append(th)
         arr = np.array(ths)
         if np.any(np.diff(arr) < -1e-4):
             raise PlanningError("the tilt path is not monotonic in theta")
         return JointPath("tilt", sig, qs, arr)
+
+    def tilt_rolling(self, delta0: float, q_ref: np.ndarray | None = None) -> JointPath:
+        """The tilt as the object rolls on the arc without slipping: the contact runs from X
+        (``delta0`` up the side) to the arc point that meets corner D (delta = 0); the
+        linkage decides theta at each step.
+
+        Raises:
+            PlanningError: the pin leaves its crank circle or the tilt is not monotonic.
+        """
+        p = self.palm
+        c_end = p.x_normal_rad + delta0 / self.rho
+        if c_end > p.arc_to_rad:
+            raise PlanningError("delta0 rolls past the end of the arc")
+        sig = np.linspace(0.0, 1.0, self.n)
+        qs, ths = [], []
+        th, q_prev = 0.0, q_ref
+        for s in sig:
+            c = p.x_normal_rad + s * (c_end - p.x_normal_rad)
+            q, th = self.rolling_pose(c, delta0 * (1.0 - s), th, q_prev)
+            qs.append(q)
+            ths.append(th)
+            q_prev = q
+        arr = np.array(ths)
+        if np.any(np.diff(arr) < -1e-4):
+            raise PlanningError("the rolling tilt is not monotonic in theta")
+        return JointPath("tilt", sig, np.array(qs), arr)
 
     def approach(self, delta0: float, standoff_m: float, overtravel_m: float,
                  q_ref: np.ndarray | None = None) -> JointPath:

@@ -1,0 +1,247 @@
+"""The physics plant: MuJoCo palm, linkage and object, driven by torques at the motor shafts.
+
+``PalmPlant`` implements the ``Load`` protocol the emulated firmware drives
+(``step(tau_nm, dt_s)``, ``joint_state(motor_id)``, ``motor_ids``): torques go to the two motor
+hinges; encoders read the hinges. Rotor inertia is joint armature, gear losses are damping and
+frictionloss (from the firmware profile's mechanics). ``truth()`` gives ground truth (object
+pose, theta, delta, contact forces, outcome) for tests and logs only. ``contact_toggles()``
+is the scene health check: contact on/off changes per second per support (chatter shows as
+dozens a second).
+
+A scenario (``tiltd/data/scenarios/<name>.toml``) names the object and the support angle and
+may override mass, frictions and placement; :func:`load_scenario` parses it.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from tiltd.control.geometry import ObjectLike, SceneGeometry
+from tiltd.errors import ConfigError
+from tiltd.kinematics import Kinematics
+from tiltd.robot import RobotDescription
+from tiltd_sim.scene import MotorMechanics, build_mjcf
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """One simulated situation: which object, the support angle and overrides."""
+
+    name: str
+    object_name: str
+    support_angle_rad: float
+    placement_m: float = 0.0               # extra gap between the object and the wall
+    mass_kg: float | None = None
+    mu_support: float | None = None
+    mu_palm: float | None = None
+    timestep_s: float = 0.001
+
+
+def load_scenario(name_or_path: str | Path = "yoga-90") -> Scenario:
+    """Load a scenario by packaged name or path.
+
+    Raises:
+        ConfigError: unknown name, bad TOML or an invalid key.
+    """
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        source = str(p)
+        try:
+            text = p.read_text("utf-8")
+        except OSError as exc:
+            raise ConfigError(source, "<file>", f"cannot read: {exc}") from exc
+    else:
+        source = f"tiltd/data/scenarios/{name_or_path}.toml"
+        res = resources.files("tiltd.data").joinpath("scenarios", f"{name_or_path}.toml")
+        if not res.is_file():
+            raise ConfigError(source, "<file>", f"no packaged scenario named {name_or_path!r}")
+        text = res.read_text("utf-8")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(source, "<toml>", f"invalid TOML: {exc}") from exc
+    sc = data.get("scenario")
+    if not isinstance(sc, dict):
+        raise ConfigError(source, "scenario", "expected a [scenario] table")
+    where = f"{source} [scenario]"
+
+    def num(key: str, default: float | None) -> float | None:
+        v = sc.get(key, default)
+        if v is None:
+            return None
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ConfigError(where, key, f"expected a number, got {v!r}")
+        return float(v)
+
+    obj = sc.get("object")
+    if not isinstance(obj, str) or not obj:
+        raise ConfigError(where, "object", "expected an object name from the catalogue")
+    angle = num("support_angle_deg", 90.0)
+    assert angle is not None
+    if not 30.0 <= angle <= 150.0:
+        raise ConfigError(where, "support_angle_deg", f"expected 30..150, got {angle}")
+    return Scenario(
+        name=str(sc.get("name", p.stem)), object_name=obj,
+        support_angle_rad=math.radians(angle),
+        placement_m=num("placement_m", 0.0) or 0.0, mass_kg=num("mass_kg", None),
+        mu_support=num("mu_support", None), mu_palm=num("mu_palm", None),
+        timestep_s=num("timestep_s", 0.001) or 0.001,
+    )
+
+
+def resolve_object(scenario: Scenario, obj: ObjectLike | None = None) -> ObjectLike:
+    """The scenario's object from the planner's catalogue, with the scenario's overrides."""
+    if obj is None:
+        from tiltd.mechanics.objects import get_object
+        obj = get_object(scenario.object_name)
+    changes: dict[str, Any] = {}
+    for key in ("mass_kg", "mu_support", "mu_palm"):
+        v = getattr(scenario, key)
+        if v is not None:
+            changes[key] = v
+    return replace(obj, **changes) if changes else obj  # type: ignore[type-var]
+
+
+class PalmPlant:
+    """MuJoCo palm + object; a ``Load`` for the emulated motors."""
+
+    def __init__(self, robot: RobotDescription, scenario: Scenario,
+                 obj: ObjectLike | None = None,
+                 mechanics: Mapping[int, MotorMechanics] | None = None,
+                 q0: tuple[float, float] = (0.0, 0.0)) -> None:
+        self.robot = robot
+        self.kin = Kinematics(robot)
+        self.scenario = scenario
+        self.obj = resolve_object(scenario, obj)
+        self.geom = SceneGeometry(self.obj, scenario.support_angle_rad,
+                                  wall_gap_m=scenario.placement_m)
+        self.motor_ids = self.kin.ids
+        mech = mechanics or {}
+        m = (mech.get(self.kin.ids[0], MotorMechanics()), mech.get(self.kin.ids[1],
+                                                                    MotorMechanics()))
+        x0 = self.geom.pose(0.0).ax_m
+        self.xml = build_mjcf(self.kin, self.obj, support_angle_rad=scenario.support_angle_rad,
+                              object_x_m=x0, mu_support=self.obj.mu_support,
+                              mu_palm=self.obj.mu_palm, mass_kg=self.obj.mass_kg, mech=m,
+                              timestep_s=scenario.timestep_s)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        self.dt = float(self.model.opt.timestep)
+        jid = lambda n: int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, n))  # noqa: E731
+        self._qadr = {self.kin.ids[0]: int(self.model.jnt_qposadr[jid("m1")]),
+                      self.kin.ids[1]: int(self.model.jnt_qposadr[jid("m2")])}
+        self._vadr = {self.kin.ids[0]: int(self.model.jnt_dofadr[jid("m1")]),
+                      self.kin.ids[1]: int(self.model.jnt_dofadr[jid("m2")])}
+        self._act = {self.kin.ids[0]: 0, self.kin.ids[1]: 1}
+        self._obj_adr = [int(self.model.jnt_qposadr[jid(n)]) for n in ("obj_x", "obj_z", "obj_th")]
+        gid = lambda n: int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n))  # noqa: E731
+        self._g_obj, self._g_floor, self._g_wall = gid("object"), gid("floor"), gid("wall")
+        self._x0 = x0
+        self.t_s = 0.0
+        self._state = {"A": False, "B": False, "C": False}
+        self._toggles = {"A": 0, "B": 0, "C": 0}
+        self._steps = 0
+        if q0 != (0.0, 0.0):
+            self.set_motor_angles(q0)
+        mujoco.mj_forward(self.model, self.data)
+
+    # --- Load protocol -----------------------------------------------------------------------
+    def step(self, tau_nm: Mapping[int, float], dt_s: float) -> None:
+        """Apply output-shaft torques for ``dt_s`` (whole physics steps)."""
+        for mid, tau in tau_nm.items():
+            self.data.ctrl[self._act[mid]] = float(tau)
+        n = max(1, int(round(dt_s / self.dt)))
+        for _ in range(n):
+            mujoco.mj_step(self.model, self.data)
+            self._steps += 1
+            self._track_contacts()
+        self.t_s += n * self.dt
+
+    def joint_state(self, motor_id: int) -> tuple[float, float]:
+        return (float(self.data.qpos[self._qadr[motor_id]]),
+                float(self.data.qvel[self._vadr[motor_id]]))
+
+    # --- set-up --------------------------------------------------------------------------------
+    def set_motor_angles(self, q: tuple[float, float]) -> None:
+        """Place the linkage at motor angles ``q`` (before a run; solves the loop joints)."""
+        for mid, qi in zip(self.kin.ids, q):
+            self.data.qpos[self._qadr[mid]] = qi
+        # close the loop: passive joints follow from the parallelogram
+        a1, a2 = self.kin.crank_angles(q)
+        a1_0, a2_0 = self.kin.crank_angles((0.0, 0.0))
+        jp = lambda n: int(self.model.jnt_qposadr[  # noqa: E731
+            mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, n)])
+        self.data.qpos[jp("pin")] = (a2 - a2_0) - (a1 - a1_0)
+        self.data.qpos[jp("kjoint")] = (a1 - a1_0) - (a2 - a2_0)
+        self.data.qpos[jp("kjoint2")] = (a1 - a1_0) - (a2 - a2_0)
+        mujoco.mj_forward(self.model, self.data)
+
+    # --- ground truth --------------------------------------------------------------------------
+    def object_pose(self) -> tuple[float, float, float]:
+        """(x of corner A, z of corner A, theta) of the object."""
+        q = self.data.qpos
+        return (self._x0 + float(q[self._obj_adr[0]]), float(q[self._obj_adr[1]]),
+                float(q[self._obj_adr[2]]))
+
+    def _contacts(self) -> dict[str, tuple[float, np.ndarray | None]]:
+        """Normal force and position of the object's contacts with floor (A), wall (B), palm (C)."""
+        out: dict[str, tuple[float, np.ndarray | None]] = {"A": (0.0, None), "B": (0.0, None),
+                                                           "C": (0.0, None)}
+        f6 = np.zeros(6)
+        for i in range(self.data.ncon):
+            con = self.data.contact[i]
+            g1, g2 = int(con.geom1), int(con.geom2)
+            if self._g_obj not in (g1, g2):
+                continue
+            other = g2 if g1 == self._g_obj else g1
+            key = "A" if other == self._g_floor else "B" if other == self._g_wall else "C"
+            mujoco.mj_contactForce(self.model, self.data, i, f6)
+            fn = abs(float(f6[0]))
+            prev, pos = out[key]
+            if fn > prev:
+                pos = np.array([con.pos[0], con.pos[2]])
+            out[key] = (prev + fn, pos)
+        return out
+
+    def _track_contacts(self) -> None:
+        cons = self._contacts()
+        for k, (fn, _) in cons.items():
+            on = fn > 0.05
+            if on != self._state[k]:
+                self._toggles[k] += 1
+                self._state[k] = on
+
+    def contact_toggles(self) -> dict[str, float]:
+        """Contact on/off changes per second of simulated time, per support (A, B, C)."""
+        t = max(self._steps * self.dt, 1e-9)
+        return {k: v / t for k, v in self._toggles.items()}
+
+    def truth(self) -> dict[str, Any]:
+        """Ground truth for tests and logs (never for the controller)."""
+        ax, az, th = self.object_pose()
+        cons = self._contacts()
+        d, t, _ = self.geom.side_frame(th)
+        # the side frame assumes A on the table touching the wall; use the real pose instead
+        c, s = math.cos(th), math.sin(th)
+        d = np.array([ax + c * self.obj.bottom_m, az + s * self.obj.bottom_m])
+        fc, pc = cons["C"]
+        delta = float((pc - d) @ t) if pc is not None else float("nan")
+        com_b = np.array(self.obj.com_m)
+        com = np.array([ax + c * com_b[0] - s * com_b[1], az + s * com_b[0] + c * com_b[1]])
+        return {
+            "t_s": self.t_s, "theta_rad": th, "delta_m": delta,
+            "object_m": [ax, az], "object_com_m": com.tolist(),
+            "force_a_n": cons["A"][0], "force_b_n": cons["B"][0], "force_c_n": fc,
+            "on_table": cons["A"][0] > 0.0, "on_wall": cons["B"][0] > 0.0,
+            "on_palm": fc > 0.0,
+            "q_rad": [self.joint_state(m)[0] for m in self.motor_ids],
+        }

@@ -1,0 +1,319 @@
+"""The pick controller: a pure step ``(state, inputs) -> (state, outputs)`` at 1 kHz.
+
+Inputs are only encoder-side motor samples, time and an optional operator command. The
+controller owns immutable things made once (kinematics, planned paths, Ruckig instances, a
+cache of tuck plans keyed by plain numbers) and carries everything else in
+:class:`ControllerState`, so replaying a log through ``step`` reproduces its outputs exactly.
+
+Phases (see :mod:`tiltd.control.phases`): slam (free move to a pre-contact pose, then a slow
+soft approach until the torque residual says contact), tilt (motion-force: palm motor on its
+planned ramp, crank motor at a constant pressing torque; motion: both on the planned path),
+end of tilt from the live (theta, delta) estimate with a stall detector and guards behind it,
+tuck (planned from the end-of-tilt estimate), lift, hold, release.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from tiltd.codec.types import MotorCommand
+from tiltd.control.estimator import estimate_tilt
+from tiltd.control.geometry import ObjectLike, SceneGeometry
+from tiltd.control.phases import MODES, MOVING, PickParams, clip_command
+from tiltd.control.plan import JointPath, PickPlanner
+from tiltd.control.trajectories import TimeLaw
+from tiltd.control.types import (
+    ControllerInputs, ControllerOutputs, ControllerState, Event)
+from tiltd.errors import ControlError, PlanningError
+from tiltd.kinematics import Kinematics, arc_point
+from tiltd.robot import RobotDescription
+
+NS = 1_000_000_000
+
+
+class PickController:
+    """Pick by tilting, for one robot, object and support angle."""
+
+    def __init__(self, robot: RobotDescription, obj: ObjectLike, support_angle_rad: float,
+                 params: PickParams | None = None, dt_s: float = 0.001) -> None:
+        self.p = params or PickParams()
+        if self.p.mode not in MODES:
+            raise ControlError(f"unknown tilt mode {self.p.mode!r}; expected one of {MODES}")
+        self.robot = robot
+        self.kin = Kinematics(robot)
+        self.geom = SceneGeometry(obj, support_angle_rad)
+        self.planner = PickPlanner(self.kin, self.geom)
+        self.dt = dt_s
+        self.crank_id, self.palm_id = self.kin.ids
+        try:
+            self.tilt_path = self.planner.tilt_rolling(self.p.delta0_m)
+            self.approach = self.planner.approach(self.p.delta0_m, self.p.standoff_m,
+                                                  self.p.overtravel_m, self.tilt_path.q[0])
+        except PlanningError as exc:
+            raise ControlError(f"no pick plan for {obj.name}: {exc}") from exc
+        self.theta_target = float(self.tilt_path.theta_rad[-1])
+        # pressing torque: crank torque whose static force at X points into the object
+        q0 = self.tilt_path.q[0]
+        x_local = arc_point(robot.palm, robot.palm.x_normal_rad)
+        _, _, nf = self.geom.side_frame(0.0)
+        tau = self.kin.torques_from_wrench(q0, x_local, -nf)
+        self.press_sign = 1.0 if tau[0] >= 0 else -1.0
+        self._law1 = TimeLaw(1, dt_s)
+        self._law2 = TimeLaw(2, dt_s)
+        self._tuck_cache: dict[tuple[float, float, float], tuple[JointPath, JointPath,
+                                                                 JointPath]] = {}
+
+    # ------------------------------------------------------------------ helpers
+    def initial_state(self, t_ns: int = 0, q: tuple[float, float] = (0.0, 0.0)
+                      ) -> ControllerState:
+        return ControllerState(t_phase_ns=t_ns, q_hold=q)
+
+    def tuck_plan(self, theta: float, q_crank: float, q_palm: float
+                  ) -> tuple[JointPath, JointPath, JointPath]:
+        """(tuck about Y, tuck about the tip, lift) from an end-of-tilt state (cached)."""
+        key = (theta, q_crank, q_palm)
+        if key not in self._tuck_cache:
+            q = np.array([q_crank, q_palm])
+            ty, tt = self.planner.tuck(theta, q, self.p.theta_shallow_rad)
+            lf = self.planner.lift(tt.q[-1], self.p.lift_m, self.p.lift_level_rad,
+                                   self.p.theta_shallow_rad)
+            self._tuck_cache[key] = (ty, tt, lf)
+        return self._tuck_cache[key]
+
+    def contact_at_rest(self, q: np.ndarray) -> tuple[float, float]:
+        """(arc normal angle, delta) where the arc touches the untilted object's side."""
+        pose = self.kin.fk(q)
+        d, t, n = self.geom.side_frame(0.0)
+        c0 = math.atan2(-n[1], -n[0]) - pose.phi_rad
+        c0 = self.robot.palm.arc_from_rad + (c0 - self.robot.palm.arc_from_rad) % (2 * math.pi)
+        d0 = float((np.array([pose.x_m, pose.z_m]) - d) @ t)
+        return c0, d0
+
+    def _pos(self, q: np.ndarray, dq: np.ndarray, kp: float, kd: float
+             ) -> dict[int, MotorCommand]:
+        return {self.crank_id: MotorCommand(float(q[0]), float(dq[0]), kp, kd, 0.0),
+                self.palm_id: MotorCommand(float(q[1]), float(dq[1]), kp, kd, 0.0)}
+
+    def _sigma(self, st: ControllerState, duration_s: float) -> tuple[float, float, float, bool]:
+        v = 1.0 / duration_s
+        s, sv, sa, done = self._law1.step([st.sigma], [st.sigma_v], [st.sigma_a], [1.0],
+                                          [v], [4.0 * v], [40.0 * v])
+        return s[0], sv[0], sa[0], done
+
+    @staticmethod
+    def _go(st: ControllerState, t_ns: int, phase: str, reason: str, events: list[Event],
+            **kw: object) -> ControllerState:
+        events.append(Event(t_ns, "transition", st.phase, phase, reason))
+        return replace(st, phase=phase, stage=str(kw.pop("stage", "")), t_phase_ns=t_ns,
+                       sigma=0.0, sigma_v=0.0, sigma_a=0.0, **kw)  # type: ignore[arg-type]
+
+    # ------------------------------------------------------------------ the step
+    def step(self, st: ControllerState, inp: ControllerInputs
+             ) -> tuple[ControllerState, ControllerOutputs]:
+        """One tick. Pure: same (state, inputs) in, same (state, outputs) out."""
+        p = self.p
+        t = inp.t_ns
+        mc, mp = inp.motors[self.crank_id], inp.motors[self.palm_id]
+        q = np.array([mc.q_rad, mp.q_rad])
+        events: list[Event] = []
+        st = replace(st, ticks=st.ticks + 1,
+                     max_tau=(max(st.max_tau[0], abs(mc.tau_nm)),
+                              max(st.max_tau[1], abs(mp.tau_nm))))
+        # operator commands ------------------------------------------------------------
+        cmd = inp.command
+        if cmd == "estop":
+            st = self._go(st, t, "estop", "operator emergency stop", events)
+        elif cmd == "abort" and st.phase in MOVING:
+            st = self._go(st, t, "stopping", "operator abort", events, q_from=tuple(q))
+        elif cmd == "pick" and st.phase in ("idle", "stopped"):
+            st = self._go(st, t, "slam", "operator pick", events, stage="move", q_from=tuple(q),
+                          max_tau=(0.0, 0.0), eot_t_ns=-1, eot_reason="")
+        elif cmd == "release" and st.phase == "hold":
+            st = self._go(st, t, "release", "operator release", events, q_from=tuple(q))
+        elif cmd == "reset" and st.phase in ("stopped", "estop"):
+            st = self._go(st, t, "idle", "operator reset", events, q_hold=tuple(q))
+        elif cmd is not None:
+            events.append(Event(t, "refused", st.phase, st.phase, f"{cmd} not allowed now"))
+        # estimate (slam and tilt only: elsewhere the object model does not apply) -----
+        valid = False
+        if st.phase in ("slam", "tilt"):
+            th, de, valid = estimate_tilt(self.kin, self.geom, q, st.theta_est, st.contact0[1],
+                                          st.contact0[0])
+            st = replace(st, theta_est=th, delta_est=de)
+        st, cmds = self._phase(st, inp, q, events)
+        lim = {self.crank_id: (self.kin.q_min[0], self.kin.q_max[0]),
+               self.palm_id: (self.kin.q_min[1], self.kin.q_max[1])}
+        cmds = {k: clip_command(c, lim[k][0], lim[k][1], p) for k, c in cmds.items()}
+        return st, ControllerOutputs(cmds, st.phase, st.theta_est, st.delta_est, valid,
+                                     tuple(events))
+
+    def _phase(self, st: ControllerState, inp: ControllerInputs, q: np.ndarray,
+               events: list[Event]) -> tuple[ControllerState, dict[int, MotorCommand]]:
+        p = self.p
+        t = inp.t_ns
+        elapsed = (t - st.t_phase_ns) / NS
+        zero = np.zeros(2)
+        ph = st.phase
+        if ph in ("idle", "hold", "stopped"):
+            return st, self._pos(np.array(st.q_hold), zero, p.kp_hold, p.kd_hold)
+        if ph == "estop":
+            return st, {i: MotorCommand(0.0, 0.0, 0.0, p.kd_estop, 0.0)
+                        for i in (self.crank_id, self.palm_id)}
+        speed = max(abs(inp.motors[i].dq_rad_s) for i in (self.crank_id, self.palm_id))
+        if ph in MOVING and speed > p.guard_speed_rad_s:
+            st = self._go(st, t, "stopping", f"guard: motor speed {speed:.1f} rad/s "
+                          "(runaway or lost load)", events, q_from=tuple(q))
+            ph = "stopping"
+        if ph == "stopping":
+            s, v, _, done = self._law2.step(list(st.q_from), [0.0, 0.0], [0.0, 0.0],
+                                            list(st.q_from), [p.move_v_rad_s] * 2,
+                                            [p.move_a_rad_s2] * 2, [p.move_j_rad_s3] * 2)
+            st = self._go(st, t, "stopped", "controlled stop complete", events,
+                          q_hold=tuple(s))
+            return st, self._pos(np.array(s), zero, p.kp_hold, p.kd_hold)
+        if ph == "slam":
+            return self._slam(st, inp, q, events, elapsed)
+        if ph == "tilt":
+            return self._tilt(st, inp, q, events, elapsed)
+        return self._carry(st, inp, q, events, elapsed)
+
+    def _slam(self, st: ControllerState, inp: ControllerInputs, q: np.ndarray,
+              events: list[Event], elapsed: float
+              ) -> tuple[ControllerState, dict[int, MotorCommand]]:
+        p, t = self.p, inp.t_ns
+        if elapsed > p.timeout_slam_s:
+            st = self._go(st, t, "stopping", "slam timeout: no contact", events, q_from=tuple(q))
+            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+        if st.stage == "move":
+            target = list(self.approach.at(0.0))
+            # free move: the time law's own state lives in sigma fields (scalar progress)
+            s, sv, sa, done = self._sigma(st, 1.5)
+            ref = np.array(st.q_from) + s * (np.array(target) - np.array(st.q_from))
+            dref = sv * (np.array(target) - np.array(st.q_from))
+            st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa)
+            if done:
+                tau = (inp.motors[self.crank_id].tau_nm, inp.motors[self.palm_id].tau_nm)
+                st = replace(st, stage="approach", sigma=0.0, sigma_v=0.0, sigma_a=0.0,
+                             t_phase_ns=st.t_phase_ns, tau_base=tau, contact_ticks=0,
+                             stall_t_ns=t)
+            return st, self._pos(ref, dref, p.kp_hold, p.kd_hold)
+        # approach: slow and soft; contact = torque residual against the free-motion torque
+        s, sv, sa, done = self._sigma(st, p.approach_s)
+        ref = self.approach.at(s)
+        dref = self.approach.slope(s) * sv
+        settle = (t - st.stall_t_ns) / NS > 0.3
+        if not settle:
+            tau = (inp.motors[self.crank_id].tau_nm, inp.motors[self.palm_id].tau_nm)
+            st = replace(st, tau_base=tau)
+        res = max(abs(inp.motors[self.crank_id].tau_nm - st.tau_base[0]),
+                  abs(inp.motors[self.palm_id].tau_nm - st.tau_base[1]))
+        n = st.contact_ticks + 1 if (settle and res > p.contact_tau_nm) else 0
+        st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa, contact_ticks=n)
+        if n >= p.contact_ticks:
+            # the object lies flat at contact: where the arc touches it is well determined
+            c0, d0 = self.contact_at_rest(q)
+            st = self._go(st, t, "tilt", f"contact: torque residual {res:.2f} Nm, "
+                          f"delta0 {1000 * d0:.1f} mm", events, q_from=tuple(q), stall_t_ns=t,
+                          stall_q=float(q[1]), invalid_ticks=0, contact0=(c0, d0),
+                          theta_est=0.0, delta_est=d0)
+            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+        if done:
+            st = self._go(st, t, "stopping", "approach finished without contact", events,
+                          q_from=tuple(q))
+        return st, self._pos(ref, dref, p.kp_approach, p.kd_approach)
+
+    def _tilt(self, st: ControllerState, inp: ControllerInputs, q: np.ndarray,
+              events: list[Event], elapsed: float
+              ) -> tuple[ControllerState, dict[int, MotorCommand]]:
+        p, t = self.p, inp.t_ns
+        # ramp from where contact happened onto the planned path
+        s, sv, sa, done = self._sigma(st, p.tilt_s)
+        w = min(1.0, s / 0.1)
+        ref = (1.0 - w) * np.array(st.q_from) + w * self.tilt_path.at(s)
+        dref = self.tilt_path.slope(s) * sv
+        invalid = st.invalid_ticks + (0 if self._valid_estimate(st, q) else 1)
+        st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa, invalid_ticks=invalid)
+        # model-free backup: the palm motor stops following its ramp
+        err = abs(ref[1] - q[1])
+        if abs(q[1] - st.stall_q) > p.stall_progress_rad:
+            st = replace(st, stall_t_ns=t, stall_q=float(q[1]))
+        stalled = err > p.stall_error_rad and (t - st.stall_t_ns) / NS > p.stall_window_s
+        reason = ""
+        if st.delta_est <= p.eot_delta_m and st.theta_est > 0.5 * self.theta_target:
+            reason = f"end of tilt: delta {1000 * st.delta_est:.1f} mm"
+        elif st.theta_est >= self.theta_target + p.eot_theta_margin_rad:
+            reason = f"end of tilt: theta {math.degrees(st.theta_est):.1f} deg past target"
+        elif stalled:
+            reason = "end of tilt: stall (palm motor stopped following)"
+        elif done:
+            reason = "end of tilt: ramp complete"
+        if invalid > p.invalid_ticks_max:
+            st = self._go(st, t, "stopping", "lost load: no tangency for the estimate", events,
+                          q_from=tuple(q))
+            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+        if elapsed > p.timeout_tilt_s:
+            st = self._go(st, t, "stopping", "tilt timeout", events, q_from=tuple(q))
+            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+        if reason:
+            end = (round(st.theta_est, 4), round(float(q[0]), 4), round(float(q[1]), 4))
+            try:
+                self.tuck_plan(*end)
+            except PlanningError as exc:
+                st = self._go(st, t, "stopping", f"{reason}; no tuck plan: {exc}", events,
+                              q_from=tuple(q), eot_t_ns=t, eot_reason=reason)
+                return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+            st = self._go(st, t, "tuck", reason, events, stage="y", tilt_end=end, eot_t_ns=t,
+                          eot_reason=reason, q_from=tuple(q))
+            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+        if p.mode == "motion":
+            # both motors on the path; the crank's reference sits a little into the object so
+            # the position loop presses with about press_tau_nm when the palm is blocked
+            ref = ref + np.array([self.press_sign * p.press_tau_nm / p.kp_hold, 0.0])
+            return st, self._pos(ref, dref, p.kp_hold, p.kd_hold)
+        cmds = self._pos(ref, dref, p.kp_hold, p.kd_hold)
+        cmds[self.crank_id] = MotorCommand(0.0, 0.0, 0.0, 0.0, self.press_sign * p.press_tau_nm)
+        return st, cmds
+
+    def _valid_estimate(self, st: ControllerState, q: np.ndarray) -> bool:
+        _, _, ok = estimate_tilt(self.kin, self.geom, q, st.theta_est, st.contact0[1],
+                                 st.contact0[0], iterations=2)
+        return ok
+
+    def _carry(self, st: ControllerState, inp: ControllerInputs, q: np.ndarray,
+               events: list[Event], elapsed: float
+               ) -> tuple[ControllerState, dict[int, MotorCommand]]:
+        """tuck, lift and release: follow planned paths in position control."""
+        p, t = self.p, inp.t_ns
+        ty, tt, lf = self.tuck_plan(*st.tilt_end)
+        if st.phase == "tuck":
+            path, dur = (ty, p.tuck_s) if st.stage == "y" else (tt, p.tuck_tip_s)
+            timeout = p.timeout_tuck_s
+        elif st.phase == "lift":
+            path, dur, timeout = lf, p.lift_s, p.timeout_lift_s
+        else:   # release: the lift backwards
+            path, dur, timeout = lf, p.lift_s, p.timeout_lift_s
+        if elapsed > timeout:
+            st = self._go(st, t, "stopping", f"{st.phase} timeout", events, q_from=tuple(q))
+            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+        s, sv, sa, done = self._sigma(st, dur)
+        if st.phase == "release":
+            ref, dref = path.at(1.0 - s), -path.slope(1.0 - s) * sv
+        else:
+            ref, dref = path.at(s), path.slope(s) * sv
+        st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa)
+        if done:
+            if st.phase == "tuck" and st.stage == "y":
+                st = replace(st, stage="tip", sigma=0.0, sigma_v=0.0, sigma_a=0.0)
+                events.append(Event(t, "transition", "tuck", "tuck", "turned about Y; now "
+                                    "about the tip"))
+            elif st.phase == "tuck":
+                st = self._go(st, t, "lift", "tuck complete", events)
+            elif st.phase == "lift":
+                st = self._go(st, t, "hold", "lift complete: holding the object", events,
+                              q_hold=tuple(ref))
+            else:
+                st = self._go(st, t, "idle", "released", events, q_hold=tuple(ref))
+        return st, self._pos(ref, dref, p.kp_hold, p.kd_hold)

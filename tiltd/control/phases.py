@@ -1,0 +1,72 @@
+"""Phase names, tuning parameters and command limits of the pick controller.
+
+The state machine: idle -> slam -> tilt -> tuck -> lift -> hold (-> release -> idle); "abort"
+from any moving phase goes to stopping (a controlled stop: decelerate to rest, then hold) and
+then stopped; "estop" from anywhere goes to estop (no torque but damping). Every transition is
+an ``Event`` with its reason. Numbers here are defaults; a deployment may override them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from tiltd.codec.types import MotorCommand
+
+MOVING = ("slam", "tilt", "tuck", "lift", "release")
+MODES = ("motion-force", "motion")
+
+
+@dataclass(frozen=True, slots=True)
+class PickParams:
+    """Tuning of one pick. Angles rad, torques Nm, times s, lengths m."""
+
+    mode: str = "motion-force"
+    kp_hold: float = 100.0                # the lab's position hold gains
+    kd_hold: float = 2.4
+    kp_approach: float = 40.0             # softer while slamming: a gentle touch
+    kd_approach: float = 1.5
+    kd_estop: float = 1.0                 # damping only in an emergency stop
+    delta0_m: float = 0.0652              # where X meets the side: the plan's initial delta
+    standoff_m: float = 0.015             # pre-contact distance of X from the side
+    overtravel_m: float = 0.010           # how far past the side the approach would go
+    approach_s: float = 2.5               # slow approach (about 10 mm/s)
+    contact_tau_nm: float = 0.35          # torque residual that means contact
+    contact_ticks: int = 8
+    tilt_s: float = 4.0                   # duration of the tilt ramp
+    press_tau_nm: float = 0.8             # motion-force: constant crank torque pressing C
+    eot_delta_m: float = 0.003            # end of tilt: estimated delta below this ...
+    eot_theta_margin_rad: float = math.radians(0.5)   # ... or theta within this of target
+    stall_window_s: float = 0.15          # model-free backup: no progress for this long
+    stall_progress_rad: float = 0.004
+    stall_error_rad: float = 0.08         # tracking error that counts as stalled
+    guard_speed_rad_s: float = 4.0        # runaway / lost load guard on motor speed
+    invalid_ticks_max: int = 60           # estimate invalid this long in tilt: lost load
+    tuck_s: float = 3.0
+    tuck_tip_s: float = 2.0
+    theta_shallow_rad: float = math.radians(20.0)
+    lift_m: float = 0.08
+    lift_level_rad: float = math.radians(10.0)
+    lift_s: float = 3.0
+    move_v_rad_s: float = 1.0             # free moves (to pre-contact, stopping)
+    move_a_rad_s2: float = 4.0
+    move_j_rad_s3: float = 40.0
+    timeout_slam_s: float = 10.0
+    timeout_tilt_s: float = 8.0
+    timeout_tuck_s: float = 8.0
+    timeout_lift_s: float = 6.0
+    torque_limit_nm: float = 6.9          # rated torque: every command is clipped to it
+    v_limit_rad_s: float = 10.0
+    kp_max: float = 500.0
+    kd_max: float = 5.0
+
+
+def clip_command(cmd: MotorCommand, q_min: float, q_max: float, p: PickParams) -> MotorCommand:
+    """Enforce limits on one command: position range, speed, gains, feed-forward torque."""
+    return MotorCommand(
+        p_rad=min(q_max, max(q_min, cmd.p_rad)),
+        v_rad_s=min(p.v_limit_rad_s, max(-p.v_limit_rad_s, cmd.v_rad_s)),
+        kp=min(p.kp_max, max(0.0, cmd.kp)),
+        kd=min(p.kd_max, max(0.0, cmd.kd)),
+        t_ff_nm=min(p.torque_limit_nm, max(-p.torque_limit_nm, cmd.t_ff_nm)),
+    )

@@ -1,0 +1,134 @@
+"""Plain records of the pick controller: its state, inputs and outputs.
+
+All frozen dataclasses with ``to_dict()`` / ``from_dict()`` (JSON-safe) so a log can replay the
+controller bit for bit. Motor quantities are output-shaft, SI units; time is integer ns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from tiltd.codec.types import MotorCommand
+
+PHASES = ("idle", "slam", "tilt", "tuck", "lift", "hold", "release", "stopping", "stopped",
+          "estop")
+COMMANDS = ("pick", "abort", "estop", "release", "reset")
+
+
+@dataclass(frozen=True, slots=True)
+class MotorSample:
+    """What the controller may know of one motor: its encoder side."""
+
+    q_rad: float
+    dq_rad_s: float
+    tau_nm: float
+
+    def to_dict(self) -> dict[str, float]:
+        return {"q_rad": self.q_rad, "dq_rad_s": self.dq_rad_s, "tau_nm": self.tau_nm}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> MotorSample:
+        return cls(float(d["q_rad"]), float(d["dq_rad_s"]), float(d["tau_nm"]))
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerInputs:
+    """One tick's inputs: time, motor samples by motor id, an optional operator command."""
+
+    t_ns: int
+    motors: dict[int, MotorSample]
+    command: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"t_ns": self.t_ns, "command": self.command,
+                "motors": {str(k): v.to_dict() for k, v in self.motors.items()}}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ControllerInputs:
+        return cls(int(d["t_ns"]), {int(k): MotorSample.from_dict(v)
+                                    for k, v in d["motors"].items()}, d.get("command"))
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerState:
+    """Everything the step carries from one tick to the next (plain data)."""
+
+    phase: str = "idle"
+    stage: str = ""                          # sub-step inside a phase
+    t_phase_ns: int = 0                      # when the phase (or stage) began
+    sigma: float = 0.0                       # path parameter and its time law
+    sigma_v: float = 0.0
+    sigma_a: float = 0.0
+    q_hold: tuple[float, float] = (0.0, 0.0)   # (crank, palm) reference when holding
+    q_from: tuple[float, float] = (0.0, 0.0)   # (crank, palm) start of a free move
+    theta_est: float = 0.0
+    delta_est: float = 0.0
+    invalid_ticks: int = 0
+    contact_ticks: int = 0
+    tau_base: tuple[float, float] = (0.0, 0.0)
+    stall_t_ns: int = 0
+    stall_q: float = 0.0
+    tilt_end: tuple[float, float, float] = (0.0, 0.0, 0.0)   # theta, q_crank, q_palm at EOT
+    eot_t_ns: int = -1                       # when the end of tilt was detected
+    eot_reason: str = ""
+    contact0: tuple[float, float] = (0.0, 0.0)   # arc angle and delta at the slam contact
+    ticks: int = 0
+    max_tau: tuple[float, float] = (0.0, 0.0)   # (crank, palm) peak |tau| so far
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        for k, v in d.items():
+            if isinstance(v, tuple):
+                d[k] = list(v)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ControllerState:
+        kw: dict[str, Any] = {}
+        for f in cls.__dataclass_fields__:  # type: ignore[attr-defined]
+            v = d[f]
+            kw[f] = tuple(v) if isinstance(v, list) else v
+        return cls(**kw)
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """A phase transition (or refusal) with its reason."""
+
+    t_ns: int
+    kind: str            # "transition", "refused", "fault"
+    from_phase: str
+    to_phase: str
+    reason: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Event:
+        return cls(int(d["t_ns"]), d["kind"], d["from_phase"], d["to_phase"], d["reason"])
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerOutputs:
+    """One tick's outputs: commands by motor id, phase, live estimate, events."""
+
+    commands: dict[int, MotorCommand]
+    phase: str
+    theta_rad: float
+    delta_m: float
+    estimate_valid: bool
+    events: tuple[Event, ...] = field(default_factory=tuple)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"commands": {str(k): v.to_dict() for k, v in self.commands.items()},
+                "phase": self.phase, "theta_rad": self.theta_rad, "delta_m": self.delta_m,
+                "estimate_valid": self.estimate_valid,
+                "events": [e.to_dict() for e in self.events]}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ControllerOutputs:
+        return cls({int(k): MotorCommand(**v) for k, v in d["commands"].items()}, d["phase"],
+                   float(d["theta_rad"]), float(d["delta_m"]), bool(d["estimate_valid"]),
+                   tuple(Event.from_dict(e) for e in d["events"]))
