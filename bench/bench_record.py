@@ -50,11 +50,14 @@ def pct(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
 
 
-def paced_loop(recorder: Recorder | None, seconds: float) -> tuple[list[float], list[float]]:
+def paced_loop(recorder: Recorder | None, seconds: float,
+               spin_ns: int = 0) -> tuple[list[float], list[float]]:
     """Run at 1 kHz; return per-tick record() cost and wake lateness, in microseconds.
 
     A tick that wakes more than one period late resynchronises (as the daemon's overrun
     handling does), so one stall of the process counts once, not for every tick after it.
+    ``spin_ns`` > 0: sleep until that long before the deadline, then busy-wait (the daemon's
+    default ``control.wake = "spin"``, ``spin_us = 200``).
     """
     timed = TimedRecorder(recorder)
     run = ToyRun(timed)  # type: ignore[arg-type]
@@ -69,9 +72,11 @@ def paced_loop(recorder: Recorder | None, seconds: float) -> tuple[list[float], 
         timed.tick_ns = 0
         run.tick(time.monotonic_ns() - start)
         cost_us.append(timed.tick_ns / 1e3)
-        delay = deadline - time.monotonic_ns()
+        delay = deadline - spin_ns - time.monotonic_ns()
         if delay > 0:
             time.sleep(delay / 1e9)
+        while spin_ns and time.monotonic_ns() < deadline:
+            pass
         late_ns = max(0, time.monotonic_ns() - deadline)
         late_us.append(late_ns / 1e3)
         if late_ns > period:
@@ -89,13 +94,19 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=5.0, help="length of each paced run")
     parser.add_argument("--minute-ticks", type=int, default=60_000,
                         help="ticks for the file-size run (60000 = one minute at 1 kHz)")
+    parser.add_argument("--switch-interval-us", type=float, default=None,
+                        help="sys.setswitchinterval for the run (default: Python's 5000 us)")
     args = parser.parse_args()
+    if args.switch_interval_us is not None:
+        sys.setswitchinterval(args.switch_interval_us / 1e6)
+    print(f"GIL switch interval {sys.getswitchinterval() * 1e6:.0f} us")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         print(f"1. paced 1 kHz loop, {args.seconds:.0f} s each (in two alternating halves), "
               f"toy per-tick message set")
         # alternate baseline and recorder halves so load changes on the machine hit both
         base_cost, base_late, cost, late = [], [], [], []
+        spin_base, spin_rec = [], []
         rec = Recorder(out / "paced.mcap")
         for _ in range(2):
             c, w = paced_loop(None, args.seconds / 2)
@@ -104,14 +115,19 @@ def main() -> int:
             c, w = paced_loop(rec, args.seconds / 2)
             cost += c
             late += w
+            spin_base += paced_loop(None, args.seconds / 2, spin_ns=200_000)[1]
+            spin_rec += paced_loop(rec, args.seconds / 2, spin_ns=200_000)[1]
         stats = rec.close()
         print(summary("record() calls per tick, baseline", base_cost))
         print(summary("record() calls per tick, Recorder", cost))
         print(summary("wake lateness, baseline", base_late))
         print(summary("wake lateness, Recorder", late))
+        print(summary("wake lateness, spin 200 us, baseline", spin_base))
+        print(summary("wake lateness, spin 200 us, Recorder", spin_rec))
         added = statistics.median(cost) - statistics.median(base_cost)
         print(f"   added per tick (median): {added:.1f} us; p99 lateness ratio "
-              f"{pct(late, 0.99) / max(pct(base_late, 0.99), 1e-9):.2f}x baseline; "
+              f"{pct(late, 0.99) / max(pct(base_late, 0.99), 1e-9):.2f}x baseline (sleep), "
+              f"{pct(spin_rec, 0.99) / max(pct(spin_base, 0.99), 1e-9):.2f}x (spin); "
               f"{stats.written} written, {stats.dropped} dropped")
 
         print("2. writer throughput (flood, queue 10^6)")

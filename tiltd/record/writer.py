@@ -38,7 +38,7 @@ log = logging.getLogger(__name__)
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE, "": CompressionType.NONE}
 _POLL_S = 0.002          # writer sleep when the queue is empty
-_BATCH = 16              # messages between voluntary GIL releases in the writer thread
+_BATCH = 8              # messages between voluntary GIL releases in the writer thread
 PROFILE = "tiltd"
 _DEFERRED = "\0deferred"   # queue marker of record_deferred items (never a real topic)
 
