@@ -82,8 +82,9 @@ def make_loop_waker(cfg: DaemonConfig, clock: Clock) -> Waker | None:
     try:
         return make_waker(cfg.control.wake, cfg.control.spin_us)
     except TiltdError as exc:
-        log.warning("wake %s unavailable (%s); using spin", cfg.control.wake, exc)
-        return make_waker("spin", cfg.control.spin_us)
+        # Portable and cheap: a clock_nanosleep thread (timerfd is Linux only).
+        log.warning("wake %s unavailable (%s); using thread", cfg.control.wake, exc)
+        return make_waker("thread", cfg.control.spin_us)
 
 
 class Daemon:
