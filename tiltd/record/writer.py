@@ -17,29 +17,32 @@ from __future__ import annotations
 import collections
 import json
 import logging
-import platform
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Self
+from typing import Any, Self
 
-import mcap
-from mcap.writer import CompressionType, Writer
-
-import tiltd
 from tiltd import names
 from tiltd.errors import RecordError
 from tiltd.record import schemas
+from tiltd.record.mcapfile import (
+    COMPRESSION,
+    PROFILE,
+    McapFile,
+    as_metadata,
+    default_versions,
+    encode_message,
+)
+
+__all__ = ["PROFILE", "Item", "Recorder", "RecorderOptions", "RecorderStats",
+           "default_versions", "encode_message"]
 
 log = logging.getLogger(__name__)
 
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
-                "none": CompressionType.NONE, "": CompressionType.NONE}
 _POLL_S = 0.002          # writer sleep when the queue is empty
 _BATCH = 8              # messages between voluntary GIL releases in the writer thread
-PROFILE = "tiltd"
 _DEFERRED = "\0deferred"   # queue marker of record_deferred items (never a real topic)
 
 Item = tuple[str, int, Mapping[str, Any]]   # (topic, t_ns, message)
@@ -80,100 +83,6 @@ class RecorderStats:
     files: list[Path] = field(default_factory=list)
 
 
-def _json_default(value: Any) -> Any:
-    # numpy scalars and arrays, bytes: the caller's dicts may carry them.
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    if isinstance(value, (bytes, bytearray)):
-        return value.hex()
-    raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
-
-
-# One encoder for all messages: json.dumps with non-default options builds a new encoder per
-# call, which costs about as much as encoding a tick message.
-_ENCODER = json.JSONEncoder(separators=(",", ":"), default=_json_default, check_circular=False)
-
-
-def encode_message(message: Mapping[str, Any]) -> bytes:
-    """The JSON bytes tiltd stores for one message (compact, exact float repr)."""
-    return _ENCODER.encode(message).encode()
-
-
-def _as_metadata(value: Any) -> dict[str, str]:
-    if isinstance(value, Mapping) and all(
-        isinstance(k, str) and isinstance(v, str) for k, v in value.items()
-    ):
-        return dict(value)
-    return {"json": json.dumps(value, sort_keys=True, default=_json_default)}
-
-
-def _media_type(name: str) -> str:
-    suffix = Path(name).suffix.lower()
-    return {".toml": "application/toml", ".json": "application/json", ".stl": "model/stl",
-            ".xml": "application/xml", ".txt": "text/plain"}.get(suffix, "text/plain")
-
-
-def default_versions() -> dict[str, str]:
-    """Versions the recorder stores in every file (``tiltd.versions`` metadata)."""
-    return {"tiltd": getattr(tiltd, "__version__", "0.1.0"), "python": platform.python_version(),
-            "mcap": getattr(mcap, "__version__", "unknown"), "platform": platform.platform()}
-
-
-class _File:
-    """One open MCAP file with its lazily registered channels."""
-
-    def __init__(self, path: Path, options: RecorderOptions,
-                 metadata: Mapping[str, dict[str, str]], attachments: Mapping[str, bytes],
-                 t_ns: int) -> None:
-        self.path = path
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self.stream: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in close()
-        except OSError as exc:
-            raise RecordError(f"{path}: cannot open for writing: {exc}") from exc
-        self.writer = Writer(self.stream, chunk_size=options.chunk_size,
-                             compression=_COMPRESSION[options.compression])
-        self.writer.start(profile=PROFILE, library=f"tiltd {default_versions()['tiltd']}")
-        for name, data in metadata.items():
-            self.writer.add_metadata(name, data)
-        for name, blob in attachments.items():
-            self.writer.add_attachment(t_ns, t_ns, name, _media_type(name), blob)
-        self.stream.flush()
-        self.schema_ids: dict[str, int] = {}
-        self.channel_ids: dict[str, int] = {}
-        self.sequence: dict[int, int] = {}
-        self.opened_s = time.monotonic()
-
-    def channel(self, topic: str) -> int:
-        channel_id = self.channel_ids.get(topic)
-        if channel_id is None:
-            schema_name = schemas.schema_for_topic(topic)
-            schema_id = self.schema_ids.get(schema_name)
-            if schema_id is None:
-                schema_id = self.writer.register_schema(
-                    schema_name, "jsonschema", schemas.schema_bytes(schema_name))
-                self.schema_ids[schema_name] = schema_id
-            channel_id = self.writer.register_channel(topic, "json", schema_id)
-            self.channel_ids[topic] = channel_id
-            self.sequence[channel_id] = 0
-        return channel_id
-
-    def add(self, topic: str, t_ns: int, data: bytes) -> None:
-        channel_id = self.channel(topic)
-        seq = self.sequence[channel_id]
-        self.sequence[channel_id] = seq + 1
-        self.writer.add_message(channel_id, t_ns, data, t_ns, seq)
-
-    def size(self) -> int:
-        return self.stream.tell()
-
-    def close(self, metadata: Mapping[str, dict[str, str]] | None = None) -> None:
-        for name, data in (metadata or {}).items():
-            self.writer.add_metadata(name, data)
-        self.writer.finish()
-        self.stream.close()
-
-
 class Recorder:
     """Records tiltd messages to MCAP without blocking the caller.
 
@@ -199,7 +108,7 @@ class Recorder:
                  attachments: Mapping[str, bytes | str] | None = None,
                  clock_ns: Callable[[], int] = time.time_ns) -> None:
         self.options = options or RecorderOptions()
-        if self.options.compression not in _COMPRESSION:
+        if self.options.compression not in COMPRESSION:
             raise RecordError(f"record.compression: expected one of zstd, lz4, none, "
                               f"got {self.options.compression!r}")
         path = Path(path)
@@ -210,7 +119,7 @@ class Recorder:
         versions = default_versions()
         meta: dict[str, dict[str, str]] = {}
         for name, value in (metadata or {}).items():
-            meta[name] = _as_metadata(value)
+            meta[name] = as_metadata(value)
         versions.update(meta.get("tiltd.versions", {}))
         meta["tiltd.versions"] = versions
         self._metadata = meta
@@ -228,7 +137,7 @@ class Recorder:
         self._file_generation = 0          # bumped by the writer on rotation
         self._snapshot_generation = -1
         self._snapshot_t_ns: int | None = None
-        self._file = _File(self._base, self.options, self._metadata, self._attachments,
+        self._file = McapFile(self._base, self.options, self._metadata, self._attachments,
                            self._attach_t_ns)
         self._stats.files.append(self._base)
         self._thread = threading.Thread(target=self._run, name="tiltd-recorder", daemon=True)
@@ -359,7 +268,7 @@ class Recorder:
         self._file.close()
         self._file_index += 1
         path = self._next_path()
-        self._file = _File(path, self.options, self._metadata, self._attachments,
+        self._file = McapFile(path, self.options, self._metadata, self._attachments,
                            self._stats_t_ns())
         with self._drop_lock:
             self._stats.files.append(path)
