@@ -202,6 +202,20 @@ def _fields(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
 
 
+def _loose(value: Any, hint: Any, raw: str | None) -> Any:
+    """Environment and flag values: text that parsed as a number where a string is expected
+    stays text (``TILTD_CAN__CHANNEL=0``), and one string where a list of strings is expected
+    becomes a one-element list (``--set zenoh.listen=tcp/127.0.0.1:7448``)."""
+    if raw is None:
+        return value
+    if hint is str and not isinstance(value, str):
+        return raw
+    if typing.get_origin(hint) is tuple and str in typing.get_args(hint) and isinstance(
+            value, str):
+        return [value]
+    return value
+
+
 # ---------------------------------------------------------------- layers
 
 
@@ -213,7 +227,8 @@ class _Layered:
         self.motors: list[dict[str, Any]] = [dataclasses.asdict(m) for m in _default_motors()]
         self.source: dict[str, str] = {}   # "section.key" or "motors.<id>.key" -> source
 
-    def set_value(self, section: str, key: str, value: Any, source: str) -> None:
+    def set_value(self, section: str, key: str, value: Any, source: str,
+                  raw: str | None = None) -> None:
         dotted = f"{section}.{key}"
         cls = _SECTIONS.get(section)
         if cls is None:
@@ -222,10 +237,12 @@ class _Layered:
         hints = _fields(cls)
         if key not in hints:
             raise ConfigError(source, dotted, f"unknown key (known: {', '.join(hints)})")
+        value = _loose(value, hints[key], raw)
         self.sections[section][key] = _coerce(value, hints[key], source, dotted)
         self.source[dotted] = source
 
-    def set_motor_value(self, motor_id: int, key: str, value: Any, source: str) -> None:
+    def set_motor_value(self, motor_id: int, key: str, value: Any, source: str,
+                        raw: str | None = None) -> None:
         dotted = f"motors.{motor_id}.{key}"
         hints = _fields(MotorSection)
         if key not in hints or key == "id":
@@ -233,7 +250,7 @@ class _Layered:
                               f"{', '.join(k for k in hints if k != 'id')})")
         for motor in self.motors:
             if motor["id"] == motor_id:
-                motor[key] = _coerce(value, hints[key], source, dotted)
+                motor[key] = _coerce(_loose(value, hints[key], raw), hints[key], source, dotted)
                 self.source[dotted] = source
                 return
         ids = ", ".join(str(m["id"]) for m in self.motors)
@@ -273,14 +290,14 @@ class _Layered:
             for key, value in body.items():
                 self.set_value(section, key, value, source)
 
-    def apply_dotted(self, dotted: str, value: Any, source: str) -> None:
+    def apply_dotted(self, dotted: str, value: Any, source: str, raw: str | None = None) -> None:
         parts = dotted.split(".")
         if parts[0] == "motors":
             if len(parts) != 3 or not parts[1].lstrip("-").isdigit():
                 raise ConfigError(source, dotted, "expected motors.<id>.<key>")
-            self.set_motor_value(int(parts[1]), parts[2], value, source)
+            self.set_motor_value(int(parts[1]), parts[2], value, source, raw)
         elif len(parts) == 2:
-            self.set_value(parts[0], parts[1], value, source)
+            self.set_value(parts[0], parts[1], value, source, raw)
         else:
             raise ConfigError(source, dotted, "expected <section>.<key>")
 
@@ -314,9 +331,9 @@ def read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise ConfigError(str(p), "(file)", f"cannot read: {exc.strerror}") from None
 
 
-def env_overrides(environ: Mapping[str, str]) -> list[tuple[str, Any, str]]:
-    """The ``TILTD_*`` variables as (dotted key, value, source), sorted by variable name."""
-    out: list[tuple[str, Any, str]] = []
+def env_overrides(environ: Mapping[str, str]) -> list[tuple[str, Any, str, str]]:
+    """The ``TILTD_*`` variables as (dotted key, value, source, raw text), sorted by name."""
+    out: list[tuple[str, Any, str, str]] = []
     for name in sorted(environ):
         if not name.upper().startswith(ENV_PREFIX) or name.upper() == ENV_CONFIG_FILE:
             continue
@@ -324,7 +341,7 @@ def env_overrides(environ: Mapping[str, str]) -> list[tuple[str, Any, str]]:
         if "__" not in rest:
             continue   # not a config variable (TILTD_SOMETHING_ELSE); left to others
         dotted = ".".join(part.lower() for part in rest.split("__"))
-        out.append((dotted, parse_value(environ[name]), f"environment {name}"))
+        out.append((dotted, parse_value(environ[name]), f"environment {name}", environ[name]))
     return out
 
 
@@ -349,13 +366,14 @@ def load_config(
         path = env[ENV_CONFIG_FILE]
     if path is not None:
         layered.apply_tree(read_toml(path), str(path))
-    for dotted, value, source in env_overrides(env):
-        layered.apply_dotted(dotted, value, source)
+    for dotted, value, source, raw in env_overrides(env):
+        layered.apply_dotted(dotted, value, source, raw)
     for item in overrides:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
             raise ConfigError("command line --set", item, "expected section.key=value")
-        layered.apply_dotted(key.strip(), parse_value(text.strip()), f"command line --set {key}")
+        layered.apply_dotted(key.strip(), parse_value(text.strip()), f"command line --set {key}",
+                             text.strip())
     return layered.build()
 
 

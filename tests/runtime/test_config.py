@@ -141,4 +141,15 @@ def test_parse_value() -> None:
     assert parse_value("[1, 2]") == [1, 2]
     assert parse_value("can0") == "can0"
     assert parse_value('"1"') == "1"
-    assert env_overrides({"TILTD_A__B": "1", "OTHER": "2"}) == [("a.b", 1, "environment TILTD_A__B")]
+    assert env_overrides({"TILTD_A__B": "1", "OTHER": "2"}) == [
+        ("a.b", 1, "environment TILTD_A__B", "1")]
+
+
+def test_env_and_flag_text_is_read_loosely() -> None:
+    cfg = load_config(environ={"TILTD_CAN__CHANNEL": "0"},
+                      overrides=["zenoh.listen=tcp/127.0.0.1:7448", "sim.plant=inertia"])
+    assert cfg.can.channel == "0"
+    assert cfg.zenoh.listen == ("tcp/127.0.0.1:7448",)
+    assert cfg.sim.plant == "inertia"
+    with pytest.raises(ConfigError):            # files stay strict
+        load_config(environ={"TILTD_CONTROL__RATE_HZ": "fast"})
