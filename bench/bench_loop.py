@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import socket
 import subprocess
 import sys
 import tempfile
@@ -43,6 +44,11 @@ def run_mode(mode: str, spin_us: int, duration_s: float, sets: list[str]) -> dic
         cmd = [sys.executable, "-m", "tiltd", "run", "--duration", str(duration_s),
                "--wake", mode, "--spin-us", str(spin_us), "--stats-json", str(stats),
                "--set", "control.stop_ramp_s=0.05"]
+        # zenoh (when teleop is attached) on a free loopback port: runs never clash.
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+            probe.bind(("127.0.0.1", 0))
+            port = probe.getsockname()[1]
+        cmd += ["--set", f'zenoh.listen=["tcp/127.0.0.1:{port}"]']
         for s in sets:
             cmd += ["--set", s]
         out = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, check=False,

@@ -13,6 +13,16 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import free_tcp_port
+
+
+def clean_env(**extra: str) -> dict[str, str]:
+    """This environment without TILTD_*/NOTIFY_*, zenoh on a free loopback port."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("TILTD_", "NOTIFY_"))}
+    env["TILTD_ZENOH__LISTEN"] = f'["tcp/127.0.0.1:{free_tcp_port()}"]'
+    env.update(extra)
+    return env
+
 START_TIMEOUT_S = 30.0
 EXIT_TIMEOUT_S = 30.0
 
@@ -27,9 +37,7 @@ class Service:
         self.sock.bind(str(self.sock_path))
         self.sock.settimeout(0.2)
         self.messages: list[str] = []
-        env = {k: v for k, v in os.environ.items() if not k.startswith("TILTD_")}
-        env["NOTIFY_SOCKET"] = str(self.sock_path)
-        env["WATCHDOG_USEC"] = "2000000"
+        env = clean_env(NOTIFY_SOCKET=str(self.sock_path), WATCHDOG_USEC="2000000")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "tiltd", "run", "--stats-json", str(self.stats_path), *args],
             cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -130,7 +138,7 @@ def test_motor_fault_ends_in_safe_shutdown_and_nonzero_exit(service) -> None:
 
 
 def test_run_with_no_arguments_but_a_duration_works(tmp_path: Path) -> None:
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("TILTD_", "NOTIFY_"))}
+    env = clean_env()
     out = subprocess.run([sys.executable, "-m", "tiltd", "run", "--duration", "0.5",
                           "--stats-json", "s.json"], cwd=tmp_path, env=env,
                          capture_output=True, text=True, check=False, timeout=60)
@@ -146,7 +154,8 @@ def test_run_with_no_arguments_but_a_duration_works(tmp_path: Path) -> None:
 def test_lockstep_runs_are_identical(tmp_path: Path) -> None:
     def once(name: str) -> dict:
         out = subprocess.run([sys.executable, "-m", "tiltd", "run", "--lockstep", "--duration",
-                              "2", "--stats-json", name], cwd=tmp_path, capture_output=True,
+                              "2", "--stats-json", name], cwd=tmp_path, env=clean_env(),
+                             capture_output=True,
                              text=True, check=False, timeout=60)
         assert out.returncode == 0, out.stderr[-2000:]
         return json.loads((tmp_path / name).read_text())
@@ -161,6 +170,6 @@ def test_bad_config_fails_before_anything_starts(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("[control]\nwake = \"never\"\n")
     out = subprocess.run([sys.executable, "-m", "tiltd", "run", "--config", str(bad)],
-                         capture_output=True, text=True, check=False, timeout=60)
+                         env=clean_env(), capture_output=True, text=True, check=False, timeout=60)
     assert out.returncode == 1
     assert str(bad) in out.stderr and "control.wake" in out.stderr
