@@ -102,3 +102,17 @@ def test_force_closure_map_of_a_catalogue_object(toy_log: ToyLog) -> None:
     assert 0 < closed.sum() < closed.size
     run.object = "not-in-the-catalogue"
     assert report.force_closure_map_for(run) is None
+
+
+def test_info_from_the_summary_matches_a_full_scan(toy_log: ToyLog) -> None:
+    from tiltd.record.info import log_info
+
+    path = toy_log("scan", 1200, chunk_size=4096)
+    fast, full = log_info(path), log_info(path, full_scan=True)
+    assert fast.complete and full.complete
+    assert [(t.topic, t.schema, t.messages) for t in fast.topics] == \
+        [(t.topic, t.schema, t.messages) for t in full.topics]
+    assert (fast.messages, fast.first_t_ns, fast.last_t_ns, fast.dropped) == \
+        (full.messages, full.first_t_ns, full.last_t_ns, full.dropped)
+    assert fast.metadata == full.metadata and fast.attachments == full.attachments
+    assert fast.topics[0].first_t_ns is None and full.topics[0].first_t_ns is not None

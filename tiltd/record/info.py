@@ -58,14 +58,63 @@ class LogInfo:
         return d
 
 
-def log_info(path: str | Path) -> LogInfo:
-    """Summarise ``path``.
+def _info_from_summary(path: Path) -> LogInfo | None:
+    """A complete file's summary from its summary section (no chunk read but the last one
+    holding recorder statistics); None when the file has no usable summary."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            if summary is None or summary.statistics is None:
+                return None
+            header = reader.get_header()
+            stats = summary.statistics
+            info = LogInfo(str(path), path.stat().st_size, header.profile, header.library,
+                           complete=True)
+            for channel_id, channel in summary.channels.items():
+                schema = summary.schemas.get(channel.schema_id)
+                info.topics.append(TopicInfo(channel.topic, schema.name if schema else "",
+                                             stats.channel_message_counts.get(channel_id, 0)))
+            info.topics.sort(key=lambda t: t.topic)
+            info.messages = stats.message_count
+            if stats.message_count:
+                info.first_t_ns, info.last_t_ns = stats.message_start_time, stats.message_end_time
+            info.metadata = list(dict.fromkeys(m.name for m in summary.metadata_indexes))
+            info.attachments = list(dict.fromkeys(a.name for a in summary.attachment_indexes))
+            last: dict[str, Any] | None = None
+            for m in reader.iter_metadata():
+                if m.name == "tiltd.recorder" and "dropped" in m.metadata:
+                    last = {"dropped": int(m.metadata["dropped"]), "drops_by_topic":
+                            json.loads(m.metadata.get("drops_by_topic", "{}"))}
+            if last is None and any(t.topic == names.TOPIC_RECORDER for t in info.topics):
+                for _, _, msg in reader.iter_messages(topics=[names.TOPIC_RECORDER],
+                                                      reverse=True):
+                    last = json.loads(msg.data)
+                    break
+    except (*TRUNCATION_ERRORS, OSError):   # a cut file: the seeking reader cannot start
+        return None
+    if last is not None:
+        info.dropped = int(last.get("dropped", 0))
+        info.drops_by_topic = dict(last.get("drops_by_topic", {}))
+    return info
+
+
+def log_info(path: str | Path, full_scan: bool = False) -> LogInfo:
+    """Summarise ``path``: from the summary section when the file is complete (fast), else
+    (or with ``full_scan``) by reading every record up to the cut, which also gives per-topic
+    first and last times.
 
     Raises:
         RecordError: the file is missing or not MCAP.
     """
     path = Path(path)
     check_magic(path)
+    if not full_scan:
+        fast = _info_from_summary(path)
+        if fast is not None:
+            return fast
     info = LogInfo(str(path), path.stat().st_size)
     schema_names: dict[int, str] = {}
     by_channel: dict[int, TopicInfo] = {}
