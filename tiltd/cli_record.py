@@ -30,7 +30,7 @@ def _cmd_recover(args: argparse.Namespace) -> int:
 def _cmd_info(args: argparse.Namespace) -> int:
     from tiltd.record.info import format_info, log_info
 
-    info = log_info(args.file)
+    info = log_info(args.file, full_scan=args.full_scan)
     if args.json:
         print(json.dumps(info.to_dict(), indent=2))
     else:
@@ -123,6 +123,8 @@ def register(subparsers: Any) -> None:
     info = log_sub.add_parser("info", help="topics, counts, duration, drops")
     info.add_argument("file")
     info.add_argument("--json", action="store_true", help="machine-readable output")
+    info.add_argument("--full-scan", action="store_true",
+                      help="read every record even of a complete file (per-topic times)")
     info.set_defaults(handler=_cmd_info)
 
     rp = subparsers.add_parser("replay", help="replay a log (controller check, publish)")
