@@ -173,3 +173,18 @@ def test_bad_config_fails_before_anything_starts(tmp_path: Path) -> None:
                          env=clean_env(), capture_output=True, text=True, check=False, timeout=60)
     assert out.returncode == 1
     assert str(bad) in out.stderr and "control.wake" in out.stderr
+
+
+def test_realtime_settings_apply_or_are_reported(tmp_path: Path) -> None:
+    out = subprocess.run([sys.executable, "-m", "tiltd", "run", "--lockstep", "--duration",
+                          "0.2", "--stats-json", "s.json", "--set", "realtime.sched_fifo=true",
+                          "--set", "realtime.mlockall=true", "--set", "realtime.priority=10"],
+                         cwd=tmp_path, env=clean_env(), capture_output=True, text=True,
+                         check=False, timeout=60)
+    assert out.returncode == 0, out.stderr[-2000:]
+    exit_info = json.loads((tmp_path / "s.json").read_text())["exit"]
+    done = exit_info["realtime_applied"] + exit_info["realtime_failed"]
+    assert any(s.startswith("SCHED_FIFO priority 10") for s in done)
+    assert any(s.startswith("mlockall") for s in done)
+    for failed in exit_info["realtime_failed"]:    # refused ones are also said on stderr
+        assert failed in out.stderr

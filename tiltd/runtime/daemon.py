@@ -27,7 +27,13 @@ from tiltd.config import DaemonConfig
 from tiltd.errors import TiltdError
 from tiltd.runtime.clock import Clock, VirtualClock, WallClock
 from tiltd.runtime.controller import HoldController
-from tiltd.runtime.rt import RealtimeReport, apply_process_settings, freeze_gc, unfreeze_gc
+from tiltd.runtime.rt import (
+    RealtimeReport,
+    apply_loop_thread_settings,
+    apply_process_settings,
+    freeze_gc,
+    unfreeze_gc,
+)
 from tiltd.runtime.scheduler import ControlLoop, LoopEvent, Sink
 from tiltd.runtime.sdnotify import Notifier
 from tiltd.runtime.wake import Waker, make_waker
@@ -193,6 +199,7 @@ class Daemon:
             )
             if self.signals_received:          # a signal during start-up: stop right away
                 self.loop.request_stop("signal during start-up")
+            apply_loop_thread_settings(cfg.realtime, self.realtime)
             freeze_gc(cfg.realtime, self.realtime)
             self._control_task = aio.create_task(self.loop.run(duration_s), name="control")
             side_tasks.append(aio.create_task(self._supervise(), name="notify"))

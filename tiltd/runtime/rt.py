@@ -37,23 +37,8 @@ class RealtimeReport:
 
 
 def apply_process_settings(rt: RealtimeSection) -> RealtimeReport:
-    """Affinity, SCHED_FIFO, mlockall and the switch interval, each as configured."""
+    """What holds for the whole process, applied at start: mlockall, the switch interval."""
     report = RealtimeReport()
-    if rt.cpu_affinity:
-        try:
-            os.sched_setaffinity(0, set(rt.cpu_affinity))
-            report.note(True, f"cpu_affinity {sorted(rt.cpu_affinity)}")
-        except (OSError, AttributeError, ValueError) as exc:
-            report.note(False, f"cpu_affinity {sorted(rt.cpu_affinity)} ({exc})")
-    if rt.sched_fifo:
-        try:
-            # Only the calling thread (the event loop's) gets the policy: helper threads
-            # (zenoh, recorder) started later inherit it, so set it after they exist when
-            # that matters; the daemon calls this after building its helpers.
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt.priority))
-            report.note(True, f"SCHED_FIFO priority {rt.priority}")
-        except (OSError, AttributeError) as exc:
-            report.note(False, f"SCHED_FIFO priority {rt.priority} ({exc})")
     if rt.mlockall:
         try:
             libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
@@ -66,6 +51,30 @@ def apply_process_settings(rt: RealtimeSection) -> RealtimeReport:
         sys.setswitchinterval(rt.switch_interval_us * 1e-6)
         report.note(True, f"GIL switch interval {rt.switch_interval_us} us")
     return report
+
+
+def apply_loop_thread_settings(rt: RealtimeSection, report: RealtimeReport) -> None:
+    """CPU affinity and SCHED_FIFO for the calling thread (the event loop's), applied just
+    before the loop starts, after the helper threads (CAN reader, recorder, zenoh) exist.
+
+    On Linux both calls act on the calling thread only. SCHED_FIFO is set with
+    ``SCHED_RESET_ON_FORK`` so that threads started later (executor, zenoh) run as ordinary
+    threads instead of inheriting the loop's priority and competing with it. Threads started
+    later do inherit the affinity.
+    """
+    if rt.cpu_affinity:
+        try:
+            os.sched_setaffinity(0, set(rt.cpu_affinity))
+            report.note(True, f"cpu_affinity {sorted(rt.cpu_affinity)}")
+        except (OSError, AttributeError, ValueError) as exc:
+            report.note(False, f"cpu_affinity {sorted(rt.cpu_affinity)} ({exc})")
+    if rt.sched_fifo:
+        try:
+            policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+            os.sched_setscheduler(0, policy, os.sched_param(rt.priority))
+            report.note(True, f"SCHED_FIFO priority {rt.priority} (loop thread)")
+        except (OSError, AttributeError) as exc:
+            report.note(False, f"SCHED_FIFO priority {rt.priority} ({exc})")
 
 
 def freeze_gc(rt: RealtimeSection, report: RealtimeReport) -> bool:
