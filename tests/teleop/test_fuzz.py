@@ -65,3 +65,19 @@ def test_near_valid_commands(msg: dict[str, Any], more: dict[str, Any]) -> None:
 def test_deep_nesting_is_refused() -> None:
     _decode(b"[" * 100_000)
     _decode(b'{"a":' * 1000 + b"1" + b"}" * 1000)
+
+
+@settings(max_examples=300, deadline=None)
+@given(near_valid, st.integers(0, 2**53))
+def test_memoized_validation_agrees_with_jsonschema(msg: dict[str, Any], seq2: int) -> None:
+    """The shape cache never accepts what jsonschema alone would refuse (any seq)."""
+    def accepted(m: dict[str, Any]) -> bool:
+        try:
+            decode_command(json.dumps(m).encode())
+        except Refusal:
+            return False
+        return True
+    first = accepted(msg)
+    again = {**msg, "seq": seq2}
+    assert first == schemas._COMMAND_VALIDATOR.is_valid(msg)
+    assert accepted(again) == schemas._COMMAND_VALIDATOR.is_valid(again)

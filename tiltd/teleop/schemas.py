@@ -13,6 +13,7 @@ fills ``Command.delta`` from the configured step sizes; the client only sends a 
 from __future__ import annotations
 
 import json
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -104,6 +105,7 @@ REPLY_SCHEMA: dict[str, Any] = {
 
 _COMMAND_VALIDATOR = jsonschema.Draft202012Validator(COMMAND_SCHEMA)
 _HEARTBEAT_VALIDATOR = jsonschema.Draft202012Validator(HEARTBEAT_SCHEMA)
+_REPLY_VALIDATOR = jsonschema.Draft202012Validator(REPLY_SCHEMA)
 _RANGE_VALIDATORS = {"minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum"}
 
 
@@ -164,7 +166,7 @@ class Reply:
         """Parse a reply (client side). Raises ``TeleopError`` on a malformed reply."""
         try:
             msg = json.loads(payload)
-            jsonschema.validate(msg, REPLY_SCHEMA)
+            _REPLY_VALIDATOR.validate(msg)
         except (ValueError, jsonschema.ValidationError) as exc:
             raise TeleopError(f"malformed reply from the daemon: {exc}") from None
         return Reply(msg["ok"], msg["code"], msg["reason"], dict(msg.get("data") or {}))
@@ -208,6 +210,32 @@ def _check(validator: jsonschema.Draft202012Validator, msg: dict[str, Any]) -> N
     raise Refusal(code, f"{where}: {error.message[:200]}", client, seq)
 
 
+_MAX_SEQ = 2**53
+_VALID_SHAPES: OrderedDict[str, None] = OrderedDict()  # commands known valid, seq set to 0
+
+
+def _check_command(msg: dict[str, Any]) -> None:
+    """Validate a command, memoizing valid shapes: jsonschema costs ~100-250 us a message
+    here, and an operator's commands repeat the same few shapes with only ``seq`` changing.
+    The schema has no rule that depends on the value of ``seq`` beyond its range."""
+    seq = msg.get("seq")
+    if type(seq) is not int or not 0 <= seq <= _MAX_SEQ:
+        _check(_COMMAND_VALIDATOR, msg)
+        return
+    try:
+        shape = json.dumps({**msg, "seq": 0}, sort_keys=True)
+    except (TypeError, ValueError):
+        _check(_COMMAND_VALIDATOR, msg)
+        return
+    if shape in _VALID_SHAPES:
+        _VALID_SHAPES.move_to_end(shape)
+        return
+    _check(_COMMAND_VALIDATOR, msg)
+    _VALID_SHAPES[shape] = None
+    if len(_VALID_SHAPES) > 512:
+        _VALID_SHAPES.popitem(last=False)
+
+
 def decode_command(payload: bytes | bytearray | memoryview | str, *, t_ns: int = 0,
                    jog_m1_rad: float = 0.04, jog_m2_torque_nm: float = 0.1,
                    jog_m2_rad: float = 0.04) -> Command:
@@ -217,7 +245,7 @@ def decode_command(payload: bytes | bytearray | memoryview | str, *, t_ns: int =
         Refusal: for anything that is not a valid version-1 command.
     """
     msg = _parse_object(payload)
-    _check(_COMMAND_VALIDATOR, msg)
+    _check_command(msg)
     delta = 0.0
     if msg["op"] == "jog":
         step = {"m1_pos": jog_m1_rad, "m2_torque": jog_m2_torque_nm, "m2_pos": jog_m2_rad}

@@ -139,9 +139,18 @@ class TeleopServer:
 
     def _handoff(self, fn: Callable[..., None], *args: Any) -> None:
         try:
-            self.loop.call_soon_threadsafe(fn, *args)
+            self.loop.call_soon_threadsafe(self._guarded, fn, args)
         except RuntimeError:  # loop closed: the daemon is going down
             pass
+
+    def _guarded(self, fn: Callable[..., None], args: tuple[Any, ...]) -> None:
+        if self._closed:
+            return
+        try:
+            fn(*args)
+        except Exception:  # never let one message take the server down
+            self.counters["handler_errors"] += 1
+            log.exception("teleop handler %s failed", getattr(fn, "__name__", fn))
 
     # ---- event loop -------------------------------------------------------------------
     def _handle_cmd(self, query: zenoh.Query, payload: bytes, t_ns: int) -> None:
@@ -317,6 +326,8 @@ class TeleopServer:
 
     def publish_telemetry(self, message: dict[str, Any], *, force: bool = False) -> bool:
         """Publish telemetry, decimated to ``telemetry_hz``; never blocks. True if sent."""
+        if self._closed:
+            return False
         t_ns = self._now_ns()
         last = self._last_telemetry_ns
         if not force and last is not None and t_ns - last < self._telemetry_period_ns:
@@ -333,6 +344,8 @@ class TeleopServer:
 
     def publish_event(self, message: dict[str, Any]) -> None:
         """Publish one event (phase change, fault, deadman); never blocks."""
+        if self._closed:
+            return
         msg = {"v": schemas.SCHEMA_VERSION, "t_ns": self._now_ns(), **message}
         self._pub_events.put(json.dumps(msg, separators=(",", ":"), default=str).encode())
 

@@ -1,0 +1,221 @@
+"""Teleop figures: command latency (zenoh query -> on_command), round trip, telemetry throughput.
+
+Everything runs over loopback TCP between two zenoh sessions. The server runs on an asyncio
+loop in the main thread; the client is a ``TeleopClient`` in a worker thread (same process,
+so ``time.monotonic_ns`` compares directly) or, with ``--process``, a child process (the
+system-wide CLOCK_MONOTONIC still compares). Baseline measured in the same run: a bare zenoh
+queryable answering a bare query (no JSON, no schema, no event-loop hand-off).
+
+    python bench/bench_teleop.py [-n 2000] [--seconds 1.0] [--process]
+
+The lead extends the latency to "put -> CAN frame leaving the daemon" once the daemon's
+``on_command`` is wired to the bus (hook: the ``on_command`` below).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import socket
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tiltd.teleop import schemas  # noqa: E402
+from tiltd.teleop.client import TeleopClient  # noqa: E402
+from tiltd.teleop.link import safe_config  # noqa: E402
+from tiltd.teleop.schemas import Command, Reply  # noqa: E402
+from tiltd.teleop.server import TeleopServer, TeleopSettings  # noqa: E402
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def pct(xs: list[float], q: float) -> float:
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q * len(xs)))]
+
+
+def show(name: str, us: list[float]) -> None:
+    print(f"{name:<46} n={len(us):<6} median {statistics.median(us):8.1f} us   "
+          f"p99 {pct(us, 0.99):8.1f} us   max {max(us):8.1f} us")
+
+
+TELEMETRY = {"t_ns": 0, "phase": "tilt", "mode": "pos_t", "theta_rad": 0.42, "delta_rad": 0.01,
+             "motors": {"1": {"q_rad": 0.1, "dq_rad_s": 0.0, "tau_nm": 1.2},
+                        "2": {"q_rad": -0.3, "dq_rad_s": 0.0, "tau_nm": 0.4}},
+             "timing": {"overruns": 0, "tick_p99_us": 80.0}}
+
+
+def child(endpoint: str, n: int) -> None:
+    """Client process: take control, send n jogs, print send times and round trips (JSON)."""
+    c = TeleopClient(safe_config("peer", [], [endpoint]), "bench", client_id="bench-child")
+    assert c.wait_for_daemon(10.0)
+    c.take()
+    sends, rtts = [], []
+    for i in range(n):
+        t0 = time.monotonic_ns()
+        r = c.jog("m1_pos", 1 if i % 2 else -1)
+        rtts.append(time.monotonic_ns() - t0)
+        sends.append(t0)
+        assert r.ok, r
+    c.release_control()
+    c.close()
+    print(json.dumps({"sends": sends, "rtts": rtts}))
+
+
+async def bench(args: argparse.Namespace) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    loop = asyncio.get_running_loop()
+    handled: list[int] = []
+
+    def on_command(cmd: Command) -> Reply:
+        handled.append(time.monotonic_ns())  # the lead: stamp the CAN frame here instead
+        return Reply.ack()
+
+    ses = zenoh.open(safe_config("peer", [endpoint]))
+    settings = TeleopSettings(rate_limit_hz=1e6, telemetry_hz=1e6)
+    server = TeleopServer(ses, "bench", loop, on_command, settings=settings)
+
+    # Decode cost alone (jsonschema validation included).
+    payload = schemas.encode_command("bench", 1, "jog", axis="m1_pos", dir=1)
+    t0 = time.perf_counter_ns()
+    for _ in range(2000):
+        schemas.decode_command(payload)
+    print(f"{'decode_command, repeated shape (memoized)':<46} "
+          f"{(time.perf_counter_ns() - t0) / 2000e3:8.1f} us/call")
+    msg = json.loads(payload)
+    t0 = time.perf_counter_ns()
+    for _ in range(500):
+        schemas._COMMAND_VALIDATOR.is_valid(msg)
+    print(f"{'jsonschema validation alone (a new shape)':<46} "
+          f"{(time.perf_counter_ns() - t0) / 500e3:8.1f} us/call")
+
+    # Baseline: bare queryable on another key of the same session.
+    ses.declare_queryable("bench/raw", lambda q: (q.reply("bench/raw", b"a"), q.drop()))
+    cli_ses = zenoh.open(safe_config("peer", [], [endpoint]))
+    client = TeleopClient(cli_ses, "bench", client_id="bench")
+
+    def baseline() -> list[float]:
+        time.sleep(0.3)
+        out = []
+        for _ in range(args.n):
+            t = time.monotonic_ns()
+            list(cli_ses.get("bench/raw", timeout=2.0))
+            out.append((time.monotonic_ns() - t) / 1e3)
+        return out
+    base = await asyncio.wait_for(asyncio.to_thread(baseline), 120)
+
+    def commands() -> tuple[list[int], list[float]]:
+        assert client.wait_for_daemon(5.0)
+        client.take()
+        sends, rtts = [], []
+        for i in range(args.n):
+            t = time.monotonic_ns()
+            client.jog("m1_pos", 1 if i % 2 else -1)
+            rtts.append((time.monotonic_ns() - t) / 1e3)
+            sends.append(t)
+        client.release_control()
+        return sends, rtts
+    handled.clear()
+    sends, rtts = await asyncio.wait_for(asyncio.to_thread(commands), 120)
+    show("baseline: bare zenoh query round trip", base)
+    show("command: query sent -> on_command (in-process)", [(h - s) / 1e3 for s, h in
+                                                             zip(sends, handled)])
+    show("command: round trip (in-process)", rtts)
+    print(f"{'round trip / baseline (median)':<46} {statistics.median(rtts) / statistics.median(base):8.2f}x")
+
+    if args.process:
+        handled.clear()
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, __file__, "--child", endpoint, "-n", str(args.n),
+            stdout=subprocess.PIPE)
+        out, _ = await asyncio.wait_for(proc.communicate(), 300)
+        data = json.loads(out)
+        lat = [(h - s) / 1e3 for s, h in zip(data["sends"], handled)]
+        show("command: query sent -> on_command (2 processes)", lat)
+        show("command: round trip (2 processes)", [r / 1e3 for r in data["rtts"]])
+
+    # Telemetry throughput: publish as fast as the loop allows for a while; a slow ring reader.
+    received = [0]
+    ring = cli_ses.declare_subscriber("tiltd/bench/telemetry", zenoh.handlers.RingChannel(8))
+    stop = threading.Event()
+
+    def slow_reader() -> None:
+        while not stop.is_set():
+            if ring.try_recv() is not None:
+                received[0] += 1
+            time.sleep(0.005)  # a deliberately slow consumer (200 Hz)
+    reader = threading.Thread(target=slow_reader)
+    reader.start()
+    t_end = time.monotonic() + args.seconds
+    n_pub, costs = 0, []
+    while time.monotonic() < t_end:
+        t = time.perf_counter_ns()
+        server.publish_telemetry({**TELEMETRY, "t_ns": t}, force=True)
+        costs.append((time.perf_counter_ns() - t) / 1e3)
+        n_pub += 1
+        if n_pub % 50 == 0:
+            await asyncio.sleep(0)
+    print(f"{'telemetry: published':<46} {n_pub / args.seconds:8.0f} msg/s "
+          f"({len(json.dumps(TELEMETRY))} B JSON), publish_telemetry median "
+          f"{statistics.median(costs):.1f} us, p99 {pct(costs, 0.99):.1f} us")
+
+    # Commands while the telemetry flood goes on and the reader stays slow.
+    flood = [True]
+
+    async def flood_task() -> None:
+        while flood[0]:
+            for _ in range(20):
+                server.publish_telemetry(TELEMETRY, force=True)
+            await asyncio.sleep(0.001)
+    task = loop.create_task(flood_task())
+
+    def commands_under_flood() -> list[float]:
+        client.take()
+        out = []
+        for i in range(min(args.n, 1000)):
+            t = time.monotonic_ns()
+            client.jog("m1_pos", 1 if i % 2 else -1)
+            out.append((time.monotonic_ns() - t) / 1e3)
+        return out
+    flood_rtts = await asyncio.wait_for(asyncio.to_thread(commands_under_flood), 120)
+    flood[0] = False
+    await task
+    stop.set()
+    reader.join()
+    show("command round trip during telemetry flood", flood_rtts)
+    print(f"{'slow ring reader received':<46} {received[0]} samples (of the flood)")
+    client.close()
+    server.close()
+    cli_ses.close()
+    ses.close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-n", type=int, default=2000, help="commands per measurement")
+    ap.add_argument("--seconds", type=float, default=1.0, help="telemetry flood duration")
+    ap.add_argument("--process", action="store_true", help="also measure from a child process")
+    ap.add_argument("--child", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        child(args.child, args.n)
+    else:
+        asyncio.run(bench(args))
+
+
+if __name__ == "__main__":
+    main()
