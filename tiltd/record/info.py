@@ -58,6 +58,9 @@ class LogInfo:
         return d
 
 
+_SUMMARY_ERRORS: tuple[type[BaseException], ...] = (*TRUNCATION_ERRORS, OSError)
+
+
 def _info_from_summary(path: Path) -> LogInfo | None:
     """A complete file's summary from its summary section (no chunk read but the last one
     holding recorder statistics); None when the file has no usable summary."""
@@ -93,7 +96,7 @@ def _info_from_summary(path: Path) -> LogInfo | None:
                                                       reverse=True):
                     last = json.loads(msg.data)
                     break
-    except (*TRUNCATION_ERRORS, OSError):   # a cut file: the seeking reader cannot start
+    except _SUMMARY_ERRORS:   # a cut file: the seeking reader cannot start
         return None
     if last is not None:
         info.dropped = int(last.get("dropped", 0))

@@ -99,6 +99,48 @@ def iter_records(path: Path) -> Iterator[Any]:
         yield from reader.records
 
 
+def stream_log(path: str | Path, topics: Iterable[str] | None = None,
+               contents: LogContents | None = None) -> Iterator[LoggedMessage]:
+    """Yield the messages of a log (whole or cut) one by one, in file order.
+
+    Metadata and attachments go into ``contents`` as they are met (tiltd writes them before
+    the first message, so they are there when the first message is yielded); at the end
+    ``contents.complete`` and ``contents.error`` say whether the file was whole.
+
+    Raises:
+        RecordError: the file is missing or is not an MCAP file at all.
+    """
+    path = Path(path)
+    check_magic(path)
+    wanted = set(topics) if topics is not None else None
+    if contents is None:
+        contents = LogContents(path)
+    schema_names: dict[int, str] = {}
+    channels: dict[int, Channel] = {}
+    seen_footer = False
+    try:
+        for record in iter_records(path):
+            if isinstance(record, Message):
+                channel = channels[record.channel_id]
+                if wanted is not None and channel.topic not in wanted:
+                    continue
+                yield LoggedMessage(channel.topic, schema_names.get(channel.schema_id, ""),
+                                    record.log_time, record.sequence, json.loads(record.data))
+            elif isinstance(record, Schema):
+                schema_names[record.id] = record.name
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Metadata):
+                contents.metadata[record.name] = dict(record.metadata)
+            elif isinstance(record, Attachment):
+                contents.attachments[record.name] = bytes(record.data)
+            elif isinstance(record, Footer):
+                seen_footer = True
+    except TRUNCATION_ERRORS as exc:
+        contents.error = f"{type(exc).__name__}: {exc}"
+    contents.complete = seen_footer and not contents.error
+
+
 def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogContents:
     """Read a log (whole or cut) into memory.
 
@@ -109,33 +151,6 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogConten
     Raises:
         RecordError: the file is missing or is not an MCAP file at all.
     """
-    path = Path(path)
-    check_magic(path)
-    wanted = set(topics) if topics is not None else None
-    contents = LogContents(path)
-    schema_names: dict[int, str] = {}
-    channels: dict[int, Channel] = {}
-    seen_footer = False
-    try:
-        for record in iter_records(path):
-            if isinstance(record, Schema):
-                schema_names[record.id] = record.name
-            elif isinstance(record, Channel):
-                channels[record.id] = record
-            elif isinstance(record, Message):
-                channel = channels[record.channel_id]
-                if wanted is not None and channel.topic not in wanted:
-                    continue
-                contents.messages.append(LoggedMessage(
-                    channel.topic, schema_names.get(channel.schema_id, ""), record.log_time,
-                    record.sequence, json.loads(record.data)))
-            elif isinstance(record, Metadata):
-                contents.metadata[record.name] = dict(record.metadata)
-            elif isinstance(record, Attachment):
-                contents.attachments[record.name] = bytes(record.data)
-            elif isinstance(record, Footer):
-                seen_footer = True
-    except TRUNCATION_ERRORS as exc:
-        contents.error = f"{type(exc).__name__}: {exc}"
-    contents.complete = seen_footer and not contents.error
+    contents = LogContents(Path(path))
+    contents.messages = list(stream_log(path, topics, contents))
     return contents

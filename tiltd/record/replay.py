@@ -24,6 +24,7 @@ outputs there).
 from __future__ import annotations
 
 import importlib
+import itertools
 import json
 import math
 import struct
@@ -31,11 +32,12 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 from tiltd import names
 from tiltd.errors import RecordError
-from tiltd.record.reader import LogContents, LoggedMessage, read_log
+from tiltd.record.reader import LogContents, LoggedMessage, read_log, stream_log
 from tiltd.record.writer import encode_message
 
 # Loop modes in which the daemon logs its own outputs instead of the controller's.
@@ -217,16 +219,19 @@ def check_log(path: str, controller: ReplayController | None = None,
               factory_spec: str | None = None, max_divergences: int = 1) -> CheckResult:
     """``tiltd replay FILE --check``: replay the controller of ``path`` against its log.
 
+    Streams the ticks (memory does not grow with the log's length); a cut log is checked up
+    to its last complete chunk.
+
     Raises:
         RecordError: unreadable log, no tick messages, or no controller to build.
     """
-    contents = read_log(path)
-    ticks = [m.message for m in contents.topic(names.TOPIC_TICK)]
-    if not ticks:
+    contents = LogContents(Path(path))
+    ticks = (m.message for m in stream_log(path, [names.TOPIC_TICK], contents))
+    first = next(ticks, None)            # metadata precede the first message in tiltd logs
+    if first is None:
         raise RecordError(f"{path}: no {names.TOPIC_TICK} messages to replay")
-    ticks.sort(key=lambda m: int(m["tick"]))
     ctl = controller if controller is not None else controller_for_log(contents, factory_spec)
-    return check_ticks(ticks, ctl, max_divergences)
+    return check_ticks(itertools.chain([first], ticks), ctl, max_divergences)
 
 
 # -- publish ----------------------------------------------------------------------------------
