@@ -75,6 +75,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     events: list[dict[str, Any]] = []
     phase_t: dict[str, float] = {}
     truth_eot_ns = -1
+    truth_delta: list[tuple[int, float]] = []
     max_tau = {i: 0.0 for i in ids}
     tilt_ticks = 0
     hold_since = -1
@@ -101,12 +102,19 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
         plant.step(tau, 0.001)
         if out.phase == "tilt":
             tilt_ticks += 1
-            if truth_eot_ns < 0:
-                tr = plant.truth()
-                if ((tr["delta_m"] <= params.eot_delta_m and tr["theta_rad"] > 0.5
-                     * ctl.theta_target) or tr["theta_rad"] >= ctl.theta_target
-                        + params.eot_theta_margin_rad):
-                    truth_eot_ns = t_ns
+        if "tilt" in phase_t and truth_eot_ns < 0 and st.eot_t_ns < 0:
+            tr = plant.truth()
+            truth_delta.append((t_ns, tr["delta_m"]))
+            if ((tr["delta_m"] <= params.eot_delta_m and tr["theta_rad"] > 0.5
+                 * ctl.theta_target) or tr["theta_rad"] >= ctl.theta_target
+                    + params.eot_theta_margin_rad):
+                truth_eot_ns = t_ns
+        if st.eot_t_ns >= 0 and truth_eot_ns < 0 and len(truth_delta) > 30:
+            # detected before the truth crossed: when would it, at the truth's current rate?
+            (t1, d1), (t2, d2) = truth_delta[-30], truth_delta[-1]
+            rate = (d2 - d1) / (t2 - t1)
+            if rate < 0 and d2 == d2:
+                truth_eot_ns = int(t2 + (params.eot_delta_m - d2) / rate)
         if on_tick is not None:
             on_tick(t_ns, {"phase": out.phase, "theta": out.theta_rad, "delta": out.delta_m,
                            "q": [samples[i].q_rad for i in ids], "tau": [tau[i] for i in ids]})
@@ -119,8 +127,6 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     tr = plant.truth()
     lifted = bool(st.phase == "hold" and tr["force_a_n"] == 0.0 and tr["force_b_n"] == 0.0
                   and tr["on_palm"] and tr["object_com_m"][1] > 0.06)
-    if st.eot_t_ns >= 0 and truth_eot_ns < 0:
-        truth_eot_ns = st.eot_t_ns if st.eot_t_ns < 0 else -1
     eot_err_ms = ((st.eot_t_ns - truth_eot_ns) / 1e6
                   if st.eot_t_ns >= 0 and truth_eot_ns >= 0 else float("nan"))
     return {

@@ -146,6 +146,7 @@ class PalmPlant:
         gid = lambda n: int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n))  # noqa: E731
         self._g_obj, self._g_floor, self._g_wall = gid("object"), gid("floor"), gid("wall")
         self._x0 = x0
+        self._palm_body = int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "palm"))
         self.t_s = 0.0
         self._state = {"A": False, "B": False, "C": False}
         self._toggles = {"A": 0, "B": 0, "C": 0}
@@ -192,6 +193,17 @@ class PalmPlant:
         return (self._x0 + float(q[self._obj_adr[0]]), float(q[self._obj_adr[1]]),
                 float(q[self._obj_adr[2]]))
 
+    def palm_centre(self) -> np.ndarray:
+        """The palm arc's centre (palm frame origin) in the scene, from the simulation."""
+        x = self.data.xpos[self._palm_body]
+        return np.array([float(x[0]), float(x[2])])
+
+    def palm_pose(self) -> tuple[float, float, float]:
+        """(x, z, phi) of the palm frame from the simulation (compare with FK)."""
+        x = self.data.xpos[self._palm_body]
+        r = self.data.xmat[self._palm_body].reshape(3, 3)
+        return float(x[0]), float(x[2]), math.atan2(float(r[2, 0]), float(r[0, 0]))
+
     def _contacts(self) -> dict[str, tuple[float, np.ndarray | None]]:
         """Normal force and position of the object's contacts with floor (A), wall (B), palm (C)."""
         out: dict[str, tuple[float, np.ndarray | None]] = {"A": (0.0, None), "B": (0.0, None),
@@ -233,8 +245,10 @@ class PalmPlant:
         # the side frame assumes A on the table touching the wall; use the real pose instead
         c, s = math.cos(th), math.sin(th)
         d = np.array([ax + c * self.obj.bottom_m, az + s * self.obj.bottom_m])
-        fc, pc = cons["C"]
-        delta = float((pc - d) @ t) if pc is not None else float("nan")
+        fc, _ = cons["C"]
+        # delta: where the side is tangent to the palm's arc, from the true palm pose
+        pc = self.palm_centre()
+        delta = float((pc - d) @ t) if fc > 0.0 else float("nan")
         com_b = np.array(self.obj.com_m)
         com = np.array([ax + c * com_b[0] - s * com_b[1], az + s * com_b[0] + c * com_b[1]])
         return {

@@ -62,7 +62,8 @@ def object_mesh_vertices(obj: ObjectLike) -> np.ndarray:
 def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
                object_x_m: float, mu_support: float, mu_palm: float, mass_kg: float,
                mech: tuple[MotorMechanics, MotorMechanics], timestep_s: float = 0.001,
-               noslip_iterations: int = 10, solimp_dmin: float = 0.5) -> str:
+               noslip_iterations: int = 10, solimp_dmin: float = 0.5,
+               solref_s: float = 0.005, solref_damping: float = 2.0) -> str:
     """The MJCF text of the scene (object standing untilted ``object_x_m`` from the origin)."""
     rb = kin.robot
     palm = rb.palm
@@ -81,6 +82,7 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
                                    math.sin(math.pi / 2 - rb.mount_rad)])
     w = 0.5 * palm.width_m
     solimp = f"{solimp_dmin} 0.95 0.001 0.5 2"
+    solref = f"{solref_s} {solref_damping}"   # stiff, over-damped: no chatter, ~0.1 mm sink
     geoms_palm: list[str] = []
     names_palm: list[str] = []
     a = palm.arc_from_rad
@@ -114,14 +116,14 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
     fr_p = f"{mu_palm} {mu_palm} 0.005 0.0001 0.0001"
     for g in ("floor", "wall"):
         pairs.append(f'<pair geom1="object" geom2="{g}" condim="3" friction="{fr_s}" '
-                     f'solimp="{solimp}"/>')
+                     f'solimp="{solimp}" solref="{solref}"/>')
     for g in names_palm:
         pairs.append(f'<pair geom1="object" geom2="{g}" condim="3" friction="{fr_p}" '
-                     f'solimp="{solimp}"/>')
+                     f'solimp="{solimp}" solref="{solref}"/>')
         pairs.append(f'<pair geom1="floor" geom2="{g}" condim="3" friction="{fr_s}" '
-                     f'solimp="{solimp}"/>')
+                     f'solimp="{solimp}" solref="{solref}"/>')
         pairs.append(f'<pair geom1="wall" geom2="{g}" condim="3" friction="{fr_s}" '
-                     f'solimp="{solimp}"/>')
+                     f'solimp="{solimp}" solref="{solref}"/>')
     m1, m2 = mech
     mc, mp = rb.motor("crank"), rb.motor("palm")
     ax1 = "0 -1 0" if mc.direction > 0 else "0 1 0"
@@ -174,8 +176,8 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
     </body>
   </worldbody>
   <equality>
-    <connect name="loop" body1="palm" body2="coupler" anchor="{_v(*p_conn)}"/>
-    <connect name="loop2" body1="palm" body2="coupler2" anchor="{_v(*p_conn2)}"/>
+    <connect name="loop" body1="palm" body2="coupler" anchor="{_v(*p_conn)}" solref="0.004 1"/>
+    <connect name="loop2" body1="palm" body2="coupler2" anchor="{_v(*p_conn2)}" solref="0.004 1"/>
   </equality>
   <contact>
     {chr(10).join('    ' + p for p in pairs).strip()}

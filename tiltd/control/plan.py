@@ -135,7 +135,7 @@ class PickPlanner:
     def _q_from(self, j: np.ndarray, phi: float, q_ref: np.ndarray | None) -> np.ndarray:
         a1 = math.atan2(j[1] - self.kin.o[1], j[0] - self.kin.o[0])
         q = self.kin.motor_angles(a1, phi - self.kin.mount)
-        return q if q_ref is None else self.kin.unwrap_near(q, q_ref)
+        return self.kin.unwrap_near(q, np.zeros(2) if q_ref is None else q_ref)
 
     def tilt_pose(self, theta: float, delta: float, q_ref: np.ndarray | None = None,
                   c_guess: float | None = None) -> tuple[np.ndarray, float]:

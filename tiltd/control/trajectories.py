@@ -32,6 +32,9 @@ class TimeLaw:
         inp.max_velocity = v_max
         inp.max_acceleration = a_max
         inp.max_jerk = j_max
+        # Ruckig keeps the last trajectory and only advances it when the input looks
+        # unchanged; reset so every call computes from its arguments alone (bit-exact replay)
+        self._otg.reset()
         res = self._otg.update(inp, self._out)
         if res not in (Result.Working, Result.Finished):
             # invalid input (e.g. a state outside the limits): hold where we are
