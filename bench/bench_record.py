@@ -10,6 +10,9 @@
    writer thread's GIL use costs the tick), both against the baseline.
 2. Writer throughput: a flood of the same messages into a large queue, time to drain.
 3. File size of one minute of 1 kHz ticks (virtual time), zstd, default 64 KiB chunks.
+4. Reading that minute: ``log info`` (summary and full scan), recover of a cut copy, and
+   ``replay --check`` speed.
+5. The daemon's tick sink: cost per call and the writer's conversion rate.
 """
 
 from __future__ import annotations
@@ -145,14 +148,44 @@ def main() -> int:
         print(f"3. file size, {args.minute_ticks} ticks at 1 kHz (virtual time)")
         for compression in ("zstd", "lz4", "none"):
             path = out / f"minute-{compression}.mcap"
-            rec = Recorder(path, RecorderOptions(queue_size=2_000_000, compression=compression))
+            rec = Recorder(path, RecorderOptions(queue_size=2_000_000, compression=compression),
+                           metadata={"tiltd.controller": {
+                               "factory": "tiltd.record.toy:make_controller"}})
             simulate(rec, args.minute_ticks)
             stats = rec.close()
             size_mb = path.stat().st_size / 1e6
             per_min = size_mb * 60_000 / args.minute_ticks
             print(f"   {compression:<5} {size_mb:8.2f} MB for {stats.written} messages: "
                   f"{per_min:.1f} MB/min, {per_min * 60 / 1000:.2f} GB/h")
-        print("4. the daemon's tick sink (tiltd.record.attach.RecordingSink.on_tick)")
+        minute = out / "minute-zstd.mcap"
+        print(f"4. reading the zstd file of section 3 ({minute.stat().st_size / 1e6:.1f} MB)")
+        from tiltd.record.info import log_info
+        from tiltd.record.recover import recover
+        from tiltd.record.replay import check_log
+
+        t0 = time.perf_counter()
+        info = log_info(minute)
+        t_info = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        full = log_info(minute, full_scan=True)
+        t_scan = time.perf_counter() - t0
+        cut = out / "cut.mcap"
+        cut.write_bytes(minute.read_bytes()[: minute.stat().st_size * 9 // 10])
+        t0 = time.perf_counter()
+        rec_result = recover(cut, out / "recovered.mcap")
+        t_rec = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        check = check_log(str(minute))
+        t_check = time.perf_counter() - t0
+        print(f"   log info (summary) {t_info * 1e3:.1f} ms; full scan {t_scan:.2f} s "
+              f"({full.messages / t_scan:,.0f} msg/s); recover of a 90 % cut {t_rec:.2f} s "
+              f"({rec_result.messages / t_rec:,.0f} msg/s, {info.messages} -> "
+              f"{rec_result.messages} messages)")
+        print(f"   replay --check {check.ticks_checked} ticks in {t_check:.2f} s "
+              f"({check.ticks_checked / t_check:,.0f} ticks/s, "
+              f"{check.ticks_checked / t_check / 1000:.1f}x real time), ok={check.ok}")
+
+        print("5. the daemon's tick sink (tiltd.record.attach.RecordingSink.on_tick)")
         on_tick_us, ticks_per_s = bench_daemon_sink(out / "sink.mcap", 20_000)
         print(summary("on_tick() per tick", on_tick_us))
         print(f"   writer converts and writes {ticks_per_s:,.0f} ticks/s "
