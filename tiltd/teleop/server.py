@@ -74,7 +74,9 @@ class TeleopServer:
                  on_controlled_stop: StopAction | None = None,
                  status: Provider | None = None, config: Provider | None = None,
                  plan: Provider | None = None,
-                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+                 clock_ns: Callable[[], int] = time.monotonic_ns,
+                 recorder: Any | None = None,
+                 stamp_ns: Callable[[], int] | None = None) -> None:
         self._owns_session = isinstance(session, zenoh.Config)
         self.session = open_session(session) if isinstance(session, zenoh.Config) else session
         self.robot = robot
@@ -85,7 +87,9 @@ class TeleopServer:
         self._on_controlled = on_controlled_stop
         self._providers = {names.KEY_STATUS: status, names.KEY_CONFIG: config,
                            names.KEY_PLAN: plan}
-        self._now_ns = clock_ns
+        self._now_ns = clock_ns              # deadman, rate limits, expiry: wall monotonic
+        self._stamp_ns = stamp_ns or clock_ns  # t_ns of events and records: the daemon clock
+        self._recorder = recorder            # anything with record(topic, t_ns, message)
         s = self.settings
         self.arbiter = Arbiter(s.control_expiry_s)
         self.deadman = Deadman(s.deadman_s, s.deadman_stop_s)
@@ -159,12 +163,15 @@ class TeleopServer:
             cmd = self._admit(payload, t_ns)
         except Refusal as r:
             self._refused(r.code, r.reason, r.client, r.seq)
-            self._reply(query, Reply.refuse(r.reason, r.code), r.client, r.seq)
-            return
-        if cmd is None:
+            reply = Reply.refuse(r.reason, r.code)
+            self._record(r.client, {"raw": payload[:512].decode("utf-8", "replace")}, reply,
+                         r.seq)
+            self._reply(query, reply, r.client, r.seq)
             return
         if cmd.op in schemas.CONTROL_OPS:
-            self._reply(query, self._control(cmd), cmd.client, cmd.seq)
+            reply = self._control(cmd)
+            self._record(cmd.client, cmd.to_dict(), reply, cmd.seq)
+            self._reply(query, reply, cmd.client, cmd.seq)
             return
         try:
             result = self._on_command(cmd)
@@ -192,9 +199,22 @@ class TeleopServer:
             self.counters["accepted_" + cmd.op] += 1
         else:
             self._refused(reply.code, reply.reason, cmd.client, cmd.seq)
+        self._record(cmd.client, cmd.to_dict(), reply, cmd.seq)
         self._reply(query, reply, cmd.client, cmd.seq)
 
-    def _admit(self, payload: bytes, t_ns: int) -> Command | None:
+    def _record(self, client: str | None, command: dict[str, Any], reply: Reply,
+                seq: int | None) -> None:
+        if self._recorder is None:
+            return
+        msg = {"t_ns": self._stamp_ns(), "sender": client or "", "command": command,
+               "reply": {"ok": reply.ok, "code": reply.code, "reason": reply.reason,
+                         "seq": seq}}
+        try:
+            self._recorder.record(names.TOPIC_TELEOP, msg["t_ns"], msg)
+        except Exception:
+            log.exception("recording a teleop message failed")
+
+    def _admit(self, payload: bytes, t_ns: int) -> Command:
         s = self.settings
         cmd = schemas.decode_command(payload, t_ns=t_ns, jog_m1_rad=s.jog_m1_rad,
                                      jog_m2_torque_nm=s.jog_m2_torque_nm, jog_m2_rad=s.jog_m2_rad)
@@ -340,13 +360,16 @@ class TeleopServer:
                           "acked": self.counters["acked"], "refused": self.counters["refused"]}}
         self._pub_telemetry.put(json.dumps(msg, separators=(",", ":"), default=str).encode())
         self.counters["telemetry"] += 1
+        if self._recorder is not None:
+            stamp = int(msg.get("t_ns", 0)) or self._stamp_ns()
+            self._recorder.record(names.TOPIC_TELEMETRY, stamp, {"t_ns": stamp, **msg})
         return True
 
     def publish_event(self, message: dict[str, Any]) -> None:
         """Publish one event (phase change, fault, deadman); never blocks."""
         if self._closed:
             return
-        msg = {"v": schemas.SCHEMA_VERSION, "t_ns": self._now_ns(), **message}
+        msg = {"v": schemas.SCHEMA_VERSION, "t_ns": self._stamp_ns(), **message}
         self._pub_events.put(json.dumps(msg, separators=(",", ":"), default=str).encode())
 
     def close(self) -> None:

@@ -1,0 +1,133 @@
+"""Teleop attached to a real ``Daemon`` run (wall clock, a fake motor bus, zenoh on loopback)."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import pytest
+
+from tests.conftest import free_tcp_port
+from tests.teleop.harness import call, make_client, until
+from tiltd.codec.types import MotorCommand
+from tiltd.config import load_config
+from tiltd.runtime.clock import WallClock
+from tiltd.runtime.daemon import Daemon
+from tiltd.runtime.sdnotify import Notifier
+from tiltd.teleop.attach import attach, controller_command
+from tiltd.teleop.schemas import Command
+
+
+@dataclass(frozen=True, slots=True)
+class State:
+    motor_id: int
+    q_rad: float
+    dq_rad_s: float
+    tau_nm: float
+    t_ns: int
+
+
+class StillBus:
+    """Motors that stay where they are and report the commanded torque."""
+
+    async def start(self) -> None: ...
+
+    async def stop(self) -> None: ...
+
+    async def exchange(self, commands: Mapping[int, MotorCommand],
+                       deadline_ns: int) -> dict[int, State]:
+        return {i: State(i, 0.1 * i, 0.0, c.t_ff_nm, deadline_ns) for i, c in commands.items()}
+
+
+@dataclass(frozen=True, slots=True)
+class Out:
+    commands: dict[int, MotorCommand]
+    phase: str
+    events: tuple[Any, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class Ev:
+    kind: str
+    reason: str
+
+
+class PhaseController:
+    """A stand-in for the pick controller: reads string commands, refuses what it does not know."""
+
+    def __init__(self) -> None:
+        self.seen: list[str] = []
+
+    def make_inputs(self, t_ns: int, motors: Any, command: Any) -> Any:
+        return type("In", (), {"t_ns": t_ns, "motors": motors, "command": command})()
+
+    def initial_state(self, inputs: Any) -> str:
+        return "idle"
+
+    def step(self, state: str, inputs: Any) -> tuple[str, Out]:
+        cmd, events = inputs.command, ()
+        if cmd is not None:
+            self.seen.append(cmd)
+            if cmd == "pick":
+                state = "slam"
+            elif cmd == "estop":
+                state = "estop"
+            elif not cmd.startswith("jog:"):
+                events = (Ev("refused", f"{cmd} not allowed now"),)
+        return state, Out({1: MotorCommand(), 2: MotorCommand()}, state, events)
+
+
+def test_controller_command_strings() -> None:
+    assert controller_command(Command("a", 1, "pick_start")) == "pick"
+    assert controller_command(Command("a", 1, "phase", phase="reset")) == "reset"
+    assert controller_command(Command("a", 1, "jog", axis="m2_torque", delta=-0.1)) == \
+        "jog:m2_torque:-0.1"
+    assert controller_command(Command("a", 1, "mode")) == "mode:toggle"
+
+
+def test_daemon_serves_teleop_and_deadman_stops_the_run() -> None:
+    async def body() -> None:
+        port = free_tcp_port()
+        cfg = load_config(environ={}, overrides=[
+            "control.wake=sleep", "control.rate_hz=500", "record.enabled=false",
+            f'zenoh.listen=["tcp/127.0.0.1:{port}"]', "teleop.deadman_s=0.3",
+            "teleop.deadman_stop_s=0.8", "teleop.telemetry_hz=50", "robot.name=bench-palm",
+            "control.stop_ramp_s=0.05"])
+        controller = PhaseController()
+        daemon = Daemon(cfg, motors=StillBus(), clock=WallClock(), controller=controller,
+                        notifier=Notifier({}), install_signals=False)
+        attach(daemon)
+        run = asyncio.create_task(daemon.run(None))
+        client = await call(make_client, f"tcp/127.0.0.1:{port}", "bench-palm")
+        try:
+            assert (await call(client.take)).ok
+            r = await call(client.jog, "m1_pos", 1)
+            assert r.ok, r
+            r = await call(client.pick_start)
+            assert r.ok and r.data["phase"] == "slam"
+            r = await call(client.phase, "tuck")
+            assert not r.ok and "tuck not allowed now" in r.reason
+            assert controller.seen == ["jog:m1_pos:+0.04", "pick", "tuck"]
+            await asyncio.sleep(0.2)
+            t = await call(client.latest_telemetry)
+            assert t is not None and t["phase"] == "slam" and t["motors"]["2"]["q_rad"] == \
+                pytest.approx(0.2)
+            st = await call(client.query, "status")
+            assert st["phase"] == "slam" and st["teleop"]["holder"] == client.client_id
+            conf = await call(client.query, "config")
+            assert conf["robot"]["name"] == "bench-palm"
+            # The holder goes silent: protective stop (hold), then the controlled stop ends the run.
+            client._stop.set()
+            await until(lambda: daemon.loop is not None and daemon.loop.protective, timeout=5.0)
+            code = await asyncio.wait_for(run, 10.0)
+            assert code == 0 and "teleop deadman" in daemon.stop_reason
+            kinds = [e.kind for e in daemon.loop.events]
+            assert kinds.index("protective_stop") < kinds.index("stopping")
+        finally:
+            await call(client.close)
+            if not run.done():
+                daemon.loop.request_stop("test over")
+                await asyncio.wait_for(run, 10.0)
+    asyncio.run(asyncio.wait_for(body(), 60))

@@ -1,0 +1,197 @@
+"""Teleop plugged into ``tiltd run``: ``attach(daemon)`` (see ``tiltd.runtime.daemon``).
+
+When ``[zenoh] enabled``, adds to ``daemon.extras``: a task that opens the zenoh session from
+``[zenoh]`` and serves ``TeleopServer`` under ``tiltd/<robot.name>/`` with the ``[teleop]``
+settings, a tick sink publishing telemetry at ``telemetry_hz``, a loop-event sink publishing
+events, and a closer. Teleop commands reach the controller as the strings its step reads
+(``controller_command``); the reply waits for the tick that consumed the command and is a
+refusal when the controller emitted a ``refused`` event on it. The e-stop is acked at once.
+The deadman's protective stop is the loop's hold (``ControlLoop.protective_stop``), its
+controlled stop the loop's ramp to zero (``request_stop``); a deadman hold is cleared by the
+holder's next motion command once its heartbeats are back.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import json
+import logging
+from typing import Any
+
+from tiltd.teleop.link import config_from_section, open_session
+from tiltd.teleop.schemas import Command, Reply
+from tiltd.teleop.server import TeleopServer, TeleopSettings
+
+log = logging.getLogger(__name__)
+
+CONSUME_TIMEOUT_S = 0.5   # a command not consumed by a tick within this is refused
+
+
+def controller_command(cmd: Command) -> str:
+    """The string the controller's step reads for one teleop command.
+
+    ``pick_start`` -> ``pick``; ``abort``/``estop``/``release`` as is; ``phase NAME`` -> NAME
+    (``reset``, or a phase the controller accepts by hand); ``jog`` -> ``jog:<axis>:<delta>``
+    (delta in rad or N m, already scaled by the configured step); ``mode`` ->
+    ``mode:<pos_t|pos_pos|toggle>``.
+    """
+    if cmd.op == "pick_start":
+        return "pick"
+    if cmd.op == "phase":
+        return str(cmd.phase)
+    if cmd.op == "jog":
+        return f"jog:{cmd.axis}:{cmd.delta:+.9g}"
+    if cmd.op == "mode":
+        return f"mode:{cmd.mode or 'toggle'}"
+    return cmd.op
+
+
+def _plain(x: Any) -> Any:
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return {f.name: _plain(getattr(x, f.name)) for f in dataclasses.fields(x)}
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x if isinstance(x, (str, int, float, bool)) or x is None else str(x)
+
+
+class DaemonTeleop:
+    """The adapter between one ``Daemon`` and its ``TeleopServer``."""
+
+    def __init__(self, daemon: Any) -> None:
+        self.daemon = daemon
+        self.settings = TeleopSettings.from_section(daemon.cfg.teleop)
+        rate_hz = float(daemon.cfg.control.rate_hz)
+        self.every_ticks = max(1, round(rate_hz / self.settings.telemetry_hz)) \
+            if self.settings.telemetry_hz > 0 else 0
+        self.server: TeleopServer | None = None
+        self._session: Any = None
+        self._pending: tuple[str, asyncio.Future[Reply]] | None = None
+        self._deadman_hold = False
+
+    # ---- daemon hooks ------------------------------------------------------------------
+    async def serve(self, daemon: Any) -> None:
+        """Side task: open the session, serve until cancelled."""
+        cfg = daemon.cfg
+        self._session = await asyncio.to_thread(open_session, config_from_section(cfg.zenoh))
+        self.server = TeleopServer(
+            self._session, cfg.robot.name, asyncio.get_running_loop(), self.on_command,
+            settings=self.settings, on_protective_stop=self._protective,
+            on_controlled_stop=self._controlled, status=self._status, config=self._config,
+            plan=self._plan, recorder=getattr(daemon, "recorder", None),
+            stamp_ns=daemon.clock.now_ns)
+        log.info("teleop serving tiltd/%s/", cfg.robot.name)
+        try:
+            await asyncio.Event().wait()
+        finally:
+            self.close()
+
+    def on_tick(self, record: Any) -> None:
+        """Tick sink: resolve a consumed command; publish telemetry every N ticks."""
+        if self._pending is not None and getattr(record.inputs, "command", None) is not None:
+            text, fut = self._pending
+            if record.inputs.command == text:
+                self._pending = None
+                refused = [e for e in getattr(record.outputs, "events", ())
+                           if getattr(e, "kind", "") == "refused"]
+                if not fut.done():
+                    fut.set_result(Reply.refuse(refused[0].reason) if refused else
+                                   Reply.ack({"phase": getattr(record.outputs, "phase", None)}))
+        server = self.server
+        if server is None or not self.every_ticks or record.tick % self.every_ticks:
+            return
+        out = record.outputs
+        server.publish_telemetry({
+            "t_ns": record.deadline_ns, "tick": record.tick, "loop": record.mode,
+            "phase": getattr(out, "phase", None), "mode": getattr(out, "jog_mode", None),
+            "theta_rad": getattr(out, "theta_rad", None),
+            "delta_m": getattr(out, "delta_m", None),
+            "motors": {str(i): {"q_rad": m.q_rad, "dq_rad_s": m.dq_rad_s, "tau_nm": m.tau_nm}
+                       for i, m in record.motors.items()},
+            "lateness_us": record.lateness_ns / 1e3,
+        }, force=True)
+
+    def on_loop_event(self, event: Any) -> None:
+        if self.server is not None:
+            self.server.publish_event({"event": "loop_" + event.kind, "detail": event.detail})
+
+    def close(self) -> None:
+        if self.server is not None:
+            self.server.close()
+            self.server = None
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+    # ---- TeleopServer callbacks (on the loop) -----------------------------------------
+    def on_command(self, cmd: Command) -> Reply | asyncio.Future[Reply]:
+        loop = self.daemon.loop
+        if loop is None:
+            return Reply.refuse("the daemon is starting")
+        text = controller_command(cmd)
+        if cmd.op == "estop":
+            loop.submit_command(text)
+            return Reply.ack({"estop": True})
+        if loop.stop_requested:
+            return Reply.refuse("the daemon is stopping")
+        if self._deadman_hold and loop.protective and self.server is not None \
+                and self.server.deadman.state.value == "armed":
+            loop.clear_protective_stop()
+            self._deadman_hold = False
+        if self._pending is not None and not self._pending[1].done():
+            self._pending[1].set_result(Reply.refuse(f"superseded by {text}"))
+        fut: asyncio.Future[Reply] = asyncio.get_running_loop().create_future()
+        self._pending = (text, fut)
+        loop.submit_command(text)
+        return asyncio.ensure_future(self._wait(fut, text))
+
+    async def _wait(self, fut: asyncio.Future[Reply], text: str) -> Reply:
+        try:
+            return await asyncio.wait_for(asyncio.shield(fut), CONSUME_TIMEOUT_S)
+        except asyncio.TimeoutError:
+            if self._pending is not None and self._pending[1] is fut:
+                self._pending = None
+            return Reply.refuse(f"{text} was not consumed by the loop within "
+                                f"{CONSUME_TIMEOUT_S:g} s")
+
+    def _protective(self, reason: str) -> None:
+        if self.daemon.loop is not None:
+            self._deadman_hold = True
+            self.daemon.loop.protective_stop(f"teleop deadman: {reason}")
+
+    def _controlled(self, reason: str) -> None:
+        if self.daemon.loop is not None:
+            self.daemon.loop.request_stop(f"teleop deadman: {reason}")
+
+    def _status(self) -> dict[str, Any]:
+        d = self.daemon
+        return {"status": d.status_text(), "phase": getattr(d.loop, "phase", None),
+                "protective": bool(getattr(d.loop, "protective", False))}
+
+    def _config(self) -> dict[str, Any]:
+        try:
+            from tiltd.config import to_json
+            return dict(json.loads(to_json(self.daemon.cfg)))
+        except Exception:  # a config the serializer cannot handle: still answer
+            return {"config": _plain(self.daemon.cfg)}
+
+    def _plan(self) -> dict[str, Any]:
+        plan = getattr(self.daemon.controller, "plan", None)
+        if plan is None:
+            return {"plan": None}
+        to_dict = getattr(plan, "to_dict", None)
+        return {"plan": to_dict() if callable(to_dict) else _plain(plan)}
+
+
+def attach(daemon: Any) -> None:
+    """Serve teleop for this run when ``[zenoh] enabled``."""
+    if not daemon.cfg.zenoh.enabled:
+        return
+    adapter = DaemonTeleop(daemon)
+    daemon.teleop = adapter
+    daemon.extras.tasks.append(adapter.serve)
+    daemon.extras.sinks.append(adapter.on_tick)
+    daemon.extras.event_sinks.append(adapter.on_loop_event)
+    daemon.extras.closers.append(adapter.close)
