@@ -24,17 +24,16 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
 
 import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tiltd.teleop import schemas  # noqa: E402
-from tiltd.teleop.client import TeleopClient  # noqa: E402
-from tiltd.teleop.link import safe_config  # noqa: E402
-from tiltd.teleop.schemas import Command, Reply  # noqa: E402
-from tiltd.teleop.server import TeleopServer, TeleopSettings  # noqa: E402
+from tiltd.teleop import schemas
+from tiltd.teleop.client import TeleopClient
+from tiltd.teleop.link import safe_config
+from tiltd.teleop.schemas import Command, Reply
+from tiltd.teleop.server import TeleopServer, TeleopSettings
 
 
 def free_port() -> int:

@@ -32,7 +32,7 @@ status
 
 
 def _run(args: list[str], stdin: str | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "tiltd", "teleop", *args], cwd=REPO,
+    return subprocess.run([sys.executable, "-m", "tiltd", "teleop", *args], cwd=REPO, check=False,
                           input=stdin, capture_output=True, text=True, timeout=60,
                           env={**os.environ, "PYTHONPATH": str(REPO)})
 
@@ -40,7 +40,7 @@ def _run(args: list[str], stdin: str | None = None) -> subprocess.CompletedProce
 @pytest.mark.parametrize("from_stdin", [False, True])
 def test_script_from_file_or_stdin(tmp_path: Path, from_stdin: bool) -> None:
     async def body() -> None:
-        async with served() as (server, fake, ep):
+        async with served() as (_server, fake, ep):
             path = tmp_path / "cmds.txt"
             path.write_text(SCRIPT)
             args = ["--connect", ep] + ([] if from_stdin else ["--script", str(path)])

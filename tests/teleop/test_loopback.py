@@ -6,7 +6,7 @@ import asyncio
 
 import pytest
 
-from tests.teleop.harness import call, make_client, served, until
+from tests.teleop.harness import call, make_client, served
 from tiltd.teleop import schemas
 from tiltd.teleop.server import TeleopSettings
 
@@ -46,7 +46,7 @@ def test_jogs_apply_and_clamp() -> None:
 
 def test_arbitration_and_estop_from_watcher() -> None:
     async def body() -> None:
-        async with served() as (server, fake, ep):
+        async with served() as (_server, fake, ep):
             a = await call(make_client, ep)
             b = await call(make_client, ep)
             try:
@@ -71,7 +71,7 @@ def test_arbitration_and_estop_from_watcher() -> None:
 
 def test_garbage_is_refused_counted_and_daemon_keeps_running() -> None:
     async def body() -> None:
-        async with served() as (server, fake, ep):
+        async with served() as (_server, fake, ep):
             c = await call(make_client, ep)
             try:
                 assert (await call(c.send_raw, b"\xff\x00not json")).code == schemas.MALFORMED

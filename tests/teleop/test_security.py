@@ -13,8 +13,8 @@ from tests.teleop.fakes import FakeDaemon
 from tests.teleop.harness import call, until
 from tiltd.errors import TeleopError
 from tiltd.teleop.client import TeleopClient
-from tiltd.teleop.schemas import encode_heartbeat
 from tiltd.teleop.link import LinkError, open_session, safe_config
+from tiltd.teleop.schemas import encode_heartbeat
 from tiltd.teleop.security import acl_for_robot, make_pki, tls_inserts
 from tiltd.teleop.server import TeleopServer
 

@@ -150,7 +150,7 @@ class DaemonTeleop:
     async def _wait(self, fut: asyncio.Future[Reply], text: str) -> Reply:
         try:
             return await asyncio.wait_for(asyncio.shield(fut), CONSUME_TIMEOUT_S)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             if self._pending is not None and self._pending[1] is fut:
                 self._pending = None
             return Reply.refuse(f"{text} was not consumed by the loop within "
@@ -174,7 +174,7 @@ class DaemonTeleop:
         try:
             from tiltd.config import to_json
             return dict(json.loads(to_json(self.daemon.cfg)))
-        except Exception:  # a config the serializer cannot handle: still answer
+        except (TypeError, ValueError, ImportError):  # a config to_json cannot handle
             return {"config": _plain(self.daemon.cfg)}
 
     def _plan(self) -> dict[str, Any]:

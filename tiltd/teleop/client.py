@@ -78,8 +78,8 @@ class TeleopClient:
         self._hb_seq += 1
         try:
             self._hb_pub.put(schemas.encode_heartbeat(self.client_id, self._hb_seq))
-        except Exception:  # session closing
-            pass
+        except zenoh.ZError:  # session closing: nothing to beat for
+            return
 
     def send_raw(self, payload: bytes) -> Reply:
         """Send a payload as is (tests, fuzzing). Raises ``TeleopError`` without a reply."""
@@ -88,7 +88,7 @@ class TeleopClient:
         for r in replies:
             if r.ok is not None:
                 return Reply.from_json(r.ok.payload.to_bytes())
-            raise TeleopError(f"daemon error reply: {r.err.payload.to_string()}")
+            raise TeleopError(f"daemon error reply: {r.err.payload.to_string() if r.err else '?'}")
         raise TeleopError(f"no reply from tiltd/{self.robot} within {self.timeout_s:g} s "
                           "(daemon down, or access control denies this client)")
 
@@ -136,7 +136,7 @@ class TeleopClient:
         for r in self.session.get(names.key(self.robot, leaf), timeout=self.timeout_s):
             if r.ok is not None:
                 return dict(json.loads(r.ok.payload.to_bytes()))
-            raise TeleopError(f"{leaf}: {r.err.payload.to_string()}")
+            raise TeleopError(f"{leaf}: {r.err.payload.to_string() if r.err else '?'}")
         raise TeleopError(f"no reply to {leaf} from tiltd/{self.robot}")
 
     def wait_for_daemon(self, timeout_s: float = 5.0) -> bool:
@@ -173,7 +173,7 @@ class TeleopClient:
         for d in (self._telemetry, self._events, self._hb_pub, self._token):
             try:
                 d.undeclare()
-            except Exception:
-                pass
+            except zenoh.ZError:  # already gone with the session
+                continue
         if self._owns_session:
             self.session.close()

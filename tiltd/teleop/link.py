@@ -56,7 +56,7 @@ def safe_config(mode: str = "peer", listen: Sequence[str] = (DEFAULT_ENDPOINT,),
     for k, v in inserts.items():
         try:
             cfg.insert_json5(k, json.dumps(v))
-        except Exception as exc:  # zenoh raises its own ZError
+        except zenoh.ZError as exc:
             raise ConfigError("zenoh", k, f"rejected by zenoh: {exc}") from None
     return cfg
 
@@ -68,7 +68,7 @@ def config_from_file(path: str | Path) -> zenoh.Config:
         raise ConfigError(str(p), "zenoh.config_file", "file not found")
     try:
         cfg = zenoh.Config.from_file(str(p))
-    except Exception as exc:
+    except zenoh.ZError as exc:
         raise ConfigError(str(p), "(file)", f"not a valid zenoh config: {exc}") from None
     for k in ("scouting/multicast/enabled", "scouting/gossip/enabled"):
         if json.loads(cfg.get_json(k) or "null") is None:
@@ -90,5 +90,5 @@ def open_session(cfg: zenoh.Config) -> zenoh.Session:
     """Open a session; a failure (client mode with nobody reachable, refused auth) raises."""
     try:
         return zenoh.open(cfg)
-    except Exception as exc:
+    except zenoh.ZError as exc:
         raise LinkError(f"cannot open zenoh session: {exc}") from None

@@ -129,7 +129,7 @@ def make_pki(directory: str | Path, common_names: Sequence[str],
 
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    now = datetime.datetime.now(datetime.timezone.utc)
+    now = datetime.datetime.now(datetime.UTC)
 
     def write(name: str, cert: x509.Certificate, key: ec.EllipticCurvePrivateKey
               ) -> tuple[Path, Path]:

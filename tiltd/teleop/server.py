@@ -266,7 +266,7 @@ class TeleopServer:
                seq: int | None) -> None:
         try:
             query.reply(self._cmd_key, reply.to_json(client, seq))
-        except Exception as exc:  # the querier may have gone away
+        except zenoh.ZError as exc:  # the querier may have gone away
             log.debug("reply failed: %s", exc)
         finally:
             query.drop()
@@ -382,7 +382,7 @@ class TeleopServer:
         for d in (*self._decls, self._token, self._pub_telemetry, self._pub_events):
             try:
                 d.undeclare()
-            except Exception:
-                pass
+            except zenoh.ZError as exc:  # already gone with the session
+                log.debug("undeclare: %s", exc)
         if self._owns_session:
             self.session.close()
