@@ -19,11 +19,11 @@ from tiltd.record.reader import read_log
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _run_daemon(tmp_path: Path, *extra: str) -> Path:
+def _run_daemon(tmp_path: Path, *extra: str, duration_s: float = 0.2) -> Path:
     env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     env.pop("TILTD_CONFIG", None)
     proc = subprocess.run(
-        [sys.executable, "-m", "tiltd", "run", "--duration", "0.2", "--lockstep",
+        [sys.executable, "-m", "tiltd", "run", "--duration", str(duration_s), "--lockstep",
          "--set", f"record.dir={tmp_path / 'logs'}", *extra],
         check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
@@ -32,7 +32,7 @@ def _run_daemon(tmp_path: Path, *extra: str) -> Path:
 
 
 def test_tiltd_run_records_a_log_that_replays_exactly(tmp_path: Path) -> None:
-    path = _run_daemon(tmp_path, "--set", "control.hold_kp=80.0")
+    path = _run_daemon(tmp_path, "--set", "control.hold_kp=80.0", duration_s=1.0)
     info = log_info(path)
     assert info.complete and info.dropped == 0
     counts = {t.topic: t.messages for t in info.topics}
@@ -58,8 +58,12 @@ def test_tiltd_run_records_a_log_that_replays_exactly(tmp_path: Path) -> None:
     assert first == last                     # the parallelogram O-J-P-K closes
     assert tfs[0].message["transforms"][0]["child_frame_id"] == "palm"
 
+    # the state tap logs the controller state on the first tick and every second
+    with_state = [m.message["tick"] for m in log.topic(names.TOPIC_TICK) if "state" in m.message]
+    assert with_state[:2] == [0, 1000]
     result = replay.check_log(str(path))             # factory and gains from the log
     assert result.ok and result.ticks_checked == n_ticks
+    assert result.state_checks == len(with_state) - 1 >= 1
     changed = replay.check_log(str(path), controller=HoldReplay(kp=100.0, kd=2.4))
     assert changed.first is not None
     assert (changed.first.tick, changed.first.field) == (0, "outputs.commands.1.kp")

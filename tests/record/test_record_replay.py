@@ -135,3 +135,23 @@ def test_publish_over_loopback_zenoh(toy_log: ToyLog) -> None:
         sub.undeclare()
         sub_session.close()
     time.sleep(0)
+
+
+def test_every_rotated_file_replays_from_its_first_snapshot(tmp_path: Path) -> None:
+    from tiltd.record.writer import Recorder, RecorderOptions
+
+    rec = Recorder(tmp_path / "rot.mcap", RecorderOptions(rotate_mb=0.15, chunk_size=16384),
+                   metadata={"tiltd.controller": {"factory": "tiltd.record.toy:make_controller"}})
+    run = toy.ToyRun(rec)
+    for k in range(3000):
+        run.tick(k * 1_000_000)
+        if k % 100 == 0:
+            time.sleep(0.005)       # let the writer flush and rotate while ticks go on
+    files = rec.close().files
+    assert len(files) >= 3
+    checked = 0
+    for path in files:
+        result = replay.check_log(str(path))
+        assert result.ok, (path, result.first, result.ticks_checked)
+        checked += result.ticks_checked + result.ticks_skipped
+    assert checked == 3000

@@ -11,10 +11,10 @@ description the log also gets the Foxglove scene (``/tf`` 50 Hz, ``/scene`` 10 H
 
 The tick sink costs the tick one closure and one deque append: the ``TickRecord`` holds
 immutable references, and ``tiltd.record.convert`` turns it into messages on the writer
-thread. The controller state is not part of ``TickRecord``: replay of these logs starts from
-``initial_state(inputs)`` of tick 0 (what the loop itself does); a controller that wants
-snapshots in rotated files can expose ``last_state_before_step`` (read when
-``snapshot_due``).
+thread. The controller state is not part of ``TickRecord``: ``attach`` wraps the daemon's
+controller in a ``StateTap`` that remembers the state each step received, and the sink logs
+it as ``state`` when ``snapshot_due`` (first tick, every second, after a rotation). Replay
+starts at tick 0 or at any snapshot and compares the later snapshots.
 
 Replay factory of the hold controller: ``tiltd.record.attach:hold_replay_controller``.
 """
@@ -61,6 +61,33 @@ def _robot_text(description: str) -> tuple[str, str] | None:
         if p.is_file():
             return p.name, p.read_text(encoding="utf-8")
     return None
+
+
+class StateTap:
+    """Wraps the daemon's controller to remember the state each ``step`` received.
+
+    The loop's ``TickRecord`` has no controller state; with this tap the tick sink can log
+    ``state`` (before the step) when ``Recorder.snapshot_due`` says so, which makes every
+    rotated file replayable from its first snapshot and lets replay compare states. Costs
+    the tick one attribute store. Everything else is delegated to the wrapped controller.
+    """
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.last_state_before_step: Any = None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+    def make_inputs(self, t_ns: int, motors: Mapping[int, Any], command: Any | None) -> Any:
+        return self.inner.make_inputs(t_ns, motors, command)
+
+    def initial_state(self, inputs: Any) -> Any:
+        return self.inner.initial_state(inputs)
+
+    def step(self, state: Any, inputs: Any) -> tuple[Any, Any]:
+        self.last_state_before_step = state
+        return self.inner.step(state, inputs)
 
 
 class RecordingSink:
@@ -135,7 +162,9 @@ def attach(daemon: Any) -> None:
                             controller_factory=factory, run=run)
     if recorder is None:
         return
-    sink = RecordingSink(recorder, controller, _scene_for(cfg.robot.description))
+    tap = StateTap(controller)
+    daemon.controller = tap
+    sink = RecordingSink(recorder, tap, _scene_for(cfg.robot.description))
     daemon.recorder = recorder          # for later plug-ins (teleop: /tiltd/teleop, telemetry)
     daemon.extras.sinks.append(sink.on_tick)
     daemon.extras.event_sinks.append(sink.on_event)
