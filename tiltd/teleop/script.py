@@ -8,6 +8,7 @@ Grammar (``#`` starts a comment; blank lines are skipped)::
     phase NAME                      a phase transition by hand (``phase next`` if supported)
     pick [OBJECT] | abort | estop | release
     sleep SECONDS                   (heartbeats keep running)
+    wait phase NAME [TIMEOUT_S]     poll status until its phase is NAME (default 30 s)
     status                          print the daemon's status reply
     expect ok|refused               the previous command's outcome must be this
 
@@ -38,6 +39,18 @@ class ScriptResult:
     refused: int = 0
 
 
+def wait_phase(client: TeleopClient, phase: str, timeout_s: float = 30.0) -> None:
+    """Poll the daemon's status until its ``phase`` is ``phase``. Raises ``ScriptError``."""
+    deadline = time.monotonic() + timeout_s
+    seen = None
+    while time.monotonic() < deadline:
+        seen = client.query("status").get("phase")
+        if seen == phase:
+            return
+        time.sleep(0.05)
+    raise ScriptError(f"phase {phase!r} not reached within {timeout_s:g} s (last: {seen!r})")
+
+
 def execute(client: TeleopClient, line: str) -> Reply | None:
     """Run one line. Returns the reply (None for sleep/status/blank lines)."""
     words = shlex.split(line, comments=True)
@@ -62,6 +75,9 @@ def execute(client: TeleopClient, line: str) -> Reply | None:
             return client.send(verb)
         if verb == "sleep":
             time.sleep(float(args[0]))
+            return None
+        if verb == "wait" and args and args[0] == "phase":
+            wait_phase(client, args[1], float(args[2]) if len(args) > 2 else 30.0)
             return None
     except (IndexError, ValueError) as exc:
         raise ScriptError(f"bad arguments in {line.strip()!r}: {exc}") from None
