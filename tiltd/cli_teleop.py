@@ -89,7 +89,7 @@ def _status_line(client: TeleopClient, telemetry: dict[str, Any], mode: str, las
     taus = " ".join(f"tau{mid}={m.get('tau_nm', float('nan')):+.2f}"
                     for mid, m in sorted(motors.items()) if isinstance(m, dict))
     theta = telemetry.get("theta_rad")
-    delta = telemetry.get("delta_rad")
+    delta = telemetry.get("delta_m", telemetry.get("delta_rad"))
     teleop = telemetry.get("teleop", {})
     return (f"phase={telemetry.get('phase', '?')} mode={mode} "
             f"theta={'?' if theta is None else f'{theta:+.3f}'} "
