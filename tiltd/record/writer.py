@@ -44,6 +44,8 @@ log = logging.getLogger(__name__)
 _POLL_S = 0.002          # writer sleep when the queue is empty
 _BATCH = 8              # messages between voluntary GIL releases in the writer thread
 _DEFERRED = "\0deferred"   # queue marker of record_deferred items (never a real topic)
+_ROTATE = "\0rotate"       # queue marker: rotate here (queued by snapshot_due)
+_ROTATE_GRACE_S = 1.0      # rotate anyway if no snapshot_due call queued the marker by then
 
 Item = tuple[str, int, Mapping[str, Any]]   # (topic, t_ns, message)
 
@@ -135,6 +137,8 @@ class Recorder:
         self._last_t_ns: int | None = None     # newest message time seen (caller's clock)
         self._file_index = 0
         self._file_generation = 0          # bumped by the writer on rotation
+        self._rotate_wanted_since: float | None = None   # writer: file full or old, monotonic s
+        self._rotate_queued = False        # caller: a rotation marker is in the queue
         self._snapshot_generation = -1
         self._snapshot_t_ns: int | None = None
         self._file = McapFile(self._base, self.options, self._metadata, self._attachments,
@@ -171,9 +175,16 @@ class Recorder:
     def snapshot_due(self, t_ns: int) -> bool:
         """True when the next tick should carry the controller ``state``.
 
-        True on the first call, after every file rotation, and when ``snapshot_interval_s``
-        of caller time has passed since the last True; each True resets the condition.
+        True on the first call, when the writer wants to rotate (the call then queues the
+        rotation, so the new file starts with this tick and its state), after a rotation the
+        writer forced, and when ``snapshot_interval_s`` of caller time has passed since the last
+        True; each True resets the condition. Call it before recording the tick's messages.
         """
+        if self._rotate_wanted_since is not None and not self._rotate_queued:
+            self._rotate_queued = True
+            self._queue.append((_ROTATE, 0, {}))
+            self._snapshot_t_ns = t_ns
+            return True
         generation = self._file_generation
         interval_ns = int(self.options.snapshot_interval_s * 1e9)
         if (generation != self._snapshot_generation or self._snapshot_t_ns is None
@@ -272,6 +283,8 @@ class Recorder:
                            self._stats_t_ns())
         with self._drop_lock:
             self._stats.files.append(path)
+        self._rotate_wanted_since = None
+        self._rotate_queued = False
         self._file_generation += 1
 
     def _run(self) -> None:
@@ -287,6 +300,9 @@ class Recorder:
                     topic, t_ns, message = queue.popleft()
                     if topic is _DEFERRED:
                         self._write_deferred(*message)   # type: ignore[arg-type,misc]
+                    elif topic is _ROTATE:
+                        if self._rotate_wanted_since is not None:
+                            self._rotate()
                     else:
                         self._write_one(topic, t_ns, message)
                     n += 1
@@ -298,8 +314,14 @@ class Recorder:
                 if now - last_flush >= opts.flush_interval_s:
                     self._file.writer.flush()
                     last_flush = now
-                    if (self._file.size() >= rotate_bytes
+                    if self._rotate_wanted_since is None and (
+                            self._file.size() >= rotate_bytes
                             or now - self._file.opened_s >= opts.rotate_s):
+                        # let the caller pick the tick (snapshot_due), so that the new file
+                        # starts with a controller state; force it if nobody does
+                        self._rotate_wanted_since = now
+                    elif (self._rotate_wanted_since is not None
+                          and now - self._rotate_wanted_since >= _ROTATE_GRACE_S):
                         self._rotate()
                 if n == 0:
                     if closing:
