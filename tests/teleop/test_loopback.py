@@ -157,3 +157,36 @@ def test_telemetry_is_decimated() -> None:
                 sent.append(s.publish_telemetry({"t": t_ms}))
             assert sum(sent) == 10 and sent[0] and sent[10] and not sent[5]
     run(body())
+
+
+class ListRecorder:
+    def __init__(self) -> None:
+        self.records: list[tuple[str, int, dict[str, object]]] = []
+
+    def record(self, topic: str, t_ns: int, message: dict[str, object]) -> None:
+        self.records.append((topic, t_ns, message))
+
+
+def test_commands_and_telemetry_are_recorded_in_the_log_schemas() -> None:
+    from tiltd import names
+    from tiltd.record.schemas import schema_for_topic, validate
+
+    async def body() -> None:
+        rec = ListRecorder()
+        async with served(recorder=rec, stamp_ns=lambda: 42) as (server, _fake, ep):
+            c = await call(make_client, ep)
+            try:
+                assert (await call(c.take)).ok
+                assert (await call(c.jog, "m1_pos", 1)).ok
+                assert not (await call(c.send_raw, b"junk")).ok
+                assert server.publish_telemetry({"phase": "idle"}, force=True)
+            finally:
+                await call(c.close)
+        teleop = [m for topic, _t, m in rec.records if topic == names.TOPIC_TELEOP]
+        assert [m["reply"]["code"] for m in teleop] == ["ack", "ack", schemas.MALFORMED]
+        assert teleop[1]["command"]["op"] == "jog" and teleop[2]["command"] == {"raw": "junk"}
+        assert all(t == 42 for _topic, t, _m in rec.records)
+        for topic, _t, m in rec.records:
+            validate(schema_for_topic(topic), m)
+        assert any(topic == names.TOPIC_TELEMETRY for topic, _t, _m in rec.records)
+    run(body())
