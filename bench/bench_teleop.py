@@ -7,6 +7,11 @@ system-wide CLOCK_MONOTONIC still compares). Baseline measured in the same run: 
 queryable answering a bare query (no JSON, no schema, no event-loop hand-off).
 
     python bench/bench_teleop.py [-n 2000] [--seconds 1.0] [--process]
+    python bench/bench_teleop.py --against tcp/127.0.0.1:7447 [--robot palm] [-n 500]
+
+``--against`` measures a running ``tiltd run``: there the reply comes after the tick that
+consumed the command, so the round trip spans put -> loop -> controller step (the frame
+carrying the result leaves on the next tick's exchange, one period later).
 
 The lead extends the latency to "put -> CAN frame leaving the daemon" once the daemon's
 ``on_command`` is wired to the bus (hook: the ``on_command`` below).
@@ -56,6 +61,27 @@ TELEMETRY = {"t_ns": 0, "phase": "tilt", "mode": "pos_t", "theta_rad": 0.42, "de
              "motors": {"1": {"q_rad": 0.1, "dq_rad_s": 0.0, "tau_nm": 1.2},
                         "2": {"q_rad": -0.3, "dq_rad_s": 0.0, "tau_nm": 0.4}},
              "timing": {"overruns": 0, "tick_p99_us": 80.0}}
+
+
+def against(endpoint: str, robot: str, n: int) -> None:
+    """Round trips of jogs to a running daemon (it must be idle: nobody holding control)."""
+    c = TeleopClient(safe_config("peer", [], [endpoint]), robot, client_id="bench-against")
+    assert c.wait_for_daemon(10.0), "no daemon"
+    r = c.take()
+    assert r.ok, r
+    rtts, refused = [], 0
+    codes: dict[str, int] = {}
+    for i in range(n):
+        t0 = time.monotonic_ns()
+        r = c.jog("m1_pos", 1 if i % 2 else -1)
+        rtts.append((time.monotonic_ns() - t0) / 1e3)
+        refused += not r.ok
+        codes[r.code] = codes.get(r.code, 0) + 1
+        time.sleep(0.012)  # under the daemon's 100 Hz per-sender rate limit
+    c.release_control()
+    c.close()
+    show("tiltd run: command round trip via the tick", rtts)
+    print(f"{'replies by code':<46} {codes}")
 
 
 def child(endpoint: str, n: int) -> None:
@@ -208,9 +234,13 @@ def main() -> None:
     ap.add_argument("-n", type=int, default=2000, help="commands per measurement")
     ap.add_argument("--seconds", type=float, default=1.0, help="telemetry flood duration")
     ap.add_argument("--process", action="store_true", help="also measure from a child process")
+    ap.add_argument("--against", metavar="ENDPOINT", help="measure a running tiltd run")
+    ap.add_argument("--robot", default="palm", help="robot name for --against")
     ap.add_argument("--child", metavar="ENDPOINT", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.child:
+    if args.against:
+        against(args.against, args.robot, args.n)
+    elif args.child:
         child(args.child, args.n)
     else:
         asyncio.run(bench(args))
