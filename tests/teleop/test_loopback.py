@@ -6,7 +6,7 @@ import asyncio
 
 import pytest
 
-from tests.teleop.harness import call, make_client, served
+from tests.teleop.harness import call, make_client, served, until
 from tiltd.teleop import schemas
 from tiltd.teleop.server import TeleopSettings
 
@@ -189,4 +189,26 @@ def test_commands_and_telemetry_are_recorded_in_the_log_schemas() -> None:
         for topic, _t, m in rec.records:
             validate(schema_for_topic(topic), m)
         assert any(topic == names.TOPIC_TELEMETRY for topic, _t, _m in rec.records)
+    run(body())
+
+
+def test_control_lease_expires_and_disarms_the_deadman() -> None:
+    async def body() -> None:
+        now = [0]
+        settings = TeleopSettings(control_expiry_s=1.0, deadman_s=0.5, deadman_stop_s=1.0)
+        async with served(settings, clock_ns=lambda: now[0]) as (server, fake, ep):
+            a = await call(make_client, ep, heartbeat_s=0)   # no heartbeats at all
+            b = await call(make_client, ep)
+            try:
+                assert (await call(a.take)).ok
+                assert not (await call(b.take)).ok
+                now[0] = 2_000_000_000          # past the lease (and past deadman_s)
+                await until(lambda: server.deadman.client is None)
+                assert not fake.protective       # an expired holder is not watched
+                assert (await call(b.take)).ok
+                r = await call(a.jog, "m1_pos", 1)
+                assert r.code == schemas.NOT_HOLDER and b.client_id in r.reason
+            finally:
+                await call(a.close)
+                await call(b.close)
     run(body())

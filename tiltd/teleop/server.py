@@ -293,6 +293,11 @@ class TeleopServer:
 
     def _poll(self) -> None:
         t_ns = self._now_ns()
+        if self.deadman.client is not None and self.arbiter.holder(t_ns) is None \
+                and self.deadman.state is DeadmanState.ARMED:
+            # The holder's lease expired: nobody holds control, nothing left to watch.
+            self.publish_event({"event": "control_expired", "client": self.deadman.client})
+            self.deadman.disarm()
         state = self.deadman.poll(t_ns)
         if state is DeadmanState.PROTECTIVE:
             self._protective(f"no heartbeat from {self.deadman.client} for "
