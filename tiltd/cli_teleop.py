@@ -16,8 +16,9 @@ from typing import Any
 from tiltd import names
 from tiltd.errors import TeleopError
 from tiltd.teleop.client import TeleopClient
-from tiltd.teleop.keys import KEY_HELP, line_for_key
+from tiltd.teleop.keys import KEY_HELP, line_for_key, next_mode
 from tiltd.teleop.link import config_from_file, safe_config
+from tiltd.teleop.schemas import MODES
 from tiltd.teleop.script import execute, run_script
 
 
@@ -122,11 +123,12 @@ def _interactive(client: TeleopClient) -> int:  # pragma: no cover - needs a ter
                     r = execute(client, line)
                     if r is not None:
                         last = f"{line}: {r.code} {r.reason}"
-                        mode = str(r.data.get("mode", mode))
+                        mode = next_mode(mode, line, r.ok, r.data.get("mode"))
             t = client.latest_telemetry()
             if t is not None:
                 telemetry = t
-                mode = str(t.get("mode", mode))
+                if t.get("mode") in MODES:   # the daemon's word wins when it reports one
+                    mode = str(t["mode"])
             sys.stdout.write("\r\x1b[K" + _status_line(client, telemetry, mode, last)[:200])
             sys.stdout.flush()
     finally:

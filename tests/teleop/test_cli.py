@@ -78,3 +78,14 @@ def test_key_scheme() -> None:
     assert line_for_key("e", "pos_t") == "estop"
     assert line_for_key("2", "pos_t") == "phase tilt"
     assert line_for_key("z", "pos_t") is None
+
+
+def test_client_mode_tracking() -> None:
+    from tiltd.teleop.keys import next_mode
+    assert next_mode("pos_t", "mode", True) == "pos_pos"
+    assert next_mode("pos_pos", "mode", True) == "pos_t"
+    assert next_mode("pos_t", "mode", False) == "pos_t"          # refused: unchanged
+    assert next_mode("pos_t", "mode pos_t", True) == "pos_t"
+    assert next_mode("pos_t", "jog m1_pos +1", True, "pos_pos") == "pos_pos"
+    assert next_mode("pos_t", "jog m1_pos +1", True, None) == "pos_t"
+    assert line_for_key("x", "pos_t") == "phase reset"

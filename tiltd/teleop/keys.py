@@ -13,7 +13,8 @@ PHASE_KEYS = {"1": "approach", "2": "tilt", "3": "tuck", "4": "lift"}
 KEY_HELP = (
     "up/down: motor 1 +/-   w/s: motor 2 -/+ (torque in pos_t, position in pos_pos)   "
     "space: mode   t: take control   y: yield control   p: pick   1-4: phase "
-    "(approach, tilt, tuck, lift)   n: next phase   a: abort   r: release   e: E-STOP   q: quit"
+    "(approach, tilt, tuck, lift)   n: next phase   a: abort   r: release   e: E-STOP   "
+    "x: reset after a stop   q: quit"
 )
 
 # Escape sequences of the arrow keys in a terminal.
@@ -28,10 +29,23 @@ def line_for_key(key: str, mode: str) -> str | None:
         ARROW_UP: "jog m1_pos +1", ARROW_DOWN: "jog m1_pos -1",
         "w": f"jog {m2} -1", "s": f"jog {m2} +1", " ": "mode",
         "t": "take", "y": "release-control", "p": "pick", "n": "phase next",
-        "a": "abort", "r": "release", "e": "estop", "E": "estop",
+        "a": "abort", "r": "release", "e": "estop", "E": "estop", "x": "phase reset",
     }
     if key in fixed:
         return fixed[key]
     if key in PHASE_KEYS:
         return f"phase {PHASE_KEYS[key]}"
     return None
+
+
+def next_mode(mode: str, line: str, ok: bool, reported: object = None) -> str:
+    """The client's idea of the jog mode after a command: the reply's word if it gave one,
+    else a switch when an acknowledged ``mode`` line asked for one."""
+    if reported in ("pos_t", "pos_pos"):
+        return str(reported)
+    words = line.split()
+    if not ok or not words or words[0] != "mode":
+        return mode
+    if len(words) > 1 and words[1] in ("pos_t", "pos_pos"):
+        return words[1]
+    return "pos_pos" if mode == "pos_t" else "pos_t"
