@@ -8,12 +8,13 @@ Each key maps to one script line (``script.py``), so a key press is exactly one 
 
 from __future__ import annotations
 
-PHASE_KEYS = {"1": "approach", "2": "tilt", "3": "tuck", "4": "lift"}
+# The pick controller's phases (tiltd.control.phases): idle -> slam -> tilt -> tuck -> lift -> hold.
+PHASE_KEYS = {"1": "slam", "2": "tilt", "3": "tuck", "4": "lift"}
 
 KEY_HELP = (
     "up/down: motor 1 +/-   w/s: motor 2 -/+ (torque in pos_t, position in pos_pos)   "
     "space: mode   t: take control   y: yield control   p: pick   1-4: phase "
-    "(approach, tilt, tuck, lift)   n: next phase   a: abort   r: release   e: E-STOP   "
+    "(slam, tilt, tuck, lift)   n: next phase   a: abort   r: release   e: E-STOP   "
     "x: reset after a stop   q: quit"
 )
 
