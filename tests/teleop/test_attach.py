@@ -114,6 +114,7 @@ def test_daemon_serves_teleop_and_deadman_stops_the_run() -> None:
             t = await call(client.latest_telemetry)
             assert t is not None and t["phase"] == "slam" and t["motors"]["2"]["q_rad"] == \
                 pytest.approx(0.2)
+            assert t["timing"]["ticks"] > 0 and t["timing"]["overruns"] is not None
             st = await call(client.query, "status")
             assert st["phase"] == "slam" and st["teleop"]["holder"] == client.client_id
             conf = await call(client.query, "config")

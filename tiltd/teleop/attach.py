@@ -111,7 +111,12 @@ class DaemonTeleop:
             "motors": {str(i): {"q_rad": m.q_rad, "dq_rad_s": m.dq_rad_s, "tau_nm": m.tau_nm}
                        for i, m in record.motors.items()},
             "lateness_us": record.lateness_ns / 1e3,
+            "timing": self._timing(),
         }, force=True)
+
+    def _timing(self) -> dict[str, Any]:
+        stats = getattr(self.daemon.loop, "stats", None)
+        return {k: getattr(stats, k, None) for k in ("ticks", "overruns", "skipped_ticks")}
 
     def on_loop_event(self, event: Any) -> None:
         if self.server is not None:
