@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import os
 import select
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +19,7 @@ from tiltd import names
 from tiltd.errors import TeleopError
 from tiltd.teleop.client import TeleopClient
 from tiltd.teleop.keys import KEY_HELP, line_for_key, next_mode
-from tiltd.teleop.link import config_from_file, safe_config
+from tiltd.teleop.link import config_from_file, open_session, safe_config
 from tiltd.teleop.schemas import MODES
 from tiltd.teleop.script import execute, run_script
 
@@ -41,6 +43,32 @@ def register(subparsers: Any) -> None:
     p.add_argument("--wait", type=float, default=5.0, metavar="S",
                    help="seconds to wait for the daemon to appear")
     p.set_defaults(handler=main)
+
+    r = subparsers.add_parser("router", help="run a zenoh router (for a cell of several robots)",
+                              description="A zenoh router in this process (no zenohd needed): "
+                              "daemons and operators connect to it in client mode.")
+    r.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help=f"endpoint to listen on (default {names.DEFAULT_ENDPOINT})")
+    r.add_argument("--zenoh-config", metavar="FILE",
+                   help="JSON5 router config (TLS, ACL): docs/deploy/router-cell.json5")
+    r.set_defaults(handler=router_main)
+
+
+def router_main(args: argparse.Namespace) -> int:
+    if args.zenoh_config:
+        cfg = config_from_file(args.zenoh_config)
+    else:
+        cfg = safe_config("router", args.listen or [names.DEFAULT_ENDPOINT])
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    session = open_session(cfg)
+    print(f"router {session.zid()} up", flush=True)
+    try:
+        stop.wait()
+    finally:
+        session.close()
+    return 0
 
 
 def _client(args: argparse.Namespace) -> TeleopClient:

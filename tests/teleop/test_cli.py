@@ -89,3 +89,40 @@ def test_client_mode_tracking() -> None:
     assert next_mode("pos_t", "jog m1_pos +1", True, "pos_pos") == "pos_pos"
     assert next_mode("pos_t", "jog m1_pos +1", True, None) == "pos_t"
     assert line_for_key("x", "pos_t") == "phase reset"
+
+
+def test_router_subcommand_routes_between_clients_and_stops_on_sigterm() -> None:
+    import signal
+    import time
+
+    import zenoh
+
+    from tests.conftest import free_tcp_port
+    from tiltd.teleop.link import safe_config
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    proc = subprocess.Popen([sys.executable, "-m", "tiltd", "router", "--listen", ep], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": str(REPO)})
+    try:
+        assert proc.stdout is not None and "up" in proc.stdout.readline()
+        a = zenoh.open(safe_config("client", [], [ep]))
+        b = zenoh.open(safe_config("client", [], [ep]))
+        sub = b.declare_subscriber("tiltd/x/telemetry", zenoh.handlers.FifoChannel(4))
+        time.sleep(0.2)
+        a.put("tiltd/x/telemetry", b"hello")
+        deadline = time.monotonic() + 5.0
+        while (sample := sub.try_recv()) is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert sample is not None and sample.payload.to_bytes() == b"hello"
+        a.close()
+        b.close()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+        for stream in (proc.stdout, proc.stderr):
+            if stream is not None:
+                stream.close()
