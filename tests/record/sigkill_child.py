@@ -1,8 +1,9 @@
 """Child process of the SIGKILL test: record the toy run at 1 kHz wall time until killed.
 
 Usage: python -m tests.record.sigkill_child OUT.mcap PROGRESS_FILE
-After every tick the child writes the tick's t_ns (wall clock, int64) into PROGRESS_FILE
-(memory-mapped), so the parent knows what had been handed to the recorder at the kill.
+After every tick the child writes two int64 into PROGRESS_FILE (memory-mapped): the tick's
+t_ns (wall clock) and the newest t_ns the writer thread had written, so the parent knows what
+had been handed to the recorder, and what the writer had taken from the queue, at the kill.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from tiltd.record.writer import Recorder, RecorderOptions
 
 def main(out: str, progress: str) -> None:
     with open(progress, "r+b") as f:
-        mem = mmap.mmap(f.fileno(), 8)
+        mem = mmap.mmap(f.fileno(), 16)
     rec = Recorder(out, RecorderOptions(),
                    metadata={"tiltd.controller": {"factory": "tiltd.record.toy:make_controller"}})
     run = ToyRun(rec)
@@ -27,7 +28,7 @@ def main(out: str, progress: str) -> None:
     while True:
         t_ns = time.time_ns()
         run.tick(t_ns)
-        mem[:8] = struct.pack("<q", t_ns)
+        mem[:16] = struct.pack("<qq", t_ns, rec.last_written_t_ns or 0)
         next_ns += period_ns
         delay = (next_ns - time.time_ns()) / 1e9
         if delay > 0:

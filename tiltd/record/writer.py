@@ -202,6 +202,12 @@ class Recorder:
                                  dict(self._stats.drops_by_topic), list(self._stats.files))
 
     @property
+    def last_written_t_ns(self) -> int | None:
+        """Newest message time the writer thread has put into the file (in an open chunk
+        until the next flush); None before the first message."""
+        return self._last_t_ns
+
+    @property
     def queue_depth(self) -> int:
         return len(self._queue)
 
