@@ -212,3 +212,43 @@ def test_control_lease_expires_and_disarms_the_deadman() -> None:
                 await call(a.close)
                 await call(b.close)
     run(body())
+
+
+def test_handler_errors_async_replies_and_bad_returns() -> None:
+    import zenoh
+
+    from tests.conftest import free_tcp_port
+    from tiltd.teleop.link import safe_config
+    from tiltd.teleop.schemas import Command, Reply
+    from tiltd.teleop.server import TeleopServer
+
+    async def later() -> Reply:
+        await asyncio.sleep(0.05)
+        return Reply.ack({"later": True})
+
+    def on_command(cmd: Command) -> object:
+        if cmd.op == "abort":
+            raise RuntimeError("boom")
+        if cmd.op == "release":
+            return "not a reply"
+        return later()
+
+    async def body() -> None:
+        ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+        ses = zenoh.open(safe_config("peer", [ep]))
+        server = TeleopServer(ses, "palm", asyncio.get_running_loop(), on_command)  # type: ignore[arg-type]
+        c = await call(make_client, ep)
+        try:
+            assert (await call(c.take)).ok
+            r = await call(c.abort)
+            assert r.code == schemas.INTERNAL and "boom" in r.reason
+            r = await call(c.release)
+            assert r.code == schemas.INTERNAL and "str" in r.reason
+            r = await call(c.pick_start)
+            assert r.ok and r.data == {"later": True}
+            assert (await call(c.query, "status"))["teleop"]["refusals"][schemas.INTERNAL] == 2
+        finally:
+            await call(c.close)
+            server.close()
+            ses.close()
+    run(body())

@@ -100,6 +100,7 @@ class TeleopServer:
         self._telemetry_period_ns = int(1e9 / s.telemetry_hz) if s.telemetry_hz > 0 else 0
         self._last_telemetry_ns: int | None = None
         self._closed = False
+        self._tasks: set[asyncio.Task[None]] = set()
         self._poll_handle: asyncio.TimerHandle | None = None
 
         def key(leaf: str) -> str:
@@ -179,7 +180,9 @@ class TeleopServer:
             log.exception("on_command raised for %s", cmd)
             result = Reply.refuse(f"handler error: {exc}", schemas.INTERNAL)
         if inspect.isawaitable(result):
-            self.loop.create_task(self._finish(query, cmd, result))
+            task = self.loop.create_task(self._finish(query, cmd, result))
+            self._tasks.add(task)               # keep a reference until it is done
+            task.add_done_callback(self._tasks.discard)
         else:
             self._complete(query, cmd, result)
 
