@@ -132,3 +132,31 @@ def test_daemon_serves_teleop_and_deadman_stops_the_run() -> None:
                 daemon.loop.request_stop("test over")
                 await asyncio.wait_for(run, 10.0)
     asyncio.run(asyncio.wait_for(body(), 60))
+
+
+def test_taken_port_degrades_on_the_simulator_and_fails_on_hardware() -> None:
+    import types
+
+    import zenoh
+
+    from tiltd.teleop.attach import DaemonTeleop
+    from tiltd.teleop.link import LinkError, safe_config
+
+    async def body() -> None:
+        port = free_tcp_port()
+        squatter = zenoh.open(safe_config("peer", [f"tcp/127.0.0.1:{port}"]))
+        try:
+            for sim in ("true", "false"):
+                cfg = load_config(environ={}, overrides=[
+                    f'zenoh.listen=["tcp/127.0.0.1:{port}"]', f"sim.enabled={sim}"])
+                stub = types.SimpleNamespace(cfg=cfg, clock=WallClock(), loop=None)
+                adapter = DaemonTeleop(stub)
+                if sim == "true":
+                    await asyncio.wait_for(adapter.serve(stub), 10)   # returns: no teleop
+                    assert adapter.server is None
+                else:
+                    with pytest.raises(LinkError):
+                        await asyncio.wait_for(adapter.serve(stub), 10)
+        finally:
+            squatter.close()
+    asyncio.run(asyncio.wait_for(body(), 30))

@@ -6,6 +6,8 @@ settings, a tick sink publishing telemetry at ``telemetry_hz``, a loop-event sin
 events, and a closer. Teleop commands reach the controller as the strings its step reads
 (``controller_command``); the reply waits for the tick that consumed the command and is a
 refusal when the controller emitted a ``refused`` event on it. The e-stop is acked at once.
+On the simulator a session that cannot open (the port is taken) is logged and the run goes on
+without teleop; on hardware (``[sim] enabled = false``) it fails the run.
 The deadman's protective stop is the loop's hold (``ControlLoop.protective_stop``), its
 controlled stop the loop's ramp to zero (``request_stop``); a deadman hold is cleared by the
 holder's next motion command once its heartbeats are back.
@@ -19,7 +21,7 @@ import json
 import logging
 from typing import Any
 
-from tiltd.teleop.link import config_from_section, open_session
+from tiltd.teleop.link import LinkError, config_from_section, open_session
 from tiltd.teleop.schemas import Command, Reply
 from tiltd.teleop.server import TeleopServer, TeleopSettings
 
@@ -75,7 +77,14 @@ class DaemonTeleop:
     async def serve(self, daemon: Any) -> None:
         """Side task: open the session, serve until cancelled."""
         cfg = daemon.cfg
-        self._session = await asyncio.to_thread(open_session, config_from_section(cfg.zenoh))
+        try:
+            self._session = await asyncio.to_thread(open_session,
+                                                    config_from_section(cfg.zenoh))
+        except LinkError as exc:
+            if not cfg.sim.enabled:
+                raise                        # on hardware an operator must reach the robot
+            log.error("teleop unavailable for this simulated run: %s", exc)
+            return
         self.server = TeleopServer(
             self._session, cfg.robot.name, asyncio.get_running_loop(), self.on_command,
             settings=self.settings, on_protective_stop=self._protective,
