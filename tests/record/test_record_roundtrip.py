@@ -258,3 +258,17 @@ def test_open_run_log_from_the_config_section(tmp_path: Path) -> None:
     assert log.metadata["tiltd.versions"]["python"]
     assert set(log.attachments) == {"config.toml", "firmware_profiles/ht8108-j6-mit.toml",
                                     "robot/default.toml"}
+
+
+def test_encoding_is_strict_json_with_exact_floats() -> None:
+    import json
+
+    from tiltd.record.writer import encode_message
+
+    data = encode_message({"nan": math.nan, "inf": -math.inf, "x": 0.1 + 0.2, 3: b"\x01\xff",
+                           "t": (1, 2.5), "tiny": 5e-324})
+    assert json.loads(data, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}")) == {
+        "nan": None, "inf": None, "x": 0.30000000000000004, "3": "01ff", "t": [1, 2.5],
+        "tiny": 5e-324}
+    with pytest.raises(TypeError):
+        encode_message({"o": object()})

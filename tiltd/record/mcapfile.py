@@ -2,7 +2,7 @@
 
 ``McapFile`` registers schemas and channels lazily (first message of a topic), writes the
 start-of-file metadata and attachments, and finishes the file. ``encode_message`` is the JSON
-encoding of every tiltd message (compact, floats by ``repr``, so exact).
+encoding of every tiltd message (orjson: compact, floats exact, NaN as null).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import mcap
+import orjson
 from mcap.writer import CompressionType, Writer
 
 import tiltd
@@ -35,14 +36,19 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
 
 
-# One encoder for all messages: json.dumps with non-default options builds a new encoder per
-# call, which costs about as much as encoding a tick message.
-_ENCODER = json.JSONEncoder(separators=(",", ":"), default=_json_default, check_circular=False)
+# orjson: strict JSON (NaN and infinities become null, which Foxglove's parser accepts and
+# Python's json.dumps would not give), shortest round-trip floats (exact), int keys as
+# strings, numpy arrays and dataclasses natively; about 7x faster than json.dumps here.
+_ORJSON_OPTIONS = orjson.OPT_NON_STR_KEYS | orjson.OPT_SERIALIZE_NUMPY
 
 
 def encode_message(message: Mapping[str, Any]) -> bytes:
-    """The JSON bytes tiltd stores for one message (compact, exact float repr)."""
-    return _ENCODER.encode(message).encode()
+    """The JSON bytes tiltd stores for one message (compact, floats exact, NaN as null).
+
+    Raises:
+        TypeError: a value JSON cannot hold (``orjson.JSONEncodeError`` is a TypeError).
+    """
+    return orjson.dumps(message, default=_json_default, option=_ORJSON_OPTIONS)
 
 
 def as_metadata(value: Any) -> dict[str, str]:
