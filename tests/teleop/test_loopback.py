@@ -252,3 +252,30 @@ def test_handler_errors_async_replies_and_bad_returns() -> None:
             server.close()
             ses.close()
     run(body())
+
+
+def test_commands_get_through_while_telemetry_floods_a_reader_that_never_reads() -> None:
+    async def body() -> None:
+        async with served(TeleopSettings(telemetry_hz=1e6)) as (server, fake, ep):
+            lazy = await call(make_client, ep)      # subscribed to telemetry, never reads it
+            op = await call(make_client, ep)
+            try:
+                assert (await call(op.take)).ok
+                flooding = [True]
+
+                async def flood() -> None:
+                    while flooding[0]:
+                        for i in range(50):
+                            server.publish_telemetry({"i": i, "pad": "x" * 200}, force=True)
+                        await asyncio.sleep(0)
+                task = asyncio.get_running_loop().create_task(flood())
+                for _ in range(20):
+                    assert (await call(op.jog, "m1_pos", 1)).ok
+                flooding[0] = False
+                await asyncio.wait_for(task, 5)
+                assert server.counters["telemetry"] > 1000
+                assert fake.q1_rad == pytest.approx(0.8)
+            finally:
+                await call(lazy.close)
+                await call(op.close)
+    run(body())
