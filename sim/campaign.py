@@ -76,6 +76,8 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     phase_t: dict[str, float] = {}
     truth_eot_ns = -1
     truth_delta: list[tuple[int, float]] = []
+    truth_at_eot: dict[str, float] = {}
+    toggles_eot: dict[str, float] = {}
     max_tau = {i: 0.0 for i in ids}
     tilt_ticks = 0
     hold_since = -1
@@ -90,6 +92,11 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
             samples[i] = MotorSample(round(q / ENCODER_RAD) * ENCODER_RAD, dq, tau[i])
         st, out = ctl.step(st, ControllerInputs(t_ns, samples, command))
         command = None
+        if st.eot_t_ns == t_ns:
+            tr_eot = plant.truth()
+            truth_at_eot = {"theta_rad": tr_eot["theta_rad"], "delta_m": tr_eot["delta_m"],
+                            "force_c_n": tr_eot["force_c_n"]}
+            toggles_eot = plant.contact_toggles()
         for e in out.events:
             events.append(e.to_dict())
             if e.kind == "transition" and e.to_phase not in phase_t:
@@ -138,8 +145,9 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
         "eot_detected_s": st.eot_t_ns / 1e9 if st.eot_t_ns >= 0 else None,
         "eot_truth_s": truth_eot_ns / 1e9 if truth_eot_ns >= 0 else None,
         "eot_error_ms": eot_err_ms, "eot_reason": st.eot_reason,
-        "tilt_updates": tilt_ticks, "theta_end_deg": math.degrees(st.tilt_end[0]),
+        "tilt_updates": tilt_ticks, "truth_at_eot": truth_at_eot, "theta_end_deg": math.degrees(st.tilt_end[0]),
         "truth": {k: (v if not isinstance(v, np.ndarray) else v.tolist())
                   for k, v in tr.items()},
-        "contact_toggles_per_s": plant.contact_toggles(), "events": events,
+        "contact_toggles_per_s": plant.contact_toggles(),
+        "contact_toggles_to_eot_per_s": toggles_eot, "events": events,
     }

@@ -25,7 +25,8 @@ def test_slam_finds_contact_and_the_tilt_runs_to_the_end(result: dict) -> None:
     assert any(r.startswith("contact: torque residual") for r in reasons), reasons
     assert result["eot_reason"].startswith("end of tilt: delta"), reasons
     # the object really tilted up to the planned angle (ground truth)
-    assert math.degrees(result["truth"]["theta_rad"]) > 34.0
+    assert math.degrees(result["truth_at_eot"]["theta_rad"]) > 34.0
+    assert result["truth_at_eot"]["delta_m"] < 0.006
 
 
 def test_end_of_tilt_detected_within_50_ms_of_ground_truth(result: dict) -> None:
@@ -37,5 +38,6 @@ def test_torques_within_rated(result: dict) -> None:
     assert max(result["max_torque_nm"].values()) <= 6.9
 
 
-def test_no_contact_chatter_during_the_pick(result: dict) -> None:
-    assert all(v < 3.0 for v in result["contact_toggles_per_s"].values())
+def test_no_contact_chatter_through_slam_and_tilt(result: dict) -> None:
+    toggles = result["contact_toggles_to_eot_per_s"]
+    assert toggles and all(v < 3.0 for v in toggles.values()), toggles

@@ -63,25 +63,34 @@ class PickController:
         self.press_sign = 1.0 if tau[0] >= 0 else -1.0
         self._law1 = TimeLaw(1, dt_s)
         self._law2 = TimeLaw(2, dt_s)
-        self._tuck_cache: dict[tuple[float, float, float], tuple[JointPath, JointPath,
-                                                                 JointPath]] = {}
+        self._cache: dict[tuple[object, ...], object] = {}
 
     # ------------------------------------------------------------------ helpers
     def initial_state(self, t_ns: int = 0, q: tuple[float, float] = (0.0, 0.0)
                       ) -> ControllerState:
         return ControllerState(t_phase_ns=t_ns, q_hold=q)
 
-    def tuck_plan(self, theta: float, q_crank: float, q_palm: float
-                  ) -> tuple[JointPath, JointPath, JointPath]:
-        """(tuck about Y, tuck about the tip, lift) from an end-of-tilt state (cached)."""
-        key = (theta, q_crank, q_palm)
-        if key not in self._tuck_cache:
+    def tuck_plan(self, theta: float, q_crank: float, q_palm: float) -> JointPath:
+        """First tuck segment from an end-of-tilt state: the palm turns outwards about Y while
+        the crank keeps pressing (its reference is the end-of-tilt angle). Cached by value."""
+        key = ("y", theta, q_crank, q_palm)
+        if key not in self._cache:
+            q0 = np.array([q_crank, q_palm])
+            q1 = q0 + np.array([0.0, -self.kin._d[1] * self.p.tuck_turn_rad])
+            sig = np.linspace(0.0, 1.0, 60)
+            self._cache[key] = JointPath("tuck-y", sig, q0[None, :] + sig[:, None]
+                                         * (q1 - q0)[None, :], np.full(60, theta))
+        return self._cache[key]  # type: ignore[return-value]
+
+    def tip_plan(self, q_crank: float, q_palm: float) -> tuple[JointPath, JointPath]:
+        """(about the tip, lift) from where the first tuck segment really ended. Cached."""
+        key = ("tip", q_crank, q_palm)
+        if key not in self._cache:
             q = np.array([q_crank, q_palm])
-            ty, tt = self.planner.tuck(theta, q, self.p.theta_shallow_rad)
-            lf = self.planner.lift(tt.q[-1], self.p.lift_m, self.p.lift_level_rad,
-                                   self.p.theta_shallow_rad)
-            self._tuck_cache[key] = (ty, tt, lf)
-        return self._tuck_cache[key]
+            tt = self.planner.tip_on_table(q, self.p.tip_turn_rad, self.p.tip_z_m)
+            lf = self.planner.lift(tt.q[-1], self.p.lift_m, self.p.lift_level_rad, 0.0)
+            self._cache[key] = (tt, lf)
+        return self._cache[key]  # type: ignore[return-value]
 
     def contact_at_rest(self, q: np.ndarray) -> tuple[float, float]:
         """(arc normal angle, delta) where the arc touches the untilted object's side."""
@@ -132,7 +141,7 @@ class PickController:
             st = self._go(st, t, "slam", "operator pick", events, stage="move", q_from=tuple(q),
                           max_tau=(0.0, 0.0), eot_t_ns=-1, eot_reason="")
         elif cmd == "release" and st.phase == "hold":
-            st = self._go(st, t, "release", "operator release", events, q_from=tuple(q))
+            st = self._go(st, t, "release", "operator release", events, q_from=st.q_from)
         elif cmd == "reset" and st.phase in ("stopped", "estop"):
             st = self._go(st, t, "idle", "operator reset", events, q_hold=tuple(q))
         elif cmd is not None:
@@ -259,12 +268,7 @@ class PickController:
             return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         if reason:
             end = (round(st.theta_est, 4), round(float(q[0]), 4), round(float(q[1]), 4))
-            try:
-                self.tuck_plan(*end)
-            except PlanningError as exc:
-                st = self._go(st, t, "stopping", f"{reason}; no tuck plan: {exc}", events,
-                              q_from=tuple(q), eot_t_ns=t, eot_reason=reason)
-                return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+            self.tuck_plan(*end)
             st = self._go(st, t, "tuck", reason, events, stage="y", tilt_end=end, eot_t_ns=t,
                           eot_reason=reason, q_from=tuple(q))
             return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
@@ -285,16 +289,16 @@ class PickController:
     def _carry(self, st: ControllerState, inp: ControllerInputs, q: np.ndarray,
                events: list[Event], elapsed: float
                ) -> tuple[ControllerState, dict[int, MotorCommand]]:
-        """tuck, lift and release: follow planned paths in position control."""
+        """tuck, lift and release: follow planned paths (the first tuck segment pressing)."""
         p, t = self.p, inp.t_ns
-        ty, tt, lf = self.tuck_plan(*st.tilt_end)
-        if st.phase == "tuck":
-            path, dur = (ty, p.tuck_s) if st.stage == "y" else (tt, p.tuck_tip_s)
-            timeout = p.timeout_tuck_s
-        elif st.phase == "lift":
-            path, dur, timeout = lf, p.lift_s, p.timeout_lift_s
-        else:   # release: the lift backwards
-            path, dur, timeout = lf, p.lift_s, p.timeout_lift_s
+        if st.phase == "tuck" and st.stage == "y":
+            path, dur, timeout = self.tuck_plan(*st.tilt_end), p.tuck_s, p.timeout_tuck_s
+        else:
+            tt, lf = self.tip_plan(*st.q_from)
+            if st.phase == "tuck":
+                path, dur, timeout = tt, p.tuck_tip_s, p.timeout_tuck_s
+            else:
+                path, dur, timeout = lf, p.lift_s, p.timeout_lift_s
         if elapsed > timeout:
             st = self._go(st, t, "stopping", f"{st.phase} timeout", events, q_from=tuple(q))
             return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
@@ -304,16 +308,30 @@ class PickController:
         else:
             ref, dref = path.at(s), path.slope(s) * sv
         st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa)
+        cmds = self._pos(ref, dref, p.kp_hold, p.kd_hold)
+        if st.phase == "tuck" and st.stage == "y":
+            # keep pressing with the crank (as in the motion-force tilt) while the palm turns,
+            # so the palm stays on the object as its contact slides round the corner
+            cmds[self.crank_id] = MotorCommand(0.0, 0.0, 0.0, 0.0,
+                                               self.press_sign * p.tuck_press_tau_nm)
         if done:
             if st.phase == "tuck" and st.stage == "y":
-                st = replace(st, stage="tip", sigma=0.0, sigma_v=0.0, sigma_a=0.0)
+                qe = (round(float(q[0]), 4), round(float(q[1]), 4))
+                try:
+                    self.tip_plan(*qe)
+                except PlanningError as exc:
+                    st = self._go(st, t, "stopping", f"no plan about the tip: {exc}", events,
+                                  q_from=tuple(q))
+                    return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+                st = replace(st, stage="tip", sigma=0.0, sigma_v=0.0, sigma_a=0.0,
+                             q_from=qe, t_phase_ns=t)
                 events.append(Event(t, "transition", "tuck", "tuck", "turned about Y; now "
                                     "about the tip"))
             elif st.phase == "tuck":
-                st = self._go(st, t, "lift", "tuck complete", events)
+                st = self._go(st, t, "lift", "tuck complete", events, q_from=st.q_from)
             elif st.phase == "lift":
                 st = self._go(st, t, "hold", "lift complete: holding the object", events,
-                              q_hold=tuple(ref))
+                              q_hold=tuple(ref), q_from=st.q_from)
             else:
                 st = self._go(st, t, "idle", "released", events, q_hold=tuple(ref))
-        return st, self._pos(ref, dref, p.kp_hold, p.kd_hold)
+        return st, cmds

@@ -43,8 +43,11 @@ class PickParams:
     guard_speed_rad_s: float = 4.0        # runaway / lost load guard on motor speed
     invalid_ticks_max: int = 60           # estimate invalid this long in tilt: lost load
     tuck_s: float = 3.0
-    tuck_tip_s: float = 2.0
-    theta_shallow_rad: float = math.radians(20.0)
+    tuck_turn_rad: float = math.radians(55.0)      # first tuck: palm turn about Y ...
+    tuck_press_tau_nm: float = 0.8                 # ... with the crank still pressing
+    tuck_tip_s: float = 2.5
+    tip_turn_rad: float = math.radians(40.0)       # second tuck: turn about the tip ...
+    tip_z_m: float = 0.006                         # ... held this high over the table
     lift_m: float = 0.08
     lift_level_rad: float = math.radians(10.0)
     lift_s: float = 3.0

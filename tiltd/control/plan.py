@@ -27,7 +27,8 @@ import numpy as np
 from tiltd.control.estimator import estimate_tilt
 from tiltd.control.geometry import SceneGeometry
 from tiltd.errors import PlanningError
-from tiltd.kinematics import Kinematics, PalmPose, arc_point, outline, rot, tail_direction
+from tiltd.kinematics import (
+    Kinematics, PalmPose, arc_point, outline, rot, tail_direction, tip_point)
 
 
 @dataclass(frozen=True)
@@ -335,6 +336,29 @@ class PickPlanner:
             qs2.append(q)
             q_prev = q
         return JointPath("tuck-tip", lam, np.array(qs2), ths2)
+
+    def tip_on_table(self, q_start: np.ndarray, turn_rad: float, tip_z_m: float) -> JointPath:
+        """Turn the palm by ``-turn_rad`` (outwards) with its distal tip kept ``tip_z_m`` above
+        the table: the crank angle at each step puts the tip at that height (the tip slides
+        along the table towards the wall, under the object)."""
+        tip = tip_point(self.palm)
+        pose0 = self.kin.fk(q_start)
+        a_prev = self.kin.crank_angles(q_start)[0]
+        lam = np.linspace(0.0, 1.0, self.n)
+        qs = []
+        q_prev = q_start
+        for s in lam:
+            phi = pose0.phi_rad - s * turn_rad
+
+            def resid(a1: float, phi: float = phi) -> float:
+                j = self.kin.o + self.kin.l1 * np.array([math.cos(a1), math.sin(a1)])
+                return float((j + rot(phi) @ (tip - self.pin))[1]) - tip_z_m
+
+            a1 = _touch(resid, a_prev, 0.4, 41)
+            q = self.kin.unwrap_near(self.kin.motor_angles(a1, phi - self.kin.mount), q_prev)
+            qs.append(q)
+            a_prev, q_prev = a1, q
+        return JointPath("tuck-tip", lam, np.array(qs), np.zeros(self.n))
 
     def lift(self, q_start: np.ndarray, lift_m: float, level_rad: float,
              theta_start: float) -> JointPath:
