@@ -99,7 +99,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
             {"object": r.object, "tilt_control": r.tilt_control, "successes": r.successes,
              "trials": r.trials, "max_tau_mean_nm": r.max_tau_mean_nm,
              "max_tau_sd_nm": r.max_tau_sd_nm, "commands_mean": r.commands_mean,
-             "commands_sd": r.commands_sd} for r in rows]}
+             "commands_sd": r.commands_sd, "commands_tilt_mean": r.commands_tilt_mean,
+             "commands_tilt_sd": r.commands_tilt_sd} for r in rows]}
         print(json.dumps(out, indent=2))
     else:
         print(report.format_table(rows))

@@ -41,6 +41,9 @@ def test_results_table_groups_runs_like_the_paper(toy_log: ToyLog) -> None:
     assert rows[1].max_tau_sd_nm[2] == 0.0
     # commands: accepted teleop commands (one every 100 ticks at tick 50, 150, ...)
     assert [r.commands for r in runs] == [7, 7, 9, 6]
+    # teleop commands at ticks 50, 150, ...; the toy's tilt phase is ticks 250..499
+    assert [r.commands_tilt for r in runs] == [3, 3, 3, 3]
+    assert rows[0].commands_tilt_mean == 3.0
     assert len(runs[0].tau_at_command_nm[1]) == 7
     assert [p for p, _, _ in runs[0].phases] == ["approach", "tilt", "tuck"]
     text = report.format_table(rows)

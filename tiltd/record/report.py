@@ -45,7 +45,8 @@ class RunSummary:
     friction: dict[str, float] = field(default_factory=dict)
     success: bool | None = None
     max_tau_nm: dict[int, float] = field(default_factory=dict)
-    commands: int = 0
+    commands: int = 0                  # the paper's "number of commands": the whole pick
+    commands_tilt: int = 0             # of which during a phase named like "tilt"
     command_t_ns: list[int] = field(default_factory=list)
     tau_at_command_nm: dict[int, list[float]] = field(default_factory=dict)
     phases: list[tuple[str, int, int]] = field(default_factory=list)   # (phase, t0_ns, t1_ns)
@@ -64,6 +65,8 @@ class GroupRow:
     max_tau_sd_nm: dict[int, float]
     commands_mean: float
     commands_sd: float
+    commands_tilt_mean: float
+    commands_tilt_sd: float
 
 
 def _ticks_phase(ticks: list[Any]) -> list[tuple[str, int, int]]:
@@ -122,6 +125,9 @@ def summarise_run(path: str | Path) -> RunSummary:
             run.tau_at_command_nm.setdefault(motor_id, []).append(tau)
 
     run.phases = _ticks_phase(contents.topic(names.TOPIC_TICK))
+    tilt_spans = [(a, b) for phase, a, b in run.phases if "tilt" in phase.lower()]
+    run.commands_tilt = sum(1 for t in run.command_t_ns
+                            if any(a <= t <= b for a, b in tilt_spans))
     run.path_theta_delta = [(float(m.message["theta_rad"]), float(m.message["delta_m"]))
                             for m in contents.topic(names.TOPIC_ESTIMATE)]
     return run
@@ -146,16 +152,18 @@ def results_table(runs: Sequence[RunSummary]) -> list[GroupRow]:
             means[motor_id], sds[motor_id] = _mean_sd(
                 [r.max_tau_nm[motor_id] for r in members if motor_id in r.max_tau_nm])
         c_mean, c_sd = _mean_sd([float(r.commands) for r in members])
+        t_mean, t_sd = _mean_sd([float(r.commands_tilt) for r in members])
         rows.append(GroupRow(obj, mode, sum(1 for r in members if r.success),
                              sum(1 for r in members if r.success is not None), means, sds,
-                             c_mean, c_sd))
+                             c_mean, c_sd, t_mean, t_sd))
     return rows
 
 
 def format_table(rows: Sequence[GroupRow]) -> str:
     """The table as text (one line per object and tilt control)."""
     header = (f"{'object':<16} {'tilt control':<14} {'succ/trials':>11}  "
-              f"{'max torque m1 (Nm)':>18}  {'max torque m2 (Nm)':>18}  {'commands':>12}")
+              f"{'max torque m1 (Nm)':>18}  {'max torque m2 (Nm)':>18}  {'commands':>12}  "
+              f"{'in tilt':>10}")
     lines = [header, "-" * len(header)]
     for r in rows:
         def tau(motor_id: int, row: GroupRow = r) -> str:
@@ -164,7 +172,8 @@ def format_table(rows: Sequence[GroupRow]) -> str:
             return f"{row.max_tau_mean_nm[motor_id]:.2f} ± {row.max_tau_sd_nm[motor_id]:.2f}"
         lines.append(f"{r.object:<16} {r.tilt_control:<14} {f'{r.successes}/{r.trials}':>11}  "
                      f"{tau(1):>18}  {tau(2):>18}  "
-                     f"{f'{r.commands_mean:.0f} ± {r.commands_sd:.0f}':>12}")
+                     f"{f'{r.commands_mean:.0f} ± {r.commands_sd:.0f}':>12}  "
+                     f"{f'{r.commands_tilt_mean:.0f} ± {r.commands_tilt_sd:.0f}':>10}")
     return "\n".join(lines)
 
 
