@@ -16,13 +16,13 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from tiltd_sim.plant import PalmPlant, Scenario, resolve_object
 
 from tiltd.codec.types import MotorCommand
 from tiltd.control.controller import PickController
 from tiltd.control.phases import PickParams
 from tiltd.control.types import ControllerInputs, MotorSample
 from tiltd.robot import RobotDescription
-from tiltd_sim.plant import PalmPlant, Scenario, resolve_object
 
 PEAK_TORQUE_NM = 18.0
 ENCODER_RAD = 2 * math.pi / (2 ** 14 * 6.0)   # 14-bit rotor encoder behind a 6:1 gear
@@ -68,7 +68,6 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     home = ctl.approach.q[0] + np.array([0.05, 0.12])
     plant.set_motor_angles((float(home[0]), float(home[1])))
     ids = (ctl.crank_id, ctl.palm_id)
-    idx = {ctl.crank_id: 0, ctl.palm_id: 1}
     st = ctl.initial_state(0, (float(home[0]), float(home[1])))
     tau = {i: 0.0 for i in ids}
     dt_ns = 1_000_000
@@ -79,6 +78,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     truth_at_eot: dict[str, float] = {}
     toggles_eot: dict[str, float] = {}
     max_tau = {i: 0.0 for i in ids}
+    max_tau_tilt = {i: 0.0 for i in ids}
     tilt_ticks = 0
     hold_since = -1
     wall0 = time.perf_counter()
@@ -106,6 +106,8 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
             tau[i] = mit_torque(out.commands[i], q, dq)
             if out.phase in ("slam", "tilt", "tuck", "lift", "hold"):
                 max_tau[i] = max(max_tau[i], abs(tau[i]))
+            if out.phase == "tilt":
+                max_tau_tilt[i] = max(max_tau_tilt[i], abs(tau[i]))
         plant.step(tau, 0.001)
         if out.phase == "tilt":
             tilt_ticks += 1
@@ -120,7 +122,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
             # detected before the truth crossed: when would it, at the truth's current rate?
             (t1, d1), (t2, d2) = truth_delta[-30], truth_delta[-1]
             rate = (d2 - d1) / (t2 - t1)
-            if rate < 0 and d2 == d2:
+            if rate < 0 and not math.isnan(d2):
                 truth_eot_ns = int(t2 + (params.eot_delta_m - d2) / rate)
         if on_tick is not None:
             on_tick(t_ns, {"phase": out.phase, "theta": out.theta_rad, "delta": out.delta_m,
@@ -142,6 +144,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
         "phase_start_s": phase_t, "sim_s": t_ns / 1e9,
         "wall_s": time.perf_counter() - wall0,
         "max_torque_nm": {str(i): max_tau[i] for i in ids},
+        "max_torque_tilt_nm": {str(i): max_tau_tilt[i] for i in ids},
         "eot_detected_s": st.eot_t_ns / 1e9 if st.eot_t_ns >= 0 else None,
         "eot_truth_s": truth_eot_ns / 1e9 if truth_eot_ns >= 0 else None,
         "eot_error_ms": eot_err_ms, "eot_reason": st.eot_reason,
@@ -150,4 +153,54 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
                   for k, v in tr.items()},
         "contact_toggles_per_s": plant.contact_toggles(),
         "contact_toggles_to_eot_per_s": toggles_eot, "events": events,
+    }
+
+
+def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams, trials: int,
+                 seed: int, spread: Randomization | None = None, obj: Any = None,
+                 progress: Callable[[int, dict[str, Any]], None] | None = None
+                 ) -> dict[str, Any]:
+    """``trials`` randomized picks; trial i uses seed ``seed + i`` (rerun one alone with
+    ``--trials 1 --seed <that seed>``). Returns the aggregate and one record per trial."""
+    spread = spread or Randomization(friction=0.2, mass=0.2, placement_m=0.005)
+    base_obj = resolve_object(scenario, obj)
+    records = []
+    for i in range(trials):
+        s = seed + i
+        sc, draw = randomize(scenario, base_obj, s, spread)
+        r = run_pick(robot, sc, params, obj=obj)
+        th_eot = r["truth_at_eot"].get("theta_rad", float("nan"))
+        tilted = bool(r["eot_reason"] and not math.isnan(th_eot)
+                      and th_eot > 0.9 * math.radians(r["theta_end_deg"] or 1e-9))
+        rec = {"trial": i, "seed": s, "draw": draw, "success": r["success"],
+               "tilt_success": tilted, "final_phase": r["final_phase"],
+               "eot_reason": r["eot_reason"], "eot_error_ms": r["eot_error_ms"],
+               "max_torque_nm": r["max_torque_nm"],
+               "max_torque_tilt_nm": r["max_torque_tilt_nm"], "tilt_updates": r["tilt_updates"],
+               "theta_at_eot_deg": None if math.isnan(th_eot) else math.degrees(th_eot),
+               "last_event": r["events"][-1]["reason"] if r["events"] else ""}
+        records.append(rec)
+        if progress is not None:
+            progress(i, rec)
+    ids = sorted(records[0]["max_torque_nm"]) if records else []
+    def stat(key: str, m: str) -> dict[str, float]:
+        v = [r[key][m] for r in records]
+        return {"mean": float(np.mean(v)), "sd": float(np.std(v))}
+
+    torque = {m: stat("max_torque_nm", m) for m in ids}
+    torque_tilt = {m: stat("max_torque_tilt_nm", m) for m in ids}
+    errs = np.array([abs(r["eot_error_ms"]) for r in records
+                     if not math.isnan(r["eot_error_ms"])])
+    return {
+        "object": base_obj.name, "mode": params.mode,
+        "support_angle_deg": math.degrees(scenario.support_angle_rad), "seed": seed,
+        "trials": trials, "successes": sum(r["success"] for r in records),
+        "tilt_successes": sum(r["tilt_success"] for r in records),
+        "max_torque_nm": torque, "max_torque_tilt_nm": torque_tilt,
+        "tilt_updates": {"mean": float(np.mean([r["tilt_updates"] for r in records])),
+                         "sd": float(np.std([r["tilt_updates"] for r in records]))},
+        "eot_error_ms": {"p50": float(np.percentile(errs, 50)) if len(errs) else None,
+                         "p95": float(np.percentile(errs, 95)) if len(errs) else None,
+                         "within_50ms": int(np.sum(errs <= 50.0)), "measured": len(errs)},
+        "records": records,
     }

@@ -24,12 +24,12 @@ from typing import Any
 
 import mujoco
 import numpy as np
+from tiltd_sim.scene import MotorMechanics, build_mjcf
 
 from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.errors import ConfigError
 from tiltd.kinematics import Kinematics
 from tiltd.robot import RobotDescription
-from tiltd_sim.scene import MotorMechanics, build_mjcf
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,15 +100,17 @@ def load_scenario(name_or_path: str | Path = "yoga-90") -> Scenario:
 
 def resolve_object(scenario: Scenario, obj: ObjectLike | None = None) -> ObjectLike:
     """The scenario's object from the planner's catalogue, with the scenario's overrides."""
-    if obj is None:
+    base: Any = obj
+    if base is None:
         from tiltd.mechanics.objects import get_object
-        obj = get_object(scenario.object_name)
+        base = get_object(scenario.object_name)
     changes: dict[str, Any] = {}
     for key in ("mass_kg", "mu_support", "mu_palm"):
         v = getattr(scenario, key)
         if v is not None:
             changes[key] = v
-    return replace(obj, **changes) if changes else obj  # type: ignore[type-var]
+    out: ObjectLike = replace(base, **changes) if changes else base
+    return out
 
 
 class PalmPlant:
@@ -136,14 +138,14 @@ class PalmPlant:
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         self.dt = float(self.model.opt.timestep)
-        jid = lambda n: int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, n))  # noqa: E731
+        jid = lambda n: int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, n))
         self._qadr = {self.kin.ids[0]: int(self.model.jnt_qposadr[jid("m1")]),
                       self.kin.ids[1]: int(self.model.jnt_qposadr[jid("m2")])}
         self._vadr = {self.kin.ids[0]: int(self.model.jnt_dofadr[jid("m1")]),
                       self.kin.ids[1]: int(self.model.jnt_dofadr[jid("m2")])}
         self._act = {self.kin.ids[0]: 0, self.kin.ids[1]: 1}
         self._obj_adr = [int(self.model.jnt_qposadr[jid(n)]) for n in ("obj_x", "obj_z", "obj_th")]
-        gid = lambda n: int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n))  # noqa: E731
+        gid = lambda n: int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n))
         self._g_obj, self._g_floor, self._g_wall = gid("object"), gid("floor"), gid("wall")
         self._x0 = x0
         self._palm_body = int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "palm"))
@@ -160,7 +162,7 @@ class PalmPlant:
         """Apply output-shaft torques for ``dt_s`` (whole physics steps)."""
         for mid, tau in tau_nm.items():
             self.data.ctrl[self._act[mid]] = float(tau)
-        n = max(1, int(round(dt_s / self.dt)))
+        n = max(1, round(dt_s / self.dt))
         for _ in range(n):
             mujoco.mj_step(self.model, self.data)
             self._steps += 1
@@ -179,7 +181,7 @@ class PalmPlant:
         # close the loop: passive joints follow from the parallelogram
         a1, a2 = self.kin.crank_angles(q)
         a1_0, a2_0 = self.kin.crank_angles((0.0, 0.0))
-        jp = lambda n: int(self.model.jnt_qposadr[  # noqa: E731
+        jp = lambda n: int(self.model.jnt_qposadr[
             mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, n)])
         self.data.qpos[jp("pin")] = (a2 - a2_0) - (a1 - a1_0)
         self.data.qpos[jp("kjoint")] = (a1 - a1_0) - (a2 - a2_0)

@@ -7,16 +7,15 @@ import json
 import math
 
 import pytest
-
-from tiltd.control.controller import PickController
-from tiltd.control.phases import PickParams
-from tiltd.control.types import (
-    ControllerInputs, ControllerOutputs, ControllerState, MotorSample)
-from tiltd.codec.types import MotorCommand
-from tiltd.mechanics.objects import get_object
-from tiltd.robot import load_robot
 from tiltd_sim.campaign import mit_torque
 from tiltd_sim.plant import PalmPlant, load_scenario
+
+from tiltd.codec.types import MotorCommand
+from tiltd.control.controller import PickController
+from tiltd.control.phases import PickParams
+from tiltd.control.types import ControllerInputs, ControllerOutputs, ControllerState, MotorSample
+from tiltd.mechanics.objects import get_object
+from tiltd.robot import load_robot
 
 ROBOT = load_robot()
 OBJ = get_object("yoga-block")
@@ -61,7 +60,7 @@ def test_replay_is_bit_exact(ctl: PickController) -> None:
     assert {"slam", "tilt"} <= phases
     fresh = PickController(ROBOT, OBJ, math.pi / 2, PickParams())
     for before, inp, out in log[::7]:
-        st2, out2 = fresh.step(ControllerState.from_dict(json.loads(json.dumps(before))),
+        _st2, out2 = fresh.step(ControllerState.from_dict(json.loads(json.dumps(before))),
                                ControllerInputs.from_dict(json.loads(json.dumps(inp))))
         assert json.dumps(out2.to_dict()) == json.dumps(out)
         assert ControllerOutputs.from_dict(out).phase == out2.phase

@@ -6,11 +6,11 @@ from __future__ import annotations
 import math
 
 import pytest
+from tiltd_sim.campaign import run_pick
+from tiltd_sim.plant import load_scenario
 
 from tiltd.control.phases import PickParams
 from tiltd.robot import load_robot
-from tiltd_sim.campaign import run_pick
-from tiltd_sim.plant import load_scenario
 
 ROBOT = load_robot()
 

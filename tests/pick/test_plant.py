@@ -6,12 +6,12 @@ import math
 
 import numpy as np
 import pytest
-
-from tiltd.robot import load_robot
 from tiltd_sim.campaign import mit_torque
-from tiltd.codec.types import MotorCommand
 from tiltd_sim.plant import PalmPlant, load_scenario
+
+from tiltd.codec.types import MotorCommand
 from tiltd.errors import ConfigError
+from tiltd.robot import load_robot
 
 ROBOT = load_robot()
 

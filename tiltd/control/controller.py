@@ -25,8 +25,7 @@ from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.control.phases import MODES, MOVING, PickParams, clip_command
 from tiltd.control.plan import JointPath, PickPlanner
 from tiltd.control.trajectories import TimeLaw
-from tiltd.control.types import (
-    ControllerInputs, ControllerOutputs, ControllerState, Event)
+from tiltd.control.types import ControllerInputs, ControllerOutputs, ControllerState, Event
 from tiltd.errors import ControlError, PlanningError
 from tiltd.kinematics import Kinematics, arc_point
 from tiltd.robot import RobotDescription
@@ -62,7 +61,6 @@ class PickController:
         tau = self.kin.torques_from_wrench(q0, x_local, -nf)
         self.press_sign = 1.0 if tau[0] >= 0 else -1.0
         self._law1 = TimeLaw(1, dt_s)
-        self._law2 = TimeLaw(2, dt_s)
         self._cache: dict[tuple[object, ...], object] = {}
 
     # ------------------------------------------------------------------ helpers
@@ -177,12 +175,11 @@ class PickController:
                           "(runaway or lost load)", events, q_from=tuple(q))
             ph = "stopping"
         if ph == "stopping":
-            s, v, _, done = self._law2.step(list(st.q_from), [0.0, 0.0], [0.0, 0.0],
-                                            list(st.q_from), [p.move_v_rad_s] * 2,
-                                            [p.move_a_rad_s2] * 2, [p.move_j_rad_s3] * 2)
+            # every move here is slow (< 1 rad/s): holding where the abort found the motors
+            # brings them to rest within a few ticks without a torque step
             st = self._go(st, t, "stopped", "controlled stop complete", events,
-                          q_hold=tuple(s))
-            return st, self._pos(np.array(s), zero, p.kp_hold, p.kd_hold)
+                          q_hold=st.q_from)
+            return st, self._pos(np.array(st.q_from), zero, p.kp_hold, p.kd_hold)
         if ph == "slam":
             return self._slam(st, inp, q, events, elapsed)
         if ph == "tilt":

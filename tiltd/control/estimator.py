@@ -1,4 +1,4 @@
-"""Encoder-only estimate of the object's tilt (theta, delta), and the model-free stall detector.
+"""Encoder-only estimate of the object's tilt (theta, delta).
 
 From the motor angles, forward kinematics gives the palm pose; with the object's size known and
 its corners on the two supports, the palm's arc is tangent to the object's palm-side edge at C.
@@ -11,7 +11,6 @@ is plain data (it is part of the controller state).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -83,32 +82,3 @@ def _on_arc(kin: Kinematics, geom: SceneGeometry, phi: float, th: float) -> bool
     p = kin.robot.palm
     c_local = p.arc_from_rad + (normal_world - phi - p.arc_from_rad) % (2 * math.pi)
     return bool(c_local <= p.arc_to_rad + 0.05)
-
-
-@dataclass(frozen=True, slots=True)
-class StallState:
-    """Running state of the stall detector (plain data, part of the controller state)."""
-
-    t_last_progress_ns: int = 0
-    q_ref_rad: float = 0.0
-    armed: bool = False
-
-    def to_dict(self) -> dict[str, object]:
-        return {"t_last_progress_ns": self.t_last_progress_ns, "q_ref_rad": self.q_ref_rad,
-                "armed": self.armed}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, object]) -> StallState:
-        return cls(int(d["t_last_progress_ns"]), float(d["q_ref_rad"]),  # type: ignore[arg-type]
-                   bool(d["armed"]))
-
-
-def stall_update(state: StallState, t_ns: int, q_rad: float, progress_rad: float,
-                 window_ns: int) -> tuple[StallState, bool]:
-    """Model-free stall detector on one motor: true once the motor has not advanced by
-    ``progress_rad`` (either way) for ``window_ns`` while armed."""
-    if not state.armed:
-        return StallState(t_ns, q_rad, True), False
-    if abs(q_rad - state.q_ref_rad) >= progress_rad:
-        return StallState(t_ns, q_rad, True), False
-    return state, (t_ns - state.t_last_progress_ns) >= window_ns

@@ -4,13 +4,10 @@ Each phase becomes a ``JointPath``: motor angles sampled along a path parameter 
 [0, 1]; the controller runs a Ruckig time law along sigma. Paths come from the object model
 and the robot's kinematics only:
 
-- tilt: the secure straight line in (theta, delta) from (0, delta0) to (theta_T, 0); at each
-  point the palm's arc is tangent to the object's side at C and the pin J on its crank circle.
-- tuck: the palm turns outwards about the object's corner D (which sits at Y at the end of
-  tilt) until its flat tail lies flush under the object's bottom edge, the contact sliding
-  from Y to the arc's end; the object may slide on its supports as the linkage requires (two
-  DOF cannot pin D exactly; see ``tiltd robot check``). Then the "about the tip" segment: the
-  tail stays flush and the object is lowered to a shallower angle.
+- tilt: the object rolling without slipping on the arc from X to Y (``tilt_rolling``).
+- tuck, about the tip: the palm turns outwards with its distal tip held just above the table
+  (``tip_on_table``); the first tuck segment (about Y) is a palm-only turn the controller runs
+  with the crank pressing, so it needs no plan here.
 - lift: raise the pin along its crank circle and turn the tail a little more level.
 
 Every sample is checked for joint limits, the parallelogram's distance from its singular
@@ -24,11 +21,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tiltd.control.estimator import estimate_tilt
 from tiltd.control.geometry import SceneGeometry
 from tiltd.errors import PlanningError
 from tiltd.kinematics import (
-    Kinematics, PalmPose, arc_point, outline, rot, tail_direction, tip_point)
+    Kinematics,
+    PalmPose,
+    arc_point,
+    outline,
+    rot,
+    tip_point,
+)
 
 
 @dataclass(frozen=True)
@@ -52,7 +54,8 @@ class JointPath:
 
     def slope(self, s: float) -> np.ndarray:
         """dq/dsigma at s (finite difference of the table)."""
-        i = int(min(len(self.sigma) - 2, max(0, np.searchsorted(self.sigma, s) - 1)))
+        k = int(np.searchsorted(self.sigma, s)) - 1
+        i = min(len(self.sigma) - 2, max(0, k))
         ds = self.sigma[i + 1] - self.sigma[i]
         return (self.q[i + 1] - self.q[i]) / ds
 
@@ -155,22 +158,6 @@ class PickPlanner:
         phi = nw - c
         return self._q_from(pc + rot(phi) @ self.pin, phi, q_ref), c
 
-    def pose_with_point(self, theta: float, p_local: np.ndarray, psi: float,
-                        theta_lo: float, theta_hi: float, theta_guess: float,
-                        q_ref: np.ndarray | None) -> tuple[np.ndarray, float]:
-        """Palm point ``p_local`` on corner D(theta) with palm angle phi = theta + psi; solves
-        theta so that the pin is on its crank circle. Returns (q, theta)."""
-        def resid(th: float) -> float:
-            d = self.geom.corner_d(th)
-            j = d + rot(th + psi) @ (self.pin - p_local)
-            return float(np.hypot(*(j - self.kin.o))) - self.kin.l1
-
-        th = _scan_root(resid, theta_lo, theta_hi, theta_guess)
-        phi = th + psi
-        j = self.geom.corner_d(th) + rot(phi) @ (self.pin - p_local)
-        return self._q_from(j, phi, q_ref), th
-
-    # --- phases ---------------------------------------------------------------------------
     def rolling_pose(self, c: float, delta: float, theta_guess: float,
                      q_ref: np.ndarray | None = None) -> tuple[np.ndarray, float]:
         """Motor angles with arc point c (palm-frame normal angle) touching the side at
@@ -189,29 +176,6 @@ class PickPlanner:
         phi = math.atan2(-nf[1], -nf[0]) - c
         j = self.geom.contact_c(th, delta) + rot(phi) @ (self.pin - p_local)
         return self._q_from(j, phi, q_ref), th
-
-    def tilt(self, theta_t: float, delta0: float, q_ref: np.ndarray | None = None) -> JointPath:
-        """The tilt from (theta 0, delta0, contact at X) to (theta_T, delta 0, contact near
-        Y), straight in joint space; the object's tilt along it comes from the tangency
-        model (the same one the live estimator uses).
-
-        Raises:
-            PlanningError: an end pose is out of reach or the tilt is not monotonic.
-        """
-        p = self.palm
-        q0, _ = self.tilt_pose(0.0, delta0, q_ref, p.x_normal_rad)
-        q1, _ = self.tilt_pose(theta_t, 0.0, q0, p.y_normal_rad)
-        sig = np.linspace(0.0, 1.0, self.n)
-        qs = q0[None, :] + sig[:, None] * (q1 - q0)[None, :]
-        ths = []
-        th = 0.0
-        for q in qs:
-            th, _, _ = estimate_tilt(self.kin, self.geom, q, th, delta0)
-            ths.append(th)
-        arr = np.array(ths)
-        if np.any(np.diff(arr) < -1e-4):
-            raise PlanningError("the tilt path is not monotonic in theta")
-        return JointPath("tilt", sig, qs, arr)
 
     def tilt_rolling(self, delta0: float, q_ref: np.ndarray | None = None) -> JointPath:
         """The tilt as the object rolls on the arc without slipping: the contact runs from X
@@ -255,87 +219,6 @@ class PickPlanner:
             q = self.kin.ik_point(p_local, c_world + off * nf, pose0.phi_rad)
             qs.append(self.kin.unwrap_near(q, q0))
         return JointPath("approach", sig, np.array(qs), np.zeros(len(sig)))
-
-    def surface_gap(self, pose: PalmPose, point_world: np.ndarray) -> tuple[float, float]:
-        """(signed distance of a scene point outside the palm's working face, where along it:
-        arc normal angle or, past the arc, pi*10 + tail distance)."""
-        p = self.palm
-        loc = pose.local(point_world)
-        ang = math.atan2(loc[1], loc[0])
-        ang = p.arc_from_rad + (ang - p.arc_from_rad) % (2 * math.pi)
-        if ang <= p.arc_to_rad:
-            return float(np.hypot(loc[0], loc[1])) - self.rho, ang
-        junction = arc_point(p, p.arc_to_rad)
-        t = tail_direction(p)
-        n = np.array([math.cos(p.arc_to_rad), math.sin(p.arc_to_rad)])
-        rel = loc - junction
-        return float(rel @ n), 10 * math.pi + float(rel @ t)
-
-    def tuck(self, theta_end: float, q_end: np.ndarray, theta_shallow: float,
-             max_turn_rad: float = 2.2) -> tuple[JointPath, JointPath]:
-        """The tuck from the end-of-tilt state (object at ``theta_end``): (about_y, about_tip).
-
-        about_y: the object stays put; the palm turns outwards (clockwise) starting as a
-        rotation about Y (Y is on line OJ), its corner contact sliding from Y along the arc
-        onto the tail, until the tail lies flush under the object's bottom edge.
-        about_tip: the tail stays flush and the object is lowered to ``theta_shallow``.
-        """
-        p = self.palm
-        d = self.geom.corner_d(theta_end)
-        pose_end = self.kin.fk(q_end)
-        t_loc = tail_direction(p)
-        tail_ang_loc = math.atan2(t_loc[1], t_loc[0])
-        flush_phi = theta_end + math.pi - tail_ang_loc        # tail along D -> A
-        turn = pose_end.phi_rad - flush_phi
-        turn = turn % (2 * math.pi)
-        if turn > max_turn_rad:
-            raise PlanningError(f"the tuck needs {math.degrees(turn):.0f} deg of palm turn")
-        lam = np.linspace(0.0, 1.0, self.n)
-        qs = []
-        a_prev = self.kin.crank_angles(q_end)[0]
-        q_prev = q_end
-        for s in lam:
-            phi = pose_end.phi_rad - s * turn
-
-            def resid(a1: float, phi: float = phi) -> float:
-                j = self.kin.o + self.kin.l1 * np.array([math.cos(a1), math.sin(a1)])
-                pose = PalmPose(*(j - rot(phi) @ self.pin), phi)
-                return self.surface_gap(pose, d)[0]
-
-            a1 = _touch(resid, a_prev)
-            q = self.kin.unwrap_near(self.kin.motor_angles(a1, phi - self.kin.mount), q_prev)
-            qs.append(q)
-            a_prev, q_prev = a1, q
-        about_y = JointPath("tuck-y", lam, np.array(qs), np.full(self.n, theta_end))
-        return about_y, self.tuck_tip(theta_end, q_prev, theta_shallow)
-
-    def tuck_tip(self, theta_start: float, q_start: np.ndarray, theta_shallow: float
-                 ) -> JointPath:
-        """Second tuck segment: the palm's tail under the bottom edge; the pin goes down its
-        circle (away from the wall) while the palm keeps turning so the tail stays level with
-        the object's bottom edge as the object settles to ``theta_shallow``."""
-        p = self.palm
-        t_loc = tail_direction(p)
-        tail_ang_loc = math.atan2(t_loc[1], t_loc[0])
-        lam = np.linspace(0.0, 1.0, self.n)
-        q_prev = q_start
-        junction = arc_point(p, p.arc_to_rad)
-        ths2 = np.linspace(theta_start, theta_shallow, self.n)
-        qs2 = []
-        for th in ths2:
-            phi = th + math.pi - tail_ang_loc
-            dd = self.geom.corner_d(th)
-
-            def resid2(sl: float, dd: np.ndarray = dd, phi: float = phi) -> float:
-                j = dd + rot(phi) @ (self.pin - (junction + sl * t_loc))
-                return float(np.hypot(*(j - self.kin.o))) - self.kin.l1
-
-            sl = _scan_root(resid2, -0.03, 0.8 * p.tail_length_m, 0.0, 24)
-            j = dd + rot(phi) @ (self.pin - (junction + sl * t_loc))
-            q = self._q_from(j, phi, q_prev)
-            qs2.append(q)
-            q_prev = q
-        return JointPath("tuck-tip", lam, np.array(qs2), ths2)
 
     def tip_on_table(self, q_start: np.ndarray, turn_rad: float, tip_z_m: float) -> JointPath:
         """Turn the palm by ``-turn_rad`` (outwards) with its distal tip kept ``tip_z_m`` above
