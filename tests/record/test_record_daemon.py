@@ -44,6 +44,8 @@ def test_tiltd_run_records_a_log_that_replays_exactly(tmp_path: Path) -> None:
     assert log.metadata_json("tiltd.config")["control"]["hold_kp"] == 80.0
     assert "config.toml" in log.attachments
     assert any(n.startswith("firmware_profiles/") for n in log.attachments)
+    outcome = log.metadata_json("tiltd.outcome")
+    assert outcome["exit"]["error"] is None and outcome["ticks"] == n_ticks
     kinds = [m.message["kind"] for m in log.topic(names.TOPIC_EVENTS)]
     assert "stopping" in kinds and "stopped" in kinds
     ticks = [m.message["tick"] for m in log.topic(names.TOPIC_TICK)]
@@ -68,6 +70,23 @@ def test_tiltd_run_records_a_log_that_replays_exactly(tmp_path: Path) -> None:
     assert changed.first is not None
     assert (changed.first.tick, changed.first.field) == (0, "outputs.commands.1.kp")
     assert (changed.first.logged, changed.first.replayed) == (80.0, 100.0)
+
+
+def test_a_failed_run_logs_the_fault_and_its_outcome(tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    env.pop("TILTD_CONFIG", None)
+    proc = subprocess.run(
+        [sys.executable, "-m", "tiltd", "run", "--duration", "1", "--lockstep", "--set",
+         "sim.fault_motor=2", "--set", "sim.fault_after_s=0.1", "--set",
+         f"record.dir={tmp_path / 'logs'}"],
+        check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    (path,) = (tmp_path / "logs").glob("tiltd-*.mcap")
+    log = read_log(path)
+    assert log.complete
+    (fault,) = log.topic(names.TOPIC_FAULTS)
+    assert fault.message["source"] == "daemon" and fault.message["kind"] == "MotorFault"
+    assert "MotorFault" in log.metadata_json("tiltd.outcome")["exit"]["error"]
 
 
 def test_record_disabled_writes_nothing(tmp_path: Path) -> None:

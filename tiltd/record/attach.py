@@ -28,7 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tiltd.record.convert import SceneConverter, TickConverter, loop_event_message
+from tiltd import names
+from tiltd.record.convert import SceneConverter, TickConverter, loop_event_message, to_jsonable
 from tiltd.record.runlog import open_run_log
 from tiltd.record.writer import Recorder
 
@@ -94,9 +95,10 @@ class RecordingSink:
     """The daemon-facing adapter: tick and event sinks feeding one ``Recorder``."""
 
     def __init__(self, recorder: Recorder, controller: Any = None,
-                 scene: SceneConverter | None = None) -> None:
+                 scene: SceneConverter | None = None, daemon: Any = None) -> None:
         self.recorder = recorder
         self.controller = controller
+        self.daemon = daemon
         self._converter = TickConverter(scene)
 
     def on_tick(self, record: Any) -> None:
@@ -112,7 +114,21 @@ class RecordingSink:
         self.recorder.record(topic, t_ns, message)
 
     def close(self) -> None:
-        stats = self.recorder.close()
+        """Closer: the daemon's error as a fault, its run report as ``tiltd.outcome``."""
+        metadata: dict[str, Any] = {}
+        daemon = self.daemon
+        if daemon is not None:
+            t_ns = self.recorder.last_written_t_ns or 0
+            error = getattr(daemon, "error", None)
+            if error is not None:
+                self.recorder.record(names.TOPIC_FAULTS, t_ns, {
+                    "t_ns": t_ns, "source": "daemon", "kind": type(error).__name__,
+                    "message": str(error)})
+            try:
+                metadata["tiltd.outcome"] = to_jsonable(daemon.report())
+            except Exception as exc:  # noqa: BLE001 - the outcome is extra; the log must close
+                log.warning("run report not recorded: %s", exc)
+        stats = self.recorder.close(metadata=metadata)
         log.info("recorded %d messages (%d dropped) to %s", stats.written, stats.dropped,
                  ", ".join(str(p) for p in stats.files))
 
@@ -164,7 +180,7 @@ def attach(daemon: Any) -> None:
         return
     tap = StateTap(controller)
     daemon.controller = tap
-    sink = RecordingSink(recorder, tap, _scene_for(cfg.robot.description))
+    sink = RecordingSink(recorder, tap, _scene_for(cfg.robot.description), daemon)
     daemon.recorder = recorder          # for later plug-ins (teleop: /tiltd/teleop, telemetry)
     daemon.extras.sinks.append(sink.on_tick)
     daemon.extras.event_sinks.append(sink.on_event)

@@ -139,6 +139,7 @@ class Recorder:
         self._file_generation = 0          # bumped by the writer on rotation
         self._rotate_wanted_since: float | None = None   # writer: file full or old, monotonic s
         self._rotate_queued = False        # caller: a rotation marker is in the queue
+        self._final_metadata: dict[str, dict[str, str]] = {}
         self._snapshot_generation = -1
         self._snapshot_t_ns: int | None = None
         self._file = McapFile(self._base, self.options, self._metadata, self._attachments,
@@ -216,12 +217,19 @@ class Recorder:
         """The exception that stopped the writer thread, if any."""
         return self._error
 
-    def close(self, timeout_s: float = 30.0) -> RecorderStats:
-        """Drain the queue, write final statistics, finish the file.
+    def close(self, timeout_s: float = 30.0,
+              metadata: Mapping[str, Any] | None = None) -> RecorderStats:
+        """Drain the queue, write final statistics (and ``metadata``), finish the file.
+
+        Args:
+            metadata: records added at the end of the last file (e.g. the run's outcome),
+                same forms as the constructor's.
 
         Raises:
             RecordError: the writer thread failed or did not finish in ``timeout_s``.
         """
+        if not self._closing.is_set():
+            self._final_metadata = {n: as_metadata(v) for n, v in (metadata or {}).items()}
         self._closing.set()
         self._thread.join(timeout_s)
         if self._thread.is_alive():
@@ -338,7 +346,7 @@ class Recorder:
             self._file.add(names.TOPIC_RECORDER, self._stats_t_ns(),
                            encode_message(self._stats_message()))
             stats = self._stats_message()
-            self._file.close({"tiltd.recorder": {
+            self._file.close({**self._final_metadata, "tiltd.recorder": {
                 "written": str(stats["written"]), "dropped": str(stats["dropped"]),
                 "drops_by_topic": json.dumps(stats["drops_by_topic"]), "clean_close": "true"}})
         except BaseException as exc:   # reported through close()
