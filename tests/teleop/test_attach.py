@@ -92,8 +92,8 @@ def test_daemon_serves_teleop_and_deadman_stops_the_run() -> None:
         port = free_tcp_port()
         cfg = load_config(environ={}, overrides=[
             "control.wake=sleep", "control.rate_hz=500", "record.enabled=false",
-            f'zenoh.listen=["tcp/127.0.0.1:{port}"]', "teleop.deadman_s=0.3",
-            "teleop.deadman_stop_s=0.8", "teleop.telemetry_hz=50", "robot.name=bench-palm",
+            f'zenoh.listen=["tcp/127.0.0.1:{port}"]', "teleop.deadman_s=1.0",
+            "teleop.deadman_stop_s=2.0", "teleop.telemetry_hz=50", "robot.name=bench-palm",
             "control.stop_ramp_s=0.05"])
         controller = PhaseController()
         daemon = Daemon(cfg, motors=StillBus(), clock=WallClock(), controller=controller,

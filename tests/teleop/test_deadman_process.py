@@ -47,11 +47,14 @@ def finish(proc: subprocess.Popen[bytes]) -> None:
 
 def test_killed_client_protective_then_controlled_stop(tmp_path: Path) -> None:
     async def body() -> None:
-        async with served(SETTINGS) as (server, fake, ep):
+        # A generous deadman here: the check that heartbeats keep it armed must not depend
+        # on this shared machine never stalling a process for half a second.
+        settings = TeleopSettings(deadman_s=1.5, deadman_stop_s=2.5)
+        async with served(settings) as (server, fake, ep):
             proc = spawn_holder(ep, "victim", tmp_path)
             try:
                 await holder_is(server, "victim", proc)
-                await asyncio.sleep(0.8)         # heartbeats keep it armed past deadman_s
+                await asyncio.sleep(2.0)         # heartbeats keep it armed past deadman_s
                 assert not fake.protective and server.deadman.state is DeadmanState.ARMED
                 proc.kill()
                 await until(lambda: bool(fake.protective), timeout=5.0)

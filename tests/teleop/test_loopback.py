@@ -279,3 +279,16 @@ def test_commands_get_through_while_telemetry_floods_a_reader_that_never_reads()
                 await call(lazy.close)
                 await call(op.close)
     run(body())
+
+
+def test_client_heartbeat_follows_a_short_deadman() -> None:
+    async def body() -> None:
+        async with served(TeleopSettings(deadman_s=0.1, deadman_stop_s=0.5)) as (server, _f, ep):
+            c = await call(make_client, ep)          # default heartbeat 0.1 s
+            try:
+                assert (await call(c.take)).ok
+                assert c._heartbeat_s == pytest.approx(0.02)
+                await until(lambda: server.counters["heartbeats"] >= 10)
+            finally:
+                await call(c.close)
+    run(body())

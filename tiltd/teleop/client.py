@@ -105,7 +105,13 @@ class TeleopClient:
 
     # Convenience wrappers, one per op.
     def take(self) -> Reply:
-        return self.send("control_take")
+        """Take control; beat at least five times per the daemon's deadman time from now on."""
+        reply = self.send("control_take")
+        deadman_s = reply.data.get("deadman_s")
+        if reply.ok and isinstance(deadman_s, (int, float)) and deadman_s > 0 \
+                and self._heartbeat_s > 0:
+            self._heartbeat_s = min(self._heartbeat_s, float(deadman_s) / 5.0)
+        return reply
 
     def release_control(self) -> Reply:
         return self.send("control_release")
