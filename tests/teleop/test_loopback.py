@@ -133,9 +133,16 @@ def test_telemetry_ring_and_events() -> None:
                 for i in range(200):
                     sent += server.publish_telemetry({"i": i, "q1_rad": 0.0})
                     await asyncio.sleep(0.001)
-                await asyncio.sleep(0.2)
-                t = await call(c.latest_telemetry)
-                assert t is not None and t["v"] == 1 and t["i"] == 199
+                newest: list[dict[str, object]] = []
+
+                def got_last() -> bool:
+                    t = c.latest_telemetry()
+                    if t is not None:
+                        newest.append(t)
+                    return bool(newest) and newest[-1]["i"] == 199
+                await until(got_last, timeout=5.0)
+                t = newest[-1]
+                assert t["v"] == 1 and len(newest) < 200   # the ring dropped old samples
                 assert t["teleop"]["holder"] == c.client_id
                 # The ring kept only the newest samples: nothing more to read.
                 assert await call(c.latest_telemetry) is None
