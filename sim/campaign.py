@@ -65,7 +65,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     obj = resolve_object(scenario, obj)
     plant = PalmPlant(robot, scenario, obj)
     ctl = PickController(robot, obj, scenario.support_angle_rad, params)
-    home = ctl.approach.q[0] + np.array([0.05, 0.12])
+    home = ctl.home_q()
     plant.set_motor_angles((float(home[0]), float(home[1])))
     ids = (ctl.crank_id, ctl.palm_id)
     st = ctl.initial_state(0, (float(home[0]), float(home[1])))

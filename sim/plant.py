@@ -261,3 +261,24 @@ class PalmPlant:
             "on_palm": fc > 0.0,
             "q_rad": [self.joint_state(m)[0] for m in self.motor_ids],
         }
+
+
+def plant_from_config(cfg: Any) -> PalmPlant:
+    """The palm plant for a deployment config (``tiltd.config.DaemonConfig``): robot from
+    ``robot.description``, scenario from ``sim.scenario``, rotor inertia and gear losses from
+    each motor's firmware profile; the linkage starts at the pick's home pose."""
+    from tiltd.control.controller import PickController
+    from tiltd.profiles import load_profile
+    from tiltd.robot import load_robot
+
+    robot = load_robot(cfg.robot.description)
+    scenario = load_scenario(cfg.sim.scenario)
+    mech: dict[int, MotorMechanics] = {}
+    for m in cfg.motors:
+        pm = load_profile(m.profile).mechanics
+        mech[int(m.id)] = MotorMechanics(pm.rotor_inertia_kg_m2, pm.gear_ratio,
+                                         pm.viscous_nm_s_rad, pm.coulomb_nm)
+    obj = resolve_object(scenario)
+    home = PickController(robot, obj, scenario.support_angle_rad).home_q()
+    return PalmPlant(robot, scenario, obj, mech, q0=(float(home[0]), float(home[1])))
+

@@ -15,7 +15,9 @@ tuck (planned from the end-of-tilt estimate), lift, hold, release.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -25,12 +27,34 @@ from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.control.phases import MODES, MOVING, PickParams, clip_command
 from tiltd.control.plan import JointPath, PickPlanner
 from tiltd.control.trajectories import TimeLaw
-from tiltd.control.types import ControllerInputs, ControllerOutputs, ControllerState, Event
+from tiltd.control.types import (
+    ControllerInputs,
+    ControllerOutputs,
+    ControllerState,
+    Event,
+    MotorSample,
+)
 from tiltd.errors import ControlError, PlanningError
 from tiltd.kinematics import Kinematics, arc_point
 from tiltd.robot import RobotDescription
 
 NS = 1_000_000_000
+_ALIASES = {"autonomous_pick": "pick", "start_pick": "pick", "stop": "abort",
+            "emergency_stop": "estop", "e-stop": "estop"}
+
+
+def command_name(command: Any | None) -> str | None:
+    """The controller's name for an operator command: "pick", "abort", "estop", "release",
+    "reset"; anything else passes through (and is refused with an event)."""
+    if command is None:
+        return None
+    if isinstance(command, Mapping):
+        command = command.get("cmd") or command.get("op") or command.get("name")
+    elif not isinstance(command, str):
+        command = getattr(command, "name", None) or getattr(command, "op", None) or str(command)
+    name = str(command).strip().lower()
+    name = _ALIASES.get(name, name)
+    return name
 
 
 class PickController:
@@ -64,9 +88,27 @@ class PickController:
         self._cache: dict[tuple[object, ...], object] = {}
 
     # ------------------------------------------------------------------ helpers
-    def initial_state(self, t_ns: int = 0, q: tuple[float, float] = (0.0, 0.0)
-                      ) -> ControllerState:
+    def home_q(self) -> np.ndarray:
+        """(crank, palm) motor angles of the home pose: clear of the object, near the slam."""
+        return self.approach.q[0] + np.array([0.05, 0.12])
+
+    def initial_state(self, t_ns: int | ControllerInputs = 0,
+                      q: tuple[float, float] = (0.0, 0.0)) -> ControllerState:
+        """The idle state holding ``q`` (or, given the first tick's inputs, where it found the
+        motors: the daemon's ``initial_state(inputs)``)."""
+        if isinstance(t_ns, ControllerInputs):
+            m = t_ns.motors
+            return ControllerState(t_phase_ns=t_ns.t_ns,
+                                   q_hold=(m[self.crank_id].q_rad, m[self.palm_id].q_rad))
         return ControllerState(t_phase_ns=t_ns, q_hold=q)
+
+    def make_inputs(self, t_ns: int, motors: Mapping[int, Any], command: Any | None
+                    ) -> ControllerInputs:
+        """Pack one daemon tick: motor states (anything with q_rad, dq_rad_s, tau_nm) and the
+        pending operator command (a name, or a dict/object carrying one)."""
+        samples = {int(i): MotorSample(float(s.q_rad), float(s.dq_rad_s), float(s.tau_nm))
+                   for i, s in motors.items()}
+        return ControllerInputs(int(t_ns), samples, command_name(command))
 
     def tuck_plan(self, theta: float, q_crank: float, q_palm: float) -> JointPath:
         """First tuck segment from an end-of-tilt state: the palm turns outwards about Y while
