@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import os
 import subprocess
 import sys
@@ -19,20 +20,34 @@ from tiltd.record.reader import read_log
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _run_daemon(tmp_path: Path, *extra: str, duration_s: float = 0.2) -> Path:
-    env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    env.pop("TILTD_CONFIG", None)
-    proc = subprocess.run(
-        [sys.executable, "-m", "tiltd", "run", "--duration", str(duration_s), "--lockstep",
-         "--set", f"record.dir={tmp_path / 'logs'}", *extra],
-        check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
+def _run_daemon(tmp_path: Path, *extra: str, duration_s: float = 0.2,
+                expect_ok: bool = True) -> Path:
+    """``tiltd run`` in this process, lockstep, the inertia plant, and of the plug-ins only
+    recording: the daemon's own hold controller, whatever state the pick's code is in."""
+    from tiltd.config import load_config
+    from tiltd.runtime import daemon as daemon_module
+
+    overrides = ["sim.lockstep=true", 'sim.plant="inertia"', "zenoh.enabled=false",
+                 f'record.dir="{tmp_path / "logs"}"', *extra]
+    cfg = load_config(None, environ={}, overrides=overrides)
+    saved = daemon_module.ATTACH_MODULES
+    daemon_module.ATTACH_MODULES = ("tiltd.record.attach",)
+    try:
+        d = daemon_module.Daemon(cfg, install_signals=False, attach=True)
+
+        async def run() -> int:
+            return await asyncio.wait_for(d.run(duration_s), 60.0)
+
+        code = asyncio.run(run())
+    finally:
+        daemon_module.ATTACH_MODULES = saved
+    assert (code == 0) == expect_ok, d.error
     (path,) = (tmp_path / "logs").glob("tiltd-*.mcap")
     return path
 
 
 def test_tiltd_run_records_a_log_that_replays_exactly(tmp_path: Path) -> None:
-    path = _run_daemon(tmp_path, "--set", "control.hold_kp=80.0", duration_s=1.0)
+    path = _run_daemon(tmp_path, "control.hold_kp=80.0", duration_s=1.0)
     info = log_info(path)
     assert info.complete and info.dropped == 0
     counts = {t.topic: t.messages for t in info.topics}
@@ -40,7 +55,17 @@ def test_tiltd_run_records_a_log_that_replays_exactly(tmp_path: Path) -> None:
     assert n_ticks > 300
     assert counts[names.TOPIC_MOTOR_CMD] == counts[names.TOPIC_MOTOR_STATE] == n_ticks
     log = read_log(path)
-    assert log.metadata["tiltd.controller"]["factory"] == "tiltd.record.attach:hold_replay_controller"
+    assert log.metadata["tiltd.controller"] == {
+        "factory": "tiltd.record.attach:hold_replay_controller",
+        "class": "tiltd.runtime.controller.HoldController"}
+    # raw frames: each tick's 2 commands and 2 replies (start-up frames come with tick 0,
+    # the stop's after the last tick)
+    raw = log.topic(names.TOPIC_CAN_RAW)
+    assert len(raw) == n_ticks + 1
+    mid = raw[n_ticks // 2].message
+    assert sorted((f["dir"], f["arbitration_id"]) for f in mid["frames"]) == [
+        ("rx", 0), ("rx", 0), ("tx", 1), ("tx", 2)]
+    assert all(len(f["data_hex"]) in (12, 16) for f in mid["frames"])
     assert log.metadata_json("tiltd.config")["control"]["hold_kp"] == 80.0
     assert "config.toml" in log.attachments
     assert any(n.startswith("firmware_profiles/") for n in log.attachments)
@@ -73,20 +98,28 @@ def test_tiltd_run_records_a_log_that_replays_exactly(tmp_path: Path) -> None:
 
 
 def test_a_failed_run_logs_the_fault_and_its_outcome(tmp_path: Path) -> None:
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    env.pop("TILTD_CONFIG", None)
-    proc = subprocess.run(
-        [sys.executable, "-m", "tiltd", "run", "--duration", "1", "--lockstep", "--set",
-         "sim.fault_motor=2", "--set", "sim.fault_after_s=0.1", "--set",
-         f"record.dir={tmp_path / 'logs'}"],
-        check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
-    assert proc.returncode != 0
-    (path,) = (tmp_path / "logs").glob("tiltd-*.mcap")
+    path = _run_daemon(tmp_path, "sim.fault_motor=2", "sim.fault_after_s=0.1", duration_s=1.0,
+                       expect_ok=False)
     log = read_log(path)
     assert log.complete
     (fault,) = log.topic(names.TOPIC_FAULTS)
     assert fault.message["source"] == "daemon" and fault.message["kind"] == "MotorFault"
     assert "MotorFault" in log.metadata_json("tiltd.outcome")["exit"]["error"]
+
+
+def test_the_tiltd_run_command_leaves_a_complete_log(tmp_path: Path) -> None:
+    # the real command with every plug-in: the log is complete whatever the controller did
+    env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    env.pop("TILTD_CONFIG", None)
+    subprocess.run(
+        [sys.executable, "-m", "tiltd", "run", "--duration", "0.1", "--lockstep", "--set",
+         "zenoh.enabled=false", "--set", f"record.dir={tmp_path / 'logs'}"],
+        check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    (path,) = (tmp_path / "logs").glob("tiltd-*.mcap")
+    info = log_info(path)
+    assert info.complete and info.dropped == 0
+    assert {"tiltd.config", "tiltd.run", "tiltd.outcome"} <= set(info.metadata)
+    assert "config.toml" in info.attachments
 
 
 def test_record_disabled_writes_nothing(tmp_path: Path) -> None:

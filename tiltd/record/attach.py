@@ -7,7 +7,10 @@ run facts (``daemon.run_info`` if another part set it: object, tilt_control, ...
 a tick sink, a loop-event sink and a closer to ``daemon.extras``, and sets
 ``daemon.recorder`` so that plug-ins attached later (teleop) can ``record()`` their topics
 (``/tiltd/teleop``, ``/tiltd/telemetry``, ``/tiltd/faults``). With a loadable robot
-description the log also gets the Foxglove scene (``/tf`` 50 Hz, ``/scene`` 10 Hz).
+description the log also gets the Foxglove scene (``/tf`` 50 Hz, ``/scene`` 10 Hz); with a
+motor bus that has ``frame_hook`` (``tiltd.bus.MotorBus``), every raw frame
+(``/tiltd/can/raw``, one message per tick). At close: a daemon error as a ``/tiltd/faults``
+message and ``daemon.report()`` as metadata ``tiltd.outcome``.
 
 The tick sink costs the tick one closure and one deque append: the ``TickRecord`` holds
 immutable references, and ``tiltd.record.convert`` turns it into messages on the writer
@@ -23,13 +26,19 @@ from __future__ import annotations
 
 import importlib.resources
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from tiltd import names
-from tiltd.record.convert import SceneConverter, TickConverter, loop_event_message, to_jsonable
+from tiltd.record.convert import (
+    SceneConverter,
+    TickConverter,
+    frames_message,
+    loop_event_message,
+    to_jsonable,
+)
 from tiltd.record.runlog import open_run_log
 from tiltd.record.writer import Recorder
 
@@ -91,14 +100,37 @@ class StateTap:
         return self.inner.step(state, inputs)
 
 
+class FrameTap:
+    """The motor bus's ``frame_hook``: collects raw frames until the tick sink takes them.
+
+    One tuple append per frame on the caller's thread; the frames of a tick (and of the
+    start-up before the first tick) go out with that tick as ``/tiltd/can/raw``.
+    """
+
+    def __init__(self, chain: Callable[[str, int, Any], None] | None = None) -> None:
+        self.frames: list[tuple[str, int, Any]] = []
+        self.chain = chain
+
+    def __call__(self, direction: str, t_ns: int, frame: Any) -> None:
+        self.frames.append((direction, t_ns, frame))
+        if self.chain is not None:
+            self.chain(direction, t_ns, frame)
+
+    def take(self) -> list[tuple[str, int, Any]]:
+        frames, self.frames = self.frames, []
+        return frames
+
+
 class RecordingSink:
     """The daemon-facing adapter: tick and event sinks feeding one ``Recorder``."""
 
     def __init__(self, recorder: Recorder, controller: Any = None,
-                 scene: SceneConverter | None = None, daemon: Any = None) -> None:
+                 scene: SceneConverter | None = None, daemon: Any = None,
+                 frames: FrameTap | None = None) -> None:
         self.recorder = recorder
         self.controller = controller
         self.daemon = daemon
+        self.frames = frames
         self._converter = TickConverter(scene)
 
     def on_tick(self, record: Any) -> None:
@@ -106,8 +138,9 @@ class RecordingSink:
         state = None
         if self.controller is not None and self.recorder.snapshot_due(int(record.deadline_ns)):
             state = getattr(self.controller, "last_state_before_step", None)
+        frames = self.frames.take() if self.frames is not None else None
         convert = self._converter.tick_messages
-        self.recorder.record_deferred("/tiltd/tick", lambda: convert(record, state))
+        self.recorder.record_deferred(names.TOPIC_TICK, lambda: convert(record, state, frames))
 
     def on_event(self, event: Any) -> None:
         topic, t_ns, message = loop_event_message(event)
@@ -116,6 +149,11 @@ class RecordingSink:
     def close(self) -> None:
         """Closer: the daemon's error as a fault, its run report as ``tiltd.outcome``."""
         metadata: dict[str, Any] = {}
+        if self.frames is not None and self.frames.frames:      # the stop's frames
+            last = self.frames.take()
+            t_last = int(last[-1][1])
+            self.recorder.record(names.TOPIC_CAN_RAW, t_last,
+                                 {"t_ns": t_last, "frames": frames_message(last)})
         daemon = self.daemon
         if daemon is not None:
             t_ns = self.recorder.last_written_t_ns or 0
@@ -133,6 +171,16 @@ class RecordingSink:
                  ", ".join(str(p) for p in stats.files))
 
 
+def _tap_frames(daemon: Any) -> FrameTap | None:
+    """Hook a FrameTap into the motor bus when it offers ``frame_hook`` (``tiltd.bus``)."""
+    bus = getattr(daemon, "_motors", None)
+    if bus is None or not hasattr(bus, "frame_hook"):
+        return None
+    tap = FrameTap(bus.frame_hook)
+    bus.frame_hook = tap
+    return tap
+
+
 def _scene_for(description: str) -> SceneConverter | None:
     try:
         from tiltd.robot import load_robot
@@ -141,6 +189,14 @@ def _scene_for(description: str) -> SceneConverter | None:
     except Exception as exc:  # noqa: BLE001 - the scene is optional; the log is not
         log.warning("no Foxglove scene in the log (robot %r): %s", description, exc)
         return None
+
+
+def controller_class_of(controller: Any) -> str:
+    """``module.QualName`` of the controller (through wrappers that have ``inner``)."""
+    while hasattr(controller, "inner") and not isinstance(controller, type):
+        controller = controller.inner
+    cls = type(controller)
+    return f"{cls.__module__}.{cls.__qualname__}"
 
 
 def replay_factory_of(controller: Any) -> str | None:
@@ -175,12 +231,14 @@ def attach(daemon: Any) -> None:
     recorder = open_run_log(cfg.record, config=cfg.to_dict(), config_toml=to_toml(cfg),
                             firmware_profiles=profiles,
                             robot_description=_robot_text(cfg.robot.description),
-                            controller_factory=factory, run=run)
+                            controller_factory=factory, run=run,
+                            controller_class=controller_class_of(controller))
     if recorder is None:
         return
     tap = StateTap(controller)
     daemon.controller = tap
-    sink = RecordingSink(recorder, tap, _scene_for(cfg.robot.description), daemon)
+    frames = _tap_frames(daemon)
+    sink = RecordingSink(recorder, tap, _scene_for(cfg.robot.description), daemon, frames)
     daemon.recorder = recorder          # for later plug-ins (teleop: /tiltd/teleop, telemetry)
     daemon.extras.sinks.append(sink.on_tick)
     daemon.extras.event_sinks.append(sink.on_event)

@@ -3,7 +3,7 @@
 ``tick_messages`` maps one ``tiltd.runtime.scheduler.TickRecord`` to the per-tick topics of
 ``tiltd.record.schemas``: ``/tiltd/tick`` (inputs, outputs, phase, loop mode, timing),
 ``/tiltd/motor/command`` (the commands this tick's exchange sent), ``/tiltd/motor/state``
-(the replies), ``/tiltd/estimate`` (when the outputs carry theta/delta) and ``/tiltd/events``
+(the replies), ``/tiltd/can/raw`` (the raw frames since the previous tick, when given), ``/tiltd/estimate`` (when the outputs carry theta/delta) and ``/tiltd/events``
 (the outputs' events and phase changes), and with a ``SceneConverter`` the Foxglove scene
 (``/tf``, ``/scene``) from the motor positions. ``to_jsonable`` turns controller objects into JSON
 values: ``to_dict()`` where defined, dataclass fields otherwise, mapping keys as strings.
@@ -101,9 +101,11 @@ class TickConverter:
         self.last_phase: str | None = None
         self.scene = scene
 
-    def tick_messages(self, record: Any, state: Any = None) -> list[Item]:
+    def tick_messages(self, record: Any, state: Any = None,
+                      frames: list[tuple[str, int, Any]] | None = None) -> list[Item]:
         """The messages of one tick (``record`` is a ``TickRecord``; ``state`` the controller
-        state before the step when the caller has it, else None)."""
+        state before the step when the caller has it, else None; ``frames`` the raw CAN
+        frames since the previous tick as ``(dir, t_ns, Frame)``)."""
         t_ns = int(record.deadline_ns)
         outputs = to_jsonable(record.outputs)
         if not isinstance(outputs, dict):
@@ -125,6 +127,9 @@ class TickConverter:
         items.append((names.TOPIC_MOTOR_STATE, t_ns, {"t_ns": t_ns, "tick": int(record.tick),
                       "states": [{"motor_id": int(i), **to_jsonable(s)}
                                  for i, s in sorted(record.motors.items())]}))
+        if frames:
+            items.append((names.TOPIC_CAN_RAW, t_ns, {"t_ns": t_ns, "tick": int(record.tick),
+                                                      "frames": frames_message(frames)}))
         est = _estimate(outputs)
         if est is not None:
             items.append((names.TOPIC_ESTIMATE, t_ns, {"t_ns": t_ns, "theta_rad": est[0],
@@ -140,6 +145,12 @@ class TickConverter:
         if self.scene is not None:
             items.extend(self.scene.messages(t_ns, int(record.tick), record.motors))
         return items
+
+
+def frames_message(frames: list[tuple[str, int, Any]]) -> list[dict[str, Any]]:
+    """``/tiltd/can/raw`` frame entries from ``(dir, t_ns, Frame)`` tuples."""
+    return [{"dir": d, "arbitration_id": int(f.arbitration_id), "data_hex": bytes(f.data).hex(),
+             "t_ns": int(t)} for d, t, f in frames]
 
 
 def loop_event_message(event: Any) -> Item:

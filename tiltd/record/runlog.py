@@ -5,7 +5,8 @@ config, firmware profile files, robot description, the replay factory, run facts
 ``Recorder`` whose every file explains itself:
 
 metadata ``tiltd.config`` (effective config, JSON), ``tiltd.run`` (object, tilt_control,
-scenario, mode, friction, alpha_deg...), ``tiltd.controller`` (``factory``), ``tiltd.versions``
+scenario, mode, friction, alpha_deg...), ``tiltd.controller`` (``factory`` for replay,
+``class`` the controller's qualified class name), ``tiltd.versions``
 (tiltd, python, mcap, platform and the caller's extras, e.g. firmware versions);
 attachments ``config.toml``, ``firmware_profiles/<name>.toml``, ``robot/<name>``.
 """
@@ -21,15 +22,21 @@ from tiltd.record.writer import Recorder, RecorderOptions
 
 def run_metadata(config: Mapping[str, Any] | None = None, run: Mapping[str, Any] | None = None,
                  controller_factory: str | None = None,
-                 versions: Mapping[str, str] | None = None) -> dict[str, Any]:
+                 versions: Mapping[str, str] | None = None,
+                 controller_class: str | None = None) -> dict[str, Any]:
     """The metadata records of a run log (see the module docstring)."""
     meta: dict[str, Any] = {}
     if config is not None:
         meta["tiltd.config"] = dict(config)
     if run is not None:
         meta["tiltd.run"] = dict(run)
+    controller: dict[str, str] = {}
     if controller_factory is not None:
-        meta["tiltd.controller"] = {"factory": controller_factory}
+        controller["factory"] = controller_factory
+    if controller_class is not None:
+        controller["class"] = controller_class
+    if controller:
+        meta["tiltd.controller"] = controller
     if versions is not None:
         meta["tiltd.versions"] = {str(k): str(v) for k, v in versions.items()}
     return meta
@@ -56,7 +63,7 @@ def open_run_log(section: Any, *, base_dir: str | Path | None = None,
                  firmware_profiles: Mapping[str, str | bytes] | None = None,
                  robot_description: tuple[str, str | bytes] | None = None,
                  controller_factory: str | None = None, run: Mapping[str, Any] | None = None,
-                 versions: Mapping[str, str] | None = None,
+                 versions: Mapping[str, str] | None = None, controller_class: str | None = None,
                  **option_overrides: Any) -> Recorder | None:
     """A recorder for one run from a ``RecordSection``; None when recording is disabled.
 
@@ -75,6 +82,7 @@ def open_run_log(section: Any, *, base_dir: str | Path | None = None,
         directory = Path(base_dir) / directory
     options = RecorderOptions.from_section(section, **option_overrides)
     return Recorder(directory, options,
-                    metadata=run_metadata(config, run, controller_factory, versions),
+                    metadata=run_metadata(config, run, controller_factory, versions,
+                                          controller_class),
                     attachments=run_attachments(config_toml, firmware_profiles,
                                                 robot_description))

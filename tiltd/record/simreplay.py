@@ -24,6 +24,8 @@ from tiltd import names
 from tiltd.errors import RecordError
 from tiltd.record.reader import LogContents, read_log
 
+HOLD_CLASS = "tiltd.runtime.controller.HoldController"   # logs of the daemon's own controller
+
 
 @dataclass(slots=True)
 class SimComparison:
@@ -175,13 +177,15 @@ def replay_in_sim(path: str | Path, out: str | Path | None = None) -> SimCompari
             "realtime.sched_fifo=false", "realtime.mlockall=false", "zenoh.enabled=false"])
         cfg = replace(cfg, record=replace(cfg.record, enabled=True, dir=str(rec_dir)))
         daemon = Daemon(cfg, install_signals=False, attach=False)
-        try:
-            import tiltd.control.attach as control_attach  # the pick, when it exists
-        except ModuleNotFoundError as exc:
-            if exc.name != "tiltd.control.attach":
-                raise
-        else:
-            control_attach.attach(daemon)
+        logged_class = logged.metadata.get("tiltd.controller", {}).get("class", "")
+        if logged_class != HOLD_CLASS:
+            try:
+                import tiltd.control.attach as control_attach  # the pick, when it exists
+            except ModuleNotFoundError as exc:
+                if exc.name != "tiltd.control.attach":
+                    raise
+            else:
+                control_attach.attach(daemon)
         wrapper = _CommandReplayer(daemon.controller, commands, stop_tick, daemon)
         daemon.controller = wrapper
         record_attach.attach(daemon)
