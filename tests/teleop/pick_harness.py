@@ -31,12 +31,22 @@ class PickRun:
 
 
 def run_teleop_pick(endpoint: str, script: Path, robot: str = "palm",
-                    timeout_s: float = 120.0) -> PickRun:
+                    timeout_s: float = 120.0, wait_s: float = 5.0) -> PickRun:
     proc = subprocess.run(
         [sys.executable, "-m", "tiltd", "teleop", "--connect", endpoint, "--robot", robot,
-         "--script", str(script)],
+         "--script", str(script), "--wait", str(wait_s)],
         cwd=REPO, capture_output=True, text=True, timeout=timeout_s, check=False,
         env={**os.environ, "PYTHONPATH": str(REPO)})
     m = re.search(r"commands: (\d+) sent, (\d+) acked, (\d+) refused", proc.stdout)
     sent, acked, refused = (int(g) for g in m.groups()) if m else (0, 0, 0)
     return PickRun(proc.returncode, sent, acked, refused, proc.stdout, proc.stderr)
+
+
+def start_daemon(endpoint: str, *extra: str) -> subprocess.Popen[str]:
+    """``tiltd run`` on the simulator in lockstep, serving teleop on ``endpoint``."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "tiltd", "run", "--lockstep", "--duration", "600",
+         "--set", f'zenoh.listen=["{endpoint}"]', "--set", "record.enabled=false", *extra],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**{k: v for k, v in os.environ.items() if k != "TILTD_CONFIG"},
+             "PYTHONPATH": str(REPO)})
