@@ -160,3 +160,26 @@ def test_taken_port_degrades_on_the_simulator_and_fails_on_hardware() -> None:
         finally:
             squatter.close()
     asyncio.run(asyncio.wait_for(body(), 30))
+
+
+def test_estop_on_a_controller_without_one_stops_the_run() -> None:
+    async def body() -> None:
+        port = free_tcp_port()
+        cfg = load_config(environ={}, overrides=[
+            "control.wake=sleep", "control.rate_hz=500", "record.enabled=false",
+            f'zenoh.listen=["tcp/127.0.0.1:{port}"]', "control.stop_ramp_s=0.05"])
+        daemon = Daemon(cfg, motors=StillBus(), clock=WallClock(), notifier=Notifier({}),
+                        install_signals=False)      # the plain hold controller
+        attach(daemon)
+        run = asyncio.create_task(daemon.run(None))
+        client = await call(make_client, f"tcp/127.0.0.1:{port}")
+        try:
+            assert (await call(client.estop)).ok     # no control needed for the e-stop
+            assert await asyncio.wait_for(run, 10.0) == 0
+            assert "emergency stop from " + client.client_id in daemon.stop_reason
+        finally:
+            await call(client.close)
+            if not run.done():
+                daemon.loop.request_stop("test over")
+                await asyncio.wait_for(run, 10.0)
+    asyncio.run(asyncio.wait_for(body(), 60))

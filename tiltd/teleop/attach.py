@@ -5,7 +5,9 @@ When ``[zenoh] enabled``, adds to ``daemon.extras``: a task that opens the zenoh
 settings, a tick sink publishing telemetry at ``telemetry_hz``, a loop-event sink publishing
 events, and a closer. Teleop commands reach the controller as the strings its step reads
 (``controller_command``); the reply waits for the tick that consumed the command and is a
-refusal when the controller emitted a ``refused`` event on it. The e-stop is acked at once.
+refusal when the controller emitted a ``refused`` event on it. The e-stop is acked at once;
+when the controller does not enter its ``estop`` phase on it (the plain hold controller),
+the loop's controlled stop ends the run instead.
 On the simulator a session that cannot open (the port is taken) is logged and the run goes on
 without teleop; on hardware (``[sim] enabled = false``) it fails the run.
 The deadman's protective stop is the loop's hold (``ControlLoop.protective_stop``), its
@@ -72,6 +74,7 @@ class DaemonTeleop:
         self._session: Any = None
         self._pending: tuple[str, asyncio.Future[Reply]] | None = None
         self._deadman_hold = False
+        self._estop_from: str | None = None
 
     # ---- daemon hooks ------------------------------------------------------------------
     async def serve(self, daemon: Any) -> None:
@@ -99,6 +102,11 @@ class DaemonTeleop:
 
     def on_tick(self, record: Any) -> None:
         """Tick sink: resolve a consumed command; publish telemetry every N ticks."""
+        if self._estop_from is not None and getattr(record.inputs, "command", None) == "estop":
+            who, self._estop_from = self._estop_from, None
+            if getattr(record.outputs, "phase", None) != "estop" and self.daemon.loop is not None:
+                # A controller without an e-stop of its own: stop the run (ramp to zero).
+                self.daemon.loop.request_stop(f"emergency stop from {who}")
         if self._pending is not None and getattr(record.inputs, "command", None) is not None:
             text, fut = self._pending
             if record.inputs.command == text:
@@ -147,6 +155,7 @@ class DaemonTeleop:
         text = controller_command(cmd)
         if cmd.op == "estop":
             loop.submit_command(text)
+            self._estop_from = cmd.client
             return Reply.ack({"estop": True})
         if loop.stop_requested:
             return Reply.refuse("the daemon is stopping")
