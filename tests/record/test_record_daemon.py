@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 from tiltd import names
 from tiltd.codec.types import MotorCommand
@@ -208,3 +209,42 @@ def test_command_replayer_feeds_logged_commands_by_tick() -> None:
         wrapper.make_inputs(k, {}, "live")
     assert seen == ["live", ("cmd", "jog"), "live", ("cmd", "tilt")]
     assert wrapper.replayed == 2 and stops == ["replay: the log stopped here"]
+
+
+def test_config_from_dict_round_trips() -> None:
+    from dataclasses import replace
+
+    from tiltd.config import DaemonConfig
+    from tiltd.record.attach import config_from_dict
+
+    cfg = DaemonConfig()
+    cfg = replace(cfg, control=replace(cfg.control, hold_kp=55.0),
+                  realtime=replace(cfg.realtime, cpu_affinity=(1,)))
+    assert config_from_dict(cfg.to_dict()) == cfg
+
+
+def test_plugin_replay_factory_rebuilds_the_plugged_controller(tmp_path: Path,
+                                                               monkeypatch: Any) -> None:
+    from tiltd.config import DaemonConfig
+    from tiltd.record import attach as record_attach
+    from tiltd.record.toy import ToyController, ToyRun
+    from tiltd.record.writer import Recorder
+
+    monkeypatch.setattr(record_attach, "CONTROL_PLUGIN", "tests.record.toy_plugin")
+    assert record_attach.replay_factory_of(ToyController()) == record_attach.PLUGIN_FACTORY
+    config = DaemonConfig().to_dict()
+    config["control"]["hold_kp"] = 80.0
+    paths = {}
+    for name, kp_logged in (("same", 80.0), ("changed", 90.0)):
+        config["control"]["hold_kp"] = kp_logged
+        path = tmp_path / f"{name}.mcap"
+        rec = Recorder(path, metadata={"tiltd.config": config, "tiltd.controller": {
+            "factory": record_attach.PLUGIN_FACTORY}})
+        run = ToyRun(rec, ToyController(kp=8.0))
+        for k in range(400):
+            run.tick(k * 1_000_000)
+        rec.close()
+        paths[name] = path
+    assert replay.check_log(str(paths["same"])).ok
+    changed = replay.check_log(str(paths["changed"]))
+    assert changed.first is not None and changed.first.field == "outputs.commands.1.t_ff_nm"

@@ -19,7 +19,10 @@ controller in a ``StateTap`` that remembers the state each step received, and th
 it as ``state`` when ``snapshot_due`` (first tick, every second, after a rotation). Replay
 starts at tick 0 or at any snapshot and compares the later snapshots.
 
-Replay factory of the hold controller: ``tiltd.record.attach:hold_replay_controller``.
+Replay factories: ``tiltd.record.attach:hold_replay_controller`` (the daemon's hold
+controller) and ``tiltd.record.attach:plugin_replay_controller`` (any controller the control
+plug-in installed, rebuilt from the logged config; used unless the controller names its own
+``replay_factory``).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from tiltd import names
+from tiltd.errors import RecordError
 from tiltd.record.convert import (
     SceneConverter,
     TickConverter,
@@ -45,6 +49,8 @@ from tiltd.record.writer import Recorder
 log = logging.getLogger(__name__)
 
 HOLD_FACTORY = "tiltd.record.attach:hold_replay_controller"
+PLUGIN_FACTORY = "tiltd.record.attach:plugin_replay_controller"
+CONTROL_PLUGIN = "tiltd.control.attach"     # what PLUGIN_FACTORY rebuilds the controller with
 
 
 def _profile_text(name_or_path: str) -> tuple[str, str] | None:
@@ -201,13 +207,13 @@ def controller_class_of(controller: Any) -> str:
 
 def replay_factory_of(controller: Any) -> str | None:
     """The replay factory spec of a controller: its ``replay_factory`` attribute, the hold
-    controller's, or None."""
+    controller's, else the one that rebuilds the controller through the control plug-in."""
     from tiltd.runtime.controller import HoldController
 
     factory = getattr(controller, "replay_factory", None)
-    if factory is None and isinstance(controller, HoldController):
-        factory = HOLD_FACTORY
-    return str(factory) if factory is not None else None
+    if factory is None:
+        factory = HOLD_FACTORY if isinstance(controller, HoldController) else PLUGIN_FACTORY
+    return str(factory)
 
 
 def attach(daemon: Any) -> None:
@@ -244,6 +250,57 @@ def attach(daemon: Any) -> None:
     daemon.extras.event_sinks.append(sink.on_event)
     daemon.extras.closers.append(sink.close)
     log.info("recording to %s", recorder.stats.files[0])
+
+
+# -- replay factories --------------------------------------------------------------------------
+
+def config_from_dict(config: Mapping[str, Any]) -> Any:
+    """A ``DaemonConfig`` from its ``to_dict()`` (the logged ``tiltd.config``)."""
+    import dataclasses
+    import typing
+
+    from tiltd.config import DaemonConfig, MotorSection
+
+    def build(cls: Any, values: Mapping[str, Any]) -> Any:
+        names_ = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: tuple(v) if isinstance(v, list) else v
+                      for k, v in values.items() if k in names_})
+
+    hints = typing.get_type_hints(DaemonConfig)
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(DaemonConfig):
+        if f.name not in config:
+            continue
+        if f.name == "motors":
+            kwargs["motors"] = tuple(build(MotorSection, m) for m in config["motors"])
+        else:
+            kwargs[f.name] = build(hints[f.name], config[f.name])
+    return DaemonConfig(**kwargs)
+
+
+def plugin_replay_controller(config: Mapping[str, Any]) -> Any:
+    """Replay factory for a controller another plug-in installed (the pick's): rebuild it the
+    way ``tiltd run`` did, through ``CONTROL_PLUGIN.attach`` on a stand-in daemon with the
+    logged config, and take the state and inputs classes (with ``from_dict``) from the type
+    hints of its ``step(state, inputs)``."""
+    import importlib
+    import inspect
+    import types
+    import typing
+
+    from tiltd.record.replay import DataclassController
+
+    stand_in = types.SimpleNamespace(cfg=config_from_dict(config), controller=None,
+                                     run_info=None)
+    importlib.import_module(CONTROL_PLUGIN).attach(stand_in)
+    controller = stand_in.controller
+    if controller is None:
+        raise RecordError(f"{CONTROL_PLUGIN}.attach installed no controller to replay")
+    step = type(controller).step
+    params = list(inspect.signature(step).parameters)[1:3]
+    hints = typing.get_type_hints(step)
+    state_cls, inputs_cls = hints[params[0]], hints[params[1]]
+    return DataclassController(controller.step, state_cls, inputs_cls)
 
 
 # -- replay of the hold controller ----------------------------------------------------------
