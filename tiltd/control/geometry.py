@@ -65,24 +65,27 @@ class SceneGeometry:
         self.side_normal_body = np.array([side[1], -side[0]]) / self.side_len   # outward
         self.wall_normal = np.array([math.sin(self.alpha), -math.cos(self.alpha)])  # into room
 
-    def pose(self, theta_rad: float) -> ObjectPose:
-        """Object pose at tilt theta with A on the table and the object touching the wall."""
+    def pose(self, theta_rad: float, lift_m: float = 0.0) -> ObjectPose:
+        """Object pose at tilt theta touching the wall, corner A ``lift_m`` above the table
+        (0: on it; the object can also be wedged between wall and palm with A free)."""
         c, s = math.cos(theta_rad), math.sin(theta_rad)
         n = self.wall_normal
         best = min((c * p[0] - s * p[1]) * n[0] + (s * p[0] + c * p[1]) * n[1]
                    for p in self.corners_body)
-        ax = (self.gap - best) / n[0]
-        return ObjectPose(ax, 0.0, theta_rad)
+        ax = (self.gap - best - lift_m * n[1]) / n[0]
+        return ObjectPose(ax, lift_m, theta_rad)
 
-    def corner_d(self, theta_rad: float) -> np.ndarray:
+    def corner_d(self, theta_rad: float, lift_m: float = 0.0) -> np.ndarray:
         """Bottom-right corner D (the end of the palm-side edge) in the scene."""
-        return self.pose(theta_rad).world(self.corners_body[1])
+        return self.pose(theta_rad, lift_m).world(self.corners_body[1])
 
-    def side_frame(self, theta_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def side_frame(self, theta_rad: float, lift_m: float = 0.0
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(D, unit direction D->top along the palm side, outward unit normal of that side)."""
         c, s = math.cos(theta_rad), math.sin(theta_rad)
         r = np.array([[c, -s], [s, c]])
-        return self.corner_d(theta_rad), r @ self.side_dir_body, r @ self.side_normal_body
+        return (self.corner_d(theta_rad, lift_m), r @ self.side_dir_body,
+                r @ self.side_normal_body)
 
     def contact_c(self, theta_rad: float, delta_m: float) -> np.ndarray:
         d, t, _ = self.side_frame(theta_rad)
