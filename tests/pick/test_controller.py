@@ -102,3 +102,11 @@ def test_every_command_is_within_limits(ctl: PickController) -> None:
         j = 0 if mid == ctl.crank_id else 1
         assert ctl.kin.q_min[j] <= c.p_rad <= ctl.kin.q_max[j]
         assert isinstance(c, MotorCommand) and abs(c.t_ff_nm) <= 6.9 and c.kp <= 500
+
+
+def test_commanded_torque_stays_within_rated(ctl: PickController) -> None:
+    """A reference far from the measured angle is pulled in so kp|p - q| + |t_ff| <= 6.9 Nm."""
+    st = ControllerState(phase="hold", q_hold=(0.5, -0.5))
+    _, out = ctl.step(st, _inputs(0, (0.0, 0.0)))
+    for c in out.commands.values():
+        assert c.kp * abs(c.p_rad - 0.0) + abs(c.t_ff_nm) <= 6.9 + 1e-9

@@ -195,7 +195,8 @@ class PickController:
         st, cmds = self._phase(st, inp, q, events)
         lim = {self.crank_id: (self.kin.q_min[0], self.kin.q_max[0]),
                self.palm_id: (self.kin.q_min[1], self.kin.q_max[1])}
-        cmds = {k: clip_command(c, lim[k][0], lim[k][1], p) for k, c in cmds.items()}
+        cmds = {k: clip_command(c, lim[k][0], lim[k][1], p, inp.motors[k].q_rad,
+                                inp.motors[k].dq_rad_s) for k, c in cmds.items()}
         return st, ControllerOutputs(cmds, st.phase, st.theta_est, st.delta_est, valid,
                                      tuple(events))
 
@@ -346,6 +347,10 @@ class PickController:
             ref, dref = path.at(1.0 - s), -path.slope(1.0 - s) * sv
         else:
             ref, dref = path.at(s), path.slope(s) * sv
+        if st.phase == "tuck" and st.stage == "tip":
+            # blend from where the first segment really ended onto the planned path
+            w = min(1.0, s / 0.2)
+            ref = (1.0 - w) * np.array(st.q_from) + w * ref
         st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa)
         cmds = self._pos(ref, dref, p.kp_hold, p.kd_hold)
         if st.phase == "tuck" and st.stage == "y":

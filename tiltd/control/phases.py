@@ -64,12 +64,22 @@ class PickParams:
     kd_max: float = 5.0
 
 
-def clip_command(cmd: MotorCommand, q_min: float, q_max: float, p: PickParams) -> MotorCommand:
-    """Enforce limits on one command: position range, speed, gains, feed-forward torque."""
-    return MotorCommand(
-        p_rad=min(q_max, max(q_min, cmd.p_rad)),
-        v_rad_s=min(p.v_limit_rad_s, max(-p.v_limit_rad_s, cmd.v_rad_s)),
-        kp=min(p.kp_max, max(0.0, cmd.kp)),
-        kd=min(p.kd_max, max(0.0, cmd.kd)),
-        t_ff_nm=min(p.torque_limit_nm, max(-p.torque_limit_nm, cmd.t_ff_nm)),
-    )
+def clip_command(cmd: MotorCommand, q_min: float, q_max: float, p: PickParams,
+                 q_rad: float | None = None, dq_rad_s: float = 0.0) -> MotorCommand:
+    """Enforce limits on one command: position range, speed, gains, feed-forward torque, and
+    (given the measured ``q_rad``, ``dq_rad_s``) the torque the MIT law will ask for: the
+    position reference is kept close enough to q that kp|p - q| + kd|v - dq| + |t_ff| stays
+    within the torque limit (the rated torque)."""
+    kp = min(p.kp_max, max(0.0, cmd.kp))
+    kd = min(p.kd_max, max(0.0, cmd.kd))
+    t_ff = min(p.torque_limit_nm, max(-p.torque_limit_nm, cmd.t_ff_nm))
+    v = min(p.v_limit_rad_s, max(-p.v_limit_rad_s, cmd.v_rad_s))
+    pos = min(q_max, max(q_min, cmd.p_rad))
+    if q_rad is not None and kp > 0.0:
+        budget = p.torque_limit_nm - abs(t_ff) - kd * abs(v - dq_rad_s)
+        if budget <= 0.0:
+            v = dq_rad_s
+            budget = max(0.0, p.torque_limit_nm - abs(t_ff))
+        m = budget / kp
+        pos = min(q_rad + m, max(q_rad - m, pos))
+    return MotorCommand(p_rad=pos, v_rad_s=v, kp=kp, kd=kd, t_ff_nm=t_ff)
