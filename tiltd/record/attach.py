@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import importlib.resources
 import logging
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -177,6 +178,29 @@ class RecordingSink:
                  ", ".join(str(p) for p in stats.files))
 
 
+def _run_facts(cfg: Any, controller: Any) -> dict[str, Any]:
+    """``tiltd.run``: sim or robot, the scenario's object, support angle and friction, the
+    controller's tilt mode (each only when it can be found; reports group by these)."""
+    run: dict[str, Any] = {"mode": "sim" if cfg.sim.enabled else "robot"}
+    mode = getattr(getattr(controller, "p", None), "mode", None)
+    if isinstance(mode, str):
+        run["tilt_control"] = mode
+    if not cfg.sim.enabled:
+        return run
+    run["scenario"] = cfg.sim.scenario
+    try:
+        from tiltd_sim.plant import load_scenario, resolve_object
+
+        scenario = load_scenario(cfg.sim.scenario)
+        run["object"] = str(resolve_object(scenario).name)
+        run["alpha_deg"] = math.degrees(float(scenario.support_angle_rad))
+        mu_s, mu_p = float(scenario.mu_support), float(scenario.mu_palm)
+        run["friction"] = {"mu_a": mu_s, "mu_b": mu_s, "mu_c": mu_p}
+    except Exception as exc:  # noqa: BLE001 - run facts are for reports; the log goes on
+        log.info("scenario facts not recorded: %s", exc)
+    return run
+
+
 def _tap_frames(daemon: Any) -> FrameTap | None:
     """Hook a FrameTap into the motor bus when it offers ``frame_hook`` (``tiltd.bus``)."""
     bus = getattr(daemon, "_motors", None)
@@ -230,9 +254,7 @@ def attach(daemon: Any) -> None:
         found = _profile_text(motor.profile)
         if found is not None:
             profiles[found[0]] = found[1]
-    run: dict[str, Any] = {"mode": "sim" if cfg.sim.enabled else "robot"}
-    if cfg.sim.enabled:
-        run["scenario"] = cfg.sim.scenario
+    run = _run_facts(cfg, controller)
     run.update(getattr(daemon, "run_info", None) or {})
     recorder = open_run_log(cfg.record, config=cfg.to_dict(), config_toml=to_toml(cfg),
                             firmware_profiles=profiles,

@@ -46,6 +46,8 @@ def to_jsonable(obj: Any) -> Any:
 
 
 def _estimate(outputs: dict[str, Any]) -> tuple[float, float] | None:
+    if outputs.get("estimate_valid") is False:      # the controller says it has none now
+        return None
     est = outputs.get("estimate")
     source = est if isinstance(est, dict) else outputs
     theta, delta = source.get("theta_rad"), source.get("delta_m")

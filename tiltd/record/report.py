@@ -95,7 +95,7 @@ def summarise_run(path: str | Path) -> RunSummary:
     meta = contents.metadata_json("tiltd.run") or {}
     config = contents.metadata_json("tiltd.config") or {}
     run.object = str(meta.get("object", config.get("sim", {}).get("scenario", "?")))
-    run.tilt_control = str(meta.get("tilt_control", meta.get("mode", "?")))
+    run.tilt_control = str(meta.get("tilt_control", "?"))
     run.alpha_deg = float(meta.get("alpha_deg", 90.0))
     run.friction = {k: float(v) for k, v in dict(meta.get("friction", {})).items()}
 
@@ -115,7 +115,10 @@ def summarise_run(path: str | Path) -> RunSummary:
     teleop = [m.t_ns for m in contents.topic(names.TOPIC_TELEOP)
               if m.message.get("reply", {}).get("ok")]
     command_events = [m.t_ns for m in events if m.message.get("kind") == "command"]
-    run.command_t_ns = teleop if teleop else command_events
+    ticks = contents.topic(names.TOPIC_TICK)
+    tick_commands = [m.t_ns for m in ticks
+                     if m.message.get("inputs", {}).get("command") is not None]
+    run.command_t_ns = teleop or command_events or tick_commands
     run.commands = len(run.command_t_ns)
     for t_ns in run.command_t_ns:
         i = bisect.bisect_right(state_t, t_ns) - 1
@@ -124,7 +127,7 @@ def summarise_run(path: str | Path) -> RunSummary:
         for motor_id, tau in state_tau[i].items():
             run.tau_at_command_nm.setdefault(motor_id, []).append(tau)
 
-    run.phases = _ticks_phase(contents.topic(names.TOPIC_TICK))
+    run.phases = _ticks_phase(ticks)
     tilt_spans = [(a, b) for phase, a, b in run.phases if "tilt" in phase.lower()]
     run.commands_tilt = sum(1 for t in run.command_t_ns
                             if any(a <= t <= b for a, b in tilt_spans))
