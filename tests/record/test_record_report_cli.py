@@ -53,8 +53,8 @@ def test_results_table_groups_runs_like_the_paper(toy_log: ToyLog) -> None:
 def test_plots_are_written(toy_log: ToyLog, tmp_path: Path) -> None:
     runs = [report.summarise_run(toy_log("p1", 800)), report.summarise_run(toy_log("p2", 500))]
     paths = report.plot_runs(runs, tmp_path / "plots")
-    assert [p.name for p in paths] == ["torque_vs_command.png", "phase_timeline.png",
-                                       "theta_delta_path.png"]
+    assert [p.name for p in paths] == ["torque_vs_command.png", "torque_vs_time.png",
+                                       "phase_timeline.png", "theta_delta_path.png"]
     for p in paths:
         data = p.read_bytes()
         assert data.startswith(PNG_MAGIC) and len(data) > 5000

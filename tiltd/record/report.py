@@ -8,7 +8,7 @@ the phase timeline (``phase`` of ``/tiltd/tick``) and the (theta, delta) path
 (keys ``object``, ``tilt_control``) like the paper's table (Fig. 5c).
 
 Plots (PNG, matplotlib Agg): torque of both motors against command number (the paper's
-Fig. 5b), the phase timeline, and the (theta, delta) path, over the planner's force-closure map
+Fig. 5b) and against time, the phase timeline, and the (theta, delta) path, over the planner's force-closure map
 of the first run's object when ``tiltd.mechanics`` knows it (optional import: see
 ``force_closure_map_for``).
 """
@@ -49,6 +49,7 @@ class RunSummary:
     commands_tilt: int = 0             # of which during a phase named like "tilt"
     command_t_ns: list[int] = field(default_factory=list)
     tau_at_command_nm: dict[int, list[float]] = field(default_factory=dict)
+    tau_series: dict[int, list[tuple[float, float]]] = field(default_factory=dict)  # (t_s, Nm)
     phases: list[tuple[str, int, int]] = field(default_factory=list)   # (phase, t0_ns, t1_ns)
     path_theta_delta: list[tuple[float, float]] = field(default_factory=list)
 
@@ -101,12 +102,15 @@ def summarise_run(path: str | Path) -> RunSummary:
 
     state_t: list[int] = []
     state_tau: list[dict[int, float]] = []
-    for m in contents.topic(names.TOPIC_MOTOR_STATE):
+    for i, m in enumerate(contents.topic(names.TOPIC_MOTOR_STATE)):
         taus = {int(s["motor_id"]): float(s["tau_nm"]) for s in m.message.get("states", [])}
         state_t.append(m.t_ns)
         state_tau.append(taus)
         for motor_id, tau in taus.items():
             run.max_tau_nm[motor_id] = max(run.max_tau_nm.get(motor_id, 0.0), abs(tau))
+            if i % 10 == 0:      # 100 Hz is plenty for a plot
+                run.tau_series.setdefault(motor_id, []).append(
+                    ((m.t_ns - state_t[0]) / 1e9, tau))
 
     events = contents.topic(names.TOPIC_EVENTS)
     for m in events:
@@ -233,6 +237,23 @@ def plot_runs(runs: Sequence[RunSummary], out_dir: str | Path) -> list[Path]:
         axes[1].legend(fontsize=7)
     fig.tight_layout()
     written.append(out / "torque_vs_command.png")
+    fig.savefig(written[-1], dpi=120)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    for ax, motor_id in zip(axes, (1, 2), strict=True):
+        for run in runs:
+            series = run.tau_series.get(motor_id, [])
+            if series:
+                t_s, tau = zip(*series, strict=True)
+                ax.plot(t_s, tau, lw=0.8, label=Path(run.path).stem)
+        ax.set_ylabel(f"motor #{motor_id} torque (Nm)")
+        ax.grid(alpha=0.3)
+    axes[1].set_xlabel("time since start (s)")
+    if len(runs) <= 8:
+        axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    written.append(out / "torque_vs_time.png")
     fig.savefig(written[-1], dpi=120)
     plt.close(fig)
 
