@@ -97,12 +97,17 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=5.0, help="length of each paced run")
     parser.add_argument("--minute-ticks", type=int, default=60_000,
                         help="ticks for the file-size run (60000 = one minute at 1 kHz)")
+    parser.add_argument("--pick", type=float, default=None, metavar="S",
+                        help="instead: a simulated pick of S seconds (lockstep, the pick's "
+                             "controller), then replay --check, --sim and report on its log")
     parser.add_argument("--switch-interval-us", type=float, default=None,
                         help="sys.setswitchinterval for the run (default: Python's 5000 us)")
     args = parser.parse_args()
     if args.switch_interval_us is not None:
         sys.setswitchinterval(args.switch_interval_us / 1e6)
     print(f"GIL switch interval {sys.getswitchinterval() * 1e6:.0f} us")
+    if args.pick is not None:
+        return bench_pick(args.pick)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         print(f"1. paced 1 kHz loop, {args.seconds:.0f} s each (in two alternating halves), "
@@ -190,6 +195,50 @@ def main() -> int:
         print(summary("on_tick() per tick", on_tick_us))
         print(f"   writer converts and writes {ticks_per_s:,.0f} ticks/s "
               f"({ticks_per_s / 1000:.1f}x real time at 1 kHz)")
+    return 0
+
+
+def bench_pick(duration_s: float) -> int:
+    """A simulated pick recorded by ``tiltd run``'s plug-ins, then every reader on its log."""
+    import asyncio
+
+    from tiltd.config import load_config
+    from tiltd.record.info import log_info
+    from tiltd.record.replay import check_log
+    from tiltd.record.report import format_table, results_table, summarise_run
+    from tiltd.record.simreplay import replay_in_sim
+    from tiltd.runtime import daemon as dm
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = load_config(None, environ={}, overrides=[
+            "sim.lockstep=true", "zenoh.enabled=false", f'record.dir="{tmp}"'])
+        dm.ATTACH_MODULES = ("tiltd.control.attach", "tiltd.record.attach")
+        d = dm.Daemon(cfg, install_signals=False, attach=True)
+
+        async def pick(daemon: Any) -> None:
+            while daemon.loop is None or daemon.loop.stats.ticks < 10:
+                await asyncio.sleep(0)
+            daemon.loop.submit_command("pick")
+
+        d.extras.tasks.append(pick)
+        t0 = time.perf_counter()
+        code = asyncio.run(d.run(duration_s))
+        print(f"pick run: exit {code} ({d.error}), {time.perf_counter() - t0:.1f} s wall")
+        (path,) = Path(tmp).glob("*.mcap")
+        info = log_info(path)
+        print(f"log: {info.messages} messages, {info.dropped} dropped, "
+              f"{info.size_bytes / 1e6:.2f} MB, complete={info.complete}")
+        t0 = time.perf_counter()
+        check = check_log(str(path))
+        print(f"replay --check: {check.ticks_checked} ticks, {check.state_checks} state checks, "
+              f"ok={check.ok}, first divergence {check.first}, "
+              f"{time.perf_counter() - t0:.2f} s")
+        t0 = time.perf_counter()
+        cmp = replay_in_sim(path)
+        print(f"replay --sim: phases {' > '.join(cmp.phases_logged)} / "
+              f"{' > '.join(cmp.phases_sim)}, max |dq| {cmp.max_dq_rad}, "
+              f"max |dtau| {cmp.max_dtau_nm}, {time.perf_counter() - t0:.2f} s")
+        print(format_table(results_table([summarise_run(path)])))
     return 0
 
 
