@@ -25,6 +25,17 @@ def _sim_group(subparsers: Any) -> Any:
 
 
 def register(subparsers: Any) -> None:
+    demo = subparsers.add_parser("demo", help="the daemon picks the yoga block once (simulator, "
+                                 "paced in real time); exit 0 on success")
+    demo.add_argument("--config", metavar="FILE", help="deployment config (default: embedded)")
+    demo.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                      help="config override, e.g. sim.lockstep=true (repeatable)")
+    demo.add_argument("--mode", choices=("motion-force", "motion"), default="motion-force")
+    demo.add_argument("--zenoh", action="store_true", help="keep zenoh on (off by default)")
+    demo.add_argument("--timeout", type=float, default=60.0, help="seconds (default 60)")
+    demo.add_argument("--json", metavar="FILE", help="write the summary as JSON")
+    demo.set_defaults(handler=_demo)
+
     robot = subparsers.add_parser("robot", help="robot description tools")
     rs = robot.add_subparsers(dest="robot_command", metavar="ACTION", required=True)
     chk = rs.add_parser("check", help="design check: can the palm tilt OBJECT and turn about Y")
@@ -53,6 +64,28 @@ def register(subparsers: Any) -> None:
     camp.set_defaults(handler=_sim_campaign)
 
 
+def _demo(args: argparse.Namespace) -> int:
+    from tiltd.control.demo import demo_config, run_demo
+    cfg = demo_config(args.config, args.set, args.zenoh)
+    res = run_demo(cfg, mode=args.mode, timeout_s=args.timeout)
+    print(f"pick ({res['mode']}): {'SUCCESS' if res['success'] else 'FAILED'}; daemon exit "
+          f"{res['daemon_exit_code']}, stop: {res['stop_reason'] or '-'}")
+    for p in res["phases"]:
+        d = res["phase_durations_s"].get(p["phase"])
+        print(f"  {p['t_s']:7.3f} s  {p['phase']:9s} {'' if d is None else f'{d:6.2f} s'}  "
+              f"{p['reason']}")
+    print("  max torque: " + ", ".join(f"motor {k} {v:.2f} Nm"
+                                       for k, v in res["max_torque_nm"].items()))
+    if res["eot_detected_s"] is not None:
+        print(f"  end of tilt detected at {res['eot_detected_s']:.3f} s, ground truth "
+              f"{res['eot_truth_s']}, error {res['eot_error_ms']:.1f} ms")
+    print(f"  log: {res['log'] or '(recording off)'}")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(res, fh, indent=2, default=str)
+    return 0 if res["success"] else 1
+
+
 def _robot_check(args: argparse.Namespace) -> int:
     from tiltd.control.design import check_design
     from tiltd.mechanics.objects import get_object
@@ -78,17 +111,18 @@ def _robot_check(args: argparse.Namespace) -> int:
 
 
 def _sim_pick(args: argparse.Namespace) -> int:
-    from tiltd.control.phases import PickParams
-    from tiltd.robot import load_robot
     from tiltd_sim.campaign import run_pick
     from tiltd_sim.plant import load_scenario
+
+    from tiltd.control.phases import PickParams
+    from tiltd.robot import load_robot
     res = run_pick(load_robot(args.robot), load_scenario(args.scenario),
                    PickParams(mode=args.mode))
     print(f"{res['object']} at {res['support_angle_deg']:g} deg, {res['mode']}: "
           f"{'SUCCESS' if res['success'] else 'FAILED'} (final phase {res['final_phase']})")
     for ph, t in res["phase_start_s"].items():
         print(f"  {ph:9s} from {t:6.3f} s")
-    print(f"  max torque (slam..hold): " + ", ".join(
+    print("  max torque (slam..hold): " + ", ".join(
         f"motor {k} {v:.2f} Nm" for k, v in res["max_torque_nm"].items()))
     if res["eot_detected_s"] is not None:
         print(f"  end of tilt: {res['eot_reason']} at {res['eot_detected_s']:.3f} s, ground truth "
@@ -101,12 +135,12 @@ def _sim_pick(args: argparse.Namespace) -> int:
 
 
 def _sim_campaign(args: argparse.Namespace) -> int:
+    from tiltd_sim.campaign import run_campaign
+    from tiltd_sim.plant import Scenario
     from tqdm import tqdm
 
     from tiltd.control.phases import PickParams
     from tiltd.robot import load_robot
-    from tiltd_sim.campaign import run_campaign
-    from tiltd_sim.plant import Scenario
     sc = Scenario(f"{args.object}-{args.support_angle:g}", args.object,
                   math.radians(args.support_angle))
     bar = tqdm(total=args.trials, file=sys.stderr, desc="trials")

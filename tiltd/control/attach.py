@@ -24,7 +24,13 @@ def attach(daemon: Any) -> None:
     robot = load_robot(cfg.robot.description)
     scenario = load_scenario(cfg.sim.scenario)
     obj = resolve_object(scenario)
-    daemon.controller = PickController(robot, obj, scenario.support_angle_rad, PickParams(),
+    params = getattr(daemon, "pick_params", None) or PickParams()
+    daemon.controller = PickController(robot, obj, scenario.support_angle_rad, params,
                                        dt_s=1.0 / cfg.control.rate_hz)
+    info = dict(getattr(daemon, "run_info", None) or {})
+    info.setdefault("object", obj.name)
+    info.setdefault("tilt_control", params.mode)
+    info.setdefault("support_angle_deg", round(scenario.support_angle_rad * 57.29577951308232, 3))
+    daemon.run_info = info
     log.info("pick controller attached: robot %s, %s at %.0f deg", robot.name, obj.name,
              scenario.support_angle_rad * 57.29577951308232)

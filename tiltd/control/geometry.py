@@ -19,18 +19,37 @@ import numpy as np
 
 
 class ObjectLike(Protocol):
-    """The fields of the planner's ObjectProfile the pick uses."""
+    """The fields of the planner's ObjectProfile the pick uses (read-only)."""
 
-    name: str
-    bottom_m: float
-    top_m: float
-    height_m: float
-    depth_m: float
-    mass_kg: float
-    com_m: tuple[float, float]
-    mu_support: float
-    mu_palm: float
-    shape: str
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def bottom_m(self) -> float: ...
+
+    @property
+    def top_m(self) -> float: ...
+
+    @property
+    def height_m(self) -> float: ...
+
+    @property
+    def depth_m(self) -> float: ...
+
+    @property
+    def mass_kg(self) -> float: ...
+
+    @property
+    def com_m(self) -> tuple[float, float]: ...
+
+    @property
+    def mu_support(self) -> float: ...
+
+    @property
+    def mu_palm(self) -> float: ...
+
+    @property
+    def shape(self) -> str: ...
 
 
 @dataclass(frozen=True, slots=True)
