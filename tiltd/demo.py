@@ -51,11 +51,8 @@ def with_mode(controller: Any, mode: str) -> Any:
 
     if not isinstance(controller, PickController) or controller.p.mode == mode:
         return controller
-    out = PickController(controller.robot, controller.geom.obj,
-                         controller.geom.alpha,
-                         dataclasses.replace(controller.p, mode=mode), dt_s=controller.dt)
-    out.replay_factory = MODE_FACTORIES[mode]          # type: ignore[attr-defined]
-    return out
+    return PickController(controller.robot, controller.geom.obj, controller.geom.alpha,
+                          dataclasses.replace(controller.p, mode=mode), dt_s=controller.dt)
 
 
 def _replay_with_mode(config: Mapping[str, Any], mode: str) -> Any:
@@ -95,7 +92,24 @@ class DemoDaemon(Daemon):
 
     @controller.setter
     def controller(self, value: Any) -> None:
-        self._controller = value if self._mode is None else with_mode(value, self._mode)
+        if self._mode is not None:
+            value = with_mode(value, self._mode)
+            if _is_pick(value) and value.p.mode != _default_mode():
+                # the recorder's own factory rebuilds the plug-in's default mode
+                value.replay_factory = MODE_FACTORIES[self._mode]
+        self._controller = value
+
+
+def _is_pick(controller: Any) -> bool:
+    from tiltd.control.controller import PickController
+
+    return isinstance(controller, PickController)
+
+
+def _default_mode() -> str:
+    from tiltd.control.phases import PickParams
+
+    return PickParams().mode
 
 
 def _pick_controller(controller: Any) -> Any:
@@ -203,8 +217,14 @@ async def run_demo_async(cfg: DaemonConfig, *, mode: str | None = None, hold_s: 
     daemon = DemoDaemon(cfg, mode=mode, notifier=Notifier({}),
                         extras=Extras(sinks=[watch.on_tick], tasks=[watch.task]),
                         install_signals=install_signals, attach=True)
-    daemon.run_info = {"job": "demo", "scenario": cfg.sim.scenario,  # type: ignore[attr-defined]
-                       "tilt_control": mode or "default"}
+    # read by the plug-ins: tiltd.record.attach (run_info), tiltd.control.attach (pick_params,
+    # where it supports them; DemoDaemon swaps the mode in either case)
+    daemon.run_info = {"job": "demo", "scenario": cfg.sim.scenario}  # type: ignore[attr-defined]
+    if mode is not None:
+        from tiltd.control.phases import PickParams
+
+        daemon.pick_params = PickParams(mode=mode)  # type: ignore[attr-defined]
+        daemon.run_info["tilt_control"] = mode  # type: ignore[attr-defined]
     wall0 = time.perf_counter()
     code = await daemon.run()
     wall_s = time.perf_counter() - wall0
