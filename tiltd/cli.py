@@ -20,6 +20,7 @@ _COMMAND_MODULES = (
     "tiltd.cli_daemon",    # run, config -- the daemon
     "tiltd.cli_plan",      # plan -- mechanics and planning
     "tiltd.cli_pick",      # demo, sim campaign, robot check -- the pick
+    "tiltd.cli_demo",      # demo, sim campaign-daemon -- the main job
     "tiltd.cli_teleop",    # teleop -- operator client
     "tiltd.cli_record",    # log, replay, report -- recording
 )
