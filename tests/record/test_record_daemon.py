@@ -10,6 +10,8 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
+import pytest
+
 from tiltd import names
 from tiltd.codec.types import MotorCommand
 from tiltd.record import replay, schemas
@@ -248,3 +250,29 @@ def test_plugin_replay_factory_rebuilds_the_plugged_controller(tmp_path: Path,
     assert replay.check_log(str(paths["same"])).ok
     changed = replay.check_log(str(paths["changed"]))
     assert changed.first is not None and changed.first.field == "outputs.commands.1.t_ff_nm"
+
+
+def test_scene_with_object_supports_and_truth() -> None:
+    import math
+
+    from tiltd.record.convert import SceneConverter
+    from tiltd.robot import load_robot
+
+    scene = SceneConverter(load_robot("default"), object_outline_m=[(0, 0), (0.2, 0), (0.2, 0.1)],
+                           support_angle_rad=math.radians(61.0))
+    motors = {1: SimpleNamespace(q_rad=0.0), 2: SimpleNamespace(q_rad=0.3)}
+    items = scene.messages(5, 0, motors)
+    assert [t for t, _, _ in items] == [names.TOPIC_TF, names.TOPIC_SCENE]
+    entities = {e["id"]: e for e in items[1][2]["entities"]}
+    assert set(entities) == {"linkage", "effector", "object", "table", "wall"}
+    obj = entities["object"]["lines"][0]["points"]
+    assert obj[0] == obj[-1] and len(obj) == 4 and entities["object"]["frame_id"] == "object"
+    wall_end = entities["wall"]["lines"][0]["points"][1]
+    assert math.degrees(math.atan2(wall_end["z"], wall_end["x"])) == pytest.approx(61.0)
+    schemas.validate("foxglove.SceneUpdate", items[1][2])
+    truth = scene.truth_messages(7, {"theta_rad": 0.2, "delta_m": math.nan}, (0.01, 0.0, 0.2))
+    assert truth[0][:2] == (names.TOPIC_TRUTH, 7) and truth[0][2]["theta_rad"] == 0.2
+    assert truth[1][2]["transforms"][0]["child_frame_id"] == "object"
+    schemas.validate("tiltd.Truth.v1", truth[0][2])
+    schemas.validate("foxglove.FrameTransforms", truth[1][2])
+    assert scene.messages(5, 7, motors) == []      # neither a /tf nor a /scene tick

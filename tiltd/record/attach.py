@@ -7,7 +7,9 @@ run facts (``daemon.run_info`` if another part set it: object, tilt_control, ...
 a tick sink, a loop-event sink and a closer to ``daemon.extras``, and sets
 ``daemon.recorder`` so that plug-ins attached later (teleop) can ``record()`` their topics
 (``/tiltd/teleop``, ``/tiltd/telemetry``, ``/tiltd/faults``). With a loadable robot
-description the log also gets the Foxglove scene (``/tf`` 50 Hz, ``/scene`` 10 Hz); with a
+description the log also gets the Foxglove scene (``/tf`` 50 Hz, ``/scene`` 10 Hz; in
+simulated runs also the object's outline, the supports, the world -> object transform and
+``/sim/truth`` at 50 Hz, read from the plant on the loop thread); with a
 motor bus that has ``frame_hook`` (``tiltd.bus.MotorBus``), every raw frame
 (``/tiltd/can/raw``, one message per tick). At close: a daemon error as a ``/tiltd/faults``
 message and ``daemon.report()`` as metadata ``tiltd.outcome``.
@@ -133,11 +135,14 @@ class RecordingSink:
 
     def __init__(self, recorder: Recorder, controller: Any = None,
                  scene: SceneConverter | None = None, daemon: Any = None,
-                 frames: FrameTap | None = None) -> None:
+                 frames: FrameTap | None = None, truth: Any = None,
+                 truth_every: int = 20) -> None:
         self.recorder = recorder
         self.controller = controller
         self.daemon = daemon
         self.frames = frames
+        self.truth = truth              # the simulated plant (``truth()``, ``object_pose()``)
+        self.truth_every = truth_every
         self._converter = TickConverter(scene)
 
     def on_tick(self, record: Any) -> None:
@@ -146,8 +151,13 @@ class RecordingSink:
         if self.controller is not None and self.recorder.snapshot_due(int(record.deadline_ns)):
             state = getattr(self.controller, "last_state_before_step", None)
         frames = self.frames.take() if self.frames is not None else None
+        truth = None
+        if self.truth is not None and record.tick % self.truth_every == 0:
+            # read now, on the loop thread: the plant moves on (about 40 us at 50 Hz)
+            truth = (self.truth.truth(), self.truth.object_pose())
         convert = self._converter.tick_messages
-        self.recorder.record_deferred(names.TOPIC_TICK, lambda: convert(record, state, frames))
+        self.recorder.record_deferred(names.TOPIC_TICK,
+                                      lambda: convert(record, state, frames, truth))
 
     def on_event(self, event: Any) -> None:
         topic, t_ns, message = loop_event_message(event)
@@ -211,11 +221,26 @@ def _tap_frames(daemon: Any) -> FrameTap | None:
     return tap
 
 
-def _scene_for(description: str) -> SceneConverter | None:
+def _plant_of(daemon: Any) -> Any:
+    """The simulated plant (``tiltd_sim.plant.PalmPlant``) when the run has one."""
+    load = getattr(getattr(getattr(daemon, "deployment", None), "sim", None), "load", None)
+    if callable(getattr(load, "truth", None)) and callable(getattr(load, "object_pose", None)):
+        return load
+    return None
+
+
+def _scene_for(description: str, plant: Any = None,
+               alpha_deg: float | None = None) -> SceneConverter | None:
     try:
         from tiltd.robot import load_robot
 
-        return SceneConverter(load_robot(description))
+        outline = None
+        corners = getattr(getattr(plant, "obj", None), "corners_body_m", None)
+        if callable(corners):
+            outline = [(float(x), float(z)) for x, z in corners()]
+        alpha = math.radians(alpha_deg) if alpha_deg is not None else None
+        return SceneConverter(load_robot(description), object_outline_m=outline,
+                              support_angle_rad=alpha)
     except Exception as exc:  # noqa: BLE001 - the scene is optional; the log is not
         log.warning("no Foxglove scene in the log (robot %r): %s", description, exc)
         return None
@@ -266,7 +291,9 @@ def attach(daemon: Any) -> None:
     tap = StateTap(controller)
     daemon.controller = tap
     frames = _tap_frames(daemon)
-    sink = RecordingSink(recorder, tap, _scene_for(cfg.robot.description), daemon, frames)
+    plant = _plant_of(daemon)
+    scene = _scene_for(cfg.robot.description, plant, run.get("alpha_deg"))
+    sink = RecordingSink(recorder, tap, scene, daemon, frames, plant if scene else None)
     daemon.recorder = recorder          # for later plug-ins (teleop: /tiltd/teleop, telemetry)
     daemon.extras.sinks.append(sink.on_tick)
     daemon.extras.event_sinks.append(sink.on_event)

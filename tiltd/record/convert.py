@@ -64,13 +64,29 @@ class SceneConverter:
     ``tf_every`` ticks, ``/scene`` every ``scene_every`` ticks (defaults: 50 Hz and 10 Hz).
     """
 
-    def __init__(self, robot: Any, tf_every: int = 20, scene_every: int = 100) -> None:
+    def __init__(self, robot: Any, tf_every: int = 20, scene_every: int = 100,
+                 object_outline_m: list[tuple[float, float]] | None = None,
+                 support_angle_rad: float | None = None) -> None:
         from tiltd.kinematics import Kinematics, outline
 
         self.kin = Kinematics(robot)
         self.parallel_m = float(robot.parallel_m)
         self.outline = [(float(x), float(z)) for x, z in outline(robot.palm)]
         self.tf_every, self.scene_every = tf_every, scene_every
+        self.object_outline = object_outline_m
+        self.supports: list[tuple[str, list[tuple[float, float]]]] = []
+        if support_angle_rad is not None:
+            a = float(support_angle_rad)      # wall from corner A at this angle to the table
+            self.supports = [("table", [(-0.05, 0.0), (0.6, 0.0)]),
+                             ("wall", [(0.0, 0.0), (0.4 * math.cos(a), 0.4 * math.sin(a))])]
+
+    def truth_messages(self, t_ns: int, truth: Mapping[str, Any],
+                       object_pose: tuple[float, float, float]) -> list[Item]:
+        """``/sim/truth`` and the world -> object transform (simulated runs)."""
+        x, z, theta = (float(v) for v in object_pose)
+        return [(names.TOPIC_TRUTH, t_ns, {"t_ns": t_ns, **to_jsonable(truth)}),
+                (names.TOPIC_TF, t_ns, {"transforms": [foxglove.frame_transform(
+                    t_ns, foxglove.FRAME_WORLD, foxglove.FRAME_OBJECT, x, z, theta)]})]
 
     def messages(self, t_ns: int, tick: int, motors: Mapping[int, Any]) -> list[Item]:
         if tick % self.tf_every and tick % self.scene_every:
@@ -91,8 +107,16 @@ class SceneConverter:
             k = o + self.parallel_m * np.array([math.cos(a_palm), math.sin(a_palm)])
             p = j + (k - o)
             linkage = [(float(v[0]), float(v[1])) for v in (o, j, p, k, o)]
-            items.append((names.TOPIC_SCENE, t_ns, foxglove.palm_scene(
-                t_ns, linkage, self.outline)))
+            scene = foxglove.palm_scene(t_ns, linkage, self.outline)
+            if self.object_outline:
+                closed = [*self.object_outline, self.object_outline[0]]
+                scene["entities"].append(foxglove.polyline_entity(
+                    t_ns, foxglove.FRAME_OBJECT, "object", closed, color=(0.9, 0.5, 0.1, 1.0)))
+            for support_id, line in self.supports:
+                scene["entities"].append(foxglove.polyline_entity(
+                    t_ns, foxglove.FRAME_WORLD, support_id, line, thickness_m=0.006,
+                    color=(0.4, 0.4, 0.4, 1.0)))
+            items.append((names.TOPIC_SCENE, t_ns, scene))
         return items
 
 
@@ -104,7 +128,9 @@ class TickConverter:
         self.scene = scene
 
     def tick_messages(self, record: Any, state: Any = None,
-                      frames: list[tuple[str, int, Any]] | None = None) -> list[Item]:
+                      frames: list[tuple[str, int, Any]] | None = None,
+                      truth: tuple[Mapping[str, Any], tuple[float, float, float]] | None = None,
+                      ) -> list[Item]:
         """The messages of one tick (``record`` is a ``TickRecord``; ``state`` the controller
         state before the step when the caller has it, else None; ``frames`` the raw CAN
         frames since the previous tick as ``(dir, t_ns, Frame)``)."""
@@ -146,6 +172,8 @@ class TickConverter:
                 items.append((names.TOPIC_EVENTS, t_ns, {"t_ns": t_ns, **ev}))
         if self.scene is not None:
             items.extend(self.scene.messages(t_ns, int(record.tick), record.motors))
+            if truth is not None:
+                items.extend(self.scene.truth_messages(t_ns, *truth))
         return items
 
 
