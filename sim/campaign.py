@@ -118,12 +118,14 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
                  * ctl.theta_target) or tr["theta_rad"] >= ctl.theta_target
                     + params.eot_theta_margin_rad):
                 truth_eot_ns = t_ns
-        if st.eot_t_ns >= 0 and truth_eot_ns < 0 and len(truth_delta) > 30:
+        if st.eot_t_ns >= 0 and truth_eot_ns == -1 and len(truth_delta) > 30:
             # detected before the truth crossed: when would it, at the truth's current rate?
             (t1, d1), (t2, d2) = truth_delta[-30], truth_delta[-1]
             rate = (d2 - d1) / (t2 - t1)
             if rate < 0 and not math.isnan(d2):
-                truth_eot_ns = int(t2 + (params.eot_delta_m - d2) / rate)
+                when = int(t2 + (params.eot_delta_m - d2) / rate)
+                # only a near extrapolation means anything (not a tilt stopped far from its end)
+                truth_eot_ns = when if when - t2 < 300_000_000 else -2
         if on_tick is not None:
             on_tick(t_ns, {"phase": out.phase, "theta": out.theta_rad, "delta": out.delta_m,
                            "q": [samples[i].q_rad for i in ids], "tau": [tau[i] for i in ids]})
@@ -136,6 +138,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     tr = plant.truth()
     lifted = bool(st.phase == "hold" and tr["force_a_n"] == 0.0 and tr["force_b_n"] == 0.0
                   and tr["on_palm"] and tr["object_com_m"][1] > 0.06)
+    truth_eot_ns = max(truth_eot_ns, -1)
     eot_err_ms = ((st.eot_t_ns - truth_eot_ns) / 1e6
                   if st.eot_t_ns >= 0 and truth_eot_ns >= 0 else float("nan"))
     return {
@@ -148,7 +151,8 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
         "eot_detected_s": st.eot_t_ns / 1e9 if st.eot_t_ns >= 0 else None,
         "eot_truth_s": truth_eot_ns / 1e9 if truth_eot_ns >= 0 else None,
         "eot_error_ms": eot_err_ms, "eot_reason": st.eot_reason,
-        "tilt_updates": tilt_ticks, "truth_at_eot": truth_at_eot, "theta_end_deg": math.degrees(st.tilt_end[0]),
+        "tilt_updates": tilt_ticks, "truth_at_eot": truth_at_eot,
+        "theta_target_deg": math.degrees(ctl.theta_target), "theta_end_deg": math.degrees(st.tilt_end[0]),
         "truth": {k: (v if not isinstance(v, np.ndarray) else v.tolist())
                   for k, v in tr.items()},
         "contact_toggles_per_s": plant.contact_toggles(),
@@ -171,7 +175,7 @@ def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams
         r = run_pick(robot, sc, params, obj=obj)
         th_eot = r["truth_at_eot"].get("theta_rad", float("nan"))
         tilted = bool(r["eot_reason"] and not math.isnan(th_eot)
-                      and th_eot > 0.9 * math.radians(r["theta_end_deg"] or 1e-9))
+                      and th_eot > 0.9 * math.radians(r["theta_target_deg"]))
         rec = {"trial": i, "seed": s, "draw": draw, "success": r["success"],
                "tilt_success": tilted, "final_phase": r["final_phase"],
                "eot_reason": r["eot_reason"], "eot_error_ms": r["eot_error_ms"],

@@ -295,6 +295,11 @@ class PickController:
             reason = f"end of tilt: delta {1000 * st.delta_est:.1f} mm"
         elif st.theta_est >= self.theta_target + p.eot_theta_margin_rad:
             reason = f"end of tilt: theta {math.degrees(st.theta_est):.1f} deg past target"
+        elif stalled and st.theta_est < 0.8 * self.theta_target:
+            st = self._go(st, t, "stopping", f"stalled at theta {math.degrees(st.theta_est):.1f}"
+                          f" deg of {math.degrees(self.theta_target):.1f}: too heavy or jammed",
+                          events, q_from=tuple(q))
+            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         elif stalled:
             reason = "end of tilt: stall (palm motor stopped following)"
         elif done:
