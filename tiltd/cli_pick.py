@@ -1,5 +1,7 @@
 """CLI of the pick: ``tiltd robot check``, ``tiltd sim pick``, ``tiltd sim campaign``.
 
+(``tiltd demo``, the pick through the daemon, lives in ``tiltd.cli_demo``.)
+
 Thin: parsing and printing only; the work is in ``tiltd.control`` and ``tiltd_sim``.
 """
 
@@ -25,17 +27,6 @@ def _sim_group(subparsers: Any) -> Any:
 
 
 def register(subparsers: Any) -> None:
-    demo = subparsers.add_parser("demo", help="the daemon picks the yoga block once (simulator, "
-                                 "paced in real time); exit 0 on success")
-    demo.add_argument("--config", metavar="FILE", help="deployment config (default: embedded)")
-    demo.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                      help="config override, e.g. sim.lockstep=true (repeatable)")
-    demo.add_argument("--mode", choices=("motion-force", "motion"), default="motion-force")
-    demo.add_argument("--zenoh", action="store_true", help="keep zenoh on (off by default)")
-    demo.add_argument("--timeout", type=float, default=60.0, help="seconds (default 60)")
-    demo.add_argument("--json", metavar="FILE", help="write the summary as JSON")
-    demo.set_defaults(handler=_demo)
-
     robot = subparsers.add_parser("robot", help="robot description tools")
     rs = robot.add_subparsers(dest="robot_command", metavar="ACTION", required=True)
     chk = rs.add_parser("check", help="design check: can the palm tilt OBJECT and turn about Y")
@@ -62,28 +53,6 @@ def register(subparsers: Any) -> None:
     camp.add_argument("--seed", type=int, default=0, help="trial i uses seed + i")
     camp.add_argument("--json", metavar="FILE", help="write aggregate and per-trial records")
     camp.set_defaults(handler=_sim_campaign)
-
-
-def _demo(args: argparse.Namespace) -> int:
-    from tiltd.control.demo import demo_config, run_demo
-    cfg = demo_config(args.config, args.set, args.zenoh)
-    res = run_demo(cfg, mode=args.mode, timeout_s=args.timeout)
-    print(f"pick ({res['mode']}): {'SUCCESS' if res['success'] else 'FAILED'}; daemon exit "
-          f"{res['daemon_exit_code']}, stop: {res['stop_reason'] or '-'}")
-    for p in res["phases"]:
-        d = res["phase_durations_s"].get(p["phase"])
-        print(f"  {p['t_s']:7.3f} s  {p['phase']:9s} {'' if d is None else f'{d:6.2f} s'}  "
-              f"{p['reason']}")
-    print("  max torque: " + ", ".join(f"motor {k} {v:.2f} Nm"
-                                       for k, v in res["max_torque_nm"].items()))
-    if res["eot_detected_s"] is not None:
-        print(f"  end of tilt detected at {res['eot_detected_s']:.3f} s, ground truth "
-              f"{res['eot_truth_s']}, error {res['eot_error_ms']:.1f} ms")
-    print(f"  log: {res['log'] or '(recording off)'}")
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump(res, fh, indent=2, default=str)
-    return 0 if res["success"] else 1
 
 
 def _robot_check(args: argparse.Namespace) -> int:

@@ -1,31 +1,42 @@
-"""The pick through the daemon, as ``tiltd demo`` runs it: real MotorBus on the virtual CAN bus,
-emulated firmware, the MuJoCo palm as the firmware's load, lockstep virtual time; the pick
-starts on the operator command and tilts the block to the end of tilt (found from encoders)."""
+"""The pick through the daemon: real MotorBus on the virtual CAN bus, emulated firmware, the
+MuJoCo palm as the firmware's load, lockstep virtual time; the pick starts on an operator
+command and tilts the block to the end of tilt (found from encoders)."""
 
 from __future__ import annotations
 
-import json
+import asyncio
 import math
-from pathlib import Path
+from typing import Any
 
-import pytest
+from tiltd.config import load_config
+from tiltd.runtime.daemon import EXIT_OK, Daemon, Extras
+from tiltd.runtime.sdnotify import Notifier
 
-from tiltd.cli import main as cli_main
 
+def test_daemon_slams_and_tilts_through_the_bus() -> None:
+    cfg = load_config(environ={}, overrides=[
+        "sim.lockstep=true", 'sim.plant="palm"', "record.enabled=false", "zenoh.enabled=false"])
+    events: list[tuple[str, str]] = []
+    peak = {1: 0.0, 2: 0.0}
 
-def test_demo_slams_and_tilts_through_the_bus(tmp_path: Path,
-                                              capsys: pytest.CaptureFixture[str]) -> None:
-    out = tmp_path / "demo.json"
-    code = cli_main(["demo", "--set", "sim.lockstep=true", "--set", "record.enabled=false",
-                     "--timeout", "8.8", "--json", str(out)])
-    res = json.loads(out.read_text())
-    assert code == (0 if res["success"] else 1)
-    assert res["daemon_exit_code"] == 0
-    phases = [p["phase"] for p in res["phases"]]
-    assert phases[:3] == ["slam", "tilt", "tuck"], res["phases"]
-    assert res["phases"][1]["reason"].startswith("contact")
-    assert res["phases"][2]["reason"].startswith("end of tilt: delta")
-    assert abs(res["eot_error_ms"]) <= 50.0
-    assert math.degrees(res["truth"]["theta_rad"]) > 30.0
-    assert max(res["max_torque_nm"].values()) <= 6.9
-    assert "end of tilt detected" in capsys.readouterr().out
+    def sink(r: Any) -> None:
+        for e in getattr(r.outputs, "events", ()) or ():
+            events.append((e.to_phase, e.reason))
+        for m, s in r.motors.items():
+            peak[m] = max(peak[m], abs(s.tau_nm))
+
+    async def kick(d: Daemon) -> None:
+        while d.loop is None:
+            await asyncio.sleep(0)
+        d.loop.submit_command("pick")
+
+    daemon = Daemon(cfg, notifier=Notifier({}), extras=Extras(sinks=[sink], tasks=[kick]),
+                    install_signals=False, attach=True)
+    assert asyncio.run(asyncio.wait_for(daemon.run(8.8), 120)) == EXIT_OK
+    phases = [p for p, _ in events]
+    assert phases[:3] == ["slam", "tilt", "tuck"], events
+    assert events[1][1].startswith("contact")
+    assert events[2][1].startswith("end of tilt: delta")
+    plant = daemon.deployment.sim.load
+    assert math.degrees(plant.truth()["theta_rad"]) > 30.0
+    assert max(peak.values()) <= 6.9

@@ -24,7 +24,7 @@ def attach(daemon: Any) -> None:
     robot = load_robot(cfg.robot.description)
     scenario = load_scenario(cfg.sim.scenario)
     obj = resolve_object(scenario)
-    params = getattr(daemon, "pick_params", None) or PickParams()
+    params = PickParams()
     daemon.controller = PickController(robot, obj, scenario.support_angle_rad, params,
                                        dt_s=1.0 / cfg.control.rate_hz)
     info = dict(getattr(daemon, "run_info", None) or {})
