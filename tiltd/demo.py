@@ -7,9 +7,9 @@ recorder, teleop). A side task waits until the loop is steady and submits the op
 command ``"pick"``; a tick sink (:class:`DemoWatch`) feeds a
 ``tiltd_sim.observer.PickObserver`` with the controller's outputs, the motor replies and the
 plant's ground truth (read from the emulated motors' load, never given to the controller),
-writes the truth to the log on ``/sim/truth`` (100 Hz, and every tick of the tilt) and asks
-the loop for its controlled stop once the object has been held for ``hold_s``, the
-controller stopped, or the time ran out. Returns the observer's summary plus the run's facts
+and asks the loop for its controlled stop once the object has been held for ``hold_s``, the
+controller stopped, or the time ran out. (The recorder plug-in logs the plant's truth on
+``/sim/truth`` itself, at 50 Hz.) Returns the observer's summary plus the run's facts
 (log path, loop timing, exit code).
 
 The tilt mode is the controller's parameter: :class:`DemoDaemon` swaps the controller the
@@ -29,7 +29,6 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from tiltd import names
 from tiltd.config import DaemonConfig
 from tiltd.runtime.daemon import Daemon, Extras
 from tiltd.runtime.scheduler import TickRecord
@@ -37,7 +36,7 @@ from tiltd.runtime.sdnotify import Notifier
 
 log = logging.getLogger(__name__)
 
-TRUTH_EVERY_TICKS = 10          # truth sampled and logged at 100 Hz outside the tilt
+TRUTH_EVERY_TICKS = 10          # truth sampled at 100 Hz outside the tilt, every tick in it
 DEFAULT_TIMEOUT_S = 120.0       # wall-clock limit of the whole run
 DEFAULT_MAX_PICK_S = 40.0       # clock-time limit (virtual in lockstep) from the pick command
 MODE_FACTORIES = {"motion": "tiltd.demo:motion_replay_controller",
@@ -121,18 +120,15 @@ def _pick_controller(controller: Any) -> Any:
 class DemoWatch:
     """Tick sink and side task of the demo: submits the pick, observes, ends the run."""
 
-    def __init__(self, hold_s: float, timeout_s: float, max_pick_s: float,
-                 record_truth: bool = True) -> None:
+    def __init__(self, hold_s: float, timeout_s: float, max_pick_s: float) -> None:
         self.hold_s = hold_s
         self.timeout_s = timeout_s
         self.max_pick_ns = round(max_pick_s * 1e9)
-        self.record_truth = record_truth
         self.daemon: Daemon | None = None
         self.observer: Any = None
         self.plant: Any = None
         self.submitted_t_ns = -1
         self.finished = ""                 # why the pick is over ("" while it runs)
-        self.truth_messages = 0
 
     def _setup(self, daemon: Daemon) -> None:
         from tiltd_sim.observer import PickObserver
@@ -162,10 +158,12 @@ class DemoWatch:
         await asyncio.sleep(self.timeout_s)
         if not self.finished:
             self.finished = f"timeout: {self.timeout_s:g} s wall clock"
-            loop.request_stop("demo timeout")
+            daemon.stop_reason = daemon.stop_reason or f"demo: {self.finished}"
+            loop.request_stop(f"demo: {self.finished}")
 
     def on_tick(self, record: TickRecord) -> None:
-        """Tick sink: one truth read at most, the observer's update, the stop when done."""
+        """Tick sink: one truth read at most (never given to the controller), the observer's
+        update, the stop when done."""
         obs, daemon = self.observer, self.daemon
         if obs is None or daemon is None or self.finished or self.submitted_t_ns < 0:
             return
@@ -177,13 +175,6 @@ class DemoWatch:
             truth = self.plant.truth()
         obs.on_tick(t_ns, str(out.phase), getattr(out, "events", ()) or (), record.motors,
                     truth, getattr(out, "theta_rad", None))
-        if truth is not None and self.record_truth and (grid or obs.tilt_started):
-            recorder = getattr(daemon, "recorder", None)
-            if recorder is not None:
-                msg = dict(truth)
-                msg["t_ns"] = t_ns
-                recorder.record(names.TOPIC_TRUTH, t_ns, msg)
-                self.truth_messages += 1
         reason = obs.done(t_ns)
         if not reason and t_ns - self.submitted_t_ns > self.max_pick_ns:
             reason = f"timeout: pick not over after {self.max_pick_ns / 1e9:g} s"
@@ -193,6 +184,10 @@ class DemoWatch:
             if self.plant is not None and truth is None:
                 obs.set_truth(t_ns, self.plant.truth())
             self.finished = reason
+            if not daemon.stop_reason:
+                # the recorder writes the run report (tiltd.outcome) before the daemon would
+                # name the stop itself
+                daemon.stop_reason = f"demo: {reason}"
             if daemon.loop is not None:
                 daemon.loop.request_stop(f"demo: {reason}")
 
@@ -255,7 +250,6 @@ def _summary(cfg: DaemonConfig, daemon: Daemon, watch: DemoWatch, code: int,
         "lockstep": cfg.sim.lockstep,
         "log_path": files[0] if files else None,
         "log_files": files,
-        "truth_messages": watch.truth_messages if files else 0,
         "wall_s": wall_s,
         "exit_code": code,
         "error": report["exit"]["error"],

@@ -1,0 +1,120 @@
+"""The main job through the real daemon (MotorBus on the virtual CAN bus, emulated firmware,
+MuJoCo palm, pick controller, recorder) in lockstep, against the direct harness.
+
+One ``python -m tiltd.cli_demo demo --lockstep --json`` subprocess per module (the handler
+``tiltd demo`` runs when this area registers it) gives the summary and the log; the direct
+harness ``run_pick`` runs the same scenario. Both paths must agree: on the outcome, and on
+the end-of-tilt error against ground truth within a few ms. Success itself is asserted only
+where the direct harness succeeds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+from tiltd_sim.campaign import run_pick
+from tiltd_sim.plant import load_scenario
+
+from tests.conftest import free_tcp_port
+from tiltd import names
+from tiltd.config import load_config
+from tiltd.demo import run_demo
+from tiltd.record.reader import read_log
+from tiltd.robot import load_robot
+
+SUMMARY_KEYS = {"success", "final_phase", "phase_start_s", "phase_durations_s",
+                "max_torque_nm", "max_torque_tilt_nm", "tilt_updates", "eot_detected_s",
+                "eot_truth_s", "eot_error_ms", "eot_reason", "log_path", "mode", "object",
+                "exit_code", "finished", "loop"}
+EOT_AGREEMENT_MS = 5.0
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def direct() -> dict[str, Any]:
+    return run_pick(load_robot("default"), load_scenario("yoga-90"))
+
+
+@pytest.fixture(scope="module")
+def cli_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, dict[str, Any], str, Path]:
+    tmp = tmp_path_factory.mktemp("demo")
+    out = tmp / "summary.json"
+    cmd = [sys.executable, "-m", "tiltd.cli_demo", "demo", "--lockstep", "--json", str(out),
+           "--set", f'zenoh.listen=["tcp/127.0.0.1:{free_tcp_port()}"]',
+           "--set", f'record.dir="{tmp / "logs"}"']
+    env = {k: v for k, v in os.environ.items() if not k.startswith("TILTD_")}
+    env["PYTHONPATH"] = str(REPO)
+    proc = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=600,
+                          cwd=tmp, env=env)
+    summary = json.loads(out.read_text()) if out.exists() else {}
+    return proc.returncode, summary, proc.stdout + proc.stderr, tmp
+
+
+def test_cli_writes_the_summary_and_exit_code_follows_success(cli_run: Any) -> None:
+    code, summary, output, _ = cli_run
+    assert summary, output
+    assert SUMMARY_KEYS <= set(summary), sorted(SUMMARY_KEYS - set(summary))
+    assert code == (0 if summary["success"] else 1), output
+    assert ("SUCCESS" if summary["success"] else "FAILED") in output
+    assert summary["exit_code"] == 0 and summary["error"] is None   # the daemon itself ran fine
+    assert summary["lockstep"] and summary["object"] == "yoga-block"
+    assert summary["log_path"] and summary["log_path"] in output
+
+
+def test_the_pick_went_through_the_phases_on_the_daemon(cli_run: Any) -> None:
+    _, s, output, _ = cli_run
+    assert list(s["phase_start_s"])[:3] == ["slam", "tilt", "tuck"], output
+    assert s["eot_reason"].startswith("end of tilt"), s["eot_reason"]
+    assert s["tilt_updates"] > 100
+    assert all(0.0 < v <= 6.9 for v in s["max_torque_nm"].values()), s["max_torque_nm"]
+    assert s["loop"]["overruns"] == 0
+
+
+def test_daemon_and_direct_harness_agree(cli_run: Any, direct: dict[str, Any]) -> None:
+    _, s, _, _ = cli_run
+    assert s["success"] == direct["success"], (s["last_event"], direct["events"][-1])
+    assert s["final_phase"] == direct["final_phase"]
+    assert not math.isnan(direct["eot_error_ms"]) and s["eot_error_ms"] is not None
+    assert abs(s["eot_error_ms"] - direct["eot_error_ms"]) <= EOT_AGREEMENT_MS, (
+        s["eot_error_ms"], direct["eot_error_ms"])
+    assert abs(s["eot_error_ms"]) <= 50.0
+    if direct["success"]:
+        assert s["success"] and s["finished"] == "held"
+    else:
+        assert not s["success"]
+
+
+def test_the_log_has_ticks_truth_and_the_outcome(cli_run: Any) -> None:
+    _, s, _, tmp = cli_run
+    path = Path(s["log_path"])
+    if not path.is_absolute():
+        path = tmp / path
+    log = read_log(path, topics=[names.TOPIC_TRUTH, names.TOPIC_TICK])
+    assert log.complete, log.error
+    truth = log.topic(names.TOPIC_TRUTH)
+    assert len(truth) > 100                       # the recorder plug-in's 50 Hz truth
+    assert {"theta_rad", "delta_m", "force_c_n", "object_com_m", "t_ns"} <= set(
+        truth[-1].message)
+    ticks = log.topic(names.TOPIC_TICK)
+    assert len(ticks) >= s["loop"]["ticks"] - 1
+    outcome = log.metadata_json("tiltd.outcome")
+    assert outcome is not None and outcome["exit"]["reason"].startswith("demo: ")
+
+
+def test_run_demo_reports_a_pick_cut_short_as_failure(tmp_path: Path) -> None:
+    cfg = load_config(environ={}, overrides=["zenoh.enabled=false", "record.enabled=false"])
+    s = run_demo(cfg, lockstep=True, mode="motion", max_pick_s=0.5, timeout_s=120,
+                 json_path=tmp_path / "s.json")
+    assert not s["success"]
+    assert s["finished"].startswith("timeout: pick not over after 0.5 s")
+    assert s["mode"] == "motion"                  # the daemon ran the requested tilt mode
+    assert s["final_phase"] == "slam" and s["log_path"] is None
+    assert s["motors_stopped"]
+    assert json.loads((tmp_path / "s.json").read_text())["success"] is False
