@@ -178,7 +178,14 @@ class DemoWatch:
         reason = obs.done(t_ns)
         if not reason and t_ns - self.submitted_t_ns > self.max_pick_ns:
             reason = f"timeout: pick not over after {self.max_pick_ns / 1e9:g} s"
-        if not reason and daemon.loop is not None and daemon.loop.stop_requested:
+        loop = daemon.loop
+        if not reason and loop is not None and loop.protective:
+            # the loop holds the motors (overruns: this machine did not keep the rate); the
+            # pick cannot go on without an operator clearing it, so the demo ends here
+            why = next((e.detail for e in reversed(loop.events)
+                        if e.kind == "protective_stop"), "")
+            reason = f"protective stop ({why}): the loop did not keep {loop.stats.rate_hz} Hz"
+        if not reason and loop is not None and loop.stop_requested:
             reason = "daemon stopping"
         if reason:
             if self.plant is not None and truth is None:
@@ -212,13 +219,9 @@ async def run_demo_async(cfg: DaemonConfig, *, mode: str | None = None, hold_s: 
     daemon = DemoDaemon(cfg, mode=mode, notifier=Notifier({}),
                         extras=Extras(sinks=[watch.on_tick], tasks=[watch.task]),
                         install_signals=install_signals, attach=True)
-    # read by the plug-ins: tiltd.record.attach (run_info), tiltd.control.attach (pick_params,
-    # where it supports them; DemoDaemon swaps the mode in either case)
+    # read by tiltd.record.attach (the control plug-in adds object, support angle, mode)
     daemon.run_info = {"job": "demo", "scenario": cfg.sim.scenario}  # type: ignore[attr-defined]
     if mode is not None:
-        from tiltd.control.phases import PickParams
-
-        daemon.pick_params = PickParams(mode=mode)  # type: ignore[attr-defined]
         daemon.run_info["tilt_control"] = mode  # type: ignore[attr-defined]
     wall0 = time.perf_counter()
     code = await daemon.run()
