@@ -86,6 +86,17 @@ class PickController:
         self.press_sign = 1.0 if tau[0] >= 0 else -1.0
         self._law1 = TimeLaw(1, dt_s)
         self._cache: dict[tuple[object, ...], object] = {}
+        # the tuck's second segment and the lift are planned once, here, from the planned end
+        # of the first segment: planning them at run time took ~50 ms inside one tick
+        q_end = self.tilt_path.q[-1]
+        q_turned = q_end + np.array([0.0, -self.kin._d[1] * self.p.tuck_turn_rad])
+        try:
+            self.tip_path = self.planner.tip_on_table(q_turned, self.p.tip_turn_rad,
+                                                      self.p.tip_z_m)
+            self.lift_path = self.planner.lift(self.tip_path.q[-1], self.p.lift_m,
+                                               self.p.lift_level_rad, 0.0)
+        except PlanningError as exc:
+            raise ControlError(f"no tuck plan for {obj.name}: {exc}") from exc
 
     # ------------------------------------------------------------------ helpers
     def home_q(self) -> np.ndarray:
@@ -123,14 +134,9 @@ class PickController:
         return self._cache[key]  # type: ignore[return-value]
 
     def tip_plan(self, q_crank: float, q_palm: float) -> tuple[JointPath, JointPath]:
-        """(about the tip, lift) from where the first tuck segment really ended. Cached."""
-        key = ("tip", q_crank, q_palm)
-        if key not in self._cache:
-            q = np.array([q_crank, q_palm])
-            tt = self.planner.tip_on_table(q, self.p.tip_turn_rad, self.p.tip_z_m)
-            lf = self.planner.lift(tt.q[-1], self.p.lift_m, self.p.lift_level_rad, 0.0)
-            self._cache[key] = (tt, lf)
-        return self._cache[key]  # type: ignore[return-value]
+        """(about the tip, lift): planned once at start-up; the controller blends onto the
+        first from wherever the first tuck segment really ended (``q_crank``, ``q_palm``)."""
+        return self.tip_path, self.lift_path
 
     def contact_at_rest(self, q: np.ndarray) -> tuple[float, float]:
         """(arc normal angle, delta) where the arc touches the untilted object's side."""
@@ -186,12 +192,13 @@ class PickController:
             st = self._go(st, t, "idle", "operator reset", events, q_hold=tuple(q))
         elif cmd is not None:
             events.append(Event(t, "refused", st.phase, st.phase, f"{cmd} not allowed now"))
-        # estimate (slam and tilt only: elsewhere the object model does not apply) -----
+        # estimate (tilt only: before contact and after the tilt the model does not apply) --
         valid = False
-        if st.phase in ("slam", "tilt"):
+        if st.phase == "tilt":
             th, de, valid = estimate_tilt(self.kin, self.geom, q, st.theta_est, st.contact0[1],
                                           st.contact0[0])
-            st = replace(st, theta_est=th, delta_est=de)
+            st = replace(st, theta_est=th, delta_est=de,
+                         invalid_ticks=0 if valid else st.invalid_ticks + 1)
         st, cmds = self._phase(st, inp, q, events)
         lim = {self.crank_id: (self.kin.q_min[0], self.kin.q_max[0]),
                self.palm_id: (self.kin.q_min[1], self.kin.q_max[1])}
@@ -283,8 +290,8 @@ class PickController:
         w = min(1.0, s / 0.1)
         ref = (1.0 - w) * np.array(st.q_from) + w * self.tilt_path.at(s)
         dref = self.tilt_path.slope(s) * sv
-        invalid = st.invalid_ticks + (0 if self._valid_estimate(st, q) else 1)
-        st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa, invalid_ticks=invalid)
+        invalid = st.invalid_ticks
+        st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa)
         # model-free backup: the palm motor stops following its ramp
         err = abs(ref[1] - q[1])
         if abs(q[1] - st.stall_q) > p.stall_progress_rad:
@@ -326,11 +333,6 @@ class PickController:
         cmds[self.crank_id] = MotorCommand(0.0, 0.0, 0.0, 0.0, self.press_sign * p.press_tau_nm)
         return st, cmds
 
-    def _valid_estimate(self, st: ControllerState, q: np.ndarray) -> bool:
-        _, _, ok = estimate_tilt(self.kin, self.geom, q, st.theta_est, st.contact0[1],
-                                 st.contact0[0], iterations=2)
-        return ok
-
     def _carry(self, st: ControllerState, inp: ControllerInputs, q: np.ndarray,
                events: list[Event], elapsed: float
                ) -> tuple[ControllerState, dict[int, MotorCommand]]:
@@ -366,12 +368,6 @@ class PickController:
         if done:
             if st.phase == "tuck" and st.stage == "y":
                 qe = (round(float(q[0]), 4), round(float(q[1]), 4))
-                try:
-                    self.tip_plan(*qe)
-                except PlanningError as exc:
-                    st = self._go(st, t, "stopping", f"no plan about the tip: {exc}", events,
-                                  q_from=tuple(q))
-                    return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
                 st = replace(st, stage="tip", sigma=0.0, sigma_v=0.0, sigma_a=0.0,
                              q_from=qe, t_phase_ns=t)
                 events.append(Event(t, "transition", "tuck", "tuck", "turned about Y; now "
