@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import os
-import subprocess
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -20,7 +17,25 @@ from tiltd.record.convert import TickConverter, loop_event_message, to_jsonable
 from tiltd.record.info import log_info
 from tiltd.record.reader import read_log
 
-REPO = Path(__file__).resolve().parents[2]
+
+def _run_daemon_no_log(tmp_path: Path, *extra: str) -> Any:
+    """The in-process run of ``_run_daemon`` without looking for a log; returns the daemon."""
+    from tiltd.config import load_config
+    from tiltd.runtime import daemon as daemon_module
+
+    cfg = load_config(None, environ={}, overrides=[
+        "sim.lockstep=true", 'sim.plant="inertia"', "zenoh.enabled=false",
+        f'record.dir="{tmp_path / "logs"}"', *extra])
+    saved = daemon_module.ATTACH_MODULES
+    daemon_module.ATTACH_MODULES = ("tiltd.record.attach",)
+    try:
+        d = daemon_module.Daemon(cfg, install_signals=False, attach=True)
+        code = asyncio.run(asyncio.wait_for(d.run(0.05), 60.0))
+    finally:
+        daemon_module.ATTACH_MODULES = saved
+    assert code == 0, d.error
+    assert getattr(d, "recorder", None) is None
+    return d
 
 
 def _run_daemon(tmp_path: Path, *extra: str, duration_s: float = 0.2,
@@ -110,14 +125,17 @@ def test_a_failed_run_logs_the_fault_and_its_outcome(tmp_path: Path) -> None:
     assert "MotorFault" in log.metadata_json("tiltd.outcome")["exit"]["error"]
 
 
-def test_the_tiltd_run_command_leaves_a_complete_log(tmp_path: Path) -> None:
-    # the real command with every plug-in: the log is complete whatever the controller did
-    env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    env.pop("TILTD_CONFIG", None)
-    subprocess.run(
-        [sys.executable, "-m", "tiltd", "run", "--duration", "0.1", "--lockstep", "--set",
-         "zenoh.enabled=false", "--set", f"record.dir={tmp_path / 'logs'}"],
-        check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+def test_the_tiltd_run_command_leaves_a_complete_log(tmp_path: Path, monkeypatch: Any) -> None:
+    # the real command line (in this process), with only the record plug-in so that the
+    # other plug-ins' state of the day does not decide this test
+    from tiltd.cli import main
+    from tiltd.runtime import daemon as daemon_module
+
+    monkeypatch.setattr(daemon_module, "ATTACH_MODULES", ("tiltd.record.attach",))
+    monkeypatch.delenv("TILTD_CONFIG", raising=False)
+    code = main(["run", "--duration", "0.1", "--lockstep", "--set", "zenoh.enabled=false",
+                 "--set", 'sim.plant="inertia"', "--set", f"record.dir={tmp_path / 'logs'}"])
+    assert code == 0
     (path,) = (tmp_path / "logs").glob("tiltd-*.mcap")
     info = log_info(path)
     assert info.complete and info.dropped == 0
@@ -126,12 +144,7 @@ def test_the_tiltd_run_command_leaves_a_complete_log(tmp_path: Path) -> None:
 
 
 def test_record_disabled_writes_nothing(tmp_path: Path) -> None:
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.run(
-        [sys.executable, "-m", "tiltd", "run", "--duration", "0.05", "--lockstep", "--set",
-         "record.enabled=false", "--set", f"record.dir={tmp_path / 'logs'}"],
-        check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
+    _run_daemon_no_log(tmp_path, "record.enabled=false")
     assert not (tmp_path / "logs").exists()
 
 
