@@ -3,7 +3,9 @@
 The linkage: two coaxial motors at O. The "crank" motor turns crank OJ (length ``crank_m``);
 the palm link is pinned at J. The "palm" motor turns the parallel crank OK (``parallel_m``);
 a coupler KP parallel to OJ closes the parallelogram OJPK, so the palm link stays parallel to
-OK: the palm's orientation is the palm motor's crank angle plus ``mount_rad``. Hence:
+OK: the palm's orientation is the palm motor's crank angle plus ``mount_rad``. (The palm
+motor's crank has a second arm 90 deg on, with its own coupler: one of the two loops is always
+far from its dead point, so the palm can turn through more than 180 deg.) Hence:
 
     J = O + crank_m * u(a_crank),  phi = a_palm + mount,  p_world = J + R(phi) (p - pin)
 
