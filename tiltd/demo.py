@@ -150,16 +150,27 @@ class DemoWatch:
         self.daemon = daemon
         loop = daemon.loop
         assert loop is not None
-        await loop.steady.wait()
+        end = time.monotonic() + self.timeout_s
+        try:
+            await asyncio.wait_for(loop.steady.wait(), self.timeout_s)
+        except TimeoutError:
+            self._give_up(daemon, f"timeout: the loop was not steady within {self.timeout_s:g}"
+                                  " s wall clock")
+            return
         self._setup(daemon)
         loop.submit_command("pick")
         self.submitted_t_ns = daemon.clock.now_ns()
         log.info("demo: pick submitted")
-        await asyncio.sleep(self.timeout_s)
-        if not self.finished:
-            self.finished = f"timeout: {self.timeout_s:g} s wall clock"
-            daemon.stop_reason = daemon.stop_reason or f"demo: {self.finished}"
-            loop.request_stop(f"demo: {self.finished}")
+        await asyncio.sleep(max(0.0, end - time.monotonic()))
+        self._give_up(daemon, f"timeout: {self.timeout_s:g} s wall clock")
+
+    def _give_up(self, daemon: Daemon, reason: str) -> None:
+        if self.finished:
+            return
+        self.finished = reason
+        daemon.stop_reason = daemon.stop_reason or f"demo: {reason}"
+        if daemon.loop is not None:
+            daemon.loop.request_stop(f"demo: {reason}")
 
     def on_tick(self, record: TickRecord) -> None:
         """Tick sink: one truth read at most (never given to the controller), the observer's

@@ -1,20 +1,21 @@
 """The main job through the real daemon (MotorBus on the virtual CAN bus, emulated firmware,
 MuJoCo palm, pick controller, recorder) in lockstep, against the direct harness.
 
-One ``python -m tiltd.cli_demo demo --lockstep --json`` subprocess per module (the handler
-``tiltd demo`` runs when this area registers it) gives the summary and the log; the direct
-harness ``run_pick`` runs the same scenario. Both paths must agree: on the outcome, and on
+One ``tiltd demo --lockstep --json`` subprocess (``python -m tiltd``) per module gives the
+summary and the log; the direct harness ``run_pick`` runs the same scenario. Both paths must agree: on the outcome, and on
 the end-of-tilt error against ground truth within a few ms. Success itself is asserted only
 where the direct harness succeeds.
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 import os
 import subprocess
 import sys
+import types
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +47,7 @@ def direct() -> dict[str, Any]:
 def cli_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, dict[str, Any], str, Path]:
     tmp = tmp_path_factory.mktemp("demo")
     out = tmp / "summary.json"
-    cmd = [sys.executable, "-m", "tiltd.cli_demo", "demo", "--lockstep", "--json", str(out),
+    cmd = [sys.executable, "-m", "tiltd", "demo", "--lockstep", "--json", str(out),
            "--set", f'zenoh.listen=["tcp/127.0.0.1:{free_tcp_port()}"]',
            "--set", f'record.dir="{tmp / "logs"}"']
     env = {k: v for k, v in os.environ.items() if not k.startswith("TILTD_")}
@@ -118,3 +119,20 @@ def test_run_demo_reports_a_pick_cut_short_as_failure(tmp_path: Path) -> None:
     assert s["final_phase"] == "slam" and s["log_path"] is None
     assert s["motors_stopped"]
     assert json.loads((tmp_path / "s.json").read_text())["success"] is False
+
+
+def test_a_loop_that_never_gets_steady_ends_the_demo_on_the_timeout() -> None:
+    from tiltd.demo import DemoWatch
+
+    stops: list[str] = []
+    loop = types.SimpleNamespace(steady=asyncio.Event(), request_stop=stops.append,
+                                 submit_command=lambda c: stops.append(f"submitted {c}"))
+    daemon = types.SimpleNamespace(loop=loop, stop_reason="")
+    watch = DemoWatch(hold_s=1.0, timeout_s=0.05, max_pick_s=40.0)
+
+    async def main() -> None:
+        await asyncio.wait_for(watch.task(daemon), 10)  # type: ignore[arg-type]
+
+    asyncio.run(main())
+    assert watch.finished.startswith("timeout: the loop was not steady")
+    assert stops == [f"demo: {watch.finished}"] and daemon.stop_reason == stops[0]
