@@ -143,7 +143,7 @@ class Recorder:
         self._snapshot_generation = -1
         self._snapshot_t_ns: int | None = None
         self._file = McapFile(self._base, self.options, self._metadata, self._attachments,
-                           self._attach_t_ns)
+                              self._attach_t_ns)
         self._stats.files.append(self._base)
         self._thread = threading.Thread(target=self._run, name="tiltd-recorder", daemon=True)
         self._thread.start()
@@ -185,6 +185,7 @@ class Recorder:
             self._rotate_queued = True
             self._queue.append((_ROTATE, 0, {}))
             self._snapshot_t_ns = t_ns
+            self._snapshot_generation = self._file_generation + 1   # the file this tick opens
             return True
         generation = self._file_generation
         interval_ns = int(self.options.snapshot_interval_s * 1e9)
@@ -294,7 +295,7 @@ class Recorder:
         self._file_index += 1
         path = self._next_path()
         self._file = McapFile(path, self.options, self._metadata, self._attachments,
-                           self._stats_t_ns())
+                              self._stats_t_ns())
         with self._drop_lock:
             self._stats.files.append(path)
         self._rotate_wanted_since = None
