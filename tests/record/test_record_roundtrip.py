@@ -69,6 +69,7 @@ def test_every_topic_round_trips_exactly(tmp_path: Path) -> None:
     assert log.metadata_json("tiltd.config") == {"robot": {"name": "palm"}}
     assert log.metadata_json("tiltd.run") == {"object": "yoga", "tilt_control": "motion"}
     assert log.metadata["tiltd.versions"]["tiltd"]
+    assert {"python", "python-can", "eclipse-zenoh", "mujoco", "mcap"} <= set(log.metadata["tiltd.versions"])
     assert log.attachments == {"robot.toml": b"name = 'palm'", "blob.bin": b"\x00\xff"}
     # An independent reader (mcap's seeking reader) accepts the file and its summary.
     with open(path, "rb") as f:

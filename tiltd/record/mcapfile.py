@@ -65,10 +65,26 @@ def media_type(name: str) -> str:
             ".xml": "application/xml", ".txt": "text/plain"}.get(suffix, "text/plain")
 
 
+# Distributions whose versions go into every log (what a replay on another machine needs).
+_VERSIONED = ("tiltd", "numpy", "python-can", "eclipse-zenoh", "mujoco", "ruckig", "clarabel",
+              "mcap", "orjson")
+
+
 def default_versions() -> dict[str, str]:
     """Versions the recorder stores in every file (``tiltd.versions`` metadata)."""
-    return {"tiltd": getattr(tiltd, "__version__", "0.1.0"), "python": platform.python_version(),
-            "mcap": getattr(mcap, "__version__", "unknown"), "platform": platform.platform()}
+    from importlib import metadata
+
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for dist in _VERSIONED:
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    if out["tiltd"] == "not installed":        # running from a checkout
+        out["tiltd"] = str(getattr(tiltd, "__version__", "checkout"))
+    out["mcap"] = out["mcap"] if out["mcap"] != "not installed" else str(
+        getattr(mcap, "__version__", "unknown"))
+    return out
 
 
 class McapFile:
