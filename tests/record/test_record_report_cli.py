@@ -119,3 +119,15 @@ def test_info_from_the_summary_matches_a_full_scan(toy_log: ToyLog) -> None:
         (full.messages, full.first_t_ns, full.last_t_ns, full.dropped)
     assert fast.metadata == full.metadata and fast.attachments == full.attachments
     assert fast.topics[0].first_t_ns is None and full.topics[0].first_t_ns is not None
+
+
+def test_success_from_the_outcome_metadata(tmp_path: Path) -> None:
+    from tiltd.record.writer import Recorder
+
+    path = tmp_path / "o.mcap"
+    rec = Recorder(path, metadata={"tiltd.run": {"object": "box", "tilt_control": "motion"}})
+    rec.record(names.TOPIC_MOTOR_STATE, 1, {"t_ns": 1, "states": [
+        {"motor_id": 1, "q_rad": 0.0, "dq_rad_s": 0.0, "tau_nm": -1.5}]})
+    rec.close(metadata={"tiltd.outcome": {"success": True, "exit": {"reason": "held"}}})
+    run = report.summarise_run(path)
+    assert run.success is True and run.max_tau_nm == {1: 1.5}

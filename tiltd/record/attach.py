@@ -180,7 +180,9 @@ class RecordingSink:
                     "t_ns": t_ns, "source": "daemon", "kind": type(error).__name__,
                     "message": str(error)})
             try:
-                metadata["tiltd.outcome"] = to_jsonable(daemon.report())
+                # plus ``daemon.run_result`` (e.g. {"success": True}) if a plug-in set it
+                metadata["tiltd.outcome"] = to_jsonable(
+                    {**daemon.report(), **(getattr(daemon, "run_result", None) or {})})
             except Exception as exc:  # noqa: BLE001 - the outcome is extra; the log must close
                 log.warning("run report not recorded: %s", exc)
         stats = self.recorder.close(metadata=metadata)

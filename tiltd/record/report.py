@@ -1,7 +1,7 @@
 """``tiltd report``: the paper's results table and figures from one or many run logs.
 
 Per run (one MCAP file): the outcome (the last ``/tiltd/events`` ``"result"`` event,
-``detail.success``), the maximum |torque| of each motor (``/tiltd/motor/state``), the number of
+``detail.success``, else ``success`` in the ``tiltd.outcome`` metadata), the maximum |torque| of each motor (``/tiltd/motor/state``), the number of
 commands (accepted ``/tiltd/teleop`` commands, or ``"command"`` events for autonomous runs),
 the phase timeline (``phase`` of ``/tiltd/tick``) and the (theta, delta) path
 (``/tiltd/estimate``). Runs group by (object, tilt control) from the ``tiltd.run`` metadata
@@ -116,6 +116,9 @@ def summarise_run(path: str | Path) -> RunSummary:
     for m in events:
         if m.message.get("kind") == "result":
             run.success = bool(m.message.get("detail", {}).get("success"))
+    outcome = contents.metadata_json("tiltd.outcome") or {}
+    if run.success is None and isinstance(outcome.get("success"), bool):
+        run.success = outcome["success"]
     teleop = [m.t_ns for m in contents.topic(names.TOPIC_TELEOP)
               if m.message.get("reply", {}).get("ok")]
     command_events = [m.t_ns for m in events if m.message.get("kind") == "command"]
