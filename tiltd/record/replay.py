@@ -10,10 +10,10 @@ with the effective config (metadata ``tiltd.config``, decoded JSON) and returns 
 ``step(state, inputs) -> (state, outputs)``, ``state_from_dict(d)`` and ``inputs_from_dict(d)``
 (``DataclassController`` adapts classes that have ``from_dict``); with ``initial_state(inputs)``
 as well, a log that starts at tick 0 replays without a logged state, as the daemon's loop
-starts (``tiltd.record.attach`` logs run that way).
+starts. (``tiltd.record.attach`` logs the state on tick 0, every second and at rotations.)
 
-``check_log`` starts at the first tick that carries a state (or tick 0, see above), steps the controller with every
-logged input and compares ``outputs.to_dict()`` with the logged outputs and, where a later tick
+``check_log`` starts at the first tick that carries a state (or tick 0, see above), steps the
+controller with every logged input and compares ``outputs.to_dict()`` with the logged outputs and, where a later tick
 carries a state, the replayed state with it. Comparison is exact: floats by their IEEE bits
 (after the same JSON round trip the log applied, which is lossless for floats). A gap in tick
 numbers (dropped records) stops exact replay until the next tick with a state. Ticks logged

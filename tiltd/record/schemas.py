@@ -13,13 +13,14 @@ The message layout per topic (what the daemon must record, and what replay and r
     .to_dict()``, exactly what ``step`` returned), optional ``state`` (``ControllerState
     .to_dict()`` of the state *before* this step; required on the first tick of a file and
     whenever ``Recorder.snapshot_due`` says so), optional ``phase`` (str), optional
-    ``timing`` (``wake_late_ns``, ``exchange_ns``, ``step_ns``, ``overruns``).
+    ``mode`` (the loop's: running, protective_stop, stopping), optional ``timing``
+    (``wake_late_ns``; free-form otherwise).
 ``/tiltd/motor/command`` (``tiltd.MotorCommands.v1``): ``tick``, ``commands``: list of
     ``{motor_id, p_rad, v_rad_s, kp, kd, t_ff_nm}`` as sent.
 ``/tiltd/motor/state`` (``tiltd.MotorStates.v1``): ``tick``, ``states``: list of
     ``{motor_id, q_rad, dq_rad_s, tau_nm, temperature_c, error_code, t_ns, missed}``.
 ``/tiltd/can/raw`` (``tiltd.CanFrames.v1``): ``frames``: list of ``{dir: "tx"|"rx",
-    arbitration_id, data_hex, t_ns}``.
+    arbitration_id, data_hex, t_ns}``, the frames since the previous tick.
 ``/tiltd/estimate`` (``tiltd.Estimate.v1``): ``theta_rad``, ``delta_m``.
 ``/tiltd/events`` (``tiltd.Event.v1``): ``kind`` (``"phase"``, ``"command"``, ``"result"``,
     ...), optional ``phase``, ``detail`` (object). A ``"result"`` event carries
@@ -87,7 +88,7 @@ _FRAME = {
 TILTD_SCHEMAS: dict[str, dict[str, Any]] = {
     "tiltd.Tick.v1": _msg("one control tick: controller inputs, outputs, state", {
         "tick": _INT, "inputs": _OBJ, "outputs": _OBJ, "state": {"type": ["object", "null"]},
-        "phase": _STR, "timing": _OBJ}, ["tick", "inputs", "outputs"]),
+        "phase": _STR, "mode": _STR, "timing": _OBJ}, ["tick", "inputs", "outputs"]),
     "tiltd.MotorCommands.v1": _msg("motor commands as sent", {
         "tick": _INT, "commands": {"type": "array", "items": _MOTOR_COMMAND}}, ["commands"]),
     "tiltd.MotorStates.v1": _msg("decoded motor replies", {
