@@ -2,7 +2,9 @@
 with the phase controller for the configured robot and scenario (see ``tiltd.runtime.daemon``).
 
 An autonomous pick is then one operator command ("pick"); "abort", "estop", "release" and
-"reset" do what the controller's phases say.
+"reset" do what the controller's phases say. The pick is wrapped in
+``tiltd.control.manual.ManualController`` (jogs, jog modes and phases by hand from teleop;
+without them it is the pick unchanged), clamped to the motors' firmware profile ranges.
 """
 
 from __future__ import annotations
@@ -11,6 +13,27 @@ import logging
 from typing import Any
 
 log = logging.getLogger(__name__)
+
+
+def _manual(pick: Any, cfg: Any) -> Any:
+    """The teleop wrapper around ``pick``, with the motors' firmware profile ranges."""
+    from tiltd.control.manual import ManualController
+    from tiltd.errors import ProfileError
+    from tiltd.profiles import load_profile
+
+    p_range: dict[int, tuple[float, float]] = {}
+    t_range: dict[int, tuple[float, float]] = {}
+    for m in getattr(cfg, "motors", ()):
+        prof = load_profile(m.profile)
+        lim = prof.torque_limit_nm
+        t_range[int(m.id)] = (-lim, lim)
+        try:
+            p_range[int(m.id)] = prof.range_of("p_rad")
+        except ProfileError:      # torque-only firmware: no position field on the wire
+            pass
+    ids = {pick.palm_id, pick.crank_id}
+    return ManualController(pick, p_range_rad={k: v for k, v in p_range.items() if k in ids},
+                            t_range_nm={k: v for k, v in t_range.items() if k in ids})
 
 
 def attach(daemon: Any) -> None:
@@ -27,6 +50,8 @@ def attach(daemon: Any) -> None:
     params = PickParams()
     daemon.controller = PickController(robot, obj, scenario.support_angle_rad, params,
                                        dt_s=1.0 / cfg.control.rate_hz)
+    # read back: a daemon may swap the pick on assignment (tiltd demo's tilt mode)
+    daemon.controller = _manual(daemon.controller, cfg)
     info = dict(getattr(daemon, "run_info", None) or {})
     info.setdefault("object", obj.name)
     info.setdefault("tilt_control", params.mode)

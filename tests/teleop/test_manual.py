@@ -1,0 +1,213 @@
+"""The teleop wrapper around the pick (tiltd.control.manual) as a pure function."""
+
+from __future__ import annotations
+
+import json
+import types
+
+import pytest
+
+from tiltd.control.controller import PickController
+from tiltd.control.manual import TELEOP, ManualController, ManualOutputs, ManualState
+from tiltd.control.types import ControllerInputs, MotorSample
+from tiltd.robot import load_robot
+
+MS = 1_000_000
+
+
+@pytest.fixture(scope="module")
+def pick() -> PickController:
+    from tiltd_sim.plant import load_scenario, resolve_object
+
+    scenario = load_scenario("yoga-90")
+    return PickController(load_robot("default"), resolve_object(scenario),
+                          scenario.support_angle_rad)
+
+
+@pytest.fixture
+def ctl(pick: PickController) -> ManualController:
+    return ManualController(pick, t_range_nm={pick.crank_id: (-18.0, 18.0)})
+
+
+def motors(ctl: ManualController, q1: float = 0.1, q2: float = -0.2, tau1: float = 0.3,
+           tau2: float = 0.5, dq: float = 0.0) -> dict[int, MotorSample]:
+    """Samples by id: paper motor 1 (palm role) and motor 2 (crank role)."""
+    return {ctl.m1_id: MotorSample(q1, dq, tau1), ctl.m2_id: MotorSample(q2, dq, tau2)}
+
+
+def run(ctl: ManualController, st: ManualState, commands: list[str | None], t0: int = 0,
+        **kw: float) -> tuple[ManualState, list[ManualOutputs]]:
+    outs = []
+    for i, c in enumerate(commands):
+        st, out = ctl.step(st, ctl.make_inputs(t0 + i * MS, motors(ctl, **kw), c))
+        outs.append(out)
+    return st, outs
+
+
+def start(ctl: ManualController, **kw: float) -> ManualState:
+    return ctl.initial_state(ctl.make_inputs(0, motors(ctl, **kw), None))
+
+
+def refused(out: ManualOutputs) -> list[str]:
+    return [e.reason for e in out.events if e.kind == "refused"]
+
+
+def test_motor_numbering_by_role(ctl: ManualController) -> None:
+    robot = load_robot("default")
+    assert ctl.m1_id == robot.motor("palm").motor_id == 1      # position-controlled
+    assert ctl.m2_id == robot.motor("crank").motor_id == 2     # the presser
+
+
+def test_without_teleop_commands_it_is_the_pick(ctl: ManualController,
+                                                pick: PickController) -> None:
+    inp0 = ctl.make_inputs(0, motors(ctl), None)
+    st, ist = ctl.initial_state(inp0), pick.initial_state(inp0)
+    for i, c in enumerate([None, None, "pick", None, None, "bogus", None]):
+        inp = ctl.make_inputs(i * MS, motors(ctl, q1=0.1 + 0.001 * i), c)
+        st, out = ctl.step(st, inp)
+        ist, iout = pick.step(ist, inp)
+        assert (out.commands, out.phase, out.events) == (iout.commands, iout.phase,
+                                                         iout.events)
+        assert st.inner == ist
+    assert out.phase == "slam"
+
+
+def test_pos_t_jogs(ctl: ManualController) -> None:
+    st = start(ctl)
+    st, outs = run(ctl, st, ["jog:m1_pos:+0.04", None, "jog:m2_torque:+0.1",
+                             "jog:m2_torque:+0.1"])
+    first, last = outs[0], outs[-1]
+    assert first.phase == TELEOP and first.jog_mode == "pos_t"
+    assert [e.to_phase for e in first.events if e.kind == "transition"] == [TELEOP]
+    m1, m2 = last.commands[ctl.m1_id], last.commands[ctl.m2_id]
+    assert (m1.p_rad, m1.kp, m1.kd) == (pytest.approx(0.14), 100.0, 2.4)
+    # motor 2: constant torque from its measured 0.5 N m, two presses up, no gains
+    assert (m2.kp, m2.kd) == (0.0, 0.0)
+    assert m2.t_ff_nm == pytest.approx(0.7)
+    assert st.jogs == 3
+
+
+def test_pos_pos_and_toggle(ctl: ManualController) -> None:
+    st = start(ctl)
+    st, outs = run(ctl, st, ["mode:pos_t", "jog:m2_pos:+0.04", "mode:toggle",
+                             "jog:m2_pos:-0.04", "jog:m2_torque:+0.1"])
+    assert refused(outs[1]) and "pos_pos" in refused(outs[1])[0]
+    assert outs[2].jog_mode == "pos_pos"
+    m2 = outs[3].commands[ctl.m2_id]
+    assert (m2.p_rad, m2.kp, m2.kd, m2.t_ff_nm) == (pytest.approx(-0.24), 100.0, 2.4, 0.0)
+    assert refused(outs[4])                       # torque jogs need POS-T
+    st, outs = run(ctl, st, ["mode:toggle"], t0=10 * MS, tau2=0.9)
+    assert outs[0].jog_mode == "pos_t"
+    assert outs[0].commands[ctl.m2_id].t_ff_nm == pytest.approx(0.9)   # measured: no step
+    assert outs[0].commands[ctl.m1_id].p_rad == pytest.approx(0.1)     # m1 unchanged
+
+
+def test_every_result_clamped(ctl: ManualController, pick: PickController) -> None:
+    q_max_palm = float(pick.kin.q_max[1])
+    st = start(ctl, q1=q_max_palm - 0.05)
+    st, outs = run(ctl, st, ["jog:m1_pos:+0.04"] * 3, q1=q_max_palm - 0.05)
+    assert st.m1_ref_rad == q_max_palm
+    assert any(e.kind == "limit" for e in outs[-1].events)
+    assert max(o.commands[ctl.m1_id].p_rad for o in outs) <= q_max_palm
+    st, outs = run(ctl, st, ["jog:m2_torque:+0.1"] * 80, t0=10 * MS)
+    # the rated torque (6.9 N m) is tighter than the profile's 18 N m range
+    assert st.m2_tau_nm == pick.p.torque_limit_nm
+    assert outs[-1].commands[ctl.m2_id].t_ff_nm == pick.p.torque_limit_nm
+    narrow = ManualController(pick, t_range_nm={pick.crank_id: (-2.0, 2.0)})
+    st2, outs = run(narrow, start(narrow), ["mode:pos_t"] + ["jog:m2_torque:+0.1"] * 40)
+    assert st2.m2_tau_nm == 2.0 and outs[-1].commands[ctl.m2_id].t_ff_nm == 2.0
+
+
+def test_estop_and_abort_reach_the_pick(ctl: ManualController, pick: PickController) -> None:
+    st, _ = run(ctl, start(ctl), ["jog:m1_pos:-0.04", None])
+    st_e, outs = run(ctl, st, ["estop", None, "jog:m1_pos:-0.04"], t0=5 * MS)
+    assert outs[0].phase == "estop" and st_e.inner.phase == "estop"
+    assert all(c.kp == 0.0 and c.t_ff_nm == 0.0 and c.kd == pick.p.kd_estop
+               for c in outs[1].commands.values())
+    assert refused(outs[2]) and outs[2].phase == "estop"
+    st_a, outs = run(ctl, st, ["abort", None], t0=5 * MS, q1=0.07, q2=-0.21)
+    assert outs[0].phase == "stopped"                     # the pick's controlled stop
+    assert st_a.inner.q_hold == (-0.21, 0.07)             # holding where it found them
+    assert outs[1].commands[ctl.m1_id].p_rad == pytest.approx(0.07)
+    _, outs = run(ctl, st_a, ["reset", "pick"], t0=10 * MS)
+    assert [o.phase for o in outs] == ["idle", "slam"]
+
+
+def test_guard_speed_in_teleop(ctl: ManualController) -> None:
+    st, _ = run(ctl, start(ctl), ["jog:m1_pos:-0.04"])
+    st, outs = run(ctl, st, [None], t0=2 * MS, dq=9.0)
+    assert outs[0].phase == "stopped"
+    assert any("guard" in e.reason for e in outs[0].events)
+
+
+def test_hand_phases(ctl: ManualController, pick: PickController) -> None:
+    st, outs = run(ctl, start(ctl), ["phase_bogus_for_pick", "tuck"])
+    assert refused(outs[1])                               # tuck from idle: not allowed
+    st, outs = run(ctl, st, ["teleop", "lift", "next"], t0=5 * MS)
+    assert outs[0].phase == TELEOP
+    assert "lift's start" in refused(outs[1])[0]         # far from the planned lift start
+    assert outs[2].phase == "tuck" and st.inner.stage == "y" and not st.manual
+    st, outs = run(ctl, st, ["hold", "idle", "abort", "idle"], t0=10 * MS)
+    assert refused(outs[0])                               # hold by hand only from the lift
+    assert refused(outs[1])                               # a moving phase: abort first
+    assert outs[3].phase == "idle" and st.inner.q_hold == (-0.2, 0.1)
+    st, outs = run(ctl, st, ["slam"], t0=20 * MS)
+    assert outs[0].phase == "slam" and st.hand_slam
+
+
+def test_hand_slam_contact_hands_over(ctl: ManualController) -> None:
+    st, _ = run(ctl, start(ctl), ["slam"])
+    inner = st.inner
+    # fake the pick's contact: its slam state on the approach with a big torque residual
+    from dataclasses import replace
+    st = replace(st, inner=replace(inner, stage="approach", stall_t_ns=-10**9,
+                                   contact_ticks=ctl.inner.p.contact_ticks))
+    st, outs = run(ctl, st, [None], t0=2 * MS, tau1=5.0, tau2=5.0)
+    kinds = [(e.from_phase, e.to_phase) for e in outs[0].events if e.kind == "transition"]
+    assert kinds == [("slam", "tilt"), ("tilt", TELEOP)]
+    assert st.manual and st.has_contact and st.jog_mode == "pos_pos"
+    st, outs = run(ctl, st, ["jog:m1_pos:-0.04"], t0=3 * MS, tau1=5.0, tau2=5.0)
+    assert outs[0].phase == TELEOP and outs[0].commands[ctl.m1_id].p_rad < 0.1
+
+
+def test_malformed_jogs_refused(ctl: ManualController) -> None:
+    st = start(ctl)
+    for bad in ("jog:m9_pos:+0.04", "jog:m1_pos:nan", "jog:m1_pos", "mode:fast",
+                "jog:m1_pos:+0.04:extra"):
+        st, outs = run(ctl, st, [bad])
+        assert refused(outs[0]), bad
+    assert st.jogs == 0 and not st.manual
+
+
+def test_records_round_trip_and_determinism(ctl: ManualController) -> None:
+    st, outs = run(ctl, start(ctl), ["jog:m1_pos:-0.04", "mode:toggle", "jog:m2_pos:+0.04"])
+    d = json.loads(json.dumps(st.to_dict()))
+    assert ManualState.from_dict(d) == st
+    o = json.loads(json.dumps(outs[-1].to_dict()))
+    assert ManualOutputs.from_dict(o) == outs[-1]
+    inp = ctl.make_inputs(9 * MS, motors(ctl), "jog:m1_pos:+0.04")
+    assert ctl.step(st, inp) == ctl.step(ManualState.from_dict(d), inp)
+
+
+def test_attach_installs_the_wrapper_and_replay_rebuilds_it() -> None:
+    from tiltd.config import load_config
+    from tiltd.control import attach
+    from tiltd.record.attach import plugin_replay_controller
+
+    cfg = load_config(None) if _takes_none() else load_config()
+    daemon = types.SimpleNamespace(cfg=cfg, controller=None, run_info=None)
+    attach.attach(daemon)
+    assert isinstance(daemon.controller, ManualController)
+    assert daemon.controller.t_range[daemon.controller.m2_id] == (-6.9, 6.9)
+    assert daemon.controller.theta_target == daemon.controller.inner.theta_target
+    from tiltd.config import to_json
+    rc = plugin_replay_controller(json.loads(to_json(cfg)))
+    assert (rc.state_cls, rc.inputs_cls) == (ManualState, ControllerInputs)
+
+
+def _takes_none() -> bool:
+    import inspect
+
+    from tiltd.config import load_config
+    params = list(inspect.signature(load_config).parameters.values())
+    return bool(params) and params[0].default is inspect.Parameter.empty

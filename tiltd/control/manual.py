@@ -1,0 +1,364 @@
+"""Teleoperation around the pick: jogs, the jog modes and phase transitions by hand.
+
+:class:`ManualController` wraps a :class:`~tiltd.control.controller.PickController` with the
+same pure-step protocol (``initial_state(inputs)``, ``make_inputs(t_ns, motors, command)``,
+``step(state, inputs) -> (state, outputs)``; frozen records with ``to_dict``/``from_dict``, so
+``tiltd replay --check`` rebuilds and checks it like the pick). Without teleop commands it is
+the pick controller: its step runs and its outputs pass through unchanged.
+
+Motor numbering. The paper's motor 1 is position-controlled and motor 2 is the constant-torque
+presser during the tilt. In the pick (``tiltd/data/robots/default.toml``) the motor with role
+``palm`` follows the planned ramp and the motor with role ``crank`` presses: so paper motor 1 =
+role ``palm`` (CAN id 1 on the default robot), paper motor 2 = role ``crank`` (CAN id 2). The
+mapping is by role (``PickController.palm_id`` / ``crank_id``), not by id.
+
+The daemon hands over ``jog:<axis>:<delta>`` (axes ``m1_pos``, ``m2_torque``, ``m2_pos``; the
+delta already in rad or N m) and ``mode:<pos_t|pos_pos|toggle>``. Either puts the wrapper in
+its ``teleop`` phase (the operator owns the motors; the pick's step is not run):
+POS-T: motor 1 position held with kp 100 / kd 2.4 at its reference, motor 2 a constant torque
+t_ff (kp = kd = 0); POS-POS: both positions held. On entering teleop the references are where
+the motors are and t_ff is motor 2's measured torque (no step). Every result is clamped to the
+robot's joint limits and the firmware profile's ranges, then by the pick's ``clip_command``.
+
+Phase names by hand (``slam``, ``tilt``, ``tuck``, ``lift``, ``hold``, ``idle``, ``teleop``,
+``next``): the pick controller has no public command for them, so the wrapper hands back to it
+by giving its public step a :class:`ControllerState` in that phase, built the way the pick's own
+transitions build it (a hand ``slam`` is the pick's slam whose contact hands over to teleop).
+``abort`` and ``estop`` always reach the pick's safe stops (from teleop: its ``stopping`` phase
+holding where the motors are, and its ``estop``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from tiltd.codec.types import MotorCommand
+from tiltd.control.controller import PickController
+from tiltd.control.estimator import estimate_tilt
+from tiltd.control.phases import clip_command
+from tiltd.control.types import ControllerInputs, ControllerState, Event
+
+TELEOP = "teleop"
+JOG_MODES = ("pos_t", "pos_pos")
+JOG_AXES = ("m1_pos", "m2_torque", "m2_pos")
+HAND_PHASES = ("slam", "tilt", "tuck", "lift", "hold", "idle", "teleop", "next")
+LIFT_START_TOL_RAD = 0.15     # a hand lift starts only this close to the planned lift start
+_NEXT = {"idle": "slam", "stopped": "slam", TELEOP: "tuck", "tilt": "tuck", "tuck": "lift",
+         "lift": "hold"}
+
+
+@dataclass(frozen=True, slots=True)
+class ManualState:
+    """The pick's state plus the operator's: jog mode, references, the hand-tilt estimate."""
+
+    inner: ControllerState = field(default_factory=ControllerState)
+    manual: bool = False          # True: phase "teleop", the operator owns the motors
+    jog_mode: str = "pos_t"
+    m1_ref_rad: float = 0.0       # paper motor 1 (role palm): position reference
+    m2_ref_rad: float = 0.0       # paper motor 2 (role crank): position reference (POS-POS)
+    m2_tau_nm: float = 0.0        # paper motor 2: constant torque (POS-T)
+    hand_slam: bool = False       # a slam started by hand: its contact hands over to teleop
+    has_contact: bool = False     # contact0 known: the tilt estimate runs in teleop
+    contact0: tuple[float, float] = (0.0, 0.0)
+    theta_est: float = 0.0
+    delta_est: float = 0.0
+    jogs: int = 0                 # jogs applied
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {f: getattr(self, f) for f in self.__dataclass_fields__  # type: ignore[attr-defined]
+             if f != "inner"}
+        d["contact0"] = list(self.contact0)
+        d["inner"] = self.inner.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ManualState:
+        kw = {f: d[f] for f in cls.__dataclass_fields__ if f != "inner"}  # type: ignore[attr-defined]
+        kw["contact0"] = tuple(kw["contact0"])
+        return cls(inner=ControllerState.from_dict(dict(d["inner"])), **kw)
+
+
+@dataclass(frozen=True, slots=True)
+class ManualOutputs:
+    """The pick's outputs plus the jog mode (``jog_mode`` goes out in telemetry)."""
+
+    commands: dict[int, MotorCommand]
+    phase: str
+    theta_rad: float
+    delta_m: float
+    estimate_valid: bool
+    events: tuple[Event, ...] = ()
+    jog_mode: str = "pos_t"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"commands": {str(k): v.to_dict() for k, v in self.commands.items()},
+                "phase": self.phase, "theta_rad": self.theta_rad, "delta_m": self.delta_m,
+                "estimate_valid": self.estimate_valid,
+                "events": [e.to_dict() for e in self.events], "jog_mode": self.jog_mode}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ManualOutputs:
+        return cls({int(k): MotorCommand(**v) for k, v in d["commands"].items()}, d["phase"],
+                   float(d["theta_rad"]), float(d["delta_m"]), bool(d["estimate_valid"]),
+                   tuple(Event.from_dict(e) for e in d["events"]), str(d["jog_mode"]))
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return min(hi, max(lo, x))
+
+
+class ManualController:
+    """Jogs and hand phases around one ``PickController`` (``inner``, read-only here)."""
+
+    def __init__(self, inner: PickController, *,
+                 p_range_rad: Mapping[int, tuple[float, float]] | None = None,
+                 t_range_nm: Mapping[int, tuple[float, float]] | None = None) -> None:
+        """``p_range_rad`` / ``t_range_nm``: the firmware profiles' command ranges per motor id
+        (``FirmwareProfile.range_of("p_rad")`` / ``("t_ff_nm")``); they narrow the joint
+        limits and the rated torque."""
+        self.inner = inner
+        self.m1_id = inner.palm_id         # paper motor 1: position-controlled
+        self.m2_id = inner.crank_id        # paper motor 2: the presser
+        p = inner.p
+        kin = inner.kin
+        ranges = {inner.crank_id: (float(kin.q_min[0]), float(kin.q_max[0])),
+                  inner.palm_id: (float(kin.q_min[1]), float(kin.q_max[1]))}
+        for mid, (lo, hi) in (p_range_rad or {}).items():
+            a, b = ranges[mid]
+            ranges[mid] = (max(a, lo), min(b, hi))
+        self.q_range = ranges
+        self.t_range = {mid: (-p.torque_limit_nm, p.torque_limit_nm) for mid in ranges}
+        for mid, (lo, hi) in (t_range_nm or {}).items():
+            a, b = self.t_range[mid]
+            self.t_range[mid] = (max(a, lo), min(b, hi))
+
+    def __getattr__(self, name: str) -> Any:
+        # the pick's read-only attributes (robot, kin, geom, p, theta_target, replay_factory..)
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    def with_inner(self, inner: PickController) -> ManualController:
+        """The same wrapper around another pick controller (e.g. another tilt mode)."""
+        m = ManualController.__new__(ManualController)
+        m.__dict__.update(self.__dict__)
+        m.inner = inner
+        return m
+
+    # ------------------------------------------------------------------ protocol
+    def initial_state(self, inputs: ControllerInputs) -> ManualState:
+        inner = self.inner.initial_state(inputs)
+        return ManualState(inner=inner, m1_ref_rad=inner.q_hold[1], m2_ref_rad=inner.q_hold[0])
+
+    def make_inputs(self, t_ns: int, motors: Mapping[int, Any], command: Any | None
+                    ) -> ControllerInputs:
+        return self.inner.make_inputs(t_ns, motors, command)
+
+    def step(self, st: ManualState, inp: ControllerInputs
+             ) -> tuple[ManualState, ManualOutputs]:
+        """One tick. Pure: same (state, inputs) in, same (state, outputs) out."""
+        events: list[Event] = []
+        cmd = inp.command
+        pass_on: str | None = None           # what the pick's step gets this tick
+        if cmd is None:
+            pass
+        elif cmd.startswith("jog:") or cmd.startswith("mode:"):
+            st = self._manual_command(st, inp, cmd, events)
+        elif cmd in HAND_PHASES:
+            st, pass_on = self._hand_phase(st, inp, cmd, events)
+        elif st.manual:
+            st, pass_on = self._leave_manual(st, inp, cmd, events)
+        else:
+            pass_on = cmd
+        if st.manual:
+            st, out = self._teleop(st, inp, events)
+            if st.manual:
+                return st, out
+        inner, out = self.inner.step(st.inner, replace(inp, command=pass_on))
+        st = replace(st, inner=inner)
+        events.extend(out.events)
+        if st.hand_slam and out.phase == "tilt":
+            # contact found by a hand slam: the operator tilts (both motors held where they are)
+            st = self._enter(st, inp, "pos_pos", events, "contact: the operator tilts")
+            st = replace(st, has_contact=True, contact0=inner.contact0,
+                         theta_est=inner.theta_est, delta_est=inner.delta_est)
+        elif st.hand_slam and out.phase != "slam":
+            st = replace(st, hand_slam=False)
+        return st, ManualOutputs(out.commands, TELEOP if st.manual else out.phase,
+                                 out.theta_rad, out.delta_m, out.estimate_valid,
+                                 tuple(events), st.jog_mode)
+
+    # ------------------------------------------------------------------ teleop phase
+    def _q(self, inp: ControllerInputs) -> np.ndarray:
+        """(crank, palm) measured angles, the order of the pick's state tuples."""
+        return np.array([inp.motors[self.inner.crank_id].q_rad,
+                         inp.motors[self.inner.palm_id].q_rad])
+
+    def _enter(self, st: ManualState, inp: ControllerInputs, mode: str | None,
+               events: list[Event], reason: str) -> ManualState:
+        if st.manual:
+            return st
+        m1, m2 = inp.motors[self.m1_id], inp.motors[self.m2_id]
+        events.append(Event(inp.t_ns, "transition", st.inner.phase, TELEOP, reason))
+        return replace(st, manual=True, jog_mode=mode or st.jog_mode, m1_ref_rad=m1.q_rad,
+                       m2_ref_rad=m2.q_rad, m2_tau_nm=_clamp(m2.tau_nm, *self.t_range[self.m2_id]),
+                       hand_slam=False)
+
+    def _refuse(self, st: ManualState, t_ns: int, events: list[Event], reason: str) -> None:
+        phase = TELEOP if st.manual else st.inner.phase
+        events.append(Event(t_ns, "refused", phase, phase, reason))
+
+    def _manual_command(self, st: ManualState, inp: ControllerInputs, cmd: str,
+                        events: list[Event]) -> ManualState:
+        t = inp.t_ns
+        if st.inner.phase in ("estop", "stopping") and not st.manual:
+            self._refuse(st, t, events, f"{cmd} not allowed in {st.inner.phase}; reset first")
+            return st
+        parts = cmd.split(":")
+        if parts[0] == "mode":
+            want = parts[1] if len(parts) == 2 else ""
+            if want not in (*JOG_MODES, "toggle"):
+                self._refuse(st, t, events, f"unknown jog mode {want!r}")
+                return st
+            st = self._enter(st, inp, None, events, f"operator {cmd}")
+            if want == "toggle":
+                want = "pos_pos" if st.jog_mode == "pos_t" else "pos_t"
+            m2 = inp.motors[self.m2_id]
+            if want == "pos_pos" and st.jog_mode != "pos_pos":
+                st = replace(st, m2_ref_rad=_clamp(m2.q_rad, *self.q_range[self.m2_id]))
+            elif want == "pos_t" and st.jog_mode != "pos_t":
+                st = replace(st, m2_tau_nm=_clamp(m2.tau_nm, *self.t_range[self.m2_id]))
+            return replace(st, jog_mode=want)
+        try:
+            axis, delta = parts[1], float(parts[2])
+            if len(parts) != 3 or axis not in JOG_AXES or not math.isfinite(delta):
+                raise ValueError(cmd)
+        except (IndexError, ValueError):
+            self._refuse(st, t, events, f"malformed jog {cmd!r}")
+            return st
+        need = {"m2_torque": "pos_t", "m2_pos": "pos_pos"}.get(axis)
+        mode_now = st.jog_mode
+        if need is not None and mode_now != need:
+            self._refuse(st, t, events, f"{axis} jogs need {need} mode (now {mode_now})")
+            return st
+        st = self._enter(st, inp, None, events, f"operator jog {axis}")
+        if axis == "m1_pos":
+            v, lim, name = st.m1_ref_rad + delta, self.q_range[self.m1_id], "m1_ref_rad"
+        elif axis == "m2_pos":
+            v, lim, name = st.m2_ref_rad + delta, self.q_range[self.m2_id], "m2_ref_rad"
+        else:
+            v, lim, name = st.m2_tau_nm + delta, self.t_range[self.m2_id], "m2_tau_nm"
+        c = _clamp(v, *lim)
+        if c != v:
+            events.append(Event(t, "limit", TELEOP, TELEOP, f"{axis} clamped to {c:+.4f} "
+                                f"(limits {lim[0]:+.4f} .. {lim[1]:+.4f})"))
+        return replace(st, jogs=st.jogs + 1, **{name: c})
+
+    def _teleop(self, st: ManualState, inp: ControllerInputs, events: list[Event]
+                ) -> tuple[ManualState, ManualOutputs]:
+        inner, p = self.inner, self.inner.p
+        q = self._q(inp)
+        speed = max(abs(s.dq_rad_s) for s in inp.motors.values())
+        if speed > p.guard_speed_rad_s:
+            st, _ = self._leave_manual(st, inp, "abort", events,
+                                       f"guard: motor speed {speed:.1f} rad/s in teleop")
+            return st, None  # type: ignore[return-value]   # caller steps the pick
+        valid = False
+        if st.has_contact:
+            th, de, valid = estimate_tilt(inner.kin, inner.geom, q, st.theta_est,
+                                          st.contact0[1], st.contact0[0])
+            st = replace(st, theta_est=th, delta_est=de)
+        cmds = {self.m1_id: MotorCommand(st.m1_ref_rad, 0.0, p.kp_hold, p.kd_hold, 0.0)}
+        if st.jog_mode == "pos_t":
+            cmds[self.m2_id] = MotorCommand(0.0, 0.0, 0.0, 0.0, st.m2_tau_nm)
+        else:
+            cmds[self.m2_id] = MotorCommand(st.m2_ref_rad, 0.0, p.kp_hold, p.kd_hold, 0.0)
+        cmds = {k: clip_command(c, *self.q_range[k], p, inp.motors[k].q_rad,
+                                inp.motors[k].dq_rad_s) for k, c in cmds.items()}
+        return st, ManualOutputs(cmds, TELEOP, st.theta_est, st.delta_est, valid,
+                                 tuple(events), st.jog_mode)
+
+    # ------------------------------------------------------------------ hand phases
+    def _inject(self, st: ManualState, inp: ControllerInputs, phase: str, events: list[Event],
+                reason: str, **kw: Any) -> ManualState:
+        """Give the pick's step a state in ``phase`` (its own transitions' fields)."""
+        src = TELEOP if st.manual else st.inner.phase
+        events.append(Event(inp.t_ns, "transition", src, phase, reason))
+        inner = replace(st.inner, phase=phase, stage=str(kw.pop("stage", "")),
+                        t_phase_ns=inp.t_ns, sigma=0.0, sigma_v=0.0, sigma_a=0.0, **kw)
+        return replace(st, inner=inner, manual=False, hand_slam=False)
+
+    def _leave_manual(self, st: ManualState, inp: ControllerInputs, cmd: str,
+                      events: list[Event], reason: str = "") -> tuple[ManualState, str | None]:
+        """A pick command while in teleop: the pick's safe stops, or hand back to it."""
+        q = tuple(float(x) for x in self._q(inp))
+        if cmd == "estop":
+            return replace(st, manual=False), "estop"
+        if cmd == "abort":
+            return self._inject(st, inp, "stopping", events, reason or "operator abort",
+                                q_from=q), None
+        if cmd in ("reset", "pick"):
+            st = self._inject(st, inp, "idle", events, f"operator {cmd}: teleop ends",
+                              q_hold=q)
+            return st, ("pick" if cmd == "pick" else None)
+        self._refuse(st, inp.t_ns, events, f"{cmd} not allowed in teleop")
+        return st, None
+
+    def _hand_phase(self, st: ManualState, inp: ControllerInputs, name: str,
+                    events: list[Event]) -> tuple[ManualState, str | None]:
+        inner, t = self.inner, inp.t_ns
+        ph = TELEOP if st.manual else st.inner.phase
+        if name == "next":
+            name = _NEXT.get(ph, "")
+            if not name:
+                self._refuse(st, t, events, f"no next phase by hand from {ph}")
+                return st, None
+        q = self._q(inp)
+        qt = (float(q[0]), float(q[1]))
+        if ph == "estop" and name != "idle":
+            self._refuse(st, t, events, f"phase {name} not allowed in estop; reset first")
+            return st, None
+        if name == TELEOP:
+            return self._enter(st, inp, None, events, "operator phase teleop"), None
+        if name in ("idle", "hold"):
+            if name == "hold" and ph == "lift":
+                return self._inject(st, inp, "hold", events, "operator hold", q_hold=qt), None
+            if ph in ("idle", "stopped", "estop", TELEOP, "hold"):
+                return self._inject(st, inp, "idle", events, f"operator {name}: hold here",
+                                    q_hold=qt), None
+        elif name == "slam" and ph in ("idle", "stopped", TELEOP):
+            if st.manual:
+                st = self._inject(st, inp, "idle", events, "operator slam: teleop ends",
+                                  q_hold=qt)
+            return replace(st, hand_slam=True), "pick"
+        elif name == "tilt" and ph == "slam" and st.hand_slam:
+            return replace(st, hand_slam=False), None       # contact goes on to the pick's tilt
+        elif name == "tilt" and ph == TELEOP and st.has_contact:
+            return self._inject(st, inp, "tilt", events, "operator tilt", q_from=qt,
+                                stall_t_ns=t, stall_q=qt[1], invalid_ticks=0,
+                                contact0=st.contact0, theta_est=st.theta_est,
+                                delta_est=st.delta_est), None
+        elif name == "tuck" and ph in (TELEOP, "tilt"):
+            theta = st.theta_est if st.manual else st.inner.theta_est
+            if not (st.has_contact or ph == "tilt"):
+                theta = inner.theta_target
+            end = (round(theta, 4), round(qt[0], 4), round(qt[1], 4))
+            inner.tuck_plan(*end)             # cached by value: a 60-point line, no search
+            return self._inject(st, inp, "tuck", events, "operator tuck", stage="y",
+                                tilt_end=end, eot_t_ns=t, eot_reason="operator tuck",
+                                q_from=qt), None
+        elif name == "lift" and ph in (TELEOP, "tuck"):
+            q0 = inner.tip_plan(*qt)[1].q[0]
+            gap = float(np.max(np.abs(q - q0)))
+            if gap > LIFT_START_TOL_RAD:
+                self._refuse(st, t, events, f"lift by hand needs the motors within "
+                             f"{LIFT_START_TOL_RAD:g} rad of the lift's start (now {gap:.3f})")
+                return st, None
+            return self._inject(st, inp, "lift", events, "operator lift", q_from=qt), None
+        self._refuse(st, t, events, f"phase {name} not allowed in {ph}")
+        return st, None
