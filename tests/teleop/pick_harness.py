@@ -50,3 +50,45 @@ def start_daemon(endpoint: str, *extra: str) -> subprocess.Popen[str]:
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**{k: v for k, v in os.environ.items() if k != "TILTD_CONFIG"},
              "PYTHONPATH": str(REPO)})
+
+
+@dataclass(frozen=True)
+class LoggedPick:
+    """What a daemon's MCAP log says about one pick (ground truth from ``/sim/truth``)."""
+
+    phases: list[str]            # phase changes in order (/tiltd/events "phase")
+    max_theta_rad: float         # the object's largest true tilt
+    lifted: bool                 # in hold: off table and wall, on the palm, COM above 6 cm
+    replay_ok: bool              # tiltd replay --check: the controller replays bit for bit
+    replay_detail: str
+
+
+def read_pick_log(path: Path) -> LoggedPick:
+    from tiltd import names
+    from tiltd.record.reader import read_log
+    from tiltd.record.replay import check_log
+
+    log = read_log(path, [names.TOPIC_TRUTH, names.TOPIC_EVENTS])
+    events = [m.message for m in log.topic(names.TOPIC_EVENTS)]
+    phases = [e["phase"] for e in events if e.get("kind") == "phase"]
+    stop_ns = min([e["t_ns"] for e in events if e.get("kind") == "stopping"] or [2**62])
+    hold_ns = min([e["t_ns"] for e in events if e.get("kind") == "phase"
+                   and e.get("phase") == "hold"] or [2**62])
+    truth = [m.message for m in log.topic(names.TOPIC_TRUTH)]
+    in_hold = [t for t in truth if hold_ns <= t["t_ns"] < stop_ns]
+    last = in_hold[-1] if in_hold else None
+    lifted = bool(last is not None and last["force_a_n"] == 0.0 and last["force_b_n"] == 0.0
+                  and last["on_palm"] and last["object_com_m"][1] > 0.06)
+    check = check_log(str(path))
+    detail = (f"{check.ticks_checked} ticks checked" if check.ok else
+              "; ".join(d.describe() for d in check.divergences) or "nothing checked")
+    return LoggedPick(phases, max(t["theta_rad"] for t in truth), lifted, check.ok, detail)
+
+
+def direct_pick(scenario: str = "yoga-90") -> dict[str, object]:
+    """The same scenario through the direct harness (``tiltd_sim.campaign.run_pick``)."""
+    from tiltd_sim.campaign import run_pick
+    from tiltd_sim.plant import load_scenario
+
+    from tiltd.robot import load_robot
+    return run_pick(load_robot("default"), load_scenario(scenario))

@@ -1,0 +1,67 @@
+"""The paper's teleoperated pick, by key presses, in the simulator over zenoh.
+
+Two processes: ``tiltd run --lockstep`` (simulator, pick controller in its teleop wrapper,
+recording on) and ``tiltd teleop --script pick_by_hand.txt``: a slam by hand whose contact
+hands the motors to the operator, POS-T presses (motor 2 torque up, motor 1 position steps)
+that tilt the block, then the tuck by hand (the pick's tuck, lift and hold follow). Ground
+truth comes from the daemon's MCAP log (``/sim/truth``); the lift is asserted only when the
+direct harness lifts the same scenario (the tuck is another engineer's, in progress).
+"""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import free_tcp_port
+from tests.teleop.pick_harness import (
+    SCRIPTS,
+    direct_pick,
+    read_pick_log,
+    run_teleop_pick,
+    start_daemon,
+)
+
+KEY_PRESSES = 38      # phase slam, mode, 5 torque jogs, 30 position jogs, phase tuck
+
+
+@pytest.mark.slow
+def test_pick_by_hand_over_zenoh(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    daemon = start_daemon(endpoint, "--set", "record.enabled=true",
+                          "--set", f'record.dir="{tmp_path}"')
+    try:
+        run = run_teleop_pick(endpoint, SCRIPTS / "pick_by_hand.txt", timeout_s=240,
+                              wait_s=30)
+        assert run.returncode == 0, (run.stdout, run.stderr[-3000:])
+        # the paper's count: key presses, plus take and release of control
+        assert (run.sent, run.acked, run.refused) == (KEY_PRESSES + 2, KEY_PRESSES + 2, 0)
+    finally:
+        if daemon.poll() is None:
+            daemon.send_signal(signal.SIGTERM)
+        _out, err = daemon.communicate(timeout=60)
+    assert daemon.returncode == 0, err[-2000:]
+    logs = sorted(tmp_path.glob("*.mcap"))
+    assert len(logs) == 1, logs
+    pick = read_pick_log(logs[0])
+    assert pick.phases[:6] == ["idle", "slam", "teleop", "tuck", "lift", "hold"], pick.phases
+    target = _planned_theta_rad("yoga-90")
+    # the tilt by jogs: the campaign's rule for a tilt, 90 % of the planned angle in truth
+    assert pick.max_theta_rad >= 0.9 * target, (pick.max_theta_rad, target)
+    assert pick.replay_ok, pick.replay_detail
+    if not pick.lifted:
+        # only a failure if the direct harness lifts the same scenario
+        assert not direct_pick("yoga-90")["success"], \
+            "the direct harness lifts this scenario; the teleop pick did not"
+
+
+def _planned_theta_rad(scenario_name: str) -> float:
+    from tiltd_sim.plant import load_scenario, resolve_object
+
+    from tiltd.control.controller import PickController
+    from tiltd.robot import load_robot
+    scenario = load_scenario(scenario_name)
+    return PickController(load_robot("default"), resolve_object(scenario),
+                          scenario.support_angle_rad).theta_target
