@@ -88,7 +88,7 @@ def print_summary(s: dict[str, Any]) -> None:
     if s["error"]:
         print(f"  daemon error: {s['error']}")
     print(f"  log: {s['log_path'] or '(recording off)'}")
-    if str(s["finished"]).startswith("protective stop") and not s["lockstep"]:
+    if "did not keep" in str(s["finished"]) and not s["lockstep"]:
         print("  hint: this machine did not keep the loop's rate in real time; "
               "`tiltd demo --lockstep` runs the same pick on virtual time")
 

@@ -191,11 +191,13 @@ class DemoWatch:
             reason = f"timeout: pick not over after {self.max_pick_ns / 1e9:g} s"
         loop = daemon.loop
         if not reason and loop is not None and loop.protective:
-            # the loop holds the motors (overruns: this machine did not keep the rate); the
-            # pick cannot go on without an operator clearing it, so the demo ends here
+            # the loop holds the motors (overruns: this machine did not keep the rate, or the
+            # teleop deadman); the pick cannot go on until an operator clears it: end here
             why = next((e.detail for e in reversed(loop.events)
                         if e.kind == "protective_stop"), "")
-            reason = f"protective stop ({why}): the loop did not keep {loop.stats.rate_hz} Hz"
+            reason = f"protective stop ({why})"
+            if "overrun" in why:
+                reason += f": the loop did not keep {loop.stats.rate_hz} Hz"
         if not reason and loop is not None and loop.stop_requested:
             reason = "daemon stopping"
         if reason:

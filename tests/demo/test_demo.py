@@ -136,3 +136,32 @@ def test_a_loop_that_never_gets_steady_ends_the_demo_on_the_timeout() -> None:
     asyncio.run(main())
     assert watch.finished.startswith("timeout: the loop was not steady")
     assert stops == [f"demo: {watch.finished}"] and daemon.stop_reason == stops[0]
+
+
+@pytest.mark.parametrize(("detail", "suffix"), [
+    ("11 consecutive overruns", ": the loop did not keep 1000 Hz"),
+    ("deadman: no heartbeat for 0.5 s", "")])
+def test_a_protective_stop_ends_the_demo_with_its_reason(detail: str, suffix: str) -> None:
+    from tiltd_sim.observer import PickObserver
+
+    from tiltd.demo import DemoWatch
+    from tiltd.runtime.scheduler import LoopEvent
+
+    stops: list[str] = []
+    loop = types.SimpleNamespace(protective=True, stop_requested=False,
+                                 events=[LoopEvent(5, "protective_stop", detail)],
+                                 stats=types.SimpleNamespace(rate_hz=1000),
+                                 request_stop=stops.append)
+    daemon = types.SimpleNamespace(loop=loop, stop_reason="")
+    watch = DemoWatch(hold_s=1.0, timeout_s=60.0, max_pick_s=40.0)
+    watch.daemon = daemon  # type: ignore[assignment]
+    watch.observer = PickObserver((1, 2), 0.7, 0.003, 0.01)
+    watch.submitted_t_ns = 0
+    record = types.SimpleNamespace(tick=3, wake_ns=3_000_000, motors={},
+                                   outputs=types.SimpleNamespace(phase="protective_stop",
+                                                                 events=()))
+    watch.on_tick(record)  # type: ignore[arg-type]
+    assert watch.finished == f"protective stop ({detail}){suffix}"
+    assert stops == [f"demo: {watch.finished}"]
+    watch.on_tick(record)  # type: ignore[arg-type]
+    assert len(stops) == 1                        # once finished, the sink stays quiet
