@@ -117,7 +117,7 @@ def print_campaign_table(res: dict[str, Any]) -> None:
     e = res["eot_error_ms"]
     print(f"| {res['object']} | {res['mode']} | {res['support_angle_deg']:g} deg | "
           f"{res['successes']}/{res['trials']} | {res['tilt_successes']}/{res['trials']} | "
-          + " | ".join(f"{t[m]['mean']:.2f} ± {t[m]['sd']:.2f}" for m in ids)
+          + " | ".join(f"{_fmt(t[m]['mean'], '.2f')} ± {_fmt(t[m]['sd'], '.2f')}" for m in ids)
           + f" | {res['tilt_updates']['mean']:.0f} ± {res['tilt_updates']['sd']:.0f} | "
           f"{_fmt(e['p50'])} / {_fmt(e['p95'])} |")
 
@@ -141,6 +141,9 @@ def cmd_campaign_daemon(args: argparse.Namespace) -> int:
     finally:
         bar.close()
     print_campaign_table(res)
+    for rec in res["records"]:
+        if rec["error"]:
+            print(f"  trial {rec['trial']} (seed {rec['seed']}): daemon error: {rec['error']}")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
     return 0 if res["successes"] == res["trials"] else 1

@@ -68,12 +68,17 @@ def trial_record(i: int, seed: int, draw: dict[str, float], s: dict[str, Any]
 
 
 def aggregate(records: list[dict[str, Any]], *, object_name: str, mode: str,
-              support_angle_deg: float, seed: int) -> dict[str, Any]:
-    """The campaign's aggregate from its trial records."""
-    ids = sorted(records[0]["max_torque_nm"]) if records else []
+              support_angle_deg: float, seed: int, motor_ids: tuple[int, ...] = ()
+              ) -> dict[str, Any]:
+    """The campaign's aggregate from its trial records. Torque statistics are over the
+    trials that measured them (a trial whose daemon failed to start has none); ``motor_ids``
+    names the motors to report even when no trial measured them."""
+    ids = sorted({str(m) for m in motor_ids}.union(*(r["max_torque_nm"] for r in records)))
 
-    def stat(key: str, m: str) -> dict[str, float]:
-        v = [float(r[key][m]) for r in records]
+    def stat(key: str, m: str) -> dict[str, float | None]:
+        v = [float(r[key][m]) for r in records if m in r[key]]
+        if not v:
+            return {"mean": None, "sd": None}
         return {"mean": float(np.mean(v)), "sd": float(np.std(v))}
 
     errs = np.array([abs(r["eot_error_ms"]) for r in records if r["eot_error_ms"] is not None])
@@ -121,7 +126,7 @@ def run_daemon_campaign(cfg: DaemonConfig, *, object_name: str, mode: str,
             records.append(rec)
             if progress is not None:
                 progress(i, rec)
-    out: dict[str, Any] = strict_json(aggregate(records, object_name=obj.name, mode=mode,
-                                                support_angle_deg=support_angle_deg,
-                                                seed=seed))
+    out: dict[str, Any] = strict_json(aggregate(
+        records, object_name=obj.name, mode=mode, support_angle_deg=support_angle_deg,
+        seed=seed, motor_ids=tuple(m.id for m in cfg.motors)))
     return out

@@ -58,6 +58,17 @@ def test_aggregate_keys_and_statistics() -> None:
     assert [r["seed"] for r in agg["records"]] == [10, 11, 12]
 
 
+def test_aggregate_of_trials_whose_daemon_never_ran() -> None:
+    records = [{"trial": 0, "seed": 3, "success": False, "tilt_success": False,
+                "max_torque_nm": {}, "max_torque_tilt_nm": {}, "tilt_updates": 0,
+                "eot_error_ms": None}]
+    agg = aggregate(records, object_name="x", mode="motion", support_angle_deg=90.0, seed=3,
+                    motor_ids=(1, 2))
+    assert agg["max_torque_nm"] == {"1": {"mean": None, "sd": None},
+                                    "2": {"mean": None, "sd": None}}
+    assert agg["successes"] == 0 and agg["eot_error_ms"]["p50"] is None
+
+
 def test_cli_has_demo_and_campaign_daemon() -> None:
     parser = build_parser()
     args = parser.parse_args(["sim", "campaign-daemon", "--object", "beverage-container",
