@@ -180,12 +180,16 @@ class DemoWatch:
             return
         out = record.outputs
         t_ns = int(record.wake_ns)
+        events = getattr(out, "events", ()) or ()
         truth = None
-        grid = record.tick % TRUTH_EVERY_TICKS == 0
-        if self.plant is not None and (grid or obs.wants_truth()):
+        # truth on the grid, on every tick the end-of-tilt rule reads, and on transitions
+        # (the tilt's first tick, the truth at the detected end of tilt)
+        if self.plant is not None and (record.tick % TRUTH_EVERY_TICKS == 0
+                                       or obs.wants_truth()
+                                       or any(e.kind == "transition" for e in events)):
             truth = self.plant.truth()
-        obs.on_tick(t_ns, str(out.phase), getattr(out, "events", ()) or (), record.motors,
-                    truth, getattr(out, "theta_rad", None))
+        obs.on_tick(t_ns, str(out.phase), events, record.motors, truth,
+                    getattr(out, "theta_rad", None))
         reason = obs.done(t_ns)
         if not reason and t_ns - self.submitted_t_ns > self.max_pick_ns:
             reason = f"timeout: pick not over after {self.max_pick_ns / 1e9:g} s"

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import pytest
 from tiltd_sim.observer import EotTruth, PickObserver, lifted, truth_eot_reached
 
 TARGET = math.radians(40.0)
@@ -110,3 +111,19 @@ def test_failed_controller_ends_the_pick() -> None:
     s = obs.summary()
     assert not s["success"] and s["last_event"] == "slam timeout"
     assert s["eot_error_ms"] is None
+
+
+def test_truth_first_then_detection_keeps_the_truth_at_detection() -> None:
+    ms = 1_000_000
+    obs = PickObserver((1, 2), TARGET, 0.003, MARGIN)
+    obs.on_tick(0, "slam", [Ev(0, "transition", "idle", "slam", "pick")], {})
+    obs.on_tick(1 * ms, "tilt", [Ev(1 * ms, "transition", "slam", "tilt", "contact")], {},
+                truth(5, 0.05))
+    obs.on_tick(2 * ms, "tilt", [], {}, truth(38, 0.002))          # truth crosses here
+    assert not obs.wants_truth()                                   # the rule has its answer
+    obs.on_tick(9 * ms, "tuck", [Ev(9 * ms, "transition", "tilt", "tuck", "end of tilt")], {},
+                truth(39, 0.001), theta_est_rad=math.radians(40.0))
+    s = obs.summary()
+    assert s["eot_error_ms"] == 7.0 and not s["eot_truth_extrapolated"]
+    assert s["truth_at_eot"]["delta_m"] == 0.001
+    assert s["tilt_success"] and s["theta_est_at_eot_deg"] == pytest.approx(40.0)
