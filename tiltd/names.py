@@ -18,6 +18,7 @@ def key(robot: str, leaf: str) -> str:
 
 # Zenoh leaves under tiltd/<robot>/ (see README, "Teleop and telemetry").
 KEY_CMD = "cmd"                # queryable: commands in, ack/refusal as the reply
+KEY_ESTOP = "estop"            # queryable: emergency stop from any authorised client (watchers too)
 KEY_HEARTBEAT = "heartbeat"    # put: deadman heartbeats from the control holder
 KEY_EVENTS = "events"          # put: phase transitions, faults, refusals
 KEY_TELEMETRY = "telemetry"    # put: motor states, phase, theta/delta, timing

@@ -79,11 +79,15 @@ def test_cell_router_acl(tmp_path: Path) -> None:
             assert await call(bob_b.wait_for_daemon, 5.0)
             assert (await call(alice_a.take)).ok and (await call(alice_a.jog, "m1_pos", 1)).ok
             assert (await call(bob_b.take)).ok
-            for denied in (alice_b.take, dash_a.estop):
+            for denied in (alice_b.take, lambda: dash_a.send("estop"),
+                           lambda: dash_a.jog("m1_pos", 1)):
                 with pytest.raises(TeleopError):
                     await call(denied)
             assert len(fakes["cell-a"].commands) == 1 and not fakes["cell-a"].estopped
             assert servers["cell-b"].counters["received"] == 1   # bob's take only
+            # the dashboard (a watcher) may e-stop on the estop key, one robot at a time
+            assert (await call(dash_a.estop)).ok
+            assert fakes["cell-a"].estopped and not fakes["cell-b"].estopped
             assert (await call(dash_a.query, "status"))["teleop"]["holder"] == alice_a.client_id
             for c in (alice_a, alice_b, bob_b, dash_a):
                 await call(c.close)

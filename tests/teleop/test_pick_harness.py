@@ -1,4 +1,4 @@
-"""The teleop pick harness against the fake daemon (the lead points it at the real one)."""
+"""The teleop pick harness against the fake daemon (the real one: test_pick_by_hand.py)."""
 
 from __future__ import annotations
 
@@ -7,14 +7,34 @@ import asyncio
 import pytest
 
 from tests.teleop.harness import served
-from tests.teleop.pick_harness import SCRIPTS, run_teleop_pick
+from tests.teleop.pick_harness import run_teleop_pick
 
 
-def test_by_hand_script_counts_commands() -> None:
+FAKE_SCRIPT = """take
+mode pos_t
+jog m2_torque -1
+jog m2_torque -1
+jog m2_torque -1
+jog m1_pos +1
+jog m1_pos +1
+jog m1_pos +1
+jog m1_pos +1
+jog m1_pos +1
+mode pos_pos
+jog m2_pos -1
+jog m2_pos -1
+jog m1_pos +1
+release-control
+"""
+
+
+def test_by_hand_script_counts_commands(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    script = tmp_path / "by_hand.txt"
+    script.write_text(FAKE_SCRIPT)
+
     async def body() -> None:
         async with served() as (server, fake, ep):
-            run = await asyncio.wait_for(asyncio.to_thread(
-                run_teleop_pick, ep, SCRIPTS / "pick_by_hand.txt"), 90)
+            run = await asyncio.wait_for(asyncio.to_thread(run_teleop_pick, ep, script), 90)
             assert run.returncode == 0, run.stderr
             # take + 11 jogs + 2 mode switches + release-control; the fake clamps tau2 at -0.3 N m.
             assert (run.sent, run.refused) == (15, 0)

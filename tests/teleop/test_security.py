@@ -54,11 +54,14 @@ def test_credentials_and_acl(tmp_path: Path) -> None:
                 assert (await call(alice.jog, "m1_pos", 1)).ok
                 assert len(fake.commands) == 1
                 received = server.counters["received"]
-                # Authenticated but not an operator: the queries never reach the daemon.
-                for send in (watcher.take, watcher.estop, lambda: watcher.jog("m1_pos", 1)):
+                # Authenticated but not an operator: the queries never reach the daemon,
+                # e-stop on cmd included ...
+                for send in (watcher.take, lambda: watcher.send("estop"),
+                             lambda: watcher.jog("m1_pos", 1)):
                     with pytest.raises(TeleopError, match="no reply"):
                         await call(send)
                 assert server.counters["received"] == received and len(fake.commands) == 1
+                assert not fake.estopped
                 # ... but it may watch: status and telemetry reach it.
                 assert (await call(watcher.query, "status"))["q1_rad"] == pytest.approx(0.04)
                 server.publish_telemetry({"phase": "idle"}, force=True)
@@ -77,6 +80,12 @@ def test_credentials_and_acl(tmp_path: Path) -> None:
                 await until(lambda: bool(fake.protective), timeout=5.0)
                 assert "no heartbeat" in fake.protective[0]
                 assert all(c.client == alice.client_id for c in fake.commands)
+                # ... but the e-stop key is open to watchers: it reaches the daemon.
+                reply = await call(watcher.estop, "dashboard button")
+                assert reply.ok and fake.estopped
+                assert server.counters["estop_key"] == 1
+                assert [c.op for c in fake.commands] == ["jog", "estop"]
+                assert fake.commands[-1].client == watcher.client_id
             finally:
                 await call(alice.close)
                 await call(watcher.close)
@@ -115,8 +124,10 @@ def test_mutual_tls_with_cert_identities(tmp_path: Path) -> None:
             try:
                 assert await call(alice.wait_for_daemon, 5.0)
                 assert (await call(alice.take)).ok
-                with pytest.raises(TeleopError):
-                    await call(intruder.estop)
+                # not in the ACL at all: neither key reaches the daemon
+                for send in (intruder.estop, lambda: intruder.send("estop")):
+                    with pytest.raises(TeleopError):
+                        await call(send)
                 await until(lambda: server.counters["acked"] == 1)
                 assert server.counters["received"] == 1 and not fake.estopped
             finally:

@@ -83,7 +83,10 @@ class TeleopClient:
 
     def send_raw(self, payload: bytes) -> Reply:
         """Send a payload as is (tests, fuzzing). Raises ``TeleopError`` without a reply."""
-        replies = self.session.get(names.key(self.robot, names.KEY_CMD), payload=payload,
+        return self._query(names.KEY_CMD, payload)
+
+    def _query(self, leaf: str, payload: bytes) -> Reply:
+        replies = self.session.get(names.key(self.robot, leaf), payload=payload,
                                    timeout=self.timeout_s)
         for r in replies:
             if r.ok is not None:
@@ -131,8 +134,17 @@ class TeleopClient:
     def abort(self) -> Reply:
         return self.send("abort")
 
-    def estop(self) -> Reply:
-        return self.send("estop")
+    def estop(self, reason: str | None = None) -> Reply:
+        """Emergency stop on the ``estop`` key: open to watchers too, never rate-limited,
+        holder or not. (``send("estop")`` on ``cmd`` works for operators as well.)"""
+        with self._lock:                 # held only to number it: never wait behind a command
+            self.seq += 1
+            self.sent += 1
+            payload = schemas.encode_estop(self.client_id, self.seq, reason)
+        reply = self._query(names.KEY_ESTOP, payload)
+        if reply.ok:
+            self.acked += 1
+        return reply
 
     def release(self) -> Reply:
         return self.send("release")

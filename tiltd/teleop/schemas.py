@@ -87,6 +87,18 @@ HEARTBEAT_SCHEMA: dict[str, Any] = {
     "properties": {"v": {"const": SCHEMA_VERSION}, "client": _CLIENT, "seq": _SEQ},
 }
 
+# A query on tiltd/<robot>/estop: the e-stop channel every authorised client may use (the ACL
+# lets watchers query it but not cmd). Not subject to arbitration, ordering or rate limits.
+ESTOP_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "$id": "tiltd.TeleopEstop.v1",
+    "type": "object",
+    "required": ["v", "client", "seq"],
+    "additionalProperties": False,
+    "properties": {"v": {"const": SCHEMA_VERSION}, "client": _CLIENT, "seq": _SEQ,
+                   "reason": {"type": "string", "maxLength": 200}},
+}
+
 REPLY_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "$id": "tiltd.TeleopReply.v1",
@@ -106,6 +118,7 @@ REPLY_SCHEMA: dict[str, Any] = {
 _COMMAND_VALIDATOR = jsonschema.Draft202012Validator(COMMAND_SCHEMA)
 _HEARTBEAT_VALIDATOR = jsonschema.Draft202012Validator(HEARTBEAT_SCHEMA)
 _REPLY_VALIDATOR = jsonschema.Draft202012Validator(REPLY_SCHEMA)
+_ESTOP_VALIDATOR = jsonschema.Draft202012Validator(ESTOP_SCHEMA)
 _RANGE_VALIDATORS = {"minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum"}
 
 
@@ -260,6 +273,21 @@ def decode_heartbeat(payload: bytes | bytearray | memoryview | str) -> tuple[str
     msg = _parse_object(payload)
     _check(_HEARTBEAT_VALIDATOR, msg)
     return msg["client"], msg["seq"]
+
+
+def decode_estop(payload: bytes | bytearray | memoryview | str, *, t_ns: int = 0) -> Command:
+    """Decode an e-stop message (key ``estop``) into an ``estop`` Command. Raises ``Refusal``."""
+    msg = _parse_object(payload)
+    _check(_ESTOP_VALIDATOR, msg)
+    return Command(client=msg["client"], seq=msg["seq"], op="estop", t_ns=t_ns)
+
+
+def encode_estop(client: str, seq: int, reason: str | None = None) -> bytes:
+    """The JSON payload of an e-stop on the ``estop`` key (client side)."""
+    msg: dict[str, Any] = {"v": SCHEMA_VERSION, "client": client, "seq": seq}
+    if reason:
+        msg["reason"] = reason[:200]
+    return json.dumps(msg, separators=(",", ":")).encode()
 
 
 def encode_command(client: str, seq: int, op: str, **fields: Any) -> bytes:

@@ -71,7 +71,9 @@ def execute(client: TeleopClient, line: str) -> Reply | None:
             return client.phase(args[0])
         if verb == "pick":
             return client.pick_start(args[0] if args else None)
-        if verb in ("abort", "estop", "release"):
+        if verb == "estop":
+            return client.estop()           # the e-stop key (watchers may use it too)
+        if verb in ("abort", "release"):
             return client.send(verb)
         if verb == "sleep":
             time.sleep(float(args[0]))

@@ -3,7 +3,8 @@
 ``acl_for_robot`` builds the zenoh ``access_control`` block for one robot's key space with
 three roles: the daemon (everything under ``tiltd/<robot>/``), operators (send commands and
 heartbeats, declare their liveliness token, read telemetry, events and queryables; never
-publish telemetry or events, never serve queryables) and watchers (read only). Subjects are
+publish telemetry or events, never serve queryables) and watchers (read only, plus the
+emergency stop: both roles may query the separate ``estop`` key, only operators ``cmd``). Subjects are
 matched by user name (``transport/auth/usrpwd``) or by certificate common name (mTLS).
 ``tls_inserts`` gives the ``transport/link/tls`` keys for TLS or mutual TLS, and
 ``make_pki`` writes a throw-away CA and leaf certificates (tests and first deployments; needs
@@ -63,6 +64,9 @@ def acl_for_robot(robot: str, *, daemons: Sequence[str] = (), operators: Sequenc
         _rule(p + "read-reply-out", "egress", ["reply", "declare_queryable"],
               k(*_QUERY_LEAVES)),
         _rule(p + "read-alive-out", "egress", ["liveliness_token"], k(names.KEY_ALIVE)),
+        # Every authorised client (operators and watchers): the e-stop key.
+        _rule(p + "estop-in", "ingress", ["query"], k(names.KEY_ESTOP)),
+        _rule(p + "estop-out", "egress", ["reply", "declare_queryable"], k(names.KEY_ESTOP)),
         # Operators only: commands, heartbeats, their liveliness token.
         _rule(p + "op-in", "ingress", ["query"], k(names.KEY_CMD)),
         _rule(p + "op-heartbeat-in", "ingress", ["put"], k(names.KEY_HEARTBEAT)),
@@ -70,7 +74,7 @@ def acl_for_robot(robot: str, *, daemons: Sequence[str] = (), operators: Sequenc
         _rule(p + "op-out", "egress", ["reply", "declare_queryable"], k(names.KEY_CMD)),
         _rule(p + "op-heartbeat-out", "egress", ["declare_subscriber"], k(names.KEY_HEARTBEAT)),
     ]
-    reader_rules = [r["id"] for r in rules if "-read-" in r["id"]]
+    reader_rules = [r["id"] for r in rules if "-read-" in r["id"] or "-estop-" in r["id"]]
     operator_rules = reader_rules + [r["id"] for r in rules if "-op-" in r["id"]]
     subjects, policies = [], []
     for role, ids, role_rules in (("daemon", daemons, [p + "daemon"]),

@@ -1,7 +1,8 @@
 """The daemon's side of teleop: commands in, telemetry and events out, over one zenoh session.
 
 ``TeleopServer`` declares, under ``tiltd/<robot>/``:
-``cmd`` (queryable: one JSON command per query, one JSON reply), ``heartbeat`` (subscriber),
+``cmd`` (queryable: one JSON command per query, one JSON reply), ``estop`` (queryable: the
+e-stop channel that watchers may use too; no arbitration, ordering or rate limit), ``heartbeat`` (subscriber),
 ``clients/**`` (liveliness subscriber), ``status`` / ``config`` / ``plan`` (queryables),
 ``telemetry`` and ``events`` (publishers, congestion control DROP so the loop never blocks),
 and the daemon's liveliness token ``alive``.
@@ -114,6 +115,7 @@ class TeleopServer:
                                                  priority=zenoh.Priority.DATA_HIGH, express=True)
         self._decls: list[Any] = [
             ses.declare_queryable(key(names.KEY_CMD), self._zcb_cmd),
+            ses.declare_queryable(key(names.KEY_ESTOP), self._zcb_estop),
             ses.declare_subscriber(key(names.KEY_HEARTBEAT), self._zcb_heartbeat),
             ses.liveliness().declare_subscriber(key(names.KEY_CLIENT_ALIVE) + "/**",
                                                 self._zcb_client_alive, history=True),
@@ -122,12 +124,17 @@ class TeleopServer:
             self._decls.append(ses.declare_queryable(key(leaf), self._make_zcb_provider(leaf)))
         self._token = ses.liveliness().declare_token(key(names.KEY_ALIVE))
         self._cmd_key = key(names.KEY_CMD)
+        self._estop_key = key(names.KEY_ESTOP)
         self._schedule_poll()
 
     # ---- zenoh threads: hand off only -------------------------------------------------
     def _zcb_cmd(self, query: zenoh.Query) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
         self._handoff(self._handle_cmd, query, payload, self._now_ns())
+
+    def _zcb_estop(self, query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        self._handoff(self._handle_estop, query, payload, self._now_ns())
 
     def _zcb_heartbeat(self, sample: zenoh.Sample) -> None:
         self._handoff(self._handle_heartbeat, sample.payload.to_bytes(), self._now_ns())
@@ -186,15 +193,44 @@ class TeleopServer:
         else:
             self._complete(query, cmd, result)
 
-    async def _finish(self, query: zenoh.Query, cmd: Command, pending: Awaitable[Reply]) -> None:
+    def _handle_estop(self, query: zenoh.Query, payload: bytes, t_ns: int) -> None:
+        """The e-stop key: any client the ACL lets query it, holder or not, never rate-limited
+        or refused for its sequence number (a repeated e-stop is harmless)."""
+        self.counters["received"] += 1
+        self.counters["estop_key"] += 1
+        try:
+            cmd = schemas.decode_estop(payload, t_ns=t_ns)
+        except Refusal as r:
+            self._refused(r.code, r.reason, r.client, r.seq)
+            reply = Reply.refuse(r.reason, r.code)
+            self._record(r.client, {"raw": payload[:512].decode("utf-8", "replace")}, reply,
+                         r.seq)
+            self._reply(query, reply, r.client, r.seq, self._estop_key)
+            return
+        log.warning("emergency stop from %s (estop key)", cmd.client)
+        try:
+            result = self._on_command(cmd)
+        except Exception as exc:
+            log.exception("on_command raised for %s", cmd)
+            result = Reply.refuse(f"handler error: {exc}", schemas.INTERNAL)
+        if inspect.isawaitable(result):
+            task = self.loop.create_task(self._finish(query, cmd, result, self._estop_key))
+            self._tasks.add(task)
+            task.add_done_callback(self._tasks.discard)
+        else:
+            self._complete(query, cmd, result, self._estop_key)
+
+    async def _finish(self, query: zenoh.Query, cmd: Command, pending: Awaitable[Reply],
+                      reply_key: str | None = None) -> None:
         try:
             reply = await pending
         except Exception as exc:
             log.exception("on_command raised for %s", cmd)
             reply = Reply.refuse(f"handler error: {exc}", schemas.INTERNAL)
-        self._complete(query, cmd, reply)
+        self._complete(query, cmd, reply, reply_key)
 
-    def _complete(self, query: zenoh.Query, cmd: Command, reply: Any) -> None:
+    def _complete(self, query: zenoh.Query, cmd: Command, reply: Any,
+                  reply_key: str | None = None) -> None:
         if not isinstance(reply, Reply):
             reply = Reply.refuse(f"handler returned {type(reply).__name__}", schemas.INTERNAL)
         if reply.ok:
@@ -203,7 +239,7 @@ class TeleopServer:
         else:
             self._refused(reply.code, reply.reason, cmd.client, cmd.seq)
         self._record(cmd.client, cmd.to_dict(), reply, cmd.seq)
-        self._reply(query, reply, cmd.client, cmd.seq)
+        self._reply(query, reply, cmd.client, cmd.seq, reply_key)
 
     def _record(self, client: str | None, command: dict[str, Any], reply: Reply,
                 seq: int | None) -> None:
@@ -266,9 +302,9 @@ class TeleopServer:
             log.warning("teleop refusal #%d from %s seq %s: %s: %s", n, client, seq, code, reason)
 
     def _reply(self, query: zenoh.Query, reply: Reply, client: str | None,
-               seq: int | None) -> None:
+               seq: int | None, reply_key: str | None = None) -> None:
         try:
-            query.reply(self._cmd_key, reply.to_json(client, seq))
+            query.reply(reply_key or self._cmd_key, reply.to_json(client, seq))
         except zenoh.ZError as exc:  # the querier may have gone away
             log.debug("reply failed: %s", exc)
         finally:
