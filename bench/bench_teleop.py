@@ -9,12 +9,20 @@ queryable answering a bare query (no JSON, no schema, no event-loop hand-off).
     python bench/bench_teleop.py [-n 2000] [--seconds 1.0] [--process]
     python bench/bench_teleop.py --against tcp/127.0.0.1:7447 [--robot palm] [-n 500]
 
+    python bench/bench_teleop.py --daemon [-n 500] [--seconds 1.0] [--process]
+
 ``--against`` measures a running ``tiltd run``: there the reply comes after the tick that
 consumed the command, so the round trip spans put -> loop -> controller step (the frame
 carrying the result leaves on the next tick's exchange, one period later).
 
-The lead extends the latency to "put -> CAN frame leaving the daemon" once the daemon's
-``on_command`` is wired to the bus (hook: the ``on_command`` below).
+``--daemon`` measures the whole path to the wire: a ``Daemon`` in this process (simulator,
+paced at 1 kHz, ``control.wake = sleep``, the pick in its teleop wrapper, teleop attached,
+recording off) whose ``MotorBus.frame_hook`` stamps (``time.monotonic_ns``) the first frame to
+motor 1 sent after the tick that consumed a command, i.e. the frame carrying its result. The
+client (a thread here, or a child process with ``--process``: CLOCK_MONOTONIC is system-wide)
+sends jogs on ``cmd`` (m1_pos, alternating +-1, under the 100 Hz rate limit) and e-stops on the
+``estop`` key (each followed by ``phase reset``). Printed: query sent -> frame, median and p99,
+beside the ack round trip, and the bare zenoh baseline measured in the same run.
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -99,6 +108,114 @@ def child(endpoint: str, n: int) -> None:
     c.release_control()
     c.close()
     print(json.dumps({"sends": sends, "rtts": rtts}))
+
+
+def wire_client(endpoint: str, robot: str, n: int, n_estop: int = 100) -> dict[str, Any]:
+    """The ``--daemon`` client: baseline queries, n jogs, n_estop e-stops (each then reset).
+    Returns send times and round trips (monotonic ns)."""
+    c = TeleopClient(safe_config("peer", [], [endpoint]), robot, client_id="bench-wire")
+    assert c.wait_for_daemon(20.0), "no daemon"
+    time.sleep(0.5)
+    base = []
+    for _ in range(min(n, 300)):
+        t = time.monotonic_ns()
+        c.query("status")
+        base.append(time.monotonic_ns() - t)
+    assert c.take().ok
+    out: dict[str, Any] = {"base": base, "jog": [], "jog_rtt": [], "estop": [],
+                           "estop_rtt": [], "refused": 0}
+    for i in range(n):
+        t = time.monotonic_ns()
+        r = c.jog("m1_pos", 1 if i % 2 else -1)
+        out["jog_rtt"].append(time.monotonic_ns() - t)
+        out["jog"].append(t if r.ok else None)
+        out["refused"] += not r.ok
+        time.sleep(0.012)  # under the 100 Hz per-sender rate limit
+    for _ in range(n_estop):
+        t = time.monotonic_ns()
+        r = c.estop()
+        out["estop_rtt"].append(time.monotonic_ns() - t)
+        out["estop"].append(t if r.ok else None)
+        time.sleep(0.01)
+        c.phase("reset")
+        time.sleep(0.012)
+    c.release_control()
+    c.close()
+    return out
+
+
+async def wire(args: argparse.Namespace) -> None:
+    """``--daemon``: query sent -> CAN frame leaving the daemon, through a real ``Daemon``."""
+    from tiltd.config import load_config
+    from tiltd.runtime.daemon import Daemon
+
+    import logging
+
+    logging.getLogger("tiltd").setLevel(logging.ERROR)   # one warning per e-stop otherwise
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cfg = load_config(None, environ={}, overrides=[
+        f'zenoh.listen=["{endpoint}"]', "record.enabled=false", "control.wake=sleep",
+        "control.max_consecutive_overruns=1000000000"])
+    daemon = Daemon(cfg, attach=True, install_signals=False)
+    armed: list[str | None] = [None]
+    frames: dict[str, list[int]] = {"jog": [], "estop": []}
+    m1_id = [1]
+
+    def sink(record: Any) -> None:      # tick sink: the tick that consumed a command
+        cmd = getattr(record.inputs, "command", None)
+        if cmd is not None and (cmd.startswith("jog:") or cmd == "estop"):
+            armed[0] = "jog" if cmd.startswith("jog:") else "estop"
+
+    def hook(direction: str, _t_ns: int, frame: Any) -> None:   # MotorBus.frame_hook
+        if direction == "tx" and armed[0] is not None and frame.arbitration_id == m1_id[0]:
+            frames[armed[0]].append(time.monotonic_ns())
+            armed[0] = None
+
+    async def driver(d: Any) -> None:
+        while d.loop is None:
+            await asyncio.sleep(0.01)
+        m1_id[0] = getattr(d.controller, "m1_id", 1)
+        bus = d.motors
+        prev = bus.frame_hook
+
+        def chained(direction: str, t_ns: int, frame: Any) -> None:
+            hook(direction, t_ns, frame)
+            if prev is not None:
+                prev(direction, t_ns, frame)
+        bus.frame_hook = chained
+        try:
+            if args.process:
+                proc = await asyncio.create_subprocess_exec(
+                    sys.executable, __file__, "--wire-child", endpoint, "--robot", cfg.robot.name,
+                    "-n", str(args.n), stdout=subprocess.PIPE)
+                out, _ = await asyncio.wait_for(proc.communicate(), 600)
+                data = json.loads(out)
+            else:
+                data = await asyncio.wait_for(asyncio.to_thread(
+                    wire_client, endpoint, cfg.robot.name, args.n), 600)
+            results.append(data)
+        finally:
+            d.loop.request_stop("bench done")
+    results: list[dict[str, Any]] = []
+    daemon.extras.sinks.append(sink)
+    daemon.extras.tasks.append(driver)
+    code = await daemon.run()
+    data = results[0]
+    where = "2 processes" if args.process else "client thread"
+    show(f"baseline: zenoh query round trip (status, {where})", [x / 1e3 for x in data["base"]])
+    for kind in ("jog", "estop"):
+        sends = data[kind]
+        got = frames[kind]
+        lat = [(f - s) / 1e3 for s, f in zip([x for x in sends if x is not None], got)]
+        if lat:
+            show(f"{kind}: query sent -> CAN frame to motor ({where})", lat)
+        show(f"{kind}: ack round trip ({where})", [x / 1e3 for x in data[f"{kind}_rtt"]])
+        print(f"{'':<46} {len(got)} frames stamped for {sum(x is not None for x in sends)} "
+              f"acked {kind}s")
+    stats = daemon.loop.stats if daemon.loop is not None else None
+    print(f"{'daemon: ticks, overruns, skipped ticks':<46} {getattr(stats, 'ticks', '?')}, "
+          f"{getattr(stats, 'overruns', '?')}, {getattr(stats, 'skipped_ticks', '?')}; "
+          f"exit {code}; jogs refused {data['refused']}")
 
 
 async def bench(args: argparse.Namespace) -> None:
@@ -236,12 +353,19 @@ def main() -> None:
     ap.add_argument("--process", action="store_true", help="also measure from a child process")
     ap.add_argument("--against", metavar="ENDPOINT", help="measure a running tiltd run")
     ap.add_argument("--robot", default="palm", help="robot name for --against")
+    ap.add_argument("--daemon", action="store_true",
+                    help="query -> CAN frame through an in-process tiltd daemon (simulator)")
     ap.add_argument("--child", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    ap.add_argument("--wire-child", metavar="ENDPOINT", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.against:
         against(args.against, args.robot, args.n)
+    elif args.wire_child:
+        print(json.dumps(wire_client(args.wire_child, args.robot, args.n)))
     elif args.child:
         child(args.child, args.n)
+    elif args.daemon:
+        asyncio.run(wire(args))
     else:
         asyncio.run(bench(args))
 
