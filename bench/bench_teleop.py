@@ -144,6 +144,22 @@ def wire_client(endpoint: str, robot: str, n: int, n_estop: int = 100) -> dict[s
     return out
 
 
+def pair(sends: list[int], frames: list[int]) -> tuple[list[float], int]:
+    """Latencies (us) of each send to the first stamped frame after it; a send whose next
+    send came before that frame is ambiguous (the loop may have taken both in one tick) and
+    dropped. Returns (latencies, dropped)."""
+    import bisect
+
+    lat, dropped = [], 0
+    for i, s in enumerate(sends):
+        j = bisect.bisect_right(frames, s)
+        if j == len(frames) or (i + 1 < len(sends) and sends[i + 1] < frames[j]):
+            dropped += 1
+            continue
+        lat.append((frames[j] - s) / 1e3)
+    return lat, dropped
+
+
 async def wire(args: argparse.Namespace) -> None:
     """``--daemon``: query sent -> CAN frame leaving the daemon, through a real ``Daemon``."""
     from tiltd.config import load_config
@@ -204,14 +220,14 @@ async def wire(args: argparse.Namespace) -> None:
     where = "2 processes" if args.process else "client thread"
     show(f"baseline: zenoh query round trip (status, {where})", [x / 1e3 for x in data["base"]])
     for kind in ("jog", "estop"):
-        sends = data[kind]
+        sends = [x for x in data[kind] if x is not None]
         got = frames[kind]
-        lat = [(f - s) / 1e3 for s, f in zip([x for x in sends if x is not None], got)]
+        lat, dropped = pair(sends, got)
         if lat:
             show(f"{kind}: query sent -> CAN frame to motor ({where})", lat)
         show(f"{kind}: ack round trip ({where})", [x / 1e3 for x in data[f"{kind}_rtt"]])
-        print(f"{'':<46} {len(got)} frames stamped for {sum(x is not None for x in sends)} "
-              f"acked {kind}s")
+        print(f"{'':<46} {len(got)} frames stamped for {len(sends)} acked {kind}s; "
+              f"{dropped} ambiguous pairs dropped")
     stats = daemon.loop.stats if daemon.loop is not None else None
     print(f"{'daemon: ticks, overruns, skipped ticks':<46} {getattr(stats, 'ticks', '?')}, "
           f"{getattr(stats, 'overruns', '?')}, {getattr(stats, 'skipped_ticks', '?')}; "

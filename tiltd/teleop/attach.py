@@ -5,7 +5,9 @@ When ``[zenoh] enabled``, adds to ``daemon.extras``: a task that opens the zenoh
 settings, a tick sink publishing telemetry at ``telemetry_hz``, a loop-event sink publishing
 events, and a closer. Teleop commands reach the controller as the strings its step reads
 (``controller_command``); the reply waits for the tick that consumed the command and is a
-refusal when the controller emitted a ``refused`` event on it. The e-stop is acked at once;
+refusal when the controller emitted a ``refused`` event on it; while an e-stop waits for its
+tick, other commands are refused (the loop keeps only the latest command). The e-stop (``cmd``
+or the ``estop`` key) is acked at once;
 when the controller does not enter its ``estop`` phase on it (the plain hold controller),
 the loop's controlled stop ends the run instead.
 On the simulator a session that cannot open (the port is taken) is logged and the run goes on
@@ -159,6 +161,9 @@ class DaemonTeleop:
             return Reply.ack({"estop": True})
         if loop.stop_requested:
             return Reply.refuse("the daemon is stopping")
+        if self._estop_from is not None:
+            # the loop keeps one pending command (the latest): never overwrite an e-stop
+            return Reply.refuse(f"an emergency stop from {self._estop_from} is pending")
         if self._deadman_hold and loop.protective and self.server is not None \
                 and self.server.deadman.state.value == "armed":
             loop.clear_protective_stop()
