@@ -183,3 +183,29 @@ def test_estop_on_a_controller_without_one_stops_the_run() -> None:
                 daemon.loop.request_stop("test over")
                 await asyncio.wait_for(run, 10.0)
     asyncio.run(asyncio.wait_for(body(), 60))
+
+
+def test_a_pending_estop_is_never_overwritten() -> None:
+    """The loop keeps one pending command: a jog right after an e-stop must not replace it."""
+    import types
+
+    from tiltd.teleop.attach import DaemonTeleop
+    from tiltd.teleop.schemas import Reply
+
+    submitted: list[str] = []
+    loop = types.SimpleNamespace(submit_command=submitted.append, stop_requested=False,
+                                 protective=False)
+    cfg = load_config(None, environ={})
+    daemon = types.SimpleNamespace(cfg=cfg, loop=loop)
+    adapter = DaemonTeleop(daemon)
+    reply = adapter.on_command(Command("dash", 1, "estop"))
+    assert isinstance(reply, Reply) and reply.ok
+    jog = adapter.on_command(Command("op", 2, "jog", axis="m1_pos", delta=0.04))
+    assert isinstance(jog, Reply) and not jog.ok and "emergency stop" in jog.reason
+    assert submitted == ["estop"]
+    # once a tick consumed it, commands flow again
+    record = types.SimpleNamespace(inputs=types.SimpleNamespace(command="estop"),
+                                   outputs=types.SimpleNamespace(phase="estop", events=()),
+                                   tick=1)
+    adapter.on_tick(record)
+    assert adapter._estop_from is None
