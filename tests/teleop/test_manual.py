@@ -211,3 +211,22 @@ def _takes_none() -> bool:
     from tiltd.config import load_config
     params = list(inspect.signature(load_config).parameters.values())
     return bool(params) and params[0].default is inspect.Parameter.empty
+
+
+def test_hand_tuck_ends_in_teleop_until_phase_lift(ctl: ManualController,
+                                                   pick: PickController) -> None:
+    from dataclasses import replace
+    st, outs = run(ctl, start(ctl), ["teleop", "tuck"])
+    assert outs[1].phase == "tuck" and st.hand_tuck
+    # the tuck's last stage at its end: the pick moves on to its lift ...
+    q_lift = pick.tip_plan(0.0, 0.0)[1].q[0]
+    st = replace(st, inner=replace(st.inner, stage="tip", sigma=1.0))
+    kw = {"q1": float(q_lift[1]), "q2": float(q_lift[0])}
+    st, outs = run(ctl, st, [None] * 200, t0=10 * MS, **kw)
+    # ... but a tuck by hand hands back to the operator, holding where it ended
+    trans = [(e.from_phase, e.to_phase) for o in outs for e in o.events
+             if e.kind == "transition"]
+    assert trans == [("tuck", "lift"), ("lift", TELEOP)]
+    assert outs[-1].phase == TELEOP and st.jog_mode == "pos_pos" and not st.hand_tuck
+    st, outs = run(ctl, st, ["lift", None], t0=300 * MS, **kw)
+    assert [o.phase for o in outs] == ["lift", "lift"] and not st.manual

@@ -3,7 +3,8 @@
 Two processes: ``tiltd run --lockstep`` (simulator, pick controller in its teleop wrapper,
 recording on) and ``tiltd teleop --script pick_by_hand.txt``: a slam by hand whose contact
 hands the motors to the operator, POS-T presses (motor 2 torque up, motor 1 position steps)
-that tilt the block, then the tuck by hand (the pick's tuck, lift and hold follow). Ground
+that tilt the block, then the tuck and the lift by hand (the pick's tuck, its end handed back
+to the operator, the pick's lift and hold). Ground
 truth comes from the daemon's MCAP log (``/sim/truth``); the lift is asserted only when the
 direct harness lifts the same scenario (the tuck is another engineer's, in progress).
 """
@@ -24,7 +25,7 @@ from tests.teleop.pick_harness import (
     start_daemon,
 )
 
-KEY_PRESSES = 38      # phase slam, mode, 5 torque jogs, 30 position jogs, phase tuck
+KEY_PRESSES = 39      # phase slam, mode, 5 torque jogs, 30 position jogs, phase tuck, lift
 
 
 @pytest.mark.slow
@@ -46,7 +47,8 @@ def test_pick_by_hand_over_zenoh(tmp_path: Path) -> None:
     logs = sorted(tmp_path.glob("*.mcap"))
     assert len(logs) == 1, logs
     pick = read_pick_log(logs[0])
-    assert pick.phases[:6] == ["idle", "slam", "teleop", "tuck", "lift", "hold"], pick.phases
+    assert pick.phases[:7] == ["idle", "slam", "teleop", "tuck", "teleop", "lift", "hold"], \
+        pick.phases
     target = _planned_theta_rad("yoga-90")
     # the tilt by jogs: the campaign's rule for a tilt, 90 % of the planned angle in truth
     assert pick.max_theta_rad >= 0.9 * target, (pick.max_theta_rad, target)

@@ -23,7 +23,8 @@ robot's joint limits and the firmware profile's ranges, then by the pick's ``cli
 Phase names by hand (``slam``, ``tilt``, ``tuck``, ``lift``, ``hold``, ``idle``, ``teleop``,
 ``next``): the pick controller has no public command for them, so the wrapper hands back to it
 by giving its public step a :class:`ControllerState` in that phase, built the way the pick's own
-transitions build it (a hand ``slam`` is the pick's slam whose contact hands over to teleop).
+transitions build it (a hand ``slam`` is the pick's slam whose contact hands over to teleop;
+a hand ``tuck`` is the pick's tuck whose end hands over to teleop until ``lift``).
 ``abort`` and ``estop`` always reach the pick's safe stops (from teleop: its ``stopping`` phase
 holding where the motors are, and its ``estop``).
 """
@@ -63,6 +64,7 @@ class ManualState:
     m2_ref_rad: float = 0.0       # paper motor 2 (role crank): position reference (POS-POS)
     m2_tau_nm: float = 0.0        # paper motor 2: constant torque (POS-T)
     hand_slam: bool = False       # a slam started by hand: its contact hands over to teleop
+    hand_tuck: bool = False       # a tuck started by hand: its end waits for "phase lift"
     has_contact: bool = False     # contact0 known: the tilt estimate runs in teleop
     contact0: tuple[float, float] = (0.0, 0.0)
     theta_est: float = 0.0
@@ -189,6 +191,11 @@ class ManualController:
                          theta_est=inner.theta_est, delta_est=inner.delta_est)
         elif st.hand_slam and out.phase != "slam":
             st = replace(st, hand_slam=False)
+        if st.hand_tuck and out.phase == "lift":
+            # a tuck by hand ends by hand: hold where it ended until the operator lifts
+            st = self._enter(st, inp, "pos_pos", events, "tuck complete: the operator lifts")
+        if st.hand_tuck and out.phase != "tuck":
+            st = replace(st, hand_tuck=False)
         return st, ManualOutputs(out.commands, TELEOP if st.manual else out.phase,
                                  out.theta_rad, out.delta_m, out.estimate_valid,
                                  tuple(events), st.jog_mode)
@@ -291,7 +298,7 @@ class ManualController:
         events.append(Event(inp.t_ns, "transition", src, phase, reason))
         inner = replace(st.inner, phase=phase, stage=str(kw.pop("stage", "")),
                         t_phase_ns=inp.t_ns, sigma=0.0, sigma_v=0.0, sigma_a=0.0, **kw)
-        return replace(st, inner=inner, manual=False, hand_slam=False)
+        return replace(st, inner=inner, manual=False, hand_slam=False, hand_tuck=False)
 
     def _leave_manual(self, st: ManualState, inp: ControllerInputs, cmd: str,
                       events: list[Event], reason: str = "") -> tuple[ManualState, str | None]:
@@ -349,9 +356,9 @@ class ManualController:
                 theta = inner.theta_target
             end = (round(theta, 4), round(qt[0], 4), round(qt[1], 4))
             inner.tuck_plan(*end)             # cached by value: a 60-point line, no search
-            return self._inject(st, inp, "tuck", events, "operator tuck", stage="y",
-                                tilt_end=end, eot_t_ns=t, eot_reason="operator tuck",
-                                q_from=qt), None
+            st = self._inject(st, inp, "tuck", events, "operator tuck", stage="y",
+                              tilt_end=end, eot_t_ns=t, eot_reason="operator tuck", q_from=qt)
+            return replace(st, hand_tuck=True), None
         elif name == "lift" and ph in (TELEOP, "tuck"):
             q0 = inner.tip_plan(*qt)[1].q[0]
             gap = float(np.max(np.abs(q - q0)))
