@@ -8,7 +8,7 @@ command ``"pick"``; a tick sink (:class:`DemoWatch`) feeds a
 ``tiltd_sim.observer.PickObserver`` with the controller's outputs, the motor replies and the
 plant's ground truth (read from the emulated motors' load, never given to the controller),
 and asks the loop for its controlled stop once the object has been held for ``hold_s``, the
-controller stopped, or the time ran out. (The recorder plug-in logs the plant's truth on
+controller stopped, the loop latched a protective stop, or the time ran out. (The recorder plug-in logs the plant's truth on
 ``/sim/truth`` itself, at 50 Hz.) Returns the observer's summary plus the run's facts
 (log path, loop timing, exit code).
 
