@@ -162,10 +162,10 @@ def pair(sends: list[int], frames: list[int]) -> tuple[list[float], int]:
 
 async def wire(args: argparse.Namespace) -> None:
     """``--daemon``: query sent -> CAN frame leaving the daemon, through a real ``Daemon``."""
+    import logging
+
     from tiltd.config import load_config
     from tiltd.runtime.daemon import Daemon
-
-    import logging
 
     logging.getLogger("tiltd").setLevel(logging.ERROR)   # one warning per e-stop otherwise
     endpoint = f"tcp/127.0.0.1:{free_port()}"

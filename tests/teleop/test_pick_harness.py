@@ -9,7 +9,6 @@ import pytest
 from tests.teleop.harness import served
 from tests.teleop.pick_harness import run_teleop_pick
 
-
 FAKE_SCRIPT = """take
 mode pos_t
 jog m2_torque -1

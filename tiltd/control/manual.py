@@ -169,7 +169,7 @@ class ManualController:
         pass_on: str | None = None           # what the pick's step gets this tick
         if cmd is None:
             pass
-        elif cmd.startswith("jog:") or cmd.startswith("mode:"):
+        elif cmd.startswith(("jog:", "mode:")):
             st = self._manual_command(st, inp, cmd, events)
         elif cmd in HAND_PHASES:
             st, pass_on = self._hand_phase(st, inp, cmd, events)
@@ -178,9 +178,9 @@ class ManualController:
         else:
             pass_on = cmd
         if st.manual:
-            st, out = self._teleop(st, inp, events)
-            if st.manual:
-                return st, out
+            st, mout = self._teleop(st, inp, events)
+            if mout is not None:
+                return st, mout
         inner, out = self.inner.step(st.inner, replace(inp, command=pass_on))
         st = replace(st, inner=inner)
         events.extend(out.events)
@@ -264,17 +264,23 @@ class ManualController:
         if c != v:
             events.append(Event(t, "limit", TELEOP, TELEOP, f"{axis} clamped to {c:+.4f} "
                                 f"(limits {lim[0]:+.4f} .. {lim[1]:+.4f})"))
-        return replace(st, jogs=st.jogs + 1, **{name: c})
+        st = replace(st, jogs=st.jogs + 1)
+        if name == "m1_ref_rad":
+            return replace(st, m1_ref_rad=c)
+        if name == "m2_ref_rad":
+            return replace(st, m2_ref_rad=c)
+        return replace(st, m2_tau_nm=c)
 
     def _teleop(self, st: ManualState, inp: ControllerInputs, events: list[Event]
-                ) -> tuple[ManualState, ManualOutputs]:
+                ) -> tuple[ManualState, ManualOutputs | None]:
+        """The operator's commands; None (and teleop left) when the speed guard tripped."""
         inner, p = self.inner, self.inner.p
         q = self._q(inp)
         speed = max(abs(s.dq_rad_s) for s in inp.motors.values())
         if speed > p.guard_speed_rad_s:
             st, _ = self._leave_manual(st, inp, "abort", events,
                                        f"guard: motor speed {speed:.1f} rad/s in teleop")
-            return st, None  # type: ignore[return-value]   # caller steps the pick
+            return st, None                 # the caller steps the pick's controlled stop
         valid = False
         if st.has_contact:
             th, de, valid = estimate_tilt(inner.kin, inner.geom, q, st.theta_est,

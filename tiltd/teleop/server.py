@@ -24,7 +24,6 @@ import logging
 import time
 from collections import Counter, OrderedDict
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass, fields
 from typing import Any
 
 import zenoh
@@ -36,33 +35,15 @@ from tiltd.teleop.deadman import Deadman, DeadmanState
 from tiltd.teleop.link import open_session
 from tiltd.teleop.ratelimit import RateLimiter
 from tiltd.teleop.schemas import Command, Refusal, Reply
+from tiltd.teleop.settings import TeleopSettings
+
+__all__ = ["TeleopServer", "TeleopSettings"]
 
 log = logging.getLogger(__name__)
 
 OnCommand = Callable[[Command], "Reply | Awaitable[Reply]"]
 StopAction = Callable[[str], None]
 Provider = Callable[[], dict[str, Any]]
-
-
-@dataclass(frozen=True, slots=True)
-class TeleopSettings:
-    """The ``[teleop]`` config section's fields (same names as ``TeleopSection``)."""
-
-    telemetry_hz: float = 100.0
-    deadman_s: float = 0.5
-    deadman_stop_s: float = 2.0
-    control_expiry_s: float = 300.0
-    rate_limit_hz: float = 100.0
-    jog_m1_rad: float = 0.04
-    jog_m2_torque_nm: float = 0.1
-    jog_m2_rad: float = 0.04
-
-    @staticmethod
-    def from_section(section: Any) -> TeleopSettings:
-        """Read the fields present on any object (the daemon's ``TeleopSection``)."""
-        kw = {f.name: float(getattr(section, f.name)) for f in fields(TeleopSettings)
-              if hasattr(section, f.name)}
-        return TeleopSettings(**kw)
 
 
 class TeleopServer:
@@ -181,17 +162,21 @@ class TeleopServer:
             self._record(cmd.client, cmd.to_dict(), reply, cmd.seq)
             self._reply(query, reply, cmd.client, cmd.seq)
             return
+        self._dispatch(query, cmd, self._cmd_key)
+
+    def _dispatch(self, query: zenoh.Query, cmd: Command, reply_key: str) -> None:
+        """Hand an admitted command to the daemon; reply when its answer is there."""
         try:
             result = self._on_command(cmd)
         except Exception as exc:
             log.exception("on_command raised for %s", cmd)
             result = Reply.refuse(f"handler error: {exc}", schemas.INTERNAL)
         if inspect.isawaitable(result):
-            task = self.loop.create_task(self._finish(query, cmd, result))
+            task = self.loop.create_task(self._finish(query, cmd, result, reply_key))
             self._tasks.add(task)               # keep a reference until it is done
             task.add_done_callback(self._tasks.discard)
         else:
-            self._complete(query, cmd, result)
+            self._complete(query, cmd, result, reply_key)
 
     def _handle_estop(self, query: zenoh.Query, payload: bytes, t_ns: int) -> None:
         """The e-stop key: any client the ACL lets query it, holder or not, never rate-limited
@@ -208,17 +193,7 @@ class TeleopServer:
             self._reply(query, reply, r.client, r.seq, self._estop_key)
             return
         log.warning("emergency stop from %s (estop key)", cmd.client)
-        try:
-            result = self._on_command(cmd)
-        except Exception as exc:
-            log.exception("on_command raised for %s", cmd)
-            result = Reply.refuse(f"handler error: {exc}", schemas.INTERNAL)
-        if inspect.isawaitable(result):
-            task = self.loop.create_task(self._finish(query, cmd, result, self._estop_key))
-            self._tasks.add(task)
-            task.add_done_callback(self._tasks.discard)
-        else:
-            self._complete(query, cmd, result, self._estop_key)
+        self._dispatch(query, cmd, self._estop_key)
 
     async def _finish(self, query: zenoh.Query, cmd: Command, pending: Awaitable[Reply],
                       reply_key: str | None = None) -> None:
