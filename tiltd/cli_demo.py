@@ -51,6 +51,8 @@ def register(subparsers: Any) -> None:
     camp.add_argument("--trials", type=int, default=20)
     camp.add_argument("--seed", type=int, default=0, help="trial i uses seed + i")
     camp.add_argument("--record", action="store_true", help="write a log per trial")
+    camp.add_argument("--compare-direct", action="store_true",
+                      help="also run each trial in the direct harness and compare")
     camp.add_argument("--json", metavar="FILE", help="write aggregate and per-trial records")
     camp.set_defaults(handler=cmd_campaign_daemon)
 
@@ -137,10 +139,18 @@ def cmd_campaign_daemon(args: argparse.Namespace) -> int:
     try:
         res = run_daemon_campaign(cfg, object_name=args.object, mode=args.mode,
                                   support_angle_deg=args.support_angle, trials=args.trials,
-                                  seed=args.seed, record=args.record, progress=progress)
+                                  seed=args.seed, record=args.record,
+                                  compare_direct=args.compare_direct, progress=progress)
     finally:
         bar.close()
     print_campaign_table(res)
+    agreement = res.get("direct_agreement")
+    if agreement is not None:
+        d = agreement["eot_error_diff_ms"]
+        print(f"  direct harness on the same draws: {agreement['direct_successes']}/"
+              f"{res['trials']} picks; outcome and final phase agree in "
+              f"{agreement['agree']}/{res['trials']}; EOT error daemon minus direct "
+              f"{_fmt(d['min'], '+.1f')} to {_fmt(d['max'], '+.1f')} ms")
     for rec in res["records"]:
         if rec["error"]:
             print(f"  trial {rec['trial']} (seed {rec['seed']}): daemon error: {rec['error']}")

@@ -6,7 +6,8 @@ the pick controller attached as in ``tiltd run``. Trial ``i`` uses seed ``seed +
 direct harness's draw (``tiltd_sim.campaign.randomize``: friction and mass +-20 %, placement
 +5 mm at most), written as a scenario file the daemon's plant and controller both load, so a
 trial reruns alone with ``--trials 1 --seed <its seed>`` and can be compared with
-``tiltd sim campaign`` on the same seed. Recording is off unless asked for (then each trial
+``tiltd sim campaign`` on the same seed (``--compare-direct`` runs the direct harness on each
+trial's draw too and counts where the two agree). Recording is off unless asked for (then each trial
 writes its own log). The aggregate has the keys of the direct campaign: ``trials``,
 ``successes``, ``max_torque_nm`` (per motor ``mean``, ``sd``), ``eot_error_ms`` (``p50``,
 ``p95``) and one record per trial with its seed and outcome.
@@ -99,12 +100,35 @@ def aggregate(records: list[dict[str, Any]], *, object_name: str, mode: str,
     }
 
 
+def direct_comparison(cfg: DaemonConfig, scenario: Any, mode: str, rec: dict[str, Any]
+                      ) -> dict[str, Any]:
+    """The same trial in the direct harness (``tiltd_sim.campaign.run_pick``) beside the
+    daemon's record: outcome, final phase, end-of-tilt error and whether they agree."""
+    from tiltd_sim.campaign import run_pick
+
+    from tiltd.control.phases import PickParams
+    from tiltd.robot import load_robot
+
+    r = run_pick(load_robot(cfg.robot.description), scenario, PickParams(mode=mode))
+    err = r["eot_error_ms"]
+    err = None if err is None or math.isnan(err) else float(err)
+    diff = (None if err is None or rec["eot_error_ms"] is None
+            else float(rec["eot_error_ms"]) - err)
+    return {"success": bool(r["success"]), "final_phase": r["final_phase"],
+            "eot_error_ms": err, "eot_error_diff_ms": diff,
+            "agree": bool(r["success"]) == rec["success"]
+            and r["final_phase"] == rec["final_phase"]}
+
+
 def run_daemon_campaign(cfg: DaemonConfig, *, object_name: str, mode: str,
                         support_angle_deg: float, trials: int, seed: int,
                         record: bool = False, hold_s: float = 1.0,
+                        compare_direct: bool = False,
                         progress: Callable[[int, dict[str, Any]], None] | None = None
                         ) -> dict[str, Any]:
-    """``trials`` randomized picks through the daemon; trial i uses seed ``seed + i``."""
+    """``trials`` randomized picks through the daemon; trial i uses seed ``seed + i``.
+    ``compare_direct``: also run each trial in the direct harness (record key ``direct``,
+    aggregate key ``direct_agreement``)."""
     from tiltd_sim.campaign import Randomization, randomize
     from tiltd_sim.plant import Scenario, resolve_object
 
@@ -116,17 +140,27 @@ def run_daemon_campaign(cfg: DaemonConfig, *, object_name: str, mode: str,
     with tempfile.TemporaryDirectory(prefix="tiltd-campaign-") as tmp:
         for i in range(trials):
             s = seed + i
-            _, draw = randomize(base, obj, s, spread)
+            trial_scenario, draw = randomize(base, obj, s, spread)
             path = Path(tmp) / f"trial-{s}.toml"
             path.write_text(scenario_toml(f"{base.name}-seed{s}", object_name,
                                           support_angle_deg, draw), encoding="utf-8")
             summary = asyncio.run(run_demo_async(trial_config(cfg, path, s, record), mode=mode,
                                                  hold_s=hold_s, timeout_s=TRIAL_TIMEOUT_S))
             rec = trial_record(i, s, draw, summary)
+            if compare_direct:
+                rec["direct"] = direct_comparison(cfg, trial_scenario, mode, rec)
             records.append(rec)
             if progress is not None:
                 progress(i, rec)
     out: dict[str, Any] = strict_json(aggregate(
         records, object_name=obj.name, mode=mode, support_angle_deg=support_angle_deg,
         seed=seed, motor_ids=tuple(m.id for m in cfg.motors)))
+    if compare_direct:
+        diffs = [r["direct"]["eot_error_diff_ms"] for r in out["records"]
+                 if r["direct"]["eot_error_diff_ms"] is not None]
+        out["direct_agreement"] = {
+            "agree": sum(r["direct"]["agree"] for r in out["records"]),
+            "direct_successes": sum(r["direct"]["success"] for r in out["records"]),
+            "eot_error_diff_ms": {"min": min(diffs) if diffs else None,
+                                  "max": max(diffs) if diffs else None}}
     return out

@@ -74,7 +74,8 @@ def test_cli_has_demo_and_campaign_daemon() -> None:
     args = parser.parse_args(["sim", "campaign-daemon", "--object", "beverage-container",
                               "--mode", "motion", "--trials", "2", "--seed", "5"])
     assert args.handler.__module__ == "tiltd.cli_demo"
-    assert (args.object, args.mode, args.trials, args.seed, args.record) == (
-        "beverage-container", "motion", 2, 5, False)
+    assert (args.object, args.mode, args.trials, args.seed, args.record,
+            args.compare_direct) == ("beverage-container", "motion", 2, 5, False, False)
+    assert parser.parse_args(["sim", "campaign-daemon", "--compare-direct"]).compare_direct
     demo = parser.parse_args(["demo", "--lockstep", "--mode", "motion", "--json", "x.json"])
     assert demo.handler.__module__ == "tiltd.cli_demo" and demo.lockstep
