@@ -9,7 +9,8 @@ Phases (see :mod:`tiltd.control.phases`): slam (free move to a pre-contact pose,
 soft approach until the torque residual says contact), tilt (motion-force: palm motor on its
 planned ramp, crank motor at a constant pressing torque; motion: both on the planned path),
 end of tilt from the live (theta, delta) estimate with a stall detector and guards behind it,
-tuck (planned from the end-of-tilt estimate), lift, hold, release.
+tuck (corner-following where the linkage allows it, else press-and-turn about Y then about
+the tip; planned at start-up, blended in from the real end of tilt), lift, hold, release.
 """
 
 from __future__ import annotations
@@ -89,10 +90,25 @@ class PickController:
         # the tuck's second segment and the lift are planned once, here, from the planned end
         # of the first segment: planning them at run time took ~50 ms inside one tick
         q_end = self.tilt_path.q[-1]
-        q_turned = q_end + np.array([0.0, -self.kin._d[1] * self.p.tuck_turn_rad])
+        # the corner-following tuck where the linkage allows it (face kept on corner D for the
+        # whole turn), else the older press-and-turn tuck about Y, then about the tip
+        self.tuck_style = "press"
+        self.tuck_note = ""
+        if self.p.tuck_style in ("auto", "corner"):
+            try:
+                self.tip_path, _ = self.planner.corner_tuck(
+                    q_end, self.theta_target, self.theta_target - self.p.corner_lower_rad,
+                    self.p.corner_turn_rad)
+                self.tuck_style = "corner"
+            except PlanningError as exc:
+                self.tuck_note = str(exc)
+                if self.p.tuck_style == "corner":
+                    raise ControlError(f"no corner tuck for {obj.name}: {exc}") from exc
         try:
-            self.tip_path = self.planner.tip_on_table(q_turned, self.p.tip_turn_rad,
-                                                      self.p.tip_z_m)
+            if self.tuck_style == "press":
+                q_turned = q_end + np.array([0.0, -self.kin._d[1] * self.p.tuck_turn_rad])
+                self.tip_path = self.planner.tip_on_table(q_turned, self.p.tip_turn_rad,
+                                                          self.p.tip_z_m)
             self.lift_path = self.planner.lift(self.tip_path.q[-1], self.p.lift_m,
                                                self.p.lift_level_rad, 0.0)
         except PlanningError as exc:
@@ -321,7 +337,9 @@ class PickController:
         if reason:
             end = (round(st.theta_est, 4), round(float(q[0]), 4), round(float(q[1]), 4))
             self.tuck_plan(*end)
-            st = self._go(st, t, "tuck", reason, events, stage="y", tilt_end=end, eot_t_ns=t,
+            # corner tuck: straight onto the planned path (blended from where the tilt ended)
+            stage = "y" if self.tuck_style == "press" else "tip"
+            st = self._go(st, t, "tuck", reason, events, stage=stage, tilt_end=end, eot_t_ns=t,
                           eot_reason=reason, q_from=tuple(q))
             return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         if p.mode == "motion":
@@ -343,7 +361,8 @@ class PickController:
         else:
             tt, lf = self.tip_plan(*st.q_from)
             if st.phase == "tuck":
-                path, dur, timeout = tt, p.tuck_tip_s, p.timeout_tuck_s
+                dur = p.corner_tuck_s if self.tuck_style == "corner" else p.tuck_tip_s
+                path, timeout = tt, p.timeout_tuck_s
             else:
                 path, dur, timeout = lf, p.lift_s, p.timeout_lift_s
         if elapsed > timeout:

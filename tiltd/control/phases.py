@@ -42,6 +42,10 @@ class PickParams:
     stall_error_rad: float = 0.08         # tracking error that counts as stalled
     guard_speed_rad_s: float = 4.0        # runaway / lost load guard on motor speed
     invalid_ticks_max: int = 60           # estimate invalid this long in tilt: lost load
+    tuck_style: str = "auto"             # "corner" | "press" | "auto" (corner if plannable)
+    corner_turn_rad: float = math.radians(100.0)   # corner tuck: palm turn outwards ...
+    corner_lower_rad: float = math.radians(6.0)    # ... while the object's tilt drops this much
+    corner_tuck_s: float = 4.0                     # ... in this long
     tuck_s: float = 3.0
     tuck_turn_rad: float = math.radians(55.0)      # first tuck: palm turn about Y ...
     tuck_press_tau_nm: float = 0.8                 # ... with the crank still pressing

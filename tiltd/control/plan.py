@@ -5,6 +5,10 @@ Each phase becomes a ``JointPath``: motor angles sampled along a path parameter 
 and the robot's kinematics only:
 
 - tilt: the object rolling without slipping on the arc from X to Y (``tilt_rolling``).
+- tuck, corner-following (``corner_tuck``): the palm turns outwards while its working face stays
+  on the object's corner D, D sliding from the arc onto the tail; the crank angle at each step
+  is where the pin's circle allows that contact. Possible for the whole turn only on a robot
+  built for it (``tiltd robot check`` reports how far it reaches).
 - tuck, about the tip: the palm turns outwards with its distal tip held just above the table
   (``tip_on_table``); the first tuck segment (about Y) is a palm-only turn the controller runs
   with the crank pressing, so it needs no plan here.
@@ -29,8 +33,10 @@ from tiltd.kinematics import (
     arc_point,
     outline,
     rot,
+    tail_direction,
     tip_point,
 )
+from tiltd.robot import PalmProfile
 
 
 @dataclass(frozen=True)
@@ -103,6 +109,28 @@ def _scan_root(f: object, lo: float, hi: float, guess: float | None, n: int = 64
         raise PlanningError("no pose: the pin cannot reach its crank circle here")
     ref = 0.5 * (lo + hi) if guess is None else guess
     return min(roots, key=lambda r: abs(r - ref))
+
+
+def face_point(profile: PalmProfile, sigma_m: float) -> np.ndarray:
+    """The working-face point at arc length ``sigma_m`` from the arc's start (arc, then tail),
+    palm frame."""
+    rho = profile.arc_radius_m
+    arc_len = rho * (profile.arc_to_rad - profile.arc_from_rad)
+    if sigma_m <= arc_len:
+        return arc_point(profile, profile.arc_from_rad + sigma_m / rho)
+    return arc_point(profile, profile.arc_to_rad) + (sigma_m - arc_len) * tail_direction(profile)
+
+
+def face_sigma(profile: PalmProfile, p_local: np.ndarray) -> float:
+    """Arc length of the face point nearest palm-frame point ``p_local`` (arc part only when
+    its angle lies on the arc, else on the tail)."""
+    rho = profile.arc_radius_m
+    ang = profile.arc_from_rad + (math.atan2(p_local[1], p_local[0]) - profile.arc_from_rad) % (
+        2 * math.pi)
+    if ang <= profile.arc_to_rad:
+        return rho * (ang - profile.arc_from_rad)
+    u = float((p_local - arc_point(profile, profile.arc_to_rad)) @ tail_direction(profile))
+    return rho * (profile.arc_to_rad - profile.arc_from_rad) + max(0.0, u)
 
 
 def _touch(f: object, a_prev: float, span: float = 0.5, n: int = 41) -> float:
@@ -220,6 +248,52 @@ class PickPlanner:
             qs.append(self.kin.unwrap_near(q, q0))
         return JointPath("approach", sig, np.array(qs), np.zeros(len(sig)))
 
+    def corner_tuck(self, q_start: np.ndarray, theta0: float, theta1: float, turn_rad: float,
+                    n: int = 120) -> tuple[JointPath, np.ndarray]:
+        """Turn the palm by ``-turn_rad`` (outwards) keeping its working face on corner D, while
+        the object's tilt goes from ``theta0`` to ``theta1``: D slides along the face (arc, then
+        tail). Returns the path and D's face arc length at each sample.
+
+        Raises:
+            PlanningError: the pin's circle does not allow the contact somewhere on the turn
+                (names how far the turn got).
+        """
+        palm = self.palm
+        s_max = self.rho * (palm.arc_to_rad - palm.arc_from_rad) + palm.tail_length_m
+        pose0 = self.kin.fk(q_start)
+        sig_prev = face_sigma(palm, pose0.local(self.geom.corner_d(theta0)))
+        qs, ths, sigs = [], [], []
+        q_prev = q_start
+        lam = np.linspace(0.0, 1.0, n)
+        for s in lam:
+            phi = pose0.phi_rad - s * turn_rad
+            th = theta0 + s * (theta1 - theta0)
+            d = self.geom.corner_d(th)
+            r = rot(phi)
+
+            def resid(sig: float, d: np.ndarray = d, r: np.ndarray = r) -> float:
+                j = d + r @ (self.pin - face_point(palm, sig))
+                return float(np.hypot(*(j - self.kin.o))) - self.kin.l1
+
+            xs = np.linspace(max(0.0, sig_prev - 0.06), min(s_max, sig_prev + 0.06), 49)
+            fs = [resid(x) for x in xs]
+            roots = [_root(resid, xs[i], xs[i + 1]) for i in range(len(xs) - 1)
+                     if fs[i] * fs[i + 1] <= 0]
+            if not roots:
+                raise PlanningError(
+                    f"the face leaves corner D {math.degrees(s * turn_rad):.0f} deg into the "
+                    f"{math.degrees(turn_rad):.0f} deg tuck (the pin's circle is "
+                    f"{1000 * min(abs(v) for v in fs):.1f} mm away)")
+            sig = min(roots, key=lambda x: abs(x - sig_prev))
+            j = d + r @ (self.pin - face_point(palm, sig))
+            a1 = math.atan2(j[1] - self.kin.o[1], j[0] - self.kin.o[0])
+            q = self.kin.unwrap_near(self.kin.motor_angles(a1, phi - self.kin.mount), q_prev)
+            qs.append(q)
+            ths.append(th)
+            sigs.append(sig)
+            q_prev, sig_prev = q, sig
+        return JointPath("tuck-corner", lam, np.array(qs), np.array(ths)), np.array(sigs)
+
     def tip_on_table(self, q_start: np.ndarray, turn_rad: float, tip_z_m: float) -> JointPath:
         """Turn the palm by ``-turn_rad`` (outwards) with its distal tip kept ``tip_z_m`` above
         the table: the crank angle at each step puts the tip at that height (the tip slides
@@ -249,9 +323,8 @@ class PickPlanner:
         j0 = self.kin.pin_world(q_start)
         a0 = math.atan2(j0[1] - self.kin.o[1], j0[0] - self.kin.o[0])
         zt = j0[1] + lift_m
-        sz = (zt - self.kin.o[1]) / self.kin.l1
-        if abs(sz) > 1.0:
-            raise PlanningError("lift height out of reach of the crank")
+        # a short crank cannot raise the pin the whole way: raise it as far as it goes
+        sz = max(-0.98, min(0.98, (zt - self.kin.o[1]) / self.kin.l1))
         cands = [math.asin(sz), math.pi - math.asin(sz)]
         a1 = min(cands, key=lambda a: abs(math.remainder(a - a0, 2 * math.pi)))
         a1 = a0 + math.remainder(a1 - a0, 2 * math.pi)
