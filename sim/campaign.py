@@ -73,6 +73,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     dt_ns = 1_000_000
     events: list[dict[str, Any]] = []
     phase_t: dict[str, float] = {}
+    truth_at_phase: dict[str, dict[str, Any]] = {}   # ground truth as each phase began
     truth_eot_ns = -1
     truth_delta: list[tuple[int, float]] = []
     truth_at_eot: dict[str, float] = {}
@@ -101,6 +102,11 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
             events.append(e.to_dict())
             if e.kind == "transition" and e.to_phase not in phase_t:
                 phase_t[e.to_phase] = t_ns / 1e9
+                tr_ph = plant.truth()
+                truth_at_phase[e.to_phase] = {
+                    "theta_rad": tr_ph["theta_rad"], "on_palm": bool(tr_ph["on_palm"]),
+                    "object_com_z_m": float(tr_ph["object_com_m"][1]),
+                    "force_a_n": tr_ph["force_a_n"], "force_c_n": tr_ph["force_c_n"]}
         for i in ids:
             q, dq = plant.joint_state(i)
             tau[i] = mit_torque(out.commands[i], q, dq)
@@ -144,7 +150,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     return {
         "success": lifted, "final_phase": st.phase, "mode": params.mode,
         "object": obj.name, "support_angle_deg": math.degrees(scenario.support_angle_rad),
-        "phase_start_s": phase_t, "sim_s": t_ns / 1e9,
+        "phase_start_s": phase_t, "truth_at_phase_start": truth_at_phase, "sim_s": t_ns / 1e9,
         "wall_s": time.perf_counter() - wall0,
         "max_torque_nm": {str(i): max_tau[i] for i in ids},
         "max_torque_tilt_nm": {str(i): max_tau_tilt[i] for i in ids},

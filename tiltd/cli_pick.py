@@ -69,6 +69,11 @@ def _robot_check(args: argparse.Namespace) -> int:
               f"{rep.contact_end_deg:.1f} deg (Y {rep.y_deg:.1f} deg, {rep.y_gap_mm:+.1f} mm)")
         print(f"  Y off line OJ: {rep.y_icr_offset_mm:.2f} mm (end contact: "
               f"{rep.icr_offset_mm:.2f} mm)")
+        print(f"  turn about Y: {'yes' if rep.rotate_about_y else 'no'}; OJ crosses D's contact "
+              f"normal {rep.normal_crossing_mm:+.1f} mm from D at {rep.oj_normal_angle_deg:.0f} deg")
+        print(f"  corner tuck: face on D for {rep.tuck_reach_deg:.0f} of {rep.tuck_turn_deg:.0f} deg"
+              f", tail under the object {rep.tail_under_mm:.0f} mm (centre of mass "
+              f"{rep.com_from_d_mm:.0f} mm from D)")
         print(f"  table clearance {rep.min_table_clearance_mm:.1f} mm, linkage "
               f"{rep.min_linkage_margin_deg:.0f} deg from a dead point")
         for p in rep.problems:

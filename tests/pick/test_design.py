@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -17,12 +18,29 @@ from tiltd.robot import load_robot
 ROBOT = load_robot()
 
 
-def test_default_robot_passes_its_own_check_for_the_yoga_block() -> None:
+def test_default_robot_tilts_and_turns_about_y_but_its_face_leaves_d_in_the_tuck() -> None:
     rep = check_design(ROBOT, get_object("yoga-block"), math.pi / 2)
-    assert rep.ok, rep.problems
-    assert rep.icr_offset_mm < 2.0
+    # the tilt and the instantaneous rotate-about-Y condition hold ...
+    assert rep.rotate_about_y and rep.icr_offset_mm < 2.0
+    assert abs(rep.normal_crossing_mm) < 5.0          # OJ crosses D's normal at D itself
     assert 30.0 < rep.theta_end_deg < 45.0
     assert rep.min_table_clearance_mm > 3.0
+    # ... but a finite turn does not: the face leaves corner D well before the tuck's 100 deg
+    assert 5.0 < rep.tuck_reach_deg < 40.0
+    assert not rep.ok
+    assert any("corner tuck" in p for p in rep.problems), rep.problems
+    json.dumps(rep.to_dict())
+
+
+def test_corner_tuck_robot_follows_the_corner_the_whole_turn_and_says_the_tail_is_short() -> None:
+    rep = check_design(load_robot("corner-tuck"), get_object("yoga-block"), math.pi / 2)
+    assert 30.0 < rep.theta_end_deg < 45.0
+    assert not rep.rotate_about_y                    # it does not turn about Y ...
+    assert rep.tuck_reach_deg == rep.tuck_turn_deg   # ... it slides round the corner
+    assert 0.0 < rep.tail_under_mm < rep.com_from_d_mm
+    assert rep.problems == [p for p in rep.problems if "tail under the object" in p]
+    assert not rep.ok
+    json.dumps(rep.to_dict())
 
 
 def test_check_reports_what_is_wrong_for_an_unsuited_object() -> None:

@@ -1,11 +1,24 @@
-"""The design check: can this robot tilt this object and then turn its palm about Y?
+"""The design check: can this robot tilt this object and then tuck its palm under it?
 
 For a robot description, an object and a support angle it plans the slam approach and the
-rolling tilt, finds the end-of-tilt pose (corner D on the arc), and measures how far Y -- the
-arc point where the contact ends -- is from line OJ, the only line the palm can instantaneously
-rotate about (J moves at right angles to OJ). It says how far off it is and what would fix it
-(move the base O, change the crank length, or move the pin J), and checks joint limits,
-table/wall clearance and the linkage's distance from a dead point along the way.
+rolling tilt and finds the end-of-tilt pose (corner D on the arc). Then the two tuck questions:
+
+- Rotate about Y (the original check, kept as a tool): the palm can only turn about a point of
+  line OJ (J moves at right angles to OJ), so an exact turn about Y -- the arc point where the
+  contact ends -- needs Y on OJ. More generally, keeping the face on D while turning needs the
+  instantaneous centre on the contact normal at D (the line through D and the arc centre): OJ
+  must cross that normal (reported: where, and at what angle). With the pin J at the arc centre
+  OJ always passes through the centre, so this holds trivially for any pose, and the Y-on-OJ
+  distance is then just |OY| sin(angle OJ, OY) -- not a condition on the design any more.
+- Corner-following tuck (what the controller runs): can the palm turn the whole tuck
+  (``TUCK_TURN_DEG``) with its working face kept on D, D sliding from the arc onto the tail,
+  the pin staying on its crank circle? That is a finite-angle condition the instantaneous one
+  above does not settle. Reported: how far the turn gets, and how much of the tail ends up under
+  the object against the distance from D to the object's centre of mass (the lift needs the
+  tail under it).
+
+It says what is wrong and what would fix it, and checks joint limits, table/wall clearance and
+the linkage's distance from a dead point along the way.
 """
 
 from __future__ import annotations
@@ -23,6 +36,8 @@ from tiltd.kinematics import Kinematics, arc_point
 from tiltd.robot import RobotDescription
 
 ICR_TOLERANCE_M = 0.002
+TUCK_TURN_DEG = 100.0
+TUCK_LOWER_DEG = 6.0
 
 
 @dataclass
@@ -39,6 +54,13 @@ class DesignReport:
     y_gap_mm: float = float("nan")              # arc length between Y and the real end contact
     icr_offset_mm: float = float("nan")         # distance from the end contact to line OJ
     y_icr_offset_mm: float = float("nan")       # distance from Y (as described) to line OJ
+    rotate_about_y: bool = False                # Y on line OJ within the tolerance
+    normal_crossing_mm: float = float("nan")    # where OJ crosses D's contact normal, from D
+    oj_normal_angle_deg: float = float("nan")   # angle between OJ and that normal
+    tuck_turn_deg: float = TUCK_TURN_DEG        # the corner-following tuck asked for ...
+    tuck_reach_deg: float = float("nan")        # ... and how far it gets with the face on D
+    tail_under_mm: float = float("nan")         # tail beyond D at the end of the tuck
+    com_from_d_mm: float = float("nan")         # D to the object's centre of mass, along its bottom
     min_table_clearance_mm: float = float("nan")
     min_linkage_margin_deg: float = float("nan")
     problems: list[str] = field(default_factory=list)
@@ -96,18 +118,59 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
         margins.append(kin.parallelogram_angle(q))
     rep.min_table_clearance_mm = 1000 * float(min(zs))
     rep.min_linkage_margin_deg = math.degrees(float(min(margins)))
-    if rep.icr_offset_mm > 1000 * ICR_TOLERANCE_M:
-        j = kin.pin_world(q_end)
-        oj = j - kin.o
-        n = np.array([-oj[1], oj[0]]) / float(np.hypot(*oj))
+    j = kin.pin_world(q_end)
+    oj = (j - kin.o) / float(np.hypot(*(j - kin.o)))
+    normal = pose.point((0.0, 0.0)) - c_world       # D -> arc centre
+    normal = normal / float(np.hypot(*normal))
+    cross = float(oj[0] * normal[1] - oj[1] * normal[0])
+    rep.oj_normal_angle_deg = math.degrees(math.asin(min(1.0, abs(cross))))
+    if abs(cross) > 1e-9:
+        # c_world + s * normal on line O + t * oj
+        rel = c_world - kin.o
+        rep.normal_crossing_mm = 1000 * float(-(rel[0] * oj[1] - rel[1] * oj[0]) / cross)
+    rep.rotate_about_y = bool(rep.icr_offset_mm <= 1000 * ICR_TOLERANCE_M)
+    rep.icr_offset_mm = float(rep.icr_offset_mm)
+    rep.y_icr_offset_mm = float(rep.y_icr_offset_mm)
+    _tuck_check(rep, planner, q_end, th_end, obj)
+    if not rep.rotate_about_y and not rep.tuck_reach_deg >= TUCK_TURN_DEG:
+        n = np.array([-oj[1], oj[0]])
         side = float((c_world - kin.o) @ n)
-        rep.problems.append(f"Y is {rep.icr_offset_mm:.1f} mm off line OJ at the end of tilt: "
-                            "turning the palm about it would push into the object or slide off")
-        rep.fixes.append(f"move the base O by {1000 * side:+.1f} mm along "
-                         f"({n[0]:+.2f}, {n[1]:+.2f}) (then re-fit crank_m), or move the pin "
-                         f"J by the same amount in the palm frame, so that O, J and Y line up")
+        rep.fixes.append(f"to turn about Y instead: move the base O by {1000 * side:+.1f} mm "
+                         f"along ({n[0]:+.2f}, {n[1]:+.2f}) (then re-fit crank_m), or the pin J "
+                         f"by the same amount in the palm frame, so that O, J and Y line up "
+                         f"(Y is {rep.icr_offset_mm:.1f} mm off OJ)")
     if abs(rep.y_gap_mm) > 2.0:
         rep.problems.append(f"the contact ends {rep.y_gap_mm:+.1f} mm of arc from Y as described")
         rep.fixes.append(f"set y_normal_deg = {rep.contact_end_deg:.2f}")
     rep.ok = not rep.problems
     return rep
+
+
+def _tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray, th_end: float,
+                obj: ObjectLike) -> None:
+    """The corner-following tuck from the end of tilt: reach, tail under the object."""
+    palm = planner.palm
+    turn = math.radians(TUCK_TURN_DEG)
+    rep.com_from_d_mm = 1000 * (obj.bottom_m - obj.com_m[0])
+    try:
+        path, sig = planner.corner_tuck(q_end, th_end, th_end - math.radians(TUCK_LOWER_DEG),
+                                        turn)
+    except PlanningError as exc:
+        msg = str(exc)
+        rep.tuck_reach_deg = float(msg.split(" deg into")[0].split()[-1]) if " deg into" in msg \
+            else 0.0
+        rep.problems.append(f"corner tuck: {msg}")
+        rep.fixes.append("re-choose the pin J and the base O together so the tilt still "
+                         "reaches and the face can follow D round the turn (README, The pick, "
+                         "The tuck; tiltd/data/robots/corner-tuck.toml passes this part)")
+        return
+    rep.tuck_reach_deg = TUCK_TURN_DEG
+    arc_len = palm.arc_radius_m * (palm.arc_to_rad - palm.arc_from_rad)
+    rep.tail_under_mm = 1000 * (palm.tail_length_m - max(0.0, float(sig[-1]) - arc_len))
+    rep.problems.extend(p for p in planner.check(path, skip_object=True)
+                        if "table" in p or "wall" in p)
+    if rep.tail_under_mm < rep.com_from_d_mm:
+        rep.problems.append(f"corner tuck ends with {rep.tail_under_mm:.0f} mm of tail under the "
+                            f"object, its centre of mass {rep.com_from_d_mm:.0f} mm from D: the "
+                            "lift would tip it off")
+        rep.fixes.append("a longer tail, or a linkage whose tuck leaves D nearer the tail's start")
