@@ -194,7 +194,7 @@ def test_attach_installs_the_wrapper_and_replay_rebuilds_it() -> None:
     from tiltd.control import attach
     from tiltd.record.attach import plugin_replay_controller
 
-    cfg = load_config(None) if _takes_none() else load_config()
+    cfg = load_config(None, environ={})
     daemon = types.SimpleNamespace(cfg=cfg, controller=None, run_info=None)
     attach.attach(daemon)
     assert isinstance(daemon.controller, ManualController)
@@ -204,13 +204,6 @@ def test_attach_installs_the_wrapper_and_replay_rebuilds_it() -> None:
     rc = plugin_replay_controller(json.loads(to_json(cfg)))
     assert (rc.state_cls, rc.inputs_cls) == (ManualState, ControllerInputs)
 
-
-def _takes_none() -> bool:
-    import inspect
-
-    from tiltd.config import load_config
-    params = list(inspect.signature(load_config).parameters.values())
-    return bool(params) and params[0].default is inspect.Parameter.empty
 
 
 def test_hand_tuck_ends_in_teleop_until_phase_lift(ctl: ManualController,
@@ -230,3 +223,20 @@ def test_hand_tuck_ends_in_teleop_until_phase_lift(ctl: ManualController,
     assert outs[-1].phase == TELEOP and st.jog_mode == "pos_pos" and not st.hand_tuck
     st, outs = run(ctl, st, ["lift", None], t0=300 * MS, **kw)
     assert [o.phase for o in outs] == ["lift", "lift"] and not st.manual
+
+
+def test_replay_factory_follows_the_tilt_mode(pick: PickController) -> None:
+    import dataclasses
+
+    from tiltd.config import load_config, to_json
+    from tiltd.control.manual import motion_replay_controller
+
+    assert ManualController(pick).replay_factory is None       # the default mode
+    motion = PickController(pick.robot, pick.geom.obj, pick.geom.alpha,
+                            dataclasses.replace(pick.p, mode="motion"), dt_s=pick.dt)
+    spec = ManualController(motion).replay_factory
+    assert spec == "tiltd.control.manual:motion_replay_controller"
+    rc = motion_replay_controller(json.loads(to_json(load_config(None, environ={}))))
+    rebuilt = rc.step_fn.__self__
+    assert isinstance(rebuilt, ManualController) and rebuilt.inner.p.mode == "motion"
+    assert rc.state_cls is ManualState

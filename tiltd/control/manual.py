@@ -41,7 +41,7 @@ import numpy as np
 from tiltd.codec.types import MotorCommand
 from tiltd.control.controller import PickController
 from tiltd.control.estimator import estimate_tilt
-from tiltd.control.phases import clip_command
+from tiltd.control.phases import PickParams, clip_command
 from tiltd.control.types import ControllerInputs, ControllerState, Event
 
 TELEOP = "teleop"
@@ -144,6 +144,14 @@ class ManualController:
         if name == "inner":
             raise AttributeError(name)
         return getattr(self.inner, name)
+
+    @property
+    def replay_factory(self) -> str | None:
+        """Replay factory spec (``tiltd.record.attach``): the plug-in's default (None) unless
+        the pick runs another tilt mode than the default one (``tiltd demo --mode``)."""
+        if self.inner.p.mode == PickParams().mode:
+            return None
+        return f"tiltd.control.manual:{self.inner.p.mode.replace('-', '_')}_replay_controller"
 
     def with_inner(self, inner: PickController) -> ManualController:
         """The same wrapper around another pick controller (e.g. another tilt mode)."""
@@ -375,3 +383,26 @@ class ManualController:
             return self._inject(st, inp, "lift", events, "operator lift", q_from=qt), None
         self._refuse(st, t, events, f"phase {name} not allowed in {ph}")
         return st, None
+
+
+def _replay_in_mode(config: Mapping[str, Any], mode: str) -> Any:
+    """The plug-in's replay controller (``plugin_replay_controller``) with its pick in ``mode``."""
+    from tiltd.record.attach import plugin_replay_controller
+    from tiltd.record.replay import DataclassController
+
+    rc = plugin_replay_controller(config)
+    wrapper = rc.step_fn.__self__
+    p = wrapper.inner
+    inner = PickController(p.robot, p.geom.obj, p.geom.alpha, replace(p.p, mode=mode),
+                           dt_s=p.dt)
+    return DataclassController(wrapper.with_inner(inner).step, rc.state_cls, rc.inputs_cls)
+
+
+def motion_replay_controller(config: Mapping[str, Any]) -> Any:
+    """Replay factory of logs whose pick ran the motion tilt mode."""
+    return _replay_in_mode(config, "motion")
+
+
+def motion_force_replay_controller(config: Mapping[str, Any]) -> Any:
+    """Replay factory of logs whose pick ran the motion-force tilt mode."""
+    return _replay_in_mode(config, "motion-force")
