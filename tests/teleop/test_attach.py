@@ -209,3 +209,23 @@ def test_a_pending_estop_is_never_overwritten() -> None:
                                    tick=1)
     adapter.on_tick(record)
     assert adapter._estop_from is None
+
+
+def test_the_ack_carries_phase_and_jog_mode() -> None:
+    import types
+
+    from tiltd.teleop.attach import DaemonTeleop
+
+    async def body() -> None:
+        loop = types.SimpleNamespace(submit_command=lambda _c: None, stop_requested=False,
+                                     protective=False)
+        daemon = types.SimpleNamespace(cfg=load_config(None, environ={}), loop=loop)
+        adapter = DaemonTeleop(daemon)
+        pending = adapter.on_command(Command("op", 1, "mode", mode="pos_pos"))
+        record = types.SimpleNamespace(
+            inputs=types.SimpleNamespace(command="mode:pos_pos"),
+            outputs=types.SimpleNamespace(phase="teleop", jog_mode="pos_pos", events=()), tick=1)
+        adapter.on_tick(record)
+        reply = await asyncio.wait_for(pending, 2.0)  # type: ignore[arg-type]
+        assert reply.ok and reply.data == {"phase": "teleop", "mode": "pos_pos"}
+    asyncio.run(asyncio.wait_for(body(), 10))

@@ -117,7 +117,9 @@ class DaemonTeleop:
                            if getattr(e, "kind", "") == "refused"]
                 if not fut.done():
                     fut.set_result(Reply.refuse(refused[0].reason) if refused else
-                                   Reply.ack({"phase": getattr(record.outputs, "phase", None)}))
+                                   Reply.ack({"phase": getattr(record.outputs, "phase", None),
+                                              "mode": getattr(record.outputs, "jog_mode",
+                                                              None)}))
         server = self.server
         if server is None or not self.every_ticks or record.tick % self.every_ticks:
             return
