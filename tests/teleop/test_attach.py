@@ -229,3 +229,34 @@ def test_the_ack_carries_phase_and_jog_mode() -> None:
         reply = await asyncio.wait_for(pending, 2.0)  # type: ignore[arg-type]
         assert reply.ok and reply.data == {"phase": "teleop", "mode": "pos_pos"}
     asyncio.run(asyncio.wait_for(body(), 10))
+
+
+def test_estop_key_reaches_the_daemons_controller_from_a_non_holder() -> None:
+    async def body() -> None:
+        port = free_tcp_port()
+        cfg = load_config(environ={}, overrides=[
+            "control.wake=sleep", "control.rate_hz=500", "record.enabled=false",
+            f'zenoh.listen=["tcp/127.0.0.1:{port}"]', "robot.name=estop-palm"])
+        controller = PhaseController()
+        daemon = Daemon(cfg, motors=StillBus(), clock=WallClock(), controller=controller,
+                        notifier=Notifier({}), install_signals=False)
+        attach(daemon)
+        run = asyncio.create_task(daemon.run(None))
+        holder = await call(make_client, f"tcp/127.0.0.1:{port}", "estop-palm")
+        dashboard = await call(make_client, f"tcp/127.0.0.1:{port}", "estop-palm")
+        try:
+            assert (await call(holder.take)).ok
+            assert (await call(holder.pick_start)).ok
+            assert not (await call(dashboard.pick_start)).ok        # not the holder
+            r = await call(dashboard.estop, "dashboard button")
+            assert r.ok and r.data == {"estop": True}
+            await until(lambda: daemon.loop is not None and daemon.loop.phase == "estop")
+            assert controller.seen == ["pick", "estop"]
+            assert daemon.teleop.server.counters["estop_key"] == 1
+        finally:
+            await call(holder.close)
+            await call(dashboard.close)
+            if not run.done():
+                daemon.loop.request_stop("test over")
+            await asyncio.wait_for(run, 10.0)
+    asyncio.run(asyncio.wait_for(body(), 60))
