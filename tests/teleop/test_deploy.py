@@ -61,10 +61,10 @@ def test_cell_router_acl(tmp_path: Path) -> None:
         fakes = {r: FakeDaemon() for r in ("cell-a", "cell-b")}
         sessions, servers, clients = {}, {}, {}
         try:
-            for r in fakes:
+            for r, fake in fakes.items():
                 sessions[r] = zenoh.open(_load("daemon-via-router.json5", pki, f"tiltd-{r}",
                                                "connect", ep))
-                servers[r] = TeleopServer(sessions[r], r, loop, fakes[r].on_command)
+                servers[r] = TeleopServer(sessions[r], r, loop, fake.on_command)
             for cn in ("op-alice", "op-bob", "dashboard"):
                 cfg = _load("operator-mtls.json5", pki, cn, "connect", ep)
                 clients[cn] = await call(zenoh.open, cfg)
@@ -92,8 +92,8 @@ def test_cell_router_acl(tmp_path: Path) -> None:
             for c in (alice_a, alice_b, bob_b, dash_a):
                 await call(c.close)
         finally:
-            for r in servers:
-                servers[r].close()
+            for server in servers.values():
+                server.close()
             for s in (*sessions.values(), *clients.values()):
                 s.close()
             router.close()

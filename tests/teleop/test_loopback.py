@@ -106,7 +106,7 @@ def test_garbage_is_refused_counted_and_daemon_keeps_running() -> None:
 def test_rate_limit_per_sender() -> None:
     async def body() -> None:
         settings = TeleopSettings(rate_limit_hz=2.0)  # burst 1, then one per 0.5 s
-        async with served(settings) as (server, fake, ep):
+        async with served(settings) as (server, _fake, ep):
             a = await call(make_client, ep)
             b = await call(make_client, ep)
             try:
@@ -125,7 +125,7 @@ def test_rate_limit_per_sender() -> None:
 
 def test_telemetry_ring_and_events() -> None:
     async def body() -> None:
-        async with served(TeleopSettings(telemetry_hz=1000)) as (server, fake, ep):
+        async with served(TeleopSettings(telemetry_hz=1000)) as (server, _fake, ep):
             c = await call(make_client, ep)
             try:
                 assert (await call(c.take)).ok
