@@ -14,7 +14,7 @@ import os
 import secrets
 import threading
 import time
-from typing import Any
+from typing import Any, Self
 
 import zenoh
 
@@ -63,7 +63,7 @@ class TeleopClient:
                                                daemon=True)
             self._hb_thread.start()
 
-    def __enter__(self) -> TeleopClient:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *_exc: object) -> None:
