@@ -240,3 +240,13 @@ def test_replay_factory_follows_the_tilt_mode(pick: PickController) -> None:
     rebuilt = rc.step_fn.__self__
     assert isinstance(rebuilt, ManualController) and rebuilt.inner.p.mode == "motion"
     assert rc.state_cls is ManualState
+
+
+def test_hand_tuck_uses_the_picks_own_first_stage(pick: PickController) -> None:
+    import copy
+    for style, stage in (("press", "y"), ("corner", "tip")):
+        inner = copy.copy(pick)
+        inner.tuck_style = style       # what PickController chose at start-up
+        ctl = ManualController(inner)
+        st, outs = run(ctl, start(ctl), ["teleop", "tuck"])
+        assert outs[1].phase == "tuck" and st.inner.stage == stage

@@ -370,7 +370,9 @@ class ManualController:
                 theta = inner.theta_target
             end = (round(theta, 4), round(qt[0], 4), round(qt[1], 4))
             inner.tuck_plan(*end)             # cached by value: a 60-point line, no search
-            st = self._inject(st, inp, "tuck", events, "operator tuck", stage="y",
+            # the pick's own first tuck stage: press-and-turn about Y, or onto the corner tuck
+            stage = "y" if getattr(inner, "tuck_style", "press") == "press" else "tip"
+            st = self._inject(st, inp, "tuck", events, "operator tuck", stage=stage,
                               tilt_end=end, eot_t_ns=t, eot_reason="operator tuck", q_from=qt)
             return replace(st, hand_tuck=True), None
         elif name == "lift" and ph in (TELEOP, "tuck"):
