@@ -47,6 +47,9 @@ def test_corner_tuck_keeps_the_face_on_d_and_the_pin_on_its_circle() -> None:
     assert face_sigma(palm, kin.fk(path.q[-1]).local(
         geom.corner_d(float(path.theta_rad[-1])))) > arc_len
     assert ctl.planner.check(path, skip_object=True) == []
+    # one pressing direction (+-1 in crank motor angle) per sample, for corner_press_tau_nm
+    assert ctl.corner_press.shape == (len(path.sigma),)
+    assert set(np.unique(ctl.corner_press)) <= {-1.0, 1.0}
 
 
 def test_default_robot_cannot_follow_the_corner_and_falls_back_to_press_and_turn() -> None:

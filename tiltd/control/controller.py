@@ -94,12 +94,14 @@ class PickController:
         # whole turn), else the older press-and-turn tuck about Y, then about the tip
         self.tuck_style = "press"
         self.tuck_note = ""
+        self.corner_press = np.zeros(0)
         if self.p.tuck_style in ("auto", "corner"):
             try:
                 self.tip_path, _ = self.planner.corner_tuck(
                     q_end, self.theta_target, self.theta_target - self.p.corner_lower_rad,
                     self.p.corner_turn_rad)
                 self.tuck_style = "corner"
+                self.corner_press = self.planner.corner_press.copy()
             except PlanningError as exc:
                 self.tuck_note = str(exc)
                 if self.p.tuck_style == "corner":
@@ -379,6 +381,13 @@ class PickController:
             ref = (1.0 - w) * np.array(st.q_from) + w * ref
         st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa)
         cmds = self._pos(ref, dref, p.kp_hold, p.kd_hold)
+        if st.phase == "tuck" and st.stage == "tip" and self.tuck_style == "corner" \
+                and p.corner_press_tau_nm > 0.0:
+            # corner tuck: the crank's reference a little into the object, so the position loop
+            # keeps the face on D with about corner_press_tau_nm
+            sign = float(np.interp(s, path.sigma, self.corner_press))
+            cmds[self.crank_id] = replace(cmds[self.crank_id], p_rad=cmds[self.crank_id].p_rad
+                                          + sign * p.corner_press_tau_nm / p.kp_hold)
         if st.phase == "tuck" and st.stage == "y":
             # keep pressing with the crank (as in the motion-force tilt) while the palm turns,
             # so the palm stays on the object as its contact slides round the corner

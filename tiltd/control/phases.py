@@ -46,6 +46,7 @@ class PickParams:
     corner_turn_rad: float = math.radians(100.0)   # corner tuck: palm turn outwards ...
     corner_lower_rad: float = math.radians(6.0)    # ... while the object's tilt drops this much
     corner_tuck_s: float = 4.0                     # ... in this long
+    corner_press_tau_nm: float = 0.0               # ... the crank pressing the face on D
     tuck_s: float = 3.0
     tuck_turn_rad: float = math.radians(55.0)      # first tuck: palm turn about Y ...
     tuck_press_tau_nm: float = 0.8                 # ... with the crank still pressing

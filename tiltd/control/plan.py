@@ -157,6 +157,7 @@ class PickPlanner:
         self.kin = kin
         self.geom = geom
         self.clear = clearance_m
+        self.corner_press = np.zeros(0)
         self.n = n
         self.palm = kin.robot.palm
         self.rho = self.palm.arc_radius_m
@@ -252,7 +253,8 @@ class PickPlanner:
                     n: int = 120) -> tuple[JointPath, np.ndarray]:
         """Turn the palm by ``-turn_rad`` (outwards) keeping its working face on corner D, while
         the object's tilt goes from ``theta0`` to ``theta1``: D slides along the face (arc, then
-        tail). Returns the path and D's face arc length at each sample.
+        tail). Returns the path and D's face arc length at each sample; ``self.corner_press``
+        keeps, per sample, the sign of crank motor motion that presses the face into D.
 
         Raises:
             PlanningError: the pin's circle does not allow the contact somewhere on the turn
@@ -262,7 +264,7 @@ class PickPlanner:
         s_max = self.rho * (palm.arc_to_rad - palm.arc_from_rad) + palm.tail_length_m
         pose0 = self.kin.fk(q_start)
         sig_prev = face_sigma(palm, pose0.local(self.geom.corner_d(theta0)))
-        qs, ths, sigs = [], [], []
+        qs, ths, sigs, press = [], [], [], []
         q_prev = q_start
         lam = np.linspace(0.0, 1.0, n)
         for s in lam:
@@ -291,7 +293,15 @@ class PickPlanner:
             qs.append(q)
             ths.append(th)
             sigs.append(sig)
+            # which way the crank presses the face into D here (+1/-1 in crank motor angle)
+            on_tail = sig > self.rho * (palm.arc_to_rad - palm.arc_from_rad)
+            n_face = arc_point(palm, palm.arc_to_rad if on_tail else
+                               palm.arc_from_rad + sig / self.rho)     # outward normal * rho
+            n_w = r @ (n_face / self.rho)
+            perp = np.array([-math.sin(a1), math.cos(a1)]) * self.kin._d[0]
+            press.append(1.0 if float(perp @ n_w) >= 0.0 else -1.0)
             q_prev, sig_prev = q, sig
+        self.corner_press = np.array(press)
         return JointPath("tuck-corner", lam, np.array(qs), np.array(ths)), np.array(sigs)
 
     def tip_on_table(self, q_start: np.ndarray, turn_rad: float, tip_z_m: float) -> JointPath:
