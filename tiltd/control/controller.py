@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from tiltd.codec.types import MotorCommand
+from tiltd.control import scoop
 from tiltd.control.estimator import estimate_tilt
 from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.control.phases import MODES, MOVING, PickParams, clip_command
@@ -63,7 +64,8 @@ class PickController:
 
     def __init__(self, robot: RobotDescription, obj: ObjectLike, support_angle_rad: float,
                  params: PickParams | None = None, dt_s: float = 0.001) -> None:
-        self.p = params or PickParams()
+        # the robot description's own [pick] tuning, where the caller kept a default
+        self.p = scoop.apply_tuning(params or PickParams(), robot)
         if self.p.mode not in MODES:
             raise ControlError(f"unknown tilt mode {self.p.mode!r}; expected one of {MODES}")
         self.robot = robot
@@ -102,6 +104,10 @@ class PickController:
                     self.p.corner_turn_rad)
                 self.tuck_style = "corner"
                 self.corner_press = self.planner.corner_press.copy()
+                if self.p.corner_stop_flush:
+                    k, _ = scoop.flush_index(self.kin, self.geom, self.tip_path)
+                    self.tip_path = scoop.cut(self.tip_path, k)
+                    self.corner_press = self.corner_press[:len(self.tip_path.sigma)]
             except PlanningError as exc:
                 self.tuck_note = str(exc)
                 if self.p.tuck_style == "corner":
@@ -111,8 +117,12 @@ class PickController:
                 q_turned = q_end + np.array([0.0, -self.kin._d[1] * self.p.tuck_turn_rad])
                 self.tip_path = self.planner.tip_on_table(q_turned, self.p.tip_turn_rad,
                                                           self.p.tip_z_m)
-            self.lift_path = self.planner.lift(self.tip_path.q[-1], self.p.lift_m,
-                                               self.p.lift_level_rad, 0.0)
+            if self.p.lift_style == "turn":
+                self.lift_path = scoop.turn_lift(self.kin, self.tip_path.q[-1],
+                                                 self.p.lift_crank_rad, self.p.lift_turn_rad)
+            else:
+                self.lift_path = self.planner.lift(self.tip_path.q[-1], self.p.lift_m,
+                                                   self.p.lift_level_rad, 0.0)
         except PlanningError as exc:
             raise ControlError(f"no tuck plan for {obj.name}: {exc}") from exc
 

@@ -47,6 +47,7 @@ class PickParams:
     corner_lower_rad: float = math.radians(6.0)    # ... while the object's tilt drops this much
     corner_tuck_s: float = 4.0                     # ... in this long
     corner_press_tau_nm: float = 0.0               # ... the crank pressing the face on D
+    corner_stop_flush: bool = False                # end it where the tail lies along the bottom
     tuck_s: float = 3.0
     tuck_turn_rad: float = math.radians(55.0)      # first tuck: palm turn about Y ...
     tuck_press_tau_nm: float = 0.8                 # ... with the crank still pressing
@@ -56,6 +57,9 @@ class PickParams:
     lift_m: float = 0.08
     lift_level_rad: float = math.radians(10.0)
     lift_s: float = 3.0
+    lift_style: str = "pin"               # "pin": raise the pin; "turn": scoop (tiltd.control.scoop)
+    lift_crank_rad: float = math.radians(10.0)     # turn lift: crank turn ...
+    lift_turn_rad: float = math.radians(-60.0)     # ... and palm turn (negative: tail tip up)
     move_v_rad_s: float = 1.0             # free moves (to pre-contact, stopping)
     move_a_rad_s2: float = 4.0
     move_j_rad_s3: float = 40.0
