@@ -208,6 +208,9 @@ class DemoWatch:
             if self.plant is not None and truth is None:
                 obs.set_truth(t_ns, self.plant.truth())
             self.finished = reason
+            # the verdict goes into the log's tiltd.outcome metadata (``tiltd report`` counts
+            # successes from it)
+            daemon.run_result = {"success": obs.success(), "demo_reason": reason}
             if not daemon.stop_reason:
                 # the recorder writes the run report (tiltd.outcome) before the daemon would
                 # name the stop itself
