@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -67,7 +68,27 @@ def build_load(cfg: DaemonConfig, specs: list[MotorSpec]) -> Any:
     return InertiaLoad({s.motor_id: s.profile.mechanics for s in specs})
 
 
-class _InlineVirtualBus(VirtualBus):
+class _SimVirtualBus(VirtualBus):
+    """A ``virtual`` bus for the in-process simulator whose ``send`` copies a frame by its
+    fields instead of ``copy.deepcopy`` (python-can's way: about 20 us a frame here, four
+    frames a tick). Same semantics: each other bus on the channel gets its own received copy."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_if_open()
+        timestamp = msg.timestamp if self.preserve_timestamps else time.time()
+        for bus_queue in self.channel:
+            if bus_queue is self.queue and not self.receive_own_messages:
+                continue
+            bus_queue.put(can.Message(
+                timestamp=timestamp, arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame, channel=self.channel_id, dlc=msg.dlc,
+                data=bytes(msg.data), is_fd=msg.is_fd, is_rx=bus_queue is not self.queue,
+                bitrate_switch=msg.bitrate_switch, error_state_indicator=msg.error_state_indicator,
+            ), block=True, timeout=timeout)
+
+
+class _InlineVirtualBus(_SimVirtualBus):
     """A ``virtual`` bus that, after each send, lets a hook run (the inline firmware)."""
 
     def __init__(self, channel: str, **kwargs: Any) -> None:
@@ -127,7 +148,7 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
                               f"{cfg.can.interface!r} (set sim.enabled = false on the robot)")
         from tiltd_sim.firmware import EmulatedMotors
 
-        sim_bus = can.Bus(interface="virtual", channel=cfg.can.channel)
+        sim_bus = _SimVirtualBus(channel=cfg.can.channel)
         emu = EmulatedMotors(sim_bus, {s.motor_id: s.profile for s in specs},
                              build_load(cfg, specs), seed=cfg.sim.seed, start_ns=clock.now_ns())
         kwargs: dict[str, Any] = {"reply_timeout_ns": cfg.can.reply_timeout_us * 1000,
@@ -172,6 +193,13 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
             return Deployment(bus, closers, emu)
     elif cfg.sim.lockstep:
         raise ConfigError("config", "sim.lockstep", "lockstep needs sim.enabled = true")
+    if cfg.sim.enabled:
+        # lockstep or firmware thread: the daemon's side of the simulator's virtual bus
+        bus = MotorBus(_SimVirtualBus(channel=cfg.can.channel), specs, clock, owns_bus=True,
+                       reply_timeout_ns=cfg.can.reply_timeout_us * 1000,
+                       max_missed=cfg.can.max_missed)
+        closers.insert(0, bus.close)
+        return Deployment(bus, closers, emu)
     try:
         bus = MotorBus.open(cfg.can.interface, cfg.can.channel, cfg.can.bitrate, specs, clock,
                             reply_timeout_ns=cfg.can.reply_timeout_us * 1000,
