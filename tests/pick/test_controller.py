@@ -17,7 +17,7 @@ from tiltd.control.types import ControllerInputs, ControllerOutputs, ControllerS
 from tiltd.mechanics.objects import get_object
 from tiltd.robot import load_robot
 
-ROBOT = load_robot()
+ROBOT = load_robot("coaxial-press")  # the first design; the default (scoop) is in test_scoop.py
 OBJ = get_object("yoga-block")
 
 

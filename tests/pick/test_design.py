@@ -15,7 +15,7 @@ from tiltd.kinematics import Kinematics
 from tiltd.mechanics.objects import get_object, make_profile
 from tiltd.robot import load_robot
 
-ROBOT = load_robot()
+ROBOT = load_robot("coaxial-press")  # the first design; the default (scoop) is in test_scoop.py
 
 
 def test_default_robot_tilts_and_turns_about_y_but_its_face_leaves_d_in_the_tuck() -> None:

@@ -12,7 +12,7 @@ from tiltd.errors import ConfigError, PlanningError
 from tiltd.kinematics import Kinematics, arc_point, tip_point
 from tiltd.robot import load_robot, parse_robot
 
-ROBOT = load_robot()
+ROBOT = load_robot("coaxial-press")  # the first design; the default (scoop) is in test_scoop.py
 KIN = Kinematics(ROBOT)
 RNG = np.random.default_rng(5)
 QS = [np.array([RNG.uniform(-1.0, 0.5), RNG.uniform(-2.5, 0.5)]) for _ in range(25)]

@@ -12,7 +12,7 @@ from tiltd_sim.plant import load_scenario
 from tiltd.control.phases import PickParams
 from tiltd.robot import load_robot
 
-ROBOT = load_robot()
+ROBOT = load_robot("coaxial-press")  # the first design; the default (scoop) is in test_scoop.py
 
 
 @pytest.fixture(scope="module", params=["motion-force", "motion"])

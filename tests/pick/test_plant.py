@@ -13,7 +13,7 @@ from tiltd.codec.types import MotorCommand
 from tiltd.errors import ConfigError
 from tiltd.robot import load_robot
 
-ROBOT = load_robot()
+ROBOT = load_robot("coaxial-press")  # the first design; the default (scoop) is in test_scoop.py
 
 
 def _hold(plant: PalmPlant, q_ref: dict[int, float], seconds: float,

@@ -1,4 +1,4 @@
-"""The scoop robot (tiltd/data/robots/scoop.toml): a robot file's [pick] tuning, the corner
+"""The scoop robot (tiltd/data/robots/default.toml): a robot file's [pick] tuning, the corner
 tuck stopped where the tail lies along the bottom, the turning lift, and a pick that succeeds
 in the plant."""
 
@@ -21,25 +21,25 @@ from tiltd.mechanics.objects import get_object
 from tiltd.robot import load_robot
 
 
-def _ctl(robot: str = "scoop", **kw: object) -> PickController:
+def _ctl(robot: str = "default", **kw: object) -> PickController:
     return PickController(load_robot(robot), get_object("yoga-block"), math.pi / 2,
                           PickParams(**kw))  # type: ignore[arg-type]
 
 
 def test_robot_tuning_applies_where_the_caller_kept_defaults() -> None:
-    rb = load_robot("scoop")
+    rb = load_robot("default")
     tune = scoop.robot_tuning(rb)
     assert tune["corner_stop_flush"] is True and tune["lift_style"] == "turn"
     p = scoop.apply_tuning(PickParams(mode="motion", corner_press_tau_nm=0.3), rb)
     assert p.mode == "motion" and p.corner_stop_flush and p.lift_style == "turn"
     assert p.corner_press_tau_nm == 0.3          # the caller's explicit value wins
     # robots without a [pick] table are untouched
-    assert scoop.apply_tuning(PickParams(), load_robot("default")) == PickParams()
-    assert _ctl("default").p == PickParams()
+    assert scoop.apply_tuning(PickParams(), load_robot("coaxial-press")) == PickParams()
+    assert _ctl("coaxial-press").p == PickParams()
 
 
 def test_robot_tuning_rejects_unknown_keys_and_wrong_types(tmp_path: Path) -> None:
-    text = (Path(__file__).parents[2] / "tiltd/data/robots/scoop.toml").read_text("utf-8")
+    text = (Path(__file__).parents[2] / "tiltd/data/robots/default.toml").read_text("utf-8")
     for bad, key in (("no_such = 1.0", "pick.no_such"), ('lift_s = "slow"', "pick.lift_s"),
                      ('mode = "motion"', "pick.mode")):
         f = tmp_path / "r.toml"
@@ -77,7 +77,7 @@ def test_turn_lift_turns_crank_and_palm_by_the_asked_angles() -> None:
 
 
 def test_in_the_plant_the_scoop_robot_picks_the_yoga_block() -> None:
-    r = run_pick(load_robot("scoop"), load_scenario("yoga-90"))
+    r = run_pick(load_robot("default"), load_scenario("yoga-90"))
     assert r["success"] and r["final_phase"] == "hold"
     assert abs(r["eot_error_ms"]) < 50.0
     hold = r["truth_at_phase_start"]["hold"]

@@ -24,7 +24,7 @@ def _controller(robot: str, **kw: object) -> PickController:
 
 
 def test_face_point_and_sigma_round_trip_on_arc_and_tail() -> None:
-    palm = load_robot().palm
+    palm = load_robot("coaxial-press").palm
     arc_len = palm.arc_radius_m * (palm.arc_to_rad - palm.arc_from_rad)
     for sig in (0.0, 0.02, arc_len - 1e-4, arc_len + 0.01, arc_len + 0.1):
         assert face_sigma(palm, face_point(palm, sig)) == pytest.approx(sig, abs=1e-9)
@@ -52,21 +52,21 @@ def test_corner_tuck_keeps_the_face_on_d_and_the_pin_on_its_circle() -> None:
     assert set(np.unique(ctl.corner_press)) <= {-1.0, 1.0}
 
 
-def test_default_robot_cannot_follow_the_corner_and_falls_back_to_press_and_turn() -> None:
-    ctl = _controller("default")
+def test_first_design_cannot_follow_the_corner_and_falls_back_to_press_and_turn() -> None:
+    ctl = _controller("coaxial-press")
     assert ctl.tuck_style == "press"
     assert "deg into the 100 deg tuck" in ctl.tuck_note
     with pytest.raises(PlanningError):
         ctl.planner.corner_tuck(ctl.tilt_path.q[-1], ctl.theta_target, ctl.theta_target,
                                 math.radians(100.0))
     with pytest.raises(ControlError):
-        _controller("default", tuck_style="corner")
+        _controller("coaxial-press", tuck_style="corner")
 
 
 def test_in_the_plant_the_corner_tuck_keeps_the_block_up_where_press_and_turn_drops_it() -> None:
     sc = load_scenario("yoga-90")
     corner = run_pick(load_robot("corner-tuck"), sc, max_s=13.0)
-    default = run_pick(load_robot("default"), sc, max_s=14.0)
+    default = run_pick(load_robot("coaxial-press"), sc, max_s=14.0)
     at_lift_c = corner["truth_at_phase_start"]["lift"]
     at_lift_d = default["truth_at_phase_start"]["lift"]
     # after the corner tuck the block is still tilted, resting on the palm (and corner A)

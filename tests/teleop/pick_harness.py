@@ -85,10 +85,10 @@ def read_pick_log(path: Path) -> LoggedPick:
     return LoggedPick(phases, max(t["theta_rad"] for t in truth), lifted, check.ok, detail)
 
 
-def direct_pick(scenario: str = "yoga-90") -> dict[str, object]:
+def direct_pick(scenario: str = "yoga-90", robot: str = "default") -> dict[str, object]:
     """The same scenario through the direct harness (``tiltd_sim.campaign.run_pick``)."""
     from tiltd_sim.campaign import run_pick
     from tiltd_sim.plant import load_scenario
 
     from tiltd.robot import load_robot
-    return run_pick(load_robot("default"), load_scenario(scenario))
+    return run_pick(load_robot(robot), load_scenario(scenario))

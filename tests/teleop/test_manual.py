@@ -146,7 +146,7 @@ def test_hand_phases(ctl: ManualController, pick: PickController) -> None:
     st, outs = run(ctl, st, ["teleop", "lift", "next"], t0=5 * MS)
     assert outs[0].phase == TELEOP
     assert "lift's start" in refused(outs[1])[0]         # far from the planned lift start
-    assert outs[2].phase == "tuck" and st.inner.stage == "y" and not st.manual
+    assert outs[2].phase == "tuck" and st.inner.stage == ("tip" if ctl.inner.tuck_style == "corner" else "y") and not st.manual
     st, outs = run(ctl, st, ["hold", "idle", "abort", "idle"], t0=10 * MS)
     assert refused(outs[0])                               # hold by hand only from the lift
     assert refused(outs[1])                               # a moving phase: abort first
@@ -198,7 +198,10 @@ def test_attach_installs_the_wrapper_and_replay_rebuilds_it() -> None:
     daemon = types.SimpleNamespace(cfg=cfg, controller=None, run_info=None)
     attach.attach(daemon)
     assert isinstance(daemon.controller, ManualController)
-    assert daemon.controller.t_range[daemon.controller.m2_id] == (-6.9, 6.9)
+    # the pick's command bound (the default robot's [pick] table keeps it under the rated 6.9)
+    lim = daemon.controller.inner.p.torque_limit_nm
+    assert lim <= 6.9
+    assert daemon.controller.t_range[daemon.controller.m2_id] == (-lim, lim)
     assert daemon.controller.theta_target == daemon.controller.inner.theta_target
     from tiltd.config import to_json
     rc = plugin_replay_controller(json.loads(to_json(cfg)))

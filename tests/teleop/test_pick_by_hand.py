@@ -26,6 +26,9 @@ from tests.teleop.pick_harness import (
 )
 
 KEY_PRESSES = 39      # phase slam, mode, 5 torque jogs, 30 position jogs, phase tuck, lift
+# The script's presses were worked out on the first design; the default robot (the scoop) ends
+# its tuck where the tail lies along the block, which the hand lift does not follow yet.
+HAND_ROBOT = "coaxial-press"
 
 
 @pytest.mark.slow
@@ -36,7 +39,8 @@ def test_pick_by_hand_over_zenoh(tmp_path: Path) -> None:
     # command); the deadman itself is tested in test_deadman_process.py
     daemon = start_daemon(endpoint, "--set", "record.enabled=true",
                           "--set", f'record.dir="{tmp_path}"', "--set", "teleop.deadman_s=1.5",
-                          "--set", "teleop.deadman_stop_s=10.0")
+                          "--set", "teleop.deadman_stop_s=10.0",
+                          "--set", f'robot.description="{HAND_ROBOT}"')
     try:
         run = run_teleop_pick(endpoint, SCRIPTS / "pick_by_hand.txt", timeout_s=240,
                               wait_s=30)
@@ -60,7 +64,7 @@ def test_pick_by_hand_over_zenoh(tmp_path: Path) -> None:
     assert pick.replay_ok, pick.replay_detail
     if not pick.lifted:
         # only a failure if the direct harness lifts the same scenario
-        assert not direct_pick("yoga-90")["success"], \
+        assert not direct_pick("yoga-90", HAND_ROBOT)["success"], \
             "the direct harness lifts this scenario; the teleop pick did not"
 
 
@@ -70,5 +74,5 @@ def _planned_theta_rad(scenario_name: str) -> float:
     from tiltd.control.controller import PickController
     from tiltd.robot import load_robot
     scenario = load_scenario(scenario_name)
-    return PickController(load_robot("default"), resolve_object(scenario),
+    return PickController(load_robot(HAND_ROBOT), resolve_object(scenario),
                           scenario.support_angle_rad).theta_target
