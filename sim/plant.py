@@ -15,10 +15,8 @@ may override mass, frictions and placement; :func:`load_scenario` parses it.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +25,7 @@ import numpy as np
 from tiltd_sim.scene import MotorMechanics, build_mjcf
 
 from tiltd.control.geometry import ObjectLike, SceneGeometry
+from tiltd.data import read_toml
 from tiltd.errors import ConfigError
 from tiltd.kinematics import Kinematics
 from tiltd.robot import RobotDescription
@@ -52,23 +51,7 @@ def load_scenario(name_or_path: str | Path = "yoga-90") -> Scenario:
     Raises:
         ConfigError: unknown name, bad TOML or an invalid key.
     """
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        source = str(p)
-        try:
-            text = p.read_text("utf-8")
-        except OSError as exc:
-            raise ConfigError(source, "<file>", f"cannot read: {exc}") from exc
-    else:
-        source = f"tiltd/data/scenarios/{name_or_path}.toml"
-        res = resources.files("tiltd.data").joinpath("scenarios", f"{name_or_path}.toml")
-        if not res.is_file():
-            raise ConfigError(source, "<file>", f"no packaged scenario named {name_or_path!r}")
-        text = res.read_text("utf-8")
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(source, "<toml>", f"invalid TOML: {exc}") from exc
+    data, source = read_toml(name_or_path, "scenarios", "scenario")
     sc = data.get("scenario")
     if not isinstance(sc, dict):
         raise ConfigError(source, "scenario", "expected a [scenario] table")
@@ -90,7 +73,7 @@ def load_scenario(name_or_path: str | Path = "yoga-90") -> Scenario:
     if not 30.0 <= angle <= 150.0:
         raise ConfigError(where, "support_angle_deg", f"expected 30..150, got {angle}")
     return Scenario(
-        name=str(sc.get("name", p.stem)), object_name=obj,
+        name=str(sc.get("name", Path(source).stem)), object_name=obj,
         support_angle_rad=math.radians(angle),
         placement_m=num("placement_m", 0.0) or 0.0, mass_kg=num("mass_kg", None),
         mu_support=num("mu_support", None), mu_palm=num("mu_palm", None),

@@ -14,12 +14,11 @@ the arc's centre; its outward normals at the arc are given by angles in that fra
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from tiltd.data import read_toml
 from tiltd.errors import ConfigError
 
 ROLES = ("crank", "palm")
@@ -214,22 +213,5 @@ def load_robot(name_or_path: str | Path = "default") -> RobotDescription:
     Raises:
         ConfigError: unknown name, unreadable file, bad TOML or an invalid key.
     """
-    text: str
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        source = str(p)
-        try:
-            text = p.read_text("utf-8")
-        except OSError as exc:
-            raise ConfigError(source, "<file>", f"cannot read: {exc}") from exc
-    else:
-        source = f"tiltd/data/robots/{name_or_path}.toml"
-        res = resources.files("tiltd.data").joinpath("robots", f"{name_or_path}.toml")
-        if not res.is_file():
-            raise ConfigError(source, "<file>", f"no packaged robot named {name_or_path!r}")
-        text = res.read_text("utf-8")
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(source, "<toml>", f"invalid TOML: {exc}") from exc
+    data, source = read_toml(name_or_path, "robots", "robot")
     return parse_robot(data, source)
