@@ -123,6 +123,9 @@ class Daemon:
         self.deployment: Any = None           # tiltd.runtime.deploy.Deployment when built here
         self.motors_stopped = False           # stop() (exit motor mode) returned cleanly
         self.stop_reason = ""
+        # a plug-in's verdict on the run (e.g. {"success": True}); the recorder writes it into
+        # the log's tiltd.outcome metadata at close
+        self.run_result: dict[str, Any] | None = None
         self._control_task: asyncio.Task[None] | None = None
         self._run_task: asyncio.Task[Any] | None = None
         self._closers: list[Callable[[], Any]] = []
