@@ -108,22 +108,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0 if summary["success"] else 1
 
 
-def print_campaign_table(res: dict[str, Any]) -> None:
-    """One row in the shape of the paper's results table."""
-    t = res["max_torque_tilt_nm"]
-    ids = sorted(t)
-    print("| object | tilt control | support | picks | tilts | " + " | ".join(
-        f"max torque motor {m} (tilt, Nm)" for m in ids) + " | control updates per tilt | "
-        "EOT error p50 / p95 (ms) |")
-    print("|---" * (7 + len(ids)) + "|")
-    e = res["eot_error_ms"]
-    print(f"| {res['object']} | {res['mode']} | {res['support_angle_deg']:g} deg | "
-          f"{res['successes']}/{res['trials']} | {res['tilt_successes']}/{res['trials']} | "
-          + " | ".join(f"{_fmt(t[m]['mean'], '.2f')} ± {_fmt(t[m]['sd'], '.2f')}" for m in ids)
-          + f" | {res['tilt_updates']['mean']:.0f} ± {res['tilt_updates']['sd']:.0f} | "
-          f"{_fmt(e['p50'])} / {_fmt(e['p95'])} |")
-
-
 def cmd_campaign_daemon(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -143,6 +127,8 @@ def cmd_campaign_daemon(args: argparse.Namespace) -> int:
                                   compare_direct=args.compare_direct, progress=progress)
     finally:
         bar.close()
+    from tiltd.cli_pick import print_campaign_table
+
     print_campaign_table(res)
     agreement = res.get("direct_agreement")
     if agreement is not None:
@@ -162,25 +148,12 @@ def cmd_campaign_daemon(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     """``python -m tiltd.cli_demo demo|sim campaign-daemon ...``: these commands alone (the
     same handlers ``tiltd`` runs), whichever area's ``demo`` the ``tiltd`` command shows."""
-    import logging
-
-    from tiltd.errors import TiltdError
+    from tiltd.cli import run_parser
 
     parser = argparse.ArgumentParser(prog="tiltd")
     parser.add_argument("-v", "--verbose", action="count", default=0)
     register(parser.add_subparsers(dest="command", metavar="COMMAND"))
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2),
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    handler = getattr(args, "handler", None)
-    if handler is None:
-        parser.print_help()
-        return 2
-    try:
-        return int(handler(args))
-    except TiltdError as exc:
-        print(f"tiltd: error: {exc}", file=sys.stderr)
-        return 1
+    return run_parser(parser, argv)
 
 
 if __name__ == "__main__":

@@ -108,6 +108,27 @@ def _sim_pick(args: argparse.Namespace) -> int:
     return 0 if res["success"] else 1
 
 
+def _fmt(x: Any, spec: str = ".1f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def print_campaign_table(res: dict[str, Any]) -> None:
+    """A campaign's result as one row in the shape of the paper's results table (used by
+    ``tiltd sim campaign`` and ``tiltd sim campaign-daemon``)."""
+    t = res["max_torque_tilt_nm"]
+    ids = sorted(t)
+    print("| object | tilt control | support | picks | tilts | " + " | ".join(
+        f"max torque motor {m} (tilt, Nm)" for m in ids) + " | control updates per tilt | "
+        "EOT error p50 / p95 (ms) |")
+    print("|---" * (7 + len(ids)) + "|")
+    e = res["eot_error_ms"]
+    print(f"| {res['object']} | {res['mode']} | {res['support_angle_deg']:g} deg | "
+          f"{res['successes']}/{res['trials']} | {res['tilt_successes']}/{res['trials']} | "
+          + " | ".join(f"{_fmt(t[m]['mean'], '.2f')} ± {_fmt(t[m]['sd'], '.2f')}" for m in ids)
+          + f" | {res['tilt_updates']['mean']:.0f} ± {res['tilt_updates']['sd']:.0f} | "
+          f"{_fmt(e['p50'])} / {_fmt(e['p95'])} |")
+
+
 def _sim_campaign(args: argparse.Namespace) -> int:
     from tiltd_sim.campaign import run_campaign
     from tiltd_sim.plant import Scenario
@@ -125,20 +146,7 @@ def _sim_campaign(args: argparse.Namespace) -> int:
     res = run_campaign(load_robot(args.robot), sc, PickParams(mode=args.mode), args.trials,
                        args.seed, progress=progress)
     bar.close()
-    t = res["max_torque_tilt_nm"]
-    ids = sorted(t)
-    print("| object | tilt control | support | picks | tilts | " + " | ".join(
-        f"max torque motor {m} (tilt, Nm)" for m in ids) + " | control updates per tilt | "
-        "EOT error p50 / p95 (ms) |")
-    print("|---" * (7 + len(ids)) + "|")
-    e = res["eot_error_ms"]
-    p50 = "-" if e["p50"] is None else f"{e['p50']:.1f}"
-    p95 = "-" if e["p95"] is None else f"{e['p95']:.1f}"
-    print(f"| {res['object']} | {res['mode']} | {res['support_angle_deg']:g} deg | "
-          f"{res['successes']}/{res['trials']} | {res['tilt_successes']}/{res['trials']} | "
-          + " | ".join(f"{t[m]['mean']:.2f} ± {t[m]['sd']:.2f}" for m in ids)
-          + f" | {res['tilt_updates']['mean']:.0f} ± {res['tilt_updates']['sd']:.0f} | "
-          f"{p50} / {p95} |")
+    print_campaign_table(res)
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(res, fh, indent=2, default=str)
