@@ -190,29 +190,69 @@ class PalmPlant:
         return float(x[0]), float(x[2]), math.atan2(float(r[2, 0]), float(r[0, 0]))
 
     def _contacts(self) -> dict[str, tuple[float, np.ndarray | None]]:
-        """Normal force and position of the object's contacts with floor (A), wall (B), palm (C)."""
+        """Normal force and position of the object's contacts with floor (A), wall (B), palm (C).
+
+        Per support: the sum of the normal forces and the position of the contact whose force
+        first exceeds the sum so far (summed in contact order, as ``mj_contactForce`` in a loop
+        would give them).
+        """
         out: dict[str, tuple[float, np.ndarray | None]] = {"A": (0.0, None), "B": (0.0, None),
                                                            "C": (0.0, None)}
-        f6 = np.zeros(6)
-        for i in range(self.data.ncon):
-            con = self.data.contact[i]
-            g1, g2 = int(con.geom1), int(con.geom2)
-            if self._g_obj not in (g1, g2):
+        found = self._object_forces()
+        if found is None:
+            return out
+        key, fn = found
+        pos = self.data.contact.pos
+        names = ("A", "B", "C")
+        for i, (k, f) in enumerate(zip(key.tolist(), fn.tolist())):
+            if k == 3:
                 continue
-            other = g2 if g1 == self._g_obj else g1
-            key = "A" if other == self._g_floor else "B" if other == self._g_wall else "C"
-            mujoco.mj_contactForce(self.model, self.data, i, f6)
-            fn = abs(float(f6[0]))
-            prev, pos = out[key]
-            if fn > prev:
-                pos = np.array([con.pos[0], con.pos[2]])
-            out[key] = (prev + fn, pos)
+            prev, p = out[names[k]]
+            if f > prev:
+                p = np.array([pos[i, 0], pos[i, 2]])
+            out[names[k]] = (prev + f, p)
         return out
 
+    def _object_forces(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Per contact: the support it is (0 A floor, 1 B wall, 2 C palm, 3 not the object's)
+        and its normal force magnitude; None without contacts. Vectorized over
+        ``data.contact``: with elliptic cones (the scene's) the normal force is
+        ``efc_force[efc_address]``, the first component ``mj_contactForce`` returns; other
+        cones fall back to ``mj_contactForce``."""
+        d = self.data
+        if d.ncon == 0:
+            return None
+        lut = getattr(self, "_support_lut", None)
+        if lut is None:  # (geom1, geom2) -> support code, made once
+            ng = self.model.ngeom
+            lut = np.full((ng, ng), 3, dtype=np.intp)
+            for other in range(ng):
+                code = 0 if other == self._g_floor else 1 if other == self._g_wall else 2
+                lut[self._g_obj, other] = lut[other, self._g_obj] = code
+            self._support_lut = lut
+        con = d.contact
+        geom = con.geom
+        key = lut[geom[:, 0], geom[:, 1]]
+        if self.model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC:
+            adr = con.efc_address
+            fn = np.abs(d.efc_force[adr])
+            if adr.min() < 0:  # excluded contacts have no constraint rows: no force
+                fn[adr < 0] = 0.0
+        else:
+            f6 = np.zeros(6)
+            fn = np.zeros(len(key))
+            for i in np.flatnonzero(key != 3).tolist():
+                mujoco.mj_contactForce(self.model, d, i, f6)
+                fn[i] = abs(float(f6[0]))
+        return key, fn
+
     def _track_contacts(self) -> None:
-        cons = self._contacts()
-        for k, (fn, _) in cons.items():
-            on = fn > 0.05
+        found = self._object_forces()
+        # bincount adds in contact order: the same sums as _contacts
+        sums = (np.bincount(found[0], weights=found[1], minlength=4).tolist()
+                if found is not None else [0.0, 0.0, 0.0])
+        for k, total in zip(("A", "B", "C"), sums):
+            on = total > 0.05
             if on != self._state[k]:
                 self._toggles[k] += 1
                 self._state[k] = on
