@@ -79,6 +79,8 @@ class RealtimeSection:
     mlockall: bool = False
     gc_freeze: bool = True
     switch_interval_us: int = 0    # >0: sys.setswitchinterval, bounds GIL hand-off latency
+    slack_guard_us: int = 300      # >0: the recorder's writer thread runs Python only in the
+    #                                loop's slack, up to this long before the next deadline
 
 
 @dataclass(frozen=True, slots=True)
@@ -418,6 +420,8 @@ def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
         fail("realtime.cpu_affinity", "expected CPU numbers >= 0")
     if r.switch_interval_us < 0:
         fail("realtime.switch_interval_us", "expected >= 0")
+    if r.slack_guard_us < 0:
+        fail("realtime.slack_guard_us", "expected >= 0 (0: helper threads run at any time)")
     ids = [m.id for m in cfg.motors]
     if len(set(ids)) != len(ids):
         fail("motors", f"duplicate motor ids {ids}")

@@ -290,6 +290,7 @@ def attach(daemon: Any) -> None:
                             controller_class=controller_class_of(controller))
     if recorder is None:
         return
+    recorder.gate = getattr(daemon, "slack_gate", None)   # write in the loop's slack
     tap = StateTap(controller)
     daemon.controller = tap
     frames = _tap_frames(daemon)

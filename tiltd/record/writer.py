@@ -46,6 +46,7 @@ _BATCH = 8              # messages between voluntary GIL releases in the writer 
 _DEFERRED = "\0deferred"   # queue marker of record_deferred items (never a real topic)
 _ROTATE = "\0rotate"       # queue marker: rotate here (queued by snapshot_due)
 _ROTATE_GRACE_S = 1.0      # rotate anyway if no snapshot_due call queued the marker by then
+_GATE_TIMEOUT_S = 0.02     # no slack from the loop for this long: write one message anyway
 
 Item = tuple[str, int, Mapping[str, Any]]   # (topic, t_ns, message)
 
@@ -145,6 +146,9 @@ class Recorder:
         self._file = McapFile(self._base, self.options, self._metadata, self._attachments,
                               self._attach_t_ns)
         self._stats.files.append(self._base)
+        # tiltd.runtime.slack.SlackGate (set by the daemon's plug-in): write only in the loop's
+        # slack; None: write whenever there is work, yielding between batches
+        self.gate: Any = None
         self._thread = threading.Thread(target=self._run, name="tiltd-recorder", daemon=True)
         self._thread.start()
 
@@ -310,8 +314,11 @@ class Recorder:
         try:
             while True:
                 closing = self._closing.is_set()
+                gate = self.gate
                 n = 0
                 while queue and n < _BATCH:
+                    if gate is not None and not gate.is_open():
+                        gate.wait_open(_GATE_TIMEOUT_S)
                     topic, t_ns, message = queue.popleft()
                     if topic is _DEFERRED:
                         self._write_deferred(*message)   # type: ignore[arg-type,misc]
@@ -327,6 +334,8 @@ class Recorder:
                                    encode_message(self._stats_message()))
                     last_stats = now
                 if now - last_flush >= opts.flush_interval_s:
+                    if gate is not None and not gate.is_open():
+                        gate.wait_open(_GATE_TIMEOUT_S)
                     self._file.writer.flush()
                     last_flush = now
                     if self._rotate_wanted_since is None and (
@@ -342,7 +351,7 @@ class Recorder:
                     if closing:
                         break
                     time.sleep(_POLL_S)
-                else:
+                elif gate is None:
                     time.sleep(0)   # let the tick thread have the GIL between batches
             self._file.add(names.TOPIC_RECORDER, self._stats_t_ns(),
                            encode_message(self._stats_message()))

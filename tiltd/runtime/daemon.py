@@ -36,6 +36,7 @@ from tiltd.runtime.rt import (
 )
 from tiltd.runtime.scheduler import ControlLoop, LoopEvent, Sink
 from tiltd.runtime.sdnotify import Notifier
+from tiltd.runtime.slack import SlackGate
 from tiltd.runtime.wake import Waker, make_waker
 
 log = logging.getLogger(__name__)
@@ -120,6 +121,7 @@ class Daemon:
         self.realtime = RealtimeReport()
         self.signals_received = 0
         self.error: BaseException | None = None
+        self.slack_gate: SlackGate | None = None   # helper threads' slack (wall clock)
         self.deployment: Any = None           # tiltd.runtime.deploy.Deployment when built here
         self.motors_stopped = False           # stop() (exit motor mode) returned cleanly
         self.stop_reason = ""
@@ -178,6 +180,8 @@ class Daemon:
                 self.deployment = build_motors(cfg, self.clock)
                 self._motors = self.deployment.bus
                 self._closers.extend(self.deployment.closers)
+            if not isinstance(self.clock, VirtualClock) and cfg.realtime.slack_guard_us > 0:
+                self.slack_gate = SlackGate(cfg.realtime.slack_guard_us * 1000)
             if self.attach:
                 self._attach_plugins()
             self.notifier.status("starting motors")
@@ -199,6 +203,7 @@ class Daemon:
                 gc_in_slack=cfg.realtime.gc_freeze,
                 sinks=tuple(self.extras.sinks),
                 event_sink=self._on_event,
+                slack_gate=self.slack_gate,
             )
             if self.signals_received:          # a signal during start-up: stop right away
                 self.loop.request_stop("signal during start-up")

@@ -29,6 +29,7 @@ from typing import Any
 
 from tiltd.codec.types import MotorCommand
 from tiltd.runtime.clock import Clock
+from tiltd.runtime.slack import SlackGate
 from tiltd.runtime.controller import (
     ZERO_COMMAND,
     HoldOutputs,
@@ -104,6 +105,7 @@ class ControlLoop:
         gc_in_slack: bool = False,
         sinks: tuple[Sink, ...] = (),
         event_sink: Callable[[LoopEvent], None] | None = None,
+        slack_gate: SlackGate | None = None,
     ) -> None:
         self.clock = clock
         self._exchange = exchange
@@ -118,6 +120,7 @@ class ControlLoop:
         self._gc_in_slack = gc_in_slack
         self._sinks: list[Sink] = list(sinks)
         self._event_sink = event_sink
+        self.slack_gate = slack_gate          # helper threads do their Python in the slack
         self.stats = LoopStats(rate_hz=rate_hz)
         self.mode = STARTING
         self.phase = STARTING
@@ -198,8 +201,11 @@ class ControlLoop:
         sent: Mapping[int, MotorCommand] = {i: ZERO_COMMAND for i in self.motor_ids}
         state: Any = None
         deadline = now() + period
+        gate = self.slack_gate
         stats.start()
         self.mode = RUNNING
+        if gate is not None:
+            gate.shut()
         try:
             while True:
                 await self._wait(deadline)
@@ -264,9 +270,14 @@ class ControlLoop:
                     if missed:
                         stats.skipped_ticks += missed
                         deadline += missed * period
-                elif self._gc_in_slack and deadline - end > _GC_SLACK_NS:
-                    self._collect(stats.ticks)
+                else:
+                    if self._gc_in_slack and deadline - end > _GC_SLACK_NS:
+                        self._collect(stats.ticks)
+                    if gate is not None:
+                        gate.open_for(deadline - now())
         finally:
+            if gate is not None:
+                gate.release()
             stats.finish()
             self.mode = STOPPED
             self._event(STOPPED, f"after {stats.ticks} ticks")
