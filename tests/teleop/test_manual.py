@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import types
 
+import numpy as np
 import pytest
 
 from tiltd.control.controller import PickController
@@ -145,7 +146,7 @@ def test_hand_phases(ctl: ManualController, pick: PickController) -> None:
     assert refused(outs[1])                               # tuck from idle: not allowed
     st, outs = run(ctl, st, ["teleop", "lift", "next"], t0=5 * MS)
     assert outs[0].phase == TELEOP
-    assert "lift's start" in refused(outs[1])[0]         # far from the planned lift start
+    assert "after a tuck" in refused(outs[1])[0]         # no tuck since the last slam
     assert outs[2].phase == "tuck" and st.inner.stage == ("tip" if ctl.inner.tuck_style == "corner" else "y") and not st.manual
     st, outs = run(ctl, st, ["hold", "idle", "abort", "idle"], t0=10 * MS)
     assert refused(outs[0])                               # hold by hand only from the lift
@@ -253,3 +254,73 @@ def test_hand_tuck_uses_the_picks_own_first_stage(pick: PickController) -> None:
         ctl = ManualController(inner)
         st, outs = run(ctl, start(ctl), ["teleop", "tuck"])
         assert outs[1].phase == "tuck" and st.inner.stage == stage
+
+
+def _follow(ctl: ManualController, st: ManualState, q: tuple[float, float], commands: list,
+            t0: int) -> tuple[ManualState, list[ManualOutputs], tuple[float, float]]:
+    """Ideal motors: each tick they stand where the previous tick's references put them.
+    ``q`` is (crank, palm); returns the last angles in the same order."""
+    outs = []
+    for i, c in enumerate(commands):
+        st, out = ctl.step(st, ctl.make_inputs(t0 + i * MS, motors(ctl, q1=q[1], q2=q[0]), c))
+        outs.append(out)
+        q = (out.commands[ctl.m2_id].p_rad, out.commands[ctl.m1_id].p_rad)
+    return st, outs, q
+
+
+def _after_hand_tuck(ctl: ManualController, pick: PickController,
+                     off: tuple[float, float]) -> tuple[ManualState, tuple[float, float]]:
+    """A hand tuck that ended (handed back to teleop) ``off`` (crank, palm) from the planned
+    start of the lift: where the motors are when the operator asks for the lift."""
+    from dataclasses import replace
+    st, _ = run(ctl, start(ctl), ["teleop", "tuck"])
+    st = replace(st, inner=replace(st.inner, stage="tip", sigma=1.0))
+    q0 = pick.tip_plan(0.0, 0.0)[1].q[0]
+    q = (float(q0[0]) + off[0], float(q0[1]) + off[1])
+    st, outs = run(ctl, st, [None] * 200, t0=10 * MS, q1=q[1], q2=q[0])
+    assert outs[-1].phase == TELEOP and st.tucked
+    return st, q
+
+
+def test_hand_lift_starts_where_the_motors_are(ctl: ManualController,
+                                               pick: PickController) -> None:
+    lift = pick.tip_plan(0.0, 0.0)[1]
+    off = (0.3, -0.1)                       # the tuck ended off the planned lift start
+    st, q = _after_hand_tuck(ctl, pick, off)
+    st, outs, q_end = _follow(ctl, st, q, ["next"] + [None] * 6000, t0=100 * MS)
+    first = outs[0].commands
+    assert outs[0].phase == "lift"              # "next" after a tuck is the lift
+    # the first references are where the motors were (no step to the planned start) ...
+    assert first[ctl.m2_id].p_rad == pytest.approx(q[0], abs=2e-3)
+    assert first[ctl.m1_id].p_rad == pytest.approx(q[1], abs=2e-3)
+    # ... and the lift is the pick's own (for the scoop: crank +20 deg, palm -40 deg), moved
+    phases = [o.phase for o in outs]
+    assert "hold" in phases and phases.index("hold") > phases.index("lift")
+    want = lift.q[-1] + np.array(off)
+    assert q_end == pytest.approx((float(want[0]), float(want[1])), abs=1e-3)
+    assert st.inner.phase == "hold" and st.lift_offset == pytest.approx(off)
+    # the state replays: the offset survives to_dict / from_dict
+    assert ManualState.from_dict(json.loads(json.dumps(st.to_dict()))) == st
+    # release runs the same lift backwards; idle then holds in the motors' own frame
+    st, outs, _ = _follow(ctl, st, q_end, ["release"] + [None] * 6000, t0=8000 * MS)
+    assert st.inner.phase == "idle" and st.lift_offset == (0.0, 0.0)
+    assert st.inner.q_hold == pytest.approx(q, abs=1e-3)
+    assert outs[-1].commands[ctl.m1_id].p_rad == pytest.approx(q[1], abs=1e-3)
+
+
+@pytest.mark.parametrize(("off", "why"), [((0.0, -3.0), "limits"), ((-1.0, 0.0), "wall"),
+                                          ((0.0, 1.0), "table")])
+def test_hand_lift_refused_from_an_unsafe_place(ctl: ManualController, pick: PickController,
+                                                off: tuple[float, float], why: str) -> None:
+    st, q = _after_hand_tuck(ctl, pick, off)
+    st2, outs = run(ctl, st, ["lift"], t0=100 * MS, q1=q[1], q2=q[0])
+    assert outs[0].phase == TELEOP and st2.manual and st2.inner.phase == st.inner.phase
+    reason = refused(outs[0])[0]
+    assert reason.startswith("lift from here refused") and why in reason, reason
+
+
+def test_state_from_an_older_log_without_the_lift_fields(ctl: ManualController) -> None:
+    st = start(ctl)
+    d = st.to_dict()
+    del d["tucked"], d["lift_offset"]
+    assert ManualState.from_dict(d) == st

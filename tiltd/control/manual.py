@@ -42,13 +42,19 @@ from tiltd.codec.types import MotorCommand
 from tiltd.control.controller import PickController
 from tiltd.control.estimator import estimate_tilt
 from tiltd.control.phases import PickParams, clip_command
+from tiltd.control.plan import JointPath, PickPlanner
 from tiltd.control.types import ControllerInputs, ControllerState, Event
 
 TELEOP = "teleop"
 JOG_MODES = ("pos_t", "pos_pos")
 JOG_AXES = ("m1_pos", "m2_torque", "m2_pos")
 HAND_PHASES = ("slam", "tilt", "tuck", "lift", "hold", "idle", "teleop", "next")
-LIFT_START_TOL_RAD = 0.15     # a hand lift starts only this close to the planned lift start
+# a hand lift refuses a start whose lift would take the palm further than this into the table
+# or the wall (the tuck ends with the tail on the table: a few mm of measured overlap is contact)
+LIFT_TABLE_SLACK_M = 0.005
+LIFT_CHECK_SAMPLES = 21       # samples of the lift checked on the command's tick (~1 ms)
+_SHIFTED = ("lift", "hold", "release")    # the pick's phases that run a shifted lift
+_UNTUCKED = ("slam", "tilt", "idle", "stopped", "estop")    # no tuck since these
 _NEXT = {"idle": "slam", "stopped": "slam", TELEOP: "tuck", "tilt": "tuck", "tuck": "lift",
          "lift": "hold"}
 
@@ -70,18 +76,27 @@ class ManualState:
     theta_est: float = 0.0
     delta_est: float = 0.0
     jogs: int = 0                 # jogs applied
+    tucked: bool = False          # the pick has tucked since its last slam: a hand lift may start
+    # a hand lift from where the motors are: the pick's planned lift runs in a frame shifted by
+    # this much (crank, palm rad; its inputs' angles minus it, its references plus it)
+    lift_offset: tuple[float, float] = (0.0, 0.0)
 
     def to_dict(self) -> dict[str, Any]:
         d = {f: getattr(self, f) for f in self.__dataclass_fields__  # type: ignore[attr-defined]
              if f != "inner"}
         d["contact0"] = list(self.contact0)
+        d["lift_offset"] = list(self.lift_offset)
         d["inner"] = self.inner.to_dict()
         return d
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ManualState:
-        kw = {f: d[f] for f in cls.__dataclass_fields__ if f != "inner"}  # type: ignore[attr-defined]
+        # fields added later (tucked, lift_offset) default when an older log lacks them
+        kw = {f: d[f] for f in cls.__dataclass_fields__  # type: ignore[attr-defined]
+              if f != "inner" and f in d}
         kw["contact0"] = tuple(kw["contact0"])
+        if "lift_offset" in kw:
+            kw["lift_offset"] = tuple(kw["lift_offset"])
         return cls(inner=ControllerState.from_dict(dict(d["inner"])), **kw)
 
 
@@ -114,6 +129,10 @@ def _clamp(x: float, lo: float, hi: float) -> float:
     return min(hi, max(lo, x))
 
 
+def _plus(q: tuple[float, ...], off: tuple[float, float]) -> tuple[float, float]:
+    return (q[0] + off[0], q[1] + off[1])
+
+
 class ManualController:
     """Jogs and hand phases around one ``PickController`` (``inner``, read-only here)."""
 
@@ -135,6 +154,8 @@ class ManualController:
             ranges[mid] = (max(a, lo), min(b, hi))
         self.q_range = ranges
         self.t_range = {mid: (-p.torque_limit_nm, p.torque_limit_nm) for mid in ranges}
+        # the hand lift's check: the planner's, with a negative clearance (contact is no fault)
+        self._lift_planner = PickPlanner(kin, inner.geom, clearance_m=-LIFT_TABLE_SLACK_M)
         for mid, (lo, hi) in (t_range_nm or {}).items():
             a, b = self.t_range[mid]
             self.t_range[mid] = (max(a, lo), min(b, hi))
@@ -189,9 +210,13 @@ class ManualController:
             st, mout = self._teleop(st, inp, events)
             if mout is not None:
                 return st, mout
-        inner, out = self.inner.step(st.inner, replace(inp, command=pass_on))
-        st = replace(st, inner=inner)
+        st, out = self._inner_step(st, replace(inp, command=pass_on))
+        inner = st.inner
         events.extend(out.events)
+        if out.phase == "tuck":
+            st = replace(st, tucked=True)
+        elif out.phase in _UNTUCKED:
+            st = replace(st, tucked=False)
         if st.hand_slam and out.phase == "tilt":
             # contact found by a hand slam: the operator tilts (both motors held where they are)
             st = self._enter(st, inp, "pos_pos", events, "contact: the operator tilts")
@@ -207,6 +232,29 @@ class ManualController:
         return st, ManualOutputs(out.commands, TELEOP if st.manual else out.phase,
                                  out.theta_rad, out.delta_m, out.estimate_valid,
                                  tuple(events), st.jog_mode)
+
+    def _inner_step(self, st: ManualState, inp: ControllerInputs
+                    ) -> tuple[ManualState, Any]:
+        """The pick's step; after a hand lift from off its planned start, in the lift's frame."""
+        off = st.lift_offset
+        if off == (0.0, 0.0):
+            inner, out = self.inner.step(st.inner, inp)
+            return replace(st, inner=inner), out
+        by_id = {self.inner.crank_id: off[0], self.inner.palm_id: off[1]}
+        seen = {k: replace(m, q_rad=m.q_rad - by_id[k]) for k, m in inp.motors.items()}
+        inner, out = self.inner.step(st.inner, replace(inp, motors=seen))
+        p = self.inner.p
+        cmds = {k: clip_command(replace(c, p_rad=c.p_rad + by_id[k]),
+                                *self.q_range[k], p, inp.motors[k].q_rad,
+                                inp.motors[k].dq_rad_s) for k, c in out.commands.items()}
+        out = replace(out, commands=cmds)
+        if inner.phase not in _SHIFTED:
+            # the shifted lift is over (released, stopped, e-stopped): its held angles back in
+            # the motors' own frame, so what follows (reset, pick) starts from real angles
+            inner = replace(inner, q_hold=_plus(inner.q_hold, off),
+                            q_from=_plus(inner.q_from, off))
+            off = (0.0, 0.0)
+        return replace(st, inner=inner, lift_offset=off), out
 
     # ------------------------------------------------------------------ teleop phase
     def _q(self, inp: ControllerInputs) -> np.ndarray:
@@ -310,9 +358,11 @@ class ManualController:
         """Give the pick's step a state in ``phase`` (its own transitions' fields)."""
         src = TELEOP if st.manual else st.inner.phase
         events.append(Event(inp.t_ns, "transition", src, phase, reason))
+        off = kw.pop("lift_offset", (0.0, 0.0))
         inner = replace(st.inner, phase=phase, stage=str(kw.pop("stage", "")),
                         t_phase_ns=inp.t_ns, sigma=0.0, sigma_v=0.0, sigma_a=0.0, **kw)
-        return replace(st, inner=inner, manual=False, hand_slam=False, hand_tuck=False)
+        return replace(st, inner=inner, manual=False, hand_slam=False, hand_tuck=False,
+                       lift_offset=off)
 
     def _leave_manual(self, st: ManualState, inp: ControllerInputs, cmd: str,
                       events: list[Event], reason: str = "") -> tuple[ManualState, str | None]:
@@ -330,12 +380,26 @@ class ManualController:
         self._refuse(st, inp.t_ns, events, f"{cmd} not allowed in teleop")
         return st, None
 
+    def _lift_problem(self, planned: JointPath, off: tuple[float, float]) -> str:
+        """Why the pick's lift shifted by ``off`` is unsafe ("" if it is not): joint limits,
+        the parallelogram near its dead point, the palm driven into the table or the wall."""
+        sig = np.linspace(0.0, 1.0, LIFT_CHECK_SAMPLES)
+        q = np.array([planned.at(float(s)) for s in sig]) + np.array(off)[None, :]
+        (lo_c, hi_c), (lo_p, hi_p) = (self.q_range[self.inner.crank_id],
+                                      self.q_range[self.inner.palm_id])
+        out = [f"lift sigma={s:.2f}: joint or profile limits {np.round(qi, 3).tolist()}"
+               for s, qi in zip(sig, q, strict=True)
+               if not (lo_c <= qi[0] <= hi_c and lo_p <= qi[1] <= hi_p)]
+        out += self._lift_planner.check(JointPath("lift", sig, q, np.zeros(len(sig))),
+                                        skip_object=True)
+        return "; ".join(out[:2])
+
     def _hand_phase(self, st: ManualState, inp: ControllerInputs, name: str,
                     events: list[Event]) -> tuple[ManualState, str | None]:
         inner, t = self.inner, inp.t_ns
         ph = TELEOP if st.manual else st.inner.phase
         if name == "next":
-            name = _NEXT.get(ph, "")
+            name = "lift" if ph == TELEOP and st.tucked else _NEXT.get(ph, "")
             if not name:
                 self._refuse(st, t, events, f"no next phase by hand from {ph}")
                 return st, None
@@ -348,7 +412,10 @@ class ManualController:
             return self._enter(st, inp, None, events, "operator phase teleop"), None
         if name in ("idle", "hold"):
             if name == "hold" and ph == "lift":
-                return self._inject(st, inp, "hold", events, "operator hold", q_hold=qt), None
+                # held in the lift's frame (a shifted lift's release runs back along it)
+                off = st.lift_offset
+                return self._inject(st, inp, "hold", events, "operator hold", lift_offset=off,
+                                    q_hold=(qt[0] - off[0], qt[1] - off[1])), None
             if ph in ("idle", "stopped", "estop", TELEOP, "hold"):
                 return self._inject(st, inp, "idle", events, f"operator {name}: hold here",
                                     q_hold=qt), None
@@ -376,13 +443,20 @@ class ManualController:
                               tilt_end=end, eot_t_ns=t, eot_reason="operator tuck", q_from=qt)
             return replace(st, hand_tuck=True), None
         elif name == "lift" and ph in (TELEOP, "tuck"):
-            q0 = inner.tip_plan(*qt)[1].q[0]
-            gap = float(np.max(np.abs(q - q0)))
-            if gap > LIFT_START_TOL_RAD:
-                self._refuse(st, t, events, f"lift by hand needs the motors within "
-                             f"{LIFT_START_TOL_RAD:g} rad of the lift's start (now {gap:.3f})")
+            if not (ph == "tuck" or st.tucked):
+                self._refuse(st, t, events, "lift by hand only after a tuck (none since the "
+                             "last slam)")
                 return st, None
-            return self._inject(st, inp, "lift", events, "operator lift", q_from=qt), None
+            # the pick's lift as planned from the planned end of the tuck, moved to start where
+            # the motors are (exact for the scoop's turning lift, which is linear in joint space)
+            planned = inner.tip_plan(*qt)[1]
+            off = (qt[0] - float(planned.q[0][0]), qt[1] - float(planned.q[0][1]))
+            problem = self._lift_problem(planned, off)
+            if problem:
+                self._refuse(st, t, events, f"lift from here refused: {problem}")
+                return st, None
+            return self._inject(st, inp, "lift", events, "operator lift", lift_offset=off,
+                                q_from=(qt[0] - off[0], qt[1] - off[1])), None
         self._refuse(st, t, events, f"phase {name} not allowed in {ph}")
         return st, None
 
