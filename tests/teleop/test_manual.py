@@ -225,6 +225,12 @@ def test_hand_tuck_ends_in_teleop_until_phase_lift(ctl: ManualController,
              if e.kind == "transition"]
     assert trans == [("tuck", "lift"), ("lift", TELEOP)]
     assert outs[-1].phase == TELEOP and st.jog_mode == "pos_pos" and not st.hand_tuck
+    # holding on the tuck's last references (its press kept: no force step at the hand-over)
+    k = next(i for i, o in enumerate(outs) if o.phase == TELEOP)
+    for mid in (ctl.m1_id, ctl.m2_id):
+        assert outs[-1].commands[mid].p_rad == pytest.approx(outs[k].commands[mid].p_rad)
+    assert (st.m1_ref_rad, st.m2_ref_rad) == (outs[k].commands[ctl.m1_id].p_rad,
+                                              outs[k].commands[ctl.m2_id].p_rad)
     st, outs = run(ctl, st, ["lift", None], t0=300 * MS, **kw)
     assert [o.phase for o in outs] == ["lift", "lift"] and not st.manual
 
@@ -285,27 +291,43 @@ def _after_hand_tuck(ctl: ManualController, pick: PickController,
 def test_hand_lift_starts_where_the_motors_are(ctl: ManualController,
                                                pick: PickController) -> None:
     lift = pick.tip_plan(0.0, 0.0)[1]
-    off = (0.3, -0.1)                       # the tuck ended off the planned lift start
+    step = pick.p.torque_limit_nm / pick.p.kp_hold      # one torque-limited step (0.06 rad)
+    off = (0.3, -0.1)                       # the tuck ended far off the planned lift start
+    shift = (off[0] - step, off[1] + step)  # what is left beyond one step, per motor
     st, q = _after_hand_tuck(ctl, pick, off)
     st, outs, q_end = _follow(ctl, st, q, ["next"] + [None] * 6000, t0=100 * MS)
-    first = outs[0].commands
     assert outs[0].phase == "lift"              # "next" after a tuck is the lift
-    # the first references are where the motors were (no step to the planned start) ...
-    assert first[ctl.m2_id].p_rad == pytest.approx(q[0], abs=2e-3)
-    assert first[ctl.m1_id].p_rad == pytest.approx(q[1], abs=2e-3)
+    assert st.lift_offset == pytest.approx(shift)
+    # the first references are one step from the motors towards the plan (no jump to it) ...
+    first = outs[0].commands
+    assert first[ctl.m2_id].p_rad == pytest.approx(q[0] - step, abs=2e-3)
+    assert first[ctl.m1_id].p_rad == pytest.approx(q[1] + step, abs=2e-3)
     # ... and the lift is the pick's own (for the scoop: crank +20 deg, palm -40 deg), moved
     phases = [o.phase for o in outs]
     assert "hold" in phases and phases.index("hold") > phases.index("lift")
-    want = lift.q[-1] + np.array(off)
+    want = lift.q[-1] + np.array(shift)
     assert q_end == pytest.approx((float(want[0]), float(want[1])), abs=1e-3)
-    assert st.inner.phase == "hold" and st.lift_offset == pytest.approx(off)
+    assert st.inner.phase == "hold"
     # the state replays: the offset survives to_dict / from_dict
     assert ManualState.from_dict(json.loads(json.dumps(st.to_dict()))) == st
     # release runs the same lift backwards; idle then holds in the motors' own frame
     st, outs, _ = _follow(ctl, st, q_end, ["release"] + [None] * 6000, t0=8000 * MS)
+    start_q = lift.q[0] + np.array(shift)
     assert st.inner.phase == "idle" and st.lift_offset == (0.0, 0.0)
-    assert st.inner.q_hold == pytest.approx(q, abs=1e-3)
-    assert outs[-1].commands[ctl.m1_id].p_rad == pytest.approx(q[1], abs=1e-3)
+    assert st.inner.q_hold == pytest.approx((float(start_q[0]), float(start_q[1])), abs=1e-3)
+    assert outs[-1].commands[ctl.m1_id].p_rad == pytest.approx(float(start_q[1]), abs=1e-3)
+
+
+def test_hand_lift_near_its_start_is_the_picks_own(ctl: ManualController,
+                                                   pick: PickController) -> None:
+    # a tuck ends pressing the block, a few mrad past the plan: the lift is the pick's as
+    # planned (its first reference steps back off the press, as after an autonomous tuck)
+    lift = pick.tip_plan(0.0, 0.0)[1]
+    st, q = _after_hand_tuck(ctl, pick, (-0.006, 0.002))
+    st, outs = run(ctl, st, ["lift", None], t0=100 * MS, q1=q[1], q2=q[0])
+    assert [o.phase for o in outs] == ["lift", "lift"] and st.lift_offset == (0.0, 0.0)
+    assert outs[1].commands[ctl.m2_id].p_rad == pytest.approx(float(lift.q[0][0]), abs=1e-3)
+    assert outs[1].commands[ctl.m1_id].p_rad == pytest.approx(float(lift.q[0][1]), abs=1e-3)
 
 
 @pytest.mark.parametrize(("off", "why"), [((0.0, -3.0), "limits"), ((-1.0, 0.0), "wall"),

@@ -225,8 +225,13 @@ class ManualController:
         elif st.hand_slam and out.phase != "slam":
             st = replace(st, hand_slam=False)
         if st.hand_tuck and out.phase == "lift":
-            # a tuck by hand ends by hand: hold where it ended until the operator lifts
+            # a tuck by hand ends by hand: hold until the operator lifts, on the tuck's last
+            # references (the crank still pressing the block: no force step at the hand-over)
             st = self._enter(st, inp, "pos_pos", events, "tuck complete: the operator lifts")
+            st = replace(st, m1_ref_rad=_clamp(out.commands[self.m1_id].p_rad,
+                                               *self.q_range[self.m1_id]),
+                         m2_ref_rad=_clamp(out.commands[self.m2_id].p_rad,
+                                           *self.q_range[self.m2_id]))
         if st.hand_tuck and out.phase != "tuck":
             st = replace(st, hand_tuck=False)
         return st, ManualOutputs(out.commands, TELEOP if st.manual else out.phase,
@@ -380,6 +385,17 @@ class ManualController:
         self._refuse(st, inp.t_ns, events, f"{cmd} not allowed in teleop")
         return st, None
 
+    def _lift_offset(self, q: np.ndarray, q0: np.ndarray) -> tuple[float, float]:
+        """(crank, palm) shift of a lift planned from ``q0`` when the motors are at ``q``: zero
+        within one step ``torque_limit / kp_hold`` (what the hold gains reach within the
+        torque bound; the pick's own lift steps off the tuck's press this way), else the part
+        of the gap beyond that step."""
+        p = self.inner.p
+        step = p.torque_limit_nm / p.kp_hold
+        gap = q - q0
+        off = np.sign(gap) * np.maximum(0.0, np.abs(gap) - step)
+        return (float(off[0]) + 0.0, float(off[1]) + 0.0)     # + 0.0: no -0.0 in the state
+
     def _lift_problem(self, planned: JointPath, off: tuple[float, float]) -> str:
         """Why the pick's lift shifted by ``off`` is unsafe ("" if it is not): joint limits,
         the parallelogram near its dead point, the palm driven into the table or the wall."""
@@ -447,10 +463,11 @@ class ManualController:
                 self._refuse(st, t, events, "lift by hand only after a tuck (none since the "
                              "last slam)")
                 return st, None
-            # the pick's lift as planned from the planned end of the tuck, moved to start where
-            # the motors are (exact for the scoop's turning lift, which is linear in joint space)
+            # the pick's own lift from this state; where its first reference lies further from
+            # the motors than one torque-limited step, the lift runs moved (a shifted frame)
+            # to start that step from them, towards its own start: no jump across the workspace
             planned = inner.tip_plan(*qt)[1]
-            off = (qt[0] - float(planned.q[0][0]), qt[1] - float(planned.q[0][1]))
+            off = self._lift_offset(q, planned.q[0])
             problem = self._lift_problem(planned, off)
             if problem:
                 self._refuse(st, t, events, f"lift from here refused: {problem}")
