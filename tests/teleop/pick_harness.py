@@ -61,6 +61,8 @@ class LoggedPick:
     lifted: bool                 # in hold: off table and wall, on the palm, COM above 6 cm
     replay_ok: bool              # tiltd replay --check: the controller replays bit for bit
     replay_detail: str
+    theta_at_rad: dict[str, float]   # true tilt when each phase first began
+    hold_truth: dict[str, object]    # the last ground truth in hold ({} if never held)
 
 
 def read_pick_log(path: Path) -> LoggedPick:
@@ -79,16 +81,14 @@ def read_pick_log(path: Path) -> LoggedPick:
     last = in_hold[-1] if in_hold else None
     lifted = bool(last is not None and last["force_a_n"] == 0.0 and last["force_b_n"] == 0.0
                   and last["on_palm"] and last["object_com_m"][1] > 0.06)
+    theta_at: dict[str, float] = {}
+    for e in events:
+        if e.get("kind") == "phase" and e["phase"] not in theta_at:
+            before = [t for t in truth if t["t_ns"] <= e["t_ns"]]
+            if before:
+                theta_at[e["phase"]] = float(before[-1]["theta_rad"])
     check = check_log(str(path))
     detail = (f"{check.ticks_checked} ticks checked" if check.ok else
               "; ".join(d.describe() for d in check.divergences) or "nothing checked")
-    return LoggedPick(phases, max(t["theta_rad"] for t in truth), lifted, check.ok, detail)
-
-
-def direct_pick(scenario: str = "yoga-90", robot: str = "default") -> dict[str, object]:
-    """The same scenario through the direct harness (``tiltd_sim.campaign.run_pick``)."""
-    from tiltd_sim.campaign import run_pick
-    from tiltd_sim.plant import load_scenario
-
-    from tiltd.robot import load_robot
-    return run_pick(load_robot(robot), load_scenario(scenario))
+    return LoggedPick(phases, max(t["theta_rad"] for t in truth), lifted, check.ok, detail,
+                      theta_at, dict(last) if last is not None else {})

@@ -1,34 +1,29 @@
-"""The paper's teleoperated pick, by key presses, in the simulator over zenoh.
+"""The paper's teleoperated pick, by key presses, in the simulator over zenoh: it succeeds.
 
-Two processes: ``tiltd run --lockstep`` (simulator, pick controller in its teleop wrapper,
-recording on) and ``tiltd teleop --script pick_by_hand.txt``: a slam by hand whose contact
-hands the motors to the operator, POS-T presses (motor 2 torque up, motor 1 position steps)
-that tilt the block, then the tuck and the lift by hand (the pick's tuck, its end handed back
-to the operator, the pick's lift and hold). Ground
-truth comes from the daemon's MCAP log (``/sim/truth``); the lift is asserted only when the
-direct harness lifts the same scenario (the tuck is another engineer's, in progress).
+Two processes: ``tiltd run --lockstep`` (simulator, default robot, the pick in its teleop
+wrapper, recording on) and ``tiltd teleop --script pick_by_hand.txt`` (loopback zenoh): a slam by
+hand whose contact hands the motors to the operator, POS-T presses (motor 2 torque, then motor 1
+position steps) that tilt the block, then the tuck and the lift by hand (the pick's tuck, its
+end handed back to the operator; the pick's lift from where the motors are, then its hold).
+Ground truth comes from the daemon's MCAP log (``/sim/truth``): the block must end lifted and
+held on the palm, and the log must replay bit for bit.
 """
 
 from __future__ import annotations
 
+import math
 import signal
 from pathlib import Path
 
 import pytest
 
 from tests.conftest import free_tcp_port
-from tests.teleop.pick_harness import (
-    SCRIPTS,
-    direct_pick,
-    read_pick_log,
-    run_teleop_pick,
-    start_daemon,
-)
+from tests.teleop.pick_harness import SCRIPTS, read_pick_log, run_teleop_pick, start_daemon
 
-KEY_PRESSES = 39      # phase slam, mode, 5 torque jogs, 30 position jogs, phase tuck, lift
-# The script's presses were worked out on the first design; the default robot (the scoop) ends
-# its tuck where the tail lies along the block, which the hand lift does not follow yet.
-HAND_ROBOT = "coaxial-press"
+# phase slam, mode, 5 torque jogs (w), 30 position jogs (down), phase tuck, phase lift
+KEY_PRESSES = 39
+HAND_ROBOT = "default"          # the scoop (tiltd/data/robots/default.toml)
+SCENARIO = "yoga-90"
 
 
 @pytest.mark.slow
@@ -40,12 +35,13 @@ def test_pick_by_hand_over_zenoh(tmp_path: Path) -> None:
     daemon = start_daemon(endpoint, "--set", "record.enabled=true",
                           "--set", f'record.dir="{tmp_path}"', "--set", "teleop.deadman_s=1.5",
                           "--set", "teleop.deadman_stop_s=10.0",
-                          "--set", f'robot.description="{HAND_ROBOT}"')
+                          "--set", f'robot.description="{HAND_ROBOT}"',
+                          "--set", f'sim.scenario="{SCENARIO}"')
     try:
         run = run_teleop_pick(endpoint, SCRIPTS / "pick_by_hand.txt", timeout_s=240,
                               wait_s=30)
         assert run.returncode == 0, (run.stdout, run.stderr[-3000:])
-        # the paper's count: key presses, plus take and release of control
+        # the paper's count: key presses, plus take and release of control; every one acked
         assert (run.sent, run.acked, run.refused) == (KEY_PRESSES + 2, KEY_PRESSES + 2, 0)
     finally:
         if daemon.poll() is None:
@@ -58,14 +54,14 @@ def test_pick_by_hand_over_zenoh(tmp_path: Path) -> None:
     phases = [p for p in pick.phases if p != "protective_stop"]
     assert phases[:7] == ["idle", "slam", "teleop", "tuck", "teleop", "lift", "hold"], \
         pick.phases
-    target = _planned_theta_rad("yoga-90")
     # the tilt by jogs: the campaign's rule for a tilt, 90 % of the planned angle in truth
-    assert pick.max_theta_rad >= 0.9 * target, (pick.max_theta_rad, target)
+    # when the operator tucks
+    target = _planned_theta_rad(SCENARIO)
+    assert pick.theta_at_rad["tuck"] >= 0.9 * target, \
+        (math.degrees(pick.theta_at_rad["tuck"]), math.degrees(target))
+    # the pick succeeds: in hold the block is off the table and the wall, on the palm, lifted
+    assert pick.lifted, pick.hold_truth
     assert pick.replay_ok, pick.replay_detail
-    if not pick.lifted:
-        # only a failure if the direct harness lifts the same scenario
-        assert not direct_pick("yoga-90", HAND_ROBOT)["success"], \
-            "the direct harness lifts this scenario; the teleop pick did not"
 
 
 def _planned_theta_rad(scenario_name: str) -> float:

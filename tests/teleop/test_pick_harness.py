@@ -52,3 +52,33 @@ def test_wait_phase_times_out_with_a_reason(tmp_path) -> None:  # type: ignore[n
             assert run.returncode == 1 and "phase 'hold' not reached" in run.stderr
             assert fake.phase == "tilt"
     asyncio.run(asyncio.wait_for(body(), 120))
+
+
+class _Telemetry:
+    """A stand-in client: ``latest_telemetry`` plays samples (t_ns, fastest |dq|) in order."""
+
+    def __init__(self, samples: list[tuple[int, float]]) -> None:
+        self.samples = list(samples)
+        self.served = 0
+
+    def latest_telemetry(self) -> dict[str, object] | None:
+        if not self.samples:
+            return None
+        t_ns, dq = self.samples.pop(0)
+        self.served += 1
+        return {"t_ns": t_ns, "motors": {"1": {"dq_rad_s": dq}, "2": {"dq_rad_s": -dq / 2}}}
+
+
+def test_wait_still_counts_the_daemons_clock() -> None:
+    from tiltd.teleop.script import ScriptError, execute
+    ms = 1_000_000
+    # moving, then still for 150 ms (not enough), a twitch, then still for 200 ms: done there
+    samples = ([(i * 10 * ms, 0.5) for i in range(5)]
+               + [(50 * ms + i * 10 * ms, 0.001) for i in range(16)] + [(210 * ms, 0.05)]
+               + [(220 * ms + i * 10 * ms, 0.001) for i in range(21)]
+               + [(430 * ms + i * 10 * ms, 0.001) for i in range(50)])
+    client = _Telemetry(samples)
+    assert execute(client, "wait still 5") is None  # type: ignore[arg-type]
+    assert client.served == 5 + 16 + 1 + 21          # returned at the 200 ms mark, not before
+    with pytest.raises(ScriptError, match="not still"):
+        execute(_Telemetry([(i * ms, 0.3) for i in range(30)]), "wait still 0.3")  # type: ignore[arg-type]

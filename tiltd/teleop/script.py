@@ -9,6 +9,8 @@ Grammar (``#`` starts a comment; blank lines are skipped)::
     pick [OBJECT] | abort | estop | release
     sleep SECONDS                   (heartbeats keep running)
     wait phase NAME [TIMEOUT_S]     poll status until its phase is NAME (default 30 s)
+    wait still [TIMEOUT_S] [FOR_S]  until telemetry shows every motor below 0.02 rad/s for
+                                    FOR_S (default 0.2 s) of the daemon's own clock
     status                          print the daemon's status reply
     expect ok|refused               the previous command's outcome must be this
 
@@ -51,6 +53,33 @@ def wait_phase(client: TeleopClient, phase: str, timeout_s: float = 30.0) -> Non
     raise ScriptError(f"phase {phase!r} not reached within {timeout_s:g} s (last: {seen!r})")
 
 
+STILL_RAD_S = 0.02        # "wait still": every motor slower than this ...
+
+
+def wait_still(client: TeleopClient, timeout_s: float = 30.0, for_s: float = 0.2) -> None:
+    """Wait until the telemetry shows the motors at rest (every ``|dq| < STILL_RAD_S``) for
+    ``for_s`` of the daemon's clock (telemetry ``t_ns``: virtual time in a lockstep run, so
+    the wait means the same on a slow machine). Raises ``ScriptError`` after ``timeout_s``
+    (wall clock)."""
+    deadline = time.monotonic() + timeout_s
+    since_ns: int | None = None
+    fastest = float("nan")
+    while time.monotonic() < deadline:
+        tel = client.latest_telemetry()
+        if tel is not None and tel.get("motors"):
+            fastest = max(abs(float(m["dq_rad_s"])) for m in tel["motors"].values())
+            t_ns = int(tel["t_ns"])
+            if fastest >= STILL_RAD_S:
+                since_ns = None
+            elif since_ns is None:
+                since_ns = t_ns
+            elif t_ns - since_ns >= for_s * 1e9:
+                return
+        time.sleep(0.01)
+    raise ScriptError(f"motors not still within {timeout_s:g} s (last fastest "
+                      f"{fastest:.3f} rad/s)")
+
+
 def execute(client: TeleopClient, line: str) -> Reply | None:
     """Run one line. Returns the reply (None for sleep/status/blank lines)."""
     words = shlex.split(line, comments=True)
@@ -80,6 +109,10 @@ def execute(client: TeleopClient, line: str) -> Reply | None:
             return None
         if verb == "wait" and args and args[0] == "phase":
             wait_phase(client, args[1], float(args[2]) if len(args) > 2 else 30.0)
+            return None
+        if verb == "wait" and args and args[0] == "still":
+            wait_still(client, float(args[1]) if len(args) > 1 else 30.0,
+                       float(args[2]) if len(args) > 2 else 0.2)
             return None
     except (IndexError, ValueError) as exc:
         raise ScriptError(f"bad arguments in {line.strip()!r}: {exc}") from None
