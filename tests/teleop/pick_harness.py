@@ -30,13 +30,19 @@ class PickRun:
     stderr: str
 
 
+def _pythonpath() -> str:
+    """This checkout first, then whatever the caller's PYTHONPATH held."""
+    rest = os.environ.get("PYTHONPATH", "")
+    return str(REPO) + (os.pathsep + rest if rest else "")
+
+
 def run_teleop_pick(endpoint: str, script: Path, robot: str = "palm",
                     timeout_s: float = 120.0, wait_s: float = 5.0) -> PickRun:
     proc = subprocess.run(
         [sys.executable, "-m", "tiltd", "teleop", "--connect", endpoint, "--robot", robot,
          "--script", str(script), "--wait", str(wait_s)],
         cwd=REPO, capture_output=True, text=True, timeout=timeout_s, check=False,
-        env={**os.environ, "PYTHONPATH": str(REPO)})
+        env={**os.environ, "PYTHONPATH": _pythonpath()})
     m = re.search(r"commands: (\d+) sent, (\d+) acked, (\d+) refused", proc.stdout)
     sent, acked, refused = (int(g) for g in m.groups()) if m else (0, 0, 0)
     return PickRun(proc.returncode, sent, acked, refused, proc.stdout, proc.stderr)
@@ -49,7 +55,7 @@ def start_daemon(endpoint: str, *extra: str) -> subprocess.Popen[str]:
          "--set", f'zenoh.listen=["{endpoint}"]', "--set", "record.enabled=false", *extra],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**{k: v for k, v in os.environ.items() if k != "TILTD_CONFIG"},
-             "PYTHONPATH": str(REPO)})
+             "PYTHONPATH": _pythonpath()})
 
 
 @dataclass(frozen=True)
