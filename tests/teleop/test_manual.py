@@ -346,3 +346,19 @@ def test_state_from_an_older_log_without_the_lift_fields(ctl: ManualController) 
     d = st.to_dict()
     del d["tucked"], d["lift_offset"]
     assert ManualState.from_dict(d) == st
+
+
+def test_hand_lift_after_the_picks_own_tuck(ctl: ManualController, pick: PickController) -> None:
+    from dataclasses import replace
+    # the autonomous pick in its tuck (not a hand tuck); the operator jogs, then lifts by hand
+    q0 = pick.tip_plan(0.0, 0.0)[1].q[0]
+    kw = {"q1": float(q0[1]), "q2": float(q0[0])}
+    st = start(ctl, **kw)
+    st = replace(st, inner=replace(st.inner, phase="tuck", stage="tip", t_phase_ns=0,
+                                   q_from=(float(q0[0]), float(q0[1]))))
+    st, outs = run(ctl, st, [None, "jog:m1_pos:+0.01", "lift"], t0=MS, **kw)
+    assert [o.phase for o in outs] == ["tuck", TELEOP, "lift"] and st.tucked
+    assert not refused(outs[2])
+    # a slam since: no tuck to lift from
+    st, outs = run(ctl, st, ["abort", "slam", "teleop", "lift"], t0=10 * MS, **kw)
+    assert outs[3].phase == TELEOP and "after a tuck" in refused(outs[3])[0]
