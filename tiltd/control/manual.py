@@ -24,7 +24,11 @@ Phase names by hand (``slam``, ``tilt``, ``tuck``, ``lift``, ``hold``, ``idle``,
 ``next``): the pick controller has no public command for them, so the wrapper hands back to it
 by giving its public step a :class:`ControllerState` in that phase, built the way the pick's own
 transitions build it (a hand ``slam`` is the pick's slam whose contact hands over to teleop;
-a hand ``tuck`` is the pick's tuck whose end hands over to teleop until ``lift``).
+a hand ``tuck`` is the pick's tuck whose end hands over to teleop until ``lift``). A hand
+``lift`` (after a tuck) is the pick's lift from where the motors are: as planned when its first
+reference is within one torque-limited step of them, else run in a frame shifted by the rest of
+the gap (``ManualState.lift_offset``: the pick sees its inputs' angles minus it, its references
+get it back), refused when that lift would leave the limits or hit the table or the wall.
 ``abort`` and ``estop`` always reach the pick's safe stops (from teleop: its ``stopping`` phase
 holding where the motors are, and its ``estop``).
 """
