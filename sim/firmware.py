@@ -16,7 +16,8 @@ The commanded output-shaft torque drives a :class:`~tiltd_sim.loads.Load` in fix
 Two ways to run: **lockstep** (``advance_to(t_ns)``, called from a VirtualClock advance hook:
 frames that arrived are handled at the current sim time, then physics steps to ``t_ns``;
 deterministic for a seed, as fast as the CPU allows) or **wall-clock** (``start()``: its own
-thread, blocking on the bus and stepping physics on ``time.monotonic_ns``).
+thread, blocking on the bus and stepping physics on ``time.monotonic_ns``; ``serve()``: the
+same loop in the calling thread, as the simulator process runs it).
 """
 
 from __future__ import annotations
@@ -252,16 +253,17 @@ class EmulatedMotors:
                                         name="tiltd-sim-firmware", daemon=True)
         self._thread.start()
 
-    def _run(self, time_ns: Callable[[], int]) -> None:
+    def _run(self, time_ns: Callable[[], int], lag_ns: int = 0) -> None:
         max_catch_up = 50  # steps; beyond that, drop time rather than spiral
         while not self._stop.is_set():
-            next_ns = self.t_ns + self._dt_ns
+            next_ns = self.t_ns + self._dt_ns + lag_ns
             if self._pending:
                 next_ns = min(next_ns, self._pending[0][0])
             wait_s = max(0.0, (next_ns - time_ns()) * 1e-9)
             msg = self.bus.recv(timeout=min(wait_s, 0.05))
             if msg is not None:
                 self.handle_message(msg)
+                self.poll()  # a tick's other frames, before a physics step delays them
             now = time_ns()
             steps = 0
             while self.t_ns + self._dt_ns <= now and steps < max_catch_up:
@@ -270,6 +272,19 @@ class EmulatedMotors:
             if self.t_ns + self._dt_ns <= now:
                 self.t_ns = now  # fell far behind (CPU starved): skip time, do not spiral
             self._send_due(now)
+
+    def serve(self, time_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        """Serve in the calling thread, paced to ``time_ns``, until :meth:`stop` or the bus
+        raises (the simulator process's main loop, ``tiltd_sim.serve.serve_process``).
+
+        Physics may lag the wall clock by up to one step: a due step waits for the next frame
+        (then runs right after the replies, as ``advance_to`` does inline) or for one more
+        step's time. Stepping on a fixed grid instead phase-locks with the daemon's 1 kHz
+        ticks: if the commands land during a step they wait for it every tick (measured here:
+        replies 300-700 us later)."""
+        self._stop.clear()
+        self.t_ns = time_ns()
+        self._run(time_ns, lag_ns=self._dt_ns)
 
     def stop(self) -> None:
         """Stop the wall-clock thread (if running)."""

@@ -17,12 +17,17 @@ How replies reach asyncio (``receive``):
   advance hook steps the emulated firmware, whose replies land synchronously in the virtual
   bus queue, and the bus drains again. Nothing depends on thread timing, so a lockstep run is
   deterministic for a seed.
+- ``"loop"`` (wall clock, a bus with ``fileno()`` that buffers frames itself, such as the
+  socketcand client the simulator process is reached with): the event loop watches the
+  descriptor (``add_reader``, no thread) and drains ``recv(0)`` on each wake-up (a Notifier
+  takes one frame per wake-up and would leave a tick's second reply in the client's buffer).
 - ``"auto"``: ``poll`` if the clock has ``add_advance_hook`` (a VirtualClock), else ``notify``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol, Self
@@ -75,8 +80,9 @@ class MotorBus:
             raise ConfigError("motor bus", "motors", "expected at least one motor")
         if receive == "auto":
             receive = "poll" if hasattr(clock, "add_advance_hook") else "notify"
-        if receive not in ("poll", "notify"):
-            raise ConfigError("motor bus", "receive", f"expected auto, poll or notify, got {receive!r}")
+        if receive not in ("poll", "notify", "loop"):
+            raise ConfigError("motor bus", "receive",
+                              f"expected auto, poll, notify or loop, got {receive!r}")
         self.can_bus = can_bus
         self.clock = clock
         self.reply_timeout_ns = reply_timeout_ns
@@ -99,6 +105,8 @@ class MotorBus:
                                   "is also a reply id on this bus")
         self._order = tuple(self.trackers.values())
         self._notifier: can.Notifier | None = None
+        self._reader_fd = -1                     # receive "loop": the watched descriptor
+        self._reader_error: BaseException | None = None
         self._reader: can.AsyncBufferedReader | None = None
         self.exchanges = 0
         self.started = False
@@ -129,7 +137,7 @@ class MotorBus:
                           is_extended_id=t.spec.profile.ids.extended)
         try:
             self.can_bus.send(msg)
-        except can.CanError as exc:
+        except (can.CanError, OSError) as exc:  # OSError: a TCP transport (socketcand) lost
             raise BusError(f"CAN send failed ({what}, {frame.cansend()}) on "
                            f"{self.can_bus.channel_info}: {exc}") from exc
         if self.frame_hook is not None:
@@ -163,6 +171,9 @@ class MotorBus:
             while (msg := self._recv_nowait()) is not None:
                 self._handle(msg, pending)
         else:
+            if self._reader_error is not None:
+                raise BusError(f"CAN receive failed on {self.can_bus.channel_info}: "
+                               f"{self._reader_error}") from self._reader_error
             assert self._reader is not None
             q = self._reader.buffer
             while not q.empty():
@@ -197,7 +208,22 @@ class MotorBus:
             self._handle(msg, pending)
             self._drain(pending)
 
+    def _on_readable(self) -> None:
+        """receive "loop": everything the bus has now into the reader's queue."""
+        assert self._reader is not None
+        try:
+            while (msg := self.can_bus.recv(timeout=0)) is not None:
+                self._reader.buffer.put_nowait(msg)
+        except (can.CanError, OSError) as exc:
+            self._reader_error = exc
+            asyncio.get_running_loop().remove_reader(self._reader_fd)
+            self._reader.buffer.put_nowait(can.Message(is_error_frame=True))  # wake _collect
+
     def _ensure_receiver(self) -> None:
+        if self.receive == "loop" and self._reader is None:
+            self._reader = can.AsyncBufferedReader()
+            self._reader_fd = self.can_bus.fileno()
+            asyncio.get_running_loop().add_reader(self._reader_fd, self._on_readable)
         if self.receive == "notify" and self._notifier is None:
             self._reader = can.AsyncBufferedReader()
             self._notifier = can.Notifier(self.can_bus, [self._reader], timeout=0.05,
@@ -315,6 +341,10 @@ class MotorBus:
         if self._notifier is not None:
             self._notifier.stop(timeout=1.0)
             self._notifier = None
+        if self._reader_fd >= 0:
+            with contextlib.suppress(Exception):
+                asyncio.get_running_loop().remove_reader(self._reader_fd)
+            self._reader_fd = -1
         if self._owns_bus:
             self.can_bus.shutdown()
 

@@ -18,11 +18,12 @@ Every unknown key and bad value fails with :class:`tiltd.errors.ConfigError` nam
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 import json
 import os
 import tomllib
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,7 @@ from tiltd.names import DEFAULT_ENDPOINT, DEFAULT_ROBOT
 ENV_PREFIX = "TILTD_"
 ENV_CONFIG_FILE = "TILTD_CONFIG"
 WAKE_MODES = ("sleep", "spin", "timerfd", "thread", "busy")
+SIM_RESPONDERS = ("process", "inline", "thread")
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,6 +50,8 @@ class CanSection:
     bitrate: int = 1_000_000
     reply_timeout_us: int = 700
     max_missed: int = 5
+    host: str = "127.0.0.1"        # interface "socketcand": the gateway's address ...
+    port: int = 0                  # ... and TCP port (0: the simulator process picks one)
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,7 +127,8 @@ class SimSection:
     scenario: str = "yoga-90"
     seed: int = 0
     lockstep: bool = False
-    responder: str = "inline"      # wall clock: "inline" (firmware on the loop) or "thread"
+    responder: str = "inline"      # wall clock: "inline" (firmware on the loop), "process"
+                                   # (own process, socketcand on loopback) or "thread"
     fault_motor: int = 0           # >0: this motor dies (stops answering) ...
     fault_after_s: float = 1.0     # ... this long into the run (fault-path checks)
 
@@ -445,14 +450,49 @@ def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
         fail("record.compression", f"expected zstd, lz4 or none, got {rec.compression!r}")
     if cfg.sim.plant not in ("palm", "inertia"):
         fail("sim.plant", f"expected palm or inertia, got {cfg.sim.plant!r}")
-    if cfg.sim.responder not in ("inline", "thread"):
-        fail("sim.responder", f"expected inline or thread, got {cfg.sim.responder!r}")
+    if cfg.sim.responder not in SIM_RESPONDERS:
+        fail("sim.responder", f"expected {', '.join(SIM_RESPONDERS)}, got {cfg.sim.responder!r}")
+    _check_socketcand(cfg, fail)
     if cfg.sim.fault_motor and cfg.sim.fault_motor not in ids:
         fail("sim.fault_motor", f"expected 0 or a configured motor id {ids}")
     if cfg.sim.fault_after_s < 0:
         fail("sim.fault_after_s", "expected >= 0")
     if cfg.sim.lockstep and not cfg.sim.enabled:
         fail("sim.lockstep", "lockstep needs sim.enabled = true (virtual time drives the sim)")
+
+
+def _check_socketcand(cfg: DaemonConfig, fail: Callable[[str, str], None]) -> None:
+    """``can.host`` / ``can.port``: a host name or address; with the simulator (its process
+    serves socketcand) a loopback address; a real gateway needs its port."""
+    host, port = cfg.can.host, cfg.can.port
+    if not host or any(c.isspace() for c in host):
+        fail("can.host", f"expected a host name or IP address, got {host!r}")
+    if not 0 <= port <= 65535:
+        fail("can.port", f"expected a TCP port 0..65535, got {port}")
+    if cfg.can.interface != "socketcand":
+        return
+    if cfg.sim.enabled:
+        if not _is_loopback(host):
+            fail("can.host", f"the simulator serves socketcand on loopback only: expected "
+                             f"127.0.0.1, ::1 or localhost, got {host!r}")
+        if cfg.sim.responder != "process" and not cfg.sim.lockstep:
+            fail("sim.responder", "can.interface = \"socketcand\" with the simulator needs "
+                                  "sim.responder = \"process\"")
+        if cfg.sim.lockstep:
+            fail("sim.lockstep", "lockstep runs the simulator in-process on the virtual bus: "
+                                 "expected can.interface = \"virtual\"")
+    elif port == 0:
+        fail("can.port", "expected the socketcand gateway's TCP port (1..65535; socketcand's "
+                         "default is 29536)")
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 # ---------------------------------------------------------------- output

@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import importlib
 import logging
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import can
+from can.interfaces.socketcand.socketcand import SocketCanDaemonBus
 from can.interfaces.virtual import VirtualBus
 
 from tiltd.bus import MotorBus
@@ -136,16 +138,91 @@ def _fault_hook(cfg: DaemonConfig, emu: Any, start_ns: int) -> Callable[[int], N
     return hook
 
 
+class _SocketcandClient(SocketCanDaemonBus):
+    """python-can's socketcand client, unchanged, plus its socket's descriptor (``fileno``)
+    so the motor bus can wait for replies on the event loop (receive ``"loop"``) instead of
+    through a Notifier thread, and a closed connection as an error instead of silence."""
+
+    def fileno(self) -> int:
+        return int(self._SocketCanDaemonBus__socket.fileno())  # type: ignore[attr-defined]
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg, filtered = super()._recv_internal(timeout)
+        if msg is None:
+            sock: socket.socket = self._SocketCanDaemonBus__socket  # type: ignore[attr-defined]
+            try:
+                if sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b"":
+                    raise can.CanOperationError(f"{self.channel_info}: the server closed "
+                                                "the connection")
+            except (BlockingIOError, InterruptedError):
+                pass                                  # no data yet: just nothing to read
+            except OSError as exc:
+                raise can.CanOperationError(f"{self.channel_info}: {exc}") from exc
+        return msg, filtered
+
+
+def _open_bus(cfg: DaemonConfig, specs: list[MotorSpec], clock: Clock,
+              host: str | None = None, port: int | None = None) -> MotorBus:
+    """The daemon's MotorBus on ``can.interface``; ``socketcand``: python-can's client to
+    ``host``:``port`` (default ``can.host``/``can.port``), replies read on the event loop."""
+    kwargs: dict[str, Any] = {"reply_timeout_ns": cfg.can.reply_timeout_us * 1000,
+                              "max_missed": cfg.can.max_missed}
+    if host is None and cfg.can.interface != "socketcand":
+        return MotorBus.open(cfg.can.interface, cfg.can.channel, cfg.can.bitrate, specs, clock,
+                             **kwargs)
+    host = host or cfg.can.host
+    port = cfg.can.port if port is None else port
+    try:
+        # tcp_tune: TCP_NODELAY (and QUICKACK): a tick's commands must not wait for Nagle
+        client = _SocketcandClient(channel=cfg.can.channel, host=host, port=port,
+                                   tcp_tune=True)
+    except (can.CanError, OSError, ValueError) as exc:
+        raise BusError(f"cannot open CAN bus socketcand:{cfg.can.channel} at {host}:{port}: "
+                       f"{exc}") from exc
+    return MotorBus(client, specs, clock, receive="loop", owns_bus=True, **kwargs)
+
+
+def _build_process(cfg: DaemonConfig, specs: list[MotorSpec], clock: Clock) -> Deployment:
+    """``sim.responder = "process"``: the simulator in a child process, the daemon on python-can's
+    socketcand client to it over loopback TCP (the code a socketcand CAN gateway would get)."""
+    from functools import partial
+
+    from tiltd_sim.remote import start_sim_process
+
+    if cfg.sim.fault_motor:
+        raise ConfigError("config", "sim.fault_motor",
+                          "fault injection needs sim.responder = \"inline\" or lockstep")
+    port = cfg.can.port if cfg.can.interface == "socketcand" else 0
+    remote = start_sim_process({s.motor_id: s.profile for s in specs},
+                               partial(build_load, cfg, specs), seed=cfg.sim.seed,
+                               channel=cfg.can.channel, host="127.0.0.1", port=port,
+                               rt_priority=(cfg.realtime.priority if cfg.realtime.sched_fifo
+                                            else 0))
+    try:
+        bus = _open_bus(cfg, specs, clock, host="127.0.0.1", port=remote.port)
+    except BusError:
+        remote.stop()
+        raise
+    log.info("simulated motors %s in process %d, socketcand on 127.0.0.1:%d channel %s",
+             [s.motor_id for s in specs], remote.pid, remote.port, cfg.can.channel)
+    return Deployment(bus, [bus.close, remote.stop], remote)
+
+
 def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
     """The MotorBus for ``cfg`` (plus the simulator when enabled) and what closes them."""
     specs = motor_specs(cfg)
     closers: list[Callable[[], Any]] = []
     emu: Any = None
     if cfg.sim.enabled:
-        if cfg.can.interface != "virtual":
+        process = cfg.sim.responder == "process" and not isinstance(clock, VirtualClock)
+        if cfg.can.interface != "virtual" and not (process and cfg.can.interface == "socketcand"):
             raise ConfigError("config", "sim.enabled",
-                              f"the simulator needs can.interface = \"virtual\", got "
+                              f"the simulator needs can.interface = \"virtual\" (or "
+                              f"\"socketcand\" with sim.responder = \"process\"), got "
                               f"{cfg.can.interface!r} (set sim.enabled = false on the robot)")
+        if process:
+            return _build_process(cfg, specs, clock)
+
         from tiltd_sim.firmware import EmulatedMotors
 
         sim_bus = _SimVirtualBus(channel=cfg.can.channel)
@@ -201,9 +278,7 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
         closers.insert(0, bus.close)
         return Deployment(bus, closers, emu)
     try:
-        bus = MotorBus.open(cfg.can.interface, cfg.can.channel, cfg.can.bitrate, specs, clock,
-                            reply_timeout_ns=cfg.can.reply_timeout_us * 1000,
-                            max_missed=cfg.can.max_missed)
+        bus = _open_bus(cfg, specs, clock)
     except BusError:
         for close in reversed(closers):
             close()

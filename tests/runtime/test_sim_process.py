@@ -1,0 +1,304 @@
+"""The simulator in its own process (``sim.responder = "process"``): the socketcand server bus
+against python-can's client, the daemon on the wall clock against the child, ground truth
+through shared memory, the child's life tied to the parent's, config errors, and the plant's
+vectorized contact forces. No timing thresholds: late replies are allowed (generous limits)."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import can
+import mujoco
+import numpy as np
+import pytest
+from can.interfaces.socketcand.socketcand import SocketCanDaemonBus
+from tiltd_sim.remote import SimProcessError, start_sim_process
+from tiltd_sim.socketcand import PeerGone, SocketcandServerBus
+
+from tiltd.config import load_config
+from tiltd.errors import ConfigError
+from tiltd.runtime.clock import WallClock
+from tiltd.runtime.daemon import EXIT_OK, Daemon, Extras
+from tiltd.runtime.deploy import build_load, build_motors, motor_specs
+from tiltd.runtime.scheduler import TickRecord
+from tiltd.runtime.sdnotify import Notifier
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _serve_pair(channel: str = "tiltd-test") -> tuple[SocketcandServerBus, SocketCanDaemonBus]:
+    server = SocketcandServerBus(channel=channel)
+    failed: list[BaseException] = []
+
+    def accept() -> None:
+        try:
+            server.accept(10.0)
+        except BaseException as exc:  # noqa: BLE001 - re-raised below
+            failed.append(exc)
+
+    t = threading.Thread(target=accept, daemon=True)
+    t.start()
+    client = can.Bus(interface="socketcand", channel=channel, host="127.0.0.1",
+                     port=server.port, tcp_tune=True)
+    t.join(10.0)
+    assert not t.is_alive() and not failed, failed
+    return server, client
+
+
+def test_socketcand_server_round_trips_frames_with_python_cans_client() -> None:
+    server, client = _serve_pair()
+    try:
+        out = [can.Message(arbitration_id=0x001, data=bytes([1, 2, 0xFF]), is_extended_id=False),
+               can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False),
+               can.Message(arbitration_id=0x1ABCDEF0, data=bytes(range(8)),
+                           is_extended_id=True)]
+        for msg in out:
+            client.send(msg)
+        got = [server.recv(5.0) for _ in out]
+        for sent, msg in zip(out, got):
+            assert msg is not None
+            assert (msg.arbitration_id, msg.is_extended_id, bytes(msg.data)) == (
+                sent.arbitration_id, sent.is_extended_id, bytes(sent.data))
+        for msg in out:                     # and back: the server's frames to the client
+            server.send(msg)
+        back = [client.recv(5.0) for _ in out]
+        for sent, msg in zip(out, back):
+            assert msg is not None
+            assert (msg.arbitration_id, msg.is_extended_id, bytes(msg.data)) == (
+                sent.arbitration_id, sent.is_extended_id, bytes(sent.data))
+        assert server.recv(0.05) is None and server.malformed == 0
+        client.shutdown()
+        with pytest.raises(PeerGone):
+            server.recv(5.0)
+    finally:
+        server.shutdown()
+
+
+def test_socketcand_server_listens_on_loopback_only() -> None:
+    with pytest.raises(ValueError, match="loopback"):
+        SocketcandServerBus(host="0.0.0.0")
+
+
+def test_daemon_with_the_process_responder_on_the_wall_clock() -> None:
+    cfg = load_config(environ={}, overrides=[
+        'sim.responder="process"', 'sim.plant="palm"', "record.enabled=false",
+        "zenoh.enabled=false", "control.stop_ramp_s=0.05",
+        # a loaded 2-core machine may answer late; this test is about the wiring, not timing
+        "can.max_missed=100000", "control.max_consecutive_overruns=100000"])
+    seen: dict[str, Any] = {"ticks": 0, "answered": 0, "modes": [], "truth_q": [], "pid": None}
+    daemon: Daemon
+
+    def sink(r: TickRecord) -> None:
+        seen["ticks"] += 1
+        if r.motors:
+            seen["answered"] += 1
+        if seen["ticks"] % 100 == 50:
+            sim = daemon.deployment.sim
+            seen["pid"] = sim.pid
+            seen["modes"].append(daemon.deployment.sim_motor_mode())
+            truth = sim.load.truth()
+            seen["truth_q"].append((truth["q_rad"], {m: s.q_rad for m, s in r.motors.items()}))
+
+    daemon = Daemon(cfg, notifier=Notifier({}), extras=Extras(sinks=[sink]),
+                    install_signals=False)
+    code = asyncio.run(asyncio.wait_for(daemon.run(2.0), 120))
+    assert code == EXIT_OK, daemon.error
+    dep = daemon.deployment
+    sim = dep.sim
+    assert seen["ticks"] > 100 and seen["answered"] > 100
+    assert all(st["replies"] > 100 for st in dep.bus.stats().values())
+    # the child's own firmware state: in motor mode during the run, out of it after the stop
+    assert seen["modes"] and all(m == {1: True, 2: True} for m in seen["modes"])
+    assert dep.sim_motor_mode() == {1: False, 2: False}
+    assert daemon.report()["exit"]["sim_motor_mode"] == {1: False, 2: False}
+    # the child exited cleanly when the daemon stopped
+    assert not sim.alive() and sim.process.returncode == 0
+    # truth: the plant's values (its joint angles are what the encoders report)
+    assert seen["truth_q"] and set(sim.load.motor_ids) == {1, 2}
+    for q_truth, q_motor in seen["truth_q"]:
+        for i, m in enumerate(sim.load.motor_ids):     # truth's q_rad is in the plant's order
+            assert q_truth[i] == pytest.approx(q_motor[m], abs=0.02)
+    truth = sim.load.truth()
+    assert truth["t_s"] > 1.0 and isinstance(truth["on_table"], bool)
+    x, z, theta = sim.load.object_pose()
+    assert truth["object_m"] == [x, z] and truth["theta_rad"] == theta
+    assert len(sim.load.obj.corners_body_m()) >= 3
+    assert sim.snapshots > 1000       # one snapshot per physics step
+
+
+def test_the_truth_proxy_has_the_plants_keys_and_values() -> None:
+    cfg = load_config(environ={}, overrides=['sim.plant="palm"'])
+    specs = motor_specs(cfg)
+    plant = build_load(cfg, specs)
+    remote = start_sim_process({s.motor_id: s.profile for s in specs},
+                               partial(build_load, cfg, specs))
+    try:
+        got = remote.load.truth()      # nobody connected: the plant as built, not stepped
+        want = plant.truth()
+        assert set(got) == set(want)
+        for key, value in want.items():
+            if isinstance(value, float) and math.isnan(value):
+                assert math.isnan(got[key])
+            elif isinstance(value, list):
+                assert got[key] == pytest.approx([float(v) for v in value])
+            else:
+                assert got[key] == pytest.approx(value)
+        assert remote.load.object_pose() == pytest.approx(plant.object_pose())
+        assert remote.motor_modes() == {1: False, 2: False}
+    finally:
+        remote.stop()
+    assert not remote.alive()
+    assert remote.load.truth()["t_s"] == 0.0     # still readable after the stop
+
+
+def test_a_child_that_fails_to_start_says_why() -> None:
+    cfg = load_config(environ={}, overrides=['sim.scenario="no-such-scenario"'])
+    specs = motor_specs(cfg)
+    with pytest.raises(SimProcessError) as info:
+        start_sim_process({s.motor_id: s.profile for s in specs},
+                          partial(build_load, cfg, specs), start_timeout_s=60)
+    assert "ConfigError" in str(info.value) and "no-such-scenario" in str(info.value)
+
+
+_PARENT = textwrap.dedent("""
+    import sys, time, can
+    from functools import partial
+    from tiltd.config import load_config
+    from tiltd.runtime.deploy import build_load, motor_specs
+    from tiltd_sim.remote import start_sim_process
+    cfg = load_config(environ={}, overrides=['sim.plant="inertia"'])
+    specs = motor_specs(cfg)
+    r = start_sim_process({s.motor_id: s.profile for s in specs}, partial(build_load, cfg, specs))
+    if sys.argv[1] == "connected":
+        bus = can.Bus(interface="socketcand", channel="tiltd-sim", host="127.0.0.1",
+                      port=r.port)
+    print(r.pid, flush=True)
+    time.sleep(120)
+""")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return False
+    return "State:\tZ" not in state
+
+
+@pytest.mark.parametrize("stage", ["listening", "connected"])
+def test_the_child_dies_when_the_parent_is_killed(stage: str) -> None:
+    parent = subprocess.Popen([sys.executable, "-c", _PARENT, stage], cwd=REPO,
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert parent.stdout is not None
+        line = parent.stdout.readline()        # the parent prints once the child listens
+        assert line.strip().isdigit(), line
+        child = int(line)
+        assert _alive(child)
+        parent.kill()
+        parent.wait(10)
+        end = time.monotonic() + 20
+        while _alive(child) and time.monotonic() < end:
+            time.sleep(0.05)
+        assert not _alive(child), f"sim process {child} outlived its parent"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait(10)
+
+
+def test_socketcand_gateway_by_config_uses_python_cans_client() -> None:
+    server = SocketcandServerBus(channel="can0")
+    t = threading.Thread(target=server.accept, args=(10.0,), daemon=True)
+    t.start()
+    try:
+        cfg = load_config(environ={}, overrides=[
+            "sim.enabled=false", 'can.interface="socketcand"', 'can.channel="can0"',
+            'can.host="127.0.0.1"', f"can.port={server.port}"])
+        dep = build_motors(cfg, WallClock())
+        t.join(10.0)
+        assert isinstance(dep.bus.can_bus, SocketCanDaemonBus)
+        assert dep.bus.receive == "loop" and dep.sim is None
+        asyncio.run(asyncio.wait_for(dep.bus.close(), 5))
+        with pytest.raises(PeerGone):
+            server.recv(5.0)
+    finally:
+        server.shutdown()
+
+
+@pytest.mark.parametrize(("sets", "key"), [
+    (['sim.responder="fork"'], "sim.responder"),
+    (['can.interface="socketcand"', 'can.host="192.168.1.20"'], "can.host"),
+    (['can.host="no such host"'], "can.host"),
+    (["can.port=70000"], "can.port"),
+    (["sim.enabled=false", 'can.interface="socketcand"'], "can.port"),
+    (['can.interface="socketcand"', 'sim.responder="inline"'], "sim.responder"),
+    (['can.interface="socketcand"', "sim.lockstep=true"], "sim.lockstep"),
+])
+def test_config_errors_name_the_key(sets: list[str], key: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_config(environ={}, overrides=sets)
+    assert info.value.key == key
+
+
+def test_fault_injection_stays_inline_or_lockstep() -> None:
+    cfg = load_config(environ={}, overrides=['sim.responder="process"', "sim.fault_motor=1"])
+    with pytest.raises(ConfigError) as info:
+        build_motors(cfg, WallClock())
+    assert info.value.key == "sim.fault_motor"
+
+
+def _contacts_by_loop(plant: Any) -> dict[str, tuple[float, Any]]:
+    """The plant's contact forces as the loop over mj_contactForce gave them (reference)."""
+    out: dict[str, tuple[float, Any]] = {"A": (0.0, None), "B": (0.0, None), "C": (0.0, None)}
+    f6 = np.zeros(6)
+    for i in range(plant.data.ncon):
+        con = plant.data.contact[i]
+        g1, g2 = int(con.geom1), int(con.geom2)
+        if plant._g_obj not in (g1, g2):
+            continue
+        other = g2 if g1 == plant._g_obj else g1
+        key = "A" if other == plant._g_floor else "B" if other == plant._g_wall else "C"
+        mujoco.mj_contactForce(plant.model, plant.data, i, f6)
+        fn = abs(float(f6[0]))
+        prev, pos = out[key]
+        if fn > prev:
+            pos = np.array([con.pos[0], con.pos[2]])
+        out[key] = (prev + fn, pos)
+    return out
+
+
+def test_vectorized_contact_forces_equal_mj_contact_force() -> None:
+    cfg = load_config(environ={}, overrides=['sim.plant="palm"'])
+    plant = build_load(cfg, motor_specs(cfg))
+    assert plant.model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    rng = np.random.default_rng(1)
+    f6 = np.zeros(6)
+    seen_contacts = 0
+    for _ in range(400):
+        plant.step({1: float(rng.normal(0, 2)), 2: float(rng.normal(0, 2))}, 0.001)
+        found = plant._object_forces()
+        want = _contacts_by_loop(plant)
+        got = plant._contacts()
+        for k in "ABC":
+            assert got[k][0] == want[k][0]               # identical sums, not just close
+            assert (got[k][1] is None) == (want[k][1] is None)
+            if want[k][1] is not None:
+                assert np.array_equal(got[k][1], want[k][1])
+        if found is None:
+            continue
+        for i in range(plant.data.ncon):                 # efc_force row = mj_contactForce[0]
+            mujoco.mj_contactForce(plant.model, plant.data, i, f6)
+            assert found[1][i] == abs(f6[0])
+            seen_contacts += 1
+    assert seen_contacts > 100
