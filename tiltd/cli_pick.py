@@ -74,6 +74,12 @@ def _robot_check(args: argparse.Namespace) -> int:
         print(f"  corner tuck: face on D for {rep.tuck_reach_deg:.0f} of {rep.tuck_turn_deg:.0f} deg"
               f", tail under the object {rep.tail_under_mm:.0f} mm (centre of mass "
               f"{rep.com_from_d_mm:.0f} mm from D)")
+        if rep.tuck_flush:
+            print(f"  tuck stops flush after {rep.tuck_stop_deg:.0f} deg at theta "
+                  f"{rep.tuck_end_theta_deg:.1f} deg; lowest palm point "
+                  f"{rep.tuck_min_table_clearance_mm:+.1f} mm over the table")
+            print(f"  lift start: tail support {rep.lift_margin_mm:+.1f} mm inside the tip "
+                  f"(worst +-20 % friction draw: {rep.lift_margin_worst_mm:+.1f} mm)")
         print(f"  table clearance {rep.min_table_clearance_mm:.1f} mm, linkage "
               f"{rep.min_linkage_margin_deg:.0f} deg from a dead point")
         for p in rep.problems:

@@ -6,8 +6,9 @@ import json
 import math
 
 import numpy as np
+import pytest
 
-from tiltd.control.design import check_design
+from tiltd.control.design import check_design, lift_support_margin
 from tiltd.control.estimator import estimate_tilt
 from tiltd.control.geometry import SceneGeometry
 from tiltd.control.plan import PickPlanner
@@ -63,3 +64,36 @@ def test_estimator_recovers_theta_and_delta_along_the_planned_tilt() -> None:
         assert th == np.float64(th)
         assert abs(th - tilt.theta_rad[i]) < 1e-4
         assert abs(delta - d0 * (1 - tilt.sigma[i])) < 1e-4
+
+
+def test_check_follows_the_default_robots_own_tuck_and_reports_the_lift_start() -> None:
+    # the default robot's [pick] tuning: a 130 deg corner tuck stopped flush, not the
+    # check's plain 100 deg turn
+    rep = check_design(load_robot("default"), get_object("yoga-block"), math.pi / 2)
+    assert rep.tuck_flush and rep.tuck_turn_deg == pytest.approx(130.0, abs=0.01)
+    assert rep.tuck_reach_deg == rep.tuck_turn_deg
+    assert 90.0 < rep.tuck_stop_deg < rep.tuck_turn_deg
+    assert 45.0 < rep.tuck_end_theta_deg < 60.0
+    assert rep.tail_under_mm > rep.com_from_d_mm
+    # the catalogue frictions leave the tail's support inside the tip ...
+    assert rep.lift_margin_mm > 0.0
+    assert rep.lift_margin_worst_mm < rep.lift_margin_mm
+    # ... and the tuck's planned scrape of the table is reported, not hidden
+    assert rep.tuck_min_table_clearance_mm < 0.0
+    assert any("into the table" in p for p in rep.problems), rep.problems
+    json.dumps(rep.to_dict())
+
+
+def test_lift_support_margin_grows_with_palm_friction_and_a_longer_tail() -> None:
+    geom = SceneGeometry(get_object("yoga-block"))
+    th = math.radians(53.0)
+    base = lift_support_margin(geom, th, 0.045, 0.45, 0.75)
+    assert lift_support_margin(geom, th, 0.045, 0.45, 0.95) > base       # more palm friction
+    assert lift_support_margin(geom, th, 0.045, 0.30, 0.75) > base       # less wall friction
+    assert lift_support_margin(geom, th, 0.035, 0.45, 0.75) == pytest.approx(base + 0.010)
+    # inside its friction cone the tail alone carries it: no wall force, support at the
+    # centre of mass's projection on the bottom edge
+    flat = lift_support_margin(geom, math.radians(20.0), 0.0, 0.4, 0.8)
+    com = np.array(geom.obj.com_m)
+    c, s = math.cos(math.radians(20.0)), math.sin(math.radians(20.0))
+    assert flat == pytest.approx(com[0] - com[1] * s / c, abs=1e-9)

@@ -101,13 +101,21 @@ class PickController:
             try:
                 self.tip_path, _ = self.planner.corner_tuck(
                     q_end, self.theta_target, self.theta_target - self.p.corner_lower_rad,
-                    self.p.corner_turn_rad)
+                    self.p.corner_turn_rad, bump_rad=self.p.corner_bump_rad)
                 self.tuck_style = "corner"
                 self.corner_press = self.planner.corner_press.copy()
                 if self.p.corner_stop_flush:
                     k, _ = scoop.flush_index(self.kin, self.geom, self.tip_path)
                     self.tip_path = scoop.cut(self.tip_path, k)
                     self.corner_press = self.corner_press[:len(self.tip_path.sigma)]
+                    if self.p.flush_theta_rad > 0.0:
+                        # then the object tilted on in the corner, the tail flush under it
+                        slide = scoop.flush_slide(self.kin, self.geom, self.tip_path.q[-1],
+                                                  float(self.tip_path.theta_rad[-1]),
+                                                  self.p.flush_theta_rad)
+                        self.tip_path = scoop.join(self.tip_path, slide, 0.15)
+                        self.corner_press = np.r_[self.corner_press, np.full(
+                            len(slide.sigma) - 1, self.corner_press[-1])]
             except PlanningError as exc:
                 self.tuck_note = str(exc)
                 if self.p.tuck_style == "corner":

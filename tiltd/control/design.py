@@ -10,12 +10,21 @@ rolling tilt and finds the end-of-tilt pose (corner D on the arc). Then the two 
   must cross that normal (reported: where, and at what angle). With the pin J at the arc centre
   OJ always passes through the centre, so this holds trivially for any pose, and the Y-on-OJ
   distance is then just |OY| sin(angle OJ, OY) -- not a condition on the design any more.
-- Corner-following tuck (what the controller runs): can the palm turn the whole tuck
-  (``TUCK_TURN_DEG``) with its working face kept on D, D sliding from the arc onto the tail,
-  the pin staying on its crank circle? That is a finite-angle condition the instantaneous one
-  above does not settle. Reported: how far the turn gets, and how much of the tail ends up under
-  the object against the distance from D to the object's centre of mass (the lift needs the
-  tail under it).
+- Corner-following tuck (what the controller runs), as this robot's ``[pick]`` tuning asks for
+  it (turn, tilt change, stop where the tail lies flush along the bottom; without a tuning the
+  defaults: ``TUCK_TURN_DEG`` with the tilt dropping ``TUCK_LOWER_DEG``): can the palm turn
+  with its working face kept on D, D sliding from the arc onto the tail, the pin staying on its
+  crank circle? That is a finite-angle condition the instantaneous one above does not settle.
+  Reported: how far the turn gets, the table and wall clearance along it, and how much of the
+  tail ends up under the object against the distance from D to the object's centre of mass
+  (the lift needs the tail under it).
+- The start of the lift (a flush tuck end only): the object lies on the tail at the tuck's end
+  tilt, steeper than the palm's friction cone, held by the wall. Quasi-statically (the
+  object's corner on the wall sliding up, its friction pointing down; the least wall force that
+  stops it sliding down the tail), the tail's normal force must act between the tail's tip and
+  D; :func:`lift_support_margin` says how far inside the tail (beyond the tip) it acts. A
+  negative margin: the object pivots about the tip and stands up against the wall. Reported for
+  the catalogue frictions and for the worst +-20 % draw (support +20 %, palm -20 %).
 
 It says what is wrong and what would fix it, and checks joint limits, table/wall clearance and
 the linkage's distance from a dead point along the way.
@@ -30,7 +39,8 @@ from typing import Any
 import numpy as np
 
 from tiltd.control.geometry import ObjectLike, SceneGeometry
-from tiltd.control.plan import PickPlanner
+from tiltd.control.phases import PickParams
+from tiltd.control.plan import PickPlanner, face_sigma
 from tiltd.errors import PlanningError
 from tiltd.kinematics import Kinematics, arc_point
 from tiltd.robot import RobotDescription
@@ -59,8 +69,14 @@ class DesignReport:
     oj_normal_angle_deg: float = float("nan")   # angle between OJ and that normal
     tuck_turn_deg: float = TUCK_TURN_DEG        # the corner-following tuck asked for ...
     tuck_reach_deg: float = float("nan")        # ... and how far it gets with the face on D
+    tuck_flush: bool = False                    # ... stopped where the tail lies along the bottom
+    tuck_stop_deg: float = float("nan")         # ... after this much of the turn
+    tuck_end_theta_deg: float = float("nan")    # object tilt at the end of the tuck
+    tuck_min_table_clearance_mm: float = float("nan")
     tail_under_mm: float = float("nan")         # tail beyond D at the end of the tuck
     com_from_d_mm: float = float("nan")         # D to the object's centre of mass, along its bottom
+    lift_margin_mm: float = float("nan")        # lift_support_margin, catalogue frictions
+    lift_margin_worst_mm: float = float("nan")  # same, support friction +20 %, palm -20 %
     min_table_clearance_mm: float = float("nan")
     min_linkage_margin_deg: float = float("nan")
     problems: list[str] = field(default_factory=list)
@@ -131,7 +147,7 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
     rep.rotate_about_y = bool(rep.icr_offset_mm <= 1000 * ICR_TOLERANCE_M)
     rep.icr_offset_mm = float(rep.icr_offset_mm)
     rep.y_icr_offset_mm = float(rep.y_icr_offset_mm)
-    _tuck_check(rep, planner, q_end, th_end, obj)
+    _tuck_check(rep, planner, q_end, th_end, obj, robot)
     if not rep.rotate_about_y and not rep.tuck_reach_deg >= TUCK_TURN_DEG:
         n = np.array([-oj[1], oj[0]])
         side = float((c_world - kin.o) @ n)
@@ -146,15 +162,56 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
     return rep
 
 
+def lift_support_margin(geom: SceneGeometry, theta_rad: float, tip_from_a_m: float,
+                        mu_support: float, mu_palm: float) -> float:
+    """Quasi-static support margin (m) of an object lying flush on the tail at tilt
+    ``theta_rad``, its top corner on the wall, the tail's tip ``tip_from_a_m`` from corner A
+    along the bottom edge (the tail runs from there to beyond D).
+
+    Forces on the object (per unit weight): gravity; the tail's normal force N_t and friction
+    F_t (|F_t| <= mu_palm N_t) acting at distance u_c from A along the bottom; the wall's
+    normal force N_B at the top corner with friction mu_support N_B pointing down the wall (the
+    corner slides up as the palm turns the tail tip up). With the least N_B >= 0 that keeps
+    the object from sliding down the tail, u_c follows from the moment balance about A; the
+    margin is u_c - tip_from_a_m (positive: the tail carries it; negative: no tail point can,
+    the object pivots about the tip). -inf if no wall force holds it.
+    """
+    c, s = math.cos(theta_rad), math.sin(theta_rad)
+    rot_m = np.array([[c, -s], [s, c]])
+    t = np.array([c, s])                      # A -> D
+    n = np.array([-s, c])                     # into the object from the bottom edge
+    r_b = rot_m @ geom.corners_body[3]        # top-left corner (on the wall), from A
+    r_g = rot_m @ np.asarray(geom.obj.com_m, dtype=float)
+    wn = geom.wall_normal
+    down = np.array([wn[1], -wn[0]])          # along the wall, downwards
+    w = wn + mu_support * down                # wall force per unit N_B
+    g = np.array([0.0, -1.0])
+
+    def cross(a: np.ndarray, b: np.ndarray) -> float:
+        return float(a[0] * b[1] - a[1] * b[0])
+
+    for nb in np.linspace(0.0, 5.0, 2001):
+        f = g + nb * w
+        n_t, f_t = -float(f @ n), -float(f @ t)
+        if n_t > 0.0 and abs(f_t) <= mu_palm * n_t:
+            u_c = -(cross(r_g, g) + nb * cross(r_b, w)) / n_t
+            return float(u_c - tip_from_a_m)
+    return float("-inf")
+
+
 def _tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray, th_end: float,
-                obj: ObjectLike) -> None:
-    """The corner-following tuck from the end of tilt: reach, tail under the object."""
+                obj: ObjectLike, robot: RobotDescription) -> None:
+    """The corner-following tuck from the end of tilt, as the robot's [pick] tuning runs it:
+    reach, clearance, tail under the object, and the support margin at the start of the lift."""
+    from tiltd.control import scoop
     palm = planner.palm
-    turn = math.radians(TUCK_TURN_DEG)
+    p = scoop.apply_tuning(PickParams(), robot)
+    turn = p.corner_turn_rad
+    rep.tuck_turn_deg = math.degrees(turn)
     rep.com_from_d_mm = 1000 * (obj.bottom_m - obj.com_m[0])
     try:
-        path, sig = planner.corner_tuck(q_end, th_end, th_end - math.radians(TUCK_LOWER_DEG),
-                                        turn)
+        path, sig = planner.corner_tuck(q_end, th_end, th_end - p.corner_lower_rad, turn,
+                                        bump_rad=p.corner_bump_rad)
     except PlanningError as exc:
         msg = str(exc)
         rep.tuck_reach_deg = float(msg.split(" deg into")[0].split()[-1]) if " deg into" in msg \
@@ -164,13 +221,62 @@ def _tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray, th_e
                          "reaches and the face can follow D round the turn (README, The pick, "
                          "The tuck; tiltd/data/robots/corner-tuck.toml passes this part)")
         return
-    rep.tuck_reach_deg = TUCK_TURN_DEG
+    rep.tuck_reach_deg = rep.tuck_turn_deg
+    rep.tuck_stop_deg = rep.tuck_turn_deg
+    if p.corner_stop_flush:
+        k, _ = scoop.flush_index(planner.kin, planner.geom, path)
+        rep.tuck_stop_deg = rep.tuck_turn_deg * float(path.sigma[k])
+        path, sig = scoop.cut(path, k), sig[:k + 1]
+        rep.tuck_flush = True
+        if p.flush_theta_rad > 0.0:
+            try:
+                slide = scoop.flush_slide(planner.kin, planner.geom, path.q[-1],
+                                          float(path.theta_rad[-1]), p.flush_theta_rad)
+            except PlanningError as exc:
+                rep.problems.append(f"tuck, flush slide: {exc}")
+                return
+            path = scoop.join(path, slide, 0.15)
+            pose = planner.kin.fk(path.q[-1])
+            sig = np.r_[sig, face_sigma(palm, pose.local(planner.geom.corner_d(
+                float(path.theta_rad[-1]))))]
+    rep.tuck_end_theta_deg = math.degrees(float(path.theta_rad[-1]))
+    from tiltd.kinematics import outline
+    out = outline(palm)
+    rep.tuck_min_table_clearance_mm = 1000 * min(
+        float(min(planner.kin.fk(q).point(v)[1] for v in out)) for q in path.q)
     arc_len = palm.arc_radius_m * (palm.arc_to_rad - palm.arc_from_rad)
     rep.tail_under_mm = 1000 * (palm.tail_length_m - max(0.0, float(sig[-1]) - arc_len))
-    rep.problems.extend(p for p in planner.check(path, skip_object=True)
-                        if "table" in p or "wall" in p)
+    found = planner.check(path, skip_object=True)
+    rep.problems.extend(p for p in found if "wall" in p)
+    table = [p for p in found if "table" in p]
+    if table:
+        rep.problems.append(
+            f"corner tuck: the palm passes {-rep.tuck_min_table_clearance_mm:.1f} mm into the "
+            f"table ({table[0].split(':')[0]} .. {table[-1].split(':')[0].split()[-1]}: the "
+            "tail swinging through vertical under D)"
+            if rep.tuck_min_table_clearance_mm < 0.0 else
+            f"corner tuck: the palm comes within {rep.tuck_min_table_clearance_mm:.1f} mm of "
+            "the table")
+        rep.fixes.append("a shorter tail, or a linkage that holds the pin higher while the tail "
+                         "swings through vertical (the pin is near the bottom of its crank "
+                         "circle there)")
     if rep.tail_under_mm < rep.com_from_d_mm:
         rep.problems.append(f"corner tuck ends with {rep.tail_under_mm:.0f} mm of tail under the "
                             f"object, its centre of mass {rep.com_from_d_mm:.0f} mm from D: the "
                             "lift would tip it off")
         rep.fixes.append("a longer tail, or a linkage whose tuck leaves D nearer the tail's start")
+    if rep.tuck_flush:
+        th = float(path.theta_rad[-1])
+        tip = obj.bottom_m - rep.tail_under_mm / 1000
+        rep.lift_margin_mm = 1000 * lift_support_margin(planner.geom, th, tip, obj.mu_support,
+                                                        obj.mu_palm)
+        rep.lift_margin_worst_mm = 1000 * lift_support_margin(
+            planner.geom, th, tip, 1.2 * obj.mu_support, 0.8 * obj.mu_palm)
+        if not rep.lift_margin_worst_mm > 0.0:
+            rep.problems.append(
+                f"lift start: the tail's support acts {rep.lift_margin_worst_mm:+.1f} mm from its "
+                f"tip with support friction +20 % and palm friction -20 % (catalogue values: "
+                f"{rep.lift_margin_mm:+.1f} mm): the object would pivot about the tip")
+            rep.fixes.append(f"a tail about {max(1.0, -rep.lift_margin_worst_mm + 1.0):.0f} mm "
+                             "longer beyond D at the tuck's end (check the tuck's table "
+                             "clearance), or a tuck that ends at a lower tilt")

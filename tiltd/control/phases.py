@@ -48,6 +48,9 @@ class PickParams:
     corner_tuck_s: float = 4.0                     # ... in this long
     corner_press_tau_nm: float = 0.0               # ... the crank pressing the face on D
     corner_stop_flush: bool = False                # end it where the tail lies along the bottom
+    corner_bump_rad: float = 0.0                   # tilt change mid-turn (bump * sin(pi s))
+    flush_theta_rad: float = 0.0                   # > 0: after the flush stop, tilt the object
+                                                   # to this with the tail kept flush under it
     tuck_s: float = 3.0
     tuck_turn_rad: float = math.radians(55.0)      # first tuck: palm turn about Y ...
     tuck_press_tau_nm: float = 0.8                 # ... with the crank still pressing

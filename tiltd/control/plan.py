@@ -250,10 +250,11 @@ class PickPlanner:
         return JointPath("approach", sig, np.array(qs), np.zeros(len(sig)))
 
     def corner_tuck(self, q_start: np.ndarray, theta0: float, theta1: float, turn_rad: float,
-                    n: int = 120) -> tuple[JointPath, np.ndarray]:
+                    n: int = 120, bump_rad: float = 0.0) -> tuple[JointPath, np.ndarray]:
         """Turn the palm by ``-turn_rad`` (outwards) keeping its working face on corner D, while
-        the object's tilt goes from ``theta0`` to ``theta1``: D slides along the face (arc, then
-        tail). Returns the path and D's face arc length at each sample; ``self.corner_press``
+        the object's tilt goes from ``theta0`` to ``theta1`` (plus ``bump_rad * sin(pi s)``,
+        s in [0, 1] along the turn; negative: lower mid-turn, where the tail swings through
+        vertical under D): D slides along the face (arc, then tail). Returns the path and D's face arc length at each sample; ``self.corner_press``
         keeps, per sample, the sign of crank motor motion that presses the face into D.
 
         Raises:
@@ -269,7 +270,7 @@ class PickPlanner:
         lam = np.linspace(0.0, 1.0, n)
         for s in lam:
             phi = pose0.phi_rad - s * turn_rad
-            th = theta0 + s * (theta1 - theta0)
+            th = theta0 + s * (theta1 - theta0) + bump_rad * math.sin(math.pi * s)
             d = self.geom.corner_d(th)
             r = rot(phi)
 
