@@ -4,13 +4,16 @@ Runs ``tiltd run`` as a subprocess once per wake mode, one after the other (neve
 time), each for ``--duration`` seconds on the wall clock against the in-process emulated
 motors, and prints from each run's ``--stats-json``: tick lateness median / p99 / p99.9 / max,
 ticks later than 1 ms, overruns, compute per tick (controller + sinks) median / p99, the
-batched exchange (including the emulated firmware, inline) median / p99, and the process's CPU.
+batched exchange (including the emulated firmware when inline; the round trip to the simulator
+process with ``sim.responder = "process"``) median / p99, and the process's CPU (``tree``: with
+the simulator process's).
 The first mode is the one measured; ``sleep`` (a plain ``asyncio.sleep`` to each deadline,
 no tail) is the baseline, and ratios against it are printed.
 
     python bench/bench_loop.py                       # 60 s timerfd+150 us tail vs 60 s sleep
     python bench/bench_loop.py --duration 10 --modes timerfd:150,timerfd:50,spin:200,thread:150,busy:0,sleep:0
     python bench/bench_loop.py --set realtime.sched_fifo=true --set realtime.switch_interval_us=100
+    python bench/bench_loop.py --set 'sim.responder="process"'   # the simulator in its own process
 """
 
 from __future__ import annotations
@@ -18,10 +21,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import socket
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -37,8 +42,16 @@ def _cpu_jiffies() -> tuple[int, int, int]:
     return user + nice + system + irq + softirq, steal, total
 
 
+def _children_cpu_s() -> float:
+    """CPU seconds of this script's waited-for children and theirs (the daemon and the
+    simulator process it reaps)."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def run_mode(mode: str, spin_us: int, duration_s: float, sets: list[str]) -> dict[str, Any]:
     busy0, steal0, total0 = _cpu_jiffies()
+    tree0, wall0 = _children_cpu_s(), time.monotonic()
     with tempfile.TemporaryDirectory() as tmp:
         stats = Path(tmp) / "stats.json"
         cmd = [sys.executable, "-m", "tiltd", "run", "--duration", str(duration_s),
@@ -57,6 +70,9 @@ def run_mode(mode: str, spin_us: int, duration_s: float, sets: list[str]) -> dic
             raise SystemExit(f"{mode}: tiltd run failed ({out.returncode}):\n{out.stderr[-3000:]}")
         result: dict[str, Any] = json.loads(stats.read_text())
     busy1, steal1, total1 = _cpu_jiffies()
+    # daemon + simulator process (sim.responder = "process"), start-up included
+    result["tree_cpu_percent"] = round(
+        100 * (_children_cpu_s() - tree0) / max(time.monotonic() - wall0, 1e-9), 1)
     ncpu = os.cpu_count() or 1
     span = max(total1 - total0, 1)
     # Machine load during the run, in cores: everything busy minus this daemon's own share.
@@ -74,7 +90,8 @@ def row(name: str, r: dict[str, Any]) -> str:
     return (f"{name:<14} {r['ticks']:>7} {lat['p50']:>7.0f} {lat['p99']:>7.0f} "
             f"{lat['p999']:>7.0f} {lat['max']:>8.0f} {r['late_over_1ms']:>6} {r['overruns']:>6} "
             f"{comp['p50']:>6.0f} {comp['p99']:>6.0f} {ex['p50']:>6.0f} {ex['p99']:>6.0f} "
-            f"{r['cpu_percent']:>6.1f} {r['machine']['others_cores']:>6.2f} "
+            f"{r['cpu_percent']:>6.1f} {r['tree_cpu_percent']:>6.1f} "
+            f"{r['machine']['others_cores']:>6.2f} "
             f"{r['machine']['steal_percent']:>5.1f}")
 
 
@@ -95,10 +112,11 @@ def main() -> int:
     results: dict[str, dict[str, Any]] = {}
     head = (f"{'wake:spin_us':<14} {'ticks':>7} {'p50':>7} {'p99':>7} {'p99.9':>7} {'max':>8} "
             f"{'>1ms':>6} {'overr':>6} {'cmp50':>6} {'cmp99':>6} {'ex50':>6} {'ex99':>6} "
-            f"{'cpu%':>6} {'others':>6} {'steal':>5}")
+            f"{'cpu%':>6} {'tree%':>6} {'others':>6} {'steal':>5}")
     print(f"tiltd loop benchmark: {args.duration:.0f} s per mode at 1 kHz, simulated motors; "
-          f"lateness/compute/exchange in us; cpu in % of one core; others: cores used by other "
-          f"processes meanwhile; steal: % of CPU time the hypervisor took; "
+          f"lateness/compute/exchange in us; cpu in % of one core; tree: the daemon plus the "
+          f"simulator process (sim.responder = \"process\"), start-up included; others: cores "
+          f"used by other processes meanwhile; steal: % of CPU time the hypervisor took; "
           f"overrides {args.sets}")
     print(head)
     for mode, spin in modes:

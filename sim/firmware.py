@@ -269,6 +269,7 @@ class EmulatedMotors:
             while self.t_ns + self._dt_ns <= now and steps < max_catch_up:
                 self.step()
                 steps += 1
+                self.poll()  # catching up (CPU starved): frames still answered between steps
             if self.t_ns + self._dt_ns <= now:
                 self.t_ns = now  # fell far behind (CPU starved): skip time, do not spiral
             self._send_due(now)

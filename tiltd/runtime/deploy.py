@@ -192,6 +192,11 @@ def _build_process(cfg: DaemonConfig, specs: list[MotorSpec], clock: Clock) -> D
     if cfg.sim.fault_motor:
         raise ConfigError("config", "sim.fault_motor",
                           "fault injection needs sim.responder = \"inline\" or lockstep")
+    if cfg.realtime.switch_interval_us == 0:
+        # The loop gives the GIL up while it waits for the child's replies; a busy recorder
+        # or zenoh thread may then keep it up to the default 5 ms switch interval.
+        log.warning("sim.responder = process: set realtime.switch_interval_us (about 100) or "
+                    "replies may wait for the GIL behind the daemon's other threads")
     port = cfg.can.port if cfg.can.interface == "socketcand" else 0
     remote = start_sim_process({s.motor_id: s.profile for s in specs},
                                partial(build_load, cfg, specs), seed=cfg.sim.seed,
