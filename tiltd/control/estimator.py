@@ -30,8 +30,10 @@ def estimate_tilt(kin: Kinematics, geom: SceneGeometry, q: np.ndarray | tuple[fl
                   ) -> tuple[float, float, bool]:
     """(theta, delta, valid) for motor angles ``q``.
 
-    The side is tangent to the arc at C, so theta = c + phi - pi where c is the contact's
-    normal angle on the arc and phi the palm angle (FK). The contact c follows from C lying on
+    The side is tangent to the arc at C, so theta = c + phi - pi - gamma where c is the
+    contact's normal angle on the arc, phi the palm angle (FK) and gamma the body-frame angle
+    of the side's outward normal (0 for a rectangle; for a trapezoid whose top overhangs, such
+    as the frustum, -atan(overhang / height): the side is not perpendicular to the bottom). The contact c follows from C lying on
     the object's side with the object's corners on the supports; near the start of tilt that
     condition alone is ill-conditioned (the palm barely moves as theta changes), so the
     estimate also uses rolling without slipping from the slam contact (c0 = X, delta0):
@@ -47,13 +49,13 @@ def estimate_tilt(kin: Kinematics, geom: SceneGeometry, q: np.ndarray | tuple[fl
     phi = pose.phi_rad
 
     def resid(c: float) -> np.ndarray:
-        th = c + phi - math.pi
-        d, t, _ = geom.side_frame(max(th, 0.0))
+        th = geom.theta_from_palm_normal(c + phi)
+        d, t, _ = geom.side_frame(max(th, geom.theta_min_rad))
         delta = d0 - rho * (c - c0)
         p = pc + rho * np.array([math.cos(c + phi), math.sin(c + phi)])
         return p - (d + delta * t)
 
-    c = max(c0, theta_guess_rad - phi + math.pi)
+    c = max(c0, geom.palm_normal_at(theta_guess_rad) - phi)
     for _ in range(iterations):
         r = resid(c)
         h = 1e-6
@@ -65,7 +67,7 @@ def estimate_tilt(kin: Kinematics, geom: SceneGeometry, q: np.ndarray | tuple[fl
         c += max(-0.2, min(0.2, step))
         if abs(step) < 1e-8:
             break
-    th = max(0.0, c + phi - math.pi)
+    th = max(geom.theta_min_rad, geom.theta_from_palm_normal(c + phi))
     # delta where C really is along the side (slip included), given theta
     d, t, _ = geom.side_frame(th)
     p_c = pc + rho * np.array([math.cos(c + phi), math.sin(c + phi)])

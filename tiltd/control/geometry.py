@@ -82,17 +82,37 @@ class SceneGeometry:
         self.side_len = float(np.hypot(side[0], side[1]))
         self.side_dir_body = side / self.side_len                      # D -> top-right
         self.side_normal_body = np.array([side[1], -side[0]]) / self.side_len   # outward
+        # angle of that outward normal in the body frame: 0 for a rectangle, -atan(d / h) for
+        # a trapezoid whose top overhangs (the frustum); in the scene it is theta + this
+        self.side_normal_angle_body_rad = float(math.atan2(self.side_normal_body[1],
+                                                           self.side_normal_body[0]))
         self.wall_normal = np.array([math.sin(self.alpha), -math.cos(self.alpha)])  # into room
 
     def pose(self, theta_rad: float, lift_m: float = 0.0) -> ObjectPose:
-        """Object pose at tilt theta touching the wall, corner A ``lift_m`` above the table
-        (0: on it; the object can also be wedged between wall and palm with A free)."""
+        """Object pose at tilt theta touching the wall, its lowest corner ``lift_m`` above the
+        table (0: on it; the object can also be wedged between wall and palm, lifted).
+
+        For theta >= 0 the lowest corner is A; for theta < 0 (the object turned clockwise,
+        which a trapezoid whose top overhangs can do until its wall-side edge lies on the wall:
+        see :attr:`theta_min_rad`) it is D. Any convex polygon works the same way: lowest
+        corner on the table, the corner nearest the wall on the wall."""
         c, s = math.cos(theta_rad), math.sin(theta_rad)
         n = self.wall_normal
-        best = min((c * p[0] - s * p[1]) * n[0] + (s * p[0] + c * p[1]) * n[1]
-                   for p in self.corners_body)
-        ax = (self.gap - best - lift_m * n[1]) / n[0]
-        return ObjectPose(ax, lift_m, theta_rad)
+        pts = [(c * p[0] - s * p[1], s * p[0] + c * p[1]) for p in self.corners_body]
+        az = lift_m - min(z for _, z in pts)
+        best = min(x * n[0] + z * n[1] for x, z in pts)
+        ax = (self.gap - best - az * n[1]) / n[0]
+        return ObjectPose(ax, az, theta_rad)
+
+    @property
+    def theta_min_rad(self) -> float:
+        """The least tilt the object can take on the supports: 0, or, when its wall-side edge
+        (A to the top-left corner) leans away from the wall at rest (a trapezoid whose top
+        overhangs, or a wall leaning over the object), the negative tilt at which that edge
+        lies flat on the wall (the object turned clockwise about D)."""
+        edge = self.corners_body[3] - self.corners_body[0]
+        edge_ang = math.atan2(edge[1], edge[0])          # > pi/2 when the top overhangs
+        return min(0.0, self.alpha - edge_ang)
 
     def corner_d(self, theta_rad: float, lift_m: float = 0.0) -> np.ndarray:
         """Bottom-right corner D (the end of the palm-side edge) in the scene."""
@@ -105,6 +125,17 @@ class SceneGeometry:
         r = np.array([[c, -s], [s, c]])
         return (self.corner_d(theta_rad, lift_m), r @ self.side_dir_body,
                 r @ self.side_normal_body)
+
+    def theta_from_palm_normal(self, normal_world_rad: float) -> float:
+        """The tilt at which the palm-side edge is tangent to a palm whose outward normal at
+        the contact points along ``normal_world_rad`` (the edge's own outward normal is the
+        opposite one): theta = normal - pi - the edge normal's body angle."""
+        return normal_world_rad - math.pi - self.side_normal_angle_body_rad
+
+    def palm_normal_at(self, theta_rad: float) -> float:
+        """The inverse of :meth:`theta_from_palm_normal`: the palm's outward normal angle
+        (scene) tangent to the palm-side edge at tilt ``theta_rad``."""
+        return theta_rad + math.pi + self.side_normal_angle_body_rad
 
     def contact_c(self, theta_rad: float, delta_m: float) -> np.ndarray:
         d, t, _ = self.side_frame(theta_rad)

@@ -4,7 +4,8 @@ Each phase becomes a ``JointPath``: motor angles sampled along a path parameter 
 [0, 1]; the controller runs a Ruckig time law along sigma. Paths come from the object model
 and the robot's kinematics only:
 
-- tilt: the object rolling without slipping on the arc from X to Y (``tilt_rolling``).
+- tilt: the object rolling without slipping on the arc from its contact at rest (X) towards Y
+  (``tilt_rolling``).
 - tuck, corner-following (``corner_tuck``): the palm turns outwards while its working face stays
   on the object's corner D, D sliding from the arc onto the tail; the crank angle at each step
   is where the pin's circle allows that contact. Possible for the whole turn only on a robot
@@ -207,22 +208,26 @@ class PickPlanner:
         return self._q_from(j, phi, q_ref), th
 
     def tilt_rolling(self, delta0: float, q_ref: np.ndarray | None = None) -> JointPath:
-        """The tilt as the object rolls on the arc without slipping: the contact runs from X
-        (``delta0`` up the side) to the arc point that meets corner D (delta = 0); the
-        linkage decides theta at each step.
+        """The tilt as the object rolls on the arc without slipping: the contact runs from
+        where the arc touches the upright object ``delta0`` up its side (X for the object the
+        robot was laid out for; on another object the linkage puts the contact elsewhere on
+        the arc) to the arc point that meets corner D (delta = 0); the linkage decides theta
+        at each step. Starting from X regardless put the first pose at a tilt the object at
+        rest does not have (-14 deg for the beverage container on the default robot).
 
         Raises:
             PlanningError: the pin leaves its crank circle or the tilt is not monotonic.
         """
         p = self.palm
-        c_end = p.x_normal_rad + delta0 / self.rho
+        _, c_start = self.tilt_pose(0.0, delta0, q_ref, p.x_normal_rad)
+        c_end = c_start + delta0 / self.rho
         if c_end > p.arc_to_rad:
             raise PlanningError("delta0 rolls past the end of the arc")
         sig = np.linspace(0.0, 1.0, self.n)
         qs, ths = [], []
         th, q_prev = 0.0, q_ref
         for s in sig:
-            c = p.x_normal_rad + s * (c_end - p.x_normal_rad)
+            c = c_start + s * (c_end - c_start)
             q, th = self.rolling_pose(c, delta0 * (1.0 - s), th, q_prev)
             qs.append(q)
             ths.append(th)
