@@ -22,6 +22,9 @@ from tiltd.codec.types import MotorCommand
 from tiltd.control.controller import PickController
 from tiltd.control.phases import PickParams
 from tiltd.control.types import ControllerInputs, MotorSample
+from tiltd.mechanics.force_closure import Friction
+from tiltd.mechanics.modes import classify
+from tiltd.mechanics.objects import ObjectProfile
 from tiltd.robot import RobotDescription
 
 PEAK_TORQUE_NM = 18.0
@@ -166,6 +169,21 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     }
 
 
+def initial_tilt_mode(obj: Any, support_angle_rad: float, delta_m: float) -> dict[str, object]:
+    """The planner's initial tilting mode (paper, Sec. Mechanics) of the upright object with
+    the palm ``delta_m`` up its side, catalogue frictions: which way it can start to tilt and
+    whether quasi-statically it can (``tiltd.mechanics.modes.classify``; ``palm_force_n``
+    None: no palm force starts a three-contact tilt); {} for an object that is not a
+    catalogue profile."""
+    if not isinstance(obj, ObjectProfile):
+        return {}
+    fr = Friction(obj.mu_support, obj.mu_support, obj.mu_palm)
+    out = classify(obj, support_angle_rad, fr, delta_m).to_dict()
+    # strict JSON: no palm force balances gravity -> null
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in out.items()}
+
+
 def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams, trials: int,
                  seed: int, spread: Randomization | None = None, obj: Any = None,
                  progress: Callable[[int, dict[str, Any]], None] | None = None
@@ -203,6 +221,8 @@ def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams
                      if not math.isnan(r["eot_error_ms"])])
     return {
         "object": base_obj.name, "mode": params.mode,
+        "initial_tilt_mode": initial_tilt_mode(base_obj, scenario.support_angle_rad,
+                                               params.delta0_m),
         "support_angle_deg": math.degrees(scenario.support_angle_rad), "seed": seed,
         "trials": trials, "successes": sum(r["success"] for r in records),
         "tilt_successes": sum(r["tilt_success"] for r in records),

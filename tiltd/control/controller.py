@@ -348,8 +348,13 @@ class PickController:
         elif done:
             reason = "end of tilt: ramp complete"
         if invalid > p.invalid_ticks_max:
-            st = self._go(st, t, "stopping", "lost load: no tangency for the estimate", events,
-                          q_from=tuple(q))
+            why = "lost load: no tangency for the estimate"
+            if st.theta_est < -math.radians(0.5):
+                # an overhanging object pushed low turns back until its wall side lies on the
+                # wall and wedges between wall and palm, lifted off the table
+                why += (f" (the object turned back towards the wall, theta "
+                        f"{math.degrees(st.theta_est):.1f} deg)")
+            st = self._go(st, t, "stopping", why, events, q_from=tuple(q))
             return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         if elapsed > p.timeout_tilt_s:
             st = self._go(st, t, "stopping", "tilt timeout", events, q_from=tuple(q))

@@ -1,0 +1,48 @@
+"""The beverage container (an inverted frustum) on the default robot at 90 deg: the tilt
+cannot start from the palm's contact 65 mm up its side, and the controller says why.
+
+The planner's mode analysis (paper, Sec. Mechanics) puts C below both images of B's friction
+cone ({B'1 B'2 C}): no palm force balances gravity in a three-contact tilt, and the two-contact
+wedge needs C above ~132 mm. In the plant the container turns back instead (clockwise, about
+D) until its wall side lies on the wall, and wedges there, off the table. These tests pin that
+behaviour so a change to it is seen; they assert what happens today, not what is wanted.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from tiltd_sim.campaign import initial_tilt_mode, run_pick
+from tiltd_sim.plant import Scenario
+
+from tiltd.control.phases import PickParams
+from tiltd.mechanics.objects import get_object
+from tiltd.robot import load_robot
+
+
+def test_mode_analysis_says_the_frustum_cannot_start_to_tilt_and_the_yoga_block_can() -> None:
+    bev = initial_tilt_mode(get_object("beverage-container"), math.pi / 2, 0.0652)
+    assert bev["mode"] == "{B'1 B'2 C}"
+    assert not bev["wedged"] and not bev["three_contact_feasible"]
+    assert bev["palm_force_n"] is None
+    assert bev["delta_b2_m"] > 0.13 > 0.0652
+    yoga = initial_tilt_mode(get_object("yoga-block"), math.pi / 2, 0.0652)
+    assert yoga["wedged"] and yoga["three_contact_feasible"]
+
+
+def test_frustum_turns_back_against_the_wall_and_the_tilt_stops_saying_so() -> None:
+    sc = Scenario("bev-90", "beverage-container", math.pi / 2)
+    r = run_pick(load_robot("default"), sc, PickParams(), max_s=6.0)
+    assert not r["success"] and r["final_phase"] == "stopped"
+    reasons = [e["reason"] for e in r["events"]]
+    stop = next(x for x in reasons if x.startswith("lost load"))
+    assert "turned back towards the wall" in stop, reasons
+    # ground truth: turned clockwise to (about) the angle where its wall side is flat on the
+    # wall, its palm side still on the palm, off the table
+    obj = get_object("beverage-container")
+    beta = math.atan2(obj.overhang_m, obj.height_m)
+    tr = r["truth_at_phase_start"]["stopping"]
+    assert tr["theta_rad"] == pytest.approx(-beta, abs=math.radians(0.5))
+    assert tr["on_palm"] and tr["force_a_n"] == 0.0
+    assert r["eot_detected_s"] is None
