@@ -108,7 +108,7 @@ def _own_scheduling(rt_priority: int) -> None:
 def serve_process(conn: Connection, shm_name: str, profiles: Mapping[int, FirmwareProfile],
                   load_factory: Callable[[], Any], seed: int, channel: str, host: str,
                   port: int, accept_timeout_s: float, rt_priority: int = 0) -> None:
-    """The simulator process's main (``tiltd_sim.remote.start_sim_process`` spawns it).
+    """The simulator process's main (``tiltd_sim.remote.start_sim_process`` starts it).
 
     Builds the load and the emulated firmware on a socketcand server, reports
     ``("ready", {port, layout, obj, has_truth})`` (or ``("error", text)``) on ``conn``, accepts
