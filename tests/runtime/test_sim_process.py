@@ -302,3 +302,46 @@ def test_vectorized_contact_forces_equal_mj_contact_force() -> None:
             assert found[1][i] == abs(f6[0])
             seen_contacts += 1
     assert seen_contacts > 100
+
+
+_WRITER = textwrap.dedent("""
+    import sys, time
+    import numpy as np
+    from multiprocessing import resource_tracker, shared_memory
+    from tiltd_sim.remote import SnapshotBuffer
+    shm = shared_memory.SharedMemory(name=sys.argv[1])
+    resource_tracker.unregister(shm._name, "shared_memory")
+    buf = SnapshotBuffer(shm, 500, owner=False)
+    v = np.zeros(500)
+    end = time.monotonic() + float(sys.argv[2])
+    while time.monotonic() < end:
+        v[:] = v[0] + 1.0
+        buf.write(v)
+    buf.close()
+""")
+
+
+def test_snapshots_read_across_processes_are_never_torn() -> None:
+    from tiltd_sim.remote import SnapshotBuffer
+
+    shm = SnapshotBuffer.create()
+    buf = SnapshotBuffer(shm, 500, owner=True)
+    writer = subprocess.Popen([sys.executable, "-c", _WRITER, shm.name, "1.5"], cwd=REPO)
+    try:
+        end = time.monotonic() + 30
+        while buf.written < 100 and time.monotonic() < end:
+            time.sleep(0.001)
+        assert buf.written >= 100, "the writer never wrote"
+        values = set()
+        for _ in range(20000):
+            snap = buf.read()
+            assert snap.min() == snap.max(), "a torn snapshot"   # one write's values only
+            values.add(float(snap[0]))
+        assert len(values) > 10                  # the reads saw the writer move on
+        writer.wait(30)
+        assert writer.returncode == 0
+    finally:
+        if writer.poll() is None:
+            writer.kill()
+            writer.wait(10)
+        buf.close()
