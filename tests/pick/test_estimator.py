@@ -19,7 +19,9 @@ from tiltd.kinematics import Kinematics
 from tiltd.mechanics.objects import get_object
 from tiltd.robot import load_robot
 
-ROBOT = load_robot("default")
+# the previous default (the scoop): the beverage container has a rolling tilt on it; on the
+# high-pin default its pin cannot stay on its crank circle for that tilt (no plan)
+ROBOT = load_robot("scoop")
 KIN = Kinematics(ROBOT)
 OBJECTS = ("yoga-block", "beverage-container")
 

@@ -1,5 +1,6 @@
-"""The beverage container (an inverted frustum) on the default robot at 90 deg: the tilt
-cannot start from the palm's contact 65 mm up its side, and the controller says why.
+"""The beverage container (an inverted frustum) at 90 deg: the tilt cannot start from the
+palm's contact 65 mm up its side, and the controller says why (on the scoop robot, the previous
+default, which has a rolling tilt for it; the high-pin default has none).
 
 The planner's mode analysis (paper, Sec. Mechanics) puts C below both images of B's friction
 cone ({B'1 B'2 C}): no palm force balances gravity in a three-contact tilt, and the two-contact
@@ -16,7 +17,9 @@ import pytest
 from tiltd_sim.campaign import initial_tilt_mode, run_pick
 from tiltd_sim.plant import Scenario
 
+from tiltd.control.controller import PickController
 from tiltd.control.phases import PickParams
+from tiltd.errors import ControlError
 from tiltd.mechanics.objects import get_object
 from tiltd.robot import load_robot
 
@@ -33,7 +36,7 @@ def test_mode_analysis_says_the_frustum_cannot_start_to_tilt_and_the_yoga_block_
 
 def test_frustum_turns_back_against_the_wall_and_the_tilt_stops_saying_so() -> None:
     sc = Scenario("bev-90", "beverage-container", math.pi / 2)
-    r = run_pick(load_robot("default"), sc, PickParams(), max_s=6.0)
+    r = run_pick(load_robot("scoop"), sc, PickParams(), max_s=6.0)
     assert not r["success"] and r["final_phase"] == "stopped"
     reasons = [e["reason"] for e in r["events"]]
     stop = next(x for x in reasons if x.startswith("lost load"))
@@ -46,3 +49,8 @@ def test_frustum_turns_back_against_the_wall_and_the_tilt_stops_saying_so() -> N
     assert tr["theta_rad"] == pytest.approx(-beta, abs=math.radians(0.5))
     assert tr["on_palm"] and tr["force_a_n"] == 0.0
     assert r["eot_detected_s"] is None
+
+
+def test_default_robot_has_no_tilt_plan_for_the_frustum() -> None:
+    with pytest.raises(ControlError, match="pin cannot reach its crank circle"):
+        PickController(load_robot("default"), get_object("beverage-container"), math.pi / 2)
