@@ -110,3 +110,10 @@ def test_commanded_torque_stays_within_rated(ctl: PickController) -> None:
     _, out = ctl.step(st, _inputs(0, (0.0, 0.0)))
     for c in out.commands.values():
         assert c.kp * abs(c.p_rad - 0.0) + abs(c.t_ff_nm) <= 6.9 + 1e-9
+
+
+def test_state_from_an_older_record_takes_defaults_for_newer_fields() -> None:
+    d = ControllerState(phase="tilt", ticks=7).to_dict()
+    del d["unloaded_ticks"]
+    st = ControllerState.from_dict(d)
+    assert st.phase == "tilt" and st.ticks == 7 and st.unloaded_ticks == 0

@@ -54,3 +54,15 @@ def test_frustum_turns_back_against_the_wall_and_the_tilt_stops_saying_so() -> N
 def test_default_robot_has_no_tilt_plan_for_the_frustum() -> None:
     with pytest.raises(ControlError, match="pin cannot reach its crank circle"):
         PickController(load_robot("default"), get_object("beverage-container"), math.pi / 2)
+
+
+def test_motion_tilt_stops_when_the_palm_leaves_the_object() -> None:
+    """In motion mode the palm follows its plan whatever the object does, so the encoders
+    keep giving a consistent tangency; the crank's torque shows the palm no longer presses."""
+    sc = Scenario("bev-90", "beverage-container", math.pi / 2)
+    r = run_pick(load_robot("scoop"), sc, PickParams(mode="motion"), max_s=6.0)
+    assert not r["success"] and r["final_phase"] == "stopped"
+    reasons = [e["reason"] for e in r["events"]]
+    assert any("the palm left the object" in x for x in reasons), reasons
+    assert r["eot_detected_s"] is None                  # no false end of tilt
+    assert not r["truth_at_phase_start"]["stopping"]["on_palm"]

@@ -309,8 +309,8 @@ class PickController:
             c0, d0 = self.contact_at_rest(q)
             st = self._go(st, t, "tilt", f"contact: torque residual {res:.2f} Nm, "
                           f"delta0 {1000 * d0:.1f} mm", events, q_from=tuple(q), stall_t_ns=t,
-                          stall_q=float(q[1]), invalid_ticks=0, contact0=(c0, d0),
-                          theta_est=0.0, delta_est=d0)
+                          stall_q=float(q[1]), invalid_ticks=0, unloaded_ticks=0,
+                          contact0=(c0, d0), theta_est=0.0, delta_est=d0)
             return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         if done:
             st = self._go(st, t, "stopping", "approach finished without contact", events,
@@ -327,7 +327,13 @@ class PickController:
         ref = (1.0 - w) * np.array(st.q_from) + w * self.tilt_path.at(s)
         dref = self.tilt_path.slope(s) * sv
         invalid = st.invalid_ticks
-        st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa)
+        # motion mode: the crank's position loop presses only while the object blocks the palm;
+        # the encoders alone cannot tell a palm that follows its plan in free air (the object
+        # left behind) from one that tilts the object, the crank's torque can
+        pressing = self.press_sign * inp.motors[self.crank_id].tau_nm
+        unloaded = (st.unloaded_ticks + 1 if p.mode == "motion" and s > 0.1
+                    and pressing < p.unload_fraction * p.press_tau_nm else 0)
+        st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa, unloaded_ticks=unloaded)
         # model-free backup: the palm motor stops following its ramp
         err = abs(ref[1] - q[1])
         if abs(q[1] - st.stall_q) > p.stall_progress_rad:
@@ -355,6 +361,11 @@ class PickController:
                 why += (f" (the object turned back towards the wall, theta "
                         f"{math.degrees(st.theta_est):.1f} deg)")
             st = self._go(st, t, "stopping", why, events, q_from=tuple(q))
+            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+        if unloaded > p.unload_ticks_max:
+            st = self._go(st, t, "stopping", f"lost load: the crank presses {pressing:.2f} Nm "
+                          f"of {p.press_tau_nm:.2f} (the palm left the object)", events,
+                          q_from=tuple(q))
             return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         if elapsed > p.timeout_tilt_s:
             st = self._go(st, t, "stopping", "tilt timeout", events, q_from=tuple(q))

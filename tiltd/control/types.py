@@ -75,6 +75,7 @@ class ControllerState:
     contact0: tuple[float, float] = (0.0, 0.0)   # arc angle and delta at the slam contact
     ticks: int = 0
     max_tau: tuple[float, float] = (0.0, 0.0)   # (crank, palm) peak |tau| so far
+    unloaded_ticks: int = 0                  # motion tilt: ticks the crank has not pressed
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -86,8 +87,10 @@ class ControllerState:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ControllerState:
         kw: dict[str, Any] = {}
-        for f in cls.__dataclass_fields__:  # type: ignore[attr-defined]
-            v = d[f]
+        fields = cls.__dataclass_fields__  # type: ignore[attr-defined]
+        for f in fields:
+            # a field added since the record was written takes its default
+            v = d[f] if f in d else fields[f].default
             kw[f] = tuple(v) if isinstance(v, list) else v
         return cls(**kw)
 
