@@ -75,7 +75,8 @@ class MotorBus:
     def __init__(self, can_bus: can.BusABC, motors: Sequence[MotorSpec], clock: Clock, *,
                  reply_timeout_ns: int = 700_000, max_missed: int = 5, receive: str = "auto",
                  fault_on_error_code: bool = True, start_attempts: int = 3,
-                 frame_hook: FrameHook | None = None, owns_bus: bool = False) -> None:
+                 frame_hook: FrameHook | None = None, owns_bus: bool = False,
+                 reply_spin_ns: int = 0) -> None:
         if not motors:
             raise ConfigError("motor bus", "motors", "expected at least one motor")
         if receive == "auto":
@@ -88,6 +89,7 @@ class MotorBus:
         self.reply_timeout_ns = reply_timeout_ns
         self.max_missed = max_missed
         self.receive = receive
+        self.reply_spin_ns = reply_spin_ns        # receive "loop": busy-poll replies this long
         self.fault_on_error_code = fault_on_error_code
         self.start_attempts = start_attempts
         self.frame_hook = frame_hook
@@ -196,6 +198,13 @@ class MotorBus:
             return
         assert self._reader is not None
         q = self._reader.buffer
+        if self.receive == "loop" and self.reply_spin_ns > 0:
+            # busy-poll the socket for a while instead of sleeping in epoll: no wake-up
+            # latency for replies that come soon (costs CPU; the loop thread owns the bus)
+            end = min(deadline_ns, self.clock.now_ns() + self.reply_spin_ns)
+            while pending and self.clock.now_ns() < end:
+                self._on_readable()
+                self._drain(pending)
         while pending:
             remaining_ns = deadline_ns - self.clock.now_ns()
             if remaining_ns <= 0:

@@ -52,6 +52,7 @@ class CanSection:
     max_missed: int = 5
     host: str = "127.0.0.1"        # interface "socketcand": the gateway's address ...
     port: int = 0                  # ... and TCP port (0: the simulator process picks one)
+    reply_spin_us: int = 0         # socketcand: busy-poll replies this long before sleeping
 
 
 @dataclass(frozen=True, slots=True)
@@ -414,6 +415,9 @@ def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
         fail("control.spin_us", f"expected 0 <= spin_us, less than the period ({period_us:.0f} us)")
     if cfg.can.reply_timeout_us >= period_us:
         fail("can.reply_timeout_us", f"expected less than the period ({period_us:.0f} us)")
+    if not 0 <= cfg.can.reply_spin_us <= cfg.can.reply_timeout_us:
+        fail("can.reply_spin_us", f"expected 0 <= reply_spin_us <= can.reply_timeout_us "
+                                  f"({cfg.can.reply_timeout_us}), got {cfg.can.reply_spin_us}")
     if c.hold_kp < 0 or c.hold_kd < 0:
         fail("control.hold_kp", "expected gains >= 0")
     if c.watchdog_s < 0:

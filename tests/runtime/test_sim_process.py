@@ -92,7 +92,7 @@ def test_socketcand_server_listens_on_loopback_only() -> None:
 def test_daemon_with_the_process_responder_on_the_wall_clock() -> None:
     cfg = load_config(environ={}, overrides=[
         'sim.responder="process"', 'sim.plant="palm"', "record.enabled=false",
-        "zenoh.enabled=false", "control.stop_ramp_s=0.05",
+        "zenoh.enabled=false", "control.stop_ramp_s=0.05", "can.reply_spin_us=300",
         # a loaded 2-core machine may answer late; this test is about the wiring, not timing
         "can.max_missed=100000", "control.max_consecutive_overruns=100000"])
     seen: dict[str, Any] = {"ticks": 0, "answered": 0, "modes": [], "truth_q": [], "pid": None}
@@ -134,6 +134,7 @@ def test_daemon_with_the_process_responder_on_the_wall_clock() -> None:
     assert truth["object_m"] == [x, z] and truth["theta_rad"] == theta
     assert len(sim.load.obj.corners_body_m()) >= 3
     assert sim.snapshots > 1000       # one snapshot per physics step
+    assert dep.bus.receive == "loop" and dep.bus.reply_spin_ns == 300_000
 
 
 def test_the_truth_proxy_has_the_plants_keys_and_values() -> None:
@@ -241,6 +242,7 @@ def test_socketcand_gateway_by_config_uses_python_cans_client() -> None:
     (['can.interface="socketcand"', 'can.host="192.168.1.20"'], "can.host"),
     (['can.host="no such host"'], "can.host"),
     (["can.port=70000"], "can.port"),
+    (["can.reply_spin_us=800"], "can.reply_spin_us"),
     (["sim.enabled=false", 'can.interface="socketcand"'], "can.port"),
     (['can.interface="socketcand"', 'sim.responder="inline"'], "sim.responder"),
     (['can.interface="socketcand"', "sim.lockstep=true"], "sim.lockstep"),

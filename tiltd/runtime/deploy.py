@@ -179,7 +179,8 @@ def _open_bus(cfg: DaemonConfig, specs: list[MotorSpec], clock: Clock,
     except (can.CanError, OSError, ValueError) as exc:
         raise BusError(f"cannot open CAN bus socketcand:{cfg.can.channel} at {host}:{port}: "
                        f"{exc}") from exc
-    return MotorBus(client, specs, clock, receive="loop", owns_bus=True, **kwargs)
+    return MotorBus(client, specs, clock, receive="loop", owns_bus=True,
+                    reply_spin_ns=cfg.can.reply_spin_us * 1000, **kwargs)
 
 
 def _build_process(cfg: DaemonConfig, specs: list[MotorSpec], clock: Clock) -> Deployment:
