@@ -180,6 +180,14 @@ def evaluate(base: RobotDescription, obj: Any, x: dict[str, float], *,
     j0 = kin.pin_world(approach.q[-1])
     perp = np.array([-(j0[1] - kin.o[1]), j0[0] - kin.o[0]]) / kin.l1
     out["press_cos"] = abs(float(perp @ geom.side_frame(0.0)[2]))
+    # the side's normal force at C per Nm of crank torque along the tilt (the motion-force
+    # tilt presses with a constant crank torque: a longer crank squeezes less per Nm)
+    per_nm = []
+    for q, th in zip(tilt.q, tilt.theta_rad, strict=True):
+        j = kin.pin_world(q)
+        u = np.array([-(j[1] - kin.o[1]), j[0] - kin.o[0]]) / kin.l1
+        per_nm.append(1.0 / (kin.l1 * max(1e-6, abs(float(u @ geom.side_frame(float(th))[2])))))
+    out["squeeze_n_per_nm"] = float(min(per_nm))
     turn = math.radians(x["turn_deg"])
     try:
         path, sig = planner.corner_tuck(tilt.q[-1], th_end, th_end - math.radians(x["lower_deg"]),
@@ -249,8 +257,10 @@ def draw_margins(base: RobotDescription, obj: Any, x: dict[str, float], trials: 
     return out
 
 
-def robot_toml(base_text: str, robot: RobotDescription, x: dict[str, float]) -> str:
-    """``base_text`` (a robot file) with the candidate's numbers substituted, line by line."""
+def robot_toml(base_text: str, robot: RobotDescription, x: dict[str, float],
+               press: tuple[float, float] | None = None) -> str:
+    """``base_text`` (a robot file) with the candidate's numbers substituted, line by line;
+    ``press``: (press_tau_nm, corner_press_tau_nm) to write as well."""
     mc, mp = robot.motor("crank"), robot.motor("palm")
     subs = {
         "base_m": f"base_m = [{robot.base_m[0]:.5f}, {robot.base_m[1]:.5f}]",
@@ -262,6 +272,8 @@ def robot_toml(base_text: str, robot: RobotDescription, x: dict[str, float]) -> 
     }
     extra = {"corner_bump_rad": x.get("bump_rad", 0.0),
              "flush_theta_rad": math.radians(x.get("flush_deg", 0.0))}
+    if press is not None:
+        extra.update(press_tau_nm=press[0], corner_press_tau_nm=press[1])
     lines, motor_i, seen = [], 0, set()
     for line in base_text.splitlines():
         key = line.split("=")[0].strip()
@@ -291,7 +303,7 @@ def _fmt(r: dict[str, Any]) -> str:
     return (f"{head}: clear {r['clear_mm']:+.1f} mm margin {r['margin_mm']:+.1f} mm "
             f"(cat {r['margin_cat_mm']:+.1f}) tilt {r['theta_end_deg']:.1f} tuck "
             f"{r['tuck_theta_deg']:.1f} deg under {r['tail_under_mm']:.0f} press "
-            f"{r['press_cos']:.2f}{'' if r['ok'] else ' NOT OK: ' + '; '.join(r['problems'][:2])}")
+            f"{r['press_cos']:.2f} squeeze {r['squeeze_n_per_nm']:.1f} N/Nm{'' if r['ok'] else ' NOT OK: ' + '; '.join(r['problems'][:2])}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -359,8 +371,14 @@ def main(argv: list[str] | None = None) -> int:
         text = (open(src, encoding="utf-8").read() if not src.startswith("tiltd/data/") else
                 __import__("importlib.resources").resources.files("tiltd.data").joinpath(
                     src[len("tiltd/data/"):]).read_text("utf-8"))
+        # the same squeeze as the base robot: the tilt's press (least normal force at C over
+        # the tilt) and the tuck's press (scaled with the crank's length)
+        ref = evaluate(base, obj, x0)
+        press = (params.press_tau_nm * ref["squeeze_n_per_nm"] / best[0]["squeeze_n_per_nm"],
+                 params.corner_press_tau_nm * robot.crank_m / base.crank_m)
+        print(f"# press_tau_nm {press[0]:.3f}, corner_press_tau_nm {press[1]:.3f}")
         with open(args.write_best, "w", encoding="utf-8") as fh:
-            fh.write(robot_toml(text, robot, best[0]["x"]))
+            fh.write(robot_toml(text, robot, best[0]["x"], press))
         print(f"# wrote {args.write_best}")
     return 0
 

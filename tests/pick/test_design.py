@@ -66,10 +66,10 @@ def test_estimator_recovers_theta_and_delta_along_the_planned_tilt() -> None:
         assert abs(delta - d0 * (1 - tilt.sigma[i])) < 1e-4
 
 
-def test_check_follows_the_default_robots_own_tuck_and_reports_the_lift_start() -> None:
-    # the default robot's [pick] tuning: a 130 deg corner tuck stopped flush, not the
-    # check's plain 100 deg turn
-    rep = check_design(load_robot("default"), get_object("yoga-block"), math.pi / 2)
+def test_check_follows_the_scoop_robots_own_tuck_and_reports_the_lift_start() -> None:
+    # the scoop robot's [pick] tuning (the default before the high-pin scoop): a 130 deg
+    # corner tuck stopped flush, not the check's plain 100 deg turn
+    rep = check_design(load_robot("scoop"), get_object("yoga-block"), math.pi / 2)
     assert rep.tuck_flush and rep.tuck_turn_deg == pytest.approx(130.0, abs=0.01)
     assert rep.tuck_reach_deg == rep.tuck_turn_deg
     assert 90.0 < rep.tuck_stop_deg < rep.tuck_turn_deg
@@ -82,6 +82,21 @@ def test_check_follows_the_default_robots_own_tuck_and_reports_the_lift_start() 
     assert rep.tuck_min_table_clearance_mm < 0.0
     assert any("into the table" in p for p in rep.problems), rep.problems
     json.dumps(rep.to_dict())
+
+
+def test_default_robot_passes_the_check_clear_of_the_table_and_carrying_the_worst_draw() -> None:
+    # the high-pin scoop (bench/design_search.py): the tuck stays over the table and the
+    # tail carries the block at the lift's start even for support +20 % / palm -20 % friction
+    rep = check_design(load_robot("default"), get_object("yoga-block"), math.pi / 2)
+    assert rep.ok, rep.problems
+    assert rep.tuck_flush and rep.tuck_reach_deg == rep.tuck_turn_deg
+    assert rep.tuck_min_table_clearance_mm > 3.0
+    assert rep.lift_margin_worst_mm > 0.0 and rep.lift_margin_mm > rep.lift_margin_worst_mm
+    assert rep.tail_under_mm > rep.com_from_d_mm
+    # the scoop it replaces fails both (above): the same check tells them apart
+    old = check_design(load_robot("scoop"), get_object("yoga-block"), math.pi / 2)
+    assert old.tuck_min_table_clearance_mm < rep.tuck_min_table_clearance_mm
+    assert old.lift_margin_worst_mm < 0.0 < rep.lift_margin_worst_mm
 
 
 def test_lift_support_margin_grows_with_palm_friction_and_a_longer_tail() -> None:

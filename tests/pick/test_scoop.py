@@ -1,4 +1,5 @@
-"""The scoop robot (tiltd/data/robots/default.toml): a robot file's [pick] tuning, the corner
+"""The default robot (tiltd/data/robots/default.toml, the high-pin scoop; scoop.toml is the one
+it replaced, with the same [pick] structure): a robot file's [pick] tuning, the corner
 tuck stopped where the tail lies along the bottom, the turning lift, and a pick that succeeds
 in the plant."""
 
@@ -76,10 +77,13 @@ def test_turn_lift_turns_crank_and_palm_by_the_asked_angles() -> None:
     assert ctl.planner.check(lp, skip_object=True) == []
 
 
-def test_in_the_plant_the_scoop_robot_picks_the_yoga_block() -> None:
+def test_in_the_plant_the_default_robot_picks_the_yoga_block() -> None:
     r = run_pick(load_robot("default"), load_scenario("yoga-90"))
     assert r["success"] and r["final_phase"] == "hold"
     assert abs(r["eot_error_ms"]) < 50.0
     hold = r["truth_at_phase_start"]["hold"]
-    assert hold["on_palm"] and hold["object_com_z_m"] > 0.15
-    assert max(r["max_torque_nm"].values()) <= 6.9 + 0.05
+    # held on the palm, off the table (the success rule's 60 mm; this robot's turn lift
+    # holds it lower than the scoop's: 0.077 m against 0.17 m measured)
+    assert hold["on_palm"] and hold["object_com_z_m"] > 0.06
+    # the tuck no longer scrapes the table: far under the 6.0 Nm bound the scoop hit
+    assert max(r["max_torque_nm"].values()) < 3.0

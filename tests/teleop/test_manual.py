@@ -292,7 +292,7 @@ def test_hand_lift_starts_where_the_motors_are(ctl: ManualController,
                                                pick: PickController) -> None:
     lift = pick.tip_plan(0.0, 0.0)[1]
     step = pick.p.torque_limit_nm / pick.p.kp_hold      # one torque-limited step (0.06 rad)
-    off = (0.3, -0.1)                       # the tuck ended far off the planned lift start
+    off = (0.15, -0.1)                      # the tuck ended far off the planned lift start
     shift = (off[0] - step, off[1] + step)  # what is left beyond one step, per motor
     st, q = _after_hand_tuck(ctl, pick, off)
     st, outs, q_end = _follow(ctl, st, q, ["next"] + [None] * 6000, t0=100 * MS)
