@@ -58,7 +58,7 @@ def test_default_robot_has_no_tilt_plan_for_the_frustum() -> None:
 
 def test_motion_tilt_stops_when_the_palm_leaves_the_object() -> None:
     """In motion mode the palm follows its plan whatever the object does, so the encoders
-    keep giving a consistent tangency; the crank's torque shows the palm no longer presses."""
+    keep giving a consistent tangency; the motors' torques show the palm no longer pushes."""
     sc = Scenario("bev-90", "beverage-container", math.pi / 2)
     r = run_pick(load_robot("scoop"), sc, PickParams(mode="motion"), max_s=6.0)
     assert not r["success"] and r["final_phase"] == "stopped"

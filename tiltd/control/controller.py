@@ -183,6 +183,17 @@ class PickController:
         d0 = float((np.array([pose.x_m, pose.z_m]) - d) @ t)
         return c0, d0
 
+    def press_force_n(self, q: np.ndarray, theta: float, tau_nm: tuple[float, float]) -> float:
+        """The palm's push into the object (N) along its normal at the contact for tilt
+        ``theta``, from (crank, palm) torques ``tau_nm`` (a pure force at C: tau = J^T f)."""
+        nw = self.geom.palm_normal_at(theta)        # palm outward normal at C, into the object
+        p_local = arc_point(self.robot.palm, nw - self.kin.fk(q).phi_rad)
+        try:
+            f = self.kin.force_from_torques(q, p_local, np.array(tau_nm))
+        except np.linalg.LinAlgError:                # C on line OJ: no estimate this tick
+            return math.inf
+        return float(f[0] * math.cos(nw) + f[1] * math.sin(nw))
+
     def _pos(self, q: np.ndarray, dq: np.ndarray, kp: float, kd: float
              ) -> dict[int, MotorCommand]:
         return {self.crank_id: MotorCommand(float(q[0]), float(dq[0]), kp, kd, 0.0),
@@ -327,12 +338,16 @@ class PickController:
         ref = (1.0 - w) * np.array(st.q_from) + w * self.tilt_path.at(s)
         dref = self.tilt_path.slope(s) * sv
         invalid = st.invalid_ticks
-        # motion mode: the crank's position loop presses only while the object blocks the palm;
-        # the encoders alone cannot tell a palm that follows its plan in free air (the object
-        # left behind) from one that tilts the object, the crank's torque can
-        pressing = self.press_sign * inp.motors[self.crank_id].tau_nm
-        unloaded = (st.unloaded_ticks + 1 if p.mode == "motion" and s > 0.1
-                    and pressing < p.unload_fraction * p.press_tau_nm else 0)
+        # motion mode: the palm follows its plan whatever the object does, so the encoders
+        # alone cannot tell a palm in free air (the object left behind) from one that tilts the
+        # object; the motors' torques can: the palm's push at C along its normal, from the
+        # torques above their free-motion level at the slam (tau = J^T f)
+        pressing = math.inf
+        if p.mode == "motion" and s > 0.1:
+            pressing = self.press_force_n(q, st.theta_est,
+                                          (inp.motors[self.crank_id].tau_nm - st.tau_base[0],
+                                           inp.motors[self.palm_id].tau_nm - st.tau_base[1]))
+        unloaded = st.unloaded_ticks + 1 if pressing < p.unload_force_n else 0
         st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa, unloaded_ticks=unloaded)
         # model-free backup: the palm motor stops following its ramp
         err = abs(ref[1] - q[1])
@@ -363,8 +378,8 @@ class PickController:
             st = self._go(st, t, "stopping", why, events, q_from=tuple(q))
             return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         if unloaded > p.unload_ticks_max:
-            st = self._go(st, t, "stopping", f"lost load: the crank presses {pressing:.2f} Nm "
-                          f"of {p.press_tau_nm:.2f} (the palm left the object)", events,
+            st = self._go(st, t, "stopping", f"lost load: the palm pushes {pressing:.1f} N "
+                          f"into the object (the palm left the object)", events,
                           q_from=tuple(q))
             return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         if elapsed > p.timeout_tilt_s:

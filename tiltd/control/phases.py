@@ -42,8 +42,8 @@ class PickParams:
     stall_error_rad: float = 0.08         # tracking error that counts as stalled
     guard_speed_rad_s: float = 4.0        # runaway / lost load guard on motor speed
     invalid_ticks_max: int = 60           # estimate invalid this long in tilt: lost load
-    unload_fraction: float = 0.25         # motion tilt: crank torque below this part of the
-    unload_ticks_max: int = 150           # press, this long: the palm left the object
+    unload_force_n: float = 0.5           # motion tilt: palm push (from the torques) below
+    unload_ticks_max: int = 150           # this, this long: the palm left the object
     tuck_style: str = "auto"             # "corner" | "press" | "auto" (corner if plannable)
     corner_turn_rad: float = math.radians(100.0)   # corner tuck: palm turn outwards ...
     corner_lower_rad: float = math.radians(6.0)    # ... while the object's tilt drops this much
