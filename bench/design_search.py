@@ -36,6 +36,7 @@ import math
 import sys
 import time
 from dataclasses import replace
+from importlib import resources
 from typing import Any
 
 import numpy as np
@@ -241,7 +242,6 @@ def draw_margins(base: RobotDescription, obj: Any, x: dict[str, float], trials: 
     from tiltd_sim.plant import Scenario
 
     geom = SceneGeometry(obj)
-    params = scoop.apply_tuning(PickParams(), base)
     r = evaluate(base, obj, x)
     if "tuck_theta_deg" not in r:
         return []
@@ -253,7 +253,6 @@ def draw_margins(base: RobotDescription, obj: Any, x: dict[str, float], trials: 
         _, d = randomize(sc, obj, s, Randomization(friction=0.2, mass=0.2, placement_m=0.005))
         m = lift_support_margin(geom, th, tip, d["mu_support"], d["mu_palm"])
         out.append((s, d["mu_support"], d["mu_palm"], 1000 * m))
-    del params
     return out
 
 
@@ -368,9 +367,8 @@ def main(argv: list[str] | None = None) -> int:
         params = scoop.apply_tuning(PickParams(), base)
         robot = build(base, geom, best[0]["x"], params.delta0_m)
         src = base.source
-        text = (open(src, encoding="utf-8").read() if not src.startswith("tiltd/data/") else
-                __import__("importlib.resources").resources.files("tiltd.data").joinpath(
-                    src[len("tiltd/data/"):]).read_text("utf-8"))
+        text = (resources.files("tiltd.data").joinpath(src[len("tiltd/data/"):]).read_text(
+            "utf-8") if src.startswith("tiltd/data/") else open(src, encoding="utf-8").read())
         # the same squeeze as the base robot: the tilt's press (least normal force at C over
         # the tilt) and the tuck's press (scaled with the crank's length)
         ref = evaluate(base, obj, x0)
