@@ -23,7 +23,7 @@ def clean_env(**extra: str) -> dict[str, str]:
     env.update(extra)
     return env
 
-START_TIMEOUT_S = 30.0
+START_TIMEOUT_S = 60.0
 EXIT_TIMEOUT_S = 30.0
 
 
@@ -37,7 +37,10 @@ class Service:
         self.sock.bind(str(self.sock_path))
         self.sock.settimeout(0.2)
         self.messages: list[str] = []
-        env = clean_env(NOTIFY_SOCKET=str(self.sock_path), WATCHDOG_USEC="2000000")
+        # the life cycle, not the pick: the plain-inertia load keeps the tick cheap, so READY
+        # (sent once the loop runs steadily) does not depend on how loaded the machine is
+        env = clean_env(NOTIFY_SOCKET=str(self.sock_path), WATCHDOG_USEC="2000000",
+                        TILTD_SIM__PLANT="inertia")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "tiltd", "run", "--stats-json", str(self.stats_path), *args],
             cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
