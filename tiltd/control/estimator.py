@@ -41,38 +41,42 @@ def estimate_tilt(kin: Kinematics, geom: SceneGeometry, q: np.ndarray | tuple[fl
     false when the residual (slip or a lost contact) exceeds 6 mm or c leaves the arc.
     """
     pose = kin.fk(q)
-    pc = np.array([pose.x_m, pose.z_m])
+    pcx, pcz = float(pose.x_m), float(pose.z_m)
     palm = kin.robot.palm
     rho = palm.arc_radius_m
-    d0 = palm.arc_radius_m * 0 + (delta0_m if delta0_m is not None else 0.0)
+    d0 = delta0_m if delta0_m is not None else 0.0
     c0 = palm.x_normal_rad if c0_rad is None else c0_rad
     phi = pose.phi_rad
+    theta_min = geom.theta_min_rad
+    side = geom.side_frame_f      # plain floats: this runs on every tick of the tilt
 
-    def resid(c: float) -> np.ndarray:
-        th = geom.theta_from_palm_normal(c + phi)
-        d, t, _ = geom.side_frame(max(th, geom.theta_min_rad))
+    def resid(c: float) -> tuple[float, float]:
+        a = c + phi
+        th = geom.theta_from_palm_normal(a)
+        dx, dz, tx, tz, _, _ = side(max(th, theta_min))
         delta = d0 - rho * (c - c0)
-        p = pc + rho * np.array([math.cos(c + phi), math.sin(c + phi)])
-        return p - (d + delta * t)
+        return (pcx + rho * math.cos(a) - (dx + delta * tx),
+                pcz + rho * math.sin(a) - (dz + delta * tz))
 
     c = max(c0, geom.palm_normal_at(theta_guess_rad) - phi)
+    h = 1e-6
     for _ in range(iterations):
-        r = resid(c)
-        h = 1e-6
-        jr = (resid(c + h) - r) / h
-        den = float(jr @ jr)
+        r0, r1 = resid(c)
+        e0, e1 = resid(c + h)
+        j0, j1 = (e0 - r0) / h, (e1 - r1) / h
+        den = j0 * j0 + j1 * j1
         if den < 1e-12:
             break
-        step = -float(jr @ r) / den
+        step = -(j0 * r0 + j1 * r1) / den
         c += max(-0.2, min(0.2, step))
         if abs(step) < 1e-8:
             break
-    th = max(geom.theta_min_rad, geom.theta_from_palm_normal(c + phi))
+    th = max(theta_min, geom.theta_from_palm_normal(c + phi))
     # delta where C really is along the side (slip included), given theta
-    d, t, _ = geom.side_frame(th)
-    p_c = pc + rho * np.array([math.cos(c + phi), math.sin(c + phi)])
-    delta = float((p_c - d) @ t)
-    err = float(np.hypot(*resid(c)))
+    dx, dz, tx, tz, _, _ = side(th)
+    a = c + phi
+    delta = (pcx + rho * math.cos(a) - dx) * tx + (pcz + rho * math.sin(a) - dz) * tz
+    err = math.hypot(*resid(c))
     valid = err < 0.006 and palm.arc_from_rad - 0.05 <= c <= palm.arc_to_rad + 0.05
     return th, float(delta), bool(valid)
 

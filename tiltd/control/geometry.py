@@ -87,6 +87,15 @@ class SceneGeometry:
         self.side_normal_angle_body_rad = float(math.atan2(self.side_normal_body[1],
                                                            self.side_normal_body[0]))
         self.wall_normal = np.array([math.sin(self.alpha), -math.cos(self.alpha)])  # into room
+        # plain floats for the per-tick estimate (numpy's small-array overhead is most of the
+        # cost at this size); the same operations in the same order as the array forms
+        self._corners_f = tuple((float(x), float(z)) for x, z in self.corners_body)
+        self._side_dir_f = (float(self.side_dir_body[0]), float(self.side_dir_body[1]))
+        self._side_normal_f = (float(self.side_normal_body[0]), float(self.side_normal_body[1]))
+        self._wall_normal_f = (float(self.wall_normal[0]), float(self.wall_normal[1]))
+        edge = self.corners_body[3] - self.corners_body[0]
+        edge_ang = math.atan2(edge[1], edge[0])          # > pi/2 when the top overhangs
+        self._theta_min = min(0.0, self.alpha - edge_ang)
 
     def pose(self, theta_rad: float, lift_m: float = 0.0) -> ObjectPose:
         """Object pose at tilt theta touching the wall, its lowest corner ``lift_m`` above the
@@ -96,13 +105,20 @@ class SceneGeometry:
         which a trapezoid whose top overhangs can do until its wall-side edge lies on the wall:
         see :attr:`theta_min_rad`) it is D. Any convex polygon works the same way: lowest
         corner on the table, the corner nearest the wall on the wall."""
-        c, s = math.cos(theta_rad), math.sin(theta_rad)
-        n = self.wall_normal
-        pts = [(c * p[0] - s * p[1], s * p[0] + c * p[1]) for p in self.corners_body]
-        az = lift_m - min(z for _, z in pts)
-        best = min(x * n[0] + z * n[1] for x, z in pts)
-        ax = (self.gap - best - az * n[1]) / n[0]
+        ax, az, _, _ = self._pose_f(theta_rad, lift_m)
         return ObjectPose(ax, az, theta_rad)
+
+    def _pose_f(self, theta_rad: float, lift_m: float) -> tuple[float, float, float, float]:
+        """(ax, az, cos theta, sin theta) of :meth:`pose`, in plain floats."""
+        c, s = math.cos(theta_rad), math.sin(theta_rad)
+        n0, n1 = self._wall_normal_f
+        zmin = best = math.inf
+        for px, pz in self._corners_f:
+            x, z = c * px - s * pz, s * px + c * pz
+            zmin = min(zmin, z)
+            best = min(best, x * n0 + z * n1)
+        az = lift_m - zmin
+        return (self.gap - best - az * n1) / n0, az, c, s
 
     @property
     def theta_min_rad(self) -> float:
@@ -110,9 +126,7 @@ class SceneGeometry:
         (A to the top-left corner) leans away from the wall at rest (a trapezoid whose top
         overhangs, or a wall leaning over the object), the negative tilt at which that edge
         lies flat on the wall (the object turned clockwise about D)."""
-        edge = self.corners_body[3] - self.corners_body[0]
-        edge_ang = math.atan2(edge[1], edge[0])          # > pi/2 when the top overhangs
-        return min(0.0, self.alpha - edge_ang)
+        return self._theta_min
 
     def corner_d(self, theta_rad: float, lift_m: float = 0.0) -> np.ndarray:
         """Bottom-right corner D (the end of the palm-side edge) in the scene."""
@@ -121,10 +135,18 @@ class SceneGeometry:
     def side_frame(self, theta_rad: float, lift_m: float = 0.0
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(D, unit direction D->top along the palm side, outward unit normal of that side)."""
-        c, s = math.cos(theta_rad), math.sin(theta_rad)
-        r = np.array([[c, -s], [s, c]])
-        return (self.corner_d(theta_rad, lift_m), r @ self.side_dir_body,
-                r @ self.side_normal_body)
+        dx, dz, tx, tz, nx, nz = self.side_frame_f(theta_rad, lift_m)
+        return np.array([dx, dz]), np.array([tx, tz]), np.array([nx, nz])
+
+    def side_frame_f(self, theta_rad: float, lift_m: float = 0.0
+                     ) -> tuple[float, float, float, float, float, float]:
+        """:meth:`side_frame` as six plain floats (D, direction, normal): the per-tick form."""
+        ax, az, c, s = self._pose_f(theta_rad, lift_m)
+        bx, bz = self._corners_f[1]
+        t0, t1 = self._side_dir_f
+        n0, n1 = self._side_normal_f
+        return (ax + c * bx - s * bz, az + s * bx + c * bz,
+                c * t0 - s * t1, s * t0 + c * t1, c * n0 - s * n1, s * n0 + c * n1)
 
     def theta_from_palm_normal(self, normal_world_rad: float) -> float:
         """The tilt at which the palm-side edge is tangent to a palm whose outward normal at
