@@ -23,7 +23,6 @@ cost per frame.
 from __future__ import annotations
 
 import contextlib
-import ipaddress
 import logging
 import select
 import socket
@@ -33,21 +32,13 @@ from typing import Any
 
 import can
 
+from tiltd.config import is_loopback
+
 log = logging.getLogger(__name__)
 
 
 class PeerGone(can.CanOperationError):
     """The client disconnected, or the watched hang-up descriptor fired."""
-
-
-def is_loopback(host: str) -> bool:
-    """True for ``localhost`` and loopback IP addresses (127.0.0.0/8, ::1)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def format_frame(msg: can.Message, timestamp: float | None = None) -> bytes:
@@ -142,9 +133,13 @@ class SocketcandServerBus(can.BusABC):
         if self._hangup_fd is not None:
             fds.append(self._hangup_fd)
         ready, _, _ = select.select(fds, [], [], max(0.0, timeout_s))
+        if sock in ready:
+            # frames first: the daemon's last frames (exit motor mode) are often in the
+            # socket when its parent hangs up right after sending them
+            return True
         if self._hangup_fd is not None and self._hangup_fd in ready:
             raise PeerGone(f"{self.channel_info}: hang-up (the parent closed or died)")
-        return bool(ready)
+        return False
 
     def _read_some(self) -> None:
         assert self._conn is not None

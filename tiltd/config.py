@@ -476,7 +476,7 @@ def _check_socketcand(cfg: DaemonConfig, fail: Callable[[str, str], None]) -> No
     if cfg.can.interface != "socketcand":
         return
     if cfg.sim.enabled:
-        if not _is_loopback(host):
+        if not is_loopback(host):
             fail("can.host", f"the simulator serves socketcand on loopback only: expected "
                              f"127.0.0.1, ::1 or localhost, got {host!r}")
         if cfg.sim.responder != "process" and not cfg.sim.lockstep:
@@ -490,7 +490,8 @@ def _check_socketcand(cfg: DaemonConfig, fail: Callable[[str, str], None]) -> No
                          "default is 29536)")
 
 
-def _is_loopback(host: str) -> bool:
+def is_loopback(host: str) -> bool:
+    """True for ``localhost`` and loopback IP addresses (127.0.0.0/8, ::1)."""
     if host == "localhost":
         return True
     try:

@@ -62,20 +62,15 @@ def test_socketcand_server_round_trips_frames_with_python_cans_client() -> None:
                can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False),
                can.Message(arbitration_id=0x1ABCDEF0, data=bytes(range(8)),
                            is_extended_id=True)]
-        for msg in out:
-            client.send(msg)
-        got = [server.recv(5.0) for _ in out]
-        for sent, msg in zip(out, got):
-            assert msg is not None
-            assert (msg.arbitration_id, msg.is_extended_id, bytes(msg.data)) == (
-                sent.arbitration_id, sent.is_extended_id, bytes(sent.data))
-        for msg in out:                     # and back: the server's frames to the client
-            server.send(msg)
-        back = [client.recv(5.0) for _ in out]
-        for sent, msg in zip(out, back):
-            assert msg is not None
-            assert (msg.arbitration_id, msg.is_extended_id, bytes(msg.data)) == (
-                sent.arbitration_id, sent.is_extended_id, bytes(sent.data))
+        # client to server, and back: the server's frames to the client
+        for tx, rx in ((client, server), (server, client)):
+            for msg in out:
+                tx.send(msg)
+            got = [rx.recv(5.0) for _ in out]
+            for sent, msg in zip(out, got):
+                assert msg is not None
+                assert (msg.arbitration_id, msg.is_extended_id, bytes(msg.data)) == (
+                    sent.arbitration_id, sent.is_extended_id, bytes(sent.data))
         assert server.recv(0.05) is None and server.malformed == 0
         client.shutdown()
         with pytest.raises(PeerGone):
