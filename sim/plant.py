@@ -131,6 +131,15 @@ class PalmPlant:
         gid = lambda n: int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n))
         self._g_obj, self._g_floor, self._g_wall = gid("object"), gid("floor"), gid("wall")
         self._x0 = x0
+        # (geom1, geom2) -> the object's support code (0 A floor, 1 B wall, 2 C palm, 3 none)
+        ng = self.model.ngeom
+        self._support_lut = np.full((ng, ng), 3, dtype=np.intp)
+        for other in range(ng):
+            code = 0 if other == self._g_floor else 1 if other == self._g_wall else 2
+            self._support_lut[self._g_obj, other] = self._support_lut[other, self._g_obj] = code
+        if self.model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
+            raise ValueError("the palm plant reads contact forces for elliptic cones "
+                             "(sim/scene.py's option)")
         self._palm_body = int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "palm"))
         self.t_s = 0.0
         self._state = {"A": False, "B": False, "C": False}
@@ -216,34 +225,17 @@ class PalmPlant:
     def _object_forces(self) -> tuple[np.ndarray, np.ndarray] | None:
         """Per contact: the support it is (0 A floor, 1 B wall, 2 C palm, 3 not the object's)
         and its normal force magnitude; None without contacts. Vectorized over
-        ``data.contact``: with elliptic cones (the scene's) the normal force is
-        ``efc_force[efc_address]``, the first component ``mj_contactForce`` returns; other
-        cones fall back to ``mj_contactForce``."""
+        ``data.contact``: with the scene's elliptic cones the normal force is
+        ``efc_force[efc_address]``, the first component ``mj_contactForce`` returns."""
         d = self.data
         if d.ncon == 0:
             return None
-        lut = getattr(self, "_support_lut", None)
-        if lut is None:  # (geom1, geom2) -> support code, made once
-            ng = self.model.ngeom
-            lut = np.full((ng, ng), 3, dtype=np.intp)
-            for other in range(ng):
-                code = 0 if other == self._g_floor else 1 if other == self._g_wall else 2
-                lut[self._g_obj, other] = lut[other, self._g_obj] = code
-            self._support_lut = lut
         con = d.contact
-        geom = con.geom
-        key = lut[geom[:, 0], geom[:, 1]]
-        if self.model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC:
-            adr = con.efc_address
-            fn = np.abs(d.efc_force[adr])
-            if adr.min() < 0:  # excluded contacts have no constraint rows: no force
-                fn[adr < 0] = 0.0
-        else:
-            f6 = np.zeros(6)
-            fn = np.zeros(len(key))
-            for i in np.flatnonzero(key != 3).tolist():
-                mujoco.mj_contactForce(self.model, d, i, f6)
-                fn[i] = abs(float(f6[0]))
+        key = self._support_lut[con.geom[:, 0], con.geom[:, 1]]
+        adr = con.efc_address
+        fn = np.abs(d.efc_force[adr])
+        if adr.min() < 0:  # excluded contacts have no constraint rows: no force
+            fn[adr < 0] = 0.0
         return key, fn
 
     def _track_contacts(self) -> None:

@@ -81,8 +81,7 @@ class _SnapshotLoad:
         self.write()
 
     def joint_state(self, motor_id: int) -> tuple[float, float]:
-        q, dq = self.inner.joint_state(motor_id)
-        return q, dq
+        return self.inner.joint_state(motor_id)
 
     def write(self) -> None:
         self.layout.fill(self._values, self._truth() if self._truth else None,

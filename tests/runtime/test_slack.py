@@ -23,11 +23,11 @@ def test_gate_opens_for_the_slack_minus_the_guard_and_shuts_by_itself() -> None:
     gate.shut()
     assert not gate.is_open()
     now = time.monotonic_ns()
-    gate.open_for(200_000, now)                 # less slack than the guard: stays shut
+    gate.open_until(now + 200_000)              # less slack than the guard: stays shut
     assert not gate.is_open()
-    gate.open_for(10_000_000_000, now)          # 10 s of slack
+    gate.open_until(now + 10_000_000_000)       # 10 s of slack
     assert gate.is_open() and gate.wait_open(0.0)
-    gate.open_for(400_000, time.monotonic_ns() - 1_000_000)   # a window already over
+    gate.open_until(time.monotonic_ns() - 600_000)   # a window already over
     assert not gate.is_open()
     gate.release()
     assert gate.is_open() and gate.windows == 3
@@ -49,7 +49,7 @@ def test_a_waiting_helper_wakes_when_the_loop_opens_a_window() -> None:
     t = threading.Thread(target=lambda: woke.append(gate.wait_open(5.0)))
     t.start()
     time.sleep(0.05)
-    gate.open_for(10_000_000_000)
+    gate.open_until(time.monotonic_ns() + 10_000_000_000)
     t.join(5.0)
     assert woke == [True] and gate.forced == 0
 
@@ -81,7 +81,7 @@ def test_the_recorder_writes_only_through_the_gate(tmp_path) -> None:
     rec.record(names.TOPIC_ESTIMATE, 1, {"t_ns": 1, "theta_rad": 0.1, "delta_m": 0.0})
     time.sleep(0.005)
     assert rec.stats.written == 0                # shut, and not yet timed out
-    gate.open_for(10_000_000_000)
+    gate.open_until(time.monotonic_ns() + 10_000_000_000)
     deadline = time.monotonic() + 5.0
     while rec.stats.written == 0 and time.monotonic() < deadline:
         time.sleep(0.005)

@@ -35,7 +35,7 @@ import numpy as np
 
 from tiltd.control.geometry import SceneGeometry
 from tiltd.control.phases import PickParams
-from tiltd.control.plan import JointPath, _root
+from tiltd.control.plan import JointPath, _scan_root
 from tiltd.errors import ConfigError, PlanningError
 from tiltd.kinematics import Kinematics, rot, tail_direction
 from tiltd.robot import RobotDescription
@@ -128,13 +128,10 @@ def flush_slide(kin: Kinematics, geom: SceneGeometry, q_start: np.ndarray, theta
             j = d + rot(ang) @ (p_local + np.array([u, 0.0]))
             return float(np.hypot(*(j - kin.o))) - kin.l1
 
-        xs = np.linspace(u_prev - 0.05, u_prev + 0.05, 41)
-        fs = [resid(x) for x in xs]
-        roots = [_root(resid, xs[i], xs[i + 1]) for i in range(len(xs) - 1)
-                 if fs[i] * fs[i + 1] <= 0]
-        if not roots:
-            raise PlanningError(f"no flush pose at theta {math.degrees(th):.1f} deg")
-        u = min(roots, key=lambda x: abs(x - u_prev))
+        try:
+            u = _scan_root(resid, u_prev - 0.05, u_prev + 0.05, u_prev, n=41)
+        except PlanningError:
+            raise PlanningError(f"no flush pose at theta {math.degrees(th):.1f} deg") from None
         j = d + rot(ang) @ (p_local + np.array([u, 0.0]))
         a1 = math.atan2(j[1] - kin.o[1], j[0] - kin.o[0])
         q = kin.unwrap_near(kin.motor_angles(a1, ang + rel_phi - kin.mount), q_prev)

@@ -75,7 +75,7 @@ class ControllerState:
     contact0: tuple[float, float] = (0.0, 0.0)   # arc angle and delta at the slam contact
     ticks: int = 0
     max_tau: tuple[float, float] = (0.0, 0.0)   # (crank, palm) peak |tau| so far
-    unloaded_ticks: int = 0                  # motion tilt: ticks the crank has not pressed
+    unloaded_ticks: int = 0                  # motion tilt: ticks the palm's push is low
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

@@ -317,8 +317,8 @@ class Recorder:
                 gate = self.gate
                 n = 0
                 while queue and n < _BATCH:
-                    if gate is not None and not gate.is_open():
-                        gate.wait_open(_GATE_TIMEOUT_S)
+                    if gate is not None:
+                        gate.wait_open(_GATE_TIMEOUT_S)   # returns at once when open
                     topic, t_ns, message = queue.popleft()
                     if topic is _DEFERRED:
                         self._write_deferred(*message)   # type: ignore[arg-type,misc]
@@ -334,8 +334,8 @@ class Recorder:
                                    encode_message(self._stats_message()))
                     last_stats = now
                 if now - last_flush >= opts.flush_interval_s:
-                    if gate is not None and not gate.is_open():
-                        gate.wait_open(_GATE_TIMEOUT_S)
+                    if gate is not None:
+                        gate.wait_open(_GATE_TIMEOUT_S)   # returns at once when open
                     self._file.writer.flush()
                     last_flush = now
                     if self._rotate_wanted_since is None and (

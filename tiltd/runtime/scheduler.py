@@ -29,7 +29,6 @@ from typing import Any
 
 from tiltd.codec.types import MotorCommand
 from tiltd.runtime.clock import Clock
-from tiltd.runtime.slack import SlackGate
 from tiltd.runtime.controller import (
     ZERO_COMMAND,
     HoldOutputs,
@@ -38,6 +37,7 @@ from tiltd.runtime.controller import (
     hold_state_from,
     ramp_commands,
 )
+from tiltd.runtime.slack import SlackGate
 from tiltd.runtime.stats import LoopStats
 from tiltd.runtime.wake import Waker
 
@@ -274,7 +274,7 @@ class ControlLoop:
                     if self._gc_in_slack and deadline - end > _GC_SLACK_NS:
                         self._collect(stats.ticks)
                     if gate is not None:
-                        gate.open_for(deadline - now())
+                        gate.open_until(deadline)   # WallClock: CLOCK_MONOTONIC ns
         finally:
             if gate is not None:
                 gate.release()

@@ -41,11 +41,11 @@ class SlackGate:
         self.forced = 0                   # waits that timed out: the helper went on anyway
 
     # -- the loop's side ------------------------------------------------------------------
-    def open_for(self, slack_ns: int, now_mono_ns: int | None = None) -> None:
-        """The tick is done and ``slack_ns`` remain to the next deadline: open until
-        ``guard_ns`` before it (a window shorter than nothing stays shut)."""
-        now = time.monotonic_ns() if now_mono_ns is None else now_mono_ns
-        self._until_ns = now + slack_ns - self.guard_ns
+    def open_until(self, deadline_ns: int) -> None:
+        """The tick is done; the next one is due at ``deadline_ns`` (``CLOCK_MONOTONIC``, the
+        wall clock's time): open until ``guard_ns`` before it (a window already over, or
+        shorter than nothing, stays shut)."""
+        self._until_ns = deadline_ns - self.guard_ns
         self.windows += 1
         self._event.set()
 
