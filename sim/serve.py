@@ -169,6 +169,8 @@ def serve_process(conn: Connection, shm_name: str, profiles: Mapping[int, Firmwa
         buf.close()
         bus.shutdown()
         conn.close()
+        gc.unfreeze()             # collected here, not reported as leaked at shutdown
+        gc.collect()              # (nanobind counts what is still alive then)
     raise SystemExit(code)
 
 

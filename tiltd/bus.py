@@ -22,6 +22,11 @@ How replies reach asyncio (``receive``):
   descriptor (``add_reader``, no thread) and drains ``recv(0)`` on each wake-up (a Notifier
   takes one frame per wake-up and would leave a tick's second reply in the client's buffer).
 - ``"auto"``: ``poll`` if the clock has ``add_advance_hook`` (a VirtualClock), else ``notify``.
+
+``pipeline`` (``can.pipeline``): ``exchange`` sends the tick's commands and returns at once,
+without waiting; the replies to them are taken at the next exchange (a motor whose reply has
+not come by then counts a miss). The controller then sees states one period older, and the
+tick no longer holds the CPU while a remote device (the simulator's process) answers.
 """
 
 from __future__ import annotations
@@ -76,7 +81,7 @@ class MotorBus:
                  reply_timeout_ns: int = 700_000, max_missed: int = 5, receive: str = "auto",
                  fault_on_error_code: bool = True, start_attempts: int = 3,
                  frame_hook: FrameHook | None = None, owns_bus: bool = False,
-                 reply_spin_ns: int = 0) -> None:
+                 reply_spin_ns: int = 0, pipeline: bool = False) -> None:
         if not motors:
             raise ConfigError("motor bus", "motors", "expected at least one motor")
         if receive == "auto":
@@ -90,6 +95,8 @@ class MotorBus:
         self.max_missed = max_missed
         self.receive = receive
         self.reply_spin_ns = reply_spin_ns        # receive "loop": busy-poll replies this long
+        self.pipeline = pipeline                  # replies taken at the next exchange
+        self._awaiting: set[int] = set()          # pipeline: sent to, reply not yet taken
         self.fault_on_error_code = fault_on_error_code
         self.start_attempts = start_attempts
         self.frame_hook = frame_hook
@@ -244,9 +251,20 @@ class MotorBus:
         """Send all commands, await the replies until ``deadline_ns`` (default: now +
         ``reply_timeout_ns``), update states. Raises MotorFault, BusError."""
         self._ensure_receiver()
+        if self.pipeline:
+            return self._exchange_pipelined(commands)
         self._drain(None)  # replies that came after the last deadline: late, still data
         if deadline_ns is None:
             deadline_ns = self.clock.now_ns() + self.reply_timeout_ns
+        pending = self._send_commands(commands)
+        await self._collect(pending, deadline_ns)
+        for m in pending:
+            self.trackers[m].on_miss()
+        self.exchanges += 1
+        self._check_faults(commands)
+        return self.states
+
+    def _send_commands(self, commands: Mapping[int, MotorCommand]) -> set[int]:
         pending: set[int] = set()
         for m, cmd in commands.items():
             t = self.trackers.get(m)
@@ -258,12 +276,28 @@ class MotorBus:
                 raise MotorFault(f"motor {m}: command {cmd} not encodable: {exc}") from exc
             self._send(frame, f"command to motor {m}", t)
             pending.add(m)
-        await self._collect(pending, deadline_ns)
-        for m in pending:
+        return pending
+
+    def _exchange_pipelined(self, commands: Mapping[int, MotorCommand]) -> dict[int, MotorState]:
+        """Take the replies to the last exchange's commands, send these, return at once."""
+        if self.receive == "loop":
+            self._on_readable()            # what the socket holds now, not only what woke us
+        awaiting = self._awaiting
+        self._drain(awaiting)
+        for m in awaiting:
             self.trackers[m].on_miss()
+        self._check_faults(awaiting | commands.keys())
+        self._awaiting = self._send_commands(commands)
         self.exchanges += 1
-        self._check_faults(commands)
         return self.states
+
+    async def _settle(self) -> None:
+        """pipeline: wait (up to ``reply_timeout_ns``) for the replies still due, so that they
+        are not taken for the answers to the frames sent next (enter, exit)."""
+        if self._awaiting:
+            waiting, self._awaiting = self._awaiting, set()
+            self._ensure_receiver()
+            await self._collect(waiting, self.clock.now_ns() + self.reply_timeout_ns)
 
     def _check_faults(self, motor_ids: Mapping[int, Any] | Sequence[int]) -> None:
         for m in motor_ids:
@@ -281,6 +315,7 @@ class MotorBus:
         """Send a special frame to each motor, wait the profile's delay; returns who answered."""
         if not motors:
             return set()
+        await self._settle()
         pending = set()
         for t in motors:
             self._send(t.codec.encode_special(t.motor_id, name), f"{name} to motor {t.motor_id}",
@@ -326,6 +361,10 @@ class MotorBus:
         """Exit motor mode on every motor, even after errors. Raises the first BusError only
         after trying them all."""
         first: BusError | None = None
+        try:
+            await self._settle()
+        except BusError as exc:
+            first = exc
         sent = []
         for t in self._order:
             try:

@@ -28,6 +28,10 @@ def register(subparsers: Any) -> None:
                           metavar="KEY=VALUE", help="override one config key (repeatable)")
         demo.add_argument("--lockstep", action="store_true",
                           help="virtual time, as fast as possible (sim.lockstep = true)")
+        demo.add_argument("--strict-timing", action="store_true",
+                          help="paced simulator: the robot's protective stop "
+                               "(control.max_consecutive_overruns) instead of the simulator's "
+                               "1000 overruns in a row")
         demo.add_argument("--mode", choices=MODES, default=None,
                           help="tilt mode (default: the controller's, motion-force)")
         demo.add_argument("--scenario", metavar="NAME",
@@ -87,6 +91,16 @@ def print_summary(s: dict[str, Any]) -> None:
     print(f"  loop: {loop.get('ticks')} ticks, {loop.get('overruns')} overruns, lateness p99 "
           f"{_fmt((loop.get('lateness_us') or {}).get('p99'), '.0f')} us; wall "
           f"{s['wall_s']:.1f} s; daemon exit {s['exit_code']}")
+    timing = s.get("timing") or {}
+    longest = loop.get("max_consecutive_overruns") or 0
+    robot_limit = timing.get("robot_protective_stop_after")
+    if not s["lockstep"] and robot_limit is not None and (
+            longest > robot_limit or not timing.get("steady_at_pick", True)):
+        share = 100.0 * (loop.get("overruns") or 0) / max(1, loop.get("ticks") or 1)
+        print(f"  timing: this machine did not keep 1 kHz ({share:.0f} % of ticks overran, "
+              f"at most {longest} in a row); the simulator's protective stop waits for "
+              f"{timing.get('protective_stop_after')}, the robot's for {robot_limit} "
+              f"(`--strict-timing` applies the robot's)")
     if s["error"]:
         print(f"  daemon error: {s['error']}")
     print(f"  log: {s['log_path'] or '(recording off)'}")
@@ -99,7 +113,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from tiltd.demo import demo_config, run_demo
 
     cfg = load_config(args.config, overrides=args.overrides)
-    cfg = demo_config(cfg, lockstep=True if args.lockstep else None, scenario=args.scenario)
+    cfg = demo_config(cfg, lockstep=True if args.lockstep else None, scenario=args.scenario,
+                      strict_timing=args.strict_timing)
     summary = run_demo(cfg, json_path=args.json, timeout_s=args.timeout, mode=args.mode,
                        install_signals=True)
     print_summary(summary)

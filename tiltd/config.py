@@ -53,6 +53,7 @@ class CanSection:
     host: str = "127.0.0.1"        # interface "socketcand": the gateway's address ...
     port: int = 0                  # ... and TCP port (0: the simulator process picks one)
     reply_spin_us: int = 0         # socketcand: busy-poll replies this long before sleeping
+    pipeline: bool = False         # true: a tick does not wait for its replies; the next takes them
 
 
 @dataclass(frozen=True, slots=True)

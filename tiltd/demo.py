@@ -29,7 +29,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from tiltd.config import DaemonConfig
+from tiltd.config import ControlSection, DaemonConfig
 from tiltd.runtime.daemon import Daemon, Extras
 from tiltd.runtime.scheduler import TickRecord
 from tiltd.runtime.sdnotify import Notifier
@@ -38,6 +38,8 @@ log = logging.getLogger(__name__)
 
 TRUTH_EVERY_TICKS = 10          # truth sampled at 100 Hz outside the tilt, every tick in it
 DEFAULT_TIMEOUT_S = 120.0       # wall-clock limit of the whole run
+SIM_MAX_CONSECUTIVE_OVERRUNS = 1000   # paced simulator: protective stop after 1 s behind
+STEADY_WAIT_S = 3.0             # paced simulator: pick after this long even if never steady
 DEFAULT_MAX_PICK_S = 40.0       # clock-time limit (virtual in lockstep) from the pick command
 MODE_FACTORIES = {"motion": "tiltd.demo:motion_replay_controller",
                   "motion-force": "tiltd.demo:motion_force_replay_controller"}
@@ -129,6 +131,7 @@ class DemoWatch:
         self.plant: Any = None
         self.submitted_t_ns = -1
         self.finished = ""                 # why the pick is over ("" while it runs)
+        self.steady_at_pick = True         # False: picked before 100 good ticks in a row
 
     def _setup(self, daemon: Daemon) -> None:
         from tiltd_sim.observer import PickObserver
@@ -151,12 +154,22 @@ class DemoWatch:
         loop = daemon.loop
         assert loop is not None
         end = time.monotonic() + self.timeout_s
+        # On the paced simulator a machine that overruns often may never give the loop its
+        # 100 good ticks in a row: pick anyway after STEADY_WAIT_S (the summary says so).
+        cfg = getattr(daemon, "cfg", None)
+        lenient = cfg is not None and sim_paced(cfg) and getattr(
+            loop, "max_consecutive_overruns", 0) >= SIM_MAX_CONSECUTIVE_OVERRUNS
+        wait_s = min(self.timeout_s, STEADY_WAIT_S) if lenient else self.timeout_s
         try:
-            await asyncio.wait_for(loop.steady.wait(), self.timeout_s)
+            await asyncio.wait_for(loop.steady.wait(), wait_s)
         except TimeoutError:
-            self._give_up(daemon, f"timeout: the loop was not steady within {self.timeout_s:g}"
-                                  " s wall clock")
-            return
+            if not lenient:
+                self._give_up(daemon, f"timeout: the loop was not steady within "
+                                      f"{self.timeout_s:g} s wall clock")
+                return
+            self.steady_at_pick = False
+            log.warning("demo: the loop was not steady (100 ticks in a row on time) within "
+                        "%g s; picking anyway on the simulator", wait_s)
         self._setup(daemon)
         loop.submit_command("pick")
         self.submitted_t_ns = daemon.clock.now_ns()
@@ -219,15 +232,33 @@ class DemoWatch:
                 daemon.loop.request_stop(f"demo: {reason}")
 
 
+def sim_paced(cfg: DaemonConfig) -> bool:
+    """The simulator paced by the wall clock (not lockstep)."""
+    return cfg.sim.enabled and not cfg.sim.lockstep
+
+
 def demo_config(cfg: DaemonConfig, *, lockstep: bool | None = None,
-                scenario: str | None = None) -> DaemonConfig:
-    """``cfg`` with the demo's switches applied (lockstep, scenario)."""
+                scenario: str | None = None, strict_timing: bool = False) -> DaemonConfig:
+    """``cfg`` with the demo's switches applied (lockstep, scenario, timing policy).
+
+    On the simulator paced by the wall clock, unless ``strict_timing``, the protective stop
+    waits for ``SIM_MAX_CONSECUTIVE_OVERRUNS`` overruns in a row instead of the robot's
+    ``control.max_consecutive_overruns``: a tick that ends after the next deadline cannot hurt
+    emulated motors, and a desktop or a shared VM without a real-time kernel overruns often
+    (see README, "The main job"). The summary reports the overruns and the longest run of
+    them against the robot's limit.
+    """
     sim = cfg.sim
     if lockstep is not None:
         sim = dataclasses.replace(sim, lockstep=lockstep)
     if scenario is not None:
         sim = dataclasses.replace(sim, scenario=scenario)
-    return dataclasses.replace(cfg, sim=sim)
+    out = dataclasses.replace(cfg, sim=sim)
+    if sim_paced(out) and not strict_timing:
+        control = dataclasses.replace(out.control, max_consecutive_overruns=max(
+            out.control.max_consecutive_overruns, SIM_MAX_CONSECUTIVE_OVERRUNS))
+        out = dataclasses.replace(out, control=control)
+    return out
 
 
 async def run_demo_async(cfg: DaemonConfig, *, mode: str | None = None, hold_s: float = 1.0,
@@ -279,7 +310,13 @@ def _summary(cfg: DaemonConfig, daemon: Daemon, watch: DemoWatch, code: int,
         "stop_reason": report["exit"]["reason"],
         "motors_stopped": report["exit"]["motors_stopped"],
         "loop": {k: report.get(k) for k in ("ticks", "overruns", "skipped_ticks",
-                                            "late_over_1ms", "lateness_us", "tick_us")},
+                                            "late_over_1ms", "max_consecutive_overruns",
+                                            "lateness_us", "tick_us")},
+        "timing": {
+            "protective_stop_after": cfg.control.max_consecutive_overruns,
+            "robot_protective_stop_after": ControlSection().max_consecutive_overruns,
+            "steady_at_pick": watch.steady_at_pick,
+        },
     })
     return out
 

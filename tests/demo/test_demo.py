@@ -165,3 +165,40 @@ def test_a_protective_stop_ends_the_demo_with_its_reason(detail: str, suffix: st
     assert stops == [f"demo: {watch.finished}"]
     watch.on_tick(record)  # type: ignore[arg-type]
     assert len(stops) == 1                        # once finished, the sink stays quiet
+
+
+def test_the_paced_simulator_gets_the_simulators_protective_stop() -> None:
+    from tiltd.demo import SIM_MAX_CONSECUTIVE_OVERRUNS, demo_config
+
+    cfg = load_config(environ={})
+    robot_limit = cfg.control.max_consecutive_overruns
+    assert demo_config(cfg).control.max_consecutive_overruns == SIM_MAX_CONSECUTIVE_OVERRUNS
+    assert demo_config(cfg, strict_timing=True).control.max_consecutive_overruns == robot_limit
+    assert demo_config(cfg, lockstep=True).control.max_consecutive_overruns == robot_limit
+    hw = load_config(environ={}, overrides=["sim.enabled=false", 'can.interface="socketcan"',
+                                            'can.channel="can0"'])
+    assert demo_config(hw).control.max_consecutive_overruns == robot_limit
+
+
+def test_on_the_paced_simulator_a_never_steady_loop_still_gets_its_pick(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import tiltd.demo as demo_mod
+    from tiltd.demo import DemoWatch, demo_config
+
+    monkeypatch.setattr(demo_mod, "STEADY_WAIT_S", 0.05)
+    monkeypatch.setattr(DemoWatch, "_setup", lambda self, daemon: None)
+    cfg = demo_config(load_config(environ={}))
+    sent: list[str] = []
+    loop = types.SimpleNamespace(steady=asyncio.Event(), request_stop=sent.append,
+                                 submit_command=lambda c: sent.append(f"submitted {c}"),
+                                 max_consecutive_overruns=cfg.control.max_consecutive_overruns)
+    daemon = types.SimpleNamespace(loop=loop, stop_reason="", cfg=cfg,
+                                   clock=types.SimpleNamespace(now_ns=lambda: 5))
+    watch = DemoWatch(hold_s=1.0, timeout_s=0.3, max_pick_s=40.0)
+
+    async def main() -> None:
+        await asyncio.wait_for(watch.task(daemon), 10)  # type: ignore[arg-type]
+
+    asyncio.run(main())
+    assert sent[0] == "submitted pick" and watch.steady_at_pick is False
+    assert watch.finished == "timeout: 0.3 s wall clock"

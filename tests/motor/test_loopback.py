@@ -330,3 +330,41 @@ def test_frame_bits_worst_case_stuffing() -> None:
     mit, nc = load_profile("ht8108-j6-mit"), load_profile("ht8108-j6-nc")
     assert tick_bits([MotorSpec(1, mit), MotorSpec(2, mit)]) == 500
     assert tick_bits([MotorSpec(1, nc), MotorSpec(2, nc)]) == 540
+
+
+def test_pipeline_takes_replies_one_exchange_later() -> None:
+    async def go() -> None:
+        with rig(pipeline=True) as r:
+            await r.bus.start()
+            t_start = r.bus.states[1].t_ns
+            s = await r.tick({1: MotorCommand(0.0, **HOLD), 2: MotorCommand(0.0, **HOLD)})
+            assert s[1].t_ns == t_start               # sent, not waited for: start()'s state
+            assert r.bus._awaiting == {1, 2}
+            for _ in range(600):
+                s = await r.tick({1: MotorCommand(1.0, **HOLD), 2: MotorCommand(-0.5, **HOLD)})
+            assert s[1].q_rad == pytest.approx(1.0, abs=0.01)
+            assert s[2].q_rad == pytest.approx(-0.5, abs=0.01)
+            # the state is the reply to the previous exchange's command: one tick old
+            assert r.clock.now_ns() - s[1].t_ns >= 1_000_000
+            stats = r.bus.stats()
+            assert stats[1]["missed_total"] == 0 and stats[1]["late"] == 0
+            await r.bus.stop()
+            # stop() took the last replies first: the exit replies are not mistaken for them
+            assert not any(r.sim.motor(m).motor_mode for m in (1, 2))
+            assert r.bus.stats()[1]["late"] == 0
+    run(go())
+
+
+def test_pipeline_counts_a_reply_not_back_by_the_next_exchange_as_missed() -> None:
+    async def go() -> None:
+        with rig(pipeline=True, max_missed=3) as r:
+            await r.bus.start()
+            await r.tick({1: MotorCommand(0.0, **HOLD), 2: MotorCommand(0.0, **HOLD)}, 5)
+            r.sim.set_faults(FaultConfig(dead_motors=frozenset({2})))
+            s = await r.tick({1: MotorCommand(0.0, **HOLD), 2: MotorCommand(0.0, **HOLD)}, 3)
+            assert s[2].missed == 2 and s[1].missed == 0   # the first unanswered one is due
+            with pytest.raises(MotorFault, match="motor 2 missed 3 consecutive"):
+                await r.tick({1: MotorCommand(0.0, **HOLD), 2: MotorCommand(0.0, **HOLD)})
+            await r.bus.stop()
+            assert not r.sim.motor(1).motor_mode
+    run(go())

@@ -161,12 +161,16 @@ class _SocketcandClient(SocketCanDaemonBus):
         return msg, filtered
 
 
+def _bus_kwargs(cfg: DaemonConfig) -> dict[str, Any]:
+    return {"reply_timeout_ns": cfg.can.reply_timeout_us * 1000,
+            "max_missed": cfg.can.max_missed, "pipeline": cfg.can.pipeline}
+
+
 def _open_bus(cfg: DaemonConfig, specs: list[MotorSpec], clock: Clock,
               host: str | None = None, port: int | None = None) -> MotorBus:
     """The daemon's MotorBus on ``can.interface``; ``socketcand``: python-can's client to
     ``host``:``port`` (default ``can.host``/``can.port``), replies read on the event loop."""
-    kwargs: dict[str, Any] = {"reply_timeout_ns": cfg.can.reply_timeout_us * 1000,
-                              "max_missed": cfg.can.max_missed}
+    kwargs = _bus_kwargs(cfg)
     if host is None and cfg.can.interface != "socketcand":
         return MotorBus.open(cfg.can.interface, cfg.can.channel, cfg.can.bitrate, specs, clock,
                              **kwargs)
@@ -234,8 +238,7 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
         sim_bus = _SimVirtualBus(channel=cfg.can.channel)
         emu = EmulatedMotors(sim_bus, {s.motor_id: s.profile for s in specs},
                              build_load(cfg, specs), seed=cfg.sim.seed, start_ns=clock.now_ns())
-        kwargs: dict[str, Any] = {"reply_timeout_ns": cfg.can.reply_timeout_us * 1000,
-                                  "max_missed": cfg.can.max_missed}
+        kwargs = _bus_kwargs(cfg)
         fault = _fault_hook(cfg, emu, clock.now_ns())
         if isinstance(clock, VirtualClock):
             if fault is not None:
@@ -279,8 +282,7 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
     if cfg.sim.enabled:
         # lockstep or firmware thread: the daemon's side of the simulator's virtual bus
         bus = MotorBus(_SimVirtualBus(channel=cfg.can.channel), specs, clock, owns_bus=True,
-                       reply_timeout_ns=cfg.can.reply_timeout_us * 1000,
-                       max_missed=cfg.can.max_missed)
+                       **_bus_kwargs(cfg))
         closers.insert(0, bus.close)
         return Deployment(bus, closers, emu)
     try:
