@@ -22,6 +22,12 @@ Usage::
 
     python bench/design_search.py --samples 400 --seed 1 --top 10 [--write-best FILE]
     python bench/design_search.py --eval '{"base_x": 0.2, "base_z": 0.3}'   # one candidate
+    python bench/design_search.py --container [--linkage] --samples 300 --refine 600
+    python bench/design_search.py --container --eval '{}'   # the robot's own container plan
+
+With ``--container`` it scores plans for the beverage container instead (``evaluate_container``:
+slam high up the side, the tilt ended early, the slide down to D, the corner tuck stopped
+flush), on the robot's linkage or, with ``--linkage``, over the linkage too.
 
 Prints one line per scored candidate (feasible ones) and the best ones at the end. The tilt is
 planned coarsely here (24 steps instead of 120); ``tiltd robot check --robot FILE`` re-checks a
@@ -234,6 +240,154 @@ def evaluate(base: RobotDescription, obj: Any, x: dict[str, float], *,
     return out
 
 
+LINKAGE_BOX = {"base_x": (0.0, 0.5), "base_z": (0.05, 0.6), "pin_r": (0.03, 0.2),
+               "pin_deg": (-180.0, 180.0), "tail_m": (0.12, 0.26)}
+# the container objective (``--container``): a tall object touched high up its
+# side, the tilt ended early, the palm slid down to D, then the corner tuck stopped flush
+CONTAINER_BOX = {
+    "c_delta0_mm": (134.0, 152.0), "c_tilt_deg": (12.0, 40.0), "c_slide_rise_deg": (-10.0, 20.0),
+    "c_rise_deg": (-20.0, 30.0), "c_bump_rad": (-0.3, 0.3), "c_turn_deg": (60.0, 240.0),
+}
+
+
+def container_params(robot: RobotDescription, obj: Any) -> dict[str, float]:
+    """The candidate that is the robot's own ``[pick.objects.<obj>]`` tuning."""
+    p = scoop.apply_tuning(PickParams(), robot, obj.name)
+    return {"c_delta0_mm": 1000 * p.delta0_m, "c_tilt_deg": math.degrees(p.tilt_theta_rad),
+            "c_slide_rise_deg": math.degrees(p.slide_rise_rad),
+            "c_rise_deg": -math.degrees(p.corner_lower_rad), "c_bump_rad": p.corner_bump_rad,
+            "c_turn_deg": math.degrees(p.corner_turn_rad),
+            "c_flush_deg": math.degrees(p.flush_theta_rad)}
+
+
+def evaluate_container(robot: RobotDescription, obj: Any, xc: dict[str, float], *,
+                       support_angle_rad: float = math.pi / 2, n: int = 24) -> dict[str, Any]:
+    """Score the container plan ``xc`` on ``robot`` (no physics): the slam ``c_delta0_mm`` up
+    the side (the planner's wedge needs >= 133 mm), the rolling tilt to ``c_tilt_deg``, the
+    slide down the side to D (tilt change ``c_slide_rise_deg``), the corner tuck (turn, rise,
+    bump) stopped flush, optionally a flush slide to ``c_flush_deg``; ``clear_mm`` (tuck and
+    slide over the table) and ``margin_mm`` (lift start, worst +-20 % draw) as for the block."""
+    geom = SceneGeometry(obj, support_angle_rad)
+    kin = Kinematics(robot)
+    planner = PickPlanner(kin, geom, n=n)
+    params = scoop.apply_tuning(PickParams(), robot, obj.name)
+    out: dict[str, Any] = {"xc": xc, "ok": False}
+    d0, th_t = xc["c_delta0_mm"] / 1000, math.radians(xc["c_tilt_deg"])
+    try:
+        approach = planner.approach(d0, params.standoff_m, 0.0)
+        tilt = planner.tilt_rolling(d0, approach.q[-1], th_t + params.tilt_overshoot_rad)
+    except PlanningError as exc:
+        out["why"] = f"tilt: {exc}"
+        return out
+    problems = planner.check(approach, skip_object=True) + planner.check(tilt)
+    q_t, de, c_end = planner.contact_on_path(tilt, th_t)
+    out["tilt_delta_mm"] = 1000 * de
+    th_s = th_t + math.radians(xc["c_slide_rise_deg"])
+    try:
+        slide, _ = planner.slide_to_corner(q_t, th_t, th_s, de, c_end, n=n)
+    except PlanningError as exc:
+        out["why"] = f"slide: {exc}"
+        out["reach_deg"] = -10.0
+        return out
+    for _ in range(2):
+        try:
+            path, sig = planner.corner_tuck(
+                slide.q[-1], th_s, th_s + math.radians(xc["c_rise_deg"]),
+                math.radians(xc["c_turn_deg"]), n=60, bump_rad=xc["c_bump_rad"])
+            break
+        except PlanningError as exc:
+            msg = str(exc)
+            out["why"] = f"tuck: {msg}"
+            # how far the turn got: a continuous objective for a local search
+            out["reach_deg"] = (float(msg.split(" deg into")[0].split()[-1])
+                                if " deg into" in msg else -10.0)
+            if out["reach_deg"] < 20.0 or "retried" in out:
+                return out
+            # the tuck stops where the tail lies flush: it may get there before it fails;
+            # the same plan cut short (turn and rise scaled) is a candidate of its own
+            f = (out["reach_deg"] - 5.0) / xc["c_turn_deg"]
+            xc = {**xc, "c_turn_deg": xc["c_turn_deg"] * f, "c_rise_deg": xc["c_rise_deg"] * f}
+            out["xc"], out["retried"] = xc, True
+    out["reach_deg"] = xc["c_turn_deg"]
+    k, err = scoop.flush_index(kin, geom, path)
+    out["flush_err_deg"] = math.degrees(err)
+    if abs(err) > math.radians(3.0) or k >= len(path.sigma) - 1:
+        out["why"] = f"tuck: no flush pose (closest {math.degrees(err):.1f} deg)"
+        return out
+    path, sig = scoop.cut(path, k), sig[:k + 1]
+    if xc.get("c_flush_deg", 0.0) > 0.0:
+        try:
+            fs = scoop.flush_slide(kin, geom, path.q[-1], float(path.theta_rad[-1]),
+                                   math.radians(xc["c_flush_deg"]))
+        except PlanningError as exc:
+            out["why"] = f"flush slide: {exc}"
+            return out
+        path = scoop.join(path, fs, 0.15)
+        sig = np.r_[sig, face_sigma(robot.palm, kin.fk(path.q[-1]).local(
+            geom.corner_d(float(path.theta_rad[-1]))))]
+    pts = outline(robot.palm)
+    out["clear_mm"] = 1000 * min(float(min(kin.fk(q).point(v)[1] for v in pts))
+                                 for q in np.vstack([slide.q, path.q]))
+    problems += [p for p in planner.check(slide, skip_object=True) + planner.check(
+        path, skip_object=True) if "table" not in p]
+    th = float(path.theta_rad[-1])
+    out["tuck_theta_deg"] = math.degrees(th)
+    palm = robot.palm
+    arc_len = palm.arc_radius_m * (palm.arc_to_rad - palm.arc_from_rad)
+    under = palm.tail_length_m - max(0.0, float(sig[-1]) - arc_len)
+    tip = obj.bottom_m - under
+    out["tail_under_mm"] = 1000 * under
+    out["margin_cat_mm"] = 1000 * lift_support_margin(geom, th, tip, obj.mu_support, obj.mu_palm)
+    out["margin_mm"] = 1000 * lift_support_margin(geom, th, tip, 1.2 * obj.mu_support,
+                                                  0.8 * obj.mu_palm)
+    lift = scoop.turn_lift(kin, path.q[-1], params.lift_crank_rad, params.lift_turn_rad)
+    problems += planner.check(lift, skip_object=True)
+    out["problems"] = problems
+    out["ok"] = not problems
+    out["score"] = min(out["clear_mm"] - 2.0, out["margin_mm"] - 2.0) if out["ok"] else -1e9
+    return out
+
+
+def container_objective(r: dict[str, Any]) -> float:
+    """One number for a local search of container plans: how far the corner tuck turns with
+    the face on D (0-240), then how near the tail gets to flush (100 - error, deg), then the
+    clearance and support margins (>= 200 when both exist; score 200 + min - 2 mm when clean)."""
+    if "margin_mm" in r:
+        return 200.0 + (r["score"] if r["ok"] else min(r["clear_mm"], r["margin_mm"]) - 50.0)
+    if "flush_err_deg" in r:
+        return 100.0 - abs(r["flush_err_deg"])
+    return float(r.get("reach_deg", -50.0))
+
+
+def search_container(base: RobotDescription, obj: Any, samples: int, refine: int, seed: int,
+                     linkage: bool, step: float) -> list[tuple[float, dict[str, float],
+                                                             dict[str, Any]]]:
+    """Random then local search of container plans (``CONTAINER_BOX``) on ``base``'s linkage,
+    or with ``linkage`` also over O, J and the tail (``LINKAGE_BOX``; the crank fitted to the
+    container's slam pose). Returns (objective, candidate, result), best first."""
+    rng = np.random.default_rng(seed)
+    x0 = start_params(base)
+    box = {**(LINKAGE_BOX if linkage else {}), **CONTAINER_BOX}
+    geom = SceneGeometry(obj)
+    found: list[tuple[float, dict[str, float], dict[str, Any]]] = []
+    for i in range(samples + refine):
+        if i < samples or not found:
+            x = {k: float(rng.uniform(*v)) for k, v in box.items()}
+        else:
+            top = sorted(found, key=lambda t: -t[0])[:6]
+            px = top[int(rng.integers(len(top)))][1]
+            x = {k: float(np.clip(px[k] + step * (v[1] - v[0]) * rng.normal(), *v))
+                 for k, v in box.items()}
+        robot = build(base, geom, {**x0, **x}, x["c_delta0_mm"] / 1000) if linkage else base
+        r = evaluate_container(robot, obj, {k: x[k] for k in CONTAINER_BOX})
+        val = container_objective(r)
+        found.append((val, {**x, **r["xc"]}, r))
+        if val > 60.0:
+            print(f"[{i}] {val:6.1f} {r.get('why', 'clean' if r['ok'] else r['problems'][:1])} "
+                  + json.dumps({k: round(v, 4) for k, v in found[-1][1].items()}), flush=True)
+    return sorted(found, key=lambda t: -t[0])
+
+
 def draw_margins(base: RobotDescription, obj: Any, x: dict[str, float], trials: int = 20,
                  seed: int = 0) -> list[tuple[int, float, float, float]]:
     """(seed, mu_support, mu_palm, margin_mm) for the campaign's own friction draws
@@ -320,8 +474,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--flush", action="store_true", help="search the flush slide's tilt too")
     ap.add_argument("--eval", default=None, help="JSON: score one candidate (over the robot's)")
     ap.add_argument("--write-best", default=None, help="write the best as a robot TOML file")
+    ap.add_argument("--container", action="store_true",
+                    help="search plans for the beverage container (CONTAINER_BOX) instead")
+    ap.add_argument("--linkage", action="store_true",
+                    help="with --container: search the linkage (LINKAGE_BOX) too")
     args = ap.parse_args(argv)
     base = load_robot(args.robot)
+    if args.container:
+        obj = get_object("beverage-container")
+        if args.eval is not None:
+            xc = {**container_params(base, obj), **json.loads(args.eval)}
+            r = evaluate_container(base, obj, xc, n=120)
+            print(json.dumps({k: v for k, v in r.items() if k != "xc"}, default=str))
+            return 0
+        t0 = time.monotonic()
+        best = search_container(base, obj, args.samples, args.refine, args.seed, args.linkage,
+                                args.step)
+        print(f"# {len(best)} candidates in {time.monotonic() - t0:.0f} s; best "
+              "(objective: tuck reach 0-240 deg, flush 100 - error, clean >= 200):")
+        for val, x, r in best[:args.top]:
+            print(f"{val:6.1f}  {r.get('why', r.get('problems', [])[:1])}  "
+                  + json.dumps({k: round(v, 4) for k, v in x.items()}))
+        return 0
     obj = get_object(args.object)
     x0 = start_params(base)
     fixed = json.loads(args.fix)

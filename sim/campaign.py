@@ -19,6 +19,7 @@ import numpy as np
 from tiltd_sim.plant import PalmPlant, Scenario, resolve_object
 
 from tiltd.codec.types import MotorCommand
+from tiltd.control import scoop
 from tiltd.control.controller import PickController
 from tiltd.control.phases import PickParams
 from tiltd.control.types import ControllerInputs, MotorSample
@@ -221,8 +222,9 @@ def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams
                      if not math.isnan(r["eot_error_ms"])])
     return {
         "object": base_obj.name, "mode": params.mode,
-        "initial_tilt_mode": initial_tilt_mode(base_obj, scenario.support_angle_rad,
-                                               params.delta0_m),
+        "initial_tilt_mode": initial_tilt_mode(
+            base_obj, scenario.support_angle_rad,
+            scoop.apply_tuning(params, robot, base_obj.name).delta0_m),
         "support_angle_deg": math.degrees(scenario.support_angle_rad), "seed": seed,
         "trials": trials, "successes": sum(r["success"] for r in records),
         "tilt_successes": sum(r["tilt_success"] for r in records),

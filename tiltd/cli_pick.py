@@ -67,6 +67,9 @@ def _robot_check(args: argparse.Namespace) -> int:
         print(f"robot {rep.robot}, object {rep.object}, supports at {rep.support_angle_deg:g} deg")
         print(f"  end of tilt: theta {rep.theta_end_deg:.1f} deg, contact at arc angle "
               f"{rep.contact_end_deg:.1f} deg (Y {rep.y_deg:.1f} deg, {rep.y_gap_mm:+.1f} mm)")
+        if rep.tilt_end_delta_mm > 0.0:
+            print(f"  the object's plan ends the tilt early: the contact is "
+                  f"{rep.tilt_end_delta_mm:.0f} mm up the side; the tuck first slides to D")
         print(f"  Y off line OJ: {rep.y_icr_offset_mm:.2f} mm (end contact: "
               f"{rep.icr_offset_mm:.2f} mm)")
         print(f"  turn about Y: {'yes' if rep.rotate_about_y else 'no'}; OJ crosses D's contact "

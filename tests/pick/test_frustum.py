@@ -1,6 +1,7 @@
 """The beverage container (an inverted frustum) at 90 deg: the tilt cannot start from the
 palm's contact 65 mm up its side, and the controller says why (on the scoop robot, the previous
-default, which has a rolling tilt for it; the high-pin default has none).
+default, which has a rolling tilt for it; the high-pin default's own plan for the container,
+140 mm up the side, is in test_container.py).
 
 The planner's mode analysis (paper, Sec. Mechanics) puts C below both images of B's friction
 cone ({B'1 B'2 C}): no palm force balances gravity in a three-contact tilt, and the two-contact
@@ -19,7 +20,6 @@ from tiltd_sim.plant import Scenario
 
 from tiltd.control.controller import PickController
 from tiltd.control.phases import PickParams
-from tiltd.errors import ControlError
 from tiltd.mechanics.objects import get_object
 from tiltd.robot import load_robot
 
@@ -49,11 +49,6 @@ def test_frustum_turns_back_against_the_wall_and_the_tilt_stops_saying_so() -> N
     assert tr["theta_rad"] == pytest.approx(-beta, abs=math.radians(0.5))
     assert tr["on_palm"] and tr["force_a_n"] == 0.0
     assert r["eot_detected_s"] is None
-
-
-def test_default_robot_has_no_tilt_plan_for_the_frustum() -> None:
-    with pytest.raises(ControlError, match="pin cannot reach its crank circle"):
-        PickController(load_robot("default"), get_object("beverage-container"), math.pi / 2)
 
 
 def test_motion_tilt_stops_when_the_palm_leaves_the_object() -> None:

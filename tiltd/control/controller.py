@@ -64,8 +64,9 @@ class PickController:
 
     def __init__(self, robot: RobotDescription, obj: ObjectLike, support_angle_rad: float,
                  params: PickParams | None = None, dt_s: float = 0.001) -> None:
-        # the robot description's own [pick] tuning, where the caller kept a default
-        self.p = scoop.apply_tuning(params or PickParams(), robot)
+        # the robot description's own [pick] tuning (and its table for this object), where
+        # the caller kept a default
+        self.p = scoop.apply_tuning(params or PickParams(), robot, obj.name)
         if self.p.mode not in MODES:
             raise ControlError(f"unknown tilt mode {self.p.mode!r}; expected one of {MODES}")
         self.robot = robot
@@ -74,13 +75,19 @@ class PickController:
         self.planner = PickPlanner(self.kin, self.geom)
         self.dt = dt_s
         self.crank_id, self.palm_id = self.kin.ids
+        early = self.p.tilt_theta_rad > 0.0
         try:
-            self.tilt_path = self.planner.tilt_rolling(self.p.delta0_m)
+            # an early end (a tall object touched high): planned a little past the target so
+            # the end of tilt (theta past the target) fires on the path, not at its end
+            self.tilt_path = self.planner.tilt_rolling(
+                self.p.delta0_m, None,
+                self.p.tilt_theta_rad + self.p.tilt_overshoot_rad if early else None)
             self.approach = self.planner.approach(self.p.delta0_m, self.p.standoff_m,
                                                   self.p.overtravel_m, self.tilt_path.q[0])
         except PlanningError as exc:
             raise ControlError(f"no pick plan for {obj.name}: {exc}") from exc
-        self.theta_target = float(self.tilt_path.theta_rad[-1])
+        self.theta_target = (self.p.tilt_theta_rad if early
+                             else float(self.tilt_path.theta_rad[-1]))
         # pressing torque: crank torque whose static force at X points into the object
         q0 = self.tilt_path.q[0]
         x_local = arc_point(robot.palm, robot.palm.x_normal_rad)
@@ -92,6 +99,11 @@ class PickController:
         # the tuck's second segment and the lift are planned once, here, from the planned end
         # of the first segment: planning them at run time took ~50 ms inside one tick
         q_end = self.tilt_path.q[-1]
+        slide = None
+        if early:
+            # the tuck starts where the tilt ends, the contact up the side: slide down to D
+            q_end, delta_end, c_end = self.planner.contact_on_path(self.tilt_path,
+                                                                   self.theta_target)
         # the corner-following tuck where the linkage allows it (face kept on corner D for the
         # whole turn), else the older press-and-turn tuck about Y, then about the tip
         self.tuck_style = "press"
@@ -99,8 +111,14 @@ class PickController:
         self.corner_press = np.zeros(0)
         if self.p.tuck_style in ("auto", "corner"):
             try:
+                th0 = self.theta_target
+                if early:
+                    th0 = self.theta_target + self.p.slide_rise_rad
+                    slide, slide_press = self.planner.slide_to_corner(
+                        q_end, self.theta_target, th0, delta_end, c_end)
+                    q_end = slide.q[-1]
                 self.tip_path, _ = self.planner.corner_tuck(
-                    q_end, self.theta_target, self.theta_target - self.p.corner_lower_rad,
+                    q_end, th0, th0 - self.p.corner_lower_rad,
                     self.p.corner_turn_rad, bump_rad=self.p.corner_bump_rad)
                 self.tuck_style = "corner"
                 self.corner_press = self.planner.corner_press.copy()
@@ -110,12 +128,15 @@ class PickController:
                     self.corner_press = self.corner_press[:len(self.tip_path.sigma)]
                     if self.p.flush_theta_rad > 0.0:
                         # then the object tilted on in the corner, the tail flush under it
-                        slide = scoop.flush_slide(self.kin, self.geom, self.tip_path.q[-1],
-                                                  float(self.tip_path.theta_rad[-1]),
-                                                  self.p.flush_theta_rad)
-                        self.tip_path = scoop.join(self.tip_path, slide, 0.15)
+                        fs = scoop.flush_slide(self.kin, self.geom, self.tip_path.q[-1],
+                                               float(self.tip_path.theta_rad[-1]),
+                                               self.p.flush_theta_rad)
+                        self.tip_path = scoop.join(self.tip_path, fs, 0.15)
                         self.corner_press = np.r_[self.corner_press, np.full(
-                            len(slide.sigma) - 1, self.corner_press[-1])]
+                            len(fs.sigma) - 1, self.corner_press[-1])]
+                if slide is not None:
+                    self.tip_path = scoop.join(slide, self.tip_path, 1.0 - self.p.slide_share)
+                    self.corner_press = np.r_[slide_press, self.corner_press[1:]]
             except PlanningError as exc:
                 self.tuck_note = str(exc)
                 if self.p.tuck_style == "corner":

@@ -40,7 +40,7 @@ import numpy as np
 
 from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.control.phases import PickParams
-from tiltd.control.plan import PickPlanner, face_sigma
+from tiltd.control.plan import JointPath, PickPlanner, face_sigma
 from tiltd.errors import PlanningError
 from tiltd.kinematics import Kinematics, arc_point
 from tiltd.robot import RobotDescription
@@ -67,6 +67,7 @@ class DesignReport:
     rotate_about_y: bool = False                # Y on line OJ within the tolerance
     normal_crossing_mm: float = float("nan")    # where OJ crosses D's contact normal, from D
     oj_normal_angle_deg: float = float("nan")   # angle between OJ and that normal
+    tilt_end_delta_mm: float = 0.0              # contact up the side where the tilt ends
     tuck_turn_deg: float = TUCK_TURN_DEG        # the corner-following tuck asked for ...
     tuck_reach_deg: float = float("nan")        # ... and how far it gets with the face on D
     tuck_flush: bool = False                    # ... stopped where the tail lies along the bottom
@@ -96,8 +97,13 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
     palm = robot.palm
     rep = DesignReport(robot.name, obj.name, math.degrees(support_angle_rad),
                        y_deg=math.degrees(palm.y_normal_rad))
-    d0 = delta0_m if delta0_m is not None else palm.arc_radius_m * (
-        palm.y_normal_rad - palm.x_normal_rad)
+    from tiltd.control import scoop
+    tuned = scoop.robot_tuning(robot, obj.name)
+    p = scoop.apply_tuning(PickParams(), robot, obj.name)
+    d0 = delta0_m if delta0_m is not None else (
+        p.delta0_m if "delta0_m" in tuned else palm.arc_radius_m * (
+            palm.y_normal_rad - palm.x_normal_rad))
+    early = p.tilt_theta_rad > 0.0       # the object's plan ends the tilt up the side
     if d0 > obj.height_m:
         rep.problems.append(f"X to Y is {1000 * d0:.1f} mm of arc but the object's side is "
                             f"{1000 * obj.height_m:.1f} mm: X would start above the object")
@@ -105,7 +111,8 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
         return rep
     try:
         approach = planner.approach(d0, 0.015, 0.0)
-        tilt = planner.tilt_rolling(d0, approach.q[-1])
+        tilt = planner.tilt_rolling(d0, approach.q[-1], p.tilt_theta_rad
+                                    + p.tilt_overshoot_rad if early else None)
     except PlanningError as exc:
         rep.problems.append(f"no rolling tilt from X: {exc}")
         rep.fixes.append("the pin J cannot stay on its crank circle while the object rolls on "
@@ -114,8 +121,19 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
         return rep
     q_end = tilt.q[-1]
     th_end = float(tilt.theta_rad[-1])
-    rep.theta_end_deg = math.degrees(th_end)
     c_end = palm.x_normal_rad + d0 / palm.arc_radius_m
+    slide = None
+    if early:
+        th_end = p.tilt_theta_rad
+        q_end, delta_end, c_end = planner.contact_on_path(tilt, th_end)
+        rep.tilt_end_delta_mm = 1000 * delta_end
+        try:
+            slide, _ = planner.slide_to_corner(q_end, th_end, th_end + p.slide_rise_rad,
+                                               delta_end, c_end)
+        except PlanningError as exc:
+            rep.problems.append(f"slide to D: {exc}")
+            return rep
+    rep.theta_end_deg = math.degrees(th_end)
     rep.contact_end_deg = math.degrees(c_end)
     rep.y_gap_mm = 1000 * palm.arc_radius_m * (palm.y_normal_rad - c_end)
     pose = kin.fk(q_end)
@@ -147,7 +165,7 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
     rep.rotate_about_y = bool(rep.icr_offset_mm <= 1000 * ICR_TOLERANCE_M)
     rep.icr_offset_mm = float(rep.icr_offset_mm)
     rep.y_icr_offset_mm = float(rep.y_icr_offset_mm)
-    _tuck_check(rep, planner, q_end, th_end, obj, robot)
+    _tuck_check(rep, planner, q_end, th_end, obj, robot, slide)
     if not rep.rotate_about_y and not rep.tuck_reach_deg >= TUCK_TURN_DEG:
         n = np.array([-oj[1], oj[0]])
         side = float((c_world - kin.o) @ n)
@@ -155,7 +173,7 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
                          f"along ({n[0]:+.2f}, {n[1]:+.2f}) (then re-fit crank_m), or the pin J "
                          f"by the same amount in the palm frame, so that O, J and Y line up "
                          f"(Y is {rep.icr_offset_mm:.1f} mm off OJ)")
-    if abs(rep.y_gap_mm) > 2.0:
+    if abs(rep.y_gap_mm) > 2.0 and not early:
         rep.problems.append(f"the contact ends {rep.y_gap_mm:+.1f} mm of arc from Y as described")
         rep.fixes.append(f"set y_normal_deg = {rep.contact_end_deg:.2f}")
     rep.ok = not rep.problems
@@ -200,12 +218,16 @@ def lift_support_margin(geom: SceneGeometry, theta_rad: float, tip_from_a_m: flo
 
 
 def _tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray, th_end: float,
-                obj: ObjectLike, robot: RobotDescription) -> None:
+                obj: ObjectLike, robot: RobotDescription, slide: JointPath | None = None
+                ) -> None:
     """The corner-following tuck from the end of tilt, as the robot's [pick] tuning runs it:
-    reach, clearance, tail under the object, and the support margin at the start of the lift."""
+    reach, clearance, tail under the object, and the support margin at the start of the lift.
+    ``slide``: an early tilt's slide down the side to D, which the tuck starts with."""
     from tiltd.control import scoop
     palm = planner.palm
-    p = scoop.apply_tuning(PickParams(), robot)
+    p = scoop.apply_tuning(PickParams(), robot, obj.name)
+    if slide is not None:
+        q_end, th_end = slide.q[-1], float(slide.theta_rad[-1])
     turn = p.corner_turn_rad
     rep.tuck_turn_deg = math.degrees(turn)
     rep.com_from_d_mm = 1000 * (obj.bottom_m - obj.com_m[0])
@@ -239,6 +261,9 @@ def _tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray, th_e
             pose = planner.kin.fk(path.q[-1])
             sig = np.r_[sig, face_sigma(palm, pose.local(planner.geom.corner_d(
                 float(path.theta_rad[-1]))))]
+    if slide is not None:
+        path = scoop.join(slide, path, 1.0 - p.slide_share)
+        sig = np.r_[np.zeros(len(slide.sigma) - 1), sig]
     rep.tuck_end_theta_deg = math.degrees(float(path.theta_rad[-1]))
     from tiltd.kinematics import outline
     out = outline(palm)

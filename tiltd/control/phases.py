@@ -34,6 +34,13 @@ class PickParams:
     contact_tau_nm: float = 0.35          # torque residual that means contact
     contact_ticks: int = 8
     tilt_s: float = 4.0                   # duration of the tilt ramp
+    tilt_theta_rad: float = 0.0           # > 0: the tilt ends at this tilt, the contact still
+                                          # up the side (not rolled to D); the corner tuck then
+                                          # first slides the palm down the side to D
+    tilt_overshoot_rad: float = math.radians(3.0)  # ... planned this far past it (the end of
+                                                   # tilt fires at eot_theta_margin_rad past)
+    slide_rise_rad: float = 0.0           # ... the tilt's change while the palm slides to D
+    slide_share: float = 0.3              # ... the slide's share of the corner tuck's time
     press_tau_nm: float = 0.8             # motion-force: constant crank torque pressing C
     eot_delta_m: float = 0.003            # end of tilt: estimated delta below this ...
     eot_theta_margin_rad: float = math.radians(0.5)   # ... or theta within this of target

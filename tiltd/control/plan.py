@@ -6,6 +6,8 @@ and the robot's kinematics only:
 
 - tilt: the object rolling without slipping on the arc from its contact at rest (X) towards Y
   (``tilt_rolling``).
+- tuck, after a tilt that ended with the contact up the side (a tall object touched high):
+  the palm slides down the side to D (``slide_to_corner``), then turns as below.
 - tuck, corner-following (``corner_tuck``): the palm turns outwards while its working face stays
   on the object's corner D, D sliding from the arc onto the tail; the crank angle at each step
   is where the pin's circle allows that contact. Possible for the whole turn only on a robot
@@ -207,28 +209,35 @@ class PickPlanner:
         j = self.geom.contact_c(th, delta) + rot(phi) @ (self.pin - p_local)
         return self._q_from(j, phi, q_ref), th
 
-    def tilt_rolling(self, delta0: float, q_ref: np.ndarray | None = None) -> JointPath:
+    def tilt_rolling(self, delta0: float, q_ref: np.ndarray | None = None,
+                     theta_end: float | None = None) -> JointPath:
         """The tilt as the object rolls on the arc without slipping: the contact runs from
         where the arc touches the upright object ``delta0`` up its side (X for the object the
         robot was laid out for; on another object the linkage puts the contact elsewhere on
-        the arc) to the arc point that meets corner D (delta = 0); the linkage decides theta
-        at each step. Starting from X regardless put the first pose at a tilt the object at
-        rest does not have (-14 deg for the beverage container on the default robot).
+        the arc) to the arc point that meets corner D (delta = 0), or, given ``theta_end``,
+        until the object's tilt reaches it (a tall object touched high up its side); the
+        linkage decides theta at each step. Starting from X regardless put the first pose at
+        a tilt the object at rest does not have (-14 deg for the beverage container on the
+        default robot).
 
         Raises:
-            PlanningError: the pin leaves its crank circle or the tilt is not monotonic.
+            PlanningError: the pin leaves its crank circle, the tilt is not monotonic, or the
+                arc runs out before ``theta_end``.
         """
         p = self.palm
         _, c_start = self.tilt_pose(0.0, delta0, q_ref, p.x_normal_rad)
         c_end = c_start + delta0 / self.rho
-        if c_end > p.arc_to_rad:
+        if theta_end is not None:
+            c_end = self._roll_to_theta(c_start, min(c_end, p.arc_to_rad), delta0,
+                                        theta_end, q_ref)
+        elif c_end > p.arc_to_rad:
             raise PlanningError("delta0 rolls past the end of the arc")
         sig = np.linspace(0.0, 1.0, self.n)
         qs, ths = [], []
         th, q_prev = 0.0, q_ref
         for s in sig:
             c = c_start + s * (c_end - c_start)
-            q, th = self.rolling_pose(c, delta0 * (1.0 - s), th, q_prev)
+            q, th = self.rolling_pose(c, delta0 - self.rho * (c - c_start), th, q_prev)
             qs.append(q)
             ths.append(th)
             q_prev = q
@@ -236,6 +245,71 @@ class PickPlanner:
         if np.any(np.diff(arr) < -1e-4):
             raise PlanningError("the rolling tilt is not monotonic in theta")
         return JointPath("tilt", sig, np.array(qs), arr)
+
+    def _roll_to_theta(self, c_start: float, c_max: float, delta0: float, theta_end: float,
+                       q_ref: np.ndarray | None) -> float:
+        """The arc angle at which the rolling tilt from ``c_start`` reaches ``theta_end``."""
+        cs = np.linspace(c_start, c_max, 61)
+        th, q_prev, c_prev, th_prev = 0.0, q_ref, c_start, 0.0
+        for c in cs[1:]:
+            try:
+                q_prev, th = self.rolling_pose(c, delta0 - self.rho * (c - c_start), th, q_prev)
+            except PlanningError:
+                break
+            if th >= theta_end:
+                lo, hi, t_lo = c_prev, float(c), th_prev
+                for _ in range(30):
+                    mid = 0.5 * (lo + hi)
+                    _, t_mid = self.rolling_pose(mid, delta0 - self.rho * (mid - c_start),
+                                                 t_lo, None)
+                    lo, hi, t_lo = (mid, hi, t_mid) if t_mid < theta_end else (lo, mid, t_lo)
+                return 0.5 * (lo + hi)
+            c_prev, th_prev = float(c), th
+        raise PlanningError(f"the rolling tilt from {1000 * delta0:.0f} mm up the side reaches "
+                            f"{math.degrees(th):.1f} deg, not {math.degrees(theta_end):.1f}")
+
+    def contact_on_path(self, tilt: JointPath, theta: float) -> tuple[np.ndarray, float, float]:
+        """(q, delta, arc normal angle) of the tilt path's pose where its planned tilt is
+        ``theta`` (interpolated along sigma)."""
+        s = float(np.interp(theta, tilt.theta_rad, tilt.sigma))
+        q = tilt.at(s)
+        pose = self.kin.fk(q)
+        d_w, t_w, nf = self.geom.side_frame(theta)
+        c = math.atan2(-nf[1], -nf[0]) - pose.phi_rad
+        c = self.palm.arc_from_rad + (c - self.palm.arc_from_rad) % (2 * math.pi)
+        delta = float((pose.point(arc_point(self.palm, c)) - d_w) @ t_w)
+        return q, delta, c
+
+    def slide_to_corner(self, q_start: np.ndarray, theta0: float, theta1: float,
+                        delta_start: float, c_start: float | None = None, n: int = 40
+                        ) -> tuple[JointPath, np.ndarray]:
+        """From a tilt that ended with the contact ``delta_start`` up the side at ``theta0``:
+        the palm slides down the side to corner D, tangent to it, while the tilt goes to
+        ``theta1`` (the pin's circle fixes the arc point at each step, starting nearest arc
+        normal angle ``c_start``, the tilt's last contact). Returns the path and,
+        per sample, the sign of crank motion that presses the arc into the side.
+
+        Raises:
+            PlanningError: no tangent pose on the way.
+        """
+        sig = np.linspace(0.0, 1.0, n)
+        qs, ths, press = [], [], []
+        q_prev, c_prev = q_start, c_start
+        for s in sig:
+            th = theta0 + s * (theta1 - theta0)
+            try:
+                q, c = self.tilt_pose(th, delta_start * (1.0 - s), q_prev, c_prev)
+            except PlanningError:
+                raise PlanningError(f"the slide to D has no pose {1000 * delta_start * s:.0f} mm "
+                                    "down the side") from None
+            a1 = self.kin.crank_angles(q)[0]
+            n_w = rot(self.kin.fk(q).phi_rad) @ np.array([math.cos(c), math.sin(c)])
+            perp = np.array([-math.sin(a1), math.cos(a1)]) * self.kin._d[0]
+            press.append(1.0 if float(perp @ n_w) >= 0.0 else -1.0)
+            qs.append(q)
+            ths.append(th)
+            q_prev, c_prev = q, c
+        return JointPath("tuck-slide", sig, np.array(qs), np.array(ths)), np.array(press)
 
     def approach(self, delta0: float, standoff_m: float, overtravel_m: float,
                  q_ref: np.ndarray | None = None) -> JointPath:

@@ -19,7 +19,8 @@ Neither changes the default pick (``PickParams.corner_stop_flush = False``,
 
 - ``robot_tuning`` / ``apply_tuning``: a robot description may carry a ``[pick]`` table, its own
   tuning of the pick (``PickParams`` field names, angles in radians); the controller applies it
-  over the defaults, for the fields the caller left at their default value (never ``mode``).
+  over the defaults, for the fields the caller left at their default value (never ``mode``);
+  ``[pick.objects.<name>]`` tables in it tune the pick of one catalogue object.
 """
 
 from __future__ import annotations
@@ -43,8 +44,10 @@ from tiltd.robot import RobotDescription
 _PACKAGED = "tiltd/data/robots/"
 
 
-def robot_tuning(robot: RobotDescription) -> dict[str, Any]:
-    """The ``[pick]`` table of the robot's description file (empty if none or unreadable).
+def robot_tuning(robot: RobotDescription, object_name: str | None = None) -> dict[str, Any]:
+    """The ``[pick]`` table of the robot's description file (empty if none or unreadable),
+    with the object's own table ``[pick.objects.<object_name>]`` over it when there is one
+    (a per-object plan choice: e.g. where the palm meets the side, where the tilt ends).
 
     Raises:
         ConfigError: a key that is not a PickParams field, or a value of the wrong type.
@@ -59,27 +62,43 @@ def robot_tuning(robot: RobotDescription) -> dict[str, Any]:
                 "robots", src[len(_PACKAGED):]).read_text("utf-8")
         else:
             return {}
-        table = tomllib.loads(text).get("pick", {})
+        table = dict(tomllib.loads(text).get("pick", {}))
     except (OSError, tomllib.TOMLDecodeError):
         return {}
+    per_object = table.pop("objects", {})
+    if not isinstance(per_object, dict):
+        raise ConfigError(src, "pick.objects", "expected a table of object names")
+    out = _checked(src, "pick", table)
+    if object_name is not None and object_name in per_object:
+        sub = per_object[object_name]
+        if not isinstance(sub, dict):
+            raise ConfigError(src, f"pick.objects.{object_name}", "expected a table")
+        out.update(_checked(src, f"pick.objects.{object_name}", sub))
+    return out
+
+
+def _checked(src: str, where: str, table: dict[str, Any]) -> dict[str, Any]:
     defaults = {f.name: f.default for f in fields(PickParams)}
     out: dict[str, Any] = {}
     for key, value in table.items():
         if key not in defaults or key == "mode":
-            raise ConfigError(src, f"pick.{key}", "expected a PickParams field other than mode")
+            raise ConfigError(src, f"{where}.{key}",
+                              "expected a PickParams field other than mode")
         want = type(defaults[key])
         if want is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if not isinstance(value, want) or (want is not bool and isinstance(value, bool)):
-            raise ConfigError(src, f"pick.{key}", f"expected {want.__name__}, got {value!r}")
+            raise ConfigError(src, f"{where}.{key}", f"expected {want.__name__}, got {value!r}")
         out[key] = value
     return out
 
 
-def apply_tuning(params: PickParams, robot: RobotDescription) -> PickParams:
-    """``params`` with the robot's ``[pick]`` tuning applied to fields still at default."""
+def apply_tuning(params: PickParams, robot: RobotDescription,
+                 object_name: str | None = None) -> PickParams:
+    """``params`` with the robot's ``[pick]`` tuning (and the object's own table in it, given
+    ``object_name``) applied to fields still at default."""
     base = PickParams()
-    tune = {k: v for k, v in robot_tuning(robot).items()
+    tune = {k: v for k, v in robot_tuning(robot, object_name).items()
             if getattr(params, k) == getattr(base, k)}
     return replace(params, **tune) if tune else params
 

@@ -1,0 +1,114 @@
+"""The beverage container's own plan on the default robot (``[pick.objects.beverage-container]``
+in default.toml): the slam 140 mm up the side (the planner's wedge needs >= 133 mm), a tilt that
+ends early (30 deg, the contact still up the side), then a slide down the side to corner D
+before the corner tuck.
+
+What these tests pin, as it is today (README, "The beverage container and the steel boxes"):
+the per-object tuning reaches the controller and the design check and leaves the yoga block's
+plan alone; the tilt and the slide are planned; the corner tuck has no pose on this linkage (the
+controller falls back to press-and-turn, the design check FAILs naming it); in the plant the
+wedged container rises off the table as it tilts (it is not picked).
+"""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+from tiltd_sim.campaign import initial_tilt_mode, run_pick
+from tiltd_sim.plant import Scenario
+
+from tiltd.control import scoop
+from tiltd.control.controller import PickController
+from tiltd.control.design import check_design
+from tiltd.control.phases import PickParams
+from tiltd.errors import ConfigError
+from tiltd.mechanics.objects import get_object
+from tiltd.robot import load_robot
+
+BEV = "beverage-container"
+
+
+def test_per_object_tuning_applies_to_its_object_only() -> None:
+    robot = load_robot("default")
+    bev = scoop.apply_tuning(PickParams(), robot, BEV)
+    yoga = scoop.apply_tuning(PickParams(), robot, "yoga-block")
+    assert bev.delta0_m == pytest.approx(0.140)
+    assert bev.tilt_theta_rad == pytest.approx(math.radians(30.0), abs=1e-4)
+    assert bev.press_tau_nm == pytest.approx(3.0)
+    # the robot-wide tuning still applies to the container where its table is silent
+    assert bev.corner_stop_flush and bev.lift_style == "turn"
+    assert yoga.delta0_m == PickParams().delta0_m and yoga.tilt_theta_rad == 0.0
+    assert yoga.press_tau_nm == pytest.approx(1.4)
+    # the caller's own value wins over the table
+    assert scoop.apply_tuning(PickParams(delta0_m=0.12), robot, BEV).delta0_m == 0.12
+
+
+def test_bad_per_object_key_names_file_and_key(tmp_path: Path) -> None:
+    text = resources.files("tiltd.data").joinpath("robots", "default.toml").read_text("utf-8")
+    src = tmp_path / "r.toml"
+    src.write_text(text + "\n[pick.objects.steel-box-3]\nno_such_field = 1.0\n", "utf-8")
+    with pytest.raises(ConfigError, match="pick.objects.steel-box-3.no_such_field"):
+        scoop.robot_tuning(load_robot(str(src)), "steel-box-3")
+
+
+def test_the_contact_is_high_enough_for_the_wedge() -> None:
+    p = scoop.apply_tuning(PickParams(), load_robot("default"), BEV)
+    mode = initial_tilt_mode(get_object(BEV), math.pi / 2, p.delta0_m)
+    assert mode["mode"] == "{B'1 C B'2}" and mode["wedged"]
+    assert mode["delta_b2_m"] < p.delta0_m
+
+
+def test_container_plan_ends_the_tilt_early_and_slides_to_d() -> None:
+    ctl = PickController(load_robot("default"), get_object(BEV), math.pi / 2)
+    assert ctl.theta_target == pytest.approx(math.radians(30.0), abs=1e-4)
+    # planned past the target so the end of tilt fires on the path
+    assert ctl.tilt_path.theta_rad[-1] == pytest.approx(math.radians(33.0), abs=1e-3)
+    assert ctl.tilt_path.theta_rad[0] == pytest.approx(0.0, abs=1e-3)
+    q, delta, c = ctl.planner.contact_on_path(ctl.tilt_path, ctl.theta_target)
+    assert 0.10 < delta < 0.13                  # still up the side: not rolled to D
+    slide, press = ctl.planner.slide_to_corner(q, ctl.theta_target, ctl.theta_target, delta, c)
+    pose = ctl.kin.fk(slide.q[-1])
+    d = ctl.geom.corner_d(ctl.theta_target)
+    # the slide ends with the arc touching D, tangent to the side; it presses one way
+    centre = np.array([pose.x_m, pose.z_m])
+    assert float(np.hypot(*(centre - d))) == pytest.approx(
+        ctl.robot.palm.arc_radius_m, abs=2e-4)
+    assert len(set(press.tolist())) == 1
+    # the corner tuck has no pose on this linkage: press-and-turn, with the reason kept
+    assert ctl.tuck_style == "press" and "leaves corner D" in ctl.tuck_note
+
+
+def test_design_check_names_what_fails_for_the_container() -> None:
+    rep = check_design(load_robot("default"), get_object(BEV))
+    assert not rep.ok
+    assert rep.theta_end_deg == pytest.approx(30.0, abs=0.01)
+    assert rep.tilt_end_delta_mm > 100.0
+    assert any("corner tuck: the face leaves corner D" in p for p in rep.problems)
+    assert not any("arc from Y" in p for p in rep.problems)   # Y is the block's, not asked
+    assert check_design(load_robot("default"), get_object("yoga-block")).ok
+
+
+def test_wedged_container_rises_off_the_table_as_it_tilts() -> None:
+    """The plant's answer to the wedge: pushed 140 mm up its side with 3 Nm, the container
+    leaves the table (A unloaded) and rises while it tilts, so the estimate (A on the table)
+    runs ahead of the truth."""
+    sc = Scenario("bev-90", BEV, math.pi / 2)
+    r = run_pick(load_robot("default"), sc, PickParams(), max_s=7.0)
+    tilt = r["truth_at_phase_start"]["tilt"]
+    assert tilt["force_a_n"] > 0.0                      # on the table at contact
+    ev = [e["reason"] for e in r["events"]]
+    assert any(x.startswith("contact") and "delta0 13" in x for x in ev), ev
+    assert r["final_phase"] == "tilt"
+    tr = r["truth"]                                     # 3 s into the tilt
+    assert tr["force_a_n"] == 0.0 and tr["on_palm"]
+    assert tr["object_com_m"][1] > obj_com_z() + 0.008  # risen, wedged between wall and palm
+    assert 0.0 < tr["theta_rad"] < math.radians(20.0)
+
+
+def obj_com_z() -> float:
+    """The upright container's centre-of-mass height."""
+    return get_object(BEV).com_m[1]
