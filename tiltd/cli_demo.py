@@ -30,8 +30,8 @@ def register(subparsers: Any) -> None:
                           help="virtual time, as fast as possible (sim.lockstep = true)")
         demo.add_argument("--strict-timing", action="store_true",
                           help="paced simulator: the robot's protective stop "
-                               "(control.max_consecutive_overruns) instead of the simulator's "
-                               "1000 overruns in a row")
+                               "(control.max_consecutive_overruns, 10) instead of the "
+                               "simulator's (sim.max_consecutive_overruns, 1000)")
         demo.add_argument("--mode", choices=MODES, default=None,
                           help="tilt mode (default: the controller's, motion-force)")
         demo.add_argument("--scenario", metavar="NAME",

@@ -133,6 +133,7 @@ class SimSection:
                                    # (own process, socketcand on loopback) or "thread"
     fault_motor: int = 0           # >0: this motor dies (stops answering) ...
     fault_after_s: float = 1.0     # ... this long into the run (fault-path checks)
+    max_consecutive_overruns: int = 1000  # the simulator's protective stop (control.* on the robot)
 
 
 def _default_motors() -> tuple[MotorSection, ...]:
@@ -394,6 +395,14 @@ def check_file(path: str | os.PathLike[str]) -> DaemonConfig:
 # ---------------------------------------------------------------- cross-field checks
 
 
+def overrun_limit(cfg: DaemonConfig) -> int:
+    """Consecutive overruns that latch the protective stop: ``control.max_consecutive_overruns``
+    on the robot, ``sim.max_consecutive_overruns`` on the simulator (a late tick cannot hurt
+    emulated motors; a desktop or a shared VM without a real-time kernel overruns often)."""
+    return cfg.sim.max_consecutive_overruns if cfg.sim.enabled \
+        else cfg.control.max_consecutive_overruns
+
+
 def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
     def fail(key: str, reason: str) -> None:
         raise ConfigError(source.get(key, source.get(key.split(".")[0], "defaults")), key, reason)
@@ -462,6 +471,7 @@ def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
         fail("sim.fault_motor", f"expected 0 or a configured motor id {ids}")
     if cfg.sim.fault_after_s < 0:
         fail("sim.fault_after_s", "expected >= 0")
+    positive(cfg.sim, "max_consecutive_overruns", "sim")
     if cfg.sim.lockstep and not cfg.sim.enabled:
         fail("sim.lockstep", "lockstep needs sim.enabled = true (virtual time drives the sim)")
 

@@ -29,7 +29,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from tiltd.config import ControlSection, DaemonConfig
+from tiltd.config import DaemonConfig, overrun_limit
 from tiltd.runtime.daemon import Daemon, Extras
 from tiltd.runtime.scheduler import TickRecord
 from tiltd.runtime.sdnotify import Notifier
@@ -38,7 +38,6 @@ log = logging.getLogger(__name__)
 
 TRUTH_EVERY_TICKS = 10          # truth sampled at 100 Hz outside the tilt, every tick in it
 DEFAULT_TIMEOUT_S = 120.0       # wall-clock limit of the whole run
-SIM_MAX_CONSECUTIVE_OVERRUNS = 1000   # paced simulator: protective stop after 1 s behind
 STEADY_WAIT_S = 3.0             # paced simulator: pick after this long even if never steady
 DEFAULT_MAX_PICK_S = 40.0       # clock-time limit (virtual in lockstep) from the pick command
 MODE_FACTORIES = {"motion": "tiltd.demo:motion_replay_controller",
@@ -157,8 +156,8 @@ class DemoWatch:
         # On the paced simulator a machine that overruns often may never give the loop its
         # 100 good ticks in a row: pick anyway after STEADY_WAIT_S (the summary says so).
         cfg = getattr(daemon, "cfg", None)
-        lenient = cfg is not None and sim_paced(cfg) and getattr(
-            loop, "max_consecutive_overruns", 0) >= SIM_MAX_CONSECUTIVE_OVERRUNS
+        lenient = cfg is not None and sim_paced(cfg) \
+            and cfg.sim.max_consecutive_overruns > cfg.control.max_consecutive_overruns
         wait_s = min(self.timeout_s, STEADY_WAIT_S) if lenient else self.timeout_s
         try:
             await asyncio.wait_for(loop.steady.wait(), wait_s)
@@ -241,24 +240,19 @@ def demo_config(cfg: DaemonConfig, *, lockstep: bool | None = None,
                 scenario: str | None = None, strict_timing: bool = False) -> DaemonConfig:
     """``cfg`` with the demo's switches applied (lockstep, scenario, timing policy).
 
-    On the simulator paced by the wall clock, unless ``strict_timing``, the protective stop
-    waits for ``SIM_MAX_CONSECUTIVE_OVERRUNS`` overruns in a row instead of the robot's
-    ``control.max_consecutive_overruns``: a tick that ends after the next deadline cannot hurt
-    emulated motors, and a desktop or a shared VM without a real-time kernel overruns often
-    (see README, "The main job"). The summary reports the overruns and the longest run of
-    them against the robot's limit.
+    ``strict_timing``: the simulator's protective stop latches after the robot's
+    ``control.max_consecutive_overruns`` instead of ``sim.max_consecutive_overruns``
+    (:func:`tiltd.config.overrun_limit`).
     """
     sim = cfg.sim
     if lockstep is not None:
         sim = dataclasses.replace(sim, lockstep=lockstep)
     if scenario is not None:
         sim = dataclasses.replace(sim, scenario=scenario)
-    out = dataclasses.replace(cfg, sim=sim)
-    if sim_paced(out) and not strict_timing:
-        control = dataclasses.replace(out.control, max_consecutive_overruns=max(
-            out.control.max_consecutive_overruns, SIM_MAX_CONSECUTIVE_OVERRUNS))
-        out = dataclasses.replace(out, control=control)
-    return out
+    if strict_timing:
+        sim = dataclasses.replace(
+            sim, max_consecutive_overruns=cfg.control.max_consecutive_overruns)
+    return dataclasses.replace(cfg, sim=sim)
 
 
 async def run_demo_async(cfg: DaemonConfig, *, mode: str | None = None, hold_s: float = 1.0,
@@ -313,8 +307,8 @@ def _summary(cfg: DaemonConfig, daemon: Daemon, watch: DemoWatch, code: int,
                                             "late_over_1ms", "max_consecutive_overruns",
                                             "lateness_us", "tick_us")},
         "timing": {
-            "protective_stop_after": cfg.control.max_consecutive_overruns,
-            "robot_protective_stop_after": ControlSection().max_consecutive_overruns,
+            "protective_stop_after": overrun_limit(cfg),
+            "robot_protective_stop_after": cfg.control.max_consecutive_overruns,
             "steady_at_pick": watch.steady_at_pick,
         },
     })

@@ -167,17 +167,17 @@ def test_a_protective_stop_ends_the_demo_with_its_reason(detail: str, suffix: st
     assert len(stops) == 1                        # once finished, the sink stays quiet
 
 
-def test_the_paced_simulator_gets_the_simulators_protective_stop() -> None:
-    from tiltd.demo import SIM_MAX_CONSECUTIVE_OVERRUNS, demo_config
+def test_the_simulator_gets_its_own_protective_stop() -> None:
+    from tiltd.config import overrun_limit
+    from tiltd.demo import demo_config
 
     cfg = load_config(environ={})
     robot_limit = cfg.control.max_consecutive_overruns
-    assert demo_config(cfg).control.max_consecutive_overruns == SIM_MAX_CONSECUTIVE_OVERRUNS
-    assert demo_config(cfg, strict_timing=True).control.max_consecutive_overruns == robot_limit
-    assert demo_config(cfg, lockstep=True).control.max_consecutive_overruns == robot_limit
+    assert overrun_limit(cfg) == cfg.sim.max_consecutive_overruns > robot_limit
+    assert overrun_limit(demo_config(cfg, strict_timing=True)) == robot_limit
     hw = load_config(environ={}, overrides=["sim.enabled=false", 'can.interface="socketcan"',
                                             'can.channel="can0"'])
-    assert demo_config(hw).control.max_consecutive_overruns == robot_limit
+    assert overrun_limit(hw) == robot_limit
 
 
 def test_on_the_paced_simulator_a_never_steady_loop_still_gets_its_pick(

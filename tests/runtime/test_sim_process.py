@@ -89,7 +89,7 @@ def test_daemon_with_the_process_responder_on_the_wall_clock() -> None:
         'sim.responder="process"', 'sim.plant="palm"', "record.enabled=false",
         "zenoh.enabled=false", "control.stop_ramp_s=0.05", "can.reply_spin_us=300",
         # a loaded 2-core machine may answer late; this test is about the wiring, not timing
-        "can.max_missed=100000", "control.max_consecutive_overruns=100000"])
+        "can.max_missed=100000", "sim.max_consecutive_overruns=100000"])
     seen: dict[str, Any] = {"ticks": 0, "answered": 0, "modes": [], "truth_q": [], "pid": None}
     daemon: Daemon
 

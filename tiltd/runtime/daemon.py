@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from tiltd.codec.types import MotorCommand
-from tiltd.config import DaemonConfig
+from tiltd.config import DaemonConfig, overrun_limit
 from tiltd.errors import TiltdError
 from tiltd.runtime.clock import Clock, VirtualClock, WallClock
 from tiltd.runtime.controller import HoldController
@@ -195,7 +195,7 @@ class Daemon:
                 motor_ids=tuple(m.id for m in cfg.motors),
                 rate_hz=cfg.control.rate_hz,
                 reply_timeout_ns=cfg.can.reply_timeout_us * 1000,
-                max_consecutive_overruns=cfg.control.max_consecutive_overruns,
+                max_consecutive_overruns=overrun_limit(cfg),
                 waker=waker,
                 hold_kp=cfg.control.hold_kp,
                 hold_kd=cfg.control.hold_kd,

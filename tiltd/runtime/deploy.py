@@ -73,7 +73,15 @@ def build_load(cfg: DaemonConfig, specs: list[MotorSpec]) -> Any:
 class _SimVirtualBus(VirtualBus):
     """A ``virtual`` bus for the in-process simulator whose ``send`` copies a frame by its
     fields instead of ``copy.deepcopy`` (python-can's way: about 20 us a frame here, four
-    frames a tick). Same semantics: each other bus on the channel gets its own received copy."""
+    frames a tick), and whose ``recv(timeout=0)`` on an empty queue returns at once instead of
+    raising and catching ``queue.Empty`` under the queue's lock (both sides poll an empty queue
+    several times a tick). Same semantics: each other bus on the channel gets its own copy."""
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if timeout == 0 and not self.queue.queue:   # the deque under queue.Queue's lock
+            self._check_if_open()
+            return None, False
+        return super()._recv_internal(timeout)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
