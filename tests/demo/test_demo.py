@@ -202,3 +202,27 @@ def test_on_the_paced_simulator_a_never_steady_loop_still_gets_its_pick(
     asyncio.run(main())
     assert sent[0] == "submitted pick" and watch.steady_at_pick is False
     assert watch.finished == "timeout: 0.3 s wall clock"
+
+
+def test_the_main_job_paced_by_the_wall_clock_picks(tmp_path: Path) -> None:
+    """``tiltd demo`` as the README's first command runs it: the simulator paced by the wall
+    clock (its figures against 1 kHz are in the summary; speed itself is a benchmark's)."""
+    out = tmp_path / "summary.json"
+    cmd = [sys.executable, "-m", "tiltd", "demo", "--json", str(out),
+           "--set", f'zenoh.listen=["tcp/127.0.0.1:{free_tcp_port()}"]',
+           "--set", f'record.dir="{tmp_path / "logs"}"']
+    env = {k: v for k, v in os.environ.items() if not k.startswith("TILTD_")}
+    env["PYTHONPATH"] = str(REPO)
+    proc = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=300,
+                          cwd=tmp_path, env=env)
+    output = proc.stdout + proc.stderr
+    s = json.loads(out.read_text())
+    assert not s["lockstep"]
+    assert s["success"] and proc.returncode == 0, output
+    assert s["finished"] == "held" and list(s["phase_start_s"])[:4] == [
+        "slam", "tilt", "tuck", "lift"]
+    assert s["eot_reason"].startswith("end of tilt")
+    assert s["timing"]["protective_stop_after"] == 1000
+    assert s["timing"]["robot_protective_stop_after"] == 10
+    assert s["loop"]["ticks"] > 10_000 and s["motors_stopped"]
+    assert "leaked" not in output                 # nothing left for nanobind at shutdown
