@@ -51,15 +51,21 @@ class JointPath:
     q: np.ndarray                       # (N, 2)
     theta_rad: np.ndarray               # planned object tilt along the path (N,)
     length_rad: float = field(init=False)
+    # the two columns of q, contiguous: np.interp copies a strided column on every call
+    # (57 us a call on the tilt's table here, twice a tick)
+    _q0: np.ndarray = field(init=False, repr=False, compare=False)
+    _q1: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "length_rad",
                            float(np.sum(np.abs(np.diff(self.q, axis=0)).max(axis=1))))
+        object.__setattr__(self, "_q0", np.ascontiguousarray(self.q[:, 0], dtype=float))
+        object.__setattr__(self, "_q1", np.ascontiguousarray(self.q[:, 1], dtype=float))
 
     def at(self, s: float) -> np.ndarray:
         s = min(1.0, max(0.0, s))
-        return np.array([np.interp(s, self.sigma, self.q[:, 0]),
-                         np.interp(s, self.sigma, self.q[:, 1])])
+        return np.array([np.interp(s, self.sigma, self._q0),
+                         np.interp(s, self.sigma, self._q1)])
 
     def slope(self, s: float) -> np.ndarray:
         """dq/dsigma at s (finite difference of the table)."""
