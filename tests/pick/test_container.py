@@ -51,8 +51,9 @@ def test_bad_per_object_key_names_file_and_key(tmp_path: Path) -> None:
     text = resources.files("tiltd.data").joinpath("robots", "default.toml").read_text("utf-8")
     src = tmp_path / "r.toml"
     src.write_text(text + "\n[pick.objects.steel-box-3]\nno_such_field = 1.0\n", "utf-8")
-    with pytest.raises(ConfigError, match="pick.objects.steel-box-3.no_such_field"):
-        scoop.robot_tuning(load_robot(str(src)), "steel-box-3")
+    for name in ("steel-box-3", "yoga-block", None):     # found whichever object is picked
+        with pytest.raises(ConfigError, match="pick.objects.steel-box-3.no_such_field"):
+            scoop.robot_tuning(load_robot(str(src)), name)
 
 
 def test_the_contact_is_high_enough_for_the_wedge() -> None:

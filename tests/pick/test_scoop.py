@@ -44,7 +44,8 @@ def test_robot_tuning_rejects_unknown_keys_and_wrong_types(tmp_path: Path) -> No
     for bad, key in (("no_such = 1.0", "pick.no_such"), ('lift_s = "slow"', "pick.lift_s"),
                      ('mode = "motion"', "pick.mode")):
         f = tmp_path / "r.toml"
-        f.write_text(text + bad + "\n", "utf-8")
+        # in the robot-wide [pick] table (the file ends with an object's own table)
+        f.write_text(text.replace("[pick]\n", f"[pick]\n{bad}\n", 1), "utf-8")
         with pytest.raises(ConfigError) as exc:
             scoop.robot_tuning(load_robot(f))
         assert key in str(exc.value) and str(f) in str(exc.value)

@@ -69,11 +69,13 @@ def robot_tuning(robot: RobotDescription, object_name: str | None = None) -> dic
     if not isinstance(per_object, dict):
         raise ConfigError(src, "pick.objects", "expected a table of object names")
     out = _checked(src, "pick", table)
-    if object_name is not None and object_name in per_object:
-        sub = per_object[object_name]
+    # every object's table is checked, so a bad key shows whichever object is picked
+    for name, sub in per_object.items():
         if not isinstance(sub, dict):
-            raise ConfigError(src, f"pick.objects.{object_name}", "expected a table")
-        out.update(_checked(src, f"pick.objects.{object_name}", sub))
+            raise ConfigError(src, f"pick.objects.{name}", "expected a table")
+        tuned = _checked(src, f"pick.objects.{name}", sub)
+        if name == object_name:
+            out.update(tuned)
     return out
 
 
