@@ -38,11 +38,11 @@ def test_per_object_tuning_applies_to_its_object_only() -> None:
     yoga = scoop.apply_tuning(PickParams(), robot, "yoga-block")
     assert bev.delta0_m == pytest.approx(0.140)
     assert bev.tilt_theta_rad == pytest.approx(math.radians(30.0), abs=1e-4)
-    assert bev.press_tau_nm == pytest.approx(3.0)
+    assert bev.press_tau_nm == pytest.approx(4.0) and bev.tilt_pivot == "B"
     # the robot-wide tuning still applies to the container where its table is silent
     assert bev.corner_stop_flush and bev.lift_style == "turn"
     assert yoga.delta0_m == PickParams().delta0_m and yoga.tilt_theta_rad == 0.0
-    assert yoga.press_tau_nm == pytest.approx(1.4)
+    assert yoga.press_tau_nm == pytest.approx(1.4) and yoga.tilt_pivot == "A"
     # the caller's own value wins over the table
     assert scoop.apply_tuning(PickParams(delta0_m=0.12), robot, BEV).delta0_m == 0.12
 
@@ -93,23 +93,35 @@ def test_design_check_names_what_fails_for_the_container() -> None:
     assert check_design(load_robot("default"), get_object("yoga-block")).ok
 
 
-def test_wedged_container_rises_off_the_table_as_it_tilts() -> None:
-    """The plant's answer to the wedge: pushed 140 mm up its side with 3 Nm, the container
-    leaves the table (A unloaded) and rises while it tilts, so the estimate (A on the table)
-    runs ahead of the truth."""
+def test_pivot_b_turns_about_the_top_corner_held_on_the_wall() -> None:
+    from tiltd.control.geometry import SceneGeometry
+    obj = get_object(BEV)
+    a, b = SceneGeometry(obj), SceneGeometry(obj, pivot="B")
+    rest = a.polygon(0.0)
+    assert np.allclose(b.polygon(0.0), rest)
+    poly = b.polygon(math.radians(20.0))
+    assert np.allclose(poly[3], rest[3])                      # B where it rested
+    th = math.radians(20.0)             # A hangs 160 mm below B, 10 mm (the overhang) off it
+    assert poly[0][1] == pytest.approx(0.160 * (1 - math.cos(th)) + 0.010 * math.sin(th),
+                                       abs=1e-4)
+    assert a.polygon(math.radians(20.0))[0][1] == pytest.approx(0.0)   # A on the table
+    with pytest.raises(ValueError, match="pivot"):
+        SceneGeometry(obj, pivot="C")
+
+
+def test_wedged_container_tilts_about_b_and_the_estimate_follows() -> None:
+    """The plant's answer to the wedge: pushed 140 mm up its side with 4 Nm, the container
+    leaves the table (A unloaded) and turns about its top corner on the wall; the plan and the
+    estimate model exactly that, so the end of tilt is detected at the true tilt."""
     sc = Scenario("bev-90", BEV, math.pi / 2)
-    r = run_pick(load_robot("default"), sc, PickParams(), max_s=7.0)
-    tilt = r["truth_at_phase_start"]["tilt"]
-    assert tilt["force_a_n"] > 0.0                      # on the table at contact
+    r = run_pick(load_robot("default"), sc, PickParams(), max_s=7.9)
     ev = [e["reason"] for e in r["events"]]
     assert any(x.startswith("contact") and "delta0 13" in x for x in ev), ev
-    assert r["final_phase"] == "tilt"
-    tr = r["truth"]                                     # 3 s into the tilt
-    assert tr["force_a_n"] == 0.0 and tr["on_palm"]
-    assert tr["object_com_m"][1] > obj_com_z() + 0.008  # risen, wedged between wall and palm
-    assert 0.0 < tr["theta_rad"] < math.radians(20.0)
-
-
-def obj_com_z() -> float:
-    """The upright container's centre-of-mass height."""
-    return get_object(BEV).com_m[1]
+    assert r["truth_at_phase_start"]["tilt"]["force_a_n"] > 0.0     # on the table at contact
+    assert r["eot_reason"].startswith("end of tilt: theta")
+    at = r["truth_at_eot"]
+    assert at["theta_rad"] == pytest.approx(math.radians(30.5), abs=math.radians(1.5))
+    assert abs(r["eot_error_ms"]) <= 50.0
+    tuck = r["truth_at_phase_start"]["tuck"]
+    assert tuck["force_a_n"] == 0.0 and tuck["on_palm"]            # wedged, off the table
+    assert tuck["object_com_z_m"] > get_object(BEV).com_m[1] + 0.02  # risen, turned about B

@@ -69,9 +69,11 @@ class PickController:
         self.p = scoop.apply_tuning(params or PickParams(), robot, obj.name)
         if self.p.mode not in MODES:
             raise ControlError(f"unknown tilt mode {self.p.mode!r}; expected one of {MODES}")
+        if self.p.tilt_pivot not in ("A", "B"):
+            raise ControlError(f"unknown tilt pivot {self.p.tilt_pivot!r}; expected 'A' or 'B'")
         self.robot = robot
         self.kin = Kinematics(robot)
-        self.geom = SceneGeometry(obj, support_angle_rad)
+        self.geom = SceneGeometry(obj, support_angle_rad, pivot=self.p.tilt_pivot)
         self.planner = PickPlanner(self.kin, self.geom)
         self.dt = dt_s
         self.crank_id, self.palm_id = self.kin.ids

@@ -92,7 +92,9 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
                  ) -> DesignReport:
     """Check the tilt and the Y-on-OJ condition for one object (see module docstring)."""
     kin = Kinematics(robot)
-    geom = SceneGeometry(obj, support_angle_rad)
+    from tiltd.control import scoop
+    geom = SceneGeometry(obj, support_angle_rad,
+                         pivot=scoop.apply_tuning(PickParams(), robot, obj.name).tilt_pivot)
     planner = PickPlanner(kin, geom)
     palm = robot.palm
     rep = DesignReport(robot.name, obj.name, math.degrees(support_angle_rad),

@@ -7,6 +7,8 @@ planner's trapezoid (``tiltd.mechanics.objects.ObjectProfile``: origin at its bo
 corner, u along the bottom edge). Tilting turns it counter-clockwise by theta, its bottom-left
 corner A on the table, a top corner B on the wall; the palm touches its right side at C, at
 distance delta from the bottom-right corner D along that side (the paper's theta, delta).
+With ``pivot="B"`` a positive tilt turns the object about its top corner B, held where it rests
+on the wall, A rising off the table: the wedge of a tall object pushed high up its side.
 """
 
 from __future__ import annotations
@@ -71,7 +73,9 @@ class SceneGeometry:
     """Closed-form geometry of one object between the two supports."""
 
     def __init__(self, obj: ObjectLike, support_angle_rad: float = math.pi / 2,
-                 wall_gap_m: float = 0.0) -> None:
+                 wall_gap_m: float = 0.0, pivot: str = "A") -> None:
+        if pivot not in ("A", "B"):
+            raise ValueError(f"pivot {pivot!r}: expected 'A' or 'B'")
         self.obj = obj
         self.alpha = support_angle_rad
         self.gap = wall_gap_m
@@ -96,6 +100,14 @@ class SceneGeometry:
         edge = self.corners_body[3] - self.corners_body[0]
         edge_ang = math.atan2(edge[1], edge[0])          # > pi/2 when the top overhangs
         self._theta_min = min(0.0, self.alpha - edge_ang)
+        # pivot "B": a tilt turns the object about its top corner B held where it rests on the
+        # wall (the wedge: pinched between wall and palm, A leaves the table), not about A
+        self.pivot = pivot
+        self._b_rest: tuple[float, float] | None = None
+        if pivot == "B":
+            ax, az, _, _ = self._pose_f(0.0, 0.0)
+            bx, bz = self._corners_f[3]
+            self._b_rest = (ax + bx, az + bz)
 
     def pose(self, theta_rad: float, lift_m: float = 0.0) -> ObjectPose:
         """Object pose at tilt theta touching the wall, its lowest corner ``lift_m`` above the
@@ -111,6 +123,10 @@ class SceneGeometry:
     def _pose_f(self, theta_rad: float, lift_m: float) -> tuple[float, float, float, float]:
         """(ax, az, cos theta, sin theta) of :meth:`pose`, in plain floats."""
         c, s = math.cos(theta_rad), math.sin(theta_rad)
+        if self._b_rest is not None and theta_rad > 0.0:
+            bx, bz = self._corners_f[3]
+            return (self._b_rest[0] - (c * bx - s * bz),
+                    self._b_rest[1] + lift_m - (s * bx + c * bz), c, s)
         n0, n1 = self._wall_normal_f
         zmin = best = math.inf
         for px, pz in self._corners_f:
