@@ -46,6 +46,11 @@ StopAction = Callable[[str], None]
 Provider = Callable[[], dict[str, Any]]
 
 
+def _closed_handler(*_args: Any) -> Any:
+    """What a closed server's callbacks point at (never called: handlers check ``_closed``)."""
+    raise RuntimeError("teleop server closed")
+
+
 class TeleopServer:
     """Serve one robot's teleop key space. Build on the event loop's thread, then ``close``."""
 
@@ -405,3 +410,10 @@ class TeleopServer:
                 log.debug("undeclare: %s", exc)
         if self._owns_session:
             self.session.close()
+        # Zenoh may drop a declared callback (a bound method of this server) later, from its
+        # own threads: until then this server stays alive. Let it hold nothing of the daemon
+        # then (closed, no handler runs): left alive at interpreter exit, the controller's
+        # Ruckig objects were reported by nanobind as leaked instances on stderr.
+        self._on_command = self._on_protective = self._on_controlled = _closed_handler
+        self._providers = dict.fromkeys(self._providers, _closed_handler)
+        self._recorder = None
