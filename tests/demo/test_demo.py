@@ -43,11 +43,11 @@ def direct() -> dict[str, Any]:
     return run_pick(load_robot("default"), load_scenario("yoga-90"))
 
 
-@pytest.fixture(scope="module")
-def cli_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, dict[str, Any], str, Path]:
-    tmp = tmp_path_factory.mktemp("demo")
+def demo_cli(tmp: Path, *flags: str) -> tuple[int, dict[str, Any], str]:
+    """``python -m tiltd demo FLAGS --json`` in ``tmp`` (own zenoh port, log under ``tmp``):
+    exit code, summary ({} if none was written), output."""
     out = tmp / "summary.json"
-    cmd = [sys.executable, "-m", "tiltd", "demo", "--lockstep", "--json", str(out),
+    cmd = [sys.executable, "-m", "tiltd", "demo", *flags, "--json", str(out),
            "--set", f'zenoh.listen=["tcp/127.0.0.1:{free_tcp_port()}"]',
            "--set", f'record.dir="{tmp / "logs"}"']
     env = {k: v for k, v in os.environ.items() if not k.startswith("TILTD_")}
@@ -55,7 +55,13 @@ def cli_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, dict[str, An
     proc = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=600,
                           cwd=tmp, env=env)
     summary = json.loads(out.read_text()) if out.exists() else {}
-    return proc.returncode, summary, proc.stdout + proc.stderr, tmp
+    return proc.returncode, summary, proc.stdout + proc.stderr
+
+
+@pytest.fixture(scope="module")
+def cli_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, dict[str, Any], str, Path]:
+    tmp = tmp_path_factory.mktemp("demo")
+    return (*demo_cli(tmp, "--lockstep"), tmp)
 
 
 def test_cli_writes_the_summary_and_exit_code_follows_success(cli_run: Any) -> None:
@@ -207,18 +213,10 @@ def test_on_the_paced_simulator_a_never_steady_loop_still_gets_its_pick(
 def test_the_main_job_paced_by_the_wall_clock_picks(tmp_path: Path) -> None:
     """``tiltd demo`` as the README's first command runs it: the simulator paced by the wall
     clock (its figures against 1 kHz are in the summary; speed itself is a benchmark's)."""
-    out = tmp_path / "summary.json"
-    cmd = [sys.executable, "-m", "tiltd", "demo", "--json", str(out),
-           "--set", f'zenoh.listen=["tcp/127.0.0.1:{free_tcp_port()}"]',
-           "--set", f'record.dir="{tmp_path / "logs"}"']
-    env = {k: v for k, v in os.environ.items() if not k.startswith("TILTD_")}
-    env["PYTHONPATH"] = str(REPO)
-    proc = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=300,
-                          cwd=tmp_path, env=env)
-    output = proc.stdout + proc.stderr
-    s = json.loads(out.read_text())
+    code, s, output = demo_cli(tmp_path)
+    assert s, output
     assert not s["lockstep"]
-    assert s["success"] and proc.returncode == 0, output
+    assert s["success"] and code == 0, output
     assert s["finished"] == "held" and list(s["phase_start_s"])[:4] == [
         "slam", "tilt", "tuck", "lift"]
     assert s["eot_reason"].startswith("end of tilt")
