@@ -69,14 +69,19 @@ def _robot_check(args: argparse.Namespace) -> int:
               f"{rep.contact_end_deg:.1f} deg (Y {rep.y_deg:.1f} deg, {rep.y_gap_mm:+.1f} mm)")
         if rep.tilt_end_delta_mm > 0.0:
             print(f"  the object's plan ends the tilt early: the contact is "
-                  f"{rep.tilt_end_delta_mm:.0f} mm up the side; the tuck first slides to D")
+                  f"{rep.tilt_end_delta_mm:.0f} mm up the side")
         print(f"  Y off line OJ: {rep.y_icr_offset_mm:.2f} mm (end contact: "
               f"{rep.icr_offset_mm:.2f} mm)")
         print(f"  turn about Y: {'yes' if rep.rotate_about_y else 'no'}; OJ crosses D's contact "
               f"normal {rep.normal_crossing_mm:+.1f} mm from D at {rep.oj_normal_angle_deg:.0f} deg")
-        print(f"  corner tuck: face on D for {rep.tuck_reach_deg:.0f} of {rep.tuck_turn_deg:.0f} deg"
-              f", tail under the object {rep.tail_under_mm:.0f} mm (centre of mass "
-              f"{rep.com_from_d_mm:.0f} mm from D)")
+        if rep.tuck_style == "waypoints":
+            print(f"  taught tuck (the object let go, leaning at {rep.tuck_end_theta_deg:.1f} deg):"
+                  f" lowest palm point {rep.tuck_min_table_clearance_mm:+.1f} mm over the table;"
+                  f" lift {rep.lift_min_table_clearance_mm:+.1f} mm")
+        else:
+            print(f"  corner tuck: face on D for {rep.tuck_reach_deg:.0f} of {rep.tuck_turn_deg:.0f} deg"
+                  f", tail under the object {rep.tail_under_mm:.0f} mm (centre of mass "
+                  f"{rep.com_from_d_mm:.0f} mm from D)")
         if rep.tuck_flush:
             print(f"  tuck stops flush after {rep.tuck_stop_deg:.0f} deg at theta "
                   f"{rep.tuck_end_theta_deg:.1f} deg; lowest palm point "

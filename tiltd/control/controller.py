@@ -111,7 +111,12 @@ class PickController:
         self.tuck_style = "press"
         self.tuck_note = ""
         self.corner_press = np.zeros(0)
-        if self.p.tuck_style in ("auto", "corner"):
+        if self.p.tuck_waypoints:
+            # a taught tuck: the palm lets go, and its tail goes under the object along
+            # straight joint-space segments (the object leaning on the wall by itself)
+            self.tip_path = self.planner.waypoints(q_end, self.p.tuck_waypoints)
+            self.tuck_style = "waypoints"
+        elif self.p.tuck_style in ("auto", "corner"):
             try:
                 th0 = self.theta_target
                 if early:
@@ -435,7 +440,8 @@ class PickController:
         else:
             tt, lf = self.tip_plan(*st.q_from)
             if st.phase == "tuck":
-                dur = p.corner_tuck_s if self.tuck_style == "corner" else p.tuck_tip_s
+                dur = p.corner_tuck_s if self.tuck_style in ("corner", "waypoints") \
+                    else p.tuck_tip_s
                 path, timeout = tt, p.timeout_tuck_s
             else:
                 path, dur, timeout = lf, p.lift_s, p.timeout_lift_s

@@ -68,6 +68,8 @@ class DesignReport:
     normal_crossing_mm: float = float("nan")    # where OJ crosses D's contact normal, from D
     oj_normal_angle_deg: float = float("nan")   # angle between OJ and that normal
     tilt_end_delta_mm: float = 0.0              # contact up the side where the tilt ends
+    tuck_style: str = "corner"                  # "corner" or "waypoints" (a taught tuck)
+    lift_min_table_clearance_mm: float = float("nan")
     tuck_turn_deg: float = TUCK_TURN_DEG        # the corner-following tuck asked for ...
     tuck_reach_deg: float = float("nan")        # ... and how far it gets with the face on D
     tuck_flush: bool = False                    # ... stopped where the tail lies along the bottom
@@ -129,6 +131,7 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
         th_end = p.tilt_theta_rad
         q_end, delta_end, c_end = planner.contact_on_path(tilt, th_end)
         rep.tilt_end_delta_mm = 1000 * delta_end
+    if early and not p.tuck_waypoints:
         try:
             slide, _ = planner.slide_to_corner(q_end, th_end, th_end + p.slide_rise_rad,
                                                delta_end, c_end)
@@ -168,7 +171,8 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
     rep.icr_offset_mm = float(rep.icr_offset_mm)
     rep.y_icr_offset_mm = float(rep.y_icr_offset_mm)
     _tuck_check(rep, planner, q_end, th_end, obj, robot, slide)
-    if not rep.rotate_about_y and not rep.tuck_reach_deg >= TUCK_TURN_DEG:
+    if not rep.rotate_about_y and not rep.tuck_reach_deg >= TUCK_TURN_DEG \
+            and rep.tuck_style != "waypoints":
         n = np.array([-oj[1], oj[0]])
         side = float((c_world - kin.o) @ n)
         rep.fixes.append(f"to turn about Y instead: move the base O by {1000 * side:+.1f} mm "
@@ -219,6 +223,44 @@ def lift_support_margin(geom: SceneGeometry, theta_rad: float, tip_from_a_m: flo
     return float("-inf")
 
 
+def _taught_tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray,
+                       th_end: float, robot: RobotDescription, p: PickParams) -> None:
+    """A taught tuck (``tuck_waypoints``): the object, let go at the end of tilt, leans on the
+    wall with A on the table; the path must clear it (after its first tenth, where the palm
+    leaves it), the table and the wall, and so must the lift that follows."""
+    from tiltd.control import scoop
+    from tiltd.kinematics import outline
+    rep.tuck_style = "waypoints"
+    rep.tuck_turn_deg = rep.tuck_reach_deg = rep.tuck_stop_deg = float("nan")
+    path = planner.waypoints(q_end, p.tuck_waypoints)
+    lean = PickPlanner(planner.kin, SceneGeometry(planner.geom.obj, planner.geom.alpha))
+    out = outline(robot.palm)
+    lowest = [min(float(planner.kin.fk(q).point(v)[1]) for v in out) for q in path.q]
+    rep.tuck_min_table_clearance_mm = 1000 * min(lowest)
+    rep.tuck_end_theta_deg = math.degrees(th_end)
+    for i, q in enumerate(path.q):
+        if path.sigma[i] < 0.1:
+            continue
+        depth = lean.penetration_m(planner.kin.fk(q), th_end)
+        if depth > 0.002:
+            rep.problems.append(f"taught tuck sigma={path.sigma[i]:.2f}: palm {1000 * depth:.1f} "
+                                "mm into the leaning object")
+            break
+    found = planner.check(path, skip_object=True) + planner.check(
+        scoop.turn_lift(planner.kin, path.q[-1], p.lift_crank_rad, p.lift_turn_rad),
+        skip_object=True)
+    lift = scoop.turn_lift(planner.kin, path.q[-1], p.lift_crank_rad, p.lift_turn_rad)
+    rep.lift_min_table_clearance_mm = 1000 * min(
+        min(float(planner.kin.fk(q).point(v)[1]) for v in out) for q in lift.q)
+    # the taught path runs within a millimetre or two of the table by design: only contact
+    # (or worse) is a problem; limits, dead points and the wall count as the planner says
+    rep.problems.extend(x for x in found if "table" not in x)
+    if min(rep.tuck_min_table_clearance_mm, rep.lift_min_table_clearance_mm) < 0.0:
+        rep.problems.append(f"taught tuck / lift: the palm goes into the table (tuck "
+                            f"{rep.tuck_min_table_clearance_mm:+.1f} mm, lift "
+                            f"{rep.lift_min_table_clearance_mm:+.1f} mm)")
+
+
 def _tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray, th_end: float,
                 obj: ObjectLike, robot: RobotDescription, slide: JointPath | None = None
                 ) -> None:
@@ -230,6 +272,9 @@ def _tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray, th_e
     p = scoop.apply_tuning(PickParams(), robot, obj.name)
     if slide is not None:
         q_end, th_end = slide.q[-1], float(slide.theta_rad[-1])
+    if p.tuck_waypoints:
+        _taught_tuck_check(rep, planner, q_end, th_end, robot, p)
+        return
     turn = p.corner_turn_rad
     rep.tuck_turn_deg = math.degrees(turn)
     rep.com_from_d_mm = 1000 * (obj.bottom_m - obj.com_m[0])

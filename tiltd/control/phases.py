@@ -43,6 +43,9 @@ class PickParams:
     slide_share: float = 0.3              # ... the slide's share of the corner tuck's time
     tilt_pivot: str = "A"                 # the tilt model: "A" (bottom corner on the table) or
                                           # "B" (a wedge: about the top corner on the wall)
+    tuck_waypoints: tuple[tuple[float, float], ...] = ()   # a taught tuck instead: (crank,
+                                          # palm) motor angles after the planned end of tilt,
+                                          # joined by straight lines in joint space
     press_tau_nm: float = 0.8             # motion-force: constant crank torque pressing C
     eot_delta_m: float = 0.003            # end of tilt: estimated delta below this ...
     eot_theta_margin_rad: float = math.radians(0.5)   # ... or theta within this of target

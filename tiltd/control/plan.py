@@ -390,6 +390,20 @@ class PickPlanner:
         self.corner_press = np.array(press)
         return JointPath("tuck-corner", lam, np.array(qs), np.array(ths)), np.array(sigs)
 
+    def waypoints(self, q_start: np.ndarray, points: tuple[tuple[float, float], ...],
+                  n: int = 160) -> JointPath:
+        """Straight lines in joint space from ``q_start`` through ``points`` (crank, palm),
+        sigma proportional to the joint-space length (the largest motor's travel)."""
+        qs = np.vstack([np.asarray(q_start, dtype=float)[None, :], np.array(points, dtype=float)])
+        seg = np.abs(np.diff(qs, axis=0)).max(axis=1)
+        cum = np.r_[0.0, np.cumsum(seg)]
+        if cum[-1] <= 0.0:
+            raise PlanningError("the tuck's waypoints do not move")
+        sig = np.linspace(0.0, 1.0, n)
+        s_len = cum / cum[-1]
+        q = np.c_[np.interp(sig, s_len, qs[:, 0]), np.interp(sig, s_len, qs[:, 1])]
+        return JointPath("tuck-waypoints", sig, q, np.zeros(n))
+
     def tip_on_table(self, q_start: np.ndarray, turn_rad: float, tip_z_m: float) -> JointPath:
         """Turn the palm by ``-turn_rad`` (outwards) with its distal tip kept ``tip_z_m`` above
         the table: the crank angle at each step puts the tip at that height (the tip slides

@@ -89,10 +89,22 @@ def _checked(src: str, where: str, table: dict[str, Any]) -> dict[str, Any]:
         want = type(defaults[key])
         if want is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
+        if want is tuple:
+            value = _waypoints(src, f"{where}.{key}", value)
         if not isinstance(value, want) or (want is not bool and isinstance(value, bool)):
             raise ConfigError(src, f"{where}.{key}", f"expected {want.__name__}, got {value!r}")
         out[key] = value
     return out
+
+
+def _waypoints(src: str, where: str, value: Any) -> tuple[tuple[float, float], ...]:
+    """A list of [crank, palm] motor angle pairs (rad) as a tuple of float pairs."""
+    ok = isinstance(value, list) and all(
+        isinstance(w, list) and len(w) == 2 and all(
+            isinstance(x, int | float) and not isinstance(x, bool) for x in w) for w in value)
+    if not ok:
+        raise ConfigError(src, where, f"expected a list of [crank, palm] pairs, got {value!r}")
+    return tuple((float(w[0]), float(w[1])) for w in value)
 
 
 def apply_tuning(params: PickParams, robot: RobotDescription,
