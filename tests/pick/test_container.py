@@ -40,7 +40,7 @@ def test_per_object_tuning_applies_to_its_object_only() -> None:
     assert bev.delta0_m == pytest.approx(0.140)
     assert bev.tilt_theta_rad == pytest.approx(math.radians(29.5), abs=1e-4)
     assert len(bev.tuck_waypoints) == 7 and all(len(w) == 2 for w in bev.tuck_waypoints)
-    assert bev.press_tau_nm == pytest.approx(4.0) and bev.tilt_pivot == "B"
+    assert bev.press_tau_nm == pytest.approx(5.0) and bev.tilt_pivot == "B"
     # the robot-wide tuning still applies to the container where its table is silent
     assert bev.corner_stop_flush and bev.lift_style == "turn"
     assert yoga.delta0_m == PickParams().delta0_m and yoga.tilt_theta_rad == 0.0
@@ -134,7 +134,7 @@ def test_pivot_b_turns_about_the_top_corner_held_on_the_wall() -> None:
 
 
 def test_container_is_picked_nominal_draw() -> None:
-    """One whole pick in the plant (about 5 s here): pushed 140 mm up its side with 4 Nm the
+    """One whole pick in the plant (about 5 s here): pushed 140 mm up its side with 5 Nm the
     container leaves the table (A unloaded) and turns about its top corner on the wall, as the
     plan and the estimate model it; the end of tilt is detected at the true tilt; let go, it
     leans on the wall; the taught tuck and the turn lift stand it up on the tail."""
