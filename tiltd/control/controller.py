@@ -9,8 +9,9 @@ Phases (see :mod:`tiltd.control.phases`): slam (free move to a pre-contact pose,
 soft approach until the torque residual says contact), tilt (motion-force: palm motor on its
 planned ramp, crank motor at a constant pressing torque; motion: both on the planned path),
 end of tilt from the live (theta, delta) estimate with a stall detector and guards behind it,
-tuck (corner-following where the linkage allows it, else press-and-turn about Y then about
-the tip; planned at start-up, blended in from the real end of tilt), lift, hold, release.
+tuck (a taught joint-space path when the robot's plan for the object gives one, else
+corner-following where the linkage allows it, else press-and-turn about Y then about the tip;
+planned at start-up, blended in from the real end of tilt), lift, hold, release.
 """
 
 from __future__ import annotations
@@ -103,7 +104,8 @@ class PickController:
         q_end = self.tilt_path.q[-1]
         slide = None
         if early:
-            # the tuck starts where the tilt ends, the contact up the side: slide down to D
+            # the tuck starts where the tilt ends, the contact still up the side (a corner tuck
+            # first slides down to D; a taught tuck lets go there)
             q_end, delta_end, c_end = self.planner.contact_on_path(self.tilt_path,
                                                                    self.theta_target)
         # the corner-following tuck where the linkage allows it (face kept on corner D for the
