@@ -143,7 +143,7 @@ def test_container_is_picked_nominal_draw() -> None:
     ev = [e["reason"] for e in r["events"]]
     assert any(x.startswith("contact") and "delta0 13" in x for x in ev), ev
     assert r["truth_at_phase_start"]["tilt"]["force_a_n"] > 0.0     # on the table at contact
-    assert r["eot_reason"].startswith("end of tilt: theta")
+    assert r["eot_reason"].startswith("end of tilt: delta 110")   # the plan's contact at 30 deg
     assert r["truth_at_eot"]["theta_rad"] == pytest.approx(math.radians(30.0),
                                                            abs=math.radians(1.5))
     assert abs(r["eot_error_ms"]) <= 50.0
