@@ -13,7 +13,10 @@ factored here as :func:`truth_eot_reached` and :class:`EotTruth` so both paths g
 numbers: the truth reaches the end of tilt at the first tick after the tilt starts where the
 true delta is at most ``eot_delta_m`` with theta past half the target, or theta is past the
 target by the margin; when the controller detects first, the truth's crossing is
-extrapolated from the true delta's rate over the last 30 samples.
+extrapolated from the true delta's rate over the last 30 samples (and, for a tilt that ends
+early at a planned angle, the true theta's rate up to the target), and counts only when it
+lies within 300 ms of the last sample: a tilt whose truth stalls short of its end has no
+crossing to time (``eot_truth_s`` None).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from typing import Any
 PICK_PHASES = ("slam", "tilt", "tuck", "lift", "hold")
 FAILED_PHASES = ("stopped", "estop")
 EXTRAPOLATE_SAMPLES = 30
+EXTRAPOLATE_HORIZON_NS = 300_000_000   # a crossing extrapolated further out is not timed
 LIFT_HEIGHT_M = 0.06          # object COM above this (and no support contact): lifted
 
 
@@ -48,38 +52,52 @@ class EotTruth:
     """When the truth reached the end of tilt (the rule of ``run_pick``), tick by tick."""
 
     def __init__(self, theta_target_rad: float, eot_delta_m: float,
-                 eot_theta_margin_rad: float) -> None:
+                 eot_theta_margin_rad: float, ends_early: bool = False) -> None:
         self.theta_target_rad = theta_target_rad
         self.eot_delta_m = eot_delta_m
         self.eot_theta_margin_rad = eot_theta_margin_rad
+        self.ends_early = ends_early          # the plan ends the tilt at an angle (theta)
         self.t_ns = -1                        # truth's end of tilt, -1 while unknown
         self.extrapolated = False
-        self._delta: list[tuple[int, float]] = []
+        self.unmeasured = False               # detected first, no near crossing to time
+        self._samples: list[tuple[int, float, float]] = []   # (t_ns, delta, theta)
 
     @property
     def needs_truth(self) -> bool:
-        return self.t_ns < 0
+        return self.t_ns < 0 and not self.unmeasured
 
     def update(self, t_ns: int, truth: Mapping[str, Any] | None, tilt_started: bool,
                detected_t_ns: int) -> None:
         """One tick: ``truth`` (None when not sampled), whether the tilt has begun, and the
         controller's detection time (-1 before it)."""
-        if self.t_ns >= 0 or not tilt_started:
+        if self.t_ns >= 0 or self.unmeasured or not tilt_started:
             return
         if detected_t_ns < 0:
             if truth is None:
                 return
-            self._delta.append((t_ns, float(truth["delta_m"])))
+            self._samples.append((t_ns, float(truth["delta_m"]), float(truth["theta_rad"])))
             if truth_eot_reached(truth, self.theta_target_rad, self.eot_delta_m,
                                  self.eot_theta_margin_rad):
                 self.t_ns = t_ns
             return
-        if len(self._delta) > EXTRAPOLATE_SAMPLES:
-            (t1, d1), (t2, d2) = self._delta[-EXTRAPOLATE_SAMPLES], self._delta[-1]
-            rate = (d2 - d1) / (t2 - t1)
-            if rate < 0 and not math.isnan(d2):
-                self.t_ns = int(t2 + (self.eot_delta_m - d2) / rate)
-                self.extrapolated = True
+        # detected before the truth crossed: when would it, at the truth's current rate?
+        self.unmeasured = True
+        if len(self._samples) <= EXTRAPOLATE_SAMPLES:
+            return
+        (t1, d1, h1), (t2, d2, h2) = self._samples[-EXTRAPOLATE_SAMPLES], self._samples[-1]
+        whens = []
+        rate = (d2 - d1) / (t2 - t1)
+        if rate < 0 and not math.isnan(d2):
+            whens.append(int(t2 + (self.eot_delta_m - d2) / rate))
+        rate_th = (h2 - h1) / (t2 - t1)
+        if self.ends_early and rate_th > 0:
+            whens.append(int(t2 + (self.theta_target_rad + self.eot_theta_margin_rad - h2)
+                             / rate_th))
+        near = [w for w in whens if w - t2 < EXTRAPOLATE_HORIZON_NS]
+        if near:
+            self.t_ns = min(near)
+            self.extrapolated = True
+            self.unmeasured = False
 
 
 @dataclass
@@ -94,10 +112,11 @@ class PickObserver:
     """The summary of one pick from per-tick controller outputs, motor replies and truth."""
 
     def __init__(self, motor_ids: Iterable[int], theta_target_rad: float, eot_delta_m: float,
-                 eot_theta_margin_rad: float, hold_s: float = 1.0) -> None:
+                 eot_theta_margin_rad: float, hold_s: float = 1.0,
+                 ends_early: bool = False) -> None:
         self.motor_ids = tuple(int(m) for m in motor_ids)
         self.hold_ns = round(hold_s * 1e9)
-        self.eot = EotTruth(theta_target_rad, eot_delta_m, eot_theta_margin_rad)
+        self.eot = EotTruth(theta_target_rad, eot_delta_m, eot_theta_margin_rad, ends_early)
         self.transitions: list[_Transition] = []
         self.refusals: list[str] = []
         self.phase = "idle"

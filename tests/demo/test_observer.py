@@ -64,6 +64,30 @@ def test_detection_first_extrapolates_from_the_true_delta_rate() -> None:
     assert abs(eot.t_ns - 70 * ms) <= 1
 
 
+def test_a_crossing_extrapolated_past_the_horizon_is_not_timed() -> None:
+    eot = EotTruth(TARGET, 0.003, MARGIN)
+    ms = 1_000_000
+    for k in range(40):                         # 0.001 mm per ms: 3 mm short = 3 s away
+        eot.update(k * ms, truth(30, 0.010 - 1e-6 * k), True, -1)
+    eot.update(40 * ms, None, True, detected_t_ns=40 * ms)
+    assert eot.t_ns == -1 and eot.unmeasured and not eot.needs_truth
+    eot.update(41 * ms, truth(30, 0.002), True, detected_t_ns=40 * ms)
+    assert eot.t_ns == -1                       # settled: later samples change nothing
+
+
+def test_an_early_ending_tilt_extrapolates_the_true_theta_rate() -> None:
+    ms = 1_000_000
+    for ends_early in (False, True):
+        eot = EotTruth(TARGET, 0.003, MARGIN, ends_early=ends_early)
+        for k in range(40):     # the contact stays up the side (delta steady), theta rises
+            eot.update(k * ms, truth(35.1 + 0.1 * k, 0.050), True, -1)   # 0.1 deg per ms
+        eot.update(40 * ms, None, True, detected_t_ns=40 * ms)
+        if not ends_early:      # the delta rule alone has no crossing to extrapolate
+            assert eot.t_ns == -1 and eot.unmeasured
+        else:                   # 39.0 deg at 39 ms: target + margin (40.5 deg) at 54 ms
+            assert eot.extrapolated and abs(eot.t_ns - 54 * ms) <= 1_000
+
+
 def test_observer_summary_phases_torques_and_success() -> None:
     ms = 1_000_000
     obs = PickObserver((1, 2), TARGET, 0.003, MARGIN, hold_s=0.005)

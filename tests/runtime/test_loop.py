@@ -160,7 +160,10 @@ def test_wall_clock_loop_runs_with_each_wake_mode(wake: str) -> None:
         waker.close()
     stats = loop.stats.to_dict()
     json.dumps(stats)
-    assert 0 < stats["ticks"] <= 111
+    # 100 ticks of duration, then the 10 ms ramp on the wall clock: a late tick where the stop
+    # is requested shifts the ramp's last tick (112 seen under load); a loop that ignored the
+    # duration or the ramp would run on to the test's timeout
+    assert 0 < stats["ticks"] <= 115
     assert stats["lateness_us"]["p50"] >= 0
     assert stats["lateness_us"]["max"] >= stats["lateness_us"]["p99"]
     for key in ("ticks", "rate_hz", "late_over_1ms", "overruns", "cpu_percent"):
