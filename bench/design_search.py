@@ -163,6 +163,50 @@ def _pose_q(planner: PickPlanner, c: float, delta: float, th: float,
     return planner._q_from(j, phi, q_ref)
 
 
+def flush_stop(kin: Kinematics, geom: SceneGeometry, path: JointPath, sig: np.ndarray,
+               flush_deg: float, out: dict[str, Any]
+               ) -> tuple[JointPath, np.ndarray, bool] | None:
+    """The tuck cut where the tail lies flush, then the flush slide if ``flush_deg`` > 0:
+    (path, its sigma, whether it slid); None with ``out["why"]`` when there is no flush pose
+    or the slide fails. Notes ``flush_err_deg`` and ``flush_stop_theta_deg`` in ``out``."""
+    k, err = scoop.flush_index(kin, geom, path)
+    out["flush_err_deg"] = math.degrees(err)
+    if abs(err) > math.radians(3.0) or k >= len(path.sigma) - 1:
+        out["why"] = f"tuck: no flush pose (closest {math.degrees(err):.1f} deg)"
+        return None
+    path, sig = scoop.cut(path, k), sig[:k + 1]
+    out["flush_stop_theta_deg"] = math.degrees(float(path.theta_rad[-1]))
+    if flush_deg <= 0.0:
+        return path, sig, False
+    try:
+        slide = scoop.flush_slide(kin, geom, path.q[-1], float(path.theta_rad[-1]),
+                                  math.radians(flush_deg))
+    except PlanningError as exc:
+        out["why"] = f"flush slide: {exc}"
+        return None
+    return scoop.join(path, slide, 0.15), sig, True
+
+
+def lift_start(robot: RobotDescription, obj: Any, geom: SceneGeometry, kin: Kinematics,
+               planner: PickPlanner, params: PickParams, path: JointPath, face_s: float,
+               out: dict[str, Any]) -> list[str]:
+    """At the tuck's end (``face_s``: corner D's place along the palm's face): the tuck's tilt,
+    the tail under the object and the lift-start support margins (catalogue frictions and the
+    worst +-20 % draw) into ``out``; returns the turn lift's problems."""
+    th = float(path.theta_rad[-1])
+    out["tuck_theta_deg"] = math.degrees(th)
+    palm = robot.palm
+    arc_len = palm.arc_radius_m * (palm.arc_to_rad - palm.arc_from_rad)
+    under = palm.tail_length_m - max(0.0, face_s - arc_len)
+    tip = obj.bottom_m - under
+    out["tail_under_mm"] = 1000 * under
+    out["margin_cat_mm"] = 1000 * lift_support_margin(geom, th, tip, obj.mu_support, obj.mu_palm)
+    out["margin_mm"] = 1000 * lift_support_margin(geom, th, tip, 1.2 * obj.mu_support,
+                                                  0.8 * obj.mu_palm)
+    lift = scoop.turn_lift(kin, path.q[-1], params.lift_crank_rad, params.lift_turn_rad)
+    return planner.check(lift, skip_object=True)
+
+
 def evaluate(base: RobotDescription, obj: Any, x: dict[str, float], *,
              support_angle_rad: float = math.pi / 2, tuck_n: int = 120,
              full: bool = False) -> dict[str, Any]:
@@ -202,36 +246,17 @@ def evaluate(base: RobotDescription, obj: Any, x: dict[str, float], *,
     except PlanningError as exc:
         out["why"] = f"tuck: {exc}"
         return out
-    k, err = scoop.flush_index(kin, geom, path)
-    if abs(err) > math.radians(3.0) or k >= len(path.sigma) - 1:
-        out["why"] = f"tuck: no flush pose (closest {math.degrees(err):.1f} deg)"
+    flushed = flush_stop(kin, geom, path, sig, x.get("flush_deg", 0.0), out)
+    if flushed is None:
         return out
-    path, sig = scoop.cut(path, k), sig[:k + 1]
-    out["flush_stop_theta_deg"] = math.degrees(float(path.theta_rad[-1]))
-    if x.get("flush_deg", 0.0) > 0.0:
-        try:
-            slide = scoop.flush_slide(kin, geom, path.q[-1], float(path.theta_rad[-1]),
-                                      math.radians(x["flush_deg"]))
-        except PlanningError as exc:
-            out["why"] = f"flush slide: {exc}"
-            return out
-        path = scoop.join(path, slide, 0.15)
+    path, sig, _ = flushed
     pts = outline(robot.palm)
     out["clear_mm"] = 1000 * min(float(min(kin.fk(q).point(v)[1] for v in pts)) for q in path.q)
     problems += [p for p in planner.check(path, skip_object=True) if "table" not in p]
     th = float(path.theta_rad[-1])
-    out["tuck_theta_deg"] = math.degrees(th)
-    palm = robot.palm
-    arc_len = palm.arc_radius_m * (palm.arc_to_rad - palm.arc_from_rad)
     d_local = kin.fk(path.q[-1]).local(geom.corner_d(th))
-    under = palm.tail_length_m - max(0.0, face_sigma(palm, d_local) - arc_len)
-    tip = obj.bottom_m - under
-    out["tail_under_mm"] = 1000 * under
-    out["margin_cat_mm"] = 1000 * lift_support_margin(geom, th, tip, obj.mu_support, obj.mu_palm)
-    out["margin_mm"] = 1000 * lift_support_margin(geom, th, tip, 1.2 * obj.mu_support,
-                                                  0.8 * obj.mu_palm)
-    lift = scoop.turn_lift(kin, path.q[-1], params.lift_crank_rad, params.lift_turn_rad)
-    problems += planner.check(lift, skip_object=True)
+    problems += lift_start(robot, obj, geom, kin, planner, params, path,
+                           face_sigma(robot.palm, d_local), out)
     out["crank_m"] = robot.crank_m
     out["problems"] = problems
     out["ok"] = not problems and out["press_cos"] > 0.5
@@ -309,20 +334,11 @@ def evaluate_container(robot: RobotDescription, obj: Any, xc: dict[str, float], 
             xc = {**xc, "c_turn_deg": xc["c_turn_deg"] * f, "c_rise_deg": xc["c_rise_deg"] * f}
             out["xc"], out["retried"] = xc, True
     out["reach_deg"] = xc["c_turn_deg"]
-    k, err = scoop.flush_index(kin, geom, path)
-    out["flush_err_deg"] = math.degrees(err)
-    if abs(err) > math.radians(3.0) or k >= len(path.sigma) - 1:
-        out["why"] = f"tuck: no flush pose (closest {math.degrees(err):.1f} deg)"
+    flushed = flush_stop(kin, geom, path, sig, xc.get("c_flush_deg", 0.0), out)
+    if flushed is None:
         return out
-    path, sig = scoop.cut(path, k), sig[:k + 1]
-    if xc.get("c_flush_deg", 0.0) > 0.0:
-        try:
-            fs = scoop.flush_slide(kin, geom, path.q[-1], float(path.theta_rad[-1]),
-                                   math.radians(xc["c_flush_deg"]))
-        except PlanningError as exc:
-            out["why"] = f"flush slide: {exc}"
-            return out
-        path = scoop.join(path, fs, 0.15)
+    path, sig, slid = flushed
+    if slid:
         sig = np.r_[sig, face_sigma(robot.palm, kin.fk(path.q[-1]).local(
             geom.corner_d(float(path.theta_rad[-1]))))]
     pts = outline(robot.palm)
@@ -330,18 +346,7 @@ def evaluate_container(robot: RobotDescription, obj: Any, xc: dict[str, float], 
                                  for q in np.vstack([slide.q, path.q]))
     problems += [p for p in planner.check(slide, skip_object=True) + planner.check(
         path, skip_object=True) if "table" not in p]
-    th = float(path.theta_rad[-1])
-    out["tuck_theta_deg"] = math.degrees(th)
-    palm = robot.palm
-    arc_len = palm.arc_radius_m * (palm.arc_to_rad - palm.arc_from_rad)
-    under = palm.tail_length_m - max(0.0, float(sig[-1]) - arc_len)
-    tip = obj.bottom_m - under
-    out["tail_under_mm"] = 1000 * under
-    out["margin_cat_mm"] = 1000 * lift_support_margin(geom, th, tip, obj.mu_support, obj.mu_palm)
-    out["margin_mm"] = 1000 * lift_support_margin(geom, th, tip, 1.2 * obj.mu_support,
-                                                  0.8 * obj.mu_palm)
-    lift = scoop.turn_lift(kin, path.q[-1], params.lift_crank_rad, params.lift_turn_rad)
-    problems += planner.check(lift, skip_object=True)
+    problems += lift_start(robot, obj, geom, kin, planner, params, path, float(sig[-1]), out)
     out["problems"] = problems
     out["ok"] = not problems
     out["score"] = min(out["clear_mm"] - 2.0, out["margin_mm"] - 2.0) if out["ok"] else -1e9
