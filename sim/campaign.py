@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from tiltd_sim.observer import EotTruth
 from tiltd_sim.plant import PalmPlant, Scenario, resolve_object
 
 from tiltd.codec.types import MotorCommand
@@ -78,9 +79,8 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     events: list[dict[str, Any]] = []
     phase_t: dict[str, float] = {}
     truth_at_phase: dict[str, dict[str, Any]] = {}   # ground truth as each phase began
-    truth_eot_ns = -1
-    truth_delta: list[tuple[int, float]] = []
-    truth_theta: list[tuple[int, float]] = []
+    eot = EotTruth(ctl.theta_target, ctl.p.eot_delta_m, ctl.p.eot_theta_margin_rad,
+                   ends_early=ctl.p.tilt_theta_rad > 0.0)
     truth_at_eot: dict[str, float] = {}
     toggles_eot: dict[str, float] = {}
     max_tau = {i: 0.0 for i in ids}
@@ -122,31 +122,10 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
         plant.step(tau, 0.001)
         if out.phase == "tilt":
             tilt_ticks += 1
-        if "tilt" in phase_t and truth_eot_ns < 0 and st.eot_t_ns < 0:
-            tr = plant.truth()
-            truth_delta.append((t_ns, tr["delta_m"]))
-            truth_theta.append((t_ns, tr["theta_rad"]))
-            # the controller's own rule (its params carry the robot's tuning)
-            if ((tr["delta_m"] <= ctl.p.eot_delta_m and tr["theta_rad"] > 0.5
-                 * ctl.theta_target) or tr["theta_rad"] >= ctl.theta_target
-                    + ctl.p.eot_theta_margin_rad):
-                truth_eot_ns = t_ns
-        if st.eot_t_ns >= 0 and truth_eot_ns == -1 and len(truth_delta) > 30:
-            # detected before the truth crossed: when would it, at the truth's current rate
-            # (delta down to its threshold, or theta up to the target: an early-ending tilt)?
-            (t1, d1), (t2, d2) = truth_delta[-30], truth_delta[-1]
-            (_, h1), (_, h2) = truth_theta[-30], truth_theta[-1]
-            whens = []
-            rate = (d2 - d1) / (t2 - t1)
-            if rate < 0 and not math.isnan(d2):
-                whens.append(int(t2 + (ctl.p.eot_delta_m - d2) / rate))
-            rate_th = (h2 - h1) / (t2 - t1)
-            if rate_th > 0 and ctl.p.tilt_theta_rad > 0.0:
-                whens.append(int(t2 + (ctl.theta_target + ctl.p.eot_theta_margin_rad - h2)
-                                 / rate_th))
-            # only a near extrapolation means anything (not a tilt stopped far from its end)
-            near = [w for w in whens if w - t2 < 300_000_000]
-            truth_eot_ns = min(near) if near else -2
+        if "tilt" in phase_t and eot.needs_truth:
+            # the truth's end of tilt by the controller's own rule (its params carry the
+            # robot's tuning); detected first: extrapolated (tiltd_sim.observer.EotTruth)
+            eot.update(t_ns, plant.truth() if st.eot_t_ns < 0 else None, True, st.eot_t_ns)
         if on_tick is not None:
             on_tick(t_ns, {"phase": out.phase, "theta": out.theta_rad, "delta": out.delta_m,
                            "q": [samples[i].q_rad for i in ids], "tau": [tau[i] for i in ids]})
@@ -159,7 +138,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     tr = plant.truth()
     lifted = bool(st.phase == "hold" and tr["force_a_n"] == 0.0 and tr["force_b_n"] == 0.0
                   and tr["on_palm"] and tr["object_com_m"][1] > 0.06)
-    truth_eot_ns = max(truth_eot_ns, -1)
+    truth_eot_ns = eot.t_ns
     eot_err_ms = ((st.eot_t_ns - truth_eot_ns) / 1e6
                   if st.eot_t_ns >= 0 and truth_eot_ns >= 0 else float("nan"))
     return {

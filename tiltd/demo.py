@@ -157,8 +157,8 @@ class DemoWatch:
         # On the paced simulator a machine that overruns often may never give the loop its
         # 100 good ticks in a row: pick anyway after STEADY_WAIT_S (the summary says so).
         cfg = getattr(daemon, "cfg", None)
-        lenient = cfg is not None and sim_paced(cfg) \
-            and cfg.sim.max_consecutive_overruns > cfg.control.max_consecutive_overruns
+        lenient = cfg is not None and not cfg.sim.lockstep \
+            and overrun_limit(cfg) > cfg.control.max_consecutive_overruns
         wait_s = min(self.timeout_s, STEADY_WAIT_S) if lenient else self.timeout_s
         try:
             await asyncio.wait_for(loop.steady.wait(), wait_s)
@@ -230,11 +230,6 @@ class DemoWatch:
                 daemon.stop_reason = f"demo: {reason}"
             if daemon.loop is not None:
                 daemon.loop.request_stop(f"demo: {reason}")
-
-
-def sim_paced(cfg: DaemonConfig) -> bool:
-    """The simulator paced by the wall clock (not lockstep)."""
-    return cfg.sim.enabled and not cfg.sim.lockstep
 
 
 def demo_config(cfg: DaemonConfig, *, lockstep: bool | None = None,

@@ -47,7 +47,10 @@ class SlackGate:
         shorter than nothing, stays shut)."""
         self._until_ns = deadline_ns - self.guard_ns
         self.windows += 1
-        self._event.set()
+        # Set (a lock and a notify) only when a helper cleared the event to wait; one that
+        # clears it after this check re-reads _until_ns before it waits, and finds it open.
+        if not self._event.is_set():
+            self._event.set()
 
     def shut(self) -> None:
         """Shut now (the loop starts ticking)."""
