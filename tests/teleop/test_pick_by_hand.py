@@ -20,8 +20,8 @@ import pytest
 from tests.conftest import free_tcp_port
 from tests.teleop.pick_harness import SCRIPTS, read_pick_log, run_teleop_pick, start_daemon
 
-# phase slam, mode, 5 torque jogs (w), 30 position jogs (down), phase tuck, phase lift
-KEY_PRESSES = 39
+# phase slam, mode, 11 torque jogs (w), 30 position jogs (down), phase tuck, phase lift
+KEY_PRESSES = 45
 HAND_ROBOT = "default"          # the scoop (tiltd/data/robots/default.toml)
 SCENARIO = "yoga-90"
 
