@@ -154,3 +154,23 @@ def test_container_is_picked_nominal_draw() -> None:
     assert lift["force_a_n"] > 0.0 and not lift["on_palm"]         # leaning by itself
     assert r["success"], (r["final_phase"], r["truth"])
     assert max(r["max_torque_nm"].values()) <= 6.9
+
+
+# The campaign draws (``tiltd sim campaign --object beverage-container --seed 0``) that the 4 s
+# tilt could not time: seeds 9 and 14 detected 63-67 ms late in motion-force (the estimated
+# contact 0.5 mm behind the truth, rolling at 8 mm/s); seeds 3, 10 and 17 (the lowest palm
+# frictions) slipped at the end of a motion-mode tilt, the true tilt stalling short of the end.
+# With the container's 0.5 s tilt each is picked and timed within 50 ms.
+@pytest.mark.slow
+@pytest.mark.parametrize(("mode", "seed"), [("motion-force", 9), ("motion-force", 14),
+                                            ("motion", 3), ("motion", 10), ("motion", 17)])
+def test_hard_draws_are_timed_within_50_ms(mode: str, seed: int) -> None:
+    from tiltd_sim.campaign import Randomization, randomize
+
+    sc0 = Scenario("bev-90", BEV, math.pi / 2)
+    sc, draw = randomize(sc0, get_object(BEV), seed, Randomization(0.2, 0.2, 0.005))
+    r = run_pick(load_robot("default"), sc, PickParams(mode=mode))
+    assert r["success"], (draw, r["final_phase"], r["events"][-1])
+    assert not math.isnan(r["eot_error_ms"]), (draw, r["eot_reason"], r["truth_at_eot"])
+    assert abs(r["eot_error_ms"]) <= 50.0, (draw, r["eot_error_ms"])
+    assert r["tilt_updates"] < 1000                       # the 0.5 s ramp, not the 4 s one
