@@ -43,6 +43,7 @@ import sys
 import time
 from dataclasses import replace
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -547,7 +548,7 @@ def main(argv: list[str] | None = None) -> int:
         robot = build(base, geom, best[0]["x"], params.delta0_m)
         src = base.source
         text = (resources.files("tiltd.data").joinpath(src[len("tiltd/data/"):]).read_text(
-            "utf-8") if src.startswith("tiltd/data/") else open(src, encoding="utf-8").read())
+            "utf-8") if src.startswith("tiltd/data/") else Path(src).read_text(encoding="utf-8"))
         # the same squeeze as the base robot: the tilt's press (least normal force at C over
         # the tilt) and the tuck's press (scaled with the crank's length)
         ref = evaluate(base, obj, x0)

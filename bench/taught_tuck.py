@@ -110,7 +110,7 @@ def taught_path(kin: Kinematics, geom: SceneGeometry, theta: float, q_end: np.nd
     ok = clr > 0.001
 
     def cell(q: np.ndarray) -> tuple[int, int]:
-        return int(round((q[0] - qc_ax[0]) / dqc)), int(round((q[1] - qp_ax[0]) / dqp))
+        return round((q[0] - qc_ax[0]) / dqc), round((q[1] - qp_ax[0]) / dqp)
 
     s0, s1 = cell(q_end), cell(goal)
     dist, prev, pq = {s0: 0.0}, {}, [(0.0, s0)]

@@ -143,7 +143,7 @@ def serve_process(conn: Connection, shm_name: str, profiles: Mapping[int, Firmwa
                              "load_motor_ids": list(load.motor_ids),
                              "obj": getattr(load, "obj", None),
                              "has_truth": callable(truth_fn) and callable(pose_fn)}))
-    except Exception as exc:  # noqa: BLE001 - reported to the parent, which raises
+    except Exception as exc:  # reported to the parent, which raises
         log.exception("sim process: start-up failed")
         with contextlib.suppress(OSError):
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
@@ -161,7 +161,7 @@ def serve_process(conn: Connection, shm_name: str, profiles: Mapping[int, Firmwa
     except TimeoutError as exc:
         log.error("sim process: %s", exc)
         code = 1
-    except Exception:  # noqa: BLE001 - the exit code tells the parent
+    except Exception:  # the exit code tells the parent
         log.exception("sim process: serving failed")
         code = 1
     finally:

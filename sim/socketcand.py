@@ -153,7 +153,7 @@ class SocketcandServerBus(can.BusABC):
 
     def _take_commands(self) -> list[str]:
         """Complete ``< ... >`` commands in the receive buffer (bodies, stripped)."""
-        out = []
+        out: list[str] = []
         while True:
             start = self._rx.find(b"<")
             if start < 0:

@@ -34,7 +34,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, Protocol, Self
 
 import can
@@ -299,7 +299,7 @@ class MotorBus:
             self._ensure_receiver()
             await self._collect(waiting, self.clock.now_ns() + self.reply_timeout_ns)
 
-    def _check_faults(self, motor_ids: Mapping[int, Any] | Sequence[int]) -> None:
+    def _check_faults(self, motor_ids: Iterable[int]) -> None:
         for m in motor_ids:
             t = self.trackers[m]
             if t.missed >= self.max_missed:

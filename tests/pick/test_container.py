@@ -72,7 +72,7 @@ def test_container_plan_ends_the_tilt_early_then_a_taught_tuck() -> None:
     # planned past the target so the end of tilt fires on the path
     assert ctl.tilt_path.theta_rad[-1] == pytest.approx(math.radians(32.5), abs=1e-3)
     assert ctl.tilt_path.theta_rad[0] == pytest.approx(0.0, abs=1e-3)
-    q, delta, c = ctl.planner.contact_on_path(ctl.tilt_path, ctl.theta_target)
+    q, delta, _c = ctl.planner.contact_on_path(ctl.tilt_path, ctl.theta_target)
     assert 0.10 < delta < 0.13                  # still up the side: not rolled to D
     assert ctl.tuck_style == "waypoints"
     assert np.allclose(ctl.tip_path.q[0], q)

@@ -18,7 +18,6 @@ import pytest
 from tiltd_sim.campaign import initial_tilt_mode, run_pick
 from tiltd_sim.plant import Scenario
 
-from tiltd.control.controller import PickController
 from tiltd.control.phases import PickParams
 from tiltd.mechanics.objects import get_object
 from tiltd.robot import load_robot
@@ -29,7 +28,7 @@ def test_mode_analysis_says_the_frustum_cannot_start_to_tilt_and_the_yoga_block_
     assert bev["mode"] == "{B'1 B'2 C}"
     assert not bev["wedged"] and not bev["three_contact_feasible"]
     assert bev["palm_force_n"] is None
-    assert bev["delta_b2_m"] > 0.13 > 0.0652
+    assert bev["delta_b2_m"] > 0.13                 # above the yoga slam's 65.2 mm contact
     yoga = initial_tilt_mode(get_object("yoga-block"), math.pi / 2, 0.0652)
     assert yoga["wedged"] and yoga["three_contact_feasible"]
 

@@ -152,8 +152,8 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
     from tiltd.kinematics import outline
     out = outline(palm)
     for q in np.vstack([approach.q, tilt.q]):
-        p = kin.fk(q)
-        zs.append(min(p.point(v)[1] for v in out))
+        pose_q = kin.fk(q)
+        zs.append(min(pose_q.point(v)[1] for v in out))
         margins.append(kin.parallelogram_angle(q))
     rep.min_table_clearance_mm = 1000 * float(min(zs))
     rep.min_linkage_margin_deg = math.degrees(float(min(margins)))

@@ -27,7 +27,7 @@ _ALWAYS = 1 << 62
 class SlackGate:
     """The loop's slack, as a gate for helper threads (wall clock only)."""
 
-    __slots__ = ("guard_ns", "_until_ns", "_event", "windows", "waits", "forced")
+    __slots__ = ("_event", "_until_ns", "forced", "guard_ns", "waits", "windows")
 
     def __init__(self, guard_ns: int) -> None:
         if guard_ns < 0:
