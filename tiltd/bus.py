@@ -120,6 +120,16 @@ class MotorBus:
         self.exchanges = 0
         self.started = False
 
+    @property
+    def limp_after_ns(self) -> int:
+        """The shortest firmware watchdog among the motors that go limp without commands
+        (``[watchdog] behaviour = "limp"``), in ns; 0 when none does. After a gap this long
+        the motors have let go and the commands decided before it are stale."""
+        times = [t.spec.profile.watchdog.timeout_s for t in self._order
+                 if t.spec.profile.watchdog.behaviour == "limp"
+                 and t.spec.profile.watchdog.timeout_s > 0]
+        return round(min(times) * 1e9) if times else 0
+
     @classmethod
     def open(cls, interface: str, channel: str, bitrate: int, motors: Sequence[MotorSpec],
              clock: Clock, **kwargs: Any) -> MotorBus:

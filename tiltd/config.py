@@ -68,7 +68,8 @@ class MotorSection:
 @dataclass(frozen=True, slots=True)
 class ControlSection:
     rate_hz: int = 1000
-    max_consecutive_overruns: int = 10
+    max_consecutive_overruns: int = 10    # missed periods in a row (overruns and the slots a
+                                          # stall dropped) that latch the protective stop
     wake: str = "timerfd"          # sleep | spin | timerfd | thread | busy (README, The daemon)
     spin_us: int = 150             # busy-wait tail before each deadline
     stop_ramp_s: float = 0.5       # controlled stop: torque/gains ramped to zero within this

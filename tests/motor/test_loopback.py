@@ -42,6 +42,7 @@ def test_watchdog_goes_limp_and_recovers() -> None:
             await r.tick({1: MotorCommand(0.5, **HOLD), 2: MotorCommand(0.0, **HOLD)}, 300)
             assert not r.sim.motor(1).limp
             trips = r.sim.motor(1).watchdog_trips  # it also tripped while start() waited
+            assert r.bus.limp_after_ns == 25_000_000     # the profile's [watchdog]
             r.vclock.advance(20_000_000)  # 20 ms: still within the 25 ms watchdog
             assert not r.sim.motor(1).limp and r.sim.motor(1).tau_nm != 0.0
             r.vclock.advance(30_000_000)  # 50 ms without commands

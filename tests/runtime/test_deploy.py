@@ -35,6 +35,8 @@ def lockstep_trace(seed: int) -> list[tuple[float, ...]]:
                     install_signals=False)
     assert asyncio.run(asyncio.wait_for(daemon.run(0.3), 60)) == EXIT_OK
     assert daemon.deployment.sim_motor_mode() == {1: False, 2: False}
+    # the loop replaces commands decided before a gap longer than the firmware's watchdog
+    assert daemon.loop is not None and daemon.loop.stale_command_ns == 25_000_000
     return trace
 
 

@@ -93,11 +93,15 @@ def test_overruns_are_counted_and_latch_a_protective_stop() -> None:
     loop.add_sink(lambda r: modes.append(r.mode))
     run(loop, 0.3)
     assert loop.stats.overruns == 20
-    assert loop.stats.max_consecutive_overruns == 20
+    # in a row: the 20 overruns plus the slots their drift dropped (missed periods in a row)
+    assert loop.stats.skipped_ticks > 0
+    assert loop.stats.max_consecutive_overruns == 20 + loop.stats.skipped_ticks
     assert loop.protective
     assert PROTECTIVE_STOP in modes
-    assert modes.index(PROTECTIVE_STOP) == 50 + 11       # the tick after the 11th overrun
-    assert any(e.kind == "protective_stop" for e in loop.events)
+    # the tick after the 10th overrun: with the 2 slots their drift dropped, 12 missed in a row
+    assert modes.index(PROTECTIVE_STOP) == 50 + 10
+    assert [e.detail for e in loop.events if e.kind == "protective_stop"] == [
+        "12 missed periods in a row (overruns and the slots a stall dropped)"]
     assert loop.clear_protective_stop() and not loop.protective
 
 
@@ -116,6 +120,50 @@ def test_a_long_stall_skips_slots_instead_of_bursting() -> None:
     late = [r for r in records if r.wake_ns > r.deadline_ns]
     assert len(late) == 1                # only the tick right after the stall is late
     assert not loop.protective
+
+
+def test_one_stall_longer_than_the_limit_latches_the_protective_stop() -> None:
+    # One exchange stalls 30 periods: one overrun, but 30 missed periods in a row (the robot's
+    # limit is 10): the loop must not resume the pick as if nothing had happened.
+    clock = VirtualClock()
+    motors = FakeMotors(clock, {1: 0.0, 2: 0.0})
+    motors.slow = {20: 30_000_000}
+    loop = make_loop(clock, motors, max_consecutive_overruns=10)
+    run(loop, 0.1)
+    assert loop.stats.overruns == 1 and loop.stats.skipped_ticks == 29
+    assert loop.stats.max_consecutive_overruns == 30
+    assert loop.protective
+    # below the limit (a 5.5-period stall, test above) it does not latch
+
+
+def test_commands_decided_before_a_gap_longer_than_the_watchdog_are_not_sent() -> None:
+    # The firmware goes limp 25 ms without a command; the exchange after a 30 ms gap would
+    # send what was decided before it, at where the motors were then. It sends zero commands
+    # instead; the next exchange sends the controller's step on the fresh replies.
+    clock = VirtualClock()
+    motors = FakeMotors(clock, {1: 0.3, 2: -0.2})
+    motors.slow = {20: 30_000_000}
+    loop = make_loop(clock, motors, max_consecutive_overruns=1000,
+                     stale_command_ns=25_000_000)
+    records: list[TickRecord] = []
+    loop.add_sink(records.append)
+    run(loop, 0.1)
+    assert motors.sent[21] == {1: MotorCommand(), 2: MotorCommand()}
+    assert records[21].sent == motors.sent[21]
+    assert motors.sent[22] == records[21].commands          # decided on the fresh replies
+    assert motors.sent[22][1].kp == 20.0
+    assert all(m[1].kp == 20.0 for m in motors.sent[1:21] + motors.sent[22:40])
+    assert loop.stats.stale_exchanges == 1
+    stale = [e for e in loop.events if e.kind == "stale_commands"]
+    assert len(stale) == 1 and stale[0].detail.startswith("30.0 ms since the last exchange")
+    # a gap shorter than the watchdog sends what was decided, as always
+    clock = VirtualClock()
+    motors = FakeMotors(clock, {1: 0.3, 2: -0.2})
+    motors.slow = {20: 20_000_000}
+    loop = make_loop(clock, motors, max_consecutive_overruns=1000,
+                     stale_command_ns=25_000_000)
+    run(loop, 0.1)
+    assert motors.sent[21][1].kp == 20.0 and loop.stats.stale_exchanges == 0
 
 
 def test_operator_commands_reach_the_controller_once() -> None:

@@ -204,6 +204,7 @@ class Daemon:
                 sinks=tuple(self.extras.sinks),
                 event_sink=self._on_event,
                 slack_gate=self.slack_gate,
+                stale_command_ns=getattr(self.motors, "limp_after_ns", 0),
             )
             if self.signals_received:          # a signal during start-up: stop right away
                 self.loop.request_stop("signal during start-up")

@@ -9,8 +9,17 @@ wake and the exchange.
 Timing policy: a tick whose work ends after the next deadline is an *overrun*. The next tick
 then runs at once, but a stall longer than a period drops the missed grid slots (counted as
 ``skipped_ticks``): late ticks are never caught up in a burst. More than
-``max_consecutive_overruns`` overruns in a row latch a *protective stop*: the loop holds the
+``max_consecutive_overruns`` missed periods in a row (an overrun counts one, plus the slots a
+stall dropped: a 157 ms stall is 157 in a row) latch a *protective stop*: the loop holds the
 motors where they are (hold controller) until :meth:`ControlLoop.clear_protective_stop`.
+
+Stale commands: the commands a tick sends were decided on the previous tick. When more than
+``stale_command_ns`` passed since the previous exchange (the motors' firmware watchdog: they
+have gone limp and moved), those commands are stale: applied at where the motors are now they
+can ask for far more than the controller's torque bound (seen on this VM: a 157 ms stall, the
+pick's lift reference re-applied 0.22 rad away, 18 Nm). That exchange sends zero commands
+instead (the motors stay limp for one more period) and the controller decides the next ones
+from the fresh replies; the event ``stale_commands`` says how long the gap was.
 
 :meth:`ControlLoop.request_stop` starts the controlled stop: stiffness, damping and torque
 ramp to zero over ``stop_ramp_s`` (damping kept so the motors come to rest), then one zero
@@ -53,6 +62,7 @@ STOPPING = "stopping"
 STOPPED = "stopped"
 
 STEADY_TICKS = 100          # consecutive good ticks before the loop counts as steady
+STALE_COMMANDS = "stale_commands"   # the event: decided commands replaced by zero ones
 _GC_SLACK_NS = 300_000      # run a young-generation collection only with this much slack
 
 
@@ -106,6 +116,7 @@ class ControlLoop:
         sinks: tuple[Sink, ...] = (),
         event_sink: Callable[[LoopEvent], None] | None = None,
         slack_gate: SlackGate | None = None,
+        stale_command_ns: int = 0,
     ) -> None:
         self.clock = clock
         self._exchange = exchange
@@ -121,6 +132,7 @@ class ControlLoop:
         self._sinks: list[Sink] = list(sinks)
         self._event_sink = event_sink
         self.slack_gate = slack_gate          # helper threads do their Python in the slack
+        self.stale_command_ns = stale_command_ns    # 0: never replace the decided commands
         self.stats = LoopStats(rate_hz=rate_hz)
         self.mode = STARTING
         self.phase = STARTING
@@ -198,8 +210,11 @@ class ControlLoop:
         now = clock.now_ns
         mono = time.monotonic_ns
         stop_at = None if duration_s is None else now() + round(duration_s * 1e9)
-        sent: Mapping[int, MotorCommand] = {i: ZERO_COMMAND for i in self.motor_ids}
+        zero: Mapping[int, MotorCommand] = {i: ZERO_COMMAND for i in self.motor_ids}
+        sent: Mapping[int, MotorCommand] = zero
         state: Any = None
+        stale_ns = self.stale_command_ns
+        last_exchange = 0
         deadline = now() + period
         gate = self.slack_gate
         stats.start()
@@ -212,6 +227,14 @@ class ControlLoop:
                 wake = now()
                 self.last_tick_mono_ns = mono()
                 stats.lateness.add(wake - deadline)
+                if stale_ns and last_exchange and wake - last_exchange > stale_ns \
+                        and sent is not zero:
+                    stats.stale_exchanges += 1
+                    self._event(STALE_COMMANDS, f"{(wake - last_exchange) / 1e6:.1f} ms since "
+                                "the last exchange: zero commands sent, the next from fresh "
+                                "replies")
+                    sent = zero
+                last_exchange = wake
 
                 motors = await exchange(sent, wake + self.reply_timeout_ns)
                 t_ex = now()
@@ -264,9 +287,9 @@ class ControlLoop:
                     break
 
                 deadline += period
-                self._account(end, deadline)
+                missed = (end - deadline) // period if end >= deadline else 0
+                self._account(end, deadline, missed)
                 if end >= deadline:
-                    missed = (end - deadline) // period
                     if missed:
                         stats.skipped_ticks += missed
                         deadline += missed * period
@@ -282,15 +305,16 @@ class ControlLoop:
             self.mode = STOPPED
             self._event(STOPPED, f"after {stats.ticks} ticks")
 
-    def _account(self, end_ns: int, next_deadline_ns: int) -> None:
+    def _account(self, end_ns: int, next_deadline_ns: int, missed: int = 0) -> None:
         stats = self.stats
         if end_ns > next_deadline_ns:
             stats.overruns += 1
-            self._consecutive_overruns += 1
+            self._consecutive_overruns += 1 + missed     # the slots a stall dropped count too
             self._good_ticks = 0
             stats.max_consecutive_overruns = max(stats.max_consecutive_overruns, self._consecutive_overruns)
             if self._consecutive_overruns > self.max_consecutive_overruns:
-                self.protective_stop(f"{self._consecutive_overruns} consecutive overruns")
+                self.protective_stop(f"{self._consecutive_overruns} missed periods in a row "
+                                     "(overruns and the slots a stall dropped)")
         else:
             self._consecutive_overruns = 0
             self._good_ticks += 1

@@ -93,8 +93,9 @@ class LoopStats:
     rate_hz: int
     ticks: int = 0
     overruns: int = 0                 # ticks whose work ended after the next deadline
-    max_consecutive_overruns: int = 0
+    max_consecutive_overruns: int = 0 # most missed periods in a row (overruns plus skipped slots)
     skipped_ticks: int = 0            # grid slots dropped after a long stall (never caught up)
+    stale_exchanges: int = 0          # exchanges that sent zero commands after a long gap
     exchange_errors: int = 0
     gc_collections: int = 0
     lateness: Histogram = field(default_factory=Histogram)   # wake time - deadline
@@ -139,6 +140,7 @@ class LoopStats:
             "overruns": self.overruns,
             "max_consecutive_overruns": self.max_consecutive_overruns,
             "skipped_ticks": self.skipped_ticks,
+            "stale_exchanges": self.stale_exchanges,
             "exchange_errors": self.exchange_errors,
             "compute_us": self.compute.summary(),
             "exchange_us": self.exchange.summary(),
