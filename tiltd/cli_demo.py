@@ -88,9 +88,12 @@ def print_summary(s: dict[str, Any]) -> None:
         print("  end of tilt: not detected")
     print(f"  last event: {s['last_event'] or '-'}")
     loop = s["loop"]
+    stale = loop.get("stale_exchanges") or 0
     print(f"  loop: {loop.get('ticks')} ticks, {loop.get('overruns')} overruns, lateness p99 "
-          f"{_fmt((loop.get('lateness_us') or {}).get('p99'), '.0f')} us; wall "
-          f"{s['wall_s']:.1f} s; daemon exit {s['exit_code']}")
+          f"{_fmt((loop.get('lateness_us') or {}).get('p99'), '.0f')} us"
+          + (f", {stale} stalls past the motors' watchdog (stale commands not sent)"
+             if stale else "")
+          + f"; wall {s['wall_s']:.1f} s; daemon exit {s['exit_code']}")
     timing = s.get("timing") or {}
     longest = loop.get("max_consecutive_overruns") or 0
     robot_limit = timing.get("robot_protective_stop_after")

@@ -138,8 +138,9 @@ def test_one_stall_longer_than_the_limit_latches_the_protective_stop() -> None:
 
 def test_commands_decided_before_a_gap_longer_than_the_watchdog_are_not_sent() -> None:
     # The firmware goes limp 25 ms without a command; the exchange after a 30 ms gap would
-    # send what was decided before it, at where the motors were then. It sends zero commands
-    # instead; the next exchange sends the controller's step on the fresh replies.
+    # send what was decided before it, at where the motors were then. It and the next send
+    # zero commands instead; then the controller's step on replies to a command sent after
+    # the gap.
     clock = VirtualClock()
     motors = FakeMotors(clock, {1: 0.3, 2: -0.2})
     motors.slow = {20: 30_000_000}
@@ -148,14 +149,15 @@ def test_commands_decided_before_a_gap_longer_than_the_watchdog_are_not_sent() -
     records: list[TickRecord] = []
     loop.add_sink(records.append)
     run(loop, 0.1)
-    assert motors.sent[21] == {1: MotorCommand(), 2: MotorCommand()}
-    assert records[21].sent == motors.sent[21]
-    assert motors.sent[22] == records[21].commands          # decided on the fresh replies
-    assert motors.sent[22][1].kp == 20.0
-    assert all(m[1].kp == 20.0 for m in motors.sent[1:21] + motors.sent[22:40])
+    zero = {1: MotorCommand(), 2: MotorCommand()}
+    assert motors.sent[21] == motors.sent[22] == zero
+    assert records[21].sent == records[22].sent == zero
+    assert motors.sent[23] == records[22].commands          # decided on the fresh replies
+    assert motors.sent[23][1].kp == 20.0
+    assert all(m[1].kp == 20.0 for m in motors.sent[1:21] + motors.sent[23:40])
     assert loop.stats.stale_exchanges == 1
     stale = [e for e in loop.events if e.kind == "stale_commands"]
-    assert len(stale) == 1 and stale[0].detail.startswith("30.0 ms since the last exchange")
+    assert len(stale) == 1 and stale[0].detail.startswith("30.0 ms since the last exchange: zero commands for 2")
     # a gap shorter than the watchdog sends what was decided, as always
     clock = VirtualClock()
     motors = FakeMotors(clock, {1: 0.3, 2: -0.2})

@@ -17,9 +17,12 @@ Stale commands: the commands a tick sends were decided on the previous tick. Whe
 ``stale_command_ns`` passed since the previous exchange (the motors' firmware watchdog: they
 have gone limp and moved), those commands are stale: applied at where the motors are now they
 can ask for far more than the controller's torque bound (seen on this VM: a 157 ms stall, the
-pick's lift reference re-applied 0.22 rad away, 18 Nm). That exchange sends zero commands
-instead (the motors stay limp for one more period) and the controller decides the next ones
-from the fresh replies; the event ``stale_commands`` says how long the gap was.
+pick's lift reference re-applied 0.22 rad away, 18 Nm). That exchange and the next send zero
+commands instead (the motors stay limp for two more periods): the replies the first one takes
+may still be from before the gap (late answers to the last commands, or, with ``can.pipeline``,
+the answers to them by design), those the second takes answer a command sent after it, so the
+controller's next command is decided on where the motors are now. The event
+``stale_commands`` says how long the gap was.
 
 :meth:`ControlLoop.request_stop` starts the controlled stop: stiffness, damping and torque
 ramp to zero over ``stop_ramp_s`` (damping kept so the motors come to rest), then one zero
@@ -63,6 +66,7 @@ STOPPED = "stopped"
 
 STEADY_TICKS = 100          # consecutive good ticks before the loop counts as steady
 STALE_COMMANDS = "stale_commands"   # the event: decided commands replaced by zero ones
+STALE_ZERO_EXCHANGES = 2            # exchanges that send zero after a gap (see above)
 _GC_SLACK_NS = 300_000      # run a young-generation collection only with this much slack
 
 
@@ -215,6 +219,7 @@ class ControlLoop:
         state: Any = None
         stale_ns = self.stale_command_ns
         last_exchange = 0
+        zero_left = 0
         deadline = now() + period
         gate = self.slack_gate
         stats.start()
@@ -227,12 +232,14 @@ class ControlLoop:
                 wake = now()
                 self.last_tick_mono_ns = mono()
                 stats.lateness.add(wake - deadline)
-                if stale_ns and last_exchange and wake - last_exchange > stale_ns \
-                        and sent is not zero:
+                if stale_ns and last_exchange and wake - last_exchange > stale_ns:
                     stats.stale_exchanges += 1
+                    zero_left = STALE_ZERO_EXCHANGES
                     self._event(STALE_COMMANDS, f"{(wake - last_exchange) / 1e6:.1f} ms since "
-                                "the last exchange: zero commands sent, the next from fresh "
-                                "replies")
+                                f"the last exchange: zero commands for {zero_left} exchanges, "
+                                "then commands decided on fresh replies")
+                if zero_left:
+                    zero_left -= 1
                     sent = zero
                 last_exchange = wake
 

@@ -95,7 +95,7 @@ class LoopStats:
     overruns: int = 0                 # ticks whose work ended after the next deadline
     max_consecutive_overruns: int = 0 # most missed periods in a row (overruns plus skipped slots)
     skipped_ticks: int = 0            # grid slots dropped after a long stall (never caught up)
-    stale_exchanges: int = 0          # exchanges that sent zero commands after a long gap
+    stale_exchanges: int = 0          # gaps after which zero commands were sent (stale_commands)
     exchange_errors: int = 0
     gc_collections: int = 0
     lateness: Histogram = field(default_factory=Histogram)   # wake time - deadline
