@@ -398,7 +398,7 @@ def draw_margins(base: RobotDescription, obj: Any, x: dict[str, float], trials: 
                  seed: int = 0) -> list[tuple[int, float, float, float]]:
     """(seed, mu_support, mu_palm, margin_mm) for the campaign's own friction draws
     (``tiltd_sim.campaign.randomize``, +-20 %), trial i drawing with seed + i."""
-    from tiltd_sim.campaign import Randomization, randomize
+    from tiltd_sim.campaign import CAMPAIGN_SPREAD, randomize
     from tiltd_sim.plant import Scenario
 
     geom = SceneGeometry(obj)
@@ -410,7 +410,7 @@ def draw_margins(base: RobotDescription, obj: Any, x: dict[str, float], trials: 
     sc = Scenario("design", obj.name, math.pi / 2)
     out = []
     for s in range(seed, seed + trials):
-        _, d = randomize(sc, obj, s, Randomization(friction=0.2, mass=0.2, placement_m=0.005))
+        _, d = randomize(sc, obj, s, CAMPAIGN_SPREAD)
         m = lift_support_margin(geom, th, tip, d["mu_support"], d["mu_palm"])
         out.append((s, d["mu_support"], d["mu_palm"], 1000 * m))
     return out

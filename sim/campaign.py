@@ -48,6 +48,10 @@ class Randomization:
     placement_m: float = 0.0
 
 
+# issue 5's campaign draws: friction +-20 %, mass +-20 %, object placement up to 5 mm
+CAMPAIGN_SPREAD = Randomization(friction=0.2, mass=0.2, placement_m=0.005)
+
+
 def randomize(scenario: Scenario, obj: Any, seed: int, spread: Randomization
               ) -> tuple[Scenario, dict[str, float]]:
     """The scenario with this seed's draw of friction, mass and placement."""
@@ -80,7 +84,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     phase_t: dict[str, float] = {}
     truth_at_phase: dict[str, dict[str, Any]] = {}   # ground truth as each phase began
     eot = EotTruth(ctl.theta_target, ctl.p.eot_delta_m, ctl.p.eot_theta_margin_rad,
-                   ends_early=ctl.p.tilt_theta_rad > 0.0)
+                   ends_early=ctl.p.ends_early)
     truth_at_eot: dict[str, float] = {}
     toggles_eot: dict[str, float] = {}
     max_tau = {i: 0.0 for i in ids}
@@ -181,7 +185,7 @@ def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams
                  ) -> dict[str, Any]:
     """``trials`` randomized picks; trial i uses seed ``seed + i`` (rerun one alone with
     ``--trials 1 --seed <that seed>``). Returns the aggregate and one record per trial."""
-    spread = spread or Randomization(friction=0.2, mass=0.2, placement_m=0.005)
+    spread = spread or CAMPAIGN_SPREAD
     base_obj = resolve_object(scenario, obj)
     records = []
     for i in range(trials):

@@ -143,7 +143,7 @@ class DemoWatch:
                              f"the daemon runs {type(ctl).__name__}")
         self.observer = PickObserver(tuple(m.id for m in daemon.cfg.motors), ctl.theta_target,
                                      p.eot_delta_m, p.eot_theta_margin_rad, self.hold_s,
-                                     ends_early=getattr(p, "tilt_theta_rad", 0.0) > 0.0)
+                                     ends_early=p.ends_early)
         sim = getattr(daemon.deployment, "sim", None)
         load = getattr(sim, "load", None)
         self.plant = load if hasattr(load, "truth") else None

@@ -129,13 +129,13 @@ def run_daemon_campaign(cfg: DaemonConfig, *, object_name: str, mode: str,
     """``trials`` randomized picks through the daemon; trial i uses seed ``seed + i``.
     ``compare_direct``: also run each trial in the direct harness (record key ``direct``,
     aggregate key ``direct_agreement``)."""
-    from tiltd_sim.campaign import Randomization, randomize
+    from tiltd_sim.campaign import CAMPAIGN_SPREAD, randomize
     from tiltd_sim.plant import Scenario, resolve_object
 
     base = Scenario(f"{object_name}-{support_angle_deg:g}", object_name,
                     math.radians(support_angle_deg))
     obj = resolve_object(base)
-    spread = Randomization(friction=0.2, mass=0.2, placement_m=0.005)
+    spread = CAMPAIGN_SPREAD
     records: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="tiltd-campaign-") as tmp:
         for i in range(trials):

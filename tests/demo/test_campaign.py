@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 
 import pytest
-from tiltd_sim.campaign import Randomization, randomize
+from tiltd_sim.campaign import CAMPAIGN_SPREAD, randomize
 from tiltd_sim.plant import Scenario, load_scenario, resolve_object
 
 from tiltd.cli import build_parser
@@ -20,7 +20,7 @@ from tiltd.demo_campaign import aggregate, scenario_toml, trial_config
 def test_scenario_file_carries_the_draw(tmp_path: Path, seed: int) -> None:
     base = Scenario("yoga-block-90", "yoga-block", math.radians(90.0))
     obj = resolve_object(base)
-    want, draw = randomize(base, obj, seed, Randomization(0.2, 0.2, 0.005))
+    want, draw = randomize(base, obj, seed, CAMPAIGN_SPREAD)
     path = tmp_path / "trial.toml"
     path.write_text(scenario_toml("t", "yoga-block", 90.0, draw))
     got = load_scenario(path)

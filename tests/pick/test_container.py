@@ -165,12 +165,12 @@ def test_container_is_picked_nominal_draw() -> None:
 @pytest.mark.parametrize(("mode", "seed"), [("motion-force", 9), ("motion-force", 14),
                                             ("motion", 3), ("motion", 10), ("motion", 17)])
 def test_hard_draws_are_timed_within_50_ms(mode: str, seed: int) -> None:
-    from tiltd_sim.campaign import Randomization, randomize
+    from tiltd_sim.campaign import run_campaign
 
-    sc0 = Scenario("bev-90", BEV, math.pi / 2)
-    sc, draw = randomize(sc0, get_object(BEV), seed, Randomization(0.2, 0.2, 0.005))
-    r = run_pick(load_robot("default"), sc, PickParams(mode=mode))
-    assert r["success"], (draw, r["final_phase"], r["events"][-1])
-    assert not math.isnan(r["eot_error_ms"]), (draw, r["eot_reason"], r["truth_at_eot"])
-    assert abs(r["eot_error_ms"]) <= 50.0, (draw, r["eot_error_ms"])
+    res = run_campaign(load_robot("default"), Scenario("bev-90", BEV, math.pi / 2),
+                       PickParams(mode=mode), 1, seed)        # that trial of the campaign
+    r = res["records"][0]
+    assert r["success"], (r["draw"], r["final_phase"], r["last_event"])
+    assert not math.isnan(r["eot_error_ms"]), (r["draw"], r["eot_reason"], r["theta_at_eot_deg"])
+    assert abs(r["eot_error_ms"]) <= 50.0, (r["draw"], r["eot_error_ms"])
     assert r["tilt_updates"] < 1000                       # the 0.5 s ramp, not the 4 s one

@@ -78,7 +78,7 @@ class PickController:
         self.planner = PickPlanner(self.kin, self.geom)
         self.dt = dt_s
         self.crank_id, self.palm_id = self.kin.ids
-        early = self.p.tilt_theta_rad > 0.0
+        early = self.p.ends_early
         try:
             # an early end (a tall object touched high): planned a little past the target so
             # the end of tilt (theta past the target) fires on the path, not at its end

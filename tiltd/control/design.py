@@ -107,7 +107,7 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
     d0 = delta0_m if delta0_m is not None else (
         p.delta0_m if "delta0_m" in tuned else palm.arc_radius_m * (
             palm.y_normal_rad - palm.x_normal_rad))
-    early = p.tilt_theta_rad > 0.0       # the object's plan ends the tilt up the side
+    early = p.ends_early                 # the object's plan ends the tilt up the side
     if d0 > obj.height_m:
         rep.problems.append(f"X to Y is {1000 * d0:.1f} mm of arc but the object's side is "
                             f"{1000 * obj.height_m:.1f} mm: X would start above the object")

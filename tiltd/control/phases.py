@@ -89,6 +89,11 @@ class PickParams:
     kp_max: float = 500.0
     kd_max: float = 5.0
 
+    @property
+    def ends_early(self) -> bool:
+        """The tilt ends at ``tilt_theta_rad``, the contact still up the side."""
+        return self.tilt_theta_rad > 0.0
+
 
 def clip_command(cmd: MotorCommand, q_min: float, q_max: float, p: PickParams,
                  q_rad: float | None = None, dq_rad_s: float = 0.0) -> MotorCommand:

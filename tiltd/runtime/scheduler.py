@@ -296,11 +296,10 @@ class ControlLoop:
                 deadline += period
                 missed = (end - deadline) // period if end >= deadline else 0
                 self._account(end, deadline, missed)
-                if end >= deadline:
-                    if missed:
-                        stats.skipped_ticks += missed
-                        deadline += missed * period
-                else:
+                if missed:
+                    stats.skipped_ticks += missed
+                    deadline += missed * period
+                elif end < deadline:
                     if self._gc_in_slack and deadline - end > _GC_SLACK_NS:
                         self._collect(stats.ticks)
                     if gate is not None:
@@ -312,7 +311,7 @@ class ControlLoop:
             self.mode = STOPPED
             self._event(STOPPED, f"after {stats.ticks} ticks")
 
-    def _account(self, end_ns: int, next_deadline_ns: int, missed: int = 0) -> None:
+    def _account(self, end_ns: int, next_deadline_ns: int, missed: int) -> None:
         stats = self.stats
         if end_ns > next_deadline_ns:
             stats.overruns += 1
