@@ -22,14 +22,14 @@ import threading
 import time
 
 import can
+
+from tiltd.motor.bus import MotorBus, can_frame_bits, tick_bits
+from tiltd.motor.clock import VirtualClock, WallClock
+from tiltd.motor.codec import MotorCommand
+from tiltd.motor.profiles import FirmwareProfile, load_profile
+from tiltd.motor.state import MotorSpec
 from tiltd_sim.firmware import EmulatedMotors
 from tiltd_sim.loads import InertiaLoad
-
-from tiltd.bus import MotorBus, can_frame_bits, tick_bits
-from tiltd.codec import MotorCommand
-from tiltd.motors import MotorSpec
-from tiltd.profiles import FirmwareProfile, load_profile
-from tiltd.runtime.clock import VirtualClock, WallClock
 
 
 def pct(values: list[float], p: float) -> float:

@@ -21,7 +21,7 @@ import numpy as np
 from tiltd.mechanics.force_closure import Friction, force_closure
 from tiltd.mechanics.geometry import contact_geometry
 from tiltd.mechanics.maps import force_closure_map, grid_axes, naive_map, reuse_map
-from tiltd.mechanics.objects import get_object
+from tiltd.model.objects import get_object
 
 
 def main() -> None:

@@ -27,8 +27,10 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tiltd.record.toy import ToyRun, simulate
+from tests.record.toy import ToyRun, simulate
+from tiltd.app import build_daemon
 from tiltd.record.writer import Recorder, RecorderOptions
+from tiltd_sim.deploy import build_motors as sim_deploy
 
 
 class TimedRecorder:
@@ -155,7 +157,7 @@ def main() -> int:
             path = out / f"minute-{compression}.mcap"
             rec = Recorder(path, RecorderOptions(queue_size=2_000_000, compression=compression),
                            metadata={"tiltd.controller": {
-                               "factory": "tiltd.record.toy:make_controller"}})
+                               "factory": "toy"}})
             simulate(rec, args.minute_ticks)
             stats = rec.close()
             size_mb = path.stat().st_size / 1e6
@@ -190,7 +192,7 @@ def main() -> int:
               f"({check.ticks_checked / t_check:,.0f} ticks/s, "
               f"{check.ticks_checked / t_check / 1000:.1f}x real time), ok={check.ok}")
 
-        print("5. the daemon's tick sink (tiltd.record.attach.RecordingSink.on_tick)")
+        print("5. the daemon's tick sink (tiltd.record.service.RecordingSink.on_tick)")
         on_tick_us, ticks_per_s = bench_daemon_sink(out / "sink.mcap", 20_000)
         print(summary("on_tick() per tick", on_tick_us))
         print(f"   writer converts and writes {ticks_per_s:,.0f} ticks/s "
@@ -206,14 +208,14 @@ def bench_pick(duration_s: float) -> int:
     from tiltd.record.info import log_info
     from tiltd.record.replay import check_log
     from tiltd.record.report import format_table, results_table, summarise_run
-    from tiltd.record.simreplay import replay_in_sim
     from tiltd.runtime import daemon as dm
+    from tiltd_sim.simreplay import replay_in_sim
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = load_config(None, environ={}, overrides=[
             "sim.lockstep=true", "zenoh.enabled=false", f'record.dir="{tmp}"'])
-        dm.ATTACH_MODULES = ("tiltd.control.attach", "tiltd.record.attach")
-        d = dm.Daemon(cfg, install_signals=False, attach=True)
+        dm.ATTACH_MODULES = ("tiltd.control.pick", "tiltd.record.service")
+        d = build_daemon(cfg, install_signals=False, deploy=sim_deploy)
 
         async def pick(daemon: Any) -> None:
             while daemon.loop is None or daemon.loop.stats.ticks < 10:
@@ -244,9 +246,9 @@ def bench_pick(duration_s: float) -> int:
 
 def bench_daemon_sink(path: Path, n: int) -> tuple[list[float], float]:
     """Per-call cost of the daemon's tick sink, and the writer's conversion rate."""
-    from tiltd.codec.types import MotorCommand
-    from tiltd.motors import MotorState
-    from tiltd.record.attach import RecordingSink
+    from tiltd.motor.codec.types import MotorCommand
+    from tiltd.motor.state import MotorState
+    from tiltd.record.service import RecordingSink
     from tiltd.runtime.controller import HoldInputs, HoldOutputs
     from tiltd.runtime.scheduler import TickRecord
 

@@ -43,11 +43,13 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tiltd.app import build_daemon
 from tiltd.teleop import schemas
 from tiltd.teleop.client import TeleopClient
 from tiltd.teleop.link import safe_config
 from tiltd.teleop.schemas import Command, Reply
 from tiltd.teleop.server import TeleopServer, TeleopSettings
+from tiltd_sim.deploy import build_motors as sim_deploy
 
 
 def free_port() -> int:
@@ -165,14 +167,13 @@ async def wire(args: argparse.Namespace) -> None:
     import logging
 
     from tiltd.config import load_config
-    from tiltd.runtime.daemon import Daemon
 
     logging.getLogger("tiltd").setLevel(logging.ERROR)   # one warning per e-stop otherwise
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     cfg = load_config(None, environ={}, overrides=[
         f'zenoh.listen=["{endpoint}"]', "record.enabled=false", "control.wake=sleep",
         "control.max_consecutive_overruns=1000000000"])
-    daemon = Daemon(cfg, attach=True, install_signals=False)
+    daemon = build_daemon(cfg, install_signals=False, deploy=sim_deploy)
     armed: list[str | None] = [None]
     frames: dict[str, list[int]] = {"jog": [], "estop": []}
     m1_id = [1]

@@ -54,9 +54,9 @@ from tiltd.control.geometry import SceneGeometry
 from tiltd.control.phases import PickParams
 from tiltd.control.plan import JointPath, PickPlanner, face_sigma
 from tiltd.errors import PlanningError
-from tiltd.kinematics import Kinematics, arc_point, outline, rot
-from tiltd.mechanics.objects import get_object
-from tiltd.robot import MotorJoint, RobotDescription, load_robot
+from tiltd.model.kinematics import Kinematics, arc_point, outline, rot
+from tiltd.model.objects import get_object
+from tiltd.model.robot import MotorJoint, RobotDescription, load_robot
 
 # the search box around the scoop (metres, degrees, radians as named)
 BOX = {
@@ -398,8 +398,8 @@ def draw_margins(base: RobotDescription, obj: Any, x: dict[str, float], trials: 
                  seed: int = 0) -> list[tuple[int, float, float, float]]:
     """(seed, mu_support, mu_palm, margin_mm) for the campaign's own friction draws
     (``tiltd_sim.campaign.randomize``, +-20 %), trial i drawing with seed + i."""
+    from tiltd.model.scenario import Scenario
     from tiltd_sim.campaign import CAMPAIGN_SPREAD, randomize
-    from tiltd_sim.plant import Scenario
 
     geom = SceneGeometry(obj)
     r = evaluate(base, obj, x)

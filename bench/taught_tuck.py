@@ -34,9 +34,9 @@ import numpy as np
 
 from tiltd.control.controller import PickController
 from tiltd.control.geometry import SceneGeometry
-from tiltd.kinematics import Kinematics, arc_point, outline, rot, tail_direction
-from tiltd.mechanics.objects import get_object
-from tiltd.robot import load_robot
+from tiltd.model.kinematics import Kinematics, arc_point, outline, rot, tail_direction
+from tiltd.model.objects import get_object
+from tiltd.model.robot import load_robot
 
 
 def _clearance(kin: Kinematics, geom: SceneGeometry, poly: np.ndarray, out: np.ndarray,

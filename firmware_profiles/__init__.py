@@ -1,1 +1,1 @@
-"""Firmware profiles: one TOML file per motor firmware (data, read by tiltd.profiles)."""
+"""Firmware profiles: one TOML file per motor firmware (data, read by tiltd.motor.profiles)."""

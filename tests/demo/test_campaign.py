@@ -8,12 +8,12 @@ import math
 from pathlib import Path
 
 import pytest
-from tiltd_sim.campaign import CAMPAIGN_SPREAD, randomize
-from tiltd_sim.plant import Scenario, load_scenario, resolve_object
 
 from tiltd.cli import build_parser
 from tiltd.config import load_config
-from tiltd.demo_campaign import aggregate, scenario_toml, trial_config
+from tiltd.model.scenario import Scenario, load_scenario, resolve_object
+from tiltd_sim.campaign import CAMPAIGN_SPREAD, randomize
+from tiltd_sim.demo_campaign import aggregate, scenario_toml, trial_config
 
 
 @pytest.mark.parametrize("seed", [0, 7, 123])
@@ -73,9 +73,9 @@ def test_cli_has_demo_and_campaign_daemon() -> None:
     parser = build_parser()
     args = parser.parse_args(["sim", "campaign-daemon", "--object", "beverage-container",
                               "--mode", "motion", "--trials", "2", "--seed", "5"])
-    assert args.handler.__module__ == "tiltd.cli_demo"
+    assert args.handler.__module__ == "tiltd.cli.demo"
     assert (args.object, args.mode, args.trials, args.seed, args.record,
             args.compare_direct) == ("beverage-container", "motion", 2, 5, False, False)
     assert parser.parse_args(["sim", "campaign-daemon", "--compare-direct"]).compare_direct
     demo = parser.parse_args(["demo", "--lockstep", "--mode", "motion", "--json", "x.json"])
-    assert demo.handler.__module__ == "tiltd.cli_demo" and demo.lockstep
+    assert demo.handler.__module__ == "tiltd.cli.demo" and demo.lockstep

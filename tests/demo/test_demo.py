@@ -20,15 +20,15 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from tiltd_sim.campaign import run_pick
-from tiltd_sim.plant import load_scenario
 
 from tests.conftest import free_tcp_port
 from tiltd import names
 from tiltd.config import load_config
-from tiltd.demo import run_demo
+from tiltd.model.robot import load_robot
+from tiltd.model.scenario import load_scenario
 from tiltd.record.reader import read_log
-from tiltd.robot import load_robot
+from tiltd_sim.campaign import run_pick
+from tiltd_sim.demo import run_demo
 
 SUMMARY_KEYS = {"success", "final_phase", "phase_start_s", "phase_durations_s",
                 "max_torque_nm", "max_torque_tilt_nm", "tilt_updates", "eot_detected_s",
@@ -128,7 +128,7 @@ def test_run_demo_reports_a_pick_cut_short_as_failure(tmp_path: Path) -> None:
 
 
 def test_a_loop_that_never_gets_steady_ends_the_demo_on_the_timeout() -> None:
-    from tiltd.demo import DemoWatch
+    from tiltd_sim.demo import DemoWatch
 
     stops: list[str] = []
     loop = types.SimpleNamespace(steady=asyncio.Event(), request_stop=stops.append,
@@ -148,10 +148,9 @@ def test_a_loop_that_never_gets_steady_ends_the_demo_on_the_timeout() -> None:
     ("11 consecutive overruns", ": the loop did not keep 1000 Hz"),
     ("deadman: no heartbeat for 0.5 s", "")])
 def test_a_protective_stop_ends_the_demo_with_its_reason(detail: str, suffix: str) -> None:
-    from tiltd_sim.observer import PickObserver
-
-    from tiltd.demo import DemoWatch
     from tiltd.runtime.scheduler import LoopEvent
+    from tiltd_sim.demo import DemoWatch
+    from tiltd_sim.observer import PickObserver
 
     stops: list[str] = []
     loop = types.SimpleNamespace(protective=True, stop_requested=False,
@@ -175,7 +174,7 @@ def test_a_protective_stop_ends_the_demo_with_its_reason(detail: str, suffix: st
 
 def test_the_simulator_gets_its_own_protective_stop() -> None:
     from tiltd.config import overrun_limit
-    from tiltd.demo import demo_config
+    from tiltd_sim.demo import demo_config
 
     cfg = load_config(environ={})
     robot_limit = cfg.control.max_consecutive_overruns
@@ -188,8 +187,8 @@ def test_the_simulator_gets_its_own_protective_stop() -> None:
 
 def test_on_the_paced_simulator_a_never_steady_loop_still_gets_its_pick(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    import tiltd.demo as demo_mod
-    from tiltd.demo import DemoWatch, demo_config
+    import tiltd_sim.demo as demo_mod
+    from tiltd_sim.demo import DemoWatch, demo_config
 
     monkeypatch.setattr(demo_mod, "STEADY_WAIT_S", 0.05)
     monkeypatch.setattr(DemoWatch, "_setup", lambda self, daemon: None)

@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass
 
 import pytest
+
 from tiltd_sim.observer import EotTruth, PickObserver, lifted, truth_eot_reached
 
 TARGET = math.radians(40.0)

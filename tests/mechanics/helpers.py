@@ -6,7 +6,7 @@ import numpy as np
 from scipy.optimize import linprog
 
 from tiltd.mechanics.geometry import ContactGeometry, contact_geometry, cross2, perp
-from tiltd.mechanics.objects import ObjectProfile, make_profile
+from tiltd.model.objects import ObjectProfile, make_profile
 
 
 def random_profile(rng: np.random.Generator) -> ObjectProfile:

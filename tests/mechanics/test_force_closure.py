@@ -17,7 +17,7 @@ from tiltd.mechanics.force_closure import (
     margins_batch,
 )
 from tiltd.mechanics.geometry import contact_geometry
-from tiltd.mechanics.objects import get_object, make_profile
+from tiltd.model.objects import get_object, make_profile
 
 from .helpers import closed_by_edges, margin_by_linprog, random_config
 

@@ -9,7 +9,7 @@ import pytest
 
 from tiltd.errors import ConfigError
 from tiltd.mechanics.geometry import contact_arrays, contact_geometry, theta_range_rad
-from tiltd.mechanics.objects import get_object, load_catalogue, make_profile
+from tiltd.model.objects import get_object, load_catalogue, make_profile
 
 from .helpers import random_config
 

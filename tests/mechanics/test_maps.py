@@ -14,7 +14,7 @@ from tiltd.mechanics.maps import (
     naive_map,
     necessary_mask,
 )
-from tiltd.mechanics.objects import get_object, make_profile
+from tiltd.model.objects import get_object, make_profile
 
 CASES = [
     ("yoga-block", 90.0, Friction(0.1, 0.1, 0.1)),

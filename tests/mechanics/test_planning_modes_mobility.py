@@ -11,8 +11,8 @@ from tiltd.mechanics.force_closure import Friction
 from tiltd.mechanics.geometry import contact_geometry, cross2, perp
 from tiltd.mechanics.mobility import critical_palm_normal, mobility_at_target, ungrasp_depth
 from tiltd.mechanics.modes import TiltMode, classify, three_contact_palm_force
-from tiltd.mechanics.objects import get_object
 from tiltd.mechanics.planning import best_plan, evaluate_path
+from tiltd.model.objects import get_object
 
 from .helpers import closed_by_edges, random_config
 

@@ -10,14 +10,14 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import can
+
+from tiltd.motor.bus import MotorBus
+from tiltd.motor.clock import VirtualClock, WallClock
+from tiltd.motor.profiles import FirmwareProfile, load_profile
+from tiltd.motor.state import MotorSpec
 from tiltd_sim.faults import FaultConfig
 from tiltd_sim.firmware import EmulatedMotors
 from tiltd_sim.loads import InertiaLoad
-
-from tiltd.bus import MotorBus
-from tiltd.motors import MotorSpec
-from tiltd.profiles import FirmwareProfile, load_profile
-from tiltd.runtime.clock import VirtualClock, WallClock
 
 T = TypeVar("T")
 _channels = itertools.count()

@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tiltd.codec import Frame, MotorCommand, MotorReply, codec_for
 from tiltd.errors import CodecError, TiltdError
-from tiltd.profiles import list_profiles, load_profile
+from tiltd.motor.codec import Frame, MotorCommand, MotorReply, codec_for
+from tiltd.motor.profiles import list_profiles, load_profile
 
 CODECS = {n: codec_for(load_profile(n)) for n in list_profiles()}
 MIT_NAMES = [n for n, c in CODECS.items() if c.profile.family == "mit"]

@@ -13,14 +13,14 @@ from pathlib import Path
 import can
 import pytest
 from conftest import needs_af_can
+
+from tiltd.errors import ConfigError, MotorFault
+from tiltd.motor.codec import Frame, MotorCommand, codec_for
+from tiltd.motor.profiles import load_profile, parse_profile
+from tiltd.motor.state import MotorSpec
 from tiltd_sim.faults import FaultConfig, FaultInjector
 from tiltd_sim.motor_model import quantize_encoder, step_joint
 from tiltd_sim.serve import serve
-
-from tiltd.codec import Frame, MotorCommand, codec_for
-from tiltd.errors import ConfigError, MotorFault
-from tiltd.motors import MotorSpec
-from tiltd.profiles import load_profile, parse_profile
 
 from .rig import rig, run
 

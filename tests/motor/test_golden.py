@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import pytest
 
-from tiltd.codec import Frame, MotorCommand, codec_for
-from tiltd.profiles import load_profile
+from tiltd.motor.codec import Frame, MotorCommand, codec_for
+from tiltd.motor.profiles import load_profile
 
 MIT = codec_for(load_profile("ht8108-j6-mit"))
 T8 = codec_for(load_profile("ht8108-j6-mit-t8"))

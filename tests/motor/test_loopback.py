@@ -5,12 +5,12 @@ from __future__ import annotations
 import math
 
 import pytest
-from tiltd_sim.faults import FaultConfig
 
-from tiltd.codec import MotorCommand
 from tiltd.errors import BusError, MotorFault
-from tiltd.motors import MotorSpec
-from tiltd.profiles import load_profile
+from tiltd.motor.codec import MotorCommand
+from tiltd.motor.profiles import load_profile
+from tiltd.motor.state import MotorSpec
+from tiltd_sim.faults import FaultConfig
 
 from .rig import rig, run
 
@@ -292,8 +292,8 @@ def test_frame_hook_sees_raw_frames() -> None:
 def test_open_reports_interface_errors() -> None:
     from conftest import kernel_has_af_can
 
-    from tiltd.bus import MotorBus
-    from tiltd.runtime.clock import WallClock
+    from tiltd.motor.bus import MotorBus
+    from tiltd.motor.clock import WallClock
 
     spec = [MotorSpec(1, load_profile("ht8108-j6-mit"))]
     with pytest.raises(BusError, match="cannot open CAN bus no-such:can0"):
@@ -307,9 +307,9 @@ def test_open_reports_interface_errors() -> None:
 
 
 def test_bad_motor_specs_are_config_errors() -> None:
-    from tiltd.bus import MotorBus
     from tiltd.errors import ConfigError
-    from tiltd.runtime.clock import WallClock
+    from tiltd.motor.bus import MotorBus
+    from tiltd.motor.clock import WallClock
 
     prof = load_profile("ht8108-j6-mit")
     with pytest.raises(ConfigError, match="direction"):
@@ -321,7 +321,7 @@ def test_bad_motor_specs_are_config_errors() -> None:
 
 
 def test_frame_bits_worst_case_stuffing() -> None:
-    from tiltd.bus import can_frame_bits, tick_bits
+    from tiltd.motor.bus import can_frame_bits, tick_bits
 
     # 8 data bytes: 34 + 64 = 98 stuffable bits, 97 // 4 = 24 stuff bits, + 13 = 135
     assert can_frame_bits(8) == 135

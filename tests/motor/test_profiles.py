@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from tiltd.errors import ConfigError, ProfileError
-from tiltd.profiles import list_profiles, load_profile, load_profile_file, parse_profile
+from tiltd.motor.profiles import list_profiles, load_profile, load_profile_file, parse_profile
 
 SHIPPED = Path(__file__).resolve().parents[2] / "firmware_profiles"
 

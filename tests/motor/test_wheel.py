@@ -23,7 +23,7 @@ def test_wheel_ships_profiles(tmp_path: Path) -> None:
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(ROOT / name, src / name)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info", "build")
-    for d in ("tiltd", "sim", "firmware_profiles"):
+    for d in ("tiltd", "tiltd_sim", "firmware_profiles"):
         shutil.copytree(ROOT / d, src / d, ignore=ignore)
     dist = tmp_path / "dist"
     subprocess.run([sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir",
@@ -31,14 +31,14 @@ def test_wheel_ships_profiles(tmp_path: Path) -> None:
     wheel = next(dist.glob("tiltd-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
     assert "tiltd/firmware_profiles/ht8108-j6-mit.toml" in names
-    assert "tiltd_sim/__init__.py" in names and "tiltd/codec/mit.py" in names
+    assert "tiltd_sim/__init__.py" in names and "tiltd/motor/codec/mit.py" in names
 
     env = tmp_path / "venv"
     venv.create(env, system_site_packages=True, with_pip=True)
     py = env / "bin" / "python"
     subprocess.run([str(py), "-m", "pip", "install", "--no-deps", "--no-index", "-q",
                     str(wheel)], check=True, capture_output=True, timeout=120)
-    code = ("import tiltd.profiles as p, sys; assert 'site-packages' in p.__file__, p.__file__; "
+    code = ("import tiltd.motor.profiles as p, sys; assert 'site-packages' in p.__file__, p.__file__; "
             "names = p.list_profiles(); print(','.join(names)); "
             "prof = p.load_profile('ht8108-j6-nc'); assert prof.family == 'nc'")
     out = subprocess.run([str(py), "-c", code], check=True, capture_output=True, text=True,

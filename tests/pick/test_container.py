@@ -19,16 +19,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tiltd_sim.campaign import initial_tilt_mode, run_pick
-from tiltd_sim.plant import Scenario
 
 from tiltd.control import scoop
 from tiltd.control.controller import PickController
 from tiltd.control.design import check_design
 from tiltd.control.phases import PickParams
 from tiltd.errors import ConfigError, PlanningError
-from tiltd.mechanics.objects import get_object
-from tiltd.robot import load_robot
+from tiltd.model.objects import get_object
+from tiltd.model.robot import load_robot
+from tiltd.model.scenario import Scenario
+from tiltd_sim.campaign import initial_tilt_mode, run_pick
 
 BEV = "beverage-container"
 

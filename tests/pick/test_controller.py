@@ -7,15 +7,16 @@ import json
 import math
 
 import pytest
-from tiltd_sim.campaign import mit_torque
-from tiltd_sim.plant import PalmPlant, load_scenario
 
-from tiltd.codec.types import MotorCommand
 from tiltd.control.controller import PickController
 from tiltd.control.phases import PickParams
 from tiltd.control.types import ControllerInputs, ControllerOutputs, ControllerState, MotorSample
-from tiltd.mechanics.objects import get_object
-from tiltd.robot import load_robot
+from tiltd.model.objects import get_object
+from tiltd.model.robot import load_robot
+from tiltd.model.scenario import load_scenario
+from tiltd.motor.codec.types import MotorCommand
+from tiltd_sim.campaign import mit_torque
+from tiltd_sim.plant import PalmPlant
 
 ROBOT = load_robot("coaxial-press")  # the first design; the default (scoop) is in test_scoop.py
 OBJ = get_object("yoga-block")

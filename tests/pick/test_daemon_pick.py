@@ -8,9 +8,11 @@ import asyncio
 import math
 from typing import Any
 
+from tiltd.app import daemon_parts
 from tiltd.config import load_config
 from tiltd.runtime.daemon import EXIT_OK, Daemon, Extras
 from tiltd.runtime.sdnotify import Notifier
+from tiltd_sim.deploy import build_motors as sim_deploy
 
 
 def test_daemon_slams_and_tilts_through_the_bus() -> None:
@@ -31,7 +33,7 @@ def test_daemon_slams_and_tilts_through_the_bus() -> None:
         d.loop.submit_command("pick")
 
     daemon = Daemon(cfg, notifier=Notifier({}), extras=Extras(sinks=[sink], tasks=[kick]),
-                    install_signals=False, attach=True)
+                    install_signals=False, parts=daemon_parts(), deploy=sim_deploy)
     assert asyncio.run(asyncio.wait_for(daemon.run(8.8), 120)) == EXIT_OK
     phases = [p for p, _ in events]
     assert phases[:3] == ["slam", "tilt", "tuck"], events

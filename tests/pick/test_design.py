@@ -12,9 +12,9 @@ from tiltd.control.design import check_design, lift_support_margin
 from tiltd.control.estimator import estimate_tilt
 from tiltd.control.geometry import SceneGeometry
 from tiltd.control.plan import PickPlanner
-from tiltd.kinematics import Kinematics
-from tiltd.mechanics.objects import get_object, make_profile
-from tiltd.robot import load_robot
+from tiltd.model.kinematics import Kinematics
+from tiltd.model.objects import get_object, make_profile
+from tiltd.model.robot import load_robot
 
 ROBOT = load_robot("coaxial-press")  # the first design; the default (scoop) is in test_scoop.py
 

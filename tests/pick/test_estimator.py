@@ -10,14 +10,15 @@ import math
 import mujoco
 import numpy as np
 import pytest
-from tiltd_sim.plant import PalmPlant, Scenario
 
 from tiltd.control.estimator import estimate_tilt
 from tiltd.control.geometry import SceneGeometry
 from tiltd.control.plan import PickPlanner
-from tiltd.kinematics import Kinematics
-from tiltd.mechanics.objects import get_object
-from tiltd.robot import load_robot
+from tiltd.model.kinematics import Kinematics
+from tiltd.model.objects import get_object
+from tiltd.model.robot import load_robot
+from tiltd.model.scenario import Scenario
+from tiltd_sim.plant import PalmPlant
 
 # the previous default (the scoop): the beverage container has a rolling tilt on it; on the
 # high-pin default its pin cannot stay on its crank circle for that tilt (no plan)

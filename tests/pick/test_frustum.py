@@ -15,12 +15,12 @@ from __future__ import annotations
 import math
 
 import pytest
-from tiltd_sim.campaign import initial_tilt_mode, run_pick
-from tiltd_sim.plant import Scenario
 
 from tiltd.control.phases import PickParams
-from tiltd.mechanics.objects import get_object
-from tiltd.robot import load_robot
+from tiltd.model.objects import get_object
+from tiltd.model.robot import load_robot
+from tiltd.model.scenario import Scenario
+from tiltd_sim.campaign import initial_tilt_mode, run_pick
 
 
 def test_mode_analysis_says_the_frustum_cannot_start_to_tilt_and_the_yoga_block_can() -> None:

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from tiltd.errors import ConfigError, PlanningError
-from tiltd.kinematics import Kinematics, arc_point, tip_point
-from tiltd.robot import load_robot, parse_robot
+from tiltd.model.kinematics import Kinematics, arc_point, tip_point
+from tiltd.model.robot import load_robot, parse_robot
 
 ROBOT = load_robot("coaxial-press")  # the first design; the default (scoop) is in test_scoop.py
 KIN = Kinematics(ROBOT)

@@ -6,11 +6,11 @@ from __future__ import annotations
 import math
 
 import pytest
-from tiltd_sim.campaign import run_pick
-from tiltd_sim.plant import load_scenario
 
 from tiltd.control.phases import PickParams
-from tiltd.robot import load_robot
+from tiltd.model.robot import load_robot
+from tiltd.model.scenario import load_scenario
+from tiltd_sim.campaign import run_pick
 
 ROBOT = load_robot("coaxial-press")  # the first design; the default (scoop) is in test_scoop.py
 

@@ -6,12 +6,13 @@ import math
 
 import numpy as np
 import pytest
-from tiltd_sim.campaign import mit_torque
-from tiltd_sim.plant import PalmPlant, load_scenario
 
-from tiltd.codec.types import MotorCommand
 from tiltd.errors import ConfigError
-from tiltd.robot import load_robot
+from tiltd.model.robot import load_robot
+from tiltd.model.scenario import load_scenario
+from tiltd.motor.codec.types import MotorCommand
+from tiltd_sim.campaign import mit_torque
+from tiltd_sim.plant import PalmPlant
 
 ROBOT = load_robot("coaxial-press")  # the first design; the default (scoop) is in test_scoop.py
 

@@ -10,16 +10,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tiltd_sim.campaign import run_pick
-from tiltd_sim.plant import load_scenario
 
 from tiltd.control import scoop
 from tiltd.control.controller import PickController
 from tiltd.control.phases import PickParams
 from tiltd.errors import ConfigError
-from tiltd.kinematics import rot, tail_direction
-from tiltd.mechanics.objects import get_object
-from tiltd.robot import load_robot
+from tiltd.model.kinematics import rot, tail_direction
+from tiltd.model.objects import get_object
+from tiltd.model.robot import load_robot
+from tiltd.model.scenario import load_scenario
+from tiltd_sim.campaign import run_pick
 
 
 def _ctl(robot: str = "default", **kw: object) -> PickController:

@@ -6,15 +6,15 @@ import math
 
 import numpy as np
 import pytest
-from tiltd_sim.campaign import run_pick
-from tiltd_sim.plant import load_scenario
 
 from tiltd.control.controller import PickController
 from tiltd.control.phases import PickParams
 from tiltd.control.plan import face_point, face_sigma
 from tiltd.errors import ControlError, PlanningError
-from tiltd.mechanics.objects import get_object
-from tiltd.robot import load_robot
+from tiltd.model.objects import get_object
+from tiltd.model.robot import load_robot
+from tiltd.model.scenario import load_scenario
+from tiltd_sim.campaign import run_pick
 
 YOGA = get_object("yoga-block")
 

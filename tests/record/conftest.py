@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from tiltd.record import toy
+from tests.record import toy
 from tiltd.record.writer import Recorder, RecorderOptions
 
 ToyLog = Callable[..., Path]
@@ -21,7 +21,7 @@ def toy_log(tmp_path: Path) -> ToyLog:
     def make(name: str = "run", n_ticks: int = 1500, controller: toy.ToyController | None = None,
              metadata: dict[str, Any] | None = None, success: bool = True,
              **options: Any) -> Path:
-        meta = {"tiltd.controller": {"factory": "tiltd.record.toy:make_controller"},
+        meta = {"tiltd.controller": {"factory": "toy"},
                 "tiltd.config": {"toy": {}}}
         meta.update(metadata or {})
         path = tmp_path / f"{name}.mcap"

@@ -13,7 +13,7 @@ import struct
 import sys
 import time
 
-from tiltd.record.toy import ToyRun
+from tests.record.toy import ToyRun
 from tiltd.record.writer import Recorder, RecorderOptions
 
 
@@ -21,7 +21,7 @@ def main(out: str, progress: str) -> None:
     with open(progress, "r+b") as f:
         mem = mmap.mmap(f.fileno(), 16)
     rec = Recorder(out, RecorderOptions(),
-                   metadata={"tiltd.controller": {"factory": "tiltd.record.toy:make_controller"}})
+                   metadata={"tiltd.controller": {"factory": "toy"}})
     run = ToyRun(rec)
     period_ns = 1_000_000
     next_ns = time.time_ns()

@@ -10,29 +10,27 @@ from typing import Any
 import pytest
 
 from tiltd import names
-from tiltd.codec.types import MotorCommand
+from tiltd.app import build_daemon
+from tiltd.motor.codec.types import MotorCommand
 from tiltd.record import replay, schemas
-from tiltd.record.attach import HoldReplay, hold_replay_controller
+from tiltd.record import service as record_service
 from tiltd.record.convert import TickConverter, loop_event_message, to_jsonable
 from tiltd.record.info import log_info
 from tiltd.record.reader import read_log
+from tiltd.record.service import HoldReplay, hold_replay_controller
+from tiltd_sim.deploy import build_motors as sim_deploy
 
 
 def _run_daemon_no_log(tmp_path: Path, *extra: str) -> Any:
     """The in-process run of ``_run_daemon`` without looking for a log; returns the daemon."""
     from tiltd.config import load_config
-    from tiltd.runtime import daemon as daemon_module
 
     cfg = load_config(None, environ={}, overrides=[
         "sim.lockstep=true", 'sim.plant="inertia"', "zenoh.enabled=false",
         f'record.dir="{tmp_path / "logs"}"', *extra])
-    saved = daemon_module.ATTACH_MODULES
-    daemon_module.ATTACH_MODULES = ("tiltd.record.attach",)
-    try:
-        d = daemon_module.Daemon(cfg, install_signals=False, attach=True)
-        code = asyncio.run(asyncio.wait_for(d.run(0.05), 60.0))
-    finally:
-        daemon_module.ATTACH_MODULES = saved
+    d = build_daemon(cfg, install_signals=False, deploy=sim_deploy,
+                     parts=(record_service.attach,))
+    code = asyncio.run(asyncio.wait_for(d.run(0.05), 60.0))
     assert code == 0, d.error
     assert getattr(d, "recorder", None) is None
     return d
@@ -43,22 +41,17 @@ def _run_daemon(tmp_path: Path, *extra: str, duration_s: float = 0.2,
     """``tiltd run`` in this process, lockstep, the inertia plant, and of the plug-ins only
     recording: the daemon's own hold controller, whatever state the pick's code is in."""
     from tiltd.config import load_config
-    from tiltd.runtime import daemon as daemon_module
 
     overrides = ["sim.lockstep=true", 'sim.plant="inertia"', "zenoh.enabled=false",
                  f'record.dir="{tmp_path / "logs"}"', *extra]
     cfg = load_config(None, environ={}, overrides=overrides)
-    saved = daemon_module.ATTACH_MODULES
-    daemon_module.ATTACH_MODULES = ("tiltd.record.attach",)
-    try:
-        d = daemon_module.Daemon(cfg, install_signals=False, attach=True)
+    d = build_daemon(cfg, install_signals=False, deploy=sim_deploy,
+                     parts=(record_service.attach,))
 
-        async def run() -> int:
-            return await asyncio.wait_for(d.run(duration_s), 60.0)
+    async def run() -> int:
+        return await asyncio.wait_for(d.run(duration_s), 60.0)
 
-        code = asyncio.run(run())
-    finally:
-        daemon_module.ATTACH_MODULES = saved
+    code = asyncio.run(run())
     assert (code == 0) == expect_ok, d.error
     (path,) = (tmp_path / "logs").glob("tiltd-*.mcap")
     return path
@@ -74,7 +67,7 @@ def test_tiltd_run_records_a_log_that_replays_exactly(tmp_path: Path) -> None:
     assert counts[names.TOPIC_MOTOR_CMD] == counts[names.TOPIC_MOTOR_STATE] == n_ticks
     log = read_log(path)
     assert log.metadata["tiltd.controller"] == {
-        "factory": "tiltd.record.attach:hold_replay_controller",
+        "factory": "hold",
         "class": "tiltd.runtime.controller.HoldController"}
     # raw frames: each tick's 2 commands and 2 replies (start-up frames come with tick 0,
     # the stop's after the last tick)
@@ -128,10 +121,10 @@ def test_a_failed_run_logs_the_fault_and_its_outcome(tmp_path: Path) -> None:
 def test_the_tiltd_run_command_leaves_a_complete_log(tmp_path: Path, monkeypatch: Any) -> None:
     # the real command line (in this process), with only the record plug-in so that the
     # other plug-ins' state of the day does not decide this test
+    import tiltd.app
     from tiltd.cli import main
-    from tiltd.runtime import daemon as daemon_module
 
-    monkeypatch.setattr(daemon_module, "ATTACH_MODULES", ("tiltd.record.attach",))
+    monkeypatch.setattr(tiltd.app, "daemon_parts", lambda: (record_service.attach,))
     monkeypatch.delenv("TILTD_CONFIG", raising=False)
     code = main(["run", "--duration", "0.1", "--lockstep", "--set", "zenoh.enabled=false",
                  "--set", 'sim.plant="inertia"', "--set", f"record.dir={tmp_path / 'logs'}"])
@@ -190,7 +183,7 @@ def test_hold_replay_factory_reads_the_logged_gains() -> None:
 
 def test_replay_sim_reruns_a_lockstep_run_identically(tmp_path: Path) -> None:
     from tiltd.cli import main
-    from tiltd.record.simreplay import replay_in_sim
+    from tiltd_sim.simreplay import replay_in_sim
 
     path = _run_daemon(tmp_path)
     out = tmp_path / "rerun.mcap"
@@ -205,7 +198,7 @@ def test_replay_sim_reruns_a_lockstep_run_identically(tmp_path: Path) -> None:
 
 
 def test_command_replayer_feeds_logged_commands_by_tick() -> None:
-    from tiltd.record.simreplay import _CommandReplayer
+    from tiltd_sim.simreplay import _CommandReplayer
 
     seen: list[object] = []
 
@@ -230,7 +223,7 @@ def test_config_from_dict_round_trips() -> None:
     from dataclasses import replace
 
     from tiltd.config import DaemonConfig
-    from tiltd.record.attach import config_from_dict
+    from tiltd.record.service import config_from_dict
 
     cfg = DaemonConfig()
     cfg = replace(cfg, control=replace(cfg.control, hold_kp=55.0),
@@ -240,12 +233,13 @@ def test_config_from_dict_round_trips() -> None:
 
 def test_plugin_replay_factory_rebuilds_the_plugged_controller(tmp_path: Path,
                                                                monkeypatch: Any) -> None:
+    from tests.record import toy_plugin
+    from tests.record.toy import ToyController, ToyRun
     from tiltd.config import DaemonConfig
-    from tiltd.record import attach as record_attach
-    from tiltd.record.toy import ToyController, ToyRun
+    from tiltd.record import service as record_attach
     from tiltd.record.writer import Recorder
 
-    monkeypatch.setattr(record_attach, "CONTROL_PLUGIN", "tests.record.toy_plugin")
+    monkeypatch.setattr(record_attach, "attach_pick", toy_plugin.attach)
     assert record_attach.replay_factory_of(ToyController()) == record_attach.PLUGIN_FACTORY
     config = DaemonConfig().to_dict()
     config["control"]["hold_kp"] = 80.0
@@ -268,8 +262,8 @@ def test_plugin_replay_factory_rebuilds_the_plugged_controller(tmp_path: Path,
 def test_scene_with_object_supports_and_truth() -> None:
     import math
 
+    from tiltd.model.robot import load_robot
     from tiltd.record.convert import SceneConverter
-    from tiltd.robot import load_robot
 
     scene = SceneConverter(load_robot("default"), object_outline_m=[(0, 0), (0.2, 0), (0.2, 0.1)],
                            support_angle_rad=math.radians(61.0))

@@ -61,7 +61,7 @@ def test_recover_keeps_metadata_and_attachments(toy_log: ToyLog, tmp_path: Path)
     result = recover(cut, out)
     log = read_log(out)
     assert result.metadata >= 2 and result.attachments == 1
-    assert log.metadata["tiltd.controller"] == {"factory": "tiltd.record.toy:make_controller"}
+    assert log.metadata["tiltd.controller"] == {"factory": "toy"}
     assert log.attachments["config.toml"].startswith(b"[robot]")
     assert log.topic(names.TOPIC_TICK)
 

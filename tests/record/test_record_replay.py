@@ -11,11 +11,12 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import free_tcp_port
+from tests.record import toy
 from tests.record.conftest import ToyLog
 from tiltd import names
 from tiltd.cli import main
 from tiltd.errors import RecordError
-from tiltd.record import replay, toy
+from tiltd.record import replay
 from tiltd.record.reader import read_log
 
 
@@ -84,7 +85,7 @@ def test_cli_check_exit_codes(toy_log: ToyLog, capsys: pytest.CaptureFixture[str
     assert "DIVERGENCE tick 1: outputs.commands.1.t_ff_nm" in out
     # an explicit factory overrides the log's
     assert main(["replay", str(other), "--check", "--controller", "nope"]) == 1
-    assert "expected 'package.module:callable'" in capsys.readouterr().err
+    assert "controller factory 'nope': unknown" in capsys.readouterr().err
 
 
 def test_log_without_ticks_or_factory_raises(tmp_path: Path, toy_log: ToyLog) -> None:
@@ -141,7 +142,7 @@ def test_every_rotated_file_replays_from_its_first_snapshot(tmp_path: Path) -> N
     from tiltd.record.writer import Recorder, RecorderOptions
 
     rec = Recorder(tmp_path / "rot.mcap", RecorderOptions(rotate_mb=0.15, chunk_size=16384),
-                   metadata={"tiltd.controller": {"factory": "tiltd.record.toy:make_controller"}})
+                   metadata={"tiltd.controller": {"factory": "toy"}})
     run = toy.ToyRun(rec)
     for k in range(3000):
         run.tick(k * 1_000_000)

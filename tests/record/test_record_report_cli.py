@@ -23,7 +23,7 @@ def _max_tau(path: Path, motor_id: int) -> float:
 
 
 def test_results_table_groups_runs_like_the_paper(toy_log: ToyLog) -> None:
-    from tiltd.record.toy import ToyController
+    from tests.record.toy import ToyController
 
     motion = {"tiltd.run": {"object": "yoga", "tilt_control": "motion"}}
     force = {"tiltd.run": {"object": "yoga", "tilt_control": "motion-force"}}

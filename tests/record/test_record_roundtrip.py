@@ -244,7 +244,7 @@ def test_open_run_log_from_the_config_section(tmp_path: Path) -> None:
     rec = open_run_log(section, base_dir=tmp_path, config={"robot": {"name": "palm"}},
                        config_toml="[robot]\n", firmware_profiles={"ht8108-j6-mit": "x = 1"},
                        robot_description=("default.toml", "l1_m = 0.1"),
-                       controller_factory="tiltd.record.toy:make_controller",
+                       controller_factory="toy",
                        run={"object": "yoga-block", "tilt_control": "motion"},
                        versions={"firmware_1": "J6 v3"})
     assert rec is not None
@@ -254,7 +254,7 @@ def test_open_run_log_from_the_config_section(tmp_path: Path) -> None:
     assert path.parent == tmp_path / "runs"
     log = read_log(path)
     assert log.metadata_json("tiltd.run") == {"object": "yoga-block", "tilt_control": "motion"}
-    assert log.metadata["tiltd.controller"] == {"factory": "tiltd.record.toy:make_controller"}
+    assert log.metadata["tiltd.controller"] == {"factory": "toy"}
     assert log.metadata["tiltd.versions"]["firmware_1"] == "J6 v3"
     assert log.metadata["tiltd.versions"]["python"]
     assert set(log.attachments) == {"config.toml", "firmware_profiles/ht8108-j6-mit.toml",

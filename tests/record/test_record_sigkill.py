@@ -78,4 +78,4 @@ def test_sigkill_loses_at_most_the_flush_interval(tmp_path: Path) -> None:
     # the other per-tick topics survived up to about the same tick
     states = log.topic(names.TOPIC_MOTOR_STATE)
     assert abs(states[-1].message["tick"] - ticks[-1]["tick"]) <= 2
-    assert log.metadata["tiltd.controller"]["factory"] == "tiltd.record.toy:make_controller"
+    assert log.metadata["tiltd.controller"]["factory"] == "toy"

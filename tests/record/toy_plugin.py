@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from tiltd.record.toy import ToyController
+from tests.record.toy import ToyController
 
 
 def attach(daemon: Any) -> None:

@@ -5,8 +5,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from tiltd.codec.types import MotorCommand
-from tiltd.runtime.clock import Clock
+from tiltd.motor.clock import Clock
+from tiltd.motor.codec.types import MotorCommand
 
 
 @dataclass(frozen=True, slots=True)

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from tiltd.runtime.clock import Clock, VirtualClock, WallClock
+from tiltd.motor.clock import Clock, VirtualClock, WallClock
 
 
 def test_virtual_clock_advances_and_calls_hooks_in_order() -> None:

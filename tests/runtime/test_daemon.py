@@ -15,7 +15,7 @@ import pytest
 
 from tests.runtime.fakes import FakeBus
 from tiltd.config import load_config
-from tiltd.runtime.clock import VirtualClock
+from tiltd.motor.clock import VirtualClock
 from tiltd.runtime.daemon import EXIT_FAILED, EXIT_OK, Daemon, Extras
 from tiltd.runtime.sdnotify import Notifier
 
@@ -145,8 +145,7 @@ def test_watchdog_pid_for_another_process_disables_watchdog() -> None:
     n.close()
 
 
-def test_attach_modules_plug_sinks_tasks_closers_and_controller(monkeypatch) -> None:
-    import types
+def test_parts_plug_sinks_tasks_closers_and_controller() -> None:
 
     from tiltd.runtime.controller import HoldController
 
@@ -169,13 +168,10 @@ def test_attach_modules_plug_sinks_tasks_closers_and_controller(monkeypatch) -> 
         d.extras.tasks.append(task)
         d.extras.closers.append(lambda: seen.__setitem__("closed", 1))
 
-    module = types.ModuleType("tiltd.teleop.attach")
-    module.attach = attach  # type: ignore[attr-defined]
-    monkeypatch.setitem(__import__("sys").modules, "tiltd.teleop.attach", module)
     clock = VirtualClock()
     bus = FakeBus(clock, {1: 0.0, 2: 0.0})
     daemon = Daemon(lockstep_cfg(), motors=bus, clock=clock, notifier=Notifier({}),
-                    install_signals=False, attach=True)
+                    install_signals=False, parts=(attach,))
     assert run(daemon, 0.1) == EXIT_OK
     assert isinstance(daemon.controller, Stiffer)
     assert bus.sent[5][1].kp == 50.0
@@ -185,7 +181,7 @@ def test_attach_modules_plug_sinks_tasks_closers_and_controller(monkeypatch) -> 
 
 def test_watchdog_health_follows_the_loop(systemd: FakeSystemd) -> None:
     """On the wall clock, a loop stuck in its exchange stops the watchdog being fed."""
-    from tiltd.runtime.clock import WallClock
+    from tiltd.motor.clock import WallClock
 
     clock = WallClock()
     bus = FakeBus(clock, {1: 0.0, 2: 0.0})

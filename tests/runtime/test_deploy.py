@@ -14,11 +14,11 @@ from tests.conftest import needs_af_can
 from tiltd.cli import main as cli_main
 from tiltd.config import load_config
 from tiltd.errors import BusError, ConfigError
-from tiltd.runtime.clock import VirtualClock, WallClock
+from tiltd.motor.clock import VirtualClock, WallClock
 from tiltd.runtime.daemon import EXIT_OK, Daemon, Extras
-from tiltd.runtime.deploy import build_motors
 from tiltd.runtime.scheduler import TickRecord
 from tiltd.runtime.sdnotify import Notifier
+from tiltd_sim.deploy import build_motors
 
 
 def lockstep_trace(seed: int) -> list[tuple[float, ...]]:
@@ -32,7 +32,7 @@ def lockstep_trace(seed: int) -> list[tuple[float, ...]]:
             r.motors[m].q_rad, r.motors[m].dq_rad_s, r.motors[m].tau_nm, float(r.motors[m].t_ns))))
 
     daemon = Daemon(cfg, notifier=Notifier({}), extras=Extras(sinks=[sink]),
-                    install_signals=False)
+                    install_signals=False, deploy=build_motors)
     assert asyncio.run(asyncio.wait_for(daemon.run(0.3), 60)) == EXIT_OK
     assert daemon.deployment.sim_motor_mode() == {1: False, 2: False}
     # the loop replaces commands decided before a gap longer than the firmware's watchdog

@@ -9,8 +9,8 @@ from itertools import pairwise
 import pytest
 
 from tests.runtime.fakes import FakeMotors
-from tiltd.codec.types import MotorCommand
-from tiltd.runtime.clock import VirtualClock, WallClock
+from tiltd.motor.clock import VirtualClock, WallClock
+from tiltd.motor.codec.types import MotorCommand
 from tiltd.runtime.controller import HoldController
 from tiltd.runtime.scheduler import PROTECTIVE_STOP, ControlLoop, TickRecord
 from tiltd.runtime.wake import make_waker

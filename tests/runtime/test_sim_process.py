@@ -21,16 +21,16 @@ import mujoco
 import numpy as np
 import pytest
 from can.interfaces.socketcand.socketcand import SocketCanDaemonBus
-from tiltd_sim.remote import SimProcessError, start_sim_process
-from tiltd_sim.socketcand import PeerGone, SocketcandServerBus
 
 from tiltd.config import load_config
 from tiltd.errors import ConfigError
-from tiltd.runtime.clock import WallClock
+from tiltd.motor.clock import WallClock
 from tiltd.runtime.daemon import EXIT_OK, Daemon, Extras
-from tiltd.runtime.deploy import build_load, build_motors, motor_specs
 from tiltd.runtime.scheduler import TickRecord
 from tiltd.runtime.sdnotify import Notifier
+from tiltd_sim.deploy import build_load, build_motors, motor_specs
+from tiltd_sim.remote import SimProcessError, start_sim_process
+from tiltd_sim.socketcand import PeerGone, SocketcandServerBus
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -104,7 +104,7 @@ def test_daemon_with_the_process_responder_on_the_wall_clock() -> None:
             seen["truth_q"].append((truth["q_rad"], {m: s.q_rad for m, s in r.motors.items()}))
 
     daemon = Daemon(cfg, notifier=Notifier({}), extras=Extras(sinks=[sink]),
-                    install_signals=False)
+                    install_signals=False, deploy=build_motors)
     code = asyncio.run(asyncio.wait_for(daemon.run(2.0), 120))
     assert code == EXIT_OK, daemon.error
     dep = daemon.deployment
@@ -169,7 +169,7 @@ _PARENT = textwrap.dedent("""
     import sys, time, can
     from functools import partial
     from tiltd.config import load_config
-    from tiltd.runtime.deploy import build_load, motor_specs
+    from tiltd_sim.deploy import build_load, motor_specs
     from tiltd_sim.remote import start_sim_process
     cfg = load_config(environ={}, overrides=['sim.plant="inertia"'])
     specs = motor_specs(cfg)

@@ -11,8 +11,8 @@ import pytest
 from tests.runtime.fakes import FakeMotors
 from tests.runtime.test_loop import make_loop
 from tiltd import names
+from tiltd.motor.clock import WallClock
 from tiltd.record.writer import Recorder
-from tiltd.runtime.clock import WallClock
 from tiltd.runtime.slack import SlackGate
 from tiltd.runtime.wake import make_waker
 

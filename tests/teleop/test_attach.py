@@ -11,13 +11,13 @@ import pytest
 
 from tests.conftest import free_tcp_port
 from tests.teleop.harness import call, make_client, until
-from tiltd.codec.types import MotorCommand
 from tiltd.config import load_config
-from tiltd.runtime.clock import WallClock
+from tiltd.motor.clock import WallClock
+from tiltd.motor.codec.types import MotorCommand
 from tiltd.runtime.daemon import Daemon
 from tiltd.runtime.sdnotify import Notifier
-from tiltd.teleop.attach import attach, controller_command
 from tiltd.teleop.schemas import Command
+from tiltd.teleop.service import attach, controller_command
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,8 +139,8 @@ def test_taken_port_degrades_on_the_simulator_and_fails_on_hardware() -> None:
 
     import zenoh
 
-    from tiltd.teleop.attach import DaemonTeleop
     from tiltd.teleop.link import LinkError, safe_config
+    from tiltd.teleop.service import DaemonTeleop
 
     async def body() -> None:
         port = free_tcp_port()
@@ -189,8 +189,8 @@ def test_a_pending_estop_is_never_overwritten() -> None:
     """The loop keeps one pending command: a jog right after an e-stop must not replace it."""
     import types
 
-    from tiltd.teleop.attach import DaemonTeleop
     from tiltd.teleop.schemas import Reply
+    from tiltd.teleop.service import DaemonTeleop
 
     submitted: list[str] = []
     loop = types.SimpleNamespace(submit_command=submitted.append, stop_requested=False,
@@ -214,7 +214,7 @@ def test_a_pending_estop_is_never_overwritten() -> None:
 def test_the_ack_carries_phase_and_jog_mode() -> None:
     import types
 
-    from tiltd.teleop.attach import DaemonTeleop
+    from tiltd.teleop.service import DaemonTeleop
 
     async def body() -> None:
         loop = types.SimpleNamespace(submit_command=lambda _c: None, stop_requested=False,

@@ -11,14 +11,14 @@ import pytest
 from tiltd.control.controller import PickController
 from tiltd.control.manual import TELEOP, ManualController, ManualOutputs, ManualState
 from tiltd.control.types import ControllerInputs, MotorSample
-from tiltd.robot import load_robot
+from tiltd.model.robot import load_robot
 
 MS = 1_000_000
 
 
 @pytest.fixture(scope="module")
 def pick() -> PickController:
-    from tiltd_sim.plant import load_scenario, resolve_object
+    from tiltd.model.scenario import load_scenario, resolve_object
 
     scenario = load_scenario("yoga-90")
     return PickController(load_robot("default"), resolve_object(scenario),
@@ -192,8 +192,8 @@ def test_records_round_trip_and_determinism(ctl: ManualController) -> None:
 
 def test_attach_installs_the_wrapper_and_replay_rebuilds_it() -> None:
     from tiltd.config import load_config
-    from tiltd.control import attach
-    from tiltd.record.attach import plugin_replay_controller
+    from tiltd.control import pick as attach
+    from tiltd.record.service import plugin_replay_controller
 
     cfg = load_config(None, environ={})
     daemon = types.SimpleNamespace(cfg=cfg, controller=None, run_info=None)
@@ -239,13 +239,13 @@ def test_replay_factory_follows_the_tilt_mode(pick: PickController) -> None:
     import dataclasses
 
     from tiltd.config import load_config, to_json
-    from tiltd.control.manual import motion_replay_controller
+    from tiltd.record.service import motion_replay_controller
 
     assert ManualController(pick).replay_factory is None       # the default mode
     motion = PickController(pick.robot, pick.geom.obj, pick.geom.alpha,
                             dataclasses.replace(pick.p, mode="motion"), dt_s=pick.dt)
     spec = ManualController(motion).replay_factory
-    assert spec == "tiltd.control.manual:motion_replay_controller"
+    assert spec == "pick-motion"
     rc = motion_replay_controller(json.loads(to_json(load_config(None, environ={}))))
     rebuilt = rc.step_fn.__self__
     assert isinstance(rebuilt, ManualController) and rebuilt.inner.p.mode == "motion"

@@ -65,10 +65,9 @@ def test_pick_by_hand_over_zenoh(tmp_path: Path) -> None:
 
 
 def _planned_theta_rad(scenario_name: str) -> float:
-    from tiltd_sim.plant import load_scenario, resolve_object
-
     from tiltd.control.controller import PickController
-    from tiltd.robot import load_robot
+    from tiltd.model.robot import load_robot
+    from tiltd.model.scenario import load_scenario, resolve_object
     scenario = load_scenario(scenario_name)
     return PickController(load_robot(HAND_ROBOT), resolve_object(scenario),
                           scenario.support_angle_rad).theta_target

@@ -23,7 +23,6 @@ from typing import Any
 
 import numpy as np
 
-from tiltd.codec.types import MotorCommand
 from tiltd.control import scoop
 from tiltd.control.estimator import estimate_tilt
 from tiltd.control.geometry import ObjectLike, SceneGeometry
@@ -38,8 +37,9 @@ from tiltd.control.types import (
     MotorSample,
 )
 from tiltd.errors import ControlError, PlanningError
-from tiltd.kinematics import Kinematics, arc_point
-from tiltd.robot import RobotDescription
+from tiltd.model.kinematics import Kinematics, arc_point
+from tiltd.model.robot import RobotDescription
+from tiltd.motor.codec.types import MotorCommand
 
 NS = 1_000_000_000
 _ALIASES = {"autonomous_pick": "pick", "start_pick": "pick", "stop": "abort",

@@ -42,8 +42,8 @@ from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.control.phases import PickParams
 from tiltd.control.plan import JointPath, PickPlanner, face_sigma
 from tiltd.errors import PlanningError
-from tiltd.kinematics import Kinematics, arc_point
-from tiltd.robot import RobotDescription
+from tiltd.model.kinematics import Kinematics, arc_point
+from tiltd.model.robot import RobotDescription
 
 ICR_TOLERANCE_M = 0.002
 TUCK_TURN_DEG = 100.0
@@ -149,7 +149,7 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
     for path in (approach, tilt):
         rep.problems.extend(planner.check(path, skip_object=path.name == "approach"))
     zs, margins = [], []
-    from tiltd.kinematics import outline
+    from tiltd.model.kinematics import outline
     out = outline(palm)
     for q in np.vstack([approach.q, tilt.q]):
         pose_q = kin.fk(q)
@@ -229,7 +229,7 @@ def _taught_tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarra
     wall with A on the table; the path must clear it (after its first tenth, where the palm
     leaves it), the table and the wall, and so must the lift that follows."""
     from tiltd.control import scoop
-    from tiltd.kinematics import outline
+    from tiltd.model.kinematics import outline
     rep.tuck_style = "waypoints"
     rep.tuck_turn_deg = rep.tuck_reach_deg = rep.tuck_stop_deg = float("nan")
     path = planner.waypoints(q_end, p.tuck_waypoints)
@@ -312,7 +312,7 @@ def _tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray, th_e
         path = scoop.join(slide, path, 1.0 - p.slide_share)
         sig = np.r_[np.zeros(len(slide.sigma) - 1), sig]
     rep.tuck_end_theta_deg = math.degrees(float(path.theta_rad[-1]))
-    from tiltd.kinematics import outline
+    from tiltd.model.kinematics import outline
     out = outline(palm)
     rep.tuck_min_table_clearance_mm = 1000 * min(
         float(min(planner.kin.fk(q).point(v)[1] for v in out)) for q in path.q)

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from tiltd.control.geometry import SceneGeometry
-from tiltd.kinematics import Kinematics
+from tiltd.model.kinematics import Kinematics
 
 
 def _gap(geom: SceneGeometry, pc: np.ndarray, rho: float, theta: float) -> tuple[float, float]:

@@ -3,7 +3,7 @@
 The scene plane: support #1 (table) is z = 0; support #2 (wall) is the line through the origin
 at ``support_angle_rad`` from the table (pi/2: vertical; less: leaning over the object); the
 object sits to the wall's right (x > 0) and the palm comes from the right. The object is the
-planner's trapezoid (``tiltd.mechanics.objects.ObjectProfile``: origin at its bottom-left
+planner's trapezoid (``tiltd.model.objects.ObjectProfile``: origin at its bottom-left
 corner, u along the bottom edge). Tilting turns it counter-clockwise by theta, its bottom-left
 corner A on the table, a top corner B on the wall; the palm touches its right side at C, at
 distance delta from the bottom-right corner D along that side (the paper's theta, delta).

@@ -42,12 +42,12 @@ from typing import Any
 
 import numpy as np
 
-from tiltd.codec.types import MotorCommand
 from tiltd.control.controller import PickController
 from tiltd.control.estimator import estimate_tilt
 from tiltd.control.phases import PickParams, clip_command
 from tiltd.control.plan import JointPath, PickPlanner
 from tiltd.control.types import ControllerInputs, ControllerState, Event
+from tiltd.motor.codec.types import MotorCommand
 
 TELEOP = "teleop"
 JOG_MODES = ("pos_t", "pos_pos")
@@ -172,11 +172,11 @@ class ManualController:
 
     @property
     def replay_factory(self) -> str | None:
-        """Replay factory spec (``tiltd.record.attach``): the plug-in's default (None) unless
-        the pick runs another tilt mode than the default one (``tiltd demo --mode``)."""
+        """Replay factory name (``tiltd.record.service.REPLAY_FACTORIES``): the pick's default
+        (None) unless the pick runs another tilt mode than the default one."""
         if self.inner.p.mode == PickParams().mode:
             return None
-        return f"tiltd.control.manual:{self.inner.p.mode.replace('-', '_')}_replay_controller"
+        return f"pick-{self.inner.p.mode}"
 
     def with_inner(self, inner: PickController) -> ManualController:
         """The same wrapper around another pick controller (e.g. another tilt mode)."""
@@ -480,26 +480,3 @@ class ManualController:
                                 q_from=(qt[0] - off[0], qt[1] - off[1])), None
         self._refuse(st, t, events, f"phase {name} not allowed in {ph}")
         return st, None
-
-
-def _replay_in_mode(config: Mapping[str, Any], mode: str) -> Any:
-    """The plug-in's replay controller (``plugin_replay_controller``) with its pick in ``mode``."""
-    from tiltd.record.attach import plugin_replay_controller
-    from tiltd.record.replay import DataclassController
-
-    rc = plugin_replay_controller(config)
-    wrapper = rc.step_fn.__self__
-    p = wrapper.inner
-    inner = PickController(p.robot, p.geom.obj, p.geom.alpha, replace(p.p, mode=mode),
-                           dt_s=p.dt)
-    return DataclassController(wrapper.with_inner(inner).step, rc.state_cls, rc.inputs_cls)
-
-
-def motion_replay_controller(config: Mapping[str, Any]) -> Any:
-    """Replay factory of logs whose pick ran the motion tilt mode."""
-    return _replay_in_mode(config, "motion")
-
-
-def motion_force_replay_controller(config: Mapping[str, Any]) -> Any:
-    """Replay factory of logs whose pick ran the motion-force tilt mode."""
-    return _replay_in_mode(config, "motion-force")

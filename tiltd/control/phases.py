@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from tiltd.codec.types import MotorCommand
+from tiltd.motor.codec.types import MotorCommand
 
 MOVING = ("slam", "tilt", "tuck", "lift", "release")
 MODES = ("motion-force", "motion")

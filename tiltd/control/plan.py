@@ -32,7 +32,7 @@ import numpy as np
 
 from tiltd.control.geometry import SceneGeometry
 from tiltd.errors import PlanningError
-from tiltd.kinematics import (
+from tiltd.model.kinematics import (
     Kinematics,
     PalmPose,
     arc_point,
@@ -41,7 +41,7 @@ from tiltd.kinematics import (
     tail_direction,
     tip_point,
 )
-from tiltd.robot import PalmProfile
+from tiltd.model.robot import PalmProfile
 
 
 @dataclass(frozen=True)

@@ -38,8 +38,8 @@ from tiltd.control.geometry import SceneGeometry
 from tiltd.control.phases import PickParams
 from tiltd.control.plan import JointPath, _scan_root
 from tiltd.errors import ConfigError, PlanningError
-from tiltd.kinematics import Kinematics, rot, tail_direction
-from tiltd.robot import RobotDescription
+from tiltd.model.kinematics import Kinematics, rot, tail_direction
+from tiltd.model.robot import RobotDescription
 
 _PACKAGED = "tiltd/data/robots/"
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from tiltd.codec.types import MotorCommand
+from tiltd.motor.codec.types import MotorCommand
 
 PHASES = ("idle", "slam", "tilt", "tuck", "lift", "hold", "release", "stopping", "stopped",
           "estop")

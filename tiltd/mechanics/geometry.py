@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tiltd.mechanics.objects import ObjectProfile
+from tiltd.model.objects import ObjectProfile
 
 GRAVITY_M_S2 = 9.80665
 _VALID_TOL_M = 1e-9

@@ -40,7 +40,7 @@ from tiltd.mechanics.force_closure import (
     margins_for,
 )
 from tiltd.mechanics.geometry import contact_arrays, contact_geometry, cross2, perp
-from tiltd.mechanics.objects import ObjectProfile
+from tiltd.model.objects import ObjectProfile
 
 
 @dataclass(frozen=True, slots=True)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tiltd.mechanics.geometry import ContactGeometry, contact_geometry, cross2
-from tiltd.mechanics.objects import ObjectProfile
+from tiltd.model.objects import ObjectProfile
 
 
 @dataclass(frozen=True, slots=True)

@@ -27,7 +27,7 @@ from scipy import sparse
 
 from tiltd.mechanics.force_closure import Friction
 from tiltd.mechanics.geometry import ContactGeometry, contact_geometry, cross2, perp
-from tiltd.mechanics.objects import ObjectProfile
+from tiltd.model.objects import ObjectProfile
 
 
 class TiltMode(str, Enum):

@@ -14,8 +14,8 @@ import numpy as np
 from tiltd.mechanics.force_closure import Friction
 from tiltd.mechanics.mobility import MobilityResult, mobility_at_target
 from tiltd.mechanics.modes import ModeAnalysis, classify
-from tiltd.mechanics.objects import ObjectProfile
 from tiltd.mechanics.planning import TiltPlan, best_plan, evaluate_path
+from tiltd.model.objects import ObjectProfile
 
 
 @dataclass(frozen=True, slots=True)

@@ -23,7 +23,7 @@ from tiltd.errors import PlanningError
 from tiltd.mechanics.force_closure import MARGIN_TOL, BatchSolver, Friction
 from tiltd.mechanics.geometry import contact_arrays, theta_range_rad
 from tiltd.mechanics.maps import grid_axes, margin_map
-from tiltd.mechanics.objects import ObjectProfile
+from tiltd.model.objects import ObjectProfile
 
 
 @dataclass(frozen=True, slots=True)

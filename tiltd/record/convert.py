@@ -60,14 +60,14 @@ def _estimate(outputs: dict[str, Any]) -> tuple[float, float] | None:
 class SceneConverter:
     """``/tf`` (world -> palm) and ``/scene`` (linkage, palm outline) from motor positions.
 
-    Uses ``tiltd.kinematics`` on a ``tiltd.robot.RobotDescription``; ``/tf`` every
+    Uses ``tiltd.model.kinematics`` on a ``tiltd.model.robot.RobotDescription``; ``/tf`` every
     ``tf_every`` ticks, ``/scene`` every ``scene_every`` ticks (defaults: 50 Hz and 10 Hz).
     """
 
     def __init__(self, robot: Any, tf_every: int = 20, scene_every: int = 100,
                  object_outline_m: list[tuple[float, float]] | None = None,
                  support_angle_rad: float | None = None) -> None:
-        from tiltd.kinematics import Kinematics, outline
+        from tiltd.model.kinematics import Kinematics, outline
 
         self.kin = Kinematics(robot)
         self.parallel_m = float(robot.parallel_m)

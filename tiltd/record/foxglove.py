@@ -4,7 +4,7 @@ Builders return plain dicts for ``Recorder.record`` on ``/tf`` (``foxglove.Frame
 ``/scene`` (``foxglove.SceneUpdate``) and ``/log`` (``foxglove.Log``). Times are ``{sec, nsec}``
 so Foxglove renders them natively.
 
-Frames: the scene plane of ``tiltd.kinematics`` (x, z) is the world x-z plane (z up, y into
+Frames: the scene plane of ``tiltd.model.kinematics`` (x, z) is the world x-z plane (z up, y into
 the picture so that x-y-z is right-handed); ``world`` is that plane's origin, ``palm`` the
 effector frame (``PalmPose``), ``object`` the object's centre. Planar poses are
 ``(x_m, z_m, angle_rad)`` with the angle counter-clockwise from +x towards +z, as in the

@@ -5,12 +5,12 @@ tick message holds ``tick`` (consecutive ints), ``inputs`` (``ControllerInputs.t
 what ``step`` received), ``outputs`` (``ControllerOutputs.to_dict()``, what ``step`` returned)
 and, on the first tick of a file and whenever ``Recorder.snapshot_due`` is true, ``state``
 (``ControllerState.to_dict()`` *before* the step). The metadata record ``tiltd.controller``
-names the replay factory: ``{"factory": "package.module:callable"}``; the factory is called
+names the replay factory: ``{"factory": NAME}`` (see :func:`load_factory`); the factory is called
 with the effective config (metadata ``tiltd.config``, decoded JSON) and returns an object with
 ``step(state, inputs) -> (state, outputs)``, ``state_from_dict(d)`` and ``inputs_from_dict(d)``
 (``DataclassController`` adapts classes that have ``from_dict``); with ``initial_state(inputs)``
 as well, a log that starts at tick 0 replays without a logged state, as the daemon's loop
-starts. (``tiltd.record.attach`` logs the state on tick 0, every second and at rotations.)
+starts. (``tiltd.record.service`` logs the state on tick 0, every second and at rotations.)
 
 ``check_log`` starts at the first tick that carries a state (or tick 0, see above), steps the
 controller with every logged input and compares ``outputs.to_dict()`` with the logged outputs and, where a later tick
@@ -23,7 +23,6 @@ outputs there).
 
 from __future__ import annotations
 
-import importlib
 import itertools
 import json
 import math
@@ -138,20 +137,30 @@ def _as_logged(obj: Any) -> Any:
     return json.loads(encode_message(d))
 
 
+_EXTRA_FACTORIES: dict[str, Callable[[Mapping[str, Any]], ReplayController]] = {}
+
+
+def register_factory(name: str,
+                     factory: Callable[[Mapping[str, Any]], ReplayController]) -> None:
+    """Make ``factory`` the replay factory of logs that name ``name`` (a controller of yours)."""
+    _EXTRA_FACTORIES[name] = factory
+
+
 def load_factory(spec: str) -> Callable[[Mapping[str, Any]], ReplayController]:
-    """Import ``package.module:callable``.
+    """The replay factory a log names: one of ``tiltd.record.service.REPLAY_FACTORIES`` or
+    one given to :func:`register_factory`.
 
     Raises:
-        RecordError: the spec is malformed or does not import.
+        RecordError: no factory has that name.
     """
-    module_name, _, attr = spec.partition(":")
-    if not module_name or not attr:
-        raise RecordError(f"controller factory {spec!r}: expected 'package.module:callable'")
+    from tiltd.record.service import REPLAY_FACTORIES
+
+    table = {**REPLAY_FACTORIES, **_EXTRA_FACTORIES}
     try:
-        factory = getattr(importlib.import_module(module_name), attr)
-    except (ImportError, AttributeError) as exc:
-        raise RecordError(f"controller factory {spec!r}: {exc}") from exc
-    return factory  # type: ignore[no-any-return]
+        return table[spec]
+    except KeyError:
+        known = ", ".join(k for k in table if ":" not in k)
+        raise RecordError(f"controller factory {spec!r}: unknown (known: {known})") from None
 
 
 def controller_for_log(contents: LogContents, factory_spec: str | None = None,
@@ -165,7 +174,7 @@ def controller_for_log(contents: LogContents, factory_spec: str | None = None,
             spec = json.loads(meta["json"]).get("factory")
     if not spec:
         raise RecordError(f"{contents.path}: no tiltd.controller metadata naming a factory; "
-                          f"pass --controller package.module:callable")
+                          f"pass --controller NAME")
     cfg = config if config is not None else (contents.metadata_json("tiltd.config") or {})
     return load_factory(spec)(cfg)
 

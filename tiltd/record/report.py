@@ -198,7 +198,7 @@ def force_closure_map_for(run: RunSummary, n_grid: int = 60) -> tuple[Any, Any, 
     try:
         from tiltd.mechanics.force_closure import Friction
         from tiltd.mechanics.maps import force_closure_map, grid_axes
-        from tiltd.mechanics.objects import get_object
+        from tiltd.model.objects import get_object
     except ImportError:
         return None
     try:

@@ -96,7 +96,7 @@ class Recorder:
         metadata: MCAP metadata written at the start of every file: name -> dict of strings,
             or any JSON-safe value (stored as ``{"json": ...}``). Conventional names:
             ``tiltd.config`` (effective config), ``tiltd.run`` (object, tilt_control, scenario,
-            mode), ``tiltd.controller`` (``factory = "module:callable"`` for replay).
+            mode), ``tiltd.controller`` (``factory = NAME`` for replay).
             ``tiltd.versions`` is always added (caller's entries override defaults).
         attachments: files stored at the start of every file: name -> bytes or text
             (e.g. ``config.toml``, ``firmware_profiles/ht8108-j6-mit.toml``, ``robot.toml``).

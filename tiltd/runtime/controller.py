@@ -20,7 +20,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
-from tiltd.codec.types import MotorCommand
+from tiltd.motor.codec.types import MotorCommand
 
 StateT = TypeVar("StateT")
 InputsT = TypeVar("InputsT")

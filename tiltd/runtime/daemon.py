@@ -14,18 +14,17 @@ unexpected exception, 2 when a second signal cut the stop short.
 from __future__ import annotations
 
 import asyncio
-import importlib
 import logging
 import signal
 import time
-from collections.abc import Callable, Coroutine, Mapping
+from collections.abc import Callable, Coroutine, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from tiltd.codec.types import MotorCommand
 from tiltd.config import DaemonConfig, overrun_limit
 from tiltd.errors import TiltdError
-from tiltd.runtime.clock import Clock, VirtualClock, WallClock
+from tiltd.motor.clock import Clock, VirtualClock, WallClock
+from tiltd.motor.codec.types import MotorCommand
 from tiltd.runtime.controller import HoldController
 from tiltd.runtime.rt import (
     RealtimeReport,
@@ -45,12 +44,13 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_ABORTED = 2
 
-# Other areas plug into ``tiltd run`` without editing this file: each of these modules, when it
-# exists, has ``attach(daemon: Daemon) -> None``, called after the motors are built and before
-# the loop starts; it may add sinks, event sinks, tasks and closers to ``daemon.extras`` and
-# may replace ``daemon.controller`` (the pick's phase controller). Tasks get the daemon and
-# reach the running loop as ``daemon.loop`` (submit_command, protective_stop, ...).
-ATTACH_MODULES = ("tiltd.control.attach", "tiltd.record.attach", "tiltd.teleop.attach")
+# A part of the run (the pick, the recorder, teleop) is a callable ``part(daemon) -> None``
+# given to the Daemon (see ``tiltd.app``), called after the motors are built and before the
+# loop starts; it may add sinks, event sinks, tasks and closers to ``daemon.extras`` and may
+# replace ``daemon.controller`` (the pick's phase controller). Tasks get the daemon and reach
+# the running loop as ``daemon.loop`` (submit_command, protective_stop, ...).
+Part = Callable[["Daemon"], None]
+DeployFn = Callable[[DaemonConfig, Clock], Any]
 
 START_TIMEOUT_S = 10.0
 STOP_TIMEOUT_S = 3.0
@@ -58,7 +58,7 @@ STATUS_PERIOD_S = 1.0
 
 
 class MotorInterface(Protocol):
-    """What the daemon needs from the motor layer (``tiltd.bus.MotorBus`` has this shape)."""
+    """What the daemon needs from the motor layer (``tiltd.motor.bus.MotorBus`` has this shape)."""
 
     async def start(self) -> Any: ...
 
@@ -95,7 +95,12 @@ def make_loop_waker(cfg: DaemonConfig, clock: Clock) -> Waker | None:
 
 
 class Daemon:
-    """One run of tiltd. ``motors``/``clock``/``controller`` default to the configured ones."""
+    """One run of tiltd. ``motors``/``clock``/``controller`` default to the configured ones.
+
+    ``deploy(cfg, clock)`` builds the motor interface when ``motors`` is not given (default:
+    :func:`tiltd.runtime.deploy.build_motors`, the real CAN bus; the simulator's commands pass
+    ``tiltd_sim.deploy.build_motors``). ``parts`` are called in order once the motors are built.
+    """
 
     def __init__(
         self,
@@ -107,7 +112,8 @@ class Daemon:
         notifier: Notifier | None = None,
         extras: Extras | None = None,
         install_signals: bool = True,
-        attach: bool = False,
+        parts: Sequence[Part] = (),
+        deploy: DeployFn | None = None,
     ) -> None:
         self.cfg = cfg
         self.clock = clock if clock is not None else make_clock(cfg)
@@ -116,7 +122,8 @@ class Daemon:
         self.notifier = notifier if notifier is not None else Notifier()
         self.extras = extras or Extras()
         self.install_signals = install_signals
-        self.attach = attach
+        self.parts = tuple(parts)
+        self._deploy = deploy
         self.loop: ControlLoop | None = None
         self.realtime = RealtimeReport()
         self.signals_received = 0
@@ -175,15 +182,17 @@ class Daemon:
         try:
             self.realtime = apply_process_settings(cfg.realtime)
             if self._motors is None:
-                from tiltd.runtime.deploy import build_motors  # the sim import stays lazy
-
-                self.deployment = build_motors(cfg, self.clock)
+                deploy = self._deploy
+                if deploy is None:
+                    from tiltd.runtime.deploy import build_motors as deploy
+                self.deployment = deploy(cfg, self.clock)
                 self._motors = self.deployment.bus
                 self._closers.extend(self.deployment.closers)
             if not isinstance(self.clock, VirtualClock) and cfg.realtime.slack_guard_us > 0:
                 self.slack_gate = SlackGate(cfg.realtime.slack_guard_us * 1000)
-            if self.attach:
-                self._attach_plugins()
+            for part in self.parts:
+                part(self)
+                log.info("attached %s", getattr(part, "__qualname__", part))
             self.notifier.status("starting motors")
             started = True                     # from here on, stop() runs whatever happens
             await asyncio.wait_for(self.motors.start(), START_TIMEOUT_S)
@@ -234,17 +243,6 @@ class Daemon:
                 stops = [e.detail for e in self.loop.events if e.kind == "stopping"]
                 self.stop_reason = stops[0] if stops else ""
         return exit_code
-
-    def _attach_plugins(self) -> None:
-        for name in ATTACH_MODULES:
-            try:
-                module = importlib.import_module(name)
-            except ModuleNotFoundError as exc:
-                if exc.name != name:
-                    raise
-                continue
-            module.attach(self)
-            log.info("attached %s", name)
 
     async def _wait(self, side_tasks: list[asyncio.Task[None]]) -> None:
         """Until the control task ends; a failing side task ends the run too."""

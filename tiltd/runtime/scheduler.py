@@ -39,8 +39,8 @@ from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from tiltd.codec.types import MotorCommand
-from tiltd.runtime.clock import Clock
+from tiltd.motor.clock import Clock
+from tiltd.motor.codec.types import MotorCommand
 from tiltd.runtime.controller import (
     ZERO_COMMAND,
     HoldOutputs,

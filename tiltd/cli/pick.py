@@ -1,0 +1,153 @@
+"""CLI of the pick: ``tiltd robot check``, ``tiltd sim pick``, ``tiltd sim campaign``.
+
+(``tiltd demo``, the pick through the daemon, lives in ``tiltd.cli.demo``.)
+
+Thin: parsing and printing only; the work is in ``tiltd.control`` and ``tiltd_sim``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+
+def register(subparsers: Any, sim: Any) -> None:
+    robot = subparsers.add_parser("robot", help="robot description tools")
+    rs = robot.add_subparsers(dest="robot_command", metavar="ACTION", required=True)
+    chk = rs.add_parser("check", help="design check: can the palm tilt OBJECT and turn about Y")
+    chk.add_argument("--robot", default="default", help="packaged name or TOML path")
+    chk.add_argument("--object", required=True, help="object name from the catalogue")
+    chk.add_argument("--support-angle", type=float, default=90.0, help="degrees (default 90)")
+    chk.add_argument("--json", action="store_true", help="print the report as JSON")
+    chk.set_defaults(handler=_robot_check)
+
+    pick = sim.add_parser("pick", help="one autonomous pick in the direct lockstep harness")
+    pick.add_argument("--robot", default="default")
+    pick.add_argument("--scenario", default="yoga-90", help="packaged name or TOML path")
+    pick.add_argument("--mode", choices=("motion-force", "motion"), default="motion-force")
+    pick.add_argument("--json", metavar="FILE", help="write the summary as JSON")
+    pick.set_defaults(handler=_sim_pick)
+
+    camp = sim.add_parser("campaign", help="randomized picks on virtual time, paper-style table")
+    camp.add_argument("--robot", default="default")
+    camp.add_argument("--object", default="yoga-block")
+    camp.add_argument("--mode", choices=("motion-force", "motion"), default="motion-force")
+    camp.add_argument("--support-angle", type=float, default=90.0, help="degrees")
+    camp.add_argument("--trials", type=int, default=20)
+    camp.add_argument("--seed", type=int, default=0, help="trial i uses seed + i")
+    camp.add_argument("--json", metavar="FILE", help="write aggregate and per-trial records")
+    camp.set_defaults(handler=_sim_campaign)
+
+
+def _robot_check(args: argparse.Namespace) -> int:
+    from tiltd.control.design import check_design
+    from tiltd.model.objects import get_object
+    from tiltd.model.robot import load_robot
+    rep = check_design(load_robot(args.robot), get_object(args.object),
+                       math.radians(args.support_angle))
+    if args.json:
+        print(json.dumps(rep.to_dict(), indent=2))
+    else:
+        print(f"robot {rep.robot}, object {rep.object}, supports at {rep.support_angle_deg:g} deg")
+        print(f"  end of tilt: theta {rep.theta_end_deg:.1f} deg, contact at arc angle "
+              f"{rep.contact_end_deg:.1f} deg (Y {rep.y_deg:.1f} deg, {rep.y_gap_mm:+.1f} mm)")
+        if rep.tilt_end_delta_mm > 0.0:
+            print(f"  the object's plan ends the tilt early: the contact is "
+                  f"{rep.tilt_end_delta_mm:.0f} mm up the side")
+        print(f"  Y off line OJ: {rep.y_icr_offset_mm:.2f} mm (end contact: "
+              f"{rep.icr_offset_mm:.2f} mm)")
+        print(f"  turn about Y: {'yes' if rep.rotate_about_y else 'no'}; OJ crosses D's contact "
+              f"normal {rep.normal_crossing_mm:+.1f} mm from D at {rep.oj_normal_angle_deg:.0f} deg")
+        if rep.tuck_style == "waypoints":
+            print(f"  taught tuck (the object let go, leaning at {rep.tuck_end_theta_deg:.1f} deg):"
+                  f" lowest palm point {rep.tuck_min_table_clearance_mm:+.1f} mm over the table;"
+                  f" lift {rep.lift_min_table_clearance_mm:+.1f} mm")
+        else:
+            print(f"  corner tuck: face on D for {rep.tuck_reach_deg:.0f} of {rep.tuck_turn_deg:.0f} deg"
+                  f", tail under the object {rep.tail_under_mm:.0f} mm (centre of mass "
+                  f"{rep.com_from_d_mm:.0f} mm from D)")
+        if rep.tuck_flush:
+            print(f"  tuck stops flush after {rep.tuck_stop_deg:.0f} deg at theta "
+                  f"{rep.tuck_end_theta_deg:.1f} deg; lowest palm point "
+                  f"{rep.tuck_min_table_clearance_mm:+.1f} mm over the table")
+            print(f"  lift start: tail support {rep.lift_margin_mm:+.1f} mm inside the tip "
+                  f"(worst +-20 % friction draw: {rep.lift_margin_worst_mm:+.1f} mm)")
+        print(f"  table clearance {rep.min_table_clearance_mm:.1f} mm, linkage "
+              f"{rep.min_linkage_margin_deg:.0f} deg from a dead point")
+        for p in rep.problems:
+            print(f"  problem: {p}")
+        for f in rep.fixes:
+            print(f"  fix: {f}")
+        print("  PASS" if rep.ok else "  FAIL")
+    return 0 if rep.ok else 1
+
+
+def _sim_pick(args: argparse.Namespace) -> int:
+    from tiltd.control.phases import PickParams
+    from tiltd.model.robot import load_robot
+    from tiltd.model.scenario import load_scenario
+    from tiltd_sim.campaign import run_pick
+    res = run_pick(load_robot(args.robot), load_scenario(args.scenario),
+                   PickParams(mode=args.mode))
+    print(f"{res['object']} at {res['support_angle_deg']:g} deg, {res['mode']}: "
+          f"{'SUCCESS' if res['success'] else 'FAILED'} (final phase {res['final_phase']})")
+    for ph, t in res["phase_start_s"].items():
+        print(f"  {ph:9s} from {t:6.3f} s")
+    print("  max torque (slam..hold): " + ", ".join(
+        f"motor {k} {v:.2f} Nm" for k, v in res["max_torque_nm"].items()))
+    if res["eot_detected_s"] is not None:
+        print(f"  end of tilt: {res['eot_reason']} at {res['eot_detected_s']:.3f} s, ground truth "
+              f"{res['eot_truth_s']} s, error {res['eot_error_ms']:.1f} ms")
+    print(f"  last event: {res['events'][-1]['reason'] if res['events'] else '-'}")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(res, fh, indent=2, default=str)
+    return 0 if res["success"] else 1
+
+
+def _fmt(x: Any, spec: str = ".1f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def print_campaign_table(res: dict[str, Any]) -> None:
+    """A campaign's result as one row in the shape of the paper's results table (used by
+    ``tiltd sim campaign`` and ``tiltd sim campaign-daemon``)."""
+    t = res["max_torque_tilt_nm"]
+    ids = sorted(t)
+    print("| object | tilt control | support | picks | tilts | " + " | ".join(
+        f"max torque motor {m} (tilt, Nm)" for m in ids) + " | control updates per tilt | "
+        "EOT error p50 / p95 (ms) |")
+    print("|---" * (7 + len(ids)) + "|")
+    e = res["eot_error_ms"]
+    print(f"| {res['object']} | {res['mode']} | {res['support_angle_deg']:g} deg | "
+          f"{res['successes']}/{res['trials']} | {res['tilt_successes']}/{res['trials']} | "
+          + " | ".join(f"{_fmt(t[m]['mean'], '.2f')} ± {_fmt(t[m]['sd'], '.2f')}" for m in ids)
+          + f" | {res['tilt_updates']['mean']:.0f} ± {res['tilt_updates']['sd']:.0f} | "
+          f"{_fmt(e['p50'])} / {_fmt(e['p95'])} |")
+
+
+def _sim_campaign(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from tiltd.control.phases import PickParams
+    from tiltd.model.robot import load_robot
+    from tiltd.model.scenario import Scenario
+    from tiltd_sim.campaign import run_campaign
+    sc = Scenario(f"{args.object}-{args.support_angle:g}", args.object,
+                  math.radians(args.support_angle))
+    bar = tqdm(total=args.trials, file=sys.stderr, desc="trials")
+
+    def progress(i: int, rec: dict[str, Any]) -> None:
+        bar.update(1)
+
+    res = run_campaign(load_robot(args.robot), sc, PickParams(mode=args.mode), args.trials,
+                       args.seed, progress=progress)
+    bar.close()
+    print_campaign_table(res)
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(res, fh, indent=2, default=str)
+    return 0 if res["successes"] == res["trials"] else 1

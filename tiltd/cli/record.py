@@ -1,0 +1,161 @@
+"""CLI of the recording area: ``tiltd log recover|info``, ``tiltd replay``, ``tiltd report``.
+
+Thin: argument parsing and printing only; the work is in ``tiltd.record``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+from tiltd import names
+
+
+def _cmd_recover(args: argparse.Namespace) -> int:
+    from tiltd.record.recover import recover
+
+    result = recover(args.input, args.output)
+    status = "input was complete" if result.was_complete else f"input was cut ({result.error})"
+    span = ""
+    if result.first_t_ns is not None and result.last_t_ns is not None:
+        span = f", {(result.last_t_ns - result.first_t_ns) / 1e9:.3f} s"
+    print(f"{args.output}: {result.messages} messages on {result.channels} channels{span}, "
+          f"{result.metadata} metadata, {result.attachments} attachments; {status}")
+    return 0
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from tiltd.record.info import format_info, log_info
+
+    info = log_info(args.file, full_scan=args.full_scan)
+    if args.json:
+        print(json.dumps(info.to_dict(), indent=2))
+    else:
+        print(format_info(info))
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from tiltd.record import replay
+
+    if args.check:
+        result = replay.check_log(args.file, factory_spec=args.controller,
+                                  max_divergences=args.max_divergences)
+        print(f"{args.file}: {result.ticks_checked} ticks replayed, {result.state_checks} state "
+              f"checks, {result.ticks_skipped} skipped, {result.gaps} gaps")
+        for d in result.divergences:
+            print(f"DIVERGENCE {d.describe()}")
+        if result.ticks_checked == 0:
+            print("no tick could be replayed (no tick carries a controller state)",
+                  file=sys.stderr)
+            return 1
+        if not result.ok:
+            return 1
+        print("identical: every output matches the log bit for bit")
+        return 0
+    if args.publish:
+        speed = math.inf if args.speed <= 0 else args.speed
+        listen = args.listen or ([] if args.connect else [names.DEFAULT_ENDPOINT])
+        pub = replay.publish_file(args.file, connect=args.connect, listen=listen,
+                                  robot=args.robot, speed=speed)
+        print(f"published {pub.published} messages in {pub.duration_s:.3f} s: "
+              f"{json.dumps(pub.by_key)}")
+        return 0
+    if args.sim:
+        from tiltd_sim.simreplay import replay_in_sim
+
+        cmp = replay_in_sim(args.file, args.out)
+        print(f"{args.file}: rerun in the simulator ({cmp.ticks_sim} ticks, logged "
+              f"{cmp.ticks_logged}; {cmp.commands_replayed} operator commands replayed)"
+              + (f" -> {cmp.sim_path}" if args.out else ""))
+        print(f"outcome: logged {cmp.outcome_logged}, sim {cmp.outcome_sim}; phases logged "
+              f"{' > '.join(cmp.phases_logged)}; sim {' > '.join(cmp.phases_sim)}")
+        for motor_id in sorted(cmp.max_dq_rad):
+            print(f"motor {motor_id}: max |dq| {cmp.max_dq_rad[motor_id]:.3e} rad, max |dtau| "
+                  f"{cmp.max_dtau_nm[motor_id]:.3e} Nm over {cmp.ticks_compared} ticks")
+        if not cmp.same_outcome:
+            print("DIFFERENT OUTCOME", file=sys.stderr)
+            return 1
+        worst = max(cmp.max_dq_rad.values(), default=0.0)
+        if args.tolerance_rad is not None and not worst <= args.tolerance_rad:
+            print(f"trajectory differs by {worst:.3e} rad > {args.tolerance_rad}",
+                  file=sys.stderr)
+            return 1
+        return 0
+    print("replay: choose one of --check, --publish, --sim", file=sys.stderr)
+    return 2
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from tiltd.record import report
+
+    runs = [report.summarise_run(path) for path in args.files]
+    rows = report.results_table(runs)
+    if args.json:
+        out: dict[str, Any] = {"rows": [
+            {"object": r.object, "tilt_control": r.tilt_control, "successes": r.successes,
+             "trials": r.trials, "max_tau_mean_nm": r.max_tau_mean_nm,
+             "max_tau_sd_nm": r.max_tau_sd_nm, "commands_mean": r.commands_mean,
+             "commands_sd": r.commands_sd, "commands_tilt_mean": r.commands_tilt_mean,
+             "commands_tilt_sd": r.commands_tilt_sd} for r in rows]}
+        print(json.dumps(out, indent=2))
+    else:
+        print(report.format_table(rows))
+    if args.plot:
+        for path in report.plot_runs(runs, args.plot):
+            print(f"wrote {path}")
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    """Add ``log``, ``replay`` and ``report`` to the ``tiltd`` command."""
+    log_p = subparsers.add_parser("log", help="MCAP log tools (recover, info)")
+    log_sub = log_p.add_subparsers(dest="log_command", metavar="LOGCMD")
+    log_p.set_defaults(handler=lambda _a: (log_p.print_help(), 2)[1])
+
+    rec = log_sub.add_parser("recover", help="make a valid log of every complete chunk of a cut one")
+    rec.add_argument("input")
+    rec.add_argument("output")
+    rec.set_defaults(handler=_cmd_recover)
+
+    info = log_sub.add_parser("info", help="topics, counts, duration, drops")
+    info.add_argument("file")
+    info.add_argument("--json", action="store_true", help="machine-readable output")
+    info.add_argument("--full-scan", action="store_true",
+                      help="read every record even of a complete file (per-topic times)")
+    info.set_defaults(handler=_cmd_info)
+
+    rp = subparsers.add_parser("replay", help="replay a log (controller check, publish)")
+    rp.add_argument("file")
+    mode = rp.add_mutually_exclusive_group()
+    mode.add_argument("--check", action="store_true",
+                      help="replay the controller step on the logged inputs, compare exactly")
+    mode.add_argument("--publish", action="store_true",
+                      help="publish the logged telemetry and events on zenoh")
+    mode.add_argument("--sim", action="store_true",
+                      help="rerun in the simulator (logged operator commands) and compare")
+    rp.add_argument("--controller", default=None,
+                    help="replay factory name: hold, pick, pick-motion, pick-motion-force (default: from the log)")
+    rp.add_argument("--max-divergences", type=int, default=1,
+                    help="stop after this many divergences (default 1)")
+    rp.add_argument("--speed", type=float, default=1.0,
+                    help="publish speed factor; 0 = as fast as possible")
+    rp.add_argument("--connect", action="append", default=[],
+                    help="zenoh endpoint to connect to (tcp/127.0.0.1:PORT); repeatable")
+    rp.add_argument("--listen", action="append", default=[],
+                    help="zenoh endpoint to listen on; repeatable (default, when no --connect: "
+                         f"{names.DEFAULT_ENDPOINT}, where the daemon would listen)")
+    rp.add_argument("--robot", default=None, help="robot name (default: from the log)")
+    rp.add_argument("--out", default=None, help="--sim: keep the rerun's log here")
+    rp.add_argument("--tolerance-rad", type=float, default=None,
+                    help="--sim: exit 1 if a motor position differs by more than this")
+    rp.set_defaults(handler=_cmd_replay)
+
+    rep = subparsers.add_parser("report", help="results table and plots from run logs")
+    rep.add_argument("files", nargs="+")
+    rep.add_argument("--plot", metavar="DIR", default=None, help="write PNG plots into DIR")
+    rep.add_argument("--json", action="store_true", help="machine-readable table")
+    rep.set_defaults(handler=_cmd_report)

@@ -1,0 +1,60 @@
+"""The pick plugged into ``tiltd run``: ``attach(daemon)`` replaces the daemon's hold controller
+with the phase controller for the configured robot and scenario (see ``tiltd.runtime.daemon``).
+
+An autonomous pick is then one operator command ("pick"); "abort", "estop", "release" and
+"reset" do what the controller's phases say. The pick is wrapped in
+``tiltd.control.manual.ManualController`` (jogs, jog modes and phases by hand from teleop;
+without them it is the pick unchanged), clamped to the motors' firmware profile ranges.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+
+def _manual(pick: Any, cfg: Any) -> Any:
+    """The teleop wrapper around ``pick``, with the motors' firmware profile ranges."""
+    from tiltd.control.manual import ManualController
+    from tiltd.errors import ProfileError
+    from tiltd.motor.profiles import load_profile
+
+    p_range: dict[int, tuple[float, float]] = {}
+    t_range: dict[int, tuple[float, float]] = {}
+    for m in getattr(cfg, "motors", ()):
+        prof = load_profile(m.profile)
+        lim = prof.torque_limit_nm
+        t_range[int(m.id)] = (-lim, lim)
+        try:
+            p_range[int(m.id)] = prof.range_of("p_rad")
+        except ProfileError:      # torque-only firmware: no position field on the wire
+            pass
+    ids = {pick.palm_id, pick.crank_id}
+    return ManualController(pick, p_range_rad={k: v for k, v in p_range.items() if k in ids},
+                            t_range_nm={k: v for k, v in t_range.items() if k in ids})
+
+
+def attach(daemon: Any) -> None:
+    from tiltd.control.controller import PickController
+    from tiltd.control.phases import PickParams
+    from tiltd.model.robot import load_robot
+    from tiltd.model.scenario import load_scenario, resolve_object
+
+    cfg = daemon.cfg
+    robot = load_robot(cfg.robot.description)
+    scenario = load_scenario(cfg.sim.scenario)
+    obj = resolve_object(scenario)
+    params = PickParams()
+    daemon.controller = PickController(robot, obj, scenario.support_angle_rad, params,
+                                       dt_s=1.0 / cfg.control.rate_hz)
+    # read back: a daemon may swap the pick on assignment (tiltd demo's tilt mode)
+    daemon.controller = _manual(daemon.controller, cfg)
+    info = dict(getattr(daemon, "run_info", None) or {})
+    info.setdefault("object", obj.name)
+    info.setdefault("tilt_control", params.mode)
+    info.setdefault("support_angle_deg", round(scenario.support_angle_rad * 57.29577951308232, 3))
+    daemon.run_info = info
+    log.info("pick controller attached: robot %s, %s at %.0f deg", robot.name, obj.name,
+             scenario.support_angle_rad * 57.29577951308232)

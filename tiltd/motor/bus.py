@@ -1,0 +1,417 @@
+"""The async motor bus: one batched exchange per control tick over a python-can bus.
+
+``exchange`` sends every motor's command, then awaits each reply up to a deadline inside the
+tick, and folds the replies into per-motor state (:mod:`tiltd.motor.state`). A motor that misses
+``max_missed`` replies in a row, or reports an error code, raises :class:`MotorFault`.
+``start`` enters motor mode (with the profile's delays, optional zeroing); ``stop`` exits motor
+mode on every motor and is safe to call after any error.
+
+How replies reach asyncio (``receive``):
+
+- ``"notify"`` (wall clock): a python-can ``Notifier`` with the running loop feeds an
+  ``AsyncBufferedReader``. On ``socketcan`` the Notifier uses ``loop.add_reader`` on the
+  socket (no thread); on ``virtual`` it runs one reader thread that hands frames over with
+  ``call_soon_threadsafe``. Waiting uses one ``asyncio.timeout`` to the deadline.
+- ``"poll"`` (lockstep on a VirtualClock): no thread. After sending, the bus drains its
+  receive queue without blocking, then ``await clock.sleep_until(deadline)``: the clock's
+  advance hook steps the emulated firmware, whose replies land synchronously in the virtual
+  bus queue, and the bus drains again. Nothing depends on thread timing, so a lockstep run is
+  deterministic for a seed.
+- ``"loop"`` (wall clock, a bus with ``fileno()`` that buffers frames itself, such as the
+  socketcand client the simulator process is reached with): the event loop watches the
+  descriptor (``add_reader``, no thread) and drains ``recv(0)`` on each wake-up (a Notifier
+  takes one frame per wake-up and would leave a tick's second reply in the client's buffer).
+- ``"auto"``: ``poll`` if the clock has ``add_advance_hook`` (a VirtualClock), else ``notify``.
+
+``pipeline`` (``can.pipeline``): ``exchange`` sends the tick's commands and returns at once,
+without waiting; the replies to them are taken at the next exchange (a motor whose reply has
+not come by then counts a miss). The controller then sees states one period older, and the
+tick no longer holds the CPU while a remote device (the simulator's process) answers.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any, Protocol, Self
+
+import can
+
+from tiltd.errors import BusError, CodecError, ConfigError, MotorFault
+from tiltd.motor.codec import Frame, MotorCommand
+from tiltd.motor.state import MotorSpec, MotorState, MotorTracker
+
+log = logging.getLogger(__name__)
+
+FrameHook = Callable[[str, int, Frame], None]  # ("tx" | "rx", t_ns, frame)
+
+
+def can_frame_bits(n_bytes: int, extended: bool = False) -> int:
+    """Bits one classic CAN data frame takes on the wire, worst-case bit stuffing, with IFS.
+
+    Stuffed region: SOF, arbitration, control, data, CRC: 34 + 8n bits (standard id) or
+    54 + 8n (extended); worst case one stuff bit per 4 bits after the first: (L - 1) // 4.
+    Unstuffed tail: CRC delimiter, ACK slot, ACK delimiter, 7-bit EOF, 3-bit IFS = 13 bits.
+    """
+    stuffed = (54 if extended else 34) + 8 * n_bytes
+    return stuffed + (stuffed - 1) // 4 + 13
+
+
+def tick_bits(motors: Sequence[MotorSpec]) -> int:
+    """Bits on the wire for one exchange: every motor's command and reply."""
+    total = 0
+    for s in motors:
+        ext = s.profile.ids.extended
+        total += can_frame_bits(s.profile.command_layout.length, ext)
+        total += can_frame_bits(s.profile.reply.length, ext)
+    return total
+
+
+class Clock(Protocol):
+    def now_ns(self) -> int: ...
+    async def sleep_until(self, t_ns: int) -> None: ...
+
+
+class MotorBus:
+    """Motors on one CAN bus, driven one batched exchange per tick."""
+
+    def __init__(self, can_bus: can.BusABC, motors: Sequence[MotorSpec], clock: Clock, *,
+                 reply_timeout_ns: int = 700_000, max_missed: int = 5, receive: str = "auto",
+                 fault_on_error_code: bool = True, start_attempts: int = 3,
+                 frame_hook: FrameHook | None = None, owns_bus: bool = False,
+                 reply_spin_ns: int = 0, pipeline: bool = False) -> None:
+        if not motors:
+            raise ConfigError("motor bus", "motors", "expected at least one motor")
+        if receive == "auto":
+            receive = "poll" if hasattr(clock, "add_advance_hook") else "notify"
+        if receive not in ("poll", "notify", "loop"):
+            raise ConfigError("motor bus", "receive",
+                              f"expected auto, poll, notify or loop, got {receive!r}")
+        self.can_bus = can_bus
+        self.clock = clock
+        self.reply_timeout_ns = reply_timeout_ns
+        self.max_missed = max_missed
+        self.receive = receive
+        self.reply_spin_ns = reply_spin_ns        # receive "loop": busy-poll replies this long
+        self.pipeline = pipeline                  # replies taken at the next exchange
+        self._awaiting: set[int] = set()          # pipeline: sent to, reply not yet taken
+        self.fault_on_error_code = fault_on_error_code
+        self.start_attempts = start_attempts
+        self.frame_hook = frame_hook
+        self._owns_bus = owns_bus
+        self.trackers: dict[int, MotorTracker] = {}
+        for spec in motors:
+            if spec.motor_id in self.trackers:
+                raise ConfigError("motor bus", f"motors.{spec.motor_id}", "motor id given twice")
+            self.trackers[spec.motor_id] = MotorTracker(spec)
+        replies = {s.profile.ids.reply_id(s.motor_id) for s in motors}
+        for spec in motors:
+            if spec.profile.ids.command_id(spec.motor_id) in replies:
+                raise ConfigError("motor bus", f"motors.{spec.motor_id}",
+                                  f"command id 0x{spec.profile.ids.command_id(spec.motor_id):03X} "
+                                  "is also a reply id on this bus")
+        self._order = tuple(self.trackers.values())
+        self._notifier: can.Notifier | None = None
+        self._reader_fd = -1                     # receive "loop": the watched descriptor
+        self._reader_error: BaseException | None = None
+        self._reader: can.AsyncBufferedReader | None = None
+        self.exchanges = 0
+        self.started = False
+
+    @property
+    def limp_after_ns(self) -> int:
+        """The shortest firmware watchdog among the motors that go limp without commands
+        (``[watchdog] behaviour = "limp"``), in ns; 0 when none does. After a gap this long
+        the motors have let go and the commands decided before it are stale."""
+        times = [t.spec.profile.watchdog.timeout_s for t in self._order
+                 if t.spec.profile.watchdog.behaviour == "limp"
+                 and t.spec.profile.watchdog.timeout_s > 0]
+        return round(min(times) * 1e9) if times else 0
+
+    @classmethod
+    def open(cls, interface: str, channel: str, bitrate: int, motors: Sequence[MotorSpec],
+             clock: Clock, **kwargs: Any) -> MotorBus:
+        """Open the python-can bus (``socketcan``/``can0``, ``virtual``/any name, ...)."""
+        try:
+            bus = can.Bus(interface=interface, channel=channel, bitrate=bitrate)
+        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            raise BusError(f"cannot open CAN bus {interface}:{channel} at {bitrate} bit/s: "
+                           f"{exc}") from exc
+        return cls(bus, motors, clock, owns_bus=True, **kwargs)
+
+    # ---- state ---------------------------------------------------------------------------
+    @property
+    def states(self) -> dict[int, MotorState]:
+        """The latest state of every motor that has answered at least once."""
+        return {m: t.state for m, t in self.trackers.items() if t.state is not None}
+
+    def stats(self) -> dict[int, dict[str, int]]:
+        return {m: t.stats() for m, t in self.trackers.items()}
+
+    # ---- frames --------------------------------------------------------------------------
+    def _send(self, frame: Frame, what: str, t: MotorTracker) -> None:
+        msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
+                          is_extended_id=t.spec.profile.ids.extended)
+        try:
+            self.can_bus.send(msg)
+        except (can.CanError, OSError) as exc:  # OSError: a TCP transport (socketcand) lost
+            raise BusError(f"CAN send failed ({what}, {frame.cansend()}) on "
+                           f"{self.can_bus.channel_info}: {exc}") from exc
+        if self.frame_hook is not None:
+            self.frame_hook("tx", self.clock.now_ns(), frame)
+
+    def _handle(self, msg: can.Message, pending: set[int] | None) -> None:
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        frame = Frame(msg.arbitration_id, bytes(msg.data))
+        now = self.clock.now_ns()
+        if self.frame_hook is not None:
+            self.frame_hook("rx", now, frame)
+        for t in self._order:
+            if t.codec.reply_motor_id(frame) != t.motor_id:
+                continue
+            try:
+                reply = t.codec.decode_reply(frame)
+            except CodecError as exc:
+                t.malformed += 1
+                log.debug("motor %d: malformed reply %s: %s", t.motor_id, frame.cansend(), exc)
+                return
+            t.on_reply(reply, now)
+            if pending is None or t.motor_id not in pending:
+                t.late += 1
+            else:
+                pending.discard(t.motor_id)
+            return
+
+    def _drain(self, pending: set[int] | None) -> None:
+        if self.receive == "poll":
+            while (msg := self._recv_nowait()) is not None:
+                self._handle(msg, pending)
+        else:
+            if self._reader_error is not None:
+                raise BusError(f"CAN receive failed on {self.can_bus.channel_info}: "
+                               f"{self._reader_error}") from self._reader_error
+            assert self._reader is not None
+            q = self._reader.buffer
+            while not q.empty():
+                self._handle(q.get_nowait(), pending)
+
+    def _recv_nowait(self) -> can.Message | None:
+        try:
+            return self.can_bus.recv(timeout=0)
+        except can.CanError as exc:
+            raise BusError(f"CAN receive failed on {self.can_bus.channel_info}: {exc}") from exc
+
+    async def _collect(self, pending: set[int], deadline_ns: int) -> None:
+        """Take replies until every pending motor answered or the deadline passed."""
+        self._drain(pending)
+        if not pending:
+            return
+        if self.receive == "poll":
+            await self.clock.sleep_until(deadline_ns)
+            self._drain(pending)
+            return
+        assert self._reader is not None
+        q = self._reader.buffer
+        if self.receive == "loop" and self.reply_spin_ns > 0:
+            # busy-poll the socket for a while instead of sleeping in epoll: no wake-up
+            # latency for replies that come soon (costs CPU; the loop thread owns the bus)
+            end = min(deadline_ns, self.clock.now_ns() + self.reply_spin_ns)
+            while pending and self.clock.now_ns() < end:
+                self._on_readable()
+                self._drain(pending)
+        while pending:
+            remaining_ns = deadline_ns - self.clock.now_ns()
+            if remaining_ns <= 0:
+                return
+            try:
+                async with asyncio.timeout(remaining_ns * 1e-9):
+                    msg = await q.get()
+            except TimeoutError:
+                return
+            self._handle(msg, pending)
+            self._drain(pending)
+
+    def _on_readable(self) -> None:
+        """receive "loop": everything the bus has now into the reader's queue."""
+        assert self._reader is not None
+        try:
+            while (msg := self.can_bus.recv(timeout=0)) is not None:
+                self._reader.buffer.put_nowait(msg)
+        except (can.CanError, OSError) as exc:
+            self._reader_error = exc
+            asyncio.get_running_loop().remove_reader(self._reader_fd)
+            self._reader.buffer.put_nowait(can.Message(is_error_frame=True))  # wake _collect
+
+    def _ensure_receiver(self) -> None:
+        if self.receive == "loop" and self._reader is None:
+            self._reader = can.AsyncBufferedReader()
+            self._reader_fd = self.can_bus.fileno()
+            asyncio.get_running_loop().add_reader(self._reader_fd, self._on_readable)
+        if self.receive == "notify" and self._notifier is None:
+            self._reader = can.AsyncBufferedReader()
+            self._notifier = can.Notifier(self.can_bus, [self._reader], timeout=0.05,
+                                          loop=asyncio.get_running_loop())
+
+    # ---- the per-tick exchange -----------------------------------------------------------
+    async def exchange(self, commands: Mapping[int, MotorCommand],
+                       deadline_ns: int | None = None) -> dict[int, MotorState]:
+        """Send all commands, await the replies until ``deadline_ns`` (default: now +
+        ``reply_timeout_ns``), update states. Raises MotorFault, BusError."""
+        self._ensure_receiver()
+        if self.pipeline:
+            return self._exchange_pipelined(commands)
+        self._drain(None)  # replies that came after the last deadline: late, still data
+        if deadline_ns is None:
+            deadline_ns = self.clock.now_ns() + self.reply_timeout_ns
+        pending = self._send_commands(commands)
+        await self._collect(pending, deadline_ns)
+        for m in pending:
+            self.trackers[m].on_miss()
+        self.exchanges += 1
+        self._check_faults(commands)
+        return self.states
+
+    def _send_commands(self, commands: Mapping[int, MotorCommand]) -> set[int]:
+        pending: set[int] = set()
+        for m, cmd in commands.items():
+            t = self.trackers.get(m)
+            if t is None:
+                raise MotorFault(f"no motor {m} on this bus (motors {sorted(self.trackers)})")
+            try:
+                frame = t.command_frame(cmd)
+            except CodecError as exc:
+                raise MotorFault(f"motor {m}: command {cmd} not encodable: {exc}") from exc
+            self._send(frame, f"command to motor {m}", t)
+            pending.add(m)
+        return pending
+
+    def _exchange_pipelined(self, commands: Mapping[int, MotorCommand]) -> dict[int, MotorState]:
+        """Take the replies to the last exchange's commands, send these, return at once."""
+        if self.receive == "loop":
+            self._on_readable()            # what the socket holds now, not only what woke us
+        awaiting = self._awaiting
+        self._drain(awaiting)
+        for m in awaiting:
+            self.trackers[m].on_miss()
+        self._check_faults(awaiting | commands.keys())
+        self._awaiting = self._send_commands(commands)
+        self.exchanges += 1
+        return self.states
+
+    async def _settle(self) -> None:
+        """pipeline: wait (up to ``reply_timeout_ns``) for the replies still due, so that they
+        are not taken for the answers to the frames sent next (enter, exit)."""
+        if self._awaiting:
+            waiting, self._awaiting = self._awaiting, set()
+            self._ensure_receiver()
+            await self._collect(waiting, self.clock.now_ns() + self.reply_timeout_ns)
+
+    def _check_faults(self, motor_ids: Iterable[int]) -> None:
+        for m in motor_ids:
+            t = self.trackers[m]
+            if t.missed >= self.max_missed:
+                raise MotorFault(f"motor {m} missed {t.missed} consecutive replies "
+                                 f"(max_missed {self.max_missed})")
+            s = t.state
+            if self.fault_on_error_code and s is not None and s.error_code:
+                meaning = t.spec.profile.error_codes.get(s.error_code, "unknown")
+                raise MotorFault(f"motor {m} reports error code {s.error_code} ({meaning})")
+
+    # ---- start-up and shutdown -----------------------------------------------------------
+    async def _special_all(self, name: str, motors: Sequence[MotorTracker]) -> set[int]:
+        """Send a special frame to each motor, wait the profile's delay; returns who answered."""
+        if not motors:
+            return set()
+        await self._settle()
+        pending = set()
+        for t in motors:
+            self._send(t.codec.encode_special(t.motor_id, name), f"{name} to motor {t.motor_id}",
+                       t)
+            pending.add(t.motor_id)
+        delay_s = max(t.spec.profile.frames[name].delay_s for t in motors)
+        deadline = self.clock.now_ns() + round(delay_s * 1e9)
+        waiting = set(pending)
+        await self._collect(waiting, deadline)
+        await self.clock.sleep_until(deadline)  # the profile's spacing between mode frames
+        self._drain(None)
+        return pending - waiting
+
+    async def start(self) -> dict[int, MotorState]:
+        """Zero the motors that ask for it, then enter motor mode; returns the first states.
+
+        Raises MotorFault if a motor does not answer ``enter`` after ``start_attempts``.
+        """
+        self._ensure_receiver()
+        self._drain(None)
+        to_zero = [t for t in self._order if t.spec.zero_on_start]
+        fw_zero = [t for t in to_zero if "zero" in t.spec.profile.frames]
+        await self._special_all("zero", fw_zero)  # silent while it zeroes: no answer expected
+        for t in fw_zero:
+            t.reset_unwrap()
+        todo = list(self._order)
+        for _ in range(self.start_attempts):
+            answered = await self._special_all("enter", todo)
+            todo = [t for t in todo if t.motor_id not in answered]
+            if not todo:
+                break
+        self.started = True
+        if todo:
+            raise MotorFault(f"motors {[t.motor_id for t in todo]} did not answer 'enter' "
+                             f"after {self.start_attempts} attempts")
+        for t in to_zero:
+            if t not in fw_zero:
+                t.zero_here()
+        self._check_faults([t.motor_id for t in self._order])
+        return self.states
+
+    async def stop(self) -> None:
+        """Exit motor mode on every motor, even after errors. Raises the first BusError only
+        after trying them all."""
+        first: BusError | None = None
+        try:
+            await self._settle()
+        except BusError as exc:
+            first = exc
+        sent = []
+        for t in self._order:
+            try:
+                self._send(t.codec.encode_special(t.motor_id, "exit"), f"exit to {t.motor_id}", t)
+                sent.append(t)
+            except BusError as exc:
+                first = first or exc
+        try:
+            if sent:
+                delay_s = max(t.spec.profile.frames["exit"].delay_s for t in sent)
+                waiting = {t.motor_id for t in sent}
+                self._ensure_receiver()
+                await self._collect(waiting, self.clock.now_ns() + round(delay_s * 1e9))
+        except BusError as exc:
+            first = first or exc
+        self.started = False
+        if first is not None:
+            raise first
+
+    async def close(self) -> None:
+        """Stop the receiver and, if this object opened the CAN bus, shut it down."""
+        if self._notifier is not None:
+            self._notifier.stop(timeout=1.0)
+            self._notifier = None
+        if self._reader_fd >= 0:
+            with contextlib.suppress(Exception):
+                asyncio.get_running_loop().remove_reader(self._reader_fd)
+            self._reader_fd = -1
+        if self._owns_bus:
+            self.can_bus.shutdown()
+
+    async def __aenter__(self) -> Self:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        try:
+            await self.stop()
+        finally:
+            await self.close()

@@ -1,0 +1,216 @@
+"""Bit-field packing driven by a profile's :class:`~tiltd.motor.profiles.Layout`, and the codec base.
+
+Fields sit at bit offsets counted from the most significant bit of data byte 0; fixed-point
+fields clamp, then truncate or round as the profile says. Every failure is a CodecError.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Mapping
+
+from tiltd.errors import CodecError
+from tiltd.motor.codec.types import FirmwareCommand, Frame, MotorCommand, MotorReply
+from tiltd.motor.profiles import FieldSpec, FirmwareProfile, Layout
+
+
+def _encode_field(f: FieldSpec, x: float, rounding: str) -> int:
+    mask = (1 << f.bits) - 1
+    if f.kind == "const":
+        return f.value
+    if not isinstance(x, (int, float)) or not math.isfinite(x):
+        raise CodecError(f"field {f.name}: expected a finite number, got {x!r}")
+    if f.kind == "float32":
+        try:
+            return int.from_bytes(struct.pack(">f", x), "big")
+        except OverflowError as exc:
+            raise CodecError(f"field {f.name}: {x!r} does not fit a float32") from exc
+    if f.kind == "uint":
+        u = round((x - f.offset) / f.scale)
+        return min(max(u, 0), mask)
+    v = min(max(x / f.scale, f.min), f.max)
+    u_f = (v - f.min) * mask / (f.max - f.min)
+    u = int(u_f) if rounding == "truncate" else int(u_f + 0.5)
+    return min(max(u, 0), mask)
+
+
+def _decode_field(f: FieldSpec, u: int) -> float:
+    if f.kind == "fixed":
+        return (u * (f.max - f.min) / ((1 << f.bits) - 1) + f.min) * f.scale
+    if f.kind == "uint":
+        return u * f.scale + f.offset
+    if f.kind == "float32":
+        x: float = struct.unpack(">f", u.to_bytes(4, "big"))[0]
+        if not math.isfinite(x):
+            raise CodecError(f"field {f.name}: not a finite float32 ({x!r})")
+        return x
+    if u != f.value:
+        raise CodecError(f"field {f.name}: expected 0x{f.value:X}, got 0x{u:X}")
+    return float(u)
+
+
+class Packer:
+    """A layout compiled once for speed: pack and unpack in one pass, no attribute lookups.
+
+    Arithmetic is written exactly as in the reference firmware's float_to_uint/uint_to_float
+    (``(x - min) * mask / (max - min)``), so rounding at exact boundaries is reproducible.
+    """
+
+    __slots__ = ("_fields", "_truncate", "layout", "length")
+
+    def __init__(self, layout: Layout, rounding: str = "truncate") -> None:
+        self.layout = layout
+        self.length = layout.length
+        self._truncate = rounding == "truncate"
+        total = 8 * layout.length
+        self._fields = tuple(
+            (f, f.name, f.kind, total - f.bit - f.bits, (1 << f.bits) - 1,
+             f.bits // 8 if f.byte_order == "little" else 0, f.min, f.max, f.max - f.min,
+             f.scale, f.offset)
+            for f in layout.fields)
+
+    def pack(self, values: Mapping[str, float]) -> bytes:
+        """Pack named physical values into bytes (missing fields are 0). Raises CodecError."""
+        n = 0
+        get = values.get
+        for f, name, kind, shift, mask, little, lo, hi, span, scale, offset in self._fields:
+            if kind == "fixed":
+                x = get(name, 0.0)
+                if not isinstance(x, (int, float)) or not math.isfinite(x):
+                    raise CodecError(f"field {name}: expected a finite number, got {x!r}")
+                v = x / scale if scale != 1.0 else x
+                v = lo if v < lo else min(v, hi)
+                u_f = (v - lo) * mask / span
+                u = int(u_f) if self._truncate else int(u_f + 0.5)
+                u = min(u, mask)
+            else:
+                u = _encode_field(f, get(name, 0.0), "round")
+            if little:
+                u = int.from_bytes(u.to_bytes(little, "big"), "little")
+            n |= u << shift
+        return n.to_bytes(self.length, "big")
+
+    def unpack(self, data: bytes) -> dict[str, float]:
+        """Unpack bytes into named physical values; the length must match exactly."""
+        if len(data) != self.length:
+            raise CodecError(f"expected {self.length} data bytes, got {len(data)}")
+        n = int.from_bytes(data, "big")
+        out: dict[str, float] = {}
+        for f, name, kind, shift, mask, little, lo, _hi, span, scale, _off in self._fields:
+            u = (n >> shift) & mask
+            if little:
+                u = int.from_bytes(u.to_bytes(little, "big"), "little")
+            if kind == "fixed":
+                x = u * span / mask + lo
+                out[name] = x * scale if scale != 1.0 else x
+            else:
+                out[name] = _decode_field(f, u)
+        return out
+
+
+def pack(layout: Layout, values: Mapping[str, float], rounding: str) -> bytes:
+    """Pack named physical values into the layout's bytes (missing fields are 0)."""
+    return Packer(layout, rounding).pack(values)
+
+
+def unpack(layout: Layout, data: bytes) -> dict[str, float]:
+    """Unpack bytes into named physical values; the length must match exactly."""
+    return Packer(layout).unpack(data)
+
+
+class MotorCodec:
+    """Encode and decode every frame of one profile, host side and firmware side."""
+
+    def __init__(self, profile: FirmwareProfile) -> None:
+        self.profile = profile
+        self._cmd = Packer(profile.command_layout, profile.rounding)
+        self._reply = Packer(profile.reply, profile.rounding)
+        self._specials = {f.data: name for name, f in profile.frames.items()}
+
+    # ---- host side -----------------------------------------------------------------------
+    def _check_id(self, motor_id: int) -> None:
+        ids = self.profile.ids
+        limit = (1 << 29) - 1 if ids.extended else 0x7FF
+        if not isinstance(motor_id, int) or not 0 <= ids.command_id(motor_id) <= limit \
+                or motor_id < 0 or motor_id > 0xFF:
+            raise CodecError(f"motor id {motor_id!r} out of range for {self.profile.name}")
+
+    def encode_command(self, motor_id: int, cmd: MotorCommand) -> Frame:
+        raise NotImplementedError
+
+    def encode_torque(self, motor_id: int, tau_nm: float, duration_s: float | None = None
+                      ) -> Frame:
+        """A pure-torque command (kp = kd = 0); ``duration_s`` only where the protocol has it."""
+        return self.encode_command(motor_id, MotorCommand(t_ff_nm=tau_nm))
+
+    def encode_special(self, motor_id: int, name: str) -> Frame:
+        """A special frame by name: ``enter``, ``exit`` or ``zero``."""
+        self._check_id(motor_id)
+        frame = self.profile.frames.get(name)
+        if frame is None:
+            raise CodecError(f"profile {self.profile.name} has no {name!r} frame")
+        return Frame(self.profile.ids.command_id(motor_id), frame.data)
+
+    def reply_motor_id(self, frame: Frame) -> int | None:
+        """The motor a frame is a reply from, or None if it is no reply of this profile."""
+        ids = self.profile.ids
+        if ids.reply_adds_motor_id:
+            m = frame.arbitration_id - ids.reply_base
+            return m if 0 <= m <= 0xFF else None
+        if frame.arbitration_id != ids.reply_base or not frame.data:
+            return None
+        f = self.profile.reply.field("motor_id")
+        assert f is not None  # validated by the loader
+        return (int.from_bytes(frame.data, "big") >> (8 * len(frame.data) - f.bit - f.bits)) \
+            & ((1 << f.bits) - 1) if 8 * len(frame.data) >= f.bit + f.bits else None
+
+    def decode_reply(self, frame: Frame) -> MotorReply:
+        """Decode a status reply. Raises CodecError on a wrong id, length or value."""
+        motor_id = self.reply_motor_id(frame)
+        if motor_id is None:
+            raise CodecError(f"id 0x{frame.arbitration_id:03X} is no reply of "
+                             f"{self.profile.name}")
+        v = self._reply.unpack(frame.data)
+        if "motor_id" in v and int(v["motor_id"]) != motor_id:
+            raise CodecError(f"reply on id of motor {motor_id} names motor {int(v['motor_id'])}")
+        temp = v.get("temperature_c")
+        err = v.get("error_code")
+        volt = v.get("voltage_v")
+        op = v.get("opcode")
+        return MotorReply(motor_id, v["p_rad"], v["v_rad_s"], v["tau_nm"], temp,
+                          None if err is None else int(err), volt,
+                          None if op is None else int(op))
+
+    # ---- firmware side (the simulator) ---------------------------------------------------
+    def command_motor_id(self, frame: Frame) -> int | None:
+        """The motor a command frame is addressed to, or None if it is none of this profile's."""
+        m = frame.arbitration_id - self.profile.ids.command_base
+        return m if 0 <= m <= 0xFF else None
+
+    def decode_command(self, frame: Frame) -> FirmwareCommand:
+        """Decode a command frame as the firmware would. Raises CodecError if malformed."""
+        motor_id = self.command_motor_id(frame)
+        if motor_id is None:
+            raise CodecError(f"id 0x{frame.arbitration_id:03X} is no command id")
+        special = self._specials.get(bytes(frame.data))
+        if special is not None:
+            return FirmwareCommand(motor_id, special, opcode=frame.data[0])
+        v = self._cmd.unpack(frame.data)
+        cmd = MotorCommand(v.get("p_rad", 0.0), v.get("v_rad_s", 0.0), v.get("kp", 0.0),
+                           v.get("kd", 0.0), v.get("t_ff_nm", 0.0))
+        op = v.get("opcode")
+        return FirmwareCommand(motor_id, "command", cmd, v.get("duration_s"),
+                               None if op is None else int(op))
+
+    def encode_reply(self, motor_id: int, reply: MotorReply, opcode: int = 0) -> Frame:
+        """Encode a status reply as the firmware would (values clamped to the ranges)."""
+        self._check_id(motor_id)
+        values: dict[str, float] = {
+            "motor_id": motor_id, "p_rad": reply.p_rad, "v_rad_s": reply.v_rad_s,
+            "tau_nm": reply.tau_nm, "temperature_c": reply.temperature_c or 0.0,
+            "error_code": reply.error_code or 0, "voltage_v": reply.voltage_v or 0.0,
+            "opcode": opcode, "reserved": 0,
+        }
+        data = self._reply.pack(values)
+        return Frame(self.profile.ids.reply_id(motor_id), data)

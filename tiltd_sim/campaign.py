@@ -1,0 +1,233 @@
+"""Direct lockstep pick harness and randomized campaigns (no CAN, no event loop).
+
+``run_pick`` closes the loop controller -> local MIT-law emulation -> MuJoCo plant at 1 kHz on
+virtual time: the controller sees encoder-side samples only (quantized angle, speed, the torque
+the motor applied), ground truth is kept beside it for the summary. ``run_campaign`` repeats it
+with friction and mass randomized by +-20 % and placement by +-5 mm, one seed per trial so any
+trial reruns alone. The daemon path (real bus, emulated firmware) uses the same plant.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from tiltd.control import scoop
+from tiltd.control.controller import PickController
+from tiltd.control.phases import PickParams
+from tiltd.control.types import ControllerInputs, MotorSample
+from tiltd.mechanics.force_closure import Friction
+from tiltd.mechanics.modes import classify
+from tiltd.model.objects import ObjectProfile
+from tiltd.model.robot import RobotDescription
+from tiltd.model.scenario import Scenario, resolve_object
+from tiltd.motor.codec.types import MotorCommand
+from tiltd_sim.observer import EotTruth
+from tiltd_sim.plant import PalmPlant
+
+PEAK_TORQUE_NM = 18.0
+ENCODER_RAD = 2 * math.pi / (2 ** 14 * 6.0)   # 14-bit rotor encoder behind a 6:1 gear
+
+
+def mit_torque(cmd: MotorCommand, q: float, dq: float, limit_nm: float = PEAK_TORQUE_NM) -> float:
+    """The MIT impedance law the firmware runs: kp(p - q) + kd(v - dq) + t_ff, clipped."""
+    tau = cmd.kp * (cmd.p_rad - q) + cmd.kd * (cmd.v_rad_s - dq) + cmd.t_ff_nm
+    return min(limit_nm, max(-limit_nm, tau))
+
+
+@dataclass(frozen=True, slots=True)
+class Randomization:
+    """Per-trial perturbations (fractions and metres)."""
+
+    friction: float = 0.0
+    mass: float = 0.0
+    placement_m: float = 0.0
+
+
+# issue 5's campaign draws: friction +-20 %, mass +-20 %, object placement up to 5 mm
+CAMPAIGN_SPREAD = Randomization(friction=0.2, mass=0.2, placement_m=0.005)
+
+
+def randomize(scenario: Scenario, obj: Any, seed: int, spread: Randomization
+              ) -> tuple[Scenario, dict[str, float]]:
+    """The scenario with this seed's draw of friction, mass and placement."""
+    rng = np.random.default_rng(seed)
+    f_s, f_p, f_m = (1.0 + spread.friction * rng.uniform(-1, 1),
+                     1.0 + spread.friction * rng.uniform(-1, 1),
+                     1.0 + spread.mass * rng.uniform(-1, 1))
+    dx = spread.placement_m * rng.uniform(0.0, 1.0)
+    draw = {"mu_support": obj.mu_support * f_s, "mu_palm": obj.mu_palm * f_p,
+            "mass_kg": obj.mass_kg * f_m, "placement_m": scenario.placement_m + dx}
+    return replace(scenario, **draw), draw
+
+
+def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | None = None,
+             *, obj: Any = None, max_s: float = 30.0, hold_s: float = 1.0,
+             on_tick: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """One autonomous pick in lockstep. Returns the summary (success, phase times, torques,
+    end-of-tilt detection time against ground truth, events)."""
+    params = params or PickParams()
+    obj = resolve_object(scenario, obj)
+    plant = PalmPlant(robot, scenario, obj)
+    ctl = PickController(robot, obj, scenario.support_angle_rad, params)
+    home = ctl.home_q()
+    plant.set_motor_angles((float(home[0]), float(home[1])))
+    ids = (ctl.crank_id, ctl.palm_id)
+    st = ctl.initial_state(0, (float(home[0]), float(home[1])))
+    tau = {i: 0.0 for i in ids}
+    dt_ns = 1_000_000
+    events: list[dict[str, Any]] = []
+    phase_t: dict[str, float] = {}
+    truth_at_phase: dict[str, dict[str, Any]] = {}   # ground truth as each phase began
+    eot = EotTruth(ctl.theta_target, ctl.p.eot_delta_m, ctl.p.eot_theta_margin_rad,
+                   ends_early=ctl.p.ends_early)
+    truth_at_eot: dict[str, float] = {}
+    toggles_eot: dict[str, float] = {}
+    max_tau = {i: 0.0 for i in ids}
+    max_tau_tilt = {i: 0.0 for i in ids}
+    tilt_ticks = 0
+    hold_since = -1
+    wall0 = time.perf_counter()
+    command: str | None = "pick"
+    t_ns = 0
+    for k in range(int(max_s * 1000)):
+        t_ns = k * dt_ns
+        samples = {}
+        for i in ids:
+            q, dq = plant.joint_state(i)
+            samples[i] = MotorSample(round(q / ENCODER_RAD) * ENCODER_RAD, dq, tau[i])
+        st, out = ctl.step(st, ControllerInputs(t_ns, samples, command))
+        command = None
+        if st.eot_t_ns == t_ns:
+            tr_eot = plant.truth()
+            truth_at_eot = {"theta_rad": tr_eot["theta_rad"], "delta_m": tr_eot["delta_m"],
+                            "force_c_n": tr_eot["force_c_n"]}
+            toggles_eot = plant.contact_toggles()
+        for e in out.events:
+            events.append(e.to_dict())
+            if e.kind == "transition" and e.to_phase not in phase_t:
+                phase_t[e.to_phase] = t_ns / 1e9
+                tr_ph = plant.truth()
+                truth_at_phase[e.to_phase] = {
+                    "theta_rad": tr_ph["theta_rad"], "on_palm": bool(tr_ph["on_palm"]),
+                    "object_com_z_m": float(tr_ph["object_com_m"][1]),
+                    "force_a_n": tr_ph["force_a_n"], "force_c_n": tr_ph["force_c_n"]}
+        for i in ids:
+            q, dq = plant.joint_state(i)
+            tau[i] = mit_torque(out.commands[i], q, dq)
+            if out.phase in ("slam", "tilt", "tuck", "lift", "hold"):
+                max_tau[i] = max(max_tau[i], abs(tau[i]))
+            if out.phase == "tilt":
+                max_tau_tilt[i] = max(max_tau_tilt[i], abs(tau[i]))
+        plant.step(tau, 0.001)
+        if out.phase == "tilt":
+            tilt_ticks += 1
+        if "tilt" in phase_t and eot.needs_truth:
+            # the truth's end of tilt by the controller's own rule (its params carry the
+            # robot's tuning); detected first: extrapolated (tiltd_sim.observer.EotTruth)
+            eot.update(t_ns, plant.truth() if st.eot_t_ns < 0 else None, True, st.eot_t_ns)
+        if on_tick is not None:
+            on_tick(t_ns, {"phase": out.phase, "theta": out.theta_rad, "delta": out.delta_m,
+                           "q": [samples[i].q_rad for i in ids], "tau": [tau[i] for i in ids]})
+        if out.phase == "hold" and hold_since < 0:
+            hold_since = t_ns
+        if out.phase in ("stopped", "estop", "idle") and k > 10:
+            break
+        if hold_since >= 0 and t_ns - hold_since >= int(hold_s * 1e9):
+            break
+    tr = plant.truth()
+    lifted = bool(st.phase == "hold" and tr["force_a_n"] == 0.0 and tr["force_b_n"] == 0.0
+                  and tr["on_palm"] and tr["object_com_m"][1] > 0.06)
+    truth_eot_ns = eot.t_ns
+    eot_err_ms = ((st.eot_t_ns - truth_eot_ns) / 1e6
+                  if st.eot_t_ns >= 0 and truth_eot_ns >= 0 else float("nan"))
+    return {
+        "success": lifted, "final_phase": st.phase, "mode": params.mode,
+        "object": obj.name, "support_angle_deg": math.degrees(scenario.support_angle_rad),
+        "phase_start_s": phase_t, "truth_at_phase_start": truth_at_phase, "sim_s": t_ns / 1e9,
+        "wall_s": time.perf_counter() - wall0,
+        "max_torque_nm": {str(i): max_tau[i] for i in ids},
+        "max_torque_tilt_nm": {str(i): max_tau_tilt[i] for i in ids},
+        "eot_detected_s": st.eot_t_ns / 1e9 if st.eot_t_ns >= 0 else None,
+        "eot_truth_s": truth_eot_ns / 1e9 if truth_eot_ns >= 0 else None,
+        "eot_error_ms": eot_err_ms, "eot_reason": st.eot_reason,
+        "tilt_updates": tilt_ticks, "truth_at_eot": truth_at_eot,
+        "theta_target_deg": math.degrees(ctl.theta_target), "theta_end_deg": math.degrees(st.tilt_end[0]),
+        "truth": {k: (v if not isinstance(v, np.ndarray) else v.tolist())
+                  for k, v in tr.items()},
+        "contact_toggles_per_s": plant.contact_toggles(),
+        "contact_toggles_to_eot_per_s": toggles_eot, "events": events,
+    }
+
+
+def initial_tilt_mode(obj: Any, support_angle_rad: float, delta_m: float) -> dict[str, object]:
+    """The planner's initial tilting mode (paper, Sec. Mechanics) of the upright object with
+    the palm ``delta_m`` up its side, catalogue frictions: which way it can start to tilt and
+    whether quasi-statically it can (``tiltd.mechanics.modes.classify``; ``palm_force_n``
+    None: no palm force starts a three-contact tilt); {} for an object that is not a
+    catalogue profile."""
+    if not isinstance(obj, ObjectProfile):
+        return {}
+    fr = Friction(obj.mu_support, obj.mu_support, obj.mu_palm)
+    out = classify(obj, support_angle_rad, fr, delta_m).to_dict()
+    # strict JSON: no palm force balances gravity -> null
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in out.items()}
+
+
+def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams, trials: int,
+                 seed: int, spread: Randomization | None = None, obj: Any = None,
+                 progress: Callable[[int, dict[str, Any]], None] | None = None
+                 ) -> dict[str, Any]:
+    """``trials`` randomized picks; trial i uses seed ``seed + i`` (rerun one alone with
+    ``--trials 1 --seed <that seed>``). Returns the aggregate and one record per trial."""
+    spread = spread or CAMPAIGN_SPREAD
+    base_obj = resolve_object(scenario, obj)
+    records = []
+    for i in range(trials):
+        s = seed + i
+        sc, draw = randomize(scenario, base_obj, s, spread)
+        r = run_pick(robot, sc, params, obj=obj)
+        th_eot = r["truth_at_eot"].get("theta_rad", float("nan"))
+        tilted = bool(r["eot_reason"] and not math.isnan(th_eot)
+                      and th_eot > 0.9 * math.radians(r["theta_target_deg"]))
+        rec = {"trial": i, "seed": s, "draw": draw, "success": r["success"],
+               "tilt_success": tilted, "final_phase": r["final_phase"],
+               "eot_reason": r["eot_reason"], "eot_error_ms": r["eot_error_ms"],
+               "max_torque_nm": r["max_torque_nm"],
+               "max_torque_tilt_nm": r["max_torque_tilt_nm"], "tilt_updates": r["tilt_updates"],
+               "theta_at_eot_deg": None if math.isnan(th_eot) else math.degrees(th_eot),
+               "last_event": r["events"][-1]["reason"] if r["events"] else ""}
+        records.append(rec)
+        if progress is not None:
+            progress(i, rec)
+    ids = sorted(records[0]["max_torque_nm"]) if records else []
+    def stat(key: str, m: str) -> dict[str, float]:
+        v = [r[key][m] for r in records]
+        return {"mean": float(np.mean(v)), "sd": float(np.std(v))}
+
+    torque = {m: stat("max_torque_nm", m) for m in ids}
+    torque_tilt = {m: stat("max_torque_tilt_nm", m) for m in ids}
+    errs = np.array([abs(r["eot_error_ms"]) for r in records
+                     if not math.isnan(r["eot_error_ms"])])
+    return {
+        "object": base_obj.name, "mode": params.mode,
+        "initial_tilt_mode": initial_tilt_mode(
+            base_obj, scenario.support_angle_rad,
+            scoop.apply_tuning(params, robot, base_obj.name).delta0_m),
+        "support_angle_deg": math.degrees(scenario.support_angle_rad), "seed": seed,
+        "trials": trials, "successes": sum(r["success"] for r in records),
+        "tilt_successes": sum(r["tilt_success"] for r in records),
+        "max_torque_nm": torque, "max_torque_tilt_nm": torque_tilt,
+        "tilt_updates": {"mean": float(np.mean([r["tilt_updates"] for r in records])),
+                         "sd": float(np.std([r["tilt_updates"] for r in records]))},
+        "eot_error_ms": {"p50": float(np.percentile(errs, 50)) if len(errs) else None,
+                         "p95": float(np.percentile(errs, 95)) if len(errs) else None,
+                         "within_50ms": int(np.sum(errs <= 50.0)), "measured": len(errs)},
+        "records": records,
+    }

@@ -1,0 +1,230 @@
+"""The physics plant: MuJoCo palm, linkage and object, driven by torques at the motor shafts.
+
+``PalmPlant`` implements the ``Load`` protocol the emulated firmware drives
+(``step(tau_nm, dt_s)``, ``joint_state(motor_id)``, ``motor_ids``): torques go to the two motor
+hinges; encoders read the hinges. Rotor inertia is joint armature, gear losses are damping and
+frictionloss (from the firmware profile's mechanics). ``truth()`` gives ground truth (object
+pose, theta, delta, contact forces, outcome) for tests and logs only. ``contact_toggles()``
+is the scene health check: contact on/off changes per second per support (chatter shows as
+dozens a second).
+
+The scenario (object, support angle, overrides) comes from :mod:`tiltd.model.scenario`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from tiltd.control.geometry import ObjectLike, SceneGeometry
+from tiltd.model.kinematics import Kinematics
+from tiltd.model.robot import RobotDescription
+from tiltd.model.scenario import Scenario, load_scenario, resolve_object
+from tiltd_sim.scene import MotorMechanics, build_mjcf
+
+
+class PalmPlant:
+    """MuJoCo palm + object; a ``Load`` for the emulated motors."""
+
+    def __init__(self, robot: RobotDescription, scenario: Scenario,
+                 obj: ObjectLike | None = None,
+                 mechanics: Mapping[int, MotorMechanics] | None = None,
+                 q0: tuple[float, float] = (0.0, 0.0)) -> None:
+        self.robot = robot
+        self.kin = Kinematics(robot)
+        self.scenario = scenario
+        self.obj = resolve_object(scenario, obj)
+        self.geom = SceneGeometry(self.obj, scenario.support_angle_rad,
+                                  wall_gap_m=scenario.placement_m)
+        self.motor_ids = self.kin.ids
+        mech = mechanics or {}
+        m = (mech.get(self.kin.ids[0], MotorMechanics()), mech.get(self.kin.ids[1],
+                                                                    MotorMechanics()))
+        x0 = self.geom.pose(0.0).ax_m
+        self.xml = build_mjcf(self.kin, self.obj, support_angle_rad=scenario.support_angle_rad,
+                              object_x_m=x0, mu_support=self.obj.mu_support,
+                              mu_palm=self.obj.mu_palm, mass_kg=self.obj.mass_kg, mech=m,
+                              timestep_s=scenario.timestep_s)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        self.dt = float(self.model.opt.timestep)
+        jid = lambda n: int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, n))
+        self._qadr = {self.kin.ids[0]: int(self.model.jnt_qposadr[jid("m1")]),
+                      self.kin.ids[1]: int(self.model.jnt_qposadr[jid("m2")])}
+        self._vadr = {self.kin.ids[0]: int(self.model.jnt_dofadr[jid("m1")]),
+                      self.kin.ids[1]: int(self.model.jnt_dofadr[jid("m2")])}
+        self._act = {self.kin.ids[0]: 0, self.kin.ids[1]: 1}
+        self._obj_adr = [int(self.model.jnt_qposadr[jid(n)]) for n in ("obj_x", "obj_z", "obj_th")]
+        gid = lambda n: int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n))
+        self._g_obj, self._g_floor, self._g_wall = gid("object"), gid("floor"), gid("wall")
+        self._x0 = x0
+        # (geom1, geom2) -> the object's support code (0 A floor, 1 B wall, 2 C palm, 3 none)
+        ng = self.model.ngeom
+        self._support_lut = np.full((ng, ng), 3, dtype=np.intp)
+        for other in range(ng):
+            code = 0 if other == self._g_floor else 1 if other == self._g_wall else 2
+            self._support_lut[self._g_obj, other] = self._support_lut[other, self._g_obj] = code
+        if self.model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
+            raise ValueError("the palm plant reads contact forces for elliptic cones "
+                             "(tiltd_sim/scene.py's option)")
+        self._palm_body = int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "palm"))
+        self.t_s = 0.0
+        self._state = {"A": False, "B": False, "C": False}
+        self._toggles = {"A": 0, "B": 0, "C": 0}
+        self._steps = 0
+        if q0 != (0.0, 0.0):
+            self.set_motor_angles(q0)
+        mujoco.mj_forward(self.model, self.data)
+
+    # --- Load protocol -----------------------------------------------------------------------
+    def step(self, tau_nm: Mapping[int, float], dt_s: float) -> None:
+        """Apply output-shaft torques for ``dt_s`` (whole physics steps)."""
+        for mid, tau in tau_nm.items():
+            self.data.ctrl[self._act[mid]] = float(tau)
+        n = max(1, round(dt_s / self.dt))
+        for _ in range(n):
+            mujoco.mj_step(self.model, self.data)
+            self._steps += 1
+            self._track_contacts()
+        self.t_s += n * self.dt
+
+    def joint_state(self, motor_id: int) -> tuple[float, float]:
+        return (float(self.data.qpos[self._qadr[motor_id]]),
+                float(self.data.qvel[self._vadr[motor_id]]))
+
+    # --- set-up --------------------------------------------------------------------------------
+    def set_motor_angles(self, q: tuple[float, float]) -> None:
+        """Place the linkage at motor angles ``q`` (before a run; solves the loop joints)."""
+        for mid, qi in zip(self.kin.ids, q):
+            self.data.qpos[self._qadr[mid]] = qi
+        # close the loop: passive joints follow from the parallelogram
+        a1, a2 = self.kin.crank_angles(q)
+        a1_0, a2_0 = self.kin.crank_angles((0.0, 0.0))
+        jp = lambda n: int(self.model.jnt_qposadr[
+            mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, n)])
+        self.data.qpos[jp("pin")] = (a2 - a2_0) - (a1 - a1_0)
+        self.data.qpos[jp("kjoint")] = (a1 - a1_0) - (a2 - a2_0)
+        self.data.qpos[jp("kjoint2")] = (a1 - a1_0) - (a2 - a2_0)
+        mujoco.mj_forward(self.model, self.data)
+
+    # --- ground truth --------------------------------------------------------------------------
+    def object_pose(self) -> tuple[float, float, float]:
+        """(x of corner A, z of corner A, theta) of the object."""
+        q = self.data.qpos
+        return (self._x0 + float(q[self._obj_adr[0]]), float(q[self._obj_adr[1]]),
+                float(q[self._obj_adr[2]]))
+
+    def palm_centre(self) -> np.ndarray:
+        """The palm arc's centre (palm frame origin) in the scene, from the simulation."""
+        x = self.data.xpos[self._palm_body]
+        return np.array([float(x[0]), float(x[2])])
+
+    def palm_pose(self) -> tuple[float, float, float]:
+        """(x, z, phi) of the palm frame from the simulation (compare with FK)."""
+        x = self.data.xpos[self._palm_body]
+        r = self.data.xmat[self._palm_body].reshape(3, 3)
+        return float(x[0]), float(x[2]), math.atan2(float(r[2, 0]), float(r[0, 0]))
+
+    def _contacts(self) -> dict[str, tuple[float, np.ndarray | None]]:
+        """Normal force and position of the object's contacts with floor (A), wall (B), palm (C).
+
+        Per support: the sum of the normal forces and the position of the contact whose force
+        first exceeds the sum so far (summed in contact order, as ``mj_contactForce`` in a loop
+        would give them).
+        """
+        out: dict[str, tuple[float, np.ndarray | None]] = {"A": (0.0, None), "B": (0.0, None),
+                                                           "C": (0.0, None)}
+        found = self._object_forces()
+        if found is None:
+            return out
+        key, fn = found
+        pos = self.data.contact.pos
+        names = ("A", "B", "C")
+        for i, (k, f) in enumerate(zip(key.tolist(), fn.tolist())):
+            if k == 3:
+                continue
+            prev, p = out[names[k]]
+            if f > prev:
+                p = np.array([pos[i, 0], pos[i, 2]])
+            out[names[k]] = (prev + f, p)
+        return out
+
+    def _object_forces(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Per contact: the support it is (0 A floor, 1 B wall, 2 C palm, 3 not the object's)
+        and its normal force magnitude; None without contacts. Vectorized over
+        ``data.contact``: with the scene's elliptic cones the normal force is
+        ``efc_force[efc_address]``, the first component ``mj_contactForce`` returns."""
+        d = self.data
+        if d.ncon == 0:
+            return None
+        con = d.contact
+        key = self._support_lut[con.geom[:, 0], con.geom[:, 1]]
+        adr = con.efc_address
+        fn = np.abs(d.efc_force[adr])
+        if adr.min() < 0:  # excluded contacts have no constraint rows: no force
+            fn[adr < 0] = 0.0
+        return key, fn
+
+    def _track_contacts(self) -> None:
+        found = self._object_forces()
+        # bincount adds in contact order: the same sums as _contacts
+        sums = (np.bincount(found[0], weights=found[1], minlength=4).tolist()
+                if found is not None else [0.0, 0.0, 0.0])
+        for k, total in zip(("A", "B", "C"), sums):
+            on = total > 0.05
+            if on != self._state[k]:
+                self._toggles[k] += 1
+                self._state[k] = on
+
+    def contact_toggles(self) -> dict[str, float]:
+        """Contact on/off changes per second of simulated time, per support (A, B, C)."""
+        t = max(self._steps * self.dt, 1e-9)
+        return {k: v / t for k, v in self._toggles.items()}
+
+    def truth(self) -> dict[str, Any]:
+        """Ground truth for tests and logs (never for the controller)."""
+        ax, az, th = self.object_pose()
+        cons = self._contacts()
+        d, t, _ = self.geom.side_frame(th)
+        # the side frame assumes A on the table touching the wall; use the real pose instead
+        c, s = math.cos(th), math.sin(th)
+        d = np.array([ax + c * self.obj.bottom_m, az + s * self.obj.bottom_m])
+        fc, _ = cons["C"]
+        # delta: where the side is tangent to the palm's arc, from the true palm pose
+        pc = self.palm_centre()
+        delta = float((pc - d) @ t) if fc > 0.0 else float("nan")
+        com_b = np.array(self.obj.com_m)
+        com = np.array([ax + c * com_b[0] - s * com_b[1], az + s * com_b[0] + c * com_b[1]])
+        return {
+            "t_s": self.t_s, "theta_rad": th, "delta_m": delta,
+            "object_m": [ax, az], "object_com_m": com.tolist(),
+            "force_a_n": cons["A"][0], "force_b_n": cons["B"][0], "force_c_n": fc,
+            "on_table": cons["A"][0] > 0.0, "on_wall": cons["B"][0] > 0.0,
+            "on_palm": fc > 0.0,
+            "q_rad": [self.joint_state(m)[0] for m in self.motor_ids],
+        }
+
+
+def plant_from_config(cfg: Any) -> PalmPlant:
+    """The palm plant for a deployment config (``tiltd.config.DaemonConfig``): robot from
+    ``robot.description``, scenario from ``sim.scenario``, rotor inertia and gear losses from
+    each motor's firmware profile; the linkage starts at the pick's home pose."""
+    from tiltd.control.controller import PickController
+    from tiltd.model.robot import load_robot
+    from tiltd.motor.profiles import load_profile
+
+    robot = load_robot(cfg.robot.description)
+    scenario = load_scenario(cfg.sim.scenario)
+    mech: dict[int, MotorMechanics] = {}
+    for m in cfg.motors:
+        pm = load_profile(m.profile).mechanics
+        mech[int(m.id)] = MotorMechanics(pm.rotor_inertia_kg_m2, pm.gear_ratio,
+                                         pm.viscous_nm_s_rad, pm.coulomb_nm)
+    obj = resolve_object(scenario)
+    home = PickController(robot, obj, scenario.support_angle_rad).home_q()
+    return PalmPlant(robot, scenario, obj, mech, q0=(float(home[0]), float(home[1])))
+
