@@ -32,41 +32,16 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 from tiltd import names
 from tiltd.errors import RecordError
+from tiltd.record.controllers import ReplayController
 from tiltd.record.reader import LogContents, LoggedMessage, read_log, stream_log
 from tiltd.record.writer import encode_message
 
 # Loop modes in which the daemon logs its own outputs instead of the controller's.
 OVERRIDDEN_MODES = frozenset({"protective_stop"})
-
-
-class ReplayController(Protocol):
-    """What replay needs from a controller."""
-
-    def step(self, state: Any, inputs: Any) -> tuple[Any, Any]: ...
-    def state_from_dict(self, d: Mapping[str, Any]) -> Any: ...
-    def inputs_from_dict(self, d: Mapping[str, Any]) -> Any: ...
-
-
-@dataclass(frozen=True, slots=True)
-class DataclassController:
-    """Adapts a pure step function and dataclasses with ``from_dict`` to ``ReplayController``."""
-
-    step_fn: Callable[[Any, Any], tuple[Any, Any]]
-    state_cls: Any
-    inputs_cls: Any
-
-    def step(self, state: Any, inputs: Any) -> tuple[Any, Any]:
-        return self.step_fn(state, inputs)
-
-    def state_from_dict(self, d: Mapping[str, Any]) -> Any:
-        return self.state_cls.from_dict(d)
-
-    def inputs_from_dict(self, d: Mapping[str, Any]) -> Any:
-        return self.inputs_cls.from_dict(d)
 
 
 @dataclass(frozen=True, slots=True)

@@ -338,7 +338,7 @@ def plugin_replay_controller(config: Mapping[str, Any]) -> Any:
     import types
     import typing
 
-    from tiltd.record.replay import DataclassController
+    from tiltd.record.controllers import DataclassController
 
     stand_in = types.SimpleNamespace(cfg=config_from_dict(config), controller=None,
                                      run_info=None)
@@ -358,7 +358,7 @@ def _replay_in_mode(config: Mapping[str, Any], mode: str) -> Any:
     from dataclasses import replace
 
     from tiltd.control.controller import PickController
-    from tiltd.record.replay import DataclassController
+    from tiltd.record.controllers import DataclassController
 
     rc = plugin_replay_controller(config)
     wrapper = rc.step_fn.__self__
