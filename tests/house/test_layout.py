@@ -130,7 +130,7 @@ def test_the_daemon_runs_without_mujoco_and_matplotlib() -> None:
         "assert 'mujoco' not in [m for m in sys.modules if sys.modules[m] is not None]\n"
         "print('ok')\n"
     )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=60, cwd=ROOT)
+    res = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True,
+                         text=True, timeout=60, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     assert "usage: tiltd run" in res.stdout and res.stdout.rstrip().endswith("ok")
