@@ -10,12 +10,14 @@ from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-SOURCES = ("tiltd", "tiltd_sim")
+SOURCES = ("tiltd", "sim")        # sim/ installs as tiltd_sim
 
 
 def _module_name(path: Path) -> str:
     rel = path.relative_to(ROOT).with_suffix("")
     parts = list(rel.parts)
+    if parts[0] == "sim":
+        parts[0] = "tiltd_sim"
     if parts[-1] == "__init__":
         parts.pop()
     return ".".join(parts)

@@ -23,7 +23,7 @@ def test_wheel_ships_profiles(tmp_path: Path) -> None:
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(ROOT / name, src / name)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info", "build")
-    for d in ("tiltd", "tiltd_sim", "firmware_profiles"):
+    for d in ("tiltd", "sim", "firmware_profiles"):
         shutil.copytree(ROOT / d, src / d, ignore=ignore)
     dist = tmp_path / "dist"
     subprocess.run([sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir",

@@ -70,7 +70,7 @@ class PalmPlant:
             self._support_lut[self._g_obj, other] = self._support_lut[other, self._g_obj] = code
         if self.model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
             raise ValueError("the palm plant reads contact forces for elliptic cones "
-                             "(tiltd_sim/scene.py's option)")
+                             "(sim/scene.py's option)")
         self._palm_body = int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "palm"))
         self.t_s = 0.0
         self._state = {"A": False, "B": False, "C": False}
