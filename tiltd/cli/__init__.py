@@ -1,10 +1,11 @@
-"""tiltd: real-time control daemon for a two-DOF palm that picks objects by tilting them.
+"""The ``tiltd`` command: one argparse parser over library code.
 
-The ``tiltd`` command is one argparse parser over library code. Each module of this package
-adds the subcommands of one part (``register(subparsers, sim)``, where ``sim`` is the one
-``tiltd sim`` group); a handler returns the process exit code. Modules import what their
-commands need inside the handlers, so ``tiltd --help`` and ``tiltd run --help`` need neither
-the simulator nor plotting.
+Each module of this package adds the subcommands of one part (``register(subparsers, sim)``,
+where ``sim`` is the one ``tiltd sim`` group); a handler returns the process exit code.
+Modules import what their commands need inside the handlers, so ``tiltd --help`` and
+``tiltd run --help`` need neither the simulator nor plotting. :func:`run_parser` is the CLI
+boundary: it turns the errors a user can cause into a message and an exit code
+(conventions in :mod:`tiltd.cli.common` and docs/cli.md).
 """
 
 from __future__ import annotations
@@ -14,14 +15,34 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from tiltd.cli.common import EXIT_FAILED, EXIT_USAGE, UsageError
 from tiltd.errors import TiltdError
+
+DESCRIPTION = (
+    "tiltd controls a two-motor robotic palm that picks large objects by tilting them "
+    "against a support. `tiltd run` is the daemon (on the robot, or on the simulator); "
+    "`tiltd demo` runs one simulated pick; `tiltd teleop` drives the palm by hand. "
+    "Exit codes: 0 success, 1 the job failed, 2 usage error.")
+
+
+def package_version() -> str:
+    """The installed package's version (``tiltd --version``)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("tiltd")
+    except PackageNotFoundError:     # running from a source tree that is not installed
+        return "unknown"
 
 
 def build_parser() -> argparse.ArgumentParser:
     from tiltd.cli import daemon, demo, motor, pick, plan, record, teleop
 
-    parser = argparse.ArgumentParser(prog="tiltd", description=__doc__.splitlines()[0])
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    parser = argparse.ArgumentParser(prog="tiltd", description=DESCRIPTION)
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="more log output (-v info, -vv debug)")
+    parser.add_argument("--version", action="version",
+                        version=f"tiltd {package_version()}", help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sim_parser = sub.add_parser("sim", help="simulator commands (needs tiltd[sim])")
     sim_parser.set_defaults(handler=lambda a: (sim_parser.print_help(), 2)[1])
@@ -41,9 +62,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def run_parser(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) -> int:
-    """Parse ``argv``, set up logging from ``-v`` and run the chosen handler; a TiltdError
-    becomes exit code 1 with its message. ``parser`` needs a ``-v/--verbose`` count option."""
-    args = parser.parse_args(argv)
+    """Parse ``argv``, set up logging from ``-v`` and run the chosen handler.
+
+    The CLI boundary: argparse errors exit 2; a :class:`~tiltd.cli.common.UsageError` exits 2
+    with its message; a TiltdError, an OSError (a file the user named) or a missing optional
+    module exits 1 with its message, never a traceback. ``parser`` needs a ``-v/--verbose``
+    count option.
+    """
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:            # --help, --version (0) and usage errors (2)
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
@@ -54,9 +83,22 @@ def run_parser(parser: argparse.ArgumentParser, argv: Sequence[str] | None = Non
         return 2
     try:
         return int(handler(args))
+    except UsageError as exc:
+        print(f"{parser.prog}: usage error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except TiltdError as exc:
-        print(f"tiltd: error: {exc}", file=sys.stderr)
-        return 1
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except ModuleNotFoundError as exc:   # an optional extra (sim, plot) is not installed
+        extra = {"mujoco": "sim", "tiltd_sim": "sim", "matplotlib": "plot"}.get(
+            (exc.name or "").split(".")[0])
+        hint = f" (install it with: pip install 'tiltd[{extra}]')" if extra else ""
+        print(f"{parser.prog}: error: this command needs the Python module "
+              f"{exc.name!r}{hint}", file=sys.stderr)
+        return EXIT_FAILED
+    except OSError as exc:               # a file or device the user named
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         return 130
 

@@ -1,0 +1,179 @@
+"""Conventions every ``tiltd`` command follows (see docs/cli.md).
+
+- ``--json [FILE]``: :func:`add_json_option` adds it, :func:`emit_json` writes it. Without
+  ``FILE`` (or with ``-``) the JSON goes to stdout, and the command's human text goes to stderr
+  (:func:`text_out`) so that stdout stays one JSON document.
+- Exit codes: 0 the job succeeded, 1 the job ran and failed (or a file's contents are invalid,
+  or the hardware is missing), 2 the command line is wrong. Argparse exits 2 by itself; a
+  handler that finds a usage problem later raises :class:`UsageError` (or calls
+  :func:`usage_error`), which :func:`tiltd.cli.run_parser` turns into exit 2.
+- Argparse types for values that must be positive (:func:`positive_float`,
+  :func:`positive_int`: durations, timeouts, trial counts), non-negative
+  (:func:`nonnegative_float`), an input file that must exist (:func:`input_file`) and an
+  output file whose directory must exist (:func:`output_file`): a bad value is a usage error
+  before any work starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any, TextIO
+
+from tiltd.errors import TiltdError
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+
+STDOUT = "-"
+
+
+class UsageError(TiltdError):
+    """The command line asks for something that cannot be done (exit code 2)."""
+
+
+def usage_error(message: str) -> UsageError:
+    """A :class:`UsageError` to raise: ``raise usage_error("--grid must be at least 3")``."""
+    return UsageError(message)
+
+
+# --- --json [FILE] ---------------------------------------------------------------------------
+
+def add_json_option(parser: argparse.ArgumentParser,
+                    help: str = "write the result as JSON to FILE (stdout without FILE)",
+                    ) -> None:
+    """Add ``--json [FILE]``: absent -> ``None``, bare ``--json`` or ``--json -`` -> stdout."""
+    parser.add_argument("--json", nargs="?", const=STDOUT, default=None, metavar="FILE",
+                        type=_json_target, help=help)
+
+
+def _json_target(text: str) -> str:
+    return text if text == STDOUT else output_file(text)
+
+
+def json_to_stdout(args: argparse.Namespace) -> bool:
+    """Whether ``--json`` sends the JSON to stdout (so the human text must not)."""
+    return getattr(args, "json", None) == STDOUT
+
+
+def text_out(args: argparse.Namespace) -> TextIO:
+    """Where a command's human text goes: stderr when the JSON goes to stdout, else stdout."""
+    return sys.stderr if json_to_stdout(args) else sys.stdout
+
+
+def dumps(obj: Any) -> str:
+    """``obj`` as indented JSON; non-finite floats become ``null`` (JSON has no NaN)."""
+    return json.dumps(_finite(obj), indent=2, default=str, allow_nan=False)
+
+
+def emit_json(args: argparse.Namespace, obj: Any) -> str | None:
+    """Write ``obj`` where ``--json`` says: nothing if absent, stdout for ``-``, else the file.
+
+    Returns the file's path (``None`` for stdout or no ``--json``) so a command can say where
+    it wrote. An unwritable file raises OSError, which the CLI reports without a traceback.
+    """
+    target = getattr(args, "json", None)
+    if target is None:
+        return None
+    text = dumps(obj)
+    if target == STDOUT:
+        sys.stdout.write(text + "\n")
+        sys.stdout.flush()
+        return None
+    Path(target).write_text(text + "\n", encoding="utf-8")
+    return target
+
+
+def _finite(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
+
+
+# --- argparse types --------------------------------------------------------------------------
+
+def _number(text: str, kind: type) -> Any:
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected {'an integer' if kind is int else 'a number'}, got {text!r}") from None
+    if isinstance(value, float) and not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """Argparse type: a finite number > 0 (durations, timeouts, periods)."""
+    value = _number(text, float)
+    if not value > 0.0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return float(value)
+
+
+def nonnegative_float(text: str) -> float:
+    """Argparse type: a finite number >= 0."""
+    value = _number(text, float)
+    if not value >= 0.0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return float(value)
+
+
+def positive_int(text: str) -> int:
+    """Argparse type: an integer >= 1 (trial counts, grid sizes, worker counts)."""
+    value = _number(text, int)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return int(value)
+
+
+def nonnegative_int(text: str) -> int:
+    """Argparse type: an integer >= 0 (seeds, counts that may be zero)."""
+    value = _number(text, int)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return int(value)
+
+
+def input_file(text: str) -> str:
+    """Argparse type: a file that exists (``-`` is let through for stdin)."""
+    if text != STDOUT and not Path(text).is_file():
+        what = "is a directory" if Path(text).is_dir() else "no such file"
+        raise argparse.ArgumentTypeError(f"{text}: {what}")
+    return text
+
+
+def output_file(text: str) -> str:
+    """Argparse type: a file path whose directory exists (the file itself may not)."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: is a directory, expected a file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: directory {parent} does not exist")
+    return text
+
+
+def output_dir(text: str) -> str:
+    """Argparse type: a directory that exists or whose parent exists (created on use)."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: exists and is not a directory")
+    if not path.exists() and not path.resolve().parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: parent directory does not exist")
+    return text
+
+
+__all__ = [
+    "EXIT_FAILED", "EXIT_OK", "EXIT_USAGE", "STDOUT", "UsageError", "add_json_option", "dumps",
+    "emit_json", "input_file", "json_to_stdout", "nonnegative_float", "nonnegative_int",
+    "output_dir", "output_file", "positive_float", "positive_int", "text_out", "usage_error",
+]
