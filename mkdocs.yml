@@ -1,0 +1,80 @@
+# The tiltd docs site: `pip install ".[docs]"`, then `mkdocs serve` (or `mkdocs build --strict`,
+# which the test suite runs: tests/docs/test_site.py).
+site_name: tiltd
+site_description: Real-time control daemon for a two-DOF palm that picks objects by tilting them
+docs_dir: docs
+site_dir: site
+strict: true
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - search.highlight
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.highlight
+  - pymdownx.superfences
+  - pymdownx.details
+
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: google
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            filters: ["!^_"]
+
+validation:
+  omitted_files: info
+  absolute_links: warn
+  unrecognized_links: warn
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Parts:
+      - Motor layer and profiles: motor.md
+      - Daemon and real time: daemon.md
+      - Configuration reference: configuration.md
+      - Planning: planning.md
+      - The pick: pick.md
+      - Teleop and security: teleop.md
+      - Recording and replay: recording.md
+      - Simulator: simulator.md
+  - Operating:
+      - Deployment on the robot: deployment.md
+      - Command line: cli.md
+      - Benchmarks: benchmarks.md
+      - Troubleshooting: troubleshooting.md
+  - Architecture: ARCHITECTURE.md
+  - Measured results:
+      - results/index.md
+      - Motor bus: results/motor-bus.md
+      - Control loop: results/loop.md
+      - Force-closure maps: results/planning.md
+      - Pick campaigns: results/pick.md
+      - The paced demo: results/demo.md
+      - Teleop latency: results/teleop.md
+      - Recording: results/recording.md
+  - API:
+      - api/index.md
+      - Motor layer: api/motor.md
+      - Daemon: api/runtime.md
+      - Control: api/control.md
+      - Mechanics: api/mechanics.md
+      - Teleop: api/teleop.md
+      - Recording: api/record.md
+      - Simulator: api/sim.md
