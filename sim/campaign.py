@@ -192,7 +192,7 @@ def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams
     for i in range(trials):
         s = seed + i
         sc, draw = randomize(scenario, base_obj, s, spread)
-        r = run_pick(robot, sc, params, obj=obj)
+        r = run_pick(robot, sc, params, obj=base_obj)
         th_eot = r["truth_at_eot"].get("theta_rad", float("nan"))
         tilted = bool(r["eot_reason"] and not math.isnan(th_eot)
                       and th_eot > 0.9 * math.radians(r["theta_target_deg"]))

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import json
 import math
 import tempfile
 from collections.abc import Callable
@@ -32,10 +33,13 @@ TRIAL_TIMEOUT_S = 600.0        # wall clock per trial (lockstep runs as fast as 
 
 
 def scenario_toml(name: str, object_name: str, support_angle_deg: float,
-                  draw: dict[str, float]) -> str:
-    """A scenario file (``tiltd/data/scenarios`` shape) with one trial's draw."""
+                  draw: dict[str, float], catalogues: tuple[str, ...] = ()) -> str:
+    """A scenario file (``tiltd/data/scenarios`` shape) with one trial's draw; ``catalogues``
+    (the user's catalogue files) are written as absolute paths."""
     lines = ["[scenario]", f'name = "{name}"', f'object = "{object_name}"',
              f"support_angle_deg = {support_angle_deg!r}"]
+    if catalogues:
+        lines.append("catalogues = " + json.dumps([str(Path(c).resolve()) for c in catalogues]))
     for key in ("placement_m", "mass_kg", "mu_support", "mu_palm"):
         lines.append(f"{key} = {float(draw[key])!r}")
     return "\n".join(lines) + "\n"
@@ -43,10 +47,10 @@ def scenario_toml(name: str, object_name: str, support_angle_deg: float,
 
 def trial_config(cfg: DaemonConfig, scenario_path: Path, seed: int, record: bool
                  ) -> DaemonConfig:
-    """``cfg`` for one trial: lockstep, the trial's scenario and seed, zenoh off, recording
-    as asked."""
+    """``cfg`` for one trial: lockstep, the trial's scenario and seed (its object and support
+    angle, not ``[pick]``'s), zenoh off, recording as asked."""
     return dataclasses.replace(
-        cfg,
+        cfg, pick=dataclasses.replace(cfg.pick, object="", support_angle_deg=0.0),
         sim=dataclasses.replace(cfg.sim, scenario=str(scenario_path), seed=seed, lockstep=True,
                                 enabled=True),
         zenoh=dataclasses.replace(cfg.zenoh, enabled=False),
@@ -122,7 +126,7 @@ def direct_comparison(cfg: DaemonConfig, scenario: Any, mode: str, rec: dict[str
 def run_daemon_campaign(cfg: DaemonConfig, *, object_name: str, mode: str,
                         support_angle_deg: float, trials: int, seed: int,
                         record: bool = False, hold_s: float = 1.0,
-                        compare_direct: bool = False,
+                        compare_direct: bool = False, catalogues: tuple[str, ...] = (),
                         progress: Callable[[int, dict[str, Any]], None] | None = None
                         ) -> dict[str, Any]:
     """``trials`` randomized picks through the daemon; trial i uses seed ``seed + i``.
@@ -132,7 +136,7 @@ def run_daemon_campaign(cfg: DaemonConfig, *, object_name: str, mode: str,
     from tiltd_sim.campaign import CAMPAIGN_SPREAD, randomize
 
     base = Scenario(f"{object_name}-{support_angle_deg:g}", object_name,
-                    math.radians(support_angle_deg))
+                    math.radians(support_angle_deg), catalogues=tuple(catalogues))
     obj = resolve_object(base)
     spread = CAMPAIGN_SPREAD
     records: list[dict[str, Any]] = []
@@ -142,7 +146,8 @@ def run_daemon_campaign(cfg: DaemonConfig, *, object_name: str, mode: str,
             trial_scenario, draw = randomize(base, obj, s, spread)
             path = Path(tmp) / f"trial-{s}.toml"
             path.write_text(scenario_toml(f"{base.name}-seed{s}", object_name,
-                                          support_angle_deg, draw), encoding="utf-8")
+                                          support_angle_deg, draw, base.catalogues),
+                            encoding="utf-8")
             summary = asyncio.run(run_demo_async(trial_config(cfg, path, s, record), mode=mode,
                                                  hold_s=hold_s, timeout_s=TRIAL_TIMEOUT_S))
             rec = trial_record(i, s, draw, summary)

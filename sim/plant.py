@@ -23,7 +23,7 @@ import numpy as np
 from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.model.kinematics import Kinematics
 from tiltd.model.robot import RobotDescription
-from tiltd.model.scenario import Scenario, load_scenario, resolve_object
+from tiltd.model.scenario import Scenario, pick_scenario, resolve_object
 from tiltd_sim.scene import MotorMechanics, build_mjcf
 
 
@@ -218,7 +218,7 @@ def plant_from_config(cfg: Any) -> PalmPlant:
     from tiltd.motor.profiles import load_profile
 
     robot = load_robot(cfg.robot.description)
-    scenario = load_scenario(cfg.sim.scenario)
+    scenario = pick_scenario(cfg)
     mech: dict[int, MotorMechanics] = {}
     for m in cfg.motors:
         pm = load_profile(m.profile).mechanics

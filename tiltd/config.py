@@ -137,6 +137,15 @@ class SimSection:
     max_consecutive_overruns: int = 1000  # the simulator's protective stop (control.* on the robot)
 
 
+@dataclass(frozen=True, slots=True)
+class PickSection:
+    """What the pick picks (robot and simulator alike; ``tiltd.model.scenario.pick_scenario``)."""
+
+    object: str = ""               # catalogue name ("": the scenario's object)
+    catalogues: tuple[str, ...] = ()   # user catalogue files over the packaged one
+    support_angle_deg: float = 0.0     # angle between the supports (0: the scenario's)
+
+
 def _default_motors() -> tuple[MotorSection, ...]:
     return (MotorSection(id=1), MotorSection(id=2))
 
@@ -152,6 +161,7 @@ class DaemonConfig:
     teleop: TeleopSection = field(default_factory=TeleopSection)
     record: RecordSection = field(default_factory=RecordSection)
     sim: SimSection = field(default_factory=SimSection)
+    pick: PickSection = field(default_factory=PickSection)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON/TOML-safe nested dict (tuples become lists)."""
@@ -475,6 +485,9 @@ def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
     positive(cfg.sim, "max_consecutive_overruns", "sim")
     if cfg.sim.lockstep and not cfg.sim.enabled:
         fail("sim.lockstep", "lockstep needs sim.enabled = true (virtual time drives the sim)")
+    a = cfg.pick.support_angle_deg
+    if a != 0.0 and not 30.0 <= a <= 150.0:
+        fail("pick.support_angle_deg", f"expected 0 (the scenario's) or 30..150, got {a}")
 
 
 def _check_socketcand(cfg: DaemonConfig, fail: Callable[[str, str], None]) -> None:

@@ -35,6 +35,12 @@ def register(subparsers: Any, sim: Any) -> None:
                       help="tilt mode (default: the controller's, motion-force)")
     demo.add_argument("--scenario", metavar="NAME",
                       help="sim.scenario: packaged name or TOML path (default yoga-90)")
+    demo.add_argument("--object", default=None,
+                      help="pick.object: the object to pick (default: the scenario's)")
+    demo.add_argument("--catalogue", action="append", default=[], metavar="FILE",
+                     help="a catalogue file over the packaged one (repeatable; pick.catalogues)")
+    demo.add_argument("--support-angle", type=float, default=None, metavar="DEG",
+                      help="pick.support_angle_deg (default: the scenario's)")
     demo.add_argument("--timeout", type=float, default=120.0, metavar="S",
                       help="wall-clock limit of the run (default 120 s)")
     demo.add_argument("--json", metavar="FILE", help="write the summary as JSON")
@@ -47,6 +53,8 @@ def register(subparsers: Any, sim: Any) -> None:
     camp.add_argument("--set", dest="overrides", action="append", default=[],
                       metavar="KEY=VALUE", help="override one config key (repeatable)")
     camp.add_argument("--object", default="yoga-block")
+    camp.add_argument("--catalogue", action="append", default=[], metavar="FILE",
+                     help="a catalogue file over the packaged one (repeatable; pick.catalogues)")
     camp.add_argument("--mode", choices=MODES, default="motion-force")
     camp.add_argument("--support-angle", type=float, default=90.0, help="degrees")
     camp.add_argument("--trials", type=int, default=20)
@@ -109,12 +117,28 @@ def print_summary(s: dict[str, Any]) -> None:
               "`tiltd demo --lockstep` runs the same pick on virtual time")
 
 
+def with_pick(cfg: Any, object_name: str | None, catalogues: list[str],
+              support_angle_deg: float | None) -> Any:
+    """``cfg`` with the command line's ``[pick]`` values over it."""
+    import dataclasses
+
+    pick = cfg.pick
+    if object_name is not None:
+        pick = dataclasses.replace(pick, object=object_name)
+    if catalogues:
+        pick = dataclasses.replace(pick, catalogues=tuple(pick.catalogues) + tuple(catalogues))
+    if support_angle_deg is not None:
+        pick = dataclasses.replace(pick, support_angle_deg=float(support_angle_deg))
+    return dataclasses.replace(cfg, pick=pick)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from tiltd_sim.demo import demo_config, run_demo
 
     cfg = load_config(args.config, overrides=args.overrides)
     cfg = demo_config(cfg, lockstep=True if args.lockstep else None, scenario=args.scenario,
                       strict_timing=args.strict_timing)
+    cfg = with_pick(cfg, args.object, args.catalogue, args.support_angle)
     summary = run_demo(cfg, json_path=args.json, timeout_s=args.timeout, mode=args.mode,
                        install_signals=True)
     print_summary(summary)
@@ -139,7 +163,9 @@ def cmd_campaign_daemon(args: argparse.Namespace) -> int:
         res = run_daemon_campaign(cfg, object_name=args.object, mode=args.mode,
                                   support_angle_deg=args.support_angle, trials=args.trials,
                                   seed=args.seed, record=args.record,
-                                  compare_direct=args.compare_direct, progress=progress)
+                                  compare_direct=args.compare_direct,
+                                  catalogues=tuple(cfg.pick.catalogues) + tuple(args.catalogue),
+                                  progress=progress)
     finally:
         bar.close()
     from tiltd.cli.pick import print_campaign_table

@@ -8,6 +8,7 @@ Thin: parsing and printing only; the work is in ``tiltd.control`` and ``tiltd_si
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -20,6 +21,8 @@ def register(subparsers: Any, sim: Any) -> None:
     chk = rs.add_parser("check", help="design check: can the palm tilt OBJECT and turn about Y")
     chk.add_argument("--robot", default="default", help="packaged name or TOML path")
     chk.add_argument("--object", required=True, help="object name from the catalogue")
+    chk.add_argument("--catalogue", action="append", default=[], metavar="FILE",
+                     help="a catalogue file over the packaged one (repeatable)")
     chk.add_argument("--support-angle", type=float, default=90.0, help="degrees (default 90)")
     chk.add_argument("--json", action="store_true", help="print the report as JSON")
     chk.set_defaults(handler=_robot_check)
@@ -27,6 +30,11 @@ def register(subparsers: Any, sim: Any) -> None:
     pick = sim.add_parser("pick", help="one autonomous pick in the direct lockstep harness")
     pick.add_argument("--robot", default="default")
     pick.add_argument("--scenario", default="yoga-90", help="packaged name or TOML path")
+    pick.add_argument("--object", default=None, help="the object (default: the scenario's)")
+    pick.add_argument("--catalogue", action="append", default=[], metavar="FILE",
+                     help="a catalogue file over the packaged one (repeatable)")
+    pick.add_argument("--support-angle", type=float, default=None,
+                      help="degrees (default: the scenario's)")
     pick.add_argument("--mode", choices=("motion-force", "motion"), default="motion-force")
     pick.add_argument("--json", metavar="FILE", help="write the summary as JSON")
     pick.set_defaults(handler=_sim_pick)
@@ -34,6 +42,8 @@ def register(subparsers: Any, sim: Any) -> None:
     camp = sim.add_parser("campaign", help="randomized picks on virtual time, paper-style table")
     camp.add_argument("--robot", default="default")
     camp.add_argument("--object", default="yoga-block")
+    camp.add_argument("--catalogue", action="append", default=[], metavar="FILE",
+                     help="a catalogue file over the packaged one (repeatable)")
     camp.add_argument("--mode", choices=("motion-force", "motion"), default="motion-force")
     camp.add_argument("--support-angle", type=float, default=90.0, help="degrees")
     camp.add_argument("--trials", type=int, default=20)
@@ -46,7 +56,8 @@ def _robot_check(args: argparse.Namespace) -> int:
     from tiltd.control.design import check_design
     from tiltd.model.objects import get_object
     from tiltd.model.robot import load_robot
-    rep = check_design(load_robot(args.robot), get_object(args.object),
+    rep = check_design(load_robot(args.robot),
+                       get_object(args.object, catalogues=args.catalogue),
                        math.radians(args.support_angle))
     if args.json:
         print(json.dumps(rep.to_dict(), indent=2))
@@ -90,8 +101,14 @@ def _sim_pick(args: argparse.Namespace) -> int:
     from tiltd.model.robot import load_robot
     from tiltd.model.scenario import load_scenario
     from tiltd_sim.campaign import run_pick
-    res = run_pick(load_robot(args.robot), load_scenario(args.scenario),
-                   PickParams(mode=args.mode))
+    sc = load_scenario(args.scenario)
+    changes: dict[str, Any] = {"catalogues": sc.catalogues + tuple(args.catalogue)}
+    if args.object is not None and args.object != sc.object_name:
+        changes.update(object_name=args.object, mass_kg=None, mu_support=None, mu_palm=None)
+    if args.support_angle is not None:
+        changes["support_angle_rad"] = math.radians(args.support_angle)
+    sc = dataclasses.replace(sc, **changes)
+    res = run_pick(load_robot(args.robot), sc, PickParams(mode=args.mode))
     print(f"{res['object']} at {res['support_angle_deg']:g} deg, {res['mode']}: "
           f"{'SUCCESS' if res['success'] else 'FAILED'} (final phase {res['final_phase']})")
     for ph, t in res["phase_start_s"].items():
@@ -137,7 +154,7 @@ def _sim_campaign(args: argparse.Namespace) -> int:
     from tiltd.model.scenario import Scenario
     from tiltd_sim.campaign import run_campaign
     sc = Scenario(f"{args.object}-{args.support_angle:g}", args.object,
-                  math.radians(args.support_angle))
+                  math.radians(args.support_angle), catalogues=tuple(args.catalogue))
     bar = tqdm(total=args.trials, file=sys.stderr, desc="trials")
 
     def progress(i: int, rec: dict[str, Any]) -> None:

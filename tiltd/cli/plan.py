@@ -34,8 +34,8 @@ def _common(p: argparse.ArgumentParser, many_mu_c: bool, inherit: bool = False) 
 
     p.add_argument("--object", default=d("yoga-block"),
                    help="catalogue name (default yoga-block)")
-    p.add_argument("--catalogue", default=d(None),
-                   help="an objects.toml other than the packaged one")
+    p.add_argument("--catalogue", action="append", default=d(None), metavar="FILE",
+                   help="a catalogue file over the packaged one (repeatable)")
     p.add_argument("--support-angle", type=float, default=d(90.0), metavar="DEG",
                    help="angle between the supports (default 90)")
     p.add_argument("--mu-a", type=float, default=d(None), help="friction at A (default: catalogue)")
@@ -84,7 +84,7 @@ def _setup(args: argparse.Namespace) -> tuple[Any, float, float, float]:
     from tiltd.errors import ConfigError
     from tiltd.model.objects import get_object
 
-    obj = get_object(args.object, args.catalogue)
+    obj = get_object(args.object, catalogues=args.catalogue or ())
     if not 0.0 < args.support_angle <= 90.0:
         raise ConfigError("command line", "--support-angle",
                           f"expected 0 < DEG <= 90, got {args.support_angle}")

@@ -40,11 +40,11 @@ def attach(daemon: Any) -> None:
     from tiltd.control.controller import PickController
     from tiltd.control.phases import PickParams
     from tiltd.model.robot import load_robot
-    from tiltd.model.scenario import load_scenario, resolve_object
+    from tiltd.model.scenario import pick_scenario, resolve_object
 
     cfg = daemon.cfg
     robot = load_robot(cfg.robot.description)
-    scenario = load_scenario(cfg.sim.scenario)
+    scenario = pick_scenario(cfg)
     obj = resolve_object(scenario)
     params = PickParams()
     daemon.controller = PickController(robot, obj, scenario.support_angle_rad, params,

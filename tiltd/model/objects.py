@@ -12,7 +12,9 @@ edge. The trapezoid is symmetric: its top edge overhangs the bottom edge by
 
 from __future__ import annotations
 
+import logging
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -21,6 +23,7 @@ import numpy as np
 
 from tiltd.errors import ConfigError
 
+log = logging.getLogger(__name__)
 _DEFAULT_SOURCE = "tiltd/data/objects.toml"
 _SHAPES = ("prism", "frustum")
 
@@ -42,6 +45,7 @@ class ObjectProfile:
     description: str = ""
     estimate: bool = True
     source: str = ""
+    source_file: str = ""        # the catalogue file the entry was read from
 
     @property
     def overhang_m(self) -> float:
@@ -157,7 +161,7 @@ def _parse_entry(name: str, entry: dict[str, object], source: str) -> ObjectProf
         name=name, bottom_m=bottom, top_m=top, height_m=height, depth_m=depth, mass_kg=mass,
         com_m=com, mu_support=mu_s, mu_palm=mu_p, shape=str(shape),
         description=str(entry.get("description", "")), estimate=estimate,
-        source=str(entry.get("source", "")),
+        source=str(entry.get("source", "")), source_file=source,
     )
 
 
@@ -191,15 +195,42 @@ def load_catalogue(path: str | Path | None = None) -> dict[str, ObjectProfile]:
     return out
 
 
-def get_object(name: str, path: str | Path | None = None) -> ObjectProfile:
-    """One object of the catalogue by name.
+def load_catalogues(paths: Iterable[str | Path] = ()) -> dict[str, ObjectProfile]:
+    """The packaged catalogue with the user's catalogue files over it, in order.
+
+    A user entry with the name of an earlier one replaces it (a warning says which file
+    shadows which).
 
     Raises:
-        ConfigError: no such object (the message lists the known names).
+        ConfigError: an unreadable or malformed file (names the file, the object and the key).
     """
-    catalogue = load_catalogue(path)
+    out = dict(load_catalogue())
+    seen: set[Path] = set()
+    for path in paths:
+        if Path(path).resolve() in seen:
+            continue
+        seen.add(Path(path).resolve())
+        for name, prof in load_catalogue(path).items():
+            if name in out:
+                log.warning("%s: object %r shadows the one from %s", path, name,
+                            out[name].source_file or _DEFAULT_SOURCE)
+            out[name] = prof
+    return out
+
+
+def get_object(name: str, path: str | Path | None = None, *,
+               catalogues: Iterable[str | Path] = ()) -> ObjectProfile:
+    """One object by name from the packaged catalogue and the user's files (``path`` and
+    ``catalogues``; see :func:`load_catalogues`).
+
+    Raises:
+        ConfigError: no such object (the message lists the known names and the files read).
+    """
+    files = ([path] if path is not None else []) + list(catalogues)
+    catalogue = load_catalogues(files)
     try:
         return catalogue[name]
     except KeyError:
-        raise ConfigError(path and str(path) or _DEFAULT_SOURCE, f"objects.{name}",
+        read = ", ".join([_DEFAULT_SOURCE] + [str(f) for f in files])
+        raise ConfigError(read, f"objects.{name}",
                           f"unknown object; expected one of {sorted(catalogue)}") from None

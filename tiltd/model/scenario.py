@@ -1,8 +1,11 @@
 """Scenarios: which object the robot picks, at which support angle, with which overrides.
 
 A scenario (``tiltd/data/scenarios/<name>.toml`` or a path) names the object and the support
-angle and may override mass, frictions and placement. The robot's daemon and the simulator read
-the same scenario; nothing here needs a simulator.
+angle and may override mass, frictions and placement; ``catalogues = ["file.toml", ...]``
+(paths relative to the scenario file) adds the user's catalogue files, so the object may be
+one of theirs. The robot's daemon and the simulator read the same scenario, with the
+deployment's ``[pick]`` section over it (:func:`pick_scenario`); nothing here needs a
+simulator.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ class Scenario:
     mu_support: float | None = None
     mu_palm: float | None = None
     timestep_s: float = 0.001
+    catalogues: tuple[str, ...] = ()       # user catalogue files over the packaged one
 
 
 def load_scenario(name_or_path: str | Path = "yoga-90") -> Scenario:
@@ -57,8 +61,15 @@ def load_scenario(name_or_path: str | Path = "yoga-90") -> Scenario:
     assert angle is not None
     if not 30.0 <= angle <= 150.0:
         raise ConfigError(where, "support_angle_deg", f"expected 30..150, got {angle}")
+    cats = sc.get("catalogues", [])
+    if isinstance(cats, str):
+        cats = [cats]
+    if not isinstance(cats, list) or not all(isinstance(c, str) and c for c in cats):
+        raise ConfigError(where, "catalogues", f"expected a list of file paths, got {cats!r}")
+    here = Path(source).parent if Path(source).exists() else Path(".")
+    catalogues = tuple(str(here / c) if not Path(c).is_absolute() else c for c in cats)
     return Scenario(
-        name=str(sc.get("name", Path(source).stem)), object_name=obj,
+        name=str(sc.get("name", Path(source).stem)), object_name=obj, catalogues=catalogues,
         support_angle_rad=math.radians(angle),
         placement_m=num("placement_m", 0.0) or 0.0, mass_kg=num("mass_kg", None),
         mu_support=num("mu_support", None), mu_palm=num("mu_palm", None),
@@ -66,12 +77,37 @@ def load_scenario(name_or_path: str | Path = "yoga-90") -> Scenario:
     )
 
 
+def pick_scenario(cfg: Any) -> Scenario:
+    """The scenario a deployment picks in: ``sim.scenario`` with the ``[pick]`` section over
+    it (``pick.object``, ``pick.catalogues``, ``pick.support_angle_deg``). A ``pick.object``
+    other than the scenario's drops the scenario's mass and friction overrides (they describe
+    the scenario's object).
+
+    Raises:
+        ConfigError: the scenario file or a catalogue is invalid.
+    """
+    sc = load_scenario(cfg.sim.scenario)
+    pick = getattr(cfg, "pick", None)
+    if pick is None:
+        return sc
+    changes: dict[str, Any] = {}
+    if pick.object and pick.object != sc.object_name:
+        changes.update(object_name=pick.object, mass_kg=None, mu_support=None, mu_palm=None,
+                       name=f"{pick.object}-{sc.name}")
+    if pick.catalogues:
+        changes["catalogues"] = sc.catalogues + tuple(pick.catalogues)
+    if pick.support_angle_deg > 0.0:
+        changes["support_angle_rad"] = math.radians(pick.support_angle_deg)
+    return replace(sc, **changes) if changes else sc
+
+
 def resolve_object(scenario: Scenario, obj: Any = None) -> Any:
-    """The scenario's object from the planner's catalogue, with the scenario's overrides."""
+    """The scenario's object from the catalogues (packaged, then the scenario's files), with
+    the scenario's overrides."""
     base: Any = obj
     if base is None:
         from tiltd.model.objects import get_object
-        base = get_object(scenario.object_name)
+        base = get_object(scenario.object_name, catalogues=scenario.catalogues)
     changes: dict[str, Any] = {}
     for key in ("mass_kg", "mu_support", "mu_palm"):
         v = getattr(scenario, key)

@@ -200,9 +200,9 @@ def _run_facts(cfg: Any, controller: Any) -> dict[str, Any]:
         return run
     run["scenario"] = cfg.sim.scenario
     try:
-        from tiltd.model.scenario import load_scenario, resolve_object
+        from tiltd.model.scenario import pick_scenario, resolve_object
 
-        scenario = load_scenario(cfg.sim.scenario)
+        scenario = pick_scenario(cfg)
         run["object"] = str(resolve_object(scenario).name)
         run["alpha_deg"] = math.degrees(float(scenario.support_angle_rad))
         mu_s, mu_p = float(scenario.mu_support), float(scenario.mu_palm)
