@@ -27,7 +27,7 @@ from tiltd.model.objects import ObjectProfile
 from tiltd.model.robot import RobotDescription
 from tiltd.model.scenario import Scenario, resolve_object
 from tiltd.motor.codec.types import MotorCommand
-from tiltd_sim.observer import EotTruth
+from tiltd_sim.observer import EotTruth, failure_of, failures
 from tiltd_sim.plant import PalmPlant
 
 PEAK_TORQUE_NM = 18.0
@@ -88,6 +88,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
                    ends_early=ctl.p.ends_early)
     truth_at_eot: dict[str, float] = {}
     toggles_eot: dict[str, float] = {}
+    theta_tilt_exit = float("nan")           # truth as the tilt ended (any next phase)
     max_tau = {i: 0.0 for i in ids}
     max_tau_tilt = {i: 0.0 for i in ids}
     tilt_ticks = 0
@@ -110,6 +111,9 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
             toggles_eot = plant.contact_toggles()
         for e in out.events:
             events.append(e.to_dict())
+            if e.kind == "transition" and e.from_phase == "tilt" and e.to_phase != "tilt" \
+                    and math.isnan(theta_tilt_exit):
+                theta_tilt_exit = float(plant.truth()["theta_rad"])
             if e.kind == "transition" and e.to_phase not in phase_t:
                 phase_t[e.to_phase] = t_ns / 1e9
                 tr_ph = plant.truth()
@@ -146,8 +150,13 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     truth_eot_ns = eot.t_ns
     eot_err_ms = ((st.eot_t_ns - truth_eot_ns) / 1e6
                   if st.eot_t_ns >= 0 and truth_eot_ns >= 0 else float("nan"))
+    th_end = truth_at_eot.get("theta_rad", theta_tilt_exit)
     return {
         "success": lifted, "final_phase": st.phase, "mode": params.mode,
+        **failure_of(lifted, st.phase, events, tr),
+        "theta_planned_deg": math.degrees(ctl.theta_target),
+        "theta_achieved_deg": None if math.isnan(th_end) else math.degrees(th_end),
+        "theta_estimated_deg": math.degrees(st.tilt_end[0]) if st.eot_t_ns >= 0 else None,
         "object": obj.name, "support_angle_deg": math.degrees(scenario.support_angle_rad),
         "phase_start_s": phase_t, "truth_at_phase_start": truth_at_phase, "sim_s": t_ns / 1e9,
         "wall_s": time.perf_counter() - wall0,
@@ -202,10 +211,17 @@ def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams
                "max_torque_nm": r["max_torque_nm"],
                "max_torque_tilt_nm": r["max_torque_tilt_nm"], "tilt_updates": r["tilt_updates"],
                "theta_at_eot_deg": None if math.isnan(th_eot) else math.degrees(th_eot),
-               "last_event": r["events"][-1]["reason"] if r["events"] else ""}
+               "failure": r["failure"], "failure_phase": r["failure_phase"],
+               "theta_planned_deg": r["theta_planned_deg"],
+               "theta_achieved_deg": r["theta_achieved_deg"],
+               "theta_estimated_deg": r["theta_estimated_deg"],
+               "last_event": r["events"][-1]["reason"] if r["events"] else "",
+               "sim_s": r["sim_s"], "wall_s": r["wall_s"]}
         records.append(rec)
         if progress is not None:
             progress(i, rec)
+    sim_s = float(sum(r["sim_s"] for r in records))
+    wall_s = float(sum(r["wall_s"] for r in records))
     ids = sorted(records[0]["max_torque_nm"]) if records else []
     def stat(key: str, m: str) -> dict[str, float]:
         v = [r[key][m] for r in records]
@@ -229,5 +245,8 @@ def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams
         "eot_error_ms": {"p50": float(np.percentile(errs, 50)) if len(errs) else None,
                          "p95": float(np.percentile(errs, 95)) if len(errs) else None,
                          "within_50ms": int(np.sum(errs <= 50.0)), "measured": len(errs)},
+        "failures": failures(records),
+        "sim_s": sim_s, "wall_s": wall_s,
+        "speed_x_real_time": sim_s / wall_s if wall_s > 0 else None,
         "records": records,
     }

@@ -28,6 +28,7 @@ import numpy as np
 
 from tiltd.config import DaemonConfig
 from tiltd_sim.demo import run_demo_async, strict_json
+from tiltd_sim.observer import failures
 
 TRIAL_TIMEOUT_S = 600.0        # wall clock per trial (lockstep runs as fast as the CPU allows)
 
@@ -67,6 +68,12 @@ def trial_record(i: int, seed: int, draw: dict[str, float], s: dict[str, Any]
             "max_torque_nm": s["max_torque_nm"], "max_torque_tilt_nm": s["max_torque_tilt_nm"],
             "tilt_updates": s["tilt_updates"],
             "theta_at_eot_deg": None if th is None else math.degrees(th),
+            "failure": (s.get("failure") or (None if s["success"] else
+                                             f"daemon: {s['error'] or s['finished']}")),
+            "failure_phase": s.get("failure_phase"),
+            "theta_planned_deg": s.get("theta_planned_deg"),
+            "theta_achieved_deg": s.get("theta_achieved_deg"),
+            "theta_estimated_deg": s.get("theta_est_at_eot_deg"),
             "last_event": s["last_event"], "finished": s["finished"],
             "exit_code": s["exit_code"], "error": s["error"], "log_path": s["log_path"],
             "wall_s": s["wall_s"]}
@@ -100,6 +107,7 @@ def aggregate(records: list[dict[str, Any]], *, object_name: str, mode: str,
         "eot_error_ms": {"p50": float(np.percentile(errs, 50)) if len(errs) else None,
                          "p95": float(np.percentile(errs, 95)) if len(errs) else None,
                          "within_50ms": int(np.sum(errs <= 50.0)), "measured": len(errs)},
+        "failures": failures(records),
         "records": records,
     }
 

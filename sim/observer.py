@@ -48,6 +48,48 @@ def lifted(phase: str, truth: Mapping[str, Any]) -> bool:
                 and float(truth["object_com_m"][1]) > LIFT_HEIGHT_M)
 
 
+STOP_PHASES = ("stopping", "stopped", "estop")
+
+
+def failure_of(success: bool, final_phase: str | None, events: Iterable[Mapping[str, Any]],
+               truth: Mapping[str, Any] | None) -> dict[str, str | None]:
+    """Why a pick failed: the event that ended it (the first transition into a stop, with the
+    phase it left; not the stop's own "controlled stop complete"), else what the truth says
+    of a pick that reached hold without carrying the object, else the phase it was still in.
+    ``events``: dicts with ``from_phase``/``to_phase`` (or ``from``/``to``) and ``reason``.
+    Both None for a success."""
+    if success:
+        return {"failure": None, "failure_phase": None}
+    for e in events:
+        to = e.get("to_phase", e.get("to"))
+        if to in STOP_PHASES and e.get("kind", "transition") == "transition":
+            return {"failure": str(e["reason"]),
+                    "failure_phase": str(e.get("from_phase", e.get("from")))}
+    if final_phase == "hold" and truth is not None:
+        where = []
+        if float(truth["force_a_n"]) > 0.0:
+            where.append(f"on the table ({float(truth['force_a_n']):.1f} N at A)")
+        if float(truth["force_b_n"]) > 0.0:
+            where.append(f"on the wall ({float(truth['force_b_n']):.1f} N at B)")
+        if not bool(truth["on_palm"]):
+            where.append("off the palm")
+        z = float(truth["object_com_m"][1])
+        if z <= LIFT_HEIGHT_M:
+            where.append(f"centre of mass {1000 * z:.0f} mm up (lifted: > "
+                         f"{1000 * LIFT_HEIGHT_M:.0f})")
+        return {"failure": "held but not carried: the object is " + ", ".join(where),
+                "failure_phase": "hold"}
+    return {"failure": f"no outcome: still in {final_phase} when the run ended",
+            "failure_phase": final_phase}
+
+
+def failures(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The failed trials' reasons, phases and planned vs achieved tilt (a campaign's JSON)."""
+    keys = ("trial", "seed", "failure", "failure_phase", "theta_planned_deg",
+            "theta_achieved_deg", "theta_estimated_deg")
+    return [{k: r.get(k) for k in keys} for r in records if not r["success"]]
+
+
 class EotTruth:
     """When the truth reached the end of tilt (the rule of ``run_pick``), tick by tick."""
 
@@ -131,6 +173,8 @@ class PickObserver:
         self.ticks = 0
         self.truth_at_eot: dict[str, float] = {}
         self.theta_est_at_eot_rad = math.nan
+        self.theta_target_rad = theta_target_rad
+        self.theta_at_tilt_exit_rad = math.nan   # truth as the tilt ended (any next phase)
         self.last_truth: dict[str, Any] | None = None
         self.last_truth_t_ns = -1
 
@@ -158,6 +202,9 @@ class PickObserver:
                 continue
             self.transitions.append(_Transition(int(e.t_ns), e.from_phase, e.to_phase,
                                                 str(e.reason)))
+            if (e.from_phase == "tilt" and e.to_phase != "tilt" and truth is not None
+                    and math.isnan(self.theta_at_tilt_exit_rad)):
+                self.theta_at_tilt_exit_rad = float(truth["theta_rad"])
             if e.to_phase == "slam" and self.pick_t_ns < 0:
                 self.pick_t_ns = int(e.t_ns)
             if (e.from_phase == "tilt" and e.to_phase == "tuck" and self.detected_t_ns < 0):
@@ -237,7 +284,13 @@ class PickObserver:
                   if self.detected_t_ns >= 0 and self.eot.t_ns >= 0 else None)
         last = self.transitions[-1].reason if self.transitions else ""
         truth = None if self.last_truth is None else _jsonable(self.last_truth)
+        events = [{"t_s": rel(tr.t_ns), "from": tr.from_phase, "to": tr.to_phase,
+                   "reason": tr.reason} for tr in self.transitions]
+        th_end = self.truth_at_eot.get("theta_rad", self.theta_at_tilt_exit_rad)
         return {
+            **failure_of(self.success(), self.phase, events, self.last_truth),
+            "theta_planned_deg": math.degrees(self.theta_target_rad),
+            "theta_achieved_deg": None if math.isnan(th_end) else math.degrees(th_end),
             "success": self.success(),
             "final_phase": self.phase,
             "phase_start_s": starts,
@@ -255,8 +308,7 @@ class PickObserver:
                                      else math.degrees(self.theta_est_at_eot_rad)),
             "truth_at_eot": self.truth_at_eot,
             "truth": truth,
-            "events": [{"t_s": rel(tr.t_ns), "from": tr.from_phase, "to": tr.to_phase,
-                        "reason": tr.reason} for tr in self.transitions],
+            "events": events,
             "refusals": list(self.refusals),
             "last_event": last,
         }

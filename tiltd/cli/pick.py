@@ -144,6 +144,20 @@ def print_campaign_table(res: dict[str, Any]) -> None:
           + " | ".join(f"{_fmt(t[m]['mean'], '.2f')} ± {_fmt(t[m]['sd'], '.2f')}" for m in ids)
           + f" | {res['tilt_updates']['mean']:.0f} ± {res['tilt_updates']['sd']:.0f} | "
           f"{_fmt(e['p50'])} / {_fmt(e['p95'])} |")
+    fails = res.get("failures") or []
+    if fails:
+        print()
+        print("| trial | seed | phase | why it failed | theta planned / achieved at end of "
+              "tilt (deg) |")
+        print("|---|---|---|---|---|")
+        for f in fails:
+            print(f"| {f['trial']} | {f['seed']} | {f['failure_phase'] or '-'} | "
+                  f"{f['failure'] or '-'} | {_fmt(f['theta_planned_deg'])} / "
+                  f"{_fmt(f['theta_achieved_deg'])} |")
+    speed = res.get("speed_x_real_time")
+    if speed is not None:
+        print(f"\n{res['sim_s']:.1f} s simulated in {res['wall_s']:.1f} s of trials: "
+              f"{speed:.1f}x real time")
 
 
 def _sim_campaign(args: argparse.Namespace) -> int:
