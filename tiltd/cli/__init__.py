@@ -35,6 +35,14 @@ def package_version() -> str:
         return "unknown"
 
 
+def _no_traceback_for_tiltd_errors(record: logging.LogRecord) -> bool:
+    """Log filter: a TiltdError is an expected failure, its message says it all."""
+    if record.exc_info and isinstance(record.exc_info[1], TiltdError):
+        record.exc_info = None
+        record.exc_text = None
+    return True
+
+
 def build_parser() -> argparse.ArgumentParser:
     from tiltd.cli import daemon, demo, motor, pick, plan, record, teleop
 
@@ -73,10 +81,16 @@ def run_parser(parser: argparse.ArgumentParser, argv: Sequence[str] | None = Non
         args = parser.parse_args(argv)
     except SystemExit as exc:            # --help, --version (0) and usage errors (2)
         return exc.code if isinstance(exc.code, int) else EXIT_USAGE
+    except TiltdError as exc:            # a file named on the command line (FileProblem)
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
+    if args.verbose < 2:                 # -vv keeps the tracebacks of expected failures
+        for h in logging.getLogger().handlers:
+            h.addFilter(_no_traceback_for_tiltd_errors)
     handler = getattr(args, "handler", None)
     if handler is None:
         parser.print_help()

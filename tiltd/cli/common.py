@@ -3,15 +3,17 @@
 - ``--json [FILE]``: :func:`add_json_option` adds it, :func:`emit_json` writes it. Without
   ``FILE`` (or with ``-``) the JSON goes to stdout, and the command's human text goes to stderr
   (:func:`text_out`) so that stdout stays one JSON document.
-- Exit codes: 0 the job succeeded, 1 the job ran and failed (or a file's contents are invalid,
-  or the hardware is missing), 2 the command line is wrong. Argparse exits 2 by itself; a
-  handler that finds a usage problem later raises :class:`UsageError` (or calls
-  :func:`usage_error`), which :func:`tiltd.cli.run_parser` turns into exit 2.
+- Exit codes: 0 the job succeeded; 1 the job failed, including a file the job needs that is
+  missing, unreadable or invalid, and hardware that is not there; 2 the command line is wrong
+  (unknown option, a value out of range, an unknown name). Argparse exits 2 by itself; a
+  handler that finds a usage problem later raises :class:`UsageError` (or
+  ``raise usage_error(...)``), which :func:`tiltd.cli.run_parser` turns into exit 2.
 - Argparse types for values that must be positive (:func:`positive_float`,
-  :func:`positive_int`: durations, timeouts, trial counts), non-negative
-  (:func:`nonnegative_float`), an input file that must exist (:func:`input_file`) and an
-  output file whose directory must exist (:func:`output_file`): a bad value is a usage error
-  before any work starts.
+  :func:`positive_int`: durations, timeouts, trial counts) or non-negative
+  (:func:`nonnegative_float`, :func:`nonnegative_int`): a bad value is a usage error (2)
+  before any work starts. :func:`input_file` (must exist), :func:`output_file` (its directory
+  must exist) and :func:`output_dir` check paths while parsing too, before any work, but a
+  bad path is a :class:`FileProblem`: exit 1, like any file the job cannot use.
 """
 
 from __future__ import annotations
@@ -34,6 +36,11 @@ STDOUT = "-"
 
 class UsageError(TiltdError):
     """The command line asks for something that cannot be done (exit code 2)."""
+
+
+class FileProblem(TiltdError):
+    """A file named on the command line cannot be used (missing, a directory, no parent):
+    exit 1, found while parsing, before any work."""
 
 
 def usage_error(message: str) -> UsageError:
@@ -144,36 +151,38 @@ def nonnegative_int(text: str) -> int:
 
 
 def input_file(text: str) -> str:
-    """Argparse type: a file that exists (``-`` is let through for stdin)."""
+    """Argparse type: a file that exists (``-`` is let through for stdin); else FileProblem."""
     if text != STDOUT and not Path(text).is_file():
-        what = "is a directory" if Path(text).is_dir() else "no such file"
-        raise argparse.ArgumentTypeError(f"{text}: {what}")
+        what = "is a directory, expected a file" if Path(text).is_dir() else "no such file"
+        raise FileProblem(f"{text}: {what}")
     return text
 
 
 def output_file(text: str) -> str:
-    """Argparse type: a file path whose directory exists (the file itself may not)."""
+    """Argparse type: a file path whose directory exists (the file itself may not); else
+    FileProblem."""
     path = Path(text)
     if path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: is a directory, expected a file name")
-    parent = path.parent if str(path.parent) else Path(".")
+        raise FileProblem(f"{text}: is a directory, expected a file name")
+    parent = path.parent
     if not parent.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: directory {parent} does not exist")
+        raise FileProblem(f"{text}: directory {parent} does not exist")
     return text
 
 
 def output_dir(text: str) -> str:
-    """Argparse type: a directory that exists or whose parent exists (created on use)."""
+    """Argparse type: a directory that exists or can be made in an existing one; else
+    FileProblem."""
     path = Path(text)
     if path.exists() and not path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: exists and is not a directory")
-    if not path.exists() and not path.resolve().parent.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: parent directory does not exist")
+        raise FileProblem(f"{text}: exists and is not a directory")
+    if not path.exists() and not path.absolute().parent.is_dir():
+        raise FileProblem(f"{text}: directory {path.absolute().parent} does not exist")
     return text
 
 
 __all__ = [
-    "EXIT_FAILED", "EXIT_OK", "EXIT_USAGE", "STDOUT", "UsageError", "add_json_option", "dumps",
+    "EXIT_FAILED", "EXIT_OK", "EXIT_USAGE", "STDOUT", "FileProblem", "UsageError", "add_json_option", "dumps",
     "emit_json", "input_file", "json_to_stdout", "nonnegative_float", "nonnegative_int",
     "output_dir", "output_file", "positive_float", "positive_int", "text_out", "usage_error",
 ]

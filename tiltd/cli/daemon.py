@@ -9,7 +9,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from tiltd.cli.common import nonnegative_int, output_file, positive_float
 from tiltd.config import check_file, load_config, to_json, to_toml
+from tiltd.errors import BusError
+
+WAKES = ("sleep", "spin", "timerfd", "thread", "busy")
+EXIT_SIGNAL = 130          # stopped by a second signal (the daemon's EXIT_ABORTED)
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
@@ -22,23 +27,26 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
 def register(subparsers: Any) -> None:
     run = subparsers.add_parser("run", help="run the daemon (1 kHz loop; simulator by default)")
     _add_config_args(run)
-    run.add_argument("--duration", type=float, metavar="S",
-                     help="controlled stop after S seconds")
-    run.add_argument("--stats-json", metavar="FILE", help="write the timing statistics here")
+    run.add_argument("--duration", type=positive_float, metavar="S",
+                     help="controlled stop after S seconds (default: run until a signal)")
+    run.add_argument("--stats-json", metavar="FILE", type=output_file,
+                     help="write the timing statistics here as JSON")
     run.add_argument("--lockstep", action="store_true",
                      help="virtual time, as fast as possible (sets sim.lockstep = true)")
-    run.add_argument("--wake", help="control.wake: sleep, spin, timerfd, thread or busy")
-    run.add_argument("--spin-us", type=int, help="control.spin_us: busy-wait tail")
+    run.add_argument("--wake", choices=WAKES, help="control.wake: how the loop waits for a tick")
+    run.add_argument("--spin-us", type=nonnegative_int, metavar="US",
+                     help="control.spin_us: busy-wait tail before each tick, microseconds")
     run.set_defaults(handler=cmd_run)
 
     config = subparsers.add_parser("config", help="show or check the deployment config")
     csub = config.add_subparsers(dest="config_command", metavar="ACTION", required=True)
     show = csub.add_parser("show", help="print the effective config (all layers applied)")
     _add_config_args(show)
-    show.add_argument("--format", choices=("toml", "json"), default="toml")
+    show.add_argument("--format", choices=("toml", "json"), default="toml",
+                      help="output format (default toml)")
     show.set_defaults(handler=cmd_config_show)
     check = csub.add_parser("check", help="validate FILE on top of the defaults")
-    check.add_argument("file")
+    check.add_argument("file", help="a deployment TOML file")
     check.set_defaults(handler=cmd_config_check)
 
 
@@ -62,6 +70,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         from tiltd_sim.deploy import build_motors as deploy
     daemon = build_daemon(cfg, deploy=deploy)
     code = asyncio.run(daemon.run(args.duration))
+    if code == 2:                             # the daemon's EXIT_ABORTED: a second signal
+        code = EXIT_SIGNAL
     if daemon.loop is not None:
         print(f"tiltd: {daemon.loop.stats.text()}", file=sys.stderr)
     if args.stats_json:
@@ -70,6 +80,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"tiltd: realtime setting not applied: {failed}", file=sys.stderr)
     if daemon.error is not None:
         print(f"tiltd: error: {type(daemon.error).__name__}: {daemon.error}", file=sys.stderr)
+        if isinstance(daemon.error, BusError) and not cfg.sim.enabled:
+            print(f"tiltd: hint: is {cfg.can.channel} up (ip link show {cfg.can.channel})? "
+                  "Without the robot, `tiltd run` with no --config runs the simulator; see "
+                  "docs/deployment.md", file=sys.stderr)
     return code
 
 

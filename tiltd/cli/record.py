@@ -12,6 +12,17 @@ import sys
 from typing import Any
 
 from tiltd import names
+from tiltd.cli.common import (
+    add_json_option,
+    emit_json,
+    input_file,
+    nonnegative_float,
+    output_dir,
+    output_file,
+    positive_int,
+    text_out,
+    usage_error,
+)
 
 
 def _cmd_recover(args: argparse.Namespace) -> int:
@@ -31,9 +42,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
     from tiltd.record.info import format_info, log_info
 
     info = log_info(args.file, full_scan=args.full_scan)
-    if args.json:
-        print(json.dumps(info.to_dict(), indent=2))
-    else:
+    if args.json is None or emit_json(args, info.to_dict()) is not None:
         print(format_info(info))
     return 0
 
@@ -85,8 +94,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 1
         return 0
-    print("replay: choose one of --check, --publish, --sim", file=sys.stderr)
-    return 2
+    raise usage_error("replay: choose one of --check, --publish, --sim")
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -94,19 +102,16 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     runs = [report.summarise_run(path) for path in args.files]
     rows = report.results_table(runs)
-    if args.json:
-        out: dict[str, Any] = {"rows": [
-            {"object": r.object, "tilt_control": r.tilt_control, "successes": r.successes,
-             "trials": r.trials, "max_tau_mean_nm": r.max_tau_mean_nm,
-             "max_tau_sd_nm": r.max_tau_sd_nm, "commands_mean": r.commands_mean,
-             "commands_sd": r.commands_sd, "commands_tilt_mean": r.commands_tilt_mean,
-             "commands_tilt_sd": r.commands_tilt_sd} for r in rows]}
-        print(json.dumps(out, indent=2))
-    else:
-        print(report.format_table(rows))
+    out = text_out(args)
+    written = emit_json(args, {"rows": [r.to_dict() for r in rows],
+                               "runs": [r.to_dict() for r in runs]})
+    if args.json is None or written is not None:
+        print(report.format_table(rows, runs), file=out)
+    if written is not None:
+        print(f"wrote {written}", file=out)
     if args.plot:
         for path in report.plot_runs(runs, args.plot):
-            print(f"wrote {path}")
+            print(f"wrote {path}", file=out)
     return 0
 
 
@@ -117,19 +122,19 @@ def register(subparsers: Any) -> None:
     log_p.set_defaults(handler=lambda _a: (log_p.print_help(), 2)[1])
 
     rec = log_sub.add_parser("recover", help="make a valid log of every complete chunk of a cut one")
-    rec.add_argument("input")
-    rec.add_argument("output")
+    rec.add_argument("input", type=input_file, help="the cut (or complete) MCAP log")
+    rec.add_argument("output", type=output_file, help="where to write the recovered log")
     rec.set_defaults(handler=_cmd_recover)
 
     info = log_sub.add_parser("info", help="topics, counts, duration, drops")
-    info.add_argument("file")
-    info.add_argument("--json", action="store_true", help="machine-readable output")
+    info.add_argument("file", help="an MCAP log")
+    add_json_option(info, "write the summary as JSON to FILE (stdout without FILE)")
     info.add_argument("--full-scan", action="store_true",
                       help="read every record even of a complete file (per-topic times)")
     info.set_defaults(handler=_cmd_info)
 
     rp = subparsers.add_parser("replay", help="replay a log (controller check, publish)")
-    rp.add_argument("file")
+    rp.add_argument("file", type=input_file, help="an MCAP log")
     mode = rp.add_mutually_exclusive_group()
     mode.add_argument("--check", action="store_true",
                       help="replay the controller step on the logged inputs, compare exactly")
@@ -139,9 +144,9 @@ def register(subparsers: Any) -> None:
                       help="rerun in the simulator (logged operator commands) and compare")
     rp.add_argument("--controller", default=None,
                     help="replay factory name: hold, pick, pick-motion, pick-motion-force (default: from the log)")
-    rp.add_argument("--max-divergences", type=int, default=1,
+    rp.add_argument("--max-divergences", type=positive_int, default=1,
                     help="stop after this many divergences (default 1)")
-    rp.add_argument("--speed", type=float, default=1.0,
+    rp.add_argument("--speed", type=nonnegative_float, default=1.0,
                     help="publish speed factor; 0 = as fast as possible")
     rp.add_argument("--connect", action="append", default=[],
                     help="zenoh endpoint to connect to (tcp/127.0.0.1:PORT); repeatable")
@@ -149,13 +154,21 @@ def register(subparsers: Any) -> None:
                     help="zenoh endpoint to listen on; repeatable (default, when no --connect: "
                          f"{names.DEFAULT_ENDPOINT}, where the daemon would listen)")
     rp.add_argument("--robot", default=None, help="robot name (default: from the log)")
-    rp.add_argument("--out", default=None, help="--sim: keep the rerun's log here")
-    rp.add_argument("--tolerance-rad", type=float, default=None,
+    rp.add_argument("--out", type=output_file, default=None,
+                    help="--sim: keep the rerun's log here")
+    rp.add_argument("--tolerance-rad", type=nonnegative_float, default=None,
                     help="--sim: exit 1 if a motor position differs by more than this")
     rp.set_defaults(handler=_cmd_replay)
 
-    rep = subparsers.add_parser("report", help="results table and plots from run logs")
-    rep.add_argument("files", nargs="+")
-    rep.add_argument("--plot", metavar="DIR", default=None, help="write PNG plots into DIR")
-    rep.add_argument("--json", action="store_true", help="machine-readable table")
+    rep = subparsers.add_parser(
+        "report", help="the paper's results table (and plots) from run logs",
+        description="One row per object, tilt control and teleop/autonomous: picks, the "
+                    "largest motor torques over the tilt and over the pick (never start-up), "
+                    "operator commands (teleop) or control updates (autonomous).")
+    rep.add_argument("files", nargs="+", type=input_file, metavar="LOG",
+                     help="MCAP run logs")
+    rep.add_argument("--plot", metavar="DIR", type=output_dir, default=None,
+                     help="write PNG plots into DIR (created if missing)")
+    add_json_option(rep, "write the table and per-run figures as JSON to FILE "
+                         "(stdout without FILE)")
     rep.set_defaults(handler=_cmd_report)
