@@ -72,5 +72,5 @@ def test_sim_serve_command_on_virtual(capsys: pytest.CaptureFixture[str]) -> Non
     rc, _, err = run(capsys, "sim", "serve", "--interface", "virtual", "--channel",
                      "tiltd-cli-serve", "--motors", "1", "--duration", "0.1")
     assert rc == 0 and "serving motors [1]" in err
-    rc, _, err = run(capsys, "sim", "serve", "--interface", "no-such-iface", "--duration", "0")
+    rc, _, err = run(capsys, "sim", "serve", "--interface", "no-such-iface", "--duration", "0.1")
     assert rc == 1 and "cannot open CAN bus" in err

@@ -46,7 +46,7 @@ def _no_traceback_for_tiltd_errors(record: logging.LogRecord) -> bool:
 def build_parser() -> argparse.ArgumentParser:
     from tiltd.cli import daemon, demo, motor, pick, plan, record, teleop
 
-    parser = argparse.ArgumentParser(prog="tiltd", description=DESCRIPTION)
+    parser = argparse.ArgumentParser(prog="tiltd", description=DESCRIPTION, allow_abbrev=False)
     parser.add_argument("-v", "--verbose", action="count", default=0,
                         help="more log output (-v info, -vv debug)")
     parser.add_argument("--version", action="version",

@@ -10,10 +10,9 @@ from pathlib import Path
 from typing import Any
 
 from tiltd.cli.common import nonnegative_int, output_file, positive_float
-from tiltd.config import check_file, load_config, to_json, to_toml
+from tiltd.config import WAKE_MODES, check_file, load_config, to_json, to_toml
 from tiltd.errors import BusError
 
-WAKES = ("sleep", "spin", "timerfd", "thread", "busy")
 EXIT_SIGNAL = 130          # stopped by a second signal (the daemon's EXIT_ABORTED)
 
 
@@ -33,7 +32,7 @@ def register(subparsers: Any) -> None:
                      help="write the timing statistics here as JSON")
     run.add_argument("--lockstep", action="store_true",
                      help="virtual time, as fast as possible (sets sim.lockstep = true)")
-    run.add_argument("--wake", choices=WAKES, help="control.wake: how the loop waits for a tick")
+    run.add_argument("--wake", choices=WAKE_MODES, help="control.wake: how the loop waits for a tick")
     run.add_argument("--spin-us", type=nonnegative_int, metavar="US",
                      help="control.spin_us: busy-wait tail before each tick, microseconds")
     run.set_defaults(handler=cmd_run)

@@ -10,6 +10,7 @@ import json
 import sys
 from typing import Any
 
+from tiltd.cli.common import nonnegative_int, positive_float, positive_int
 from tiltd.motor.codec import Frame, MotorCommand, codec_for
 from tiltd.motor.profiles import FirmwareProfile, list_profiles, load_profile, load_profile_file
 
@@ -87,12 +88,23 @@ def _frame_decode(args: argparse.Namespace) -> int:
 def _sim_serve(args: argparse.Namespace) -> int:
     from tiltd_sim.serve import serve  # the simulator is only needed for this command
 
-    motors = [int(m) for m in args.motors.split(",") if m]
+    motors = args.motors
     print(f"serving motors {motors} ({args.profile}) on {args.interface}:{args.channel}; "
           "Ctrl-C stops", file=sys.stderr)
     serve(args.interface, args.channel, args.profile, motors, seed=args.seed,
           bitrate=args.bitrate, duration_s=args.duration)
     return 0
+
+
+def _motor_ids(text: str) -> list[int]:
+    """Argparse type: ``1,2`` -> ``[1, 2]`` (CAN ids, at least one)."""
+    try:
+        ids = [int(m) for m in text.split(",") if m.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected ids like 1,2, got {text!r}") from None
+    if not ids or any(i < 0 for i in ids):
+        raise argparse.ArgumentTypeError(f"expected ids like 1,2, got {text!r}")
+    return ids
 
 
 def register(subparsers: argparse._SubParsersAction, sim: argparse._SubParsersAction) -> None:
@@ -103,14 +115,14 @@ def register(subparsers: argparse._SubParsersAction, sim: argparse._SubParsersAc
     show.add_argument("name", help="profile name or path")
     show.set_defaults(handler=_profiles_show)
     check = ps.add_parser("check", help="validate a profile file (exit 0 if valid)")
-    check.add_argument("file")
+    check.add_argument("file", help="a firmware profile TOML file")
     check.set_defaults(handler=_profiles_check)
 
     frame = subparsers.add_parser("frame", help="encode/decode CAN frames (cansend form)")
     fs = frame.add_subparsers(dest="frame_command", metavar="ACTION", required=True)
     enc = fs.add_parser("encode", help="print a command frame as ID#HEXDATA")
-    enc.add_argument("--profile", required=True)
-    enc.add_argument("--motor", type=int, required=True, help="motor (CAN) id")
+    enc.add_argument("--profile", required=True, help="firmware profile name or path")
+    enc.add_argument("--motor", type=nonnegative_int, required=True, help="motor (CAN) id")
     for flag, helptext in (("--p", "position, rad"), ("--v", "velocity, rad/s"),
                            ("--kp", "stiffness, Nm/rad"), ("--kd", "damping, Nm s/rad"),
                            ("--t", "feed-forward torque, Nm")):
@@ -121,20 +133,27 @@ def register(subparsers: argparse._SubParsersAction, sim: argparse._SubParsersAc
     sp.add_argument("--zero", action="store_true", help="set zero frame")
     enc.set_defaults(handler=_frame_encode)
     dec = fs.add_parser("decode", help="decode ID#HEXDATA into one JSON object")
-    dec.add_argument("--profile", required=True)
+    dec.add_argument("--profile", required=True, help="firmware profile name or path")
     dec.add_argument("frame", nargs="+",
                      help="frame in cansend form (000#017FFF7FF7FF) or a candump line")
     dec.set_defaults(handler=_frame_decode)
 
     serve = sim.add_parser(
         "serve", help="serve emulated motors on a CAN channel from this process")
-    serve.add_argument("--interface", default="socketcan")
-    serve.add_argument("--channel", default="vcan0")
-    serve.add_argument("--bitrate", type=int, default=1_000_000)
-    serve.add_argument("--profile", default="ht8108-j6-mit")
-    serve.add_argument("--motors", default="1,2", help="comma-separated motor ids")
-    serve.add_argument("--seed", type=int, default=0)
-    serve.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    serve.add_argument("--interface", default="socketcan",
+                       help="python-can interface (default socketcan; virtual or socketcand "
+                            "over loopback where the kernel has no CAN)")
+    serve.add_argument("--channel", default="vcan0", help="CAN channel (default vcan0)")
+    serve.add_argument("--bitrate", type=positive_int, default=1_000_000,
+                       help="bit rate, bit/s (default 1000000)")
+    serve.add_argument("--profile", default="ht8108-j6-mit",
+                       help="firmware profile the motors emulate (default ht8108-j6-mit)")
+    serve.add_argument("--motors", type=_motor_ids, default=[1, 2], metavar="ID[,ID...]",
+                       help="comma-separated motor ids (default 1,2)")
+    serve.add_argument("--seed", type=int, default=0,
+                       help="seed of the injected faults (default 0)")
+    serve.add_argument("--duration", type=positive_float, default=None, metavar="S",
+                       help="stop after S seconds (default: until Ctrl-C)")
     serve.set_defaults(handler=_sim_serve)
 
 
