@@ -41,6 +41,7 @@ validation:
   omitted_files: info
   absolute_links: warn
   unrecognized_links: warn
+  anchors: warn
 
 nav:
   - Home: index.md
@@ -52,6 +53,7 @@ nav:
       - Planning: planning.md
       - The pick: pick.md
       - Teleop and security: teleop.md
+      - Teleop deployment files: deploy/README.md
       - Recording and replay: recording.md
       - Simulator: simulator.md
   - Operating:

@@ -32,8 +32,10 @@ def safe_config(mode: str = "peer", listen: Sequence[str] = (DEFAULT_ENDPOINT,),
 
     Args:
         mode: "peer", "client" or "router".
-        listen, connect: endpoints such as ``tcp/127.0.0.1:7447``.
-        user, password: user/password authentication (``transport/auth/usrpwd``).
+        listen: endpoints to listen on, such as ``tcp/127.0.0.1:7447``.
+        connect: endpoints to connect to.
+        user: user name for user/password authentication (``transport/auth/usrpwd``).
+        password: its password.
         lease_ms: transport lease; shorter detects a frozen peer sooner.
         extra: more ``key -> JSON-able value`` inserts (e.g. ``access_control``).
     """

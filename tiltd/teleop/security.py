@@ -37,7 +37,9 @@ def acl_for_robot(robot: str, *, daemons: Sequence[str] = (), operators: Sequenc
 
     Args:
         robot: the robot name (key space ``tiltd/<robot>/``).
-        daemons, operators, watchers: identities per role (user names or certificate CNs).
+        daemons: identities of the daemon role (user names or certificate CNs).
+        operators: identities of the operators.
+        watchers: identities of the watchers (read only, plus the e-stop).
         by: ``"usernames"`` or ``"cert_common_names"``.
     """
     if by not in ("usernames", "cert_common_names"):
