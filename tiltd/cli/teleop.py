@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from tiltd import names
+from tiltd.cli.common import input_file, positive_float
 from tiltd.errors import TeleopError
 from tiltd.teleop.client import TeleopClient
 from tiltd.teleop.keys import KEY_HELP, line_for_key, next_mode
@@ -32,16 +33,18 @@ def register(subparsers: Any) -> None:
                    help=f"zenoh endpoint of the daemon or router (default {names.DEFAULT_ENDPOINT})")
     p.add_argument("--mode", choices=("peer", "client"), default="peer",
                    help="zenoh mode (client when going through a router)")
-    p.add_argument("--zenoh-config", metavar="FILE",
+    p.add_argument("--zenoh-config", metavar="FILE", type=input_file,
                    help="JSON5 zenoh config (TLS, credentials); replaces --connect/--mode")
     p.add_argument("--user", help="zenoh user name (user/password authentication)")
-    p.add_argument("--password-file", metavar="FILE", help="file holding the zenoh password")
+    p.add_argument("--password-file", metavar="FILE", type=input_file,
+                   help="file holding the zenoh password")
     p.add_argument("--client-id", help="client id (default op-<pid>-<random>)")
-    p.add_argument("--script", metavar="FILE", help="run commands from FILE ('-' for stdin)")
+    p.add_argument("--script", metavar="FILE", type=input_file,
+                   help="run commands from FILE ('-' for stdin)")
     p.add_argument("--take", action="store_true", help="take control before the script")
     p.add_argument("--stop-on-refusal", action="store_true", help="a refusal ends the script")
-    p.add_argument("--wait", type=float, default=5.0, metavar="S",
-                   help="seconds to wait for the daemon to appear")
+    p.add_argument("--wait", type=positive_float, default=5.0, metavar="S",
+                   help="seconds to wait for the daemon to appear (default 5)")
     p.set_defaults(handler=main)
 
     r = subparsers.add_parser("router", help="run a zenoh router (for a cell of several robots)",
@@ -49,7 +52,7 @@ def register(subparsers: Any) -> None:
                               "daemons and operators connect to it in client mode.")
     r.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help=f"endpoint to listen on (default {names.DEFAULT_ENDPOINT})")
-    r.add_argument("--zenoh-config", metavar="FILE",
+    r.add_argument("--zenoh-config", metavar="FILE", type=input_file,
                    help="JSON5 router config (TLS, ACL): docs/deploy/router-cell.json5")
     r.set_defaults(handler=router_main)
 
