@@ -113,6 +113,7 @@ class DemoWatch:
         self.submitted_t_ns = -1
         self.finished = ""                 # why the pick is over ("" while it runs)
         self.steady_at_pick = True         # False: picked before 100 good ticks in a row
+        self._observe = self._on_tick      # wrapped in the tick budget's excluder at setup
 
     def _setup(self, daemon: Daemon) -> None:
         from tiltd_sim.observer import PickObserver
@@ -129,6 +130,10 @@ class DemoWatch:
         sim = getattr(daemon.deployment, "sim", None)
         load = getattr(sim, "load", None)
         self.plant = load if hasattr(load, "truth") else None
+        budget = getattr(daemon.deployment, "cpu_budget", None)
+        if budget is not None:
+            # the observer and its truth reads are the harness's, not the core's work
+            self._observe = budget.wrap(self._on_tick)
 
     async def task(self, daemon: Daemon) -> None:
         """Side task: wait for a steady loop, submit the pick, end the run on the timeout."""
@@ -170,6 +175,9 @@ class DemoWatch:
     def on_tick(self, record: TickRecord) -> None:
         """Tick sink: one truth read at most (never given to the controller), the observer's
         update, the stop when done."""
+        self._observe(record)
+
+    def _on_tick(self, record: TickRecord) -> None:
         obs, daemon = self.observer, self.daemon
         if obs is None or daemon is None or self.finished or self.submitted_t_ns < 0:
             return
@@ -286,6 +294,8 @@ def _summary(cfg: DaemonConfig, daemon: Daemon, watch: DemoWatch, code: int,
                                             "stale_exchanges", "late_over_1ms",
                                             "max_consecutive_overruns", "lateness_us",
                                             "tick_us")},
+        # CPU time of the core's own work per tick by phase, without the simulator
+        "tick_cpu_us": report.get("tick_cpu_us", {}),
         "timing": {
             "protective_stop_after": overrun_limit(cfg),
             "robot_protective_stop_after": cfg.control.max_consecutive_overruns,

@@ -29,6 +29,7 @@ from tiltd.motor.bus import MotorBus
 from tiltd.motor.clock import Clock, VirtualClock
 from tiltd.motor.state import MotorSpec
 from tiltd.runtime import deploy as robot_deploy
+from tiltd.runtime.budget import CpuExcluder
 from tiltd.runtime.deploy import Deployment, bus_kwargs, motor_specs, open_bus
 
 log = logging.getLogger(__name__)
@@ -161,10 +162,12 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
                              build_load(cfg, specs), seed=cfg.sim.seed, start_ns=clock.now_ns())
         kwargs = bus_kwargs(cfg)
         fault = _fault_hook(cfg, emu, clock.now_ns())
+        # the simulator's CPU time on the loop's thread, left out of the tick's budget
+        budget = CpuExcluder()
         if isinstance(clock, VirtualClock):
             if fault is not None:
                 clock.add_advance_hook(fault)
-            clock.add_advance_hook(emu.advance_to)
+            clock.add_advance_hook(budget.wrap(emu.advance_to))
             how = "lockstep"
         elif cfg.sim.responder == "inline":
             inline = _InlineVirtualBus(cfg.can.channel)
@@ -176,7 +179,7 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
                     fault(t)
                 emu.advance_to(t)
 
-            inline.after_send = after_send
+            inline.after_send = budget.wrap(after_send)
             emu.t_ns = now()
             bus = MotorBus(inline, specs, clock, receive="poll", owns_bus=True, **kwargs)
             how = "wall clock, firmware inline on the loop"
@@ -197,7 +200,7 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
                  cfg.can.channel, how)
         if how.endswith("inline on the loop"):
             closers.insert(0, bus.close)
-            return Deployment(bus, closers, emu)
+            return Deployment(bus, closers, emu, budget)
     elif cfg.sim.lockstep:
         raise ConfigError("config", "sim.lockstep", "lockstep needs sim.enabled = true")
     if cfg.sim.enabled:
@@ -205,5 +208,5 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
         bus = MotorBus(_SimVirtualBus(channel=cfg.can.channel), specs, clock, owns_bus=True,
                        **bus_kwargs(cfg))
         closers.insert(0, bus.close)
-        return Deployment(bus, closers, emu)
+        return Deployment(bus, closers, emu, budget)
     return robot_deploy.build_motors(cfg, clock)

@@ -139,6 +139,10 @@ class Daemon:
         self._run_task: asyncio.Task[Any] | None = None
         self._closers: list[Callable[[], Any]] = []
 
+    def _cpu_excluded(self) -> Callable[[], int] | None:
+        budget = getattr(self.deployment, "cpu_budget", None)
+        return None if budget is None else budget.now_ns
+
     @property
     def motors(self) -> MotorInterface:
         assert self._motors is not None, "motors are built in run()"
@@ -214,6 +218,7 @@ class Daemon:
                 event_sink=self._on_event,
                 slack_gate=self.slack_gate,
                 stale_command_ns=getattr(self.motors, "limp_after_ns", 0),
+                cpu_excluded=self._cpu_excluded(),
             )
             if self.signals_received:          # a signal during start-up: stop right away
                 self.loop.request_stop("signal during start-up")

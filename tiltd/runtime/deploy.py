@@ -24,6 +24,7 @@ from tiltd.motor.bus import MotorBus
 from tiltd.motor.clock import Clock
 from tiltd.motor.profiles import load_profile
 from tiltd.motor.state import MotorSpec
+from tiltd.runtime.budget import CpuExcluder
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +49,8 @@ class Deployment:
     bus: MotorBus
     closers: list[Callable[[], Any]]
     sim: Any | None = None            # tiltd_sim.firmware.EmulatedMotors
+    # the simulator's CPU time on the loop's thread, left out of the tick's budget
+    cpu_budget: CpuExcluder | None = None
 
     def sim_motor_mode(self) -> dict[int, bool] | None:
         """The emulated firmware's own view: which motors are in motor mode now."""

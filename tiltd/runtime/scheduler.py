@@ -70,6 +70,10 @@ STALE_ZERO_EXCHANGES = 2            # exchanges that send zero after a gap (see 
 _GC_SLACK_NS = 300_000      # run a young-generation collection only with this much slack
 
 
+def _no_excluded() -> int:
+    return 0
+
+
 @dataclass(frozen=True, slots=True)
 class TickRecord:
     """What the sinks get once per tick. References only: sinks convert off the tick."""
@@ -121,6 +125,7 @@ class ControlLoop:
         event_sink: Callable[[LoopEvent], None] | None = None,
         slack_gate: SlackGate | None = None,
         stale_command_ns: int = 0,
+        cpu_excluded: Callable[[], int] | None = None,
     ) -> None:
         self.clock = clock
         self._exchange = exchange
@@ -137,6 +142,9 @@ class ControlLoop:
         self._event_sink = event_sink
         self.slack_gate = slack_gate          # helper threads do their Python in the slack
         self.stale_command_ns = stale_command_ns    # 0: never replace the decided commands
+        # cumulative thread CPU ns of work on this thread that is not the core's (the
+        # simulator's hooks, tiltd.runtime.budget.CpuExcluder): left out of tick_cpu
+        self._cpu_excluded = cpu_excluded
         self.stats = LoopStats(rate_hz=rate_hz)
         self.mode = STARTING
         self.phase = STARTING
@@ -213,6 +221,8 @@ class ControlLoop:
         exchange = self._exchange
         now = clock.now_ns
         mono = time.monotonic_ns
+        cpu = time.thread_time_ns
+        excluded = self._cpu_excluded or _no_excluded
         stop_at = None if duration_s is None else now() + round(duration_s * 1e9)
         zero: Mapping[int, MotorCommand] = {i: ZERO_COMMAND for i in self.motor_ids}
         sent: Mapping[int, MotorCommand] = zero
@@ -230,6 +240,7 @@ class ControlLoop:
             while True:
                 await self._wait(deadline)
                 wake = now()
+                cpu0, excl0 = cpu(), excluded()
                 self.last_tick_mono_ns = mono()
                 stats.lateness.add(wake - deadline)
                 if stale_ns and last_exchange and wake - last_exchange > stale_ns:
@@ -280,6 +291,7 @@ class ControlLoop:
                 for sink in self._sinks:
                     sink(record)
                 end = now()
+                stats.add_tick_cpu(self.phase, cpu() - cpu0 - (excluded() - excl0))
                 stats.compute.add(end - t_ex)
                 stats.tick.add(end - wake)
                 stats.ticks += 1

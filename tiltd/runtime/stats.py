@@ -102,10 +102,25 @@ class LoopStats:
     compute: Histogram = field(default_factory=Histogram)    # controller step + sinks
     exchange: Histogram = field(default_factory=Histogram)   # batched motor exchange
     tick: Histogram = field(default_factory=Histogram)       # wake to end of the tick's work
+    # thread CPU time of the core's own work per tick, by controller phase (tiltd.runtime.budget)
+    tick_cpu: dict[str, Histogram] = field(default_factory=dict)
     _wall0_ns: int = 0
     _cpu0_s: float = 0.0
     _wall1_ns: int = 0
     _cpu1_s: float = 0.0
+
+    def add_tick_cpu(self, phase: str, ns: int) -> None:
+        """One tick's CPU time of the core's own work, under the phase the tick ran in."""
+        h = self.tick_cpu.get(phase)
+        if h is None:
+            h = self.tick_cpu[phase] = Histogram()
+        h.add(ns)
+
+    def tick_cpu_summary(self) -> dict[str, dict[str, float]]:
+        """``{phase: {"p50", "p99", "max", "n"}}`` in us (the ``tick_cpu_us`` object)."""
+        return {ph: {"p50": h.percentile_us(50), "p99": h.percentile_us(99),
+                     "max": h.max_ns / 1000.0, "n": h.n}
+                for ph, h in self.tick_cpu.items()}
 
     def start(self) -> None:
         """Mark the start of the measured run (wall time and process CPU)."""
@@ -145,6 +160,7 @@ class LoopStats:
             "compute_us": self.compute.summary(),
             "exchange_us": self.exchange.summary(),
             "tick_us": self.tick.summary(),
+            "tick_cpu_us": self.tick_cpu_summary(),
             "cpu_percent": round(self.cpu_percent(), 2),
             "gc_collections": self.gc_collections,
         }
