@@ -35,13 +35,25 @@ def test_unit_has_the_required_settings() -> None:
     assert "CAP_SYS_NICE" in u["AmbientCapabilities"][0]
     assert u["LimitRTPRIO"] and u["LimitMEMLOCK"] == ["infinity"]
     assert "/etc/tiltd/tiltd.toml" in u["ExecStart"][0]
+    assert u["ExecStart"][0].startswith("/opt/tiltd/bin/tiltd run ")     # the venv's tiltd
+
+
+def test_unit_is_bound_to_can0_and_needs_no_network_privilege() -> None:
+    u = unit_lines()
+    device = "sys-subsystem-net-devices-can0.device"
+    assert u["BindsTo"] == [device]
+    assert device in " ".join(u["After"]).split()
+    # CAN_RAW sockets need no capability; systemd-networkd, not the daemon, configures can0
+    caps = set(u["AmbientCapabilities"][0].split()) | set(u["CapabilityBoundingSet"][0].split())
+    assert not caps & {"CAP_NET_RAW", "CAP_NET_ADMIN"}
+    assert u["Documentation"] == ["file:/usr/share/doc/tiltd/deployment.md"]
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze here")
 def test_systemd_analyze_verify_passes(tmp_path: Path) -> None:
     # verify checks that ExecStart's binary exists: point it at this environment's tiltd.
     tiltd = shutil.which("tiltd") or f"{sys.executable}"
-    text = UNIT.read_text().replace("/usr/local/bin/tiltd", tiltd)
+    text = UNIT.read_text().replace("/opt/tiltd/bin/tiltd", tiltd)
     if not shutil.which("tiltd"):
         text = text.replace(f"{tiltd} run", f"{tiltd} -m tiltd run")
     unit = tmp_path / "tiltd.service"

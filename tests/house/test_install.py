@@ -1,0 +1,225 @@
+"""The robot install (systemd/install.sh) into a temporary root, checked with systemd's tools.
+
+``install.sh --destdir ROOT`` puts the unit, the sysusers file, the pam_limits file, the
+networkd file for can0, the robot config, the docs page and the venv under ROOT. The tests
+check the staged tree as systemd would see it as its root: ``systemd-analyze verify --root``
+on the installed unit (ROOT gets a copy of this machine's own unit directory, as a real root
+has, so the unit's dependencies resolve), ``systemd-sysusers --root`` on the installed
+sysusers file, the network file's keys against this systemd-networkd. One test builds the
+venv for real (pip from this checkout, no extras) and checks it has no MuJoCo and no
+matplotlib and that its ``tiltd run --help`` works.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+INSTALL = ROOT / "systemd" / "install.sh"
+SYSTEM_UNITS = Path("/usr/lib/systemd/system")
+NETWORKD = next((p for p in (Path("/usr/lib/systemd/systemd-networkd"),
+                             Path("/lib/systemd/systemd-networkd")) if p.exists()), None)
+
+needs_analyze = pytest.mark.skipif(shutil.which("systemd-analyze") is None,
+                                   reason="systemd-analyze is not installed (package systemd)")
+
+INSTALLED = (
+    "usr/lib/systemd/system/tiltd.service",
+    "usr/lib/sysusers.d/tiltd.conf",
+    "etc/security/limits.d/90-tiltd-realtime.conf",
+    "usr/share/doc/tiltd/deployment.md",
+    "etc/systemd/network/80-can0.network",
+    "etc/tiltd/tiltd.toml",
+)
+
+
+def run_install(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if k != "DESTDIR"}
+    return subprocess.run(["bash", str(INSTALL), *args], capture_output=True, text=True,
+                          check=False, timeout=timeout, env=env)
+
+
+def unit_settings(path: Path) -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for line in path.read_text().splitlines():
+        if "=" in line and not line.lstrip().startswith(("#", ";")):
+            key, _, value = line.partition("=")
+            out.setdefault(key.strip(), []).append(value.strip())
+    return out
+
+
+def ini_keys(path: Path) -> list[tuple[str, str, str]]:
+    """(section, key, value) for every setting of a systemd-style file."""
+    out, section = [], ""
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if not line or line.startswith(("#", ";")):
+            continue
+        if line.startswith("["):
+            section = line.strip("[]")
+        else:
+            key, _, value = line.partition("=")
+            out.append((section, key.strip(), value.strip()))
+    return out
+
+
+def give_system_units(root: Path) -> None:
+    """The staged root gets this machine's systemd units (sysinit.target, ...), as a real
+    root has; the installed tiltd.service stays the one the install put there."""
+    target = root / "usr/lib/systemd/system"
+    ours = (target / "tiltd.service").read_bytes()
+    shutil.copytree(SYSTEM_UNITS, target, symlinks=True, dirs_exist_ok=True)
+    (target / "tiltd.service").write_bytes(ours)
+
+
+def verify(root: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["systemd-analyze", "verify", f"--root={root}", "tiltd.service"],
+                          capture_output=True, text=True, check=False, timeout=60)
+
+
+def fake_tiltd(root: Path) -> None:
+    exe = root / "opt/tiltd/bin/tiltd"
+    exe.parent.mkdir(parents=True)
+    exe.write_text("#!/bin/sh\nexit 0\n")
+    exe.chmod(0o755)
+
+
+def test_install_puts_every_file_in_place_and_the_unit_names_them(tmp_path: Path) -> None:
+    res = run_install("--destdir", str(tmp_path), "--no-venv")
+    assert res.returncode == 0, res.stderr
+    for rel in INSTALLED:
+        assert (tmp_path / rel).is_file(), rel
+        assert (tmp_path / rel).stat().st_mode & 0o777 == 0o644, rel
+    assert not (tmp_path / "opt/tiltd").exists()            # --no-venv
+    u = unit_settings(tmp_path / "usr/lib/systemd/system/tiltd.service")
+    doc = u["Documentation"][0]
+    assert doc.startswith("file:/") and (tmp_path / doc.removeprefix("file:/")).is_file(), doc
+    config = u["ExecStart"][0].split("--config", 1)[1].split()[0]
+    assert (tmp_path / config.lstrip("/")).is_file(), config
+    assert u["ExecStart"][0].split()[0] == "/opt/tiltd/bin/tiltd"
+    # nothing outside the staged root: no systemctl, no sysusers on this machine
+    assert "systemctl" not in res.stdout and not (tmp_path / "etc/passwd").exists()
+
+
+@needs_analyze
+def test_systemd_analyze_verify_passes_on_the_installed_unit(tmp_path: Path) -> None:
+    assert run_install("--destdir", str(tmp_path), "--no-venv").returncode == 0
+    give_system_units(tmp_path)
+    out = verify(tmp_path)                                  # ExecStart's binary is missing
+    assert out.returncode != 0 and "/opt/tiltd/bin/tiltd" in out.stderr, out.stderr
+    fake_tiltd(tmp_path)
+    out = verify(tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "tiltd.service" not in out.stderr, out.stderr    # no warning about our unit
+
+
+def test_sysusers_creates_the_service_user_in_the_realtime_group(tmp_path: Path) -> None:
+    if shutil.which("systemd-sysusers") is None:
+        pytest.skip("systemd-sysusers is not installed (package systemd)")
+    assert run_install("--destdir", str(tmp_path), "--no-venv").returncode == 0
+    (tmp_path / "etc").mkdir(exist_ok=True)
+    res = subprocess.run(["systemd-sysusers", f"--root={tmp_path}"], capture_output=True,
+                         text=True, check=False, timeout=60)
+    assert res.returncode == 0, res.stderr
+    users = {line.split(":")[0]: line.split(":") for line in
+             (tmp_path / "etc/passwd").read_text().splitlines()}
+    groups = {line.split(":")[0]: line.split(":") for line in
+              (tmp_path / "etc/group").read_text().splitlines()}
+    tiltd = users["tiltd"]
+    assert tiltd[5] == "/var/lib/tiltd" and tiltd[6].endswith("nologin")
+    assert groups["tiltd"][2] == tiltd[3]                   # primary group tiltd
+    assert "tiltd" in groups["realtime"][3].split(",")
+    limits = (tmp_path / "etc/security/limits.d/90-tiltd-realtime.conf").read_text()
+    rules = [line.split() for line in limits.splitlines() if line.startswith("@")]
+    assert ["@realtime", "-", "rtprio", "90"] in rules
+    assert ["@realtime", "-", "memlock", "unlimited"] in rules
+
+
+def test_can0_network_file_uses_keys_this_systemd_networkd_knows(tmp_path: Path) -> None:
+    if NETWORKD is None or shutil.which("systemd-analyze") is None:
+        pytest.skip("systemd-networkd or systemd-analyze is not installed (package systemd)")
+    assert run_install("--destdir", str(tmp_path), "--no-venv").returncode == 0
+    settings = ini_keys(tmp_path / "etc/systemd/network/80-can0.network")
+    known = NETWORKD.read_bytes()          # networkd's key table holds b"CAN.BitRate\0" ...
+    for section, key, _ in settings:
+        assert f"{section}.{key}".encode() + b"\0" in known, f"[{section}] {key}"
+    values = {(s, k): v for s, k, v in settings}
+    assert values[("Match", "Name")] == "can0"
+    robot = tomllib.loads((tmp_path / "etc/tiltd/tiltd.toml").read_text())
+    assert int(values[("CAN", "BitRate")]) == robot["can"]["bitrate"] == 1_000_000
+    span = subprocess.run(["systemd-analyze", "timespan", values[("CAN", "RestartSec")]],
+                          capture_output=True, text=True, check=False, timeout=30)
+    assert span.returncode == 0 and "μs: 100000" in span.stdout, span.stdout + span.stderr
+    # a typo'd key would not be in the table
+    assert b"CAN.Bitrate\0" not in known
+
+
+def test_install_keeps_an_edited_config_and_uninstall_keeps_the_admins_files(
+        tmp_path: Path) -> None:
+    assert run_install("--destdir", str(tmp_path), "--no-venv").returncode == 0
+    config = tmp_path / "etc/tiltd/tiltd.toml"
+    config.write_text(config.read_text() + "\n# edited on the robot\n")
+    edited = config.read_text()
+    fake_tiltd(tmp_path)
+    res = run_install("--destdir", str(tmp_path), "--no-venv")
+    assert res.returncode == 0, res.stderr
+    assert config.read_text() == edited
+    assert (tmp_path / "etc/tiltd/tiltd.toml.dist").read_text() == \
+        (ROOT / "systemd/tiltd.toml").read_text()
+    assert "kept your /etc/tiltd/tiltd.toml" in res.stdout
+    res = run_install("--destdir", str(tmp_path), "--uninstall")
+    assert res.returncode == 0, res.stderr
+    for rel in ("usr/lib/systemd/system/tiltd.service", "usr/lib/sysusers.d/tiltd.conf",
+                "etc/security/limits.d/90-tiltd-realtime.conf", "usr/share/doc/tiltd",
+                "opt/tiltd"):
+        assert not (tmp_path / rel).exists(), rel
+    assert config.read_text() == edited
+    assert (tmp_path / "etc/systemd/network/80-can0.network").is_file()
+
+
+def test_installer_refuses_bad_arguments(tmp_path: Path) -> None:
+    res = run_install("--destdir")
+    assert res.returncode == 2 and "--destdir needs a directory" in res.stderr
+    res = run_install("--frobnicate", "--destdir", str(tmp_path))
+    assert res.returncode == 2 and "unknown argument --frobnicate" in res.stderr
+    assert not any(tmp_path.iterdir())
+    res = run_install("--help")
+    assert res.returncode == 0 and "--destdir DIR" in res.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_install_builds_the_robot_venv_without_simulator_or_plotting(tmp_path: Path) -> None:
+    """The real install path: a venv from this Python, ``pip install`` of this checkout with
+    no extras, relocated to /opt/tiltd; then the staged unit verifies with its real
+    ExecStart binary."""
+    res = run_install("--destdir", str(tmp_path), "--python", sys.executable, timeout=840)
+    assert res.returncode == 0, res.stdout + res.stderr
+    venv = tmp_path / "opt/tiltd"
+    python = venv / "bin/python"
+    assert (venv / "bin/tiltd").read_text().splitlines()[0] == "#!/opt/tiltd/bin/python"
+    assert not (tmp_path / "opt/tiltd.new").exists()
+    listing = subprocess.run([str(python), "-m", "pip", "list", "--format=freeze"],
+                             capture_output=True, text=True, check=True, timeout=120).stdout
+    names = {line.split("==")[0].lower() for line in listing.splitlines()}
+    assert "tiltd" in names and "python-can" in names
+    assert not names & {"mujoco", "matplotlib"}, names
+    helped = subprocess.run([str(python), "-m", "tiltd", "run", "--help"], capture_output=True,
+                            text=True, check=False, timeout=120, cwd=tmp_path)
+    assert helped.returncode == 0 and "usage: tiltd run" in helped.stdout, helped.stderr
+    # the venv runs from its own site-packages, not from this checkout
+    where = subprocess.run([str(python), "-c", "import tiltd; print(tiltd.__file__)"],
+                           capture_output=True, text=True, check=True, timeout=60,
+                           cwd=tmp_path).stdout
+    assert where.startswith(str(venv / "lib")), where
+    if shutil.which("systemd-analyze") is not None:
+        give_system_units(tmp_path)
+        out = verify(tmp_path)
+        assert out.returncode == 0, out.stderr
