@@ -4,8 +4,9 @@
   ``FILE`` (or with ``-``) the JSON goes to stdout, and the command's human text goes to stderr
   (:func:`text_out`) so that stdout stays one JSON document.
 - Exit codes: 0 the job succeeded; 1 the job failed, including a file the job needs that is
-  missing, unreadable or invalid, and hardware that is not there; 2 the command line is wrong
-  (unknown option, a value out of range, an unknown name). Argparse exits 2 by itself; a
+  missing, unreadable or invalid, a name not found in a file (object, scenario, profile) and
+  hardware that is not there; 2 the command line itself is wrong (unknown option, missing
+  argument, a value out of range, options that do not go together). Argparse exits 2; a
   handler that finds a usage problem later raises :class:`UsageError` (or
   ``raise usage_error(...)``), which :func:`tiltd.cli.run_parser` turns into exit 2.
 - Argparse types for values that must be positive (:func:`positive_float`,
@@ -19,9 +20,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -72,6 +76,22 @@ def text_out(args: argparse.Namespace) -> TextIO:
     return sys.stderr if json_to_stdout(args) else sys.stdout
 
 
+def json_handler(handler: Callable[[argparse.Namespace], int]
+                 ) -> Callable[[argparse.Namespace], int]:
+    """Decorator of a handler with ``--json``: when the JSON goes to stdout, everything else
+    the handler prints to stdout goes to stderr, so that stdout is one JSON document."""
+
+    @functools.wraps(handler)
+    def wrapper(args: argparse.Namespace) -> int:
+        if not json_to_stdout(args):
+            return handler(args)
+        args._json_stdout = sys.stdout
+        with contextlib.redirect_stdout(sys.stderr):
+            return handler(args)
+
+    return wrapper
+
+
 def dumps(obj: Any) -> str:
     """``obj`` as indented JSON; non-finite floats become ``null`` (JSON has no NaN)."""
     return json.dumps(_finite(obj), indent=2, default=str, allow_nan=False)
@@ -88,8 +108,9 @@ def emit_json(args: argparse.Namespace, obj: Any) -> str | None:
         return None
     text = dumps(obj)
     if target == STDOUT:
-        sys.stdout.write(text + "\n")
-        sys.stdout.flush()
+        out = getattr(args, "_json_stdout", sys.stdout)
+        out.write(text + "\n")
+        out.flush()
         return None
     Path(target).write_text(text + "\n", encoding="utf-8")
     return target
@@ -183,6 +204,6 @@ def output_dir(text: str) -> str:
 
 __all__ = [
     "EXIT_FAILED", "EXIT_OK", "EXIT_USAGE", "STDOUT", "FileProblem", "UsageError", "add_json_option", "dumps",
-    "emit_json", "input_file", "json_to_stdout", "nonnegative_float", "nonnegative_int",
+    "emit_json", "input_file", "json_handler", "json_to_stdout", "nonnegative_float", "nonnegative_int",
     "output_dir", "output_file", "positive_float", "positive_int", "text_out", "usage_error",
 ]

@@ -9,49 +9,71 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 from typing import Any
+
+from tiltd.cli.common import (
+    add_json_option,
+    emit_json,
+    json_handler,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+)
+
+MODES = ("motion-force", "motion")
+ROBOT_HELP = "robot description: packaged name or TOML path (default: default)"
+CATALOGUE_HELP = "a catalogue file over the packaged one (repeatable)"
 
 
 def register(subparsers: Any, sim: Any) -> None:
     robot = subparsers.add_parser("robot", help="robot description tools")
     rs = robot.add_subparsers(dest="robot_command", metavar="ACTION", required=True)
     chk = rs.add_parser("check", help="design check: can the palm tilt OBJECT and turn about Y")
-    chk.add_argument("--robot", default="default", help="packaged name or TOML path")
+    chk.add_argument("--robot", default="default", help=ROBOT_HELP)
     chk.add_argument("--object", required=True, help="object name from the catalogue")
     chk.add_argument("--catalogue", action="append", default=[], metavar="FILE",
                      help="a catalogue file over the packaged one (repeatable)")
-    chk.add_argument("--support-angle", type=float, default=90.0, help="degrees (default 90)")
-    chk.add_argument("--json", action="store_true", help="print the report as JSON")
+    chk.add_argument("--support-angle", type=positive_float, default=90.0, metavar="DEG",
+                     help="angle between the supports, degrees (default 90)")
+    add_json_option(chk, "write the report as JSON to FILE (stdout without FILE)")
     chk.set_defaults(handler=_robot_check)
 
     pick = sim.add_parser("pick", help="one autonomous pick in the direct lockstep harness")
-    pick.add_argument("--robot", default="default")
-    pick.add_argument("--scenario", default="yoga-90", help="packaged name or TOML path")
+    pick.add_argument("--robot", default="default", help=ROBOT_HELP)
+    pick.add_argument("--scenario", default="yoga-90",
+                      help="packaged scenario name or TOML path (default yoga-90)")
     pick.add_argument("--object", default=None, help="the object (default: the scenario's)")
     pick.add_argument("--catalogue", action="append", default=[], metavar="FILE",
                      help="a catalogue file over the packaged one (repeatable)")
-    pick.add_argument("--support-angle", type=float, default=None,
-                      help="degrees (default: the scenario's)")
-    pick.add_argument("--mode", choices=("motion-force", "motion"), default="motion-force")
-    pick.add_argument("--json", metavar="FILE", help="write the summary as JSON")
+    pick.add_argument("--support-angle", type=positive_float, default=None, metavar="DEG",
+                      help="angle between the supports, degrees (default: the scenario's)")
+    pick.add_argument("--mode", choices=MODES, default="motion-force",
+                      help="tilt control (default motion-force)")
+    add_json_option(pick, "write the summary as JSON to FILE (stdout without FILE)")
     pick.set_defaults(handler=_sim_pick)
 
     camp = sim.add_parser("campaign", help="randomized picks on virtual time, paper-style table")
-    camp.add_argument("--robot", default="default")
-    camp.add_argument("--object", default="yoga-block")
+    camp.add_argument("--robot", default="default", help=ROBOT_HELP)
+    camp.add_argument("--object", default="yoga-block",
+                      help="object name from the catalogue (default yoga-block)")
     camp.add_argument("--catalogue", action="append", default=[], metavar="FILE",
                      help="a catalogue file over the packaged one (repeatable)")
-    camp.add_argument("--mode", choices=("motion-force", "motion"), default="motion-force")
-    camp.add_argument("--support-angle", type=float, default=90.0, help="degrees")
-    camp.add_argument("--trials", type=int, default=20)
-    camp.add_argument("--seed", type=int, default=0, help="trial i uses seed + i")
-    camp.add_argument("--json", metavar="FILE", help="write aggregate and per-trial records")
+    camp.add_argument("--mode", choices=MODES, default="motion-force",
+                      help="tilt control (default motion-force)")
+    camp.add_argument("--support-angle", type=positive_float, default=90.0, metavar="DEG",
+                      help="angle between the supports, degrees (default 90)")
+    camp.add_argument("--trials", type=positive_int, default=20,
+                      help="number of randomized picks (default 20)")
+    camp.add_argument("--seed", type=nonnegative_int, default=0,
+                      help="trial i uses seed + i (default 0)")
+    add_json_option(camp, "write aggregate and per-trial records as JSON to FILE "
+                          "(stdout without FILE)")
     camp.set_defaults(handler=_sim_campaign)
 
 
+@json_handler
 def _robot_check(args: argparse.Namespace) -> int:
     from tiltd.control.design import check_design
     from tiltd.model.objects import get_object
@@ -59,9 +81,8 @@ def _robot_check(args: argparse.Namespace) -> int:
     rep = check_design(load_robot(args.robot),
                        get_object(args.object, catalogues=args.catalogue),
                        math.radians(args.support_angle))
-    if args.json:
-        print(json.dumps(rep.to_dict(), indent=2))
-    else:
+    emit_json(args, rep.to_dict())
+    if args.json != "-":                 # bare --json: the JSON alone
         print(f"robot {rep.robot}, object {rep.object}, supports at {rep.support_angle_deg:g} deg")
         print(f"  end of tilt: theta {rep.theta_end_deg:.1f} deg, contact at arc angle "
               f"{rep.contact_end_deg:.1f} deg (Y {rep.y_deg:.1f} deg, {rep.y_gap_mm:+.1f} mm)")
@@ -96,11 +117,13 @@ def _robot_check(args: argparse.Namespace) -> int:
     return 0 if rep.ok else 1
 
 
+@json_handler
 def _sim_pick(args: argparse.Namespace) -> int:
+    from tiltd_sim.campaign import run_pick
+
     from tiltd.control.phases import PickParams
     from tiltd.model.robot import load_robot
     from tiltd.model.scenario import load_scenario
-    from tiltd_sim.campaign import run_pick
     sc = load_scenario(args.scenario)
     changes: dict[str, Any] = {"catalogues": sc.catalogues + tuple(args.catalogue)}
     if args.object is not None and args.object != sc.object_name:
@@ -119,9 +142,7 @@ def _sim_pick(args: argparse.Namespace) -> int:
         print(f"  end of tilt: {res['eot_reason']} at {res['eot_detected_s']:.3f} s, ground truth "
               f"{res['eot_truth_s']} s, error {res['eot_error_ms']:.1f} ms")
     print(f"  last event: {res['events'][-1]['reason'] if res['events'] else '-'}")
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump(res, fh, indent=2, default=str)
+    emit_json(args, res)
     return 0 if res["success"] else 1
 
 
@@ -160,13 +181,14 @@ def print_campaign_table(res: dict[str, Any]) -> None:
               f"{speed:.1f}x real time")
 
 
+@json_handler
 def _sim_campaign(args: argparse.Namespace) -> int:
+    from tiltd_sim.campaign import run_campaign
     from tqdm import tqdm
 
     from tiltd.control.phases import PickParams
     from tiltd.model.robot import load_robot
     from tiltd.model.scenario import Scenario
-    from tiltd_sim.campaign import run_campaign
     sc = Scenario(f"{args.object}-{args.support_angle:g}", args.object,
                   math.radians(args.support_angle), catalogues=tuple(args.catalogue))
     bar = tqdm(total=args.trials, file=sys.stderr, desc="trials")
@@ -178,7 +200,5 @@ def _sim_campaign(args: argparse.Namespace) -> int:
                        args.seed, progress=progress)
     bar.close()
     print_campaign_table(res)
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump(res, fh, indent=2, default=str)
+    emit_json(args, res)
     return 0 if res["successes"] == res["trials"] else 1
