@@ -5,6 +5,8 @@ site_description: Real-time control daemon for a two-DOF palm that picks objects
 docs_dir: docs
 site_dir: site
 strict: true
+hooks:
+  - mkdocs_hooks.py
 
 theme:
   name: material
