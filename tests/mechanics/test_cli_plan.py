@@ -52,7 +52,7 @@ def test_plan_with_no_secure_path_and_bad_input(tmp_path: Path,
     js = tmp_path / "p.json"
     rc = main(["plan", "--mu-a", "0", "--mu-b", "0", "--mu-c", "0", "--grid", "10",
                "--workers", "1", "--json", str(js)])
-    assert rc == 3
+    assert rc == 1          # no secure path: the job failed (exit 1, not 3)
     data = json.loads(js.read_text())
     assert data["path"] == [] and "path_error" in data
     capsys.readouterr()
@@ -74,7 +74,7 @@ def test_given_path_through_invalid_poses_is_reported_not_secure(tmp_path: Path)
     js = tmp_path / "p.json"
     rc = main(["plan", "--object", "steel-box-4", "--support-angle", "61", "--grid", "20",
                "--delta0", "0.05", "--theta1", "85", "--workers", "1", "--json", str(js)])
-    assert rc == 3
+    assert rc == 1          # no secure path: the job failed (exit 1, not 3)
     data = json.loads(js.read_text())       # strict JSON: no Infinity
     assert data["plan"]["secure"] is False and data["plan"]["min_margin"] is None
     assert len(data["path"]) == 101

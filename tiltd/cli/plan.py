@@ -7,12 +7,19 @@ A thin front over ``tiltd.mechanics``; the heavy imports happen inside the handl
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import sys
 import time
-from pathlib import Path
 from typing import Any
+
+from tiltd.cli.common import (
+    add_json_option,
+    dumps,
+    emit_json,
+    json_handler,
+    output_file,
+    positive_int,
+    usage_error,
+)
 
 
 def _floats(text: str) -> list[float]:
@@ -53,7 +60,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         description="Force-closure maps over (theta, delta), the initial tilting mode and a "
                     "straight tilt path inside the force-closure set (paper, Sec. Planning).")
     _common(plan, many_mu_c=True)
-    plan.add_argument("--grid", type=int, default=200, help="grid points per axis (default 200)")
+    plan.add_argument("--grid", type=positive_int, default=200,
+                      help="grid points per axis, at least 3 (default 200)")
     plan.add_argument("--delta0", type=float, default=None, metavar="M",
                       help="initial palm contact (m); with --theta1: check this path only; "
                            "alone: search the target for it")
@@ -63,10 +71,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                       help="allowed initial palm contacts (m) for the search")
     plan.add_argument("--theta1-range", type=_floats, default=None, metavar="LO,HI",
                       help="allowed target tilts (deg) for the search")
-    plan.add_argument("--workers", type=int, default=None,
+    plan.add_argument("--workers", type=positive_int, default=None,
                       help="processes (default: 2 from 60000 grid points, else 1)")
-    plan.add_argument("--plot", default=None, metavar="FILE.png", help="write the figure")
-    plan.add_argument("--json", default=None, metavar="FILE", help="write maps and path")
+    plan.add_argument("--plot", default=None, metavar="FILE.png", type=output_file,
+                      help="write the figure (force-closure regions shaded, the path)")
+    add_json_option(plan, "write maps and path as JSON to FILE (stdout without FILE)")
     plan.add_argument("--no-progress", action="store_true", help="no progress bar")
     plan.set_defaults(handler=run_plan)
     sub = plan.add_subparsers(dest="plan_command", metavar="point")
@@ -81,23 +90,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 
 def _setup(args: argparse.Namespace) -> tuple[Any, float, float, float]:
-    from tiltd.errors import ConfigError
     from tiltd.model.objects import get_object
 
     obj = get_object(args.object, catalogues=args.catalogue or ())
     if not 0.0 < args.support_angle <= 90.0:
-        raise ConfigError("command line", "--support-angle",
-                          f"expected 0 < DEG <= 90, got {args.support_angle}")
+        raise usage_error(f"--support-angle: expected 0 < DEG <= 90, got {args.support_angle}")
     mu_a = obj.mu_support if args.mu_a is None else args.mu_a
     mu_b = obj.mu_support if args.mu_b is None else args.mu_b
     for name, v in (("--mu-a", mu_a), ("--mu-b", mu_b)):
         if v < 0 or not math.isfinite(v):
-            raise ConfigError("command line", name, f"expected a number >= 0, got {v}")
+            raise usage_error(f"{name}: expected a number >= 0, got {v}")
     return obj, math.radians(args.support_angle), mu_a, mu_b
 
 
+@json_handler
 def run_plan(args: argparse.Namespace) -> int:
-    """Maps for each mu_C, the mode, the path; text to stdout, optional JSON and figure."""
+    """Maps for each mu_C, the mode, the path; text to stdout, optional JSON and figure.
+    Exit 0 with a secure path, 1 without."""
     import numpy as np
 
     from tiltd.errors import PlanningError
@@ -110,8 +119,7 @@ def run_plan(args: argparse.Namespace) -> int:
     obj, alpha, mu_a, mu_b = _setup(args)
     mu_cs = args.mu_c if args.mu_c is not None else [obj.mu_palm]
     if args.grid < 3:
-        print("tiltd plan: --grid must be at least 3", file=sys.stderr)
-        return 2
+        raise usage_error("--grid must be at least 3")
     theta_max = theta_range_rad(obj, alpha)
     th, de = grid_axes(obj, args.grid, args.grid, theta_max)
     est = " (estimated dimensions)" if obj.estimate else ""
@@ -177,11 +185,11 @@ def run_plan(args: argparse.Namespace) -> int:
                       f"$\\mu_A$={mu_a:g}, $\\mu_B$={mu_b:g}")
         print(f"figure written to {args.plot}")
     result["elapsed_s"] = time.perf_counter() - t0
-    if args.json:
-        Path(args.json).write_text(json.dumps(result, allow_nan=False))
-        print(f"JSON written to {args.json}")
+    written = emit_json(args, result)
+    if written is not None:
+        print(f"JSON written to {written}")
     print(f"elapsed {result['elapsed_s']:.2f} s")
-    return 0 if plan is not None and plan.secure else 3
+    return 0 if plan is not None and plan.secure else 1
 
 
 def run_point(args: argparse.Namespace) -> int:
@@ -216,17 +224,15 @@ def run_point(args: argparse.Namespace) -> int:
         mob = mobility_at_target(obj, alpha, math.radians(args.theta), phi).to_dict()
         mob["depth"] = _finite(mob["depth"])
         out["mobility"] = mob
-    print(json.dumps(out, indent=2, allow_nan=False))
+    print(dumps(out))
     return 0
 
 
 def _pair(values: list[float] | None, option: str) -> tuple[float, float] | None:
-    from tiltd.errors import ConfigError
-
     if values is None:
         return None
     if len(values) != 2 or values[0] > values[1]:
-        raise ConfigError("command line", option, f"expected LO,HI with LO <= HI, got {values}")
+        raise usage_error(f"{option}: expected LO,HI with LO <= HI, got {values}")
     return (values[0], values[1])
 
 

@@ -3,7 +3,8 @@
 Owns the drawing in the style of panel (b) of the paper's ``fig:tilt_planning``: for each
 palm friction mu_C the shaded set of configurations in force closure, delimited by its
 coloured boundary (red, blue, ... in the order given), and the straight tilt path from the
-initial configuration (delta axis) to the target (theta axis). Uses matplotlib's
+initial configuration (delta axis) to the target (theta axis). The legend and the title say
+that the shaded regions are force closure; axes in degrees and millimetres. Uses matplotlib's
 object-oriented API with the Agg canvas (no pyplot state, safe off the main thread).
 """
 
@@ -46,7 +47,7 @@ def plot_planning(maps: Mapping[str, FcMap], plan: TiltPlan | None, path: str | 
         if z.any():
             ax.contourf(th, de, z, levels=[0.5, 1.5], colors=[colour], alpha=0.18)
             ax.contour(th, de, z, levels=[0.5], colors=[colour], linewidths=1.6)
-        handles.append((colour, f"$\\mu_C={key}$"))
+        handles.append((colour, f"force closure, $\\mu_C={key}$ (shaded)"))
     if plan is not None:
         p = plan.path
         ax.plot(np.degrees(p[:, 0]), 1e3 * p[:, 1], "k-", lw=1.8)
@@ -57,7 +58,7 @@ def plot_planning(maps: Mapping[str, FcMap], plan: TiltPlan | None, path: str | 
         ax.annotate("target configuration", (np.degrees(plan.theta1_rad), 0.0),
                     xytext=(-40, 10), textcoords="offset points", fontsize=8)
     for colour, label in handles:
-        ax.plot([], [], color=colour, lw=1.6, label=label)
+        ax.fill([], [], facecolor=colour, alpha=0.18, edgecolor=colour, lw=1.6, label=label)
     if plan is not None:
         ax.plot([], [], "k-", label=f"path (min margin {plan.min_margin:.3f})")
     ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
@@ -65,10 +66,10 @@ def plot_planning(maps: Mapping[str, FcMap], plan: TiltPlan | None, path: str | 
     if first is not None:
         ax.set_xlim(0.0, float(np.degrees(first.theta_rad[-1])))
         ax.set_ylim(0.0, float(1e3 * first.delta_m[-1]))
-    ax.set_xlabel(r"$\theta$ (deg)")
-    ax.set_ylabel(r"$\delta$ (mm)")
-    if title:
-        ax.set_title(title, fontsize=9)
+    ax.set_xlabel(r"tilt $\theta$ (deg)")
+    ax.set_ylabel(r"palm contact $\delta$ (mm)")
+    quantity = "shaded: configurations in force closure"
+    ax.set_title(f"{title}\n{quantity}" if title else quantity, fontsize=9)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(str(path))
