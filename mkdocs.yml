@@ -68,6 +68,7 @@ nav:
       - results/index.md
       - Motor bus: results/motor-bus.md
       - Control loop: results/loop.md
+      - Real-time core: results/realtime.md
       - Force-closure maps: results/planning.md
       - Pick campaigns: results/pick.md
       - The paced demo: results/demo.md
