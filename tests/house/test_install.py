@@ -120,6 +120,20 @@ def test_systemd_analyze_verify_passes_on_the_installed_unit(tmp_path: Path) -> 
     assert "tiltd.service" not in out.stderr, out.stderr    # no warning about our unit
 
 
+def test_enabling_the_installed_unit_ties_it_to_boot_and_to_can0(tmp_path: Path) -> None:
+    if shutil.which("systemctl") is None:
+        pytest.skip("systemctl is not installed (package systemd)")
+    assert run_install("--destdir", str(tmp_path), "--no-venv").returncode == 0
+    res = subprocess.run(["systemctl", f"--root={tmp_path}", "enable", "tiltd.service"],
+                         capture_output=True, text=True, check=False, timeout=60)
+    assert res.returncode == 0, res.stderr
+    wants = tmp_path / "etc/systemd/system"
+    for target in ("multi-user.target", "sys-subsystem-net-devices-can0.device"):
+        link = wants / f"{target}.wants" / "tiltd.service"
+        assert link.is_symlink(), target
+        assert os.readlink(link) == "/usr/lib/systemd/system/tiltd.service"
+
+
 def test_sysusers_creates_the_service_user_in_the_realtime_group(tmp_path: Path) -> None:
     if shutil.which("systemd-sysusers") is None:
         pytest.skip("systemd-sysusers is not installed (package systemd)")
