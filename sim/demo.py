@@ -313,7 +313,7 @@ def run_demo(cfg: DaemonConfig, *, json_path: str | Path | None = None,
     """One autonomous pick through the daemon; returns (and writes to ``json_path``) the
     summary: ``success``, ``phase_start_s``, ``phase_durations_s``, ``max_torque_nm`` (per
     motor id, from the replies, slam to hold), ``eot_error_ms`` (detection minus ground
-    truth), ``log_path`` and more (see README, "The main job").
+    truth), ``log_path`` and more (see docs/simulator.md, "The main job").
 
     Args:
         cfg: the deployment config; ``lockstep=True`` forces ``sim.lockstep``.

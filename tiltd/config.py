@@ -70,7 +70,7 @@ class ControlSection:
     rate_hz: int = 1000
     max_consecutive_overruns: int = 10    # missed periods in a row (overruns and the slots a
                                           # stall dropped) that latch the protective stop
-    wake: str = "timerfd"          # sleep | spin | timerfd | thread | busy (README, The daemon)
+    wake: str = "timerfd"          # sleep | spin | timerfd | thread | busy (docs/daemon.md)
     spin_us: int = 150             # busy-wait tail before each deadline
     stop_ramp_s: float = 0.5       # controlled stop: torque/gains ramped to zero within this
     hold_kp: float = 100.0         # hold controller: MIT gains around the start position

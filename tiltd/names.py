@@ -16,7 +16,7 @@ def key(robot: str, leaf: str) -> str:
     return f"{KEY_ROOT}/{robot}/{leaf}"
 
 
-# Zenoh leaves under tiltd/<robot>/ (see README, "Teleop and telemetry").
+# Zenoh leaves under tiltd/<robot>/ (see docs/teleop.md).
 KEY_CMD = "cmd"                # queryable: commands in, ack/refusal as the reply
 KEY_ESTOP = "estop"            # queryable: emergency stop from any authorised client (watchers too)
 KEY_HEARTBEAT = "heartbeat"    # put: deadman heartbeats from the control holder

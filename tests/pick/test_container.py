@@ -4,7 +4,7 @@ about the top corner B (the wedge) that ends early (29.5 deg, the contact still 
 then a taught tuck (joint-space waypoints: the palm lets go, the container leans on the wall by
 itself, the tail slides under its bottom) and a turn lift that stands it up on the tail.
 
-What these tests pin (README, "The beverage container and the steel boxes"): the per-object
+What these tests pin (docs/pick.md, "Objects and per-object plans"): the per-object
 tuning reaches the controller and the design check and leaves the yoga block's plan alone; the
 pivot-B geometry; the plan (tilt, taught tuck, lift) and its design check PASS; the corner tuck
 it replaces has no pose on this linkage; one nominal pick in the plant succeeds with the end of

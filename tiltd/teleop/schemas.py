@@ -33,7 +33,7 @@ MOTION_OPS = ("pick_start", "phase", "abort", "release", "jog", "mode")
 JOG_AXES = ("m1_pos", "m2_torque", "m2_pos")
 MODES = ("pos_t", "pos_pos")
 
-# Refusal codes (stable strings; the README lists them).
+# Refusal codes (stable strings; docs/teleop.md lists them).
 MALFORMED = "malformed"          # not JSON, not an object, too large
 VERSION = "version"              # unsupported "v"
 UNKNOWN_OP = "unknown_op"
