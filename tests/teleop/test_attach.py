@@ -55,13 +55,15 @@ class Ev:
 
 
 class PhaseController:
-    """A stand-in for the pick controller: reads string commands, refuses what it does not know."""
+    """A stand-in for the pick controller: reads commands by their text form, refuses what it
+    does not know."""
 
     def __init__(self) -> None:
         self.seen: list[str] = []
 
     def make_inputs(self, t_ns: int, motors: Any, command: Any) -> Any:
-        return type("In", (), {"t_ns": t_ns, "motors": motors, "command": command})()
+        text = None if command is None else str(command)
+        return type("In", (), {"t_ns": t_ns, "motors": motors, "command": text})()
 
     def initial_state(self, inputs: Any) -> str:
         return "idle"
@@ -79,12 +81,17 @@ class PhaseController:
         return state, Out({1: MotorCommand(), 2: MotorCommand()}, state, events)
 
 
-def test_controller_command_strings() -> None:
-    assert controller_command(Command("a", 1, "pick_start")) == "pick"
-    assert controller_command(Command("a", 1, "phase", phase="reset")) == "reset"
-    assert controller_command(Command("a", 1, "jog", axis="m2_torque", delta=-0.1)) == \
-        "jog:m2_torque:-0.1"
-    assert controller_command(Command("a", 1, "mode")) == "mode:toggle"
+def test_controller_commands_are_typed() -> None:
+    from tiltd.control.types import OperatorCommand
+
+    assert controller_command(Command("a", 1, "pick_start")) == OperatorCommand("pick")
+    assert controller_command(Command("a", 1, "phase", phase="reset")) == OperatorCommand("reset")
+    jog = controller_command(Command("a", 1, "jog", axis="m2_torque", delta=-0.1))
+    assert jog == OperatorCommand("jog", axis="m2_torque", delta=-0.1)
+    assert str(jog) == "jog:m2_torque:-0.1"
+    assert controller_command(Command("a", 1, "mode")) == OperatorCommand("mode", mode="toggle")
+    assert OperatorCommand.from_dict(jog.to_dict()) == jog
+    assert OperatorCommand.from_dict("jog:m2_torque:-0.1") == jog     # logs of the text form
 
 
 def test_daemon_serves_teleop_and_deadman_stops_the_run() -> None:
@@ -202,7 +209,7 @@ def test_a_pending_estop_is_never_overwritten() -> None:
     assert isinstance(reply, Reply) and reply.ok
     jog = adapter.on_command(Command("op", 2, "jog", axis="m1_pos", delta=0.04))
     assert isinstance(jog, Reply) and not jog.ok and "emergency stop" in jog.reason
-    assert submitted == ["estop"]
+    assert [str(c) for c in submitted] == ["estop"]
     # once a tick consumed it, commands flow again
     record = types.SimpleNamespace(inputs=types.SimpleNamespace(command="estop"),
                                    outputs=types.SimpleNamespace(phase="estop", events=()),

@@ -35,6 +35,7 @@ from tiltd.control.types import (
     ControllerState,
     Event,
     MotorSample,
+    OperatorCommand,
 )
 from tiltd.errors import ControlError, PlanningError
 from tiltd.model.kinematics import Kinematics, arc_point
@@ -46,18 +47,21 @@ _ALIASES = {"autonomous_pick": "pick", "start_pick": "pick", "stop": "abort",
             "emergency_stop": "estop", "e-stop": "estop"}
 
 
-def command_name(command: Any | None) -> str | None:
-    """The controller's name for an operator command: "pick", "abort", "estop", "release",
-    "reset"; anything else passes through (and is refused with an event)."""
+def operator_command(command: Any | None) -> OperatorCommand | None:
+    """The typed operator command for ``command``: an :class:`OperatorCommand` (names
+    normalized: "pick", "abort", "estop", "release", "reset"), or its text form; anything
+    else passes through by name (and is refused with an event)."""
     if command is None:
         return None
-    if isinstance(command, Mapping):
-        command = command.get("cmd") or command.get("op") or command.get("name")
-    elif not isinstance(command, str):
-        command = getattr(command, "name", None) or getattr(command, "op", None) or str(command)
-    name = str(command).strip().lower()
-    name = _ALIASES.get(name, name)
-    return name
+    if not isinstance(command, OperatorCommand):
+        if isinstance(command, Mapping):
+            command = command.get("cmd") or command.get("op") or command.get("name")
+        elif not isinstance(command, str):
+            command = (getattr(command, "name", None) or getattr(command, "op", None)
+                       or str(command))
+        command = OperatorCommand.parse(str(command))
+    alias = _ALIASES.get(command.name)
+    return replace(command, name=alias) if alias else command
 
 
 class PickController:
@@ -185,7 +189,7 @@ class PickController:
         pending operator command (a name, or a dict/object carrying one)."""
         samples = {int(i): MotorSample(float(s.q_rad), float(s.dq_rad_s), float(s.tau_nm))
                    for i, s in motors.items()}
-        return ControllerInputs(int(t_ns), samples, command_name(command))
+        return ControllerInputs(int(t_ns), samples, operator_command(command))
 
     def tuck_plan(self, theta: float, q_crank: float, q_palm: float) -> JointPath:
         """First tuck segment from an end-of-tilt state: the palm turns outwards about Y while
@@ -255,7 +259,7 @@ class PickController:
                      max_tau=(max(st.max_tau[0], abs(mc.tau_nm)),
                               max(st.max_tau[1], abs(mp.tau_nm))))
         # operator commands ------------------------------------------------------------
-        cmd = inp.command
+        cmd = None if inp.command is None else str(inp.command)
         if cmd == "estop":
             st = self._go(st, t, "estop", "operator emergency stop", events)
         elif cmd == "abort" and st.phase in MOVING:

@@ -12,8 +12,9 @@ presser during the tilt. In the pick (``tiltd/data/robots/default.toml``) the mo
 role ``palm`` (CAN id 1 on the default robot), paper motor 2 = role ``crank`` (CAN id 2). The
 mapping is by role (``PickController.palm_id`` / ``crank_id``), not by id.
 
-The daemon hands over ``jog:<axis>:<delta>`` (axes ``m1_pos``, ``m2_torque``, ``m2_pos``; the
-delta already in rad or N m) and ``mode:<pos_t|pos_pos|toggle>``. Either puts the wrapper in
+The daemon hands over typed operator commands (:class:`tiltd.control.types.OperatorCommand`):
+``jog`` (axes ``m1_pos``, ``m2_torque``, ``m2_pos``; the delta already in rad or N m) and
+``mode`` (``pos_t``, ``pos_pos`` or ``toggle``). Either puts the wrapper in
 its ``teleop`` phase (the operator owns the motors; the pick's step is not run):
 POS-T: motor 1 position held with kp 100 / kd 2.4 at its reference, motor 2 a constant torque
 t_ff (kp = kd = 0); POS-POS: both positions held. On entering teleop the references are where
@@ -46,7 +47,7 @@ from tiltd.control.controller import PickController
 from tiltd.control.estimator import estimate_tilt
 from tiltd.control.phases import PickParams, clip_command
 from tiltd.control.plan import JointPath, PickPlanner
-from tiltd.control.types import ControllerInputs, ControllerState, Event
+from tiltd.control.types import ControllerInputs, ControllerState, Event, OperatorCommand
 from tiltd.motor.codec.types import MotorCommand
 
 TELEOP = "teleop"
@@ -198,12 +199,13 @@ class ManualController:
              ) -> tuple[ManualState, ManualOutputs]:
         """One tick. Pure: same (state, inputs) in, same (state, outputs) out."""
         events: list[Event] = []
-        cmd = inp.command
+        op = inp.command
+        cmd = None if op is None else str(op)
         pass_on: str | None = None           # what the pick's step gets this tick
-        if cmd is None:
+        if op is None or cmd is None:
             pass
-        elif cmd.startswith(("jog:", "mode:")):
-            st = self._manual_command(st, inp, cmd, events)
+        elif op.name in ("jog", "mode"):
+            st = self._manual_command(st, inp, op, events)
         elif cmd in HAND_PHASES:
             st, pass_on = self._hand_phase(st, inp, cmd, events)
         elif st.manual:
@@ -214,7 +216,8 @@ class ManualController:
             st, mout = self._teleop(st, inp, events)
             if mout is not None:
                 return st, mout
-        st, out = self._inner_step(st, replace(inp, command=pass_on))
+        st, out = self._inner_step(st, replace(
+            inp, command=None if pass_on is None else OperatorCommand(pass_on)))
         inner = st.inner
         events.extend(out.events)
         if out.phase == "tuck":
@@ -285,15 +288,15 @@ class ManualController:
         phase = TELEOP if st.manual else st.inner.phase
         events.append(Event(t_ns, "refused", phase, phase, reason))
 
-    def _manual_command(self, st: ManualState, inp: ControllerInputs, cmd: str,
+    def _manual_command(self, st: ManualState, inp: ControllerInputs, op: OperatorCommand,
                         events: list[Event]) -> ManualState:
         t = inp.t_ns
+        cmd = str(op)
         if st.inner.phase in ("estop", "stopping") and not st.manual:
             self._refuse(st, t, events, f"{cmd} not allowed in {st.inner.phase}; reset first")
             return st
-        parts = cmd.split(":")
-        if parts[0] == "mode":
-            want = parts[1] if len(parts) == 2 else ""
+        if op.name == "mode":
+            want = op.mode or "toggle"
             if want not in (*JOG_MODES, "toggle"):
                 self._refuse(st, t, events, f"unknown jog mode {want!r}")
                 return st
@@ -306,11 +309,8 @@ class ManualController:
             elif want == "pos_t" and st.jog_mode != "pos_t":
                 st = replace(st, m2_tau_nm=_clamp(m2.tau_nm, *self.t_range[self.m2_id]))
             return replace(st, jog_mode=want)
-        try:
-            axis, delta = parts[1], float(parts[2])
-            if len(parts) != 3 or axis not in JOG_AXES or not math.isfinite(delta):
-                raise ValueError(cmd)
-        except (IndexError, ValueError):
+        axis, delta = op.axis, op.delta
+        if axis not in JOG_AXES or not math.isfinite(delta):
             self._refuse(st, t, events, f"malformed jog {cmd!r}")
             return st
         need = {"m2_torque": "pos_t", "m2_pos": "pos_pos"}.get(axis)

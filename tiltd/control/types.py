@@ -6,6 +6,7 @@ controller bit for bit. Motor quantities are output-shaft, SI units; time is int
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -33,21 +34,81 @@ class MotorSample:
 
 
 @dataclass(frozen=True, slots=True)
+class OperatorCommand:
+    """One operator command for the controller's step.
+
+    ``name``: ``pick``, ``abort``, ``estop``, ``release``, ``reset``, a phase the controller
+    accepts by hand, ``jog`` (``axis`` and ``delta`` in rad or N m) or ``mode`` (``mode``:
+    ``pos_t``, ``pos_pos`` or ``toggle``).
+    """
+
+    name: str
+    axis: str = ""
+    delta: float = 0.0
+    mode: str = ""
+
+    def __str__(self) -> str:
+        if self.name == "jog":
+            return f"jog:{self.axis}:{self.delta:+.9g}"
+        if self.name == "mode":
+            return f"mode:{self.mode or 'toggle'}"
+        return self.name
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"name": self.name}
+        if self.name == "jog":
+            d.update(axis=self.axis, delta=self.delta)
+        elif self.name == "mode":
+            d["mode"] = self.mode
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Any) -> OperatorCommand:
+        """From :meth:`to_dict`, or from the text form (``jog:<axis>:<delta>``, ``mode:<m>``,
+        a name) that logs written before the typed command carry."""
+        if isinstance(d, str):
+            return cls.parse(d)
+        return cls(str(d["name"]), str(d.get("axis", "")), float(d.get("delta", 0.0)),
+                   str(d.get("mode", "")))
+
+    @classmethod
+    def parse(cls, text: str) -> OperatorCommand:
+        """The command a text names; a malformed jog keeps ``delta`` NaN (the step refuses it)."""
+        parts = text.strip().split(":")
+        if parts[0] == "jog":
+            try:
+                delta = float(parts[2]) if len(parts) == 3 else math.nan
+            except ValueError:
+                delta = math.nan
+            return cls("jog", parts[1] if len(parts) > 1 else "", delta)
+        if parts[0] == "mode":
+            return cls("mode", mode=parts[1] if len(parts) == 2 else "")
+        return cls(text.strip().lower())
+
+
+@dataclass(frozen=True, slots=True)
 class ControllerInputs:
     """One tick's inputs: time, motor samples by motor id, an optional operator command."""
 
     t_ns: int
     motors: dict[int, MotorSample]
-    command: str | None = None
+    command: OperatorCommand | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.command, str):        # the text form (scripts, tests)
+            object.__setattr__(self, "command", OperatorCommand.parse(self.command))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"t_ns": self.t_ns, "command": self.command,
+        return {"t_ns": self.t_ns,
+                "command": None if self.command is None else self.command.to_dict(),
                 "motors": {str(k): v.to_dict() for k, v in self.motors.items()}}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ControllerInputs:
+        cmd = d.get("command")
         return cls(int(d["t_ns"]), {int(k): MotorSample.from_dict(v)
-                                    for k, v in d["motors"].items()}, d.get("command"))
+                                    for k, v in d["motors"].items()},
+                   None if cmd is None else OperatorCommand.from_dict(cmd))
 
 
 @dataclass(frozen=True, slots=True)

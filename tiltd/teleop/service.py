@@ -3,7 +3,7 @@
 When ``[zenoh] enabled``, adds to ``daemon.extras``: a task that opens the zenoh session from
 ``[zenoh]`` and serves ``TeleopServer`` under ``tiltd/<robot.name>/`` with the ``[teleop]``
 settings, a tick sink publishing telemetry at ``telemetry_hz``, a loop-event sink publishing
-events, and a closer. Teleop commands reach the controller as the strings its step reads
+events, and a closer. Teleop commands reach the controller as the typed commands its step reads
 (``controller_command``); the reply waits for the tick that consumed the command and is a
 refusal when the controller emitted a ``refused`` event on it; while an e-stop waits for its
 tick, other commands are refused (the loop keeps only the latest command). The e-stop (``cmd``
@@ -25,6 +25,7 @@ import json
 import logging
 from typing import Any
 
+from tiltd.control.types import OperatorCommand
 from tiltd.teleop.link import LinkError, config_from_section, open_session
 from tiltd.teleop.schemas import Command, Reply
 from tiltd.teleop.server import TeleopServer, TeleopSettings
@@ -34,23 +35,22 @@ log = logging.getLogger(__name__)
 CONSUME_TIMEOUT_S = 0.5   # a command not consumed by a tick within this is refused
 
 
-def controller_command(cmd: Command) -> str:
-    """The string the controller's step reads for one teleop command.
+def controller_command(cmd: Command) -> OperatorCommand:
+    """The typed command the controller's step reads for one teleop command.
 
     ``pick_start`` -> ``pick``; ``abort``/``estop``/``release`` as is; ``phase NAME`` -> NAME
-    (``reset``, or a phase the controller accepts by hand); ``jog`` -> ``jog:<axis>:<delta>``
-    (delta in rad or N m, already scaled by the configured step); ``mode`` ->
-    ``mode:<pos_t|pos_pos|toggle>``.
+    (``reset``, or a phase the controller accepts by hand); ``jog`` -> ``jog`` with the axis
+    and the delta (rad or N m, already scaled by the configured step); ``mode`` -> ``mode``.
     """
     if cmd.op == "pick_start":
-        return "pick"
+        return OperatorCommand("pick")
     if cmd.op == "phase":
-        return str(cmd.phase)
+        return OperatorCommand(str(cmd.phase))
     if cmd.op == "jog":
-        return f"jog:{cmd.axis}:{cmd.delta:+.9g}"
+        return OperatorCommand("jog", axis=str(cmd.axis), delta=float(cmd.delta))
     if cmd.op == "mode":
-        return f"mode:{cmd.mode or 'toggle'}"
-    return cmd.op
+        return OperatorCommand("mode", mode=cmd.mode or "toggle")
+    return OperatorCommand(cmd.op)
 
 
 def _plain(x: Any) -> Any:
@@ -104,14 +104,14 @@ class DaemonTeleop:
 
     def on_tick(self, record: Any) -> None:
         """Tick sink: resolve a consumed command; publish telemetry every N ticks."""
-        if self._estop_from is not None and getattr(record.inputs, "command", None) == "estop":
+        if self._estop_from is not None and str(getattr(record.inputs, "command", None)) == "estop":
             who, self._estop_from = self._estop_from, None
             if getattr(record.outputs, "phase", None) != "estop" and self.daemon.loop is not None:
                 # A controller without an e-stop of its own: stop the run (ramp to zero).
                 self.daemon.loop.request_stop(f"emergency stop from {who}")
         if self._pending is not None and getattr(record.inputs, "command", None) is not None:
             text, fut = self._pending
-            if record.inputs.command == text:
+            if str(record.inputs.command) == str(text):
                 self._pending = None
                 refused = [e for e in getattr(record.outputs, "events", ())
                            if getattr(e, "kind", "") == "refused"]
@@ -216,8 +216,16 @@ class DaemonTeleop:
 
 
 def attach(daemon: Any) -> None:
-    """Serve teleop for this run when ``[zenoh] enabled``."""
-    if not daemon.cfg.zenoh.enabled:
+    """Serve teleop for this run when ``[zenoh] enabled``: from a service process with
+    ``[teleop] service = "process"`` on the wall clock (:mod:`tiltd.teleop.process`), else on
+    the daemon's loop."""
+    cfg = daemon.cfg
+    if not cfg.zenoh.enabled:
+        return
+    if getattr(cfg.teleop, "service", "inline") == "process" and not cfg.sim.lockstep:
+        from tiltd.teleop import process
+
+        process.attach(daemon)
         return
     adapter = DaemonTeleop(daemon)
     daemon.teleop = adapter
