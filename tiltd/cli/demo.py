@@ -6,11 +6,17 @@ Thin: parsing and printing; the work is in :mod:`tiltd_sim.demo` and :mod:`tiltd
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 from typing import Any
 
+from tiltd.cli.common import (
+    add_json_option,
+    emit_json,
+    json_handler,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+)
 from tiltd.config import load_config
 
 MODES = ("motion-force", "motion")
@@ -39,11 +45,11 @@ def register(subparsers: Any, sim: Any) -> None:
                       help="pick.object: the object to pick (default: the scenario's)")
     demo.add_argument("--catalogue", action="append", default=[], metavar="FILE",
                      help="a catalogue file over the packaged one (repeatable; pick.catalogues)")
-    demo.add_argument("--support-angle", type=float, default=None, metavar="DEG",
+    demo.add_argument("--support-angle", type=positive_float, default=None, metavar="DEG",
                       help="pick.support_angle_deg (default: the scenario's)")
-    demo.add_argument("--timeout", type=float, default=120.0, metavar="S",
+    demo.add_argument("--timeout", type=positive_float, default=120.0, metavar="S",
                       help="wall-clock limit of the run (default 120 s)")
-    demo.add_argument("--json", metavar="FILE", help="write the summary as JSON")
+    add_json_option(demo, "write the summary as JSON to FILE (stdout without FILE)")
     demo.set_defaults(handler=cmd_demo)
 
     camp = sim.add_parser(
@@ -52,17 +58,23 @@ def register(subparsers: Any, sim: Any) -> None:
     camp.add_argument("--config", metavar="FILE", help="deployment TOML (default: embedded)")
     camp.add_argument("--set", dest="overrides", action="append", default=[],
                       metavar="KEY=VALUE", help="override one config key (repeatable)")
-    camp.add_argument("--object", default="yoga-block")
+    camp.add_argument("--object", default="yoga-block",
+                      help="object name from the catalogue (default yoga-block)")
     camp.add_argument("--catalogue", action="append", default=[], metavar="FILE",
                      help="a catalogue file over the packaged one (repeatable; pick.catalogues)")
-    camp.add_argument("--mode", choices=MODES, default="motion-force")
-    camp.add_argument("--support-angle", type=float, default=90.0, help="degrees")
-    camp.add_argument("--trials", type=int, default=20)
-    camp.add_argument("--seed", type=int, default=0, help="trial i uses seed + i")
+    camp.add_argument("--mode", choices=MODES, default="motion-force",
+                      help="tilt control (default motion-force)")
+    camp.add_argument("--support-angle", type=positive_float, default=90.0, metavar="DEG",
+                      help="angle between the supports, degrees (default 90)")
+    camp.add_argument("--trials", type=positive_int, default=20,
+                      help="number of randomized picks (default 20)")
+    camp.add_argument("--seed", type=nonnegative_int, default=0,
+                      help="trial i uses seed + i (default 0)")
     camp.add_argument("--record", action="store_true", help="write a log per trial")
     camp.add_argument("--compare-direct", action="store_true",
                       help="also run each trial in the direct harness and compare")
-    camp.add_argument("--json", metavar="FILE", help="write aggregate and per-trial records")
+    add_json_option(camp, "write aggregate and per-trial records as JSON to FILE "
+                          "(stdout without FILE)")
     camp.set_defaults(handler=cmd_campaign_daemon)
 
 
@@ -132,6 +144,7 @@ def with_pick(cfg: Any, object_name: str | None, catalogues: list[str],
     return dataclasses.replace(cfg, pick=pick)
 
 
+@json_handler
 def cmd_demo(args: argparse.Namespace) -> int:
     from tiltd_sim.demo import demo_config, run_demo
 
@@ -139,18 +152,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
     cfg = demo_config(cfg, lockstep=True if args.lockstep else None, scenario=args.scenario,
                       strict_timing=args.strict_timing)
     cfg = with_pick(cfg, args.object, args.catalogue, args.support_angle)
-    summary = run_demo(cfg, json_path=args.json, timeout_s=args.timeout, mode=args.mode,
-                       install_signals=True)
+    summary = run_demo(cfg, timeout_s=args.timeout, mode=args.mode, install_signals=True)
     print_summary(summary)
-    if args.json:
-        print(f"  summary: {Path(args.json)}")
+    written = emit_json(args, summary)
+    if written is not None:
+        print(f"  summary: {written}")
     return 0 if summary["success"] else 1
 
 
+@json_handler
 def cmd_campaign_daemon(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from tiltd_sim.demo_campaign import run_daemon_campaign
+    from tqdm import tqdm
 
     cfg = load_config(args.config, overrides=args.overrides)
     bar = tqdm(total=args.trials, file=sys.stderr, desc="trials (daemon)")
@@ -181,6 +194,5 @@ def cmd_campaign_daemon(args: argparse.Namespace) -> int:
     for rec in res["records"]:
         if rec["error"]:
             print(f"  trial {rec['trial']} (seed {rec['seed']}): daemon error: {rec['error']}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
+    emit_json(args, res)
     return 0 if res["successes"] == res["trials"] else 1
