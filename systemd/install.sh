@@ -97,8 +97,26 @@ relocate_venv() {    # relocate_venv BUILT FINAL: scripts and pyvenv.cfg name FI
     "$built/bin/python" -m compileall -q -f -j 0 -s "$built" -p "$final" "$built/lib" >/dev/null
 }
 
+source_files() {    # the checkout's files, NUL-separated, relative to $SRC
+    if git -C "$SRC" rev-parse --is-inside-work-tree >/dev/null 2>&1; then
+        # tracked and untracked-but-not-ignored files: no build/, *.egg-info, logs
+        git -C "$SRC" ls-files -z --cached --others --exclude-standard |
+            while IFS= read -r -d '' f; do [ -f "$SRC/$f" ] && printf '%s\0' "$f"; done
+    else
+        (cd "$SRC" && find . \( -name .git -o -name build -o -name dist -o -name '*.egg-info' \
+            -o -name __pycache__ -o -name logs -o -name site -o -name .venv \) -prune \
+            -o -type f -print0)
+    fi
+}
+
 make_venv() {
     local final="$DESTDIR$VENV" new="$DESTDIR$VENV.new" old="$DESTDIR$VENV.old"
+    # pip builds a local directory in place (build/, *.egg-info in the checkout, where files
+    # left from an earlier build would go into the wheel): build from a clean copy instead
+    WORK="$(mktemp -d)"
+    trap 'rm -rf "$WORK"' EXIT
+    mkdir "$WORK/src"
+    source_files | tar -C "$SRC" --null -T - -cf - | tar -C "$WORK/src" -xf -
     command -v "$PYTHON" >/dev/null || die "no $PYTHON (apt install python3 python3-venv)"
     rm -rf "$new" "$old"
     mkdir -p "$(dirname "$new")"
@@ -108,11 +126,11 @@ make_venv() {
     fi
     say "installing tiltd from $SRC into $VENV (no extras: no simulator, no plotting)"
     # --no-compile: relocate_venv compiles with the final paths
-    if ! "$new/bin/python" -m pip install --no-compile --quiet "$SRC"; then
+    if ! "$new/bin/python" -m pip install --no-compile --quiet "$WORK/src"; then
         rm -rf "$new"
         die "pip install failed; $VENV is unchanged"
     fi
-    if ! "$new/bin/python" -m tiltd run --help >/dev/null; then
+    if ! "$new/bin/python" -I -m tiltd run --help >/dev/null; then
         rm -rf "$new"
         die "the new venv's tiltd does not start; $VENV is unchanged"
     fi
@@ -122,7 +140,7 @@ make_venv() {
     fi
     mv "$new" "$final"
     rm -rf "$old"
-    say "installed $VENV ($("$final/bin/python" -c 'import importlib.metadata as m; print("tiltd", m.version("tiltd"))'))"
+    say "installed $VENV ($("$final/bin/python" -I -c 'import importlib.metadata as m; print("tiltd", m.version("tiltd"))'))"
 }
 
 install_all() {
