@@ -64,6 +64,7 @@ nav:
       - Benchmarks: benchmarks.md
       - Troubleshooting: troubleshooting.md
   - Architecture: ARCHITECTURE.md
+  - Where things moved: moved.md
   - Measured results:
       - results/index.md
       - Motor bus: results/motor-bus.md
