@@ -16,6 +16,8 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from tiltd_sim.observer import EotTruth, failure_of, failures
+from tiltd_sim.plant import PalmPlant
 
 from tiltd.control import scoop
 from tiltd.control.controller import PickController
@@ -27,17 +29,15 @@ from tiltd.model.objects import ObjectProfile
 from tiltd.model.robot import RobotDescription
 from tiltd.model.scenario import Scenario, resolve_object
 from tiltd.motor.codec.types import MotorCommand
-from tiltd_sim.observer import EotTruth, failure_of, failures
-from tiltd_sim.plant import PalmPlant
+from tiltd.motor.mit import mit_torque_clamped
 
 PEAK_TORQUE_NM = 18.0
 ENCODER_RAD = 2 * math.pi / (2 ** 14 * 6.0)   # 14-bit rotor encoder behind a 6:1 gear
 
 
 def mit_torque(cmd: MotorCommand, q: float, dq: float, limit_nm: float = PEAK_TORQUE_NM) -> float:
-    """The MIT impedance law the firmware runs: kp(p - q) + kd(v - dq) + t_ff, clipped."""
-    tau = cmd.kp * (cmd.p_rad - q) + cmd.kd * (cmd.v_rad_s - dq) + cmd.t_ff_nm
-    return min(limit_nm, max(-limit_nm, tau))
+    """The MIT impedance law the firmware runs (:func:`tiltd.motor.mit.mit_torque_clamped`)."""
+    return mit_torque_clamped(cmd, q, dq, limit_nm)
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,6 +30,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import can
+from tiltd_sim.faults import FaultConfig, FaultInjector
+from tiltd_sim.loads import Load
+from tiltd_sim.motor_model import quantize_encoder, step_temperature, wrap_position
 
 from tiltd.errors import CodecError, ConfigError
 from tiltd.motor.codec import (
@@ -40,10 +43,8 @@ from tiltd.motor.codec import (
     MotorReply,
     codec_for,
 )
+from tiltd.motor.mit import mit_torque_clamped
 from tiltd.motor.profiles import FirmwareProfile
-from tiltd_sim.faults import FaultConfig, FaultInjector
-from tiltd_sim.loads import Load
-from tiltd_sim.motor_model import quantize_encoder, step_temperature, wrap_position
 
 log = logging.getLogger(__name__)
 
@@ -209,12 +210,9 @@ class EmulatedMotors:
             st.limp, st.command = True, MotorCommand()
             st.watchdog_trips += 1
             return 0.0
-        c = st.command
         _, dq = self.load.joint_state(st.motor_id)
         q = self._encoder_rad(st)  # the firmware's own multi-turn position, not the wrapped one
-        tau = c.kp * (c.p_rad - q) + c.kd * (c.v_rad_s - dq) + c.t_ff_nm
-        lim = st.profile.torque_limit_nm
-        return min(max(tau, -lim), lim)
+        return mit_torque_clamped(st.command, q, dq, st.profile.torque_limit_nm)
 
     def step(self) -> None:
         """One physics step of ``dt_s``: torques, load, temperatures."""

@@ -33,7 +33,15 @@ class BusError(TiltdError):
 
 
 class MotorFault(TiltdError):
-    """A motor stopped answering, reported an error code, or left its limits."""
+    """A motor stopped answering, reported an error code, or left its limits.
+
+    ``motor`` (the motor id, 0 when not one motor's) and ``reason`` (a short word:
+    ``missed``, ``error_code``, ``thermal``, ``command``, ...) say which and why."""
+
+    def __init__(self, message: str, *, motor: int = 0, reason: str = "") -> None:
+        super().__init__(message)
+        self.motor = motor
+        self.reason = reason
 
 
 class ControlError(TiltdError):

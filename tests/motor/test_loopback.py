@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import math
 
+import can
 import pytest
+from tiltd_sim.faults import FaultConfig
 
 from tiltd.errors import BusError, MotorFault
 from tiltd.motor.codec import MotorCommand
 from tiltd.motor.profiles import load_profile
 from tiltd.motor.state import MotorSpec
-from tiltd_sim.faults import FaultConfig
 
 from .rig import rig, run
 
@@ -57,13 +58,24 @@ def test_watchdog_goes_limp_and_recovers() -> None:
 
 def test_torque_clamped_to_profile_limit() -> None:
     async def go() -> None:
-        with rig() as r:
+        prof = load_profile("ht8108-j6-mit")
+        bound = prof.torque_limit_nm                # the host's bound set to the firmware's
+        specs = [MotorSpec(1, prof, torque_bound_nm=bound), MotorSpec(2, prof,
+                                                                      torque_bound_nm=bound)]
+        with rig(specs=specs) as r:
             await r.bus.start()
             s = await r.tick({1: MotorCommand(50.0, kp=500.0), 2: MotorCommand(t_ff_nm=-17.0)})
-            assert r.sim.motor(1).tau_nm == pytest.approx(18.0)
+            # the host's bound (here the firmware's limit) leaves what truncation may add
+            assert 16.0 < r.sim.motor(1).tau_nm <= bound
             s = await r.tick({1: MotorCommand(50.0, kp=500.0), 2: MotorCommand(t_ff_nm=-17.0)})
-            assert s[1].tau_nm == pytest.approx(18.0, abs=0.01)
             assert s[2].tau_nm == pytest.approx(-17.0, abs=0.01)
+            # a frame past every bound, sent around the host: the firmware clamps it
+            codec = r.bus.trackers[1].codec
+            frame = codec.encode_command(1, MotorCommand(50.0, kp=500.0))
+            r.bus.can_bus.send(can.Message(arbitration_id=frame.arbitration_id,
+                                           data=frame.data, is_extended_id=False))
+            await r.vclock.sleep_until(r.clock.now_ns() + 2_000_000)
+            assert r.sim.motor(1).tau_nm == pytest.approx(18.0)
             await r.bus.stop()
     run(go())
 
@@ -136,12 +148,13 @@ def test_error_code_is_fault() -> None:
 def test_corrupted_and_delayed_replies() -> None:
     async def go() -> None:
         faults = FaultConfig(corrupt_reply_p=0.3, delay_reply_p=0.2, delay_reply_s=0.0008)
-        with rig(faults=faults, seed=3, max_missed=100) as r:
+        with rig(faults=faults, seed=3, max_missed=100, start_attempts=10) as r:
             await r.bus.start()
             await r.tick({1: MotorCommand(0.3, **HOLD), 2: MotorCommand(0.0, **HOLD)}, 300)
             st = r.bus.stats()
             assert st[1]["malformed"] + st[2]["malformed"] > 0
             assert st[1]["late"] + st[2]["late"] > 0
+            assert st[1]["implausible"] + st[2]["implausible"] > 0
             await r.bus.stop()
     run(go())
 

@@ -45,6 +45,9 @@ from tiltd.motor.state import MotorSpec, MotorState, MotorTracker
 
 log = logging.getLogger(__name__)
 
+LOG_EVERY_NS = 1_000_000_000     # implausible replies: one log line per motor per second
+COUNTERS = ("replies", "missed", "implausible", "malformed", "late", "bounded")
+
 FrameHook = Callable[[str, int, Frame], None]  # ("tx" | "rx", t_ns, frame)
 
 
@@ -117,6 +120,7 @@ class MotorBus:
         self._reader_fd = -1                     # receive "loop": the watched descriptor
         self._reader_error: BaseException | None = None
         self._reader: can.AsyncBufferedReader | None = None
+        self._logged_ns: dict[int, int] = {}
         self.exchanges = 0
         self.started = False
 
@@ -150,6 +154,21 @@ class MotorBus:
     def stats(self) -> dict[int, dict[str, int]]:
         return {m: t.stats() for m, t in self.trackers.items()}
 
+    def counters(self) -> dict[str, Any]:
+        """The bus counters, summed over the motors and per motor: replies taken, missed
+        (implausible ones included), implausible (by reason), malformed, late, and commands the
+        torque bound changed."""
+        per: dict[str, dict[str, Any]] = {}
+        for m, t in self.trackers.items():
+            per[str(m)] = {"replies": t.replies, "missed": t.missed_total,
+                           "implausible": t.implausible, "malformed": t.malformed,
+                           "late": t.late, "bounded": t.bounded,
+                           "implausible_by": {k: v for k, v in t.implausible_by.items() if v}}
+            if t.thermal is not None:
+                per[str(m)]["i2t_fraction"] = round(t.thermal.fraction, 4)
+        total = {k: sum(p[k] for p in per.values()) for k in COUNTERS}
+        return {**total, "motors": per}
+
     # ---- frames --------------------------------------------------------------------------
     def _send(self, frame: Frame, what: str, t: MotorTracker) -> None:
         msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
@@ -177,6 +196,14 @@ class MotorBus:
             except CodecError as exc:
                 t.malformed += 1
                 log.debug("motor %d: malformed reply %s: %s", t.motor_id, frame.cansend(), exc)
+                return
+            reason = t.check_reply(reply, now)
+            if reason is not None:      # treated as missed: the motor stays pending
+                t.on_implausible(reason)
+                if now - self._logged_ns.get(t.motor_id, -LOG_EVERY_NS) >= LOG_EVERY_NS:
+                    self._logged_ns[t.motor_id] = now
+                    log.warning("motor %d: implausible reply (%s), %d so far; taken as missed",
+                                t.motor_id, reason, t.implausible)
                 return
             t.on_reply(reply, now)
             if pending is None or t.motor_id not in pending:
@@ -276,14 +303,16 @@ class MotorBus:
 
     def _send_commands(self, commands: Mapping[int, MotorCommand]) -> set[int]:
         pending: set[int] = set()
+        now = self.clock.now_ns()
         for m, cmd in commands.items():
             t = self.trackers.get(m)
             if t is None:
                 raise MotorFault(f"no motor {m} on this bus (motors {sorted(self.trackers)})")
             try:
-                frame = t.command_frame(cmd)
+                frame = t.command_frame(cmd, now)
             except CodecError as exc:
-                raise MotorFault(f"motor {m}: command {cmd} not encodable: {exc}") from exc
+                raise MotorFault(f"motor {m}: command {cmd} not encodable: {exc}", motor=m,
+                                 reason="command") from exc
             self._send(frame, f"command to motor {m}", t)
             pending.add(m)
         return pending
@@ -314,11 +343,16 @@ class MotorBus:
             t = self.trackers[m]
             if t.missed >= self.max_missed:
                 raise MotorFault(f"motor {m} missed {t.missed} consecutive replies "
-                                 f"(max_missed {self.max_missed})")
+                                 f"(max_missed {self.max_missed})", motor=m, reason="missed")
+            if t.thermal is not None and t.thermal.tripped:
+                raise MotorFault(f"motor {m} over its I2t budget (host thermal model, "
+                                 f"{t.thermal.integral:.0f} N m^2 s): controlled stop",
+                                 motor=m, reason="thermal")
             s = t.state
             if self.fault_on_error_code and s is not None and s.error_code:
                 meaning = t.spec.profile.error_codes.get(s.error_code, "unknown")
-                raise MotorFault(f"motor {m} reports error code {s.error_code} ({meaning})")
+                raise MotorFault(f"motor {m} reports error code {s.error_code} ({meaning})",
+                                 motor=m, reason="error_code")
 
     # ---- start-up and shutdown -----------------------------------------------------------
     async def _special_all(self, name: str, motors: Sequence[MotorTracker]) -> set[int]:
@@ -330,6 +364,7 @@ class MotorBus:
         for t in motors:
             self._send(t.codec.encode_special(t.motor_id, name), f"{name} to motor {t.motor_id}",
                        t)
+            t.forget_commands(self.clock.now_ns())
             pending.add(t.motor_id)
         delay_s = max(t.spec.profile.frames[name].delay_s for t in motors)
         deadline = self.clock.now_ns() + round(delay_s * 1e9)
@@ -379,6 +414,7 @@ class MotorBus:
         for t in self._order:
             try:
                 self._send(t.codec.encode_special(t.motor_id, "exit"), f"exit to {t.motor_id}", t)
+                t.forget_commands(self.clock.now_ns())
                 sent.append(t)
             except BusError as exc:
                 first = first or exc

@@ -163,6 +163,29 @@ class Thermal:
 
 
 @dataclass(frozen=True, slots=True)
+class Limits:
+    """Host-side windows: what a reply may plausibly say, and how the host models heating.
+
+    ``max_speed_rad_s``: no reply's velocity, nor the position change between two replies,
+    is faster (output shaft). ``max_accel_rad_s2``: the velocity change between two replies.
+    ``torque_tolerance_nm``: how far a reply's torque may sit from the MIT law applied to the
+    commands in flight (current sensing, friction). ``i2t_*``: the host's thermal model
+    (:class:`tiltd.motor.state.ThermalGuard`): heating ``tau**2 - continuous**2`` integrates
+    into a budget of ``i2t_budget_nm2s`` (N m squared seconds, leaking at the continuous
+    torque); past ``i2t_derate_fraction`` of it the torque bound is derated linearly to the
+    continuous torque, at the full budget the motor faults (a controlled stop).
+    ``i2t_continuous_nm`` 0: the model is off.
+    """
+
+    max_speed_rad_s: float
+    max_accel_rad_s2: float
+    torque_tolerance_nm: float
+    i2t_continuous_nm: float = 0.0
+    i2t_budget_nm2s: float = 0.0
+    i2t_derate_fraction: float = 0.8
+
+
+@dataclass(frozen=True, slots=True)
 class FirmwareProfile:
     """One motor firmware, parsed and validated from its TOML file."""
 
@@ -183,6 +206,7 @@ class FirmwareProfile:
     error_codes: Mapping[int, str]
     mechanics: MotorMechanics
     thermal: Thermal | None
+    limits: Limits
 
     @property
     def command_layout(self) -> Layout:
@@ -419,10 +443,59 @@ def parse_profile(data: Mapping[str, Any], source: str) -> FirmwareProfile:
         rt.done()
         if thermal.error_code not in error_codes:
             raise rt.fail("error_code", "expected a code listed in [error_codes]")
+    limits = _limits(r, commands[kind], reply, mech)
     r.done()
+    _check_ranges(r, family, commands[kind], mech)
     return FirmwareProfile(name, family, description, source, bitrate, rounding, ids, commands,
                            reply, frames, wrap, answered, duration, watchdog, error_codes, mech,
-                           thermal)
+                           thermal, limits)
+
+
+def _limits(r: _Reader, command: Layout, reply: Layout, mech: MotorMechanics) -> Limits:
+    """``[limits]`` (optional): defaults are the velocity field's range, the peak torque on the
+    motor's own reflected inertia, and a tenth of the rated torque; no thermal model."""
+    v = reply.field("v_rad_s") or command.field("v_rad_s")
+    v_range = max(abs(v.min), abs(v.max)) * v.scale if v is not None and v.kind == "fixed" \
+        else 100.0
+    default_accel = mech.peak_torque_nm / mech.reflected_inertia_kg_m2
+    rl = r.sub("limits", optional=True)
+    if rl is None:
+        return Limits(v_range, default_accel, 0.1 * mech.rated_torque_nm)
+    limits = Limits(
+        max_speed_rad_s=rl.num("max_speed_rad_s", v_range, positive=True, hi=v_range),
+        max_accel_rad_s2=rl.num("max_accel_rad_s2", default_accel, positive=True, hi=1e6),
+        torque_tolerance_nm=rl.num("torque_tolerance_nm", 0.1 * mech.rated_torque_nm,
+                                   lo=0.0, hi=mech.peak_torque_nm),
+        i2t_continuous_nm=rl.num("i2t_continuous_nm", 0.0, lo=0.0, hi=mech.peak_torque_nm),
+        i2t_budget_nm2s=rl.num("i2t_budget_nm2s", 0.0, lo=0.0, hi=1e6),
+        i2t_derate_fraction=rl.num("i2t_derate_fraction", 0.8, lo=0.0, hi=1.0),
+    )
+    if limits.i2t_continuous_nm > 0 and limits.i2t_budget_nm2s <= 0:
+        raise rl.fail("i2t_budget_nm2s", "expected > 0 when i2t_continuous_nm is set")
+    rl.estimated()
+    rl.done()
+    return limits
+
+
+def _check_ranges(r: _Reader, family: str, command: Layout, mech: MotorMechanics) -> None:
+    """Command ranges must be physically meaningful: one quantization step of the position
+    (velocity) reference at the largest stiffness (damping) asks for no more than the motor's
+    peak torque; the torque range must reach the rated torque."""
+    if family != "mit":
+        return
+    p, v, kp, kd = (command.field(n) for n in ("p_rad", "v_rad_s", "kp", "kd"))
+    assert p is not None and v is not None and kp is not None and kd is not None
+    where = "command.mit.fields"
+    if kp.kind == "fixed" and p.kind == "fixed" and kp.max * kp.scale * p.step \
+            > mech.peak_torque_nm:
+        raise ProfileError(r.source, where, f"kp max {kp.max * kp.scale:g} times one position "
+                           f"step ({p.step:.3g} rad) is above the peak torque "
+                           f"{mech.peak_torque_nm:g} N m: no motor has that stiffness")
+    if kd.kind == "fixed" and v.kind == "fixed" and kd.max * kd.scale * v.step \
+            > mech.peak_torque_nm:
+        raise ProfileError(r.source, where, f"kd max {kd.max * kd.scale:g} times one velocity "
+                           f"step ({v.step:.3g} rad/s) is above the peak torque "
+                           f"{mech.peak_torque_nm:g} N m")
 
 
 def load_profile_file(path: str | Path) -> FirmwareProfile:

@@ -1,7 +1,42 @@
 """Per-motor bookkeeping on the host: spec, state, multi-turn unwrap, joint/motor sign and
-offset, the host-side MIT law for torque-only firmware, miss and error counting.
+offset, the host-side MIT law for torque-only firmware, miss and error counting, the
+plausibility of every reply, the torque bound on every command and the host's thermal model.
 
 No I/O here: :mod:`tiltd.motor.bus` does the sending and waiting and feeds replies in.
+
+Plausible replies only (:meth:`MotorTracker.check_reply`): a decoded reply is checked
+against the profile's ``[limits]`` and the last *trusted* reply, with ``dt`` the time since
+that reply plus one period of receive jitter (``jitter_s``):
+
+- ``speed``: ``|v| <= max_speed_rad_s``; ``torque``: ``|tau| <=`` the firmware's torque limit;
+- ``position_step``: the unwrapped position change ``<= max_speed_rad_s * dt`` (+ two
+  quantization steps of the reply's position field and one encoder count);
+- the time of a trusted reply is when the frame it
+  answers was sent, the earliest it can have been sampled (a reply waited for until a
+  deadline is taken later than it was made);
+- ``velocity_step``: the velocity change ``<= max_accel_rad_s2 * dt`` (+ two field steps);
+- ``velocity_vs_position``: the position change agrees with the mean of the two velocities
+  times ``dt`` within two position steps plus ``max_accel * dt**2 / 2``;
+- ``torque_vs_command``: the reply's torque is the MIT law (clamped to the firmware limit) of
+  one of the last two commands sent, or of none (limp), at the reply's own position and
+  velocity, within ``torque_tolerance_nm`` (+ 10 %) plus what the motion since the last
+  trusted reply (position and velocity change, one period at the reply's speed) and the
+  fields' quantization explain. Checked only once a command has been sent.
+
+An implausible reply is not folded in: the bus counts it (per reason) and treats the motor as
+not having answered, so the missed-reply fault rule applies to it.
+
+The torque bound (:meth:`MotorTracker.command_frame`): every command, whatever built it, is
+passed through :func:`tiltd.motor.mit.bound_command` from the last trusted state, so that
+``|kp (p - q) + kd (v - dq) + t_ff| <= torque_bound_nm`` (per motor; default the profile's
+rated torque), with ``|v| <= max_speed_rad_s`` and the gains within the profile's ranges.
+The state is extrapolated to the middle of the period the command acts in
+(``q + dq * (age + T/2)``); taken off the budget: kp times half a period's motion and
+``a * reach**2 / 2``, kd times ``a * reach`` (``reach`` = age + one period, ``a`` the
+acceleration seen between the last two trusted replies, or ``max_accel_rad_s2`` while the
+motor's last reply is missing). The frame is then checked as the firmware
+decodes it (truncation to the fields' steps) and tightened until the decoded command is within
+the bound too. Before the first reply only a feed-forward torque within the bound is sent.
 
 Joint convention (per motor): ``q = direction * (q_motor - zero_offset_rad)``, so
 ``zero_offset_rad`` is the motor's (unwrapped) reading at joint zero. Commands map back:
@@ -10,11 +45,17 @@ Joint convention (per motor): ``q = direction * (q_motor - zero_offset_rad)``, s
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
-from tiltd.errors import ConfigError
+from tiltd.errors import CodecError, ConfigError
 from tiltd.motor.codec import Frame, MotorCodec, MotorCommand, MotorReply, codec_for
+from tiltd.motor.mit import bound_command, is_finite_command, mit_torque, mit_torque_clamped
 from tiltd.motor.profiles import FirmwareProfile
+
+IMPLAUSIBLE_REASONS = ("speed", "torque", "position_step", "velocity_step",
+                       "velocity_vs_position", "torque_vs_command")
+_ZERO = MotorCommand()
 
 
 @dataclass(frozen=True, slots=True)
@@ -26,11 +67,26 @@ class MotorSpec:
     direction: int = 1
     zero_offset_rad: float = 0.0
     zero_on_start: bool = False
+    torque_bound_nm: float = 0.0    # 0: the profile's rated torque
 
     def __post_init__(self) -> None:
+        where = f"motors.{self.motor_id}"
         if self.direction not in (1, -1):
-            raise ConfigError("motors", f"motors.{self.motor_id}.direction",
+            raise ConfigError("motors", f"{where}.direction",
                               f"expected +1 or -1, got {self.direction!r}")
+        if not math.isfinite(self.zero_offset_rad):
+            raise ConfigError("motors", f"{where}.zero_offset_rad",
+                              f"expected a finite number, got {self.zero_offset_rad!r}")
+        lim = self.profile.torque_limit_nm
+        if not (math.isfinite(self.torque_bound_nm) and 0.0 <= self.torque_bound_nm <= lim):
+            raise ConfigError("motors", f"{where}.torque_bound_nm",
+                              f"expected 0 (the rated torque) or up to the firmware's torque "
+                              f"limit {lim:g} N m, got {self.torque_bound_nm!r}")
+
+    @property
+    def bound_nm(self) -> float:
+        """The torque bound the host holds every command to."""
+        return self.torque_bound_nm or self.profile.mechanics.rated_torque_nm
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,19 +116,64 @@ class MotorState:
                    int(d["t_ns"] or 0), int(d["missed"] or 0))
 
 
+class ThermalGuard:
+    """The host's I\u00b2t model of one motor (``[limits] i2t_*`` of its profile).
+
+    Heating ``tau**2 - continuous**2`` (N m squared) integrates over time, never below zero,
+    with ``tau`` the torque the command asks for within the robot's bound (before derating,
+    so a demand that stays above the continuous torque ends in a stop, not in an endless
+    derated fight). ``fraction`` is the integral over ``i2t_budget_nm2s``. From
+    ``i2t_derate_fraction`` the bound falls linearly to the continuous torque at 1; at 1 the
+    motor is over its budget (:attr:`tripped`): the bus raises a thermal MotorFault.
+    """
+
+    __slots__ = ("budget", "continuous", "derate_from", "fraction", "integral", "tripped")
+
+    def __init__(self, continuous_nm: float, budget_nm2s: float, derate_fraction: float) -> None:
+        self.continuous = continuous_nm
+        self.budget = budget_nm2s
+        self.derate_from = derate_fraction
+        self.integral = 0.0
+        self.fraction = 0.0
+        self.tripped = False
+
+    def add(self, tau_nm: float, dt_s: float) -> None:
+        self.integral = max(0.0, self.integral + (tau_nm * tau_nm
+                                                   - self.continuous * self.continuous) * dt_s)
+        self.fraction = self.integral / self.budget
+        if self.fraction >= 1.0:
+            self.tripped = True
+
+    def bound(self, bound_nm: float) -> float:
+        """The derated bound (``bound_nm`` until the derating starts)."""
+        f = self.fraction
+        if f <= self.derate_from or bound_nm <= self.continuous:
+            return bound_nm
+        x = min(1.0, (f - self.derate_from) / max(1e-9, 1.0 - self.derate_from))
+        return bound_nm - x * (bound_nm - self.continuous)
+
+
 class MotorTracker:
     """Host-side state of one motor: builds its frames and folds its replies in."""
 
-    def __init__(self, spec: MotorSpec) -> None:
+    def __init__(self, spec: MotorSpec, jitter_s: float = 0.001) -> None:
         self.spec = spec
         self.motor_id = spec.motor_id
-        self.codec: MotorCodec = codec_for(spec.profile)
-        self.torque_only = spec.profile.family != "mit"
-        lo, hi = spec.profile.range_of("p_rad")
-        self._span = hi - lo if spec.profile.position_wrap else 0.0
+        prof = spec.profile
+        self.codec: MotorCodec = codec_for(prof)
+        self.torque_only = prof.family != "mit"
+        lo, hi = prof.range_of("p_rad")
+        self._span = hi - lo if prof.position_wrap else 0.0
         self._last_raw: float | None = None
         self._q_motor = 0.0     # unwrapped, motor frame
         self._dq_motor = 0.0
+        self._t_trusted_ns = 0  # earliest time the last trusted reply can have been sampled
+        self._t_frame_ns = -1   # when the last frame (command or special) went to the motor
+        self._t_rx_ns = 0       # when the last trusted reply came
+        self._a_obs = 0.0       # acceleration seen between the last two trusted replies
+        self._q_c = 0.0         # the position the last bound was taken at ...
+        self._margin = 0.0      # ... and the margin it left
+        self._period_s = 0.001  # time between the last two commands (the exchange period)
         self.host_zero_rad = 0.0  # extra offset when the firmware cannot zero itself
         self.state: MotorState | None = None
         self.missed = 0
@@ -80,36 +181,206 @@ class MotorTracker:
         self.missed_total = 0
         self.late = 0
         self.malformed = 0
+        self.implausible = 0
+        self.implausible_by = dict.fromkeys(IMPLAUSIBLE_REASONS, 0)
+        self.bounded = 0        # commands the torque bound changed
+        # plausibility windows (motor frame, SI)
+        lim = prof.limits
+        self.jitter_s = jitter_s
+        self._v_max = lim.max_speed_rad_s
+        self._a_max = lim.max_accel_rad_s2
+        self._tau_tol = lim.torque_tolerance_nm
+        self._tau_limit = prof.torque_limit_nm
+        rp, rv, rt = (prof.reply.field(n) for n in ("p_rad", "v_rad_s", "tau_nm"))
+        self._q_tol = 2.0 * (rp.step if rp else 0.0) + prof.mechanics.encoder_step_rad
+        self._v_tol = 2.0 * (rv.step if rv else 0.0)
+        self._t_step = rt.step if rt else 0.0
+        self._tau_reply_max = self._tau_limit + 2.0 * self._t_step
+        # the torque bound and the command fields' windows
+        self.bound_nm = spec.bound_nm
+        cl = prof.command_layout
+        if self.torque_only:
+            self._kp_max = self._kd_max = math.inf
+            self._p_step = self._v_step = self._c_t_step = 0.0
+            self._kp_step = self._kd_step = 0.0
+        else:
+            self._kp_max = prof.range_of("kp")[1]
+            self._kd_max = prof.range_of("kd")[1]
+            self._p_step, self._v_step = cl.field("p_rad").step, cl.field("v_rad_s").step
+            self._kp_step, self._kd_step = cl.field("kp").step, cl.field("kd").step
+            self._c_t_step = cl.field("t_ff_nm").step
+        self._sent: MotorCommand = _ZERO        # last command sent, motor frame
+        self._sent_before: MotorCommand = _ZERO
+        self._commanded = False
+        self._t_sent_ns = 0
+        self.thermal: ThermalGuard | None = None
+        if lim.i2t_continuous_nm > 0:
+            self.thermal = ThermalGuard(lim.i2t_continuous_nm, lim.i2t_budget_nm2s,
+                                        lim.i2t_derate_fraction)
 
     def reset_unwrap(self) -> None:
         """Forget the unwrap history (after the firmware re-zeroed)."""
         self._last_raw = None
 
-    def command_frame(self, cmd: MotorCommand) -> Frame:
-        """The frame for a joint-space command (NC: the MIT law computed here)."""
+    # ---- commands ------------------------------------------------------------------------
+    def command_frame(self, cmd: MotorCommand, now_ns: int = 0) -> Frame:
+        """The frame for a joint-space command, held to the torque bound from the last
+        trusted state (NC: the MIT law computed here). Raises CodecError on a non-finite
+        command."""
+        if not is_finite_command(cmd):
+            raise CodecError(f"not a finite command: {cmd}")
         d = self.spec.direction
         p_m = d * cmd.p_rad + self.spec.zero_offset_rad + self.host_zero_rad
-        v_m, t_m = d * cmd.v_rad_s, d * cmd.t_ff_nm
-        if not self.torque_only:
-            return self.codec.encode_command(self.motor_id,
-                                             MotorCommand(p_m, v_m, cmd.kp, cmd.kd, t_m))
-        tau = t_m
-        if self.state is not None:  # before the first reply there is no q: feed-forward only
-            tau += cmd.kp * (p_m - self._q_motor) + cmd.kd * (v_m - self._dq_motor)
-        return self.codec.encode_torque(self.motor_id, tau)
+        m_cmd = MotorCommand(p_m, d * cmd.v_rad_s, cmd.kp, cmd.kd, d * cmd.t_ff_nm)
+        bound = self.bound_nm
+        guard = self.thermal
+        if guard is not None and self._t_sent_ns and now_ns > self._t_sent_ns:
+            ask = self._estimate(m_cmd)
+            guard.add(min(bound, abs(ask)), (now_ns - self._t_sent_ns) * 1e-9)
+            bound = guard.bound(bound)
+        if self._t_sent_ns and now_ns > self._t_sent_ns:
+            self._period_s = min(0.025, (now_ns - self._t_sent_ns) * 1e-9)
+        self._t_sent_ns = now_ns
+        self._t_frame_ns = now_ns
+        if self.torque_only:
+            tau = m_cmd.t_ff_nm
+            if self.state is not None:  # before the first reply there is no q: feed-forward
+                tau = mit_torque(m_cmd, self._q_motor, self._dq_motor)
+            if not -bound <= tau <= bound:
+                tau = min(bound, max(-bound, tau))
+                self.bounded += 1
+            self._remember(MotorCommand(t_ff_nm=tau))
+            return self.codec.encode_torque(self.motor_id, tau)
+        out = self._bound(m_cmd, bound, now_ns)
+        frame = self.codec.encode_command(self.motor_id, out)
+        q, dq = self._q_c, self._dq_motor
+        limit = bound - self._margin
+        if self.state is not None and abs(mit_torque(out, q, dq)) > limit - (
+                out.kp * self._p_step + out.kd * self._v_step + self._c_t_step
+                + self._kp_step * abs(out.p_rad - q) + self._kd_step * abs(out.v_rad_s - dq)):
+            # near the bound: check what the firmware will decode, tighten until within
+            target = bound
+            for _ in range(8):
+                fw = self.codec.decode_command(frame).command
+                assert fw is not None
+                excess = abs(mit_torque(fw, q, dq)) - limit
+                if excess <= 0.0:
+                    break
+                target = max(0.0, target - excess - 1e-6)
+                out = self._bound(out, target, now_ns)
+                frame = self.codec.encode_command(self.motor_id, out)
+            else:       # cannot happen with steps this small; a zero command is within any
+                out = _ZERO
+                frame = self.codec.encode_command(self.motor_id, out)
+        if out is not m_cmd:
+            self.bounded += 1
+        self._remember(out)
+        return frame
+
+    def _bound(self, m_cmd: MotorCommand, bound: float, now_ns: int) -> MotorCommand:
+        if self.state is None:   # no trusted state yet: a bounded feed-forward only
+            b = max(0.0, bound - self._c_t_step)     # truncation may add one step
+            t = min(b, max(-b, m_cmd.t_ff_nm))
+            return m_cmd if (m_cmd.kp == 0.0 and m_cmd.kd == 0.0 and t == m_cmd.t_ff_nm
+                             and m_cmd.v_rad_s == 0.0) else MotorCommand(m_cmd.p_rad, 0.0,
+                                                                         0.0, 0.0, t)
+        # where the motor is while this command acts: extrapolated from the trusted reply
+        # over its age to the middle of the coming period, half a period's motion as margin
+        q, dq = self._q_motor, self._dq_motor
+        kp = min(self._kp_max, max(0.0, m_cmd.kp))
+        age = max(0.0, (now_ns - self._t_rx_ns) * 1e-9)
+        half = 0.5 * self._period_s
+        q_c = self._q_c = q + dq * (age + half)
+        reach = age + 2.0 * half
+        a = self._a_max if self.missed else self._a_obs    # missing: it may have accelerated
+        margin = (kp * (abs(dq) * half + 0.5 * a * reach * reach)
+                  + min(self._kd_max, max(0.0, m_cmd.kd)) * a * reach)
+        self._margin = margin
+        return bound_command(m_cmd, q_c, dq, bound, kp_max=self._kp_max, kd_max=self._kd_max,
+                             v_max=self._v_max, margin_nm=margin)
+
+    def _estimate(self, m_cmd: MotorCommand) -> float:
+        if self.state is None:
+            return m_cmd.t_ff_nm
+        return mit_torque(m_cmd, self._q_motor, self._dq_motor)
+
+    def _remember(self, sent: MotorCommand) -> None:
+        self._sent_before, self._sent = self._sent, sent
+        self._commanded = True
+
+    def forget_commands(self, now_ns: int) -> None:
+        """After a special frame (enter, exit, zero) the firmware holds no command."""
+        self._sent_before = self._sent = _ZERO
+        self._t_frame_ns = now_ns
+
+    # ---- replies -------------------------------------------------------------------------
+    def check_reply(self, reply: MotorReply, t_ns: int) -> str | None:
+        """The reason a reply cannot be true given physics and the trusted history, or None."""
+        v, tau = reply.v_rad_s, reply.tau_nm
+        if not -self._v_max <= v <= self._v_max:
+            return "speed"
+        if not -self._tau_reply_max <= tau <= self._tau_reply_max:
+            return "torque"
+        if self._last_raw is None:
+            return None
+        dt = max(0.0, (t_ns - self._t_trusted_ns) * 1e-9) + self.jitter_s
+        delta = reply.p_rad - self._last_raw
+        if self._span:
+            delta -= self._span * round(delta / self._span)
+        if abs(delta) > self._v_max * dt + self._q_tol:
+            return "position_step"
+        dv = v - self._dq_motor
+        a_dt = self._a_max * dt
+        if abs(dv) > a_dt + self._v_tol:
+            return "velocity_step"
+        if abs(delta - 0.5 * (v + self._dq_motor) * dt) > self._q_tol + 0.5 * a_dt * dt \
+                + self._v_tol * dt + self.jitter_s * (abs(v) + abs(self._dq_motor)):
+            return "velocity_vs_position"
+        if self._commanded and not self._torque_explained(reply, dt):
+            return "torque_vs_command"
+        return None
+
+    def _torque_explained(self, reply: MotorReply, dt: float) -> bool:
+        tau = reply.tau_nm
+        base = self._tau_tol + 2.0 * self._t_step
+        if abs(tau) <= base:                       # limp, watchdog, or near zero anyway
+            return True
+        delta = self._unwrapped_delta(reply.p_rad)
+        q = self._q_motor + delta
+        dq = reply.v_rad_s
+        # the firmware's torque was made between the last trusted sample and this one
+        moved = self._q_tol + abs(delta) + abs(dq) * self.jitter_s
+        dv = self._v_tol + abs(dq - self._dq_motor)
+        for c in (self._sent, self._sent_before):
+            exp = mit_torque_clamped(c, q, dq, self._tau_limit) if not self.torque_only \
+                else min(self._tau_limit, max(-self._tau_limit, c.t_ff_nm))
+            if abs(tau - exp) <= base + 0.1 * abs(exp) + c.kp * moved + c.kd * dv:
+                return True
+        return False
+
+    def _unwrapped_delta(self, raw: float) -> float:
+        if self._last_raw is None:
+            return 0.0
+        delta = raw - self._last_raw
+        if self._span:
+            delta -= self._span * round(delta / self._span)
+        return delta
 
     def on_reply(self, reply: MotorReply, t_ns: int) -> MotorState:
-        """Fold a decoded reply in; returns the new state (missed count reset)."""
+        """Fold a decoded (plausible) reply in; returns the new state (missed count reset)."""
         raw = reply.p_rad
         if self._last_raw is None:
             self._q_motor = raw
         else:
-            delta = raw - self._last_raw
-            if self._span:
-                delta -= self._span * round(delta / self._span)
-            self._q_motor += delta
+            self._q_motor += self._unwrapped_delta(raw)
         self._last_raw = raw
+        if self._t_rx_ns and t_ns > self._t_rx_ns:
+            self._a_obs = min(self._a_max, abs(reply.v_rad_s - self._dq_motor)
+                              / ((t_ns - self._t_rx_ns) * 1e-9))
         self._dq_motor = reply.v_rad_s
+        # sampled after the last frame was sent (a reply answers it) and before it came
+        self._t_trusted_ns = self._t_frame_ns if 0 <= self._t_frame_ns <= t_ns else t_ns
+        self._t_rx_ns = t_ns
         d = self.spec.direction
         self.missed = 0
         self.replies += 1
@@ -117,6 +388,10 @@ class MotorTracker:
             self.motor_id, d * (self._q_motor - self.spec.zero_offset_rad - self.host_zero_rad),
             d * reply.v_rad_s, d * reply.tau_nm, reply.temperature_c, reply.error_code, t_ns, 0)
         return self.state
+
+    def on_implausible(self, reason: str) -> None:
+        self.implausible += 1
+        self.implausible_by[reason] += 1
 
     def on_miss(self) -> None:
         self.missed += 1
@@ -137,4 +412,5 @@ class MotorTracker:
     def stats(self) -> dict[str, int]:
         return {"replies": self.replies, "missed": self.missed,
                 "missed_total": self.missed_total, "late": self.late,
-                "malformed": self.malformed}
+                "malformed": self.malformed, "implausible": self.implausible,
+                "bounded": self.bounded}
