@@ -20,6 +20,7 @@
 # Files under /etc (config, network file) that already exist are left alone; the shipped
 # version goes beside them as FILE.dist when they differ.
 set -euo pipefail
+umask 022              # the service user must be able to read the venv and the files
 
 SRC="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 DESTDIR="${DESTDIR:-}"
@@ -55,6 +56,8 @@ if [ -n "$DESTDIR" ]; then
 fi
 LIVE=0
 [ -n "$DESTDIR" ] || LIVE=1
+BOOTED=0                 # systemd runs this machine (sd_booted): systemctl can talk to it
+[ "$LIVE" = 1 ] && [ -d /run/systemd/system ] && BOOTED=1
 if [ "$LIVE" = 1 ] && [ "$(id -u)" != 0 ]; then
     die "installing onto / needs root (sudo $0), or stage it with --destdir DIR"
 fi
@@ -158,9 +161,13 @@ install_all() {
     if [ "$LIVE" = 1 ]; then
         systemd-sysusers "$SYSUSERS"
         say "service user: $(id tiltd)"
-        systemctl daemon-reload
-        if systemctl is-active --quiet systemd-networkd; then
-            networkctl reload
+        if [ "$BOOTED" = 1 ]; then
+            systemctl daemon-reload
+            if systemctl is-active --quiet systemd-networkd; then
+                networkctl reload
+            fi
+        else
+            say "systemd is not running here: no daemon-reload (it reads the unit at boot)"
         fi
         cat <<EOF
 install.sh: done. Next:
@@ -173,13 +180,16 @@ EOF
 }
 
 uninstall_all() {
-    if [ "$LIVE" = 1 ]; then
+    if [ "$BOOTED" = 1 ]; then
         systemctl disable --now tiltd.service 2>/dev/null || true
     fi
+    # the links `systemctl enable` made (also in a staged tree)
+    rm -f "$DESTDIR/etc/systemd/system/multi-user.target.wants/tiltd.service" \
+          "$DESTDIR/etc/systemd/system/sys-subsystem-net-devices-can0.device.wants/tiltd.service"
     rm -f "$DESTDIR$UNIT" "$DESTDIR$SYSUSERS" "$DESTDIR$LIMITS"
     rm -rf "$DESTDIR$(dirname "$DOC")" "$DESTDIR$VENV" "$DESTDIR$VENV.new" "$DESTDIR$VENV.old"
     say "removed $UNIT $SYSUSERS $LIMITS $(dirname "$DOC") $VENV"
-    if [ "$LIVE" = 1 ]; then
+    if [ "$BOOTED" = 1 ]; then
         systemctl daemon-reload
     fi
     say "kept $CONFIG, $NETWORK, /var/lib/tiltd, /var/log/tiltd and the user tiltd" \

@@ -40,10 +40,12 @@ INSTALLED = (
 )
 
 
-def run_install(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+def run_install(*args: str, timeout: float = 60,
+                umask: int = 0o022) -> subprocess.CompletedProcess[str]:
     env = {k: v for k, v in os.environ.items() if k != "DESTDIR"}
     return subprocess.run(["bash", str(INSTALL), *args], capture_output=True, text=True,
-                          check=False, timeout=timeout, env=env)
+                          check=False, timeout=timeout, env=env,
+                          preexec_fn=lambda: os.umask(umask))
 
 
 def unit_settings(path: Path) -> dict[str, list[str]]:
@@ -92,11 +94,14 @@ def fake_tiltd(root: Path) -> None:
 
 
 def test_install_puts_every_file_in_place_and_the_unit_names_them(tmp_path: Path) -> None:
-    res = run_install("--destdir", str(tmp_path), "--no-venv")
+    res = run_install("--destdir", str(tmp_path), "--no-venv", umask=0o077)
     assert res.returncode == 0, res.stderr
     for rel in INSTALLED:
         assert (tmp_path / rel).is_file(), rel
         assert (tmp_path / rel).stat().st_mode & 0o777 == 0o644, rel
+        for parent in (tmp_path / rel).relative_to(tmp_path).parents:
+            if parent != Path("."):
+                assert (tmp_path / parent).stat().st_mode & 0o777 == 0o755, parent
     assert not (tmp_path / "opt/tiltd").exists()            # --no-venv
     u = unit_settings(tmp_path / "usr/lib/systemd/system/tiltd.service")
     doc = u["Documentation"][0]
@@ -188,8 +193,14 @@ def test_install_keeps_an_edited_config_and_uninstall_keeps_the_admins_files(
     assert (tmp_path / "etc/tiltd/tiltd.toml.dist").read_text() == \
         (ROOT / "systemd/tiltd.toml").read_text()
     assert "kept your /etc/tiltd/tiltd.toml" in res.stdout
+    enabled = tmp_path / "etc/systemd/system/multi-user.target.wants/tiltd.service"
+    if shutil.which("systemctl") is not None:
+        subprocess.run(["systemctl", f"--root={tmp_path}", "enable", "tiltd.service"],
+                       capture_output=True, check=True, timeout=60)
+        assert enabled.is_symlink()
     res = run_install("--destdir", str(tmp_path), "--uninstall")
     assert res.returncode == 0, res.stderr
+    assert not enabled.is_symlink()
     for rel in ("usr/lib/systemd/system/tiltd.service", "usr/lib/sysusers.d/tiltd.conf",
                 "etc/security/limits.d/90-tiltd-realtime.conf", "usr/share/doc/tiltd",
                 "opt/tiltd"):
@@ -214,10 +225,17 @@ def test_install_builds_the_robot_venv_without_simulator_or_plotting(tmp_path: P
     """The real install path: a venv from this Python, ``pip install`` of this checkout with
     no extras, relocated to /opt/tiltd; then the staged unit verifies with its real
     ExecStart binary."""
-    res = run_install("--destdir", str(tmp_path), "--python", sys.executable, timeout=840)
+    # root's umask may be 077 (hardened sudo): the service user must still read the venv
+    res = run_install("--destdir", str(tmp_path), "--python", sys.executable, timeout=840,
+                      umask=0o077)
     assert res.returncode == 0, res.stdout + res.stderr
     venv = tmp_path / "opt/tiltd"
     python = venv / "bin/python"
+    package = next((venv / "lib").glob("python3*/site-packages/tiltd"))
+    for path in (venv, venv / "bin", package, package / "runtime"):
+        assert path.stat().st_mode & 0o777 == 0o755, path
+    assert (package / "runtime/daemon.py").stat().st_mode & 0o777 == 0o644
+    assert (venv / "bin/tiltd").stat().st_mode & 0o777 == 0o755
     assert (venv / "bin/tiltd").read_text().splitlines()[0] == "#!/opt/tiltd/bin/python"
     assert not (tmp_path / "opt/tiltd.new").exists()
     listing = subprocess.run([str(python), "-m", "pip", "list", "--format=freeze"],
