@@ -144,6 +144,18 @@ def with_pick(cfg: Any, object_name: str | None, catalogues: list[str],
     return dataclasses.replace(cfg, pick=pick)
 
 
+def check_pick(cfg: Any) -> None:
+    """The design check of the configured pick before the daemon starts (it refuses an
+    object a physical limit rules out, with that limit; the daemon checks again)."""
+    from tiltd.control.design import require_pickable
+    from tiltd.model.robot import load_robot
+    from tiltd.model.scenario import pick_scenario, resolve_object
+
+    sc = pick_scenario(cfg)
+    require_pickable(load_robot(cfg.robot.description), resolve_object(sc),
+                     sc.support_angle_rad)
+
+
 @json_handler
 def cmd_demo(args: argparse.Namespace) -> int:
     from tiltd_sim.demo import demo_config, run_demo
@@ -152,6 +164,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     cfg = demo_config(cfg, lockstep=True if args.lockstep else None, scenario=args.scenario,
                       strict_timing=args.strict_timing)
     cfg = with_pick(cfg, args.object, args.catalogue, args.support_angle)
+    check_pick(cfg)
     summary = run_demo(cfg, timeout_s=args.timeout, mode=args.mode, install_signals=True)
     print_summary(summary)
     written = emit_json(args, summary)
@@ -166,6 +179,7 @@ def cmd_campaign_daemon(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     cfg = load_config(args.config, overrides=args.overrides)
+    check_pick(with_pick(cfg, args.object, args.catalogue, args.support_angle))
     bar = tqdm(total=args.trials, file=sys.stderr, desc="trials (daemon)")
 
     def progress(i: int, rec: dict[str, Any]) -> None:

@@ -83,6 +83,7 @@ def _robot_check(args: argparse.Namespace) -> int:
                        math.radians(args.support_angle))
     emit_json(args, rep.to_dict())
     if args.json != "-":                 # bare --json: the JSON alone
+        rep = _printable(rep.to_dict())  # a figure not reached prints as "-", never nan
         print(f"robot {rep.robot}, object {rep.object}, supports at {rep.support_angle_deg:g} deg")
         print(f"  end of tilt: theta {rep.theta_end_deg:.1f} deg, contact at arc angle "
               f"{rep.contact_end_deg:.1f} deg (Y {rep.y_deg:.1f} deg, {rep.y_gap_mm:+.1f} mm)")
@@ -113,8 +114,23 @@ def _robot_check(args: argparse.Namespace) -> int:
             print(f"  problem: {p}")
         for f in rep.fixes:
             print(f"  fix: {f}")
-        print("  PASS" if rep.ok else "  FAIL")
+        if rep.limits:
+            first = rep.limits[0]
+            print(f"  not pickable: {first['limit']}: {first['detail']}")
+        print("  PASS (pickable)" if rep.ok else "  FAIL")
     return 0 if rep.ok else 1
+
+
+class _Missing:
+    """A figure the check did not reach: printed as "-" whatever the format."""
+
+    def __format__(self, spec: str) -> str:
+        return "-"
+
+
+def _printable(d: dict[str, Any]) -> Any:
+    from types import SimpleNamespace
+    return SimpleNamespace(**{k: _Missing() if v is None else v for k, v in d.items()})
 
 
 @json_handler
@@ -122,8 +138,9 @@ def _sim_pick(args: argparse.Namespace) -> int:
     from tiltd_sim.campaign import run_pick
 
     from tiltd.control.phases import PickParams
+    from tiltd.control.design import require_pickable
     from tiltd.model.robot import load_robot
-    from tiltd.model.scenario import load_scenario
+    from tiltd.model.scenario import load_scenario, resolve_object
     sc = load_scenario(args.scenario)
     changes: dict[str, Any] = {"catalogues": sc.catalogues + tuple(args.catalogue)}
     if args.object is not None and args.object != sc.object_name:
@@ -131,7 +148,9 @@ def _sim_pick(args: argparse.Namespace) -> int:
     if args.support_angle is not None:
         changes["support_angle_rad"] = math.radians(args.support_angle)
     sc = dataclasses.replace(sc, **changes)
-    res = run_pick(load_robot(args.robot), sc, PickParams(mode=args.mode))
+    robot = load_robot(args.robot)
+    require_pickable(robot, resolve_object(sc), sc.support_angle_rad)
+    res = run_pick(robot, sc, PickParams(mode=args.mode))
     print(f"{res['object']} at {res['support_angle_deg']:g} deg, {res['mode']}: "
           f"{'SUCCESS' if res['success'] else 'FAILED'} (final phase {res['final_phase']})")
     for ph, t in res["phase_start_s"].items():
@@ -187,16 +206,19 @@ def _sim_campaign(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from tiltd.control.phases import PickParams
+    from tiltd.control.design import require_pickable
     from tiltd.model.robot import load_robot
-    from tiltd.model.scenario import Scenario
+    from tiltd.model.scenario import Scenario, resolve_object
     sc = Scenario(f"{args.object}-{args.support_angle:g}", args.object,
                   math.radians(args.support_angle), catalogues=tuple(args.catalogue))
+    robot = load_robot(args.robot)
+    require_pickable(robot, resolve_object(sc), sc.support_angle_rad)
     bar = tqdm(total=args.trials, file=sys.stderr, desc="trials")
 
     def progress(i: int, rec: dict[str, Any]) -> None:
         bar.update(1)
 
-    res = run_campaign(load_robot(args.robot), sc, PickParams(mode=args.mode), args.trials,
+    res = run_campaign(robot, sc, PickParams(mode=args.mode), args.trials,
                        args.seed, progress=progress)
     bar.close()
     print_campaign_table(res)

@@ -82,17 +82,177 @@ class DesignReport:
     lift_margin_worst_mm: float = float("nan")  # same, support friction +20 %, palm -20 %
     min_table_clearance_mm: float = float("nan")
     min_linkage_margin_deg: float = float("nan")
+    x_to_y_mm: float = float("nan")            # where the palm first touches, up the side
+    side_mm: float = float("nan")              # the object's palm-side edge
+    tilt_fc_margin: float = float("nan")       # the paper's best straight tilt path's margin
+    press_needed_nm: float = float("nan")      # largest motor torque holding the object in the tilt
+    torque_limit_nm: float = float("nan")      # ... against the robot's torque limit
     problems: list[str] = field(default_factory=list)
     fixes: list[str] = field(default_factory=list)
+    limits: list[dict[str, Any]] = field(default_factory=list)   # see :func:`limits_of`
+
+    @property
+    def pickable(self) -> bool:
+        return self.ok
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """JSON-safe: a figure that was not reached (NaN) is None; ``pickable``, and when
+        false ``limit`` and ``reason`` (the first physical limit that rules the object out)."""
+        out = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+               for k, v in asdict(self).items()}
+        out["pickable"] = self.ok
+        first = self.limits[0] if self.limits else None
+        out["limit"] = None if first is None else first["limit"]
+        out["reason"] = None if first is None else first["detail"]
+        return out
 
 
 def check_design(robot: RobotDescription, obj: ObjectLike,
                  support_angle_rad: float = math.pi / 2, delta0_m: float | None = None
                  ) -> DesignReport:
-    """Check the tilt and the Y-on-OJ condition for one object (see module docstring)."""
+    """The verdict for one object (see module docstring): the linkage's tilt, tuck and lift,
+    the paper's force-closure planner for a secure tilt, the motor torque that holds the
+    object in the tilt. ``ok`` (pickable) when no physical limit rules it out; ``limits``
+    names them, first the one that decides."""
+    rep = _check_linkage(robot, obj, support_angle_rad, delta0_m)
+    _friction_check(rep, obj, support_angle_rad)
+    rep.limits = limits_of(rep)
+    rep.ok = not rep.problems
+    return rep
+
+
+class NotPickable(PlanningError):
+    """The design check rules the object out (the message says which physical limit)."""
+
+
+def require_pickable(robot: RobotDescription, obj: ObjectLike,
+                     support_angle_rad: float) -> DesignReport:
+    """The design check's report, or :class:`NotPickable` with its first limit, before any
+    motion.
+
+    Raises:
+        NotPickable: a physical limit rules the object out.
+    """
+    rep = check_design(robot, obj, support_angle_rad)
+    if not rep.ok:
+        first = rep.limits[0] if rep.limits else {"limit": "unknown", "detail": "no plan"}
+        figs = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                         for k, v in first.get("figures", {}).items())
+        raise NotPickable(
+            f"{obj.name} is not pickable by robot {robot.name} at "
+            f"{math.degrees(support_angle_rad):g} deg: {first['limit']}: {first['detail']}"
+            + (f" ({figs})" if figs else "")
+            + f" [tiltd robot check --object {obj.name} for the whole report]")
+    return rep
+
+
+# figures of the report that back each kind of limit
+_FIGURES = {
+    "reach": ("x_to_y_mm", "side_mm", "min_linkage_margin_deg"),
+    "torque_rating": ("press_needed_nm", "torque_limit_nm"),
+    "friction_cone": ("tilt_fc_margin",),
+    "collision_table": ("min_table_clearance_mm", "tuck_min_table_clearance_mm",
+                        "lift_min_table_clearance_mm"),
+    "collision_wall": (),
+    "collision_object": (),
+    "tuck_gap": ("tuck_reach_deg", "tuck_turn_deg", "y_gap_mm"),
+    "lift_support": ("tail_under_mm", "com_from_d_mm", "lift_margin_mm",
+                     "lift_margin_worst_mm"),
+}
+
+
+def _kind(problem: str) -> str:
+    """The physical limit a problem of the report is."""
+    p = problem.lower()
+    if p.startswith("friction cone"):
+        return "friction_cone"
+    if p.startswith("torque"):
+        return "torque_rating"
+    if "face leaves corner d" in p or "contact ends" in p:
+        return "tuck_gap"
+    if "tail under" in p or "lift start" in p:
+        return "lift_support"
+    if "table" in p:
+        return "collision_table"
+    if "wall" in p:
+        return "collision_wall"
+    if "into the" in p:
+        return "collision_object"
+    return "reach"          # X above the object, no rolling pose, joint limits, dead points
+
+
+def limits_of(rep: DesignReport) -> list[dict[str, Any]]:
+    """The report's problems as physical limits: ``limit`` (reach, torque_rating,
+    friction_cone, collision_table, collision_wall, collision_object, tuck_gap,
+    lift_support), ``detail`` (the problem, with its figures) and ``figures`` (the report's
+    numbers behind it; none NaN). The friction cone and the torque come first (they rule the
+    object out for any linkage), then the linkage's own in the order the pick meets them."""
+    out = []
+    for prob in rep.problems:
+        kind = _kind(prob)
+        figs = {k: getattr(rep, k) for k in _FIGURES[kind]
+                if isinstance(getattr(rep, k), float) and math.isfinite(getattr(rep, k))}
+        out.append({"limit": kind, "detail": prob, "figures": figs})
+    rank = {"friction_cone": 0, "torque_rating": 1}
+    return sorted(out, key=lambda d: rank.get(d["limit"], 2))
+
+
+def _friction_check(rep: DesignReport, obj: ObjectLike, support_angle_rad: float) -> None:
+    """The paper's planner: is there a straight tilt path inside the force-closure region
+    for the object's frictions at these supports?"""
+    from tiltd.mechanics.force_closure import Friction
+    from tiltd.mechanics.planning import best_plan
+    from tiltd.model.objects import ObjectProfile
+    if not isinstance(obj, ObjectProfile):
+        return
+    fr = Friction(obj.mu_support, obj.mu_support, obj.mu_palm)
+    try:
+        rep.tilt_fc_margin = best_plan(obj, support_angle_rad, fr, grid=31, samples=41
+                                       ).min_margin
+    except PlanningError as exc:
+        rep.problems.insert(0, f"friction cone: {exc}")
+        rep.fixes.append("higher friction at the palm (a rubber pad) or at the supports")
+
+
+def _press_needed(rep: DesignReport, kin: Kinematics, planner: PickPlanner, tilt: JointPath,
+                  obj: ObjectLike, d0: float, delta_last: float, limit_nm: float) -> None:
+    """The largest motor torque that holds the object against gravity along the tilt (the
+    least palm normal force of :func:`tiltd.mechanics.force_closure.holding_force` at C,
+    through the linkage's Jacobian); a torque problem when it passes ``limit_nm``."""
+    from tiltd.mechanics.force_closure import Friction, holding_force
+    from tiltd.mechanics.geometry import contact_geometry
+    from tiltd.model.objects import ObjectProfile
+    rep.torque_limit_nm = limit_nm
+    if not isinstance(obj, ObjectProfile):
+        return
+    fr = Friction(obj.mu_support, obj.mu_support, obj.mu_palm)
+    geom = planner.geom
+    worst = 0.0
+    found = False
+    for k in range(0, len(tilt.sigma), max(1, len(tilt.sigma) // 12)):
+        th = float(tilt.theta_rad[k])
+        de = d0 - float(tilt.sigma[k]) * (d0 - delta_last)
+        f_n = holding_force(contact_geometry(obj, geom.alpha, th, de), fr, obj.mass_kg)
+        if not math.isfinite(f_n):
+            continue
+        found = True
+        _, _, n_out = geom.side_frame(th)
+        c_world = geom.contact_c(th, de)
+        q = tilt.q[k]
+        tau = kin.torques_from_wrench(q, kin.fk(q).local(c_world), -f_n * n_out)
+        worst = max(worst, float(np.abs(tau).max()))
+    if not found:
+        return
+    rep.press_needed_nm = worst
+    if worst > limit_nm:
+        rep.problems.insert(0, f"torque: holding the object in the tilt takes {worst:.2f} Nm "
+                               f"at a motor, over the robot's limit of {limit_nm:.2f} Nm")
+        rep.fixes.append("motors with a higher rating, or a shorter crank (more force per Nm)")
+
+
+def _check_linkage(robot: RobotDescription, obj: ObjectLike, support_angle_rad: float,
+                   delta0_m: float | None) -> DesignReport:
+    """The linkage's part of :func:`check_design` (``ok`` left to the caller)."""
     kin = Kinematics(robot)
     from tiltd.control import scoop
     geom = SceneGeometry(obj, support_angle_rad,
@@ -108,6 +268,7 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
         p.delta0_m if "delta0_m" in tuned else palm.arc_radius_m * (
             palm.y_normal_rad - palm.x_normal_rad))
     early = p.ends_early                 # the object's plan ends the tilt up the side
+    rep.x_to_y_mm, rep.side_mm = 1000 * d0, 1000 * obj.height_m
     if d0 > obj.height_m:
         rep.problems.append(f"X to Y is {1000 * d0:.1f} mm of arc but the object's side is "
                             f"{1000 * obj.height_m:.1f} mm: X would start above the object")
@@ -157,6 +318,9 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
         margins.append(kin.parallelogram_angle(q))
     rep.min_table_clearance_mm = 1000 * float(min(zs))
     rep.min_linkage_margin_deg = math.degrees(float(min(margins)))
+    delta_last = (planner.contact_on_path(tilt, float(tilt.theta_rad[-1]))[1] if early
+                  else 0.0)
+    _press_needed(rep, kin, planner, tilt, obj, d0, delta_last, p.torque_limit_nm)
     j = kin.pin_world(q_end)
     oj = (j - kin.o) / float(np.hypot(*(j - kin.o)))
     normal = pose.point((0.0, 0.0)) - c_world       # D -> arc centre
@@ -182,7 +346,6 @@ def check_design(robot: RobotDescription, obj: ObjectLike,
     if abs(rep.y_gap_mm) > 2.0 and not early:
         rep.problems.append(f"the contact ends {rep.y_gap_mm:+.1f} mm of arc from Y as described")
         rep.fixes.append(f"set y_normal_deg = {rep.contact_end_deg:.2f}")
-    rep.ok = not rep.problems
     return rep
 
 

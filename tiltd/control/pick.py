@@ -1,5 +1,7 @@
 """The pick plugged into ``tiltd run``: ``attach(daemon)`` replaces the daemon's hold controller
-with the phase controller for the configured robot and scenario (see ``tiltd.runtime.daemon``).
+with the phase controller for the configured robot and scenario (see ``tiltd.runtime.daemon``),
+after the design check (``tiltd.control.design.require_pickable``: an object a physical limit
+rules out is refused, with that limit, before the daemon moves anything).
 
 An autonomous pick is then one operator command ("pick"); "abort", "estop", "release" and
 "reset" do what the controller's phases say. The pick is wrapped in
@@ -38,6 +40,7 @@ def _manual(pick: Any, cfg: Any) -> Any:
 
 def attach(daemon: Any) -> None:
     from tiltd.control.controller import PickController
+    from tiltd.control.design import require_pickable
     from tiltd.control.phases import PickParams
     from tiltd.model.robot import load_robot
     from tiltd.model.scenario import pick_scenario, resolve_object
@@ -46,6 +49,8 @@ def attach(daemon: Any) -> None:
     robot = load_robot(cfg.robot.description)
     scenario = pick_scenario(cfg)
     obj = resolve_object(scenario)
+    # the design check before any motion: an object it rules out is refused with the reason
+    require_pickable(robot, obj, scenario.support_angle_rad)
     params = PickParams()
     daemon.controller = PickController(robot, obj, scenario.support_angle_rad, params,
                                        dt_s=1.0 / cfg.control.rate_hz)

@@ -1,0 +1,78 @@
+"""The honest verdict: ``robot check`` says pickable or the physical limit, never NaN, and
+every pick command refuses an object it rules out before any motion."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from tiltd.cli import main
+from tiltd.config import load_config
+from tiltd.control.design import NotPickable, check_design, limits_of, require_pickable
+from tiltd.model.objects import get_object
+from tiltd.model.robot import load_robot
+
+USER = Path(__file__).parent / "data" / "user-objects.toml"
+LIMITS = {"reach", "torque_rating", "friction_cone", "collision_table", "collision_wall",
+          "collision_object", "tuck_gap", "lift_support"}
+
+
+def _no_nan(text: str) -> dict:
+    def refuse(c: str) -> None:
+        raise AssertionError(f"{c} in the JSON")
+    return json.loads(text, parse_constant=refuse)
+
+
+@pytest.mark.parametrize("name", ["book-box", "cube-120", "tall-box"])
+def test_the_users_objects_get_a_verdict_with_a_physical_limit(
+        name: str, capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["robot", "check", "--object", name, "--catalogue", str(USER), "--json"])
+    rep = _no_nan(capsys.readouterr().out)
+    assert rep["pickable"] is (rc == 0)
+    if not rep["pickable"]:
+        assert rep["limit"] in LIMITS and rep["reason"]
+        assert rep["limits"][0]["figures"], rep["limits"][0]
+        assert all(math.isfinite(v) for v in rep["limits"][0]["figures"].values())
+
+
+def test_the_yoga_block_is_pickable_with_its_figures(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["robot", "check", "--object", "yoga-block", "--json"]) == 0
+    rep = _no_nan(capsys.readouterr().out)
+    assert rep["pickable"] is True and rep["limit"] is None and rep["limits"] == []
+    # the paper's planner finds a secure tilt; holding it takes less than the motors give
+    assert rep["tilt_fc_margin"] > 0.0
+    assert 0.0 < rep["press_needed_nm"] < rep["torque_limit_nm"]
+
+
+def test_limits_rank_friction_and_torque_first() -> None:
+    rep = check_design(load_robot("default"), get_object("tall-box", catalogues=[USER]))
+    rep.problems = ["corner tuck: the palm passes 3.0 mm into the table",
+                    "torque: holding the object in the tilt takes 9.00 Nm at a motor, over",
+                    "friction cone: no straight tilt path"]
+    kinds = [lim["limit"] for lim in limits_of(rep)]
+    assert kinds == ["friction_cone", "torque_rating", "collision_table"]
+
+
+def test_pick_commands_refuse_a_ruled_out_object_before_motion(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["sim", "pick", "--object", "book-box", "--catalogue", str(USER)])
+    err = capsys.readouterr().err
+    assert rc == 1 and "not pickable" in err and "reach" in err
+    with pytest.raises(NotPickable, match="book-box"):
+        require_pickable(load_robot("default"), get_object("book-box", catalogues=[USER]),
+                         math.pi / 2)
+
+
+def test_the_daemon_refuses_to_attach_the_pick_of_a_ruled_out_object() -> None:
+    from tiltd.control.pick import attach
+
+    cfg = load_config(None, environ={}, overrides=["pick.object=book-box",
+                                                   f"pick.catalogues=[\"{USER}\"]"])
+    daemon = SimpleNamespace(cfg=cfg, controller=None)
+    with pytest.raises(NotPickable, match="not pickable"):
+        attach(daemon)
+    assert daemon.controller is None
