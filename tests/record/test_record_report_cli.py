@@ -131,3 +131,78 @@ def test_success_from_the_outcome_metadata(tmp_path: Path) -> None:
     rec.close(metadata={"tiltd.outcome": {"success": True, "exit": {"reason": "held"}}})
     run = report.summarise_run(path)
     assert run.success is True and run.max_tau_nm == {1: 1.5}
+
+
+def _autonomous_log(path: Path) -> Path:
+    """An autonomous run: 100 idle ticks with a 4.9 Nm spike at tick 2 (the motors settling),
+    then slam, tilt and hold; motor 2 presses 1.4 Nm in the tilt, 1.6 Nm at one slam tick."""
+    from tiltd.record.writer import Recorder
+
+    rec = Recorder(path, metadata={"tiltd.run": {"object": "yoga-block",
+                                                 "tilt_control": "motion-force"},
+                                   "tiltd.controller": {"factory": "pick"}})
+    phases = ["idle"] * 100 + ["slam"] * 100 + ["tilt"] * 300 + ["hold"] * 50
+    for k, phase in enumerate(phases):
+        t_ns = 1_000_000 * (k + 1)
+        tau1 = 4.9 if k == 2 else (0.8 if phase == "tilt" else 0.3)
+        tau2 = 1.4 if phase == "tilt" else (1.6 if k == 150 else 0.2)
+        rec.record(names.TOPIC_TICK, t_ns, {"t_ns": t_ns, "tick": k, "phase": phase,
+                                            "inputs": {"command": "pick" if k == 100 else None}})
+        rec.record(names.TOPIC_MOTOR_STATE, t_ns, {"t_ns": t_ns, "tick": k, "states": [
+            {"motor_id": 1, "q_rad": 0.0, "dq_rad_s": 0.0, "tau_nm": -tau1},
+            {"motor_id": 2, "q_rad": 0.0, "dq_rad_s": 0.0, "tau_nm": tau2}]})
+    rec.record(names.TOPIC_EVENTS, 600_000_000, {"t_ns": 600_000_000, "kind": "result",
+                                                 "detail": {"success": True}})
+    rec.close()
+    return path
+
+
+def test_maxima_are_over_the_tilt_and_the_pick_never_start_up(tmp_path: Path) -> None:
+    run = report.summarise_run(_autonomous_log(tmp_path / "auto.mcap"))
+    assert run.phases_known and not run.teleop and run.driven == "autonomous"
+    assert run.max_tau_tilt_nm == pytest.approx({1: 0.8, 2: 1.4})
+    assert run.max_tau_nm == pytest.approx({1: 0.8, 2: 1.6})      # the spike at tick 2 is idle
+    assert (run.updates, run.updates_tilt) == (450, 300)
+    rows = report.results_table([run])
+    assert rows[0].driven == "autonomous" and rows[0].updates_tilt_mean == 300.0
+    text = report.format_table(rows, [run])
+    assert "autonomous: 450 ± 0 / 300 ± 0 control updates" in text
+    assert "4.90" not in text and "1.40 ± 0.00" in text
+    assert rows[0].to_dict()["commands_mean"] is None            # no operator commands
+
+
+def test_a_log_without_phases_falls_back_to_the_whole_log_and_says_so(tmp_path: Path) -> None:
+    from tiltd.record.writer import Recorder
+
+    path = tmp_path / "nophase.mcap"
+    rec = Recorder(path)
+    for k, tau in enumerate((4.0, 1.0)):
+        rec.record(names.TOPIC_MOTOR_STATE, k + 1, {"t_ns": k + 1, "states": [
+            {"motor_id": 1, "q_rad": 0.0, "dq_rad_s": 0.0, "tau_nm": tau}]})
+    rec.close()
+    run = report.summarise_run(path)
+    assert not run.phases_known and run.max_tau_nm == {1: 4.0} and run.max_tau_tilt_nm == {}
+    assert "no phases in these logs" in report.format_table(report.results_table([run]), [run])
+
+
+def test_plots_of_an_autonomous_run_have_no_command_panel(tmp_path: Path) -> None:
+    run = report.summarise_run(_autonomous_log(tmp_path / "auto.mcap"))
+    paths = report.plot_runs([run], tmp_path / "plots")
+    assert [p.name for p in paths] == ["torque_vs_time.png", "phase_timeline.png"]
+    assert report.plot_title([run], "phase timeline") == \
+        "yoga-block, motion-force (autonomous)\nphase timeline"
+
+
+def test_cli_report_json_to_a_file_or_stdout(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    log = _autonomous_log(tmp_path / "auto.mcap")
+    assert main(["report", str(log), "--json"]) == 0
+    out, err = capsys.readouterr()
+    data = json.loads(out)                                     # stdout: the JSON alone
+    assert data["rows"][0]["driven"] == "autonomous" and "Traceback" not in err
+    assert data["runs"][0]["max_tau_tilt_nm"] == {"1": pytest.approx(0.8),
+                                                  "2": pytest.approx(1.4)}
+    target = tmp_path / "r.json"
+    assert main(["report", str(log), "--json", str(target)]) == 0
+    assert json.loads(target.read_text())["rows"] == data["rows"]
+    assert "autonomous" in capsys.readouterr().out              # the table as well

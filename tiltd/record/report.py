@@ -328,8 +328,9 @@ def force_closure_map_for(run: RunSummary, n_grid: int = 60) -> tuple[Any, Any, 
 
     Needs ``tiltd.mechanics`` (optional import) and a run object that is in its catalogue;
     friction and support angle come from ``tiltd.run`` metadata (``friction`` =
-    ``{mu_a, mu_b, mu_c}``, ``alpha_deg``), defaulting to the paper's planning figure
-    (0.1 at A and B, 0.2 at C, 90 degrees). Returns ``(theta_rad, delta_m, closed[theta, delta])``.
+    ``{mu_a, mu_b, mu_c}``, ``alpha_deg``), defaulting to the catalogue's frictions of the
+    object (``mu_support`` at A and B, ``mu_palm`` at C) and 90 degrees. Returns
+    ``(theta_rad, delta_m, closed[theta, delta])``.
     """
     try:
         from tiltd.mechanics.force_closure import Friction
@@ -341,7 +342,8 @@ def force_closure_map_for(run: RunSummary, n_grid: int = 60) -> tuple[Any, Any, 
         profile = get_object(run.object)
     except (TiltdError, KeyError):
         return None
-    mu = {"mu_a": 0.1, "mu_b": 0.1, "mu_c": 0.2, **run.friction}
+    mu = {"mu_a": profile.mu_support, "mu_b": profile.mu_support, "mu_c": profile.mu_palm,
+          **run.friction}
     theta, delta = grid_axes(profile, n_grid)
     fc = force_closure_map(profile, math.radians(run.alpha_deg),
                            Friction(float(mu["mu_a"]), float(mu["mu_b"]), float(mu["mu_c"])),
@@ -350,10 +352,11 @@ def force_closure_map_for(run: RunSummary, n_grid: int = 60) -> tuple[Any, Any, 
 
 
 def plot_title(runs: Sequence[RunSummary], quantity: str) -> str:
-    """``"<objects>, <tilt controls>: <quantity>"`` for a figure of ``runs``."""
+    """``"<objects>, <tilt controls>"`` and, on a second line, ``quantity``: the title of a
+    figure of ``runs``."""
     objects = ", ".join(sorted({r.object for r in runs})) or "?"
     modes = ", ".join(sorted({f"{r.tilt_control} ({r.driven})" for r in runs})) or "?"
-    return f"{objects}, {modes}: {quantity}"
+    return f"{objects}, {modes}\n{quantity}"
 
 
 def plot_runs(runs: Sequence[RunSummary], out_dir: str | Path) -> list[Path]:
