@@ -206,3 +206,9 @@ def test_cli_report_json_to_a_file_or_stdout(tmp_path: Path,
     assert main(["report", str(log), "--json", str(target)]) == 0
     assert json.loads(target.read_text())["rows"] == data["rows"]
     assert "autonomous" in capsys.readouterr().out              # the table as well
+
+
+def test_the_tilt_by_hand_is_the_teleop_stretch_after_the_slam() -> None:
+    phases = ["idle", "slam", "teleop", "teleop", "tuck", "teleop", "lift", None, "tilt"]
+    assert report.tilt_ticks(phases) == [False, False, True, True, False, False, False, False,
+                                         True]

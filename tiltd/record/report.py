@@ -5,7 +5,8 @@ Per run (one MCAP file):
 - the outcome: the last ``/tiltd/events`` ``"result"`` event (``detail.success``), else
   ``success`` in the ``tiltd.outcome`` metadata;
 - the maximum |torque| of each motor (``/tiltd/motor/state``) over the **tilt** (ticks whose
-  ``/tiltd/tick`` phase names a tilt) and, separately, over the **whole pick** (every phase but
+  ``/tiltd/tick`` phase names a tilt, or the operator's ``teleop`` stretch entered from the
+  slam: the tilt by hand) and, separately, over the **whole pick** (every phase but
   ``idle``, ``stopped`` and ``estop``): never from start-up, where the motors settle while
   the palm idles. A log without phases on its ticks falls back to the whole log and says so
   (``phases_known``);
@@ -50,9 +51,26 @@ NOT_PICK_PHASES = ("idle", "stopped", "estop")    # start-up, after a stop: not 
 TELEOP_OPS = ("jog", "mode", "phase")             # operator commands that move the palm
 
 
+TELEOP_PHASE = "teleop"                           # the operator owns the motors
+
+
 def is_tilt(phase: str | None) -> bool:
     """Whether ``phase`` is (part of) the tilt."""
     return phase is not None and "tilt" in phase.lower()
+
+
+def tilt_ticks(phases: Sequence[str | None]) -> list[bool]:
+    """Per tick, whether it is in the tilt: a tilt phase, or a ``teleop`` stretch entered from
+    the slam (by hand the operator tilts between the slam's contact and the tuck)."""
+    out, before = [], None
+    for phase in phases:
+        if phase == TELEOP_PHASE:
+            out.append(before == "slam" or is_tilt(before))
+        else:
+            out.append(is_tilt(phase))
+            if phase is not None:
+                before = phase
+    return out
 
 
 def is_pick(phase: str | None) -> bool:
@@ -75,7 +93,7 @@ class RunSummary:
     max_tau_nm: dict[int, float] = field(default_factory=dict)        # the whole pick
     max_tau_tilt_nm: dict[int, float] = field(default_factory=dict)   # the tilt
     commands: int = 0                  # the paper's "number of commands": the whole pick
-    commands_tilt: int = 0             # of which during a phase named like "tilt"
+    commands_tilt: int = 0             # of which in the tilt
     updates: int = 0                   # control updates (ticks) in the pick
     updates_tilt: int = 0              # of which in the tilt
     pick_t0_ns: int | None = None      # where the pick began (time origin of the plots)
@@ -197,13 +215,15 @@ def summarise_run(path: str | Path) -> RunSummary:
     run.phases_known = any(p is not None for p in tick_phase)
     run.phases = _ticks_phase(ticks)
     run.updates = sum(1 for p in tick_phase if is_pick(p))
-    run.updates_tilt = sum(1 for p in tick_phase if is_tilt(p))
+    tick_tilt = tilt_ticks(tick_phase)
+    run.updates_tilt = sum(tick_tilt)
     run.pick_t0_ns = next((t for t, p in zip(tick_t, tick_phase, strict=True) if is_pick(p)),
                           None)
 
-    def phase_at(t_ns: int) -> str | None:
+    def phase_at(t_ns: int) -> tuple[str | None, bool]:
+        """The phase at ``t_ns`` and whether it is in the tilt."""
         i = bisect.bisect_right(tick_t, t_ns) - 1
-        return tick_phase[i] if i >= 0 else None
+        return (tick_phase[i], tick_tilt[i]) if i >= 0 else (None, False)
 
     state_t: list[int] = []
     state_tau: list[dict[int, float]] = []
@@ -213,13 +233,13 @@ def summarise_run(path: str | Path) -> RunSummary:
         taus = {int(s["motor_id"]): float(s["tau_nm"]) for s in m.message.get("states", [])}
         state_t.append(m.t_ns)
         state_tau.append(taus)
-        phase = phase_at(m.t_ns) if run.phases_known else None
+        phase, in_tilt = phase_at(m.t_ns) if run.phases_known else (None, False)
         in_pick = is_pick(phase) or not run.phases_known
         if not in_pick:
             continue
         for motor_id, tau in taus.items():
             run.max_tau_nm[motor_id] = max(run.max_tau_nm.get(motor_id, 0.0), abs(tau))
-            if is_tilt(phase):
+            if in_tilt:
                 run.max_tau_tilt_nm[motor_id] = max(run.max_tau_tilt_nm.get(motor_id, 0.0),
                                                     abs(tau))
             if i % 10 == 0:      # 100 Hz is plenty for a plot
@@ -245,7 +265,7 @@ def summarise_run(path: str | Path) -> RunSummary:
             continue
         for motor_id, tau in state_tau[i].items():
             run.tau_at_command_nm.setdefault(motor_id, []).append(tau)
-    run.commands_tilt = sum(1 for t in run.command_t_ns if is_tilt(phase_at(t)))
+    run.commands_tilt = sum(1 for t in run.command_t_ns if phase_at(t)[1])
     run.path_theta_delta = [(float(m.message["theta_rad"]), float(m.message["delta_m"]))
                             for m in contents.topic(names.TOPIC_ESTIMATE)]
     return run
@@ -409,8 +429,10 @@ def plot_runs(runs: Sequence[RunSummary], out_dir: str | Path) -> list[Path]:
                     ax.plot(t_s, tau, lw=0.8, label=Path(run.path).stem)
             if len(timed) == 1 and timed[0].pick_t0_ns is not None:
                 t0 = timed[0].pick_t0_ns
-                for phase, a, b in timed[0].phases:
-                    if is_tilt(phase):
+                spans = timed[0].phases
+                for (_, a, b), tilt in zip(spans, tilt_ticks([p for p, _, _ in spans]),
+                                           strict=True):
+                    if tilt:
                         ax.axvspan((a - t0) / 1e9, (b - t0) / 1e9, color="0.85", zorder=0)
             ax.set_ylabel(f"motor #{motor_id} torque (Nm)")
             ax.grid(alpha=0.3)
