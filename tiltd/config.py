@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import ipaddress
 import json
+import math
 import os
 import tomllib
 import typing
@@ -63,6 +64,7 @@ class MotorSection:
     direction: int = 1
     zero_offset_rad: float = 0.0
     zero_on_start: bool = False
+    torque_bound_nm: float = 0.0   # the host's torque bound on every command (0: the rated torque)
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,6 +111,9 @@ class TeleopSection:
     jog_m1_rad: float = 0.04
     jog_m2_torque_nm: float = 0.1
     jog_m2_rad: float = 0.04
+    # "process": zenoh, decoding, arbitration and telemetry in a service process beside the
+    # core (wall clock only; lockstep runs keep "inline"); "inline": on the daemon's loop
+    service: str = "inline"
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,6 +216,8 @@ def _coerce(value: Any, hint: Any, source: str, key: str) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(source, key, f"expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(source, key, f"expected a finite number, got {value!r}")
         return float(value)
     if hint is str:
         if not isinstance(value, str):
@@ -399,8 +406,11 @@ def load_config(
 
 
 def check_file(path: str | os.PathLike[str]) -> DaemonConfig:
-    """Validate one file on top of the defaults only (no environment, no flags)."""
-    return load_config(path, environ={})
+    """Validate one file on top of the defaults only (no environment, no flags), with the
+    daemon's whole start-up validation (:func:`check_startup`)."""
+    cfg = load_config(path, environ={})
+    check_startup(cfg)
+    return cfg
 
 
 # ---------------------------------------------------------------- cross-field checks
@@ -468,6 +478,8 @@ def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
         positive(t, name, "teleop")
     if t.deadman_stop_s < t.deadman_s:
         fail("teleop.deadman_stop_s", "expected >= teleop.deadman_s")
+    if t.service not in ("inline", "process"):
+        fail("teleop.service", f"expected inline or process, got {t.service!r}")
     rec = cfg.record
     for name in ("chunk_size", "flush_interval_s", "rotate_mb", "rotate_s", "queue_size"):
         positive(rec, name, "record")
@@ -478,6 +490,7 @@ def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
     if cfg.sim.responder not in SIM_RESPONDERS:
         fail("sim.responder", f"expected {', '.join(SIM_RESPONDERS)}, got {cfg.sim.responder!r}")
     _check_socketcand(cfg, fail)
+    _check_motors(cfg, fail)
     if cfg.sim.fault_motor and cfg.sim.fault_motor not in ids:
         fail("sim.fault_motor", f"expected 0 or a configured motor id {ids}")
     if cfg.sim.fault_after_s < 0:
@@ -488,6 +501,67 @@ def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
     a = cfg.pick.support_angle_deg
     if a != 0.0 and not 30.0 <= a <= 150.0:
         fail("pick.support_angle_deg", f"expected 0 (the scenario's) or 30..150, got {a}")
+
+
+def _check_motors(cfg: DaemonConfig, fail: Callable[[str, str], None]) -> None:
+    """Against each motor's firmware profile, before any motor is enabled: the profile loads,
+    the id fits the profile's id field, the hold gains are within the command's ranges (refused,
+    not clamped), the torque bound within the firmware's torque limit, and the loop's period
+    short enough for the firmware watchdog (at most half its timeout: one late tick must not
+    let the motors go limp)."""
+    from tiltd.errors import ProfileError
+    from tiltd.motor.profiles import load_profile
+
+    c = cfg.control
+    period_s = 1.0 / c.rate_hz
+    for m in cfg.motors:
+        where = f"motors.{m.id}"
+        try:
+            prof = load_profile(m.profile)
+        except ProfileError as exc:
+            fail(f"{where}.profile", f"{m.profile!r}: {exc}")
+            continue
+        id_field = prof.reply.field("motor_id")
+        id_max = (1 << id_field.bits) - 1 if id_field is not None else 0xFF
+        if not 0 < m.id <= id_max:
+            fail("motors", f"motor id {m.id}: expected 1..{id_max} (the id field of profile "
+                           f"{prof.name})")
+        if prof.family == "mit":
+            for key, field_name in (("hold_kp", "kp"), ("hold_kd", "kd")):
+                hi = prof.range_of(field_name)[1]
+                if getattr(c, key) > hi:
+                    fail(f"control.{key}", f"expected at most {hi:g}, the {field_name} range of "
+                                           f"profile {prof.name} (motor {m.id}), got "
+                                           f"{getattr(c, key)!r}")
+        lim = prof.torque_limit_nm
+        if not 0.0 <= m.torque_bound_nm <= lim:
+            fail(f"{where}.torque_bound_nm", f"expected 0 (the rated torque) up to the "
+                                             f"firmware's limit {lim:g} N m, got "
+                                             f"{m.torque_bound_nm!r}")
+        wd = prof.watchdog
+        if wd.behaviour == "limp" and wd.timeout_s > 0 and period_s > wd.timeout_s / 2:
+            fail("control.rate_hz", f"expected at least {2.0 / wd.timeout_s:g} Hz: the period "
+                                    f"must be at most half the firmware watchdog of profile "
+                                    f"{prof.name} ({wd.timeout_s * 1e3:g} ms), got "
+                                    f"{c.rate_hz} Hz")
+
+
+def check_startup(cfg: DaemonConfig) -> list[str]:
+    """The daemon's start-up validation without touching a bus: the config (already checked
+    when loaded, profiles included), the robot description, the scenario and its object.
+    Returns what was checked, one line each; raises a TiltdError naming what is wrong."""
+    from tiltd.model.robot import load_robot
+    from tiltd.model.scenario import pick_scenario, resolve_object
+    from tiltd.motor.profiles import load_profile
+
+    done = [f"profile {p.name} ({p.source})"
+            for p in {m.profile: load_profile(m.profile) for m in cfg.motors}.values()]
+    robot = load_robot(cfg.robot.description)
+    done.append(f"robot {robot.name}")
+    scenario = pick_scenario(cfg)
+    obj = resolve_object(scenario)
+    done.append(f"scenario {cfg.sim.scenario}: object {getattr(obj, 'name', obj)}")
+    return done
 
 
 def _check_socketcand(cfg: DaemonConfig, fail: Callable[[str, str], None]) -> None:

@@ -302,6 +302,11 @@ class Daemon:
     def report(self) -> dict[str, Any]:
         """The run's outcome and timing (the ``--stats-json`` object)."""
         out: dict[str, Any] = self.loop.stats.to_dict() if self.loop is not None else {}
+        if self.loop is not None:
+            kinds: dict[str, int] = {}
+            for e in self.loop.events:
+                kinds[e.kind] = kinds.get(e.kind, 0) + 1
+            out["events"] = kinds                  # loop events by kind (protective_stop, ...)
         out["exit"] = {
             "reason": self.stop_reason,
             "error": None if self.error is None else f"{type(self.error).__name__}: "

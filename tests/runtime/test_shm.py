@@ -1,0 +1,80 @@
+"""Shared-memory rings and counters: order, full ring, another process, ownership."""
+
+from __future__ import annotations
+
+import struct
+import subprocess
+import sys
+from multiprocessing import shared_memory
+
+import pytest
+
+from tiltd.runtime.shm import Counters, ShmError, SpscRing
+
+
+def test_ring_keeps_order_and_refuses_when_full() -> None:
+    ring = SpscRing.create(4, 16)
+    try:
+        assert ring.pop() is None
+        for i in range(4):
+            assert ring.push(bytes([i]) * (i + 1))
+        assert not ring.push(b"x")            # full: refused, counted
+        assert ring.drops == 1 and ring.pending() == 4
+        assert [ring.pop() for _ in range(4)] == [b"\x00", b"\x01" * 2, b"\x02" * 3,
+                                                  b"\x03" * 4]
+        assert ring.pop() is None
+        for i in range(10):                  # wraps around the slots
+            assert ring.push(struct.pack("<q", i))
+            assert ring.pop() == struct.pack("<q", i)
+        with pytest.raises(ValueError):
+            ring.push(b"y" * 17)
+    finally:
+        ring.close()
+
+
+def test_struct_messages_in_place() -> None:
+    st = struct.Struct("<Qd8s")
+    ring = SpscRing.create(2, st.size)
+    try:
+        assert ring.push_struct(st, 7, 1.5, b"jog")
+        assert ring.pop_struct(st) == (7, 1.5, b"jog\0\0\0\0\0")
+        assert ring.pop_struct(st) is None
+    finally:
+        ring.close()
+
+
+def test_another_process_produces_and_the_owner_unlinks() -> None:
+    ring = SpscRing.create(64, 32)
+    words = Counters.create(2)
+    code = ("import sys; from tiltd.runtime.shm import SpscRing, Counters\n"
+            "r = SpscRing.attach(sys.argv[1]); c = Counters.attach(sys.argv[2], 2)\n"
+            "n = sum(r.push(b'm%d' % i) for i in range(100))\n"
+            "c[1] = n; c[0] = 12345; r.close(); c.close()\n")
+    try:
+        out = subprocess.run([sys.executable, "-c", code, ring.name, words.name],
+                             capture_output=True, text=True, timeout=60, check=False)
+        assert out.returncode == 0, out.stderr
+        assert words[0] == 12345
+        assert words[1] == 64 and ring.drops == 36   # the ring held 64; no one consumed
+        got = [ring.pop() for _ in range(64)]
+        assert got == [b"m%d" % i for i in range(64)]
+        # the child's exit did not unlink the block: it is still there until the owner closes
+        probe = shared_memory.SharedMemory(name=ring.name)
+        probe.close()
+    finally:
+        name = ring.name
+        ring.close()
+        words.close()
+    with pytest.raises(FileNotFoundError):
+        shared_memory.SharedMemory(name=name)
+
+
+def test_attach_refuses_what_is_not_a_ring() -> None:
+    other = shared_memory.SharedMemory(create=True, size=4096)
+    try:
+        with pytest.raises(ShmError):
+            SpscRing(other, owner=False)
+        with pytest.raises(ShmError):
+            SpscRing.attach("tiltd-no-such-block")
+    finally:
+        other.unlink()

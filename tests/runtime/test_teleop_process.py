@@ -1,0 +1,156 @@
+"""Teleop served from its own process: commands through shared memory, acks after the
+consuming tick, refusals, telemetry, and the teleop-loss policy when the service dies."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import pytest
+
+from tests.conftest import free_tcp_port
+from tests.teleop.harness import call, make_client, until
+from tiltd.config import load_config
+from tiltd.motor.clock import WallClock
+from tiltd.motor.codec.types import MotorCommand
+from tiltd.runtime.daemon import Daemon
+from tiltd.runtime.sdnotify import Notifier
+from tiltd.teleop import process
+
+
+@dataclass(frozen=True, slots=True)
+class State:
+    motor_id: int
+    q_rad: float
+    dq_rad_s: float
+    tau_nm: float
+    t_ns: int
+
+
+class StillBus:
+    """Motors that stay where they are."""
+
+    async def start(self) -> None: ...
+
+    async def stop(self) -> None: ...
+
+    async def exchange(self, commands: Mapping[int, MotorCommand],
+                       deadline_ns: int) -> dict[int, State]:
+        return {i: State(i, 0.1 * i, 0.0, c.t_ff_nm, deadline_ns) for i, c in commands.items()}
+
+
+@dataclass(frozen=True, slots=True)
+class Out:
+    commands: dict[int, MotorCommand]
+    phase: str
+    events: tuple[Any, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class Ev:
+    kind: str
+    reason: str
+
+
+class PhaseController:
+    """Reads operator commands by their text; refuses what it does not know."""
+
+    def __init__(self) -> None:
+        self.seen: list[str] = []
+
+    def make_inputs(self, t_ns: int, motors: Any, command: Any) -> Any:
+        return type("In", (), {"t_ns": t_ns, "motors": motors, "command": command})()
+
+    def initial_state(self, inputs: Any) -> str:
+        return "idle"
+
+    def step(self, state: str, inputs: Any) -> tuple[str, Out]:
+        events: tuple[Any, ...] = ()
+        if inputs.command is not None:
+            cmd = str(inputs.command)
+            self.seen.append(cmd)
+            if cmd == "pick":
+                state = "slam"
+            elif not cmd.startswith("jog:"):
+                events = (Ev("refused", f"{cmd} not allowed now"),)
+        return state, Out({1: MotorCommand(), 2: MotorCommand()}, state, events)
+
+
+def make_daemon(port: int, *extra: str) -> tuple[Daemon, PhaseController]:
+    cfg = load_config(environ={}, overrides=[
+        "control.wake=sleep", "control.rate_hz=500", "record.enabled=false",
+        f'zenoh.listen=["tcp/127.0.0.1:{port}"]', "teleop.deadman_s=1.0",
+        "teleop.deadman_stop_s=2.0", "teleop.telemetry_hz=50", "robot.name=proc-palm",
+        "control.stop_ramp_s=0.05", "teleop.service=process", *extra])
+    controller = PhaseController()
+    daemon = Daemon(cfg, motors=StillBus(), clock=WallClock(), controller=controller,
+                    notifier=Notifier({}), install_signals=False)
+    process.attach(daemon)
+    return daemon, controller
+
+
+def test_commands_cross_the_process_and_are_acked_after_their_tick() -> None:
+    async def body() -> None:
+        port = free_tcp_port()
+        daemon, controller = make_daemon(port)
+        run = asyncio.create_task(daemon.run(None))
+        client = await call(make_client, f"tcp/127.0.0.1:{port}", "proc-palm")
+        try:
+            adapter = daemon.teleop                      # type: ignore[attr-defined]
+            assert adapter.service is not None and adapter.service.pid != 0
+            assert (await call(client.take)).ok
+            r = await call(client.jog, "m1_pos", 1)
+            assert r.ok, r
+            r = await call(client.pick_start)
+            assert r.ok and r.data["phase"] == "slam"   # the phase of the consuming tick
+            r = await call(client.phase, "tuck")
+            assert not r.ok and "tuck not allowed now" in r.reason
+            assert controller.seen == ["jog:m1_pos:+0.04", "pick", "tuck"]
+            await asyncio.sleep(0.3)
+            t = await call(client.latest_telemetry)
+            assert t is not None and t["phase"] == "slam"
+            assert t["motors"]["2"]["q_rad"] == pytest.approx(0.2)
+            assert t["timing"]["ticks"] > 0
+            st = await call(client.query, "status")
+            assert st["phase"] == "slam" and st["teleop"]["holder"] == client.client_id
+            conf = await call(client.query, "config")
+            assert conf["robot"]["name"] == "proc-palm"
+            # the holder goes silent: the service's deadman, through the ring, holds then stops
+            client._stop.set()
+            await until(lambda: daemon.loop is not None and daemon.loop.protective, timeout=5.0)
+            code = await asyncio.wait_for(run, 10.0)
+            assert code == 0 and "teleop deadman" in daemon.stop_reason
+        finally:
+            await call(client.close)
+            if not run.done():
+                daemon.loop.request_stop("test over")
+                await asyncio.wait_for(run, 10.0)
+    asyncio.run(asyncio.wait_for(body(), 60))
+
+
+def test_a_dead_service_gets_the_teleop_loss_policy() -> None:
+    async def body() -> None:
+        port = free_tcp_port()
+        daemon, _ = make_daemon(port)
+        run = asyncio.create_task(daemon.run(None))
+        try:
+            await until(lambda: getattr(daemon, "teleop", None) is not None
+                        and daemon.teleop.started, timeout=20.0)   # type: ignore[attr-defined]
+            assert daemon.loop is not None and not daemon.loop.protective
+            ticks = daemon.loop.stats.ticks
+            daemon.teleop.service.kill()                 # type: ignore[attr-defined]
+            await until(lambda: daemon.loop.protective, timeout=5.0)
+            assert daemon.loop.stats.ticks > ticks       # the loop went on ticking
+            code = await asyncio.wait_for(run, 10.0)     # then the controlled stop
+            assert code == 0
+            kinds = [e.kind for e in daemon.loop.events]
+            assert kinds.index("protective_stop") < kinds.index("stopping")
+            assert "teleop service: no heartbeat" in daemon.stop_reason
+            assert daemon.teleop.stats["heartbeat_losses"] == 1   # type: ignore[attr-defined]
+        finally:
+            if not run.done():
+                daemon.loop.request_stop("test over")
+                await asyncio.wait_for(run, 10.0)
+    asyncio.run(asyncio.wait_for(body(), 60))

@@ -1,0 +1,544 @@
+"""Teleop in its own process (``[teleop] service = "process"`` on the wall clock).
+
+The service process owns everything of teleop: the zenoh session, decoding, validation, rate
+limits (also for senders that send garbage: oversized payloads are dropped before they are
+copied, malformed ones share one bucket of replies), arbitration, the operator deadman and
+the telemetry JSON. The core (the daemon's process, where the 1 kHz loop ticks) talks to it
+only through fixed-layout shared memory (:mod:`tiltd.runtime.shm`):
+
+- ``in`` ring (service -> core, 128-byte slots): operator commands as the controller's
+  command text with a request id, e-stops, and the deadman's protective/controlled stops.
+- ``out`` ring (core -> service, 256-byte slots): the reply to a command after the tick that
+  consumed it (ack with phase and jog mode, or the controller's refusal), telemetry every
+  ``1000 / telemetry_hz`` ticks, loop events, and the status text once a second (from a side
+  task, never the tick).
+- ``words``: the service's heartbeat (a counter and its monotonic time, bumped by its event
+  loop every ``HEARTBEAT_S``), the core's tick counter and its flags (stopping, protective).
+
+On the tick, :meth:`CoreTeleop.on_tick` costs a few counter reads and, when there is
+something to do, a few ``struct`` packs: no JSON, no zenoh, no logging. It also watches the
+service's heartbeat: a service that is dead, frozen or too busy to beat for
+``teleop.deadman_s`` gets the teleop-loss policy, the same as an operator's deadman: the
+protective stop (hold), then after ``teleop.deadman_stop_s`` the controlled stop.
+
+Not carried over from the in-process adapter (:class:`tiltd.teleop.service.DaemonTeleop`):
+teleop commands are not written into the run's log (``/teleop``); ``config`` and ``plan``
+are served as they were at start-up.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import struct
+import time
+from typing import Any
+
+import zenoh
+
+from tiltd.control.types import OperatorCommand
+from tiltd.runtime.shm import Counters, SpscRing
+from tiltd.runtime.supervisor import (
+    ServiceError,
+    ServiceProcess,
+    child_failed,
+    child_handshake,
+    child_ready,
+    hang_up_seen,
+    start_service,
+)
+from tiltd.teleop.schemas import Command, Reply
+
+log = logging.getLogger(__name__)
+
+HEARTBEAT_S = 0.01            # the service's event loop beats this often
+POLL_S = 0.001                # the service drains the out ring this often
+STATUS_PERIOD_S = 0.5         # the core's side task sends the status text this often
+CONSUME_TIMEOUT_S = 0.5       # a command not consumed by a tick within this is refused
+MAX_PAYLOAD_BYTES = 64 * 1024  # larger queries on cmd/estop are dropped before being copied
+MALFORMED_REPLIES_HZ = 50     # replies to undecodable queries (all senders together)
+MAX_MOTORS = 4
+IN_SLOTS, OUT_SLOTS = 64, 256
+
+# words
+W_SVC_BEATS, W_SVC_MONO, W_CORE_TICK, W_CORE_FLAGS, W_OVERSIZE, W_MALFORMED_DROPPED = range(6)
+N_WORDS = 8
+F_STOPPING, F_PROTECTIVE = 1, 2
+
+# in ring (service -> core)
+K_CMD, K_ESTOP, K_PROTECTIVE, K_CONTROLLED, K_CLEAR = 1, 2, 3, 4, 5
+IN = struct.Struct("<BQ112s")
+# out ring (core -> service)
+K_ACK, K_TELEMETRY, K_ESTOP_DONE, K_EVENT, K_STATUS = 1, 2, 3, 4, 5
+ACK = struct.Struct("<BQB16s16s200s")
+TEL = struct.Struct("<BqqB16s16s16sddd" + "qddd" * MAX_MOTORS + "qqq")
+EVENT = struct.Struct("<B32s220s")
+STATUS = struct.Struct("<BB16s220s")
+
+
+def _b(text: Any, n: int) -> bytes:
+    return str(text).encode("utf-8", "replace")[:n]
+
+
+def _s(raw: bytes) -> str:
+    return raw.rstrip(b"\0").decode("utf-8", "replace")
+
+
+def _f(x: Any) -> float:
+    return math.nan if x is None else float(x)
+
+
+def _nf(x: float) -> float | None:
+    return None if math.isnan(x) else x
+
+
+# ====================================================================== the core's side
+
+
+class CoreTeleop:
+    """The core's end: the shared memory, the service process, the tick sink."""
+
+    def __init__(self, daemon: Any) -> None:
+        from tiltd.teleop.server import TeleopSettings
+
+        cfg = daemon.cfg
+        self.daemon = daemon
+        settings = TeleopSettings.from_section(cfg.teleop)
+        rate_hz = float(cfg.control.rate_hz)
+        self.every_ticks = max(1, round(rate_hz / settings.telemetry_hz)) \
+            if settings.telemetry_hz > 0 else 0
+        self.deadman_ns = round(cfg.teleop.deadman_s * 1e9)
+        self.stop_ns = round(cfg.teleop.deadman_stop_s * 1e9)
+        self.inbox = SpscRing.create(IN_SLOTS, IN.size)
+        self.outbox = SpscRing.create(OUT_SLOTS, max(ACK.size, TEL.size, EVENT.size,
+                                                     STATUS.size))
+        self.words = Counters.create(N_WORDS)
+        self.service: ServiceProcess | None = None
+        self.started = False               # the service answered ready
+        self._beats = 0
+        self._beat_seen_mono = 0
+        self._lost = 0                     # 0 ok, 1 protective stop applied, 2 controlled stop
+        self._pending: tuple[int, str] | None = None
+        self._estop = False
+        self.stats = {"commands": 0, "acks": 0, "refusals": 0, "heartbeat_losses": 0,
+                      "out_drops": 0}
+
+    # ---- the tick ------------------------------------------------------------------
+    def on_tick(self, record: Any) -> None:
+        loop = self.daemon.loop
+        words = self.words
+        words[W_CORE_TICK] = record.tick + 1
+        words[W_CORE_FLAGS] = ((F_STOPPING if loop.stop_requested else 0)
+                               | (F_PROTECTIVE if loop.protective else 0))
+        command = record.inputs.command if record.inputs is not None else None
+        if command is not None and (self._pending is not None or self._estop):
+            self._consumed(record, str(command))
+        if self.started:
+            self._watch_heartbeat(loop)
+        inbox = self.inbox
+        for _ in range(4):                 # at most 4 messages a tick
+            msg = inbox.pop_struct(IN)
+            if msg is None:
+                break
+            self._apply(loop, *msg)        # type: ignore[arg-type]
+        if self.every_ticks and record.tick % self.every_ticks == 0:
+            self._telemetry(record)
+
+    def _consumed(self, record: Any, text: str) -> None:
+        out = record.outputs
+        if self._estop and text == "estop":
+            self._estop = False
+            if getattr(out, "phase", None) != "estop":
+                # a controller without an e-stop of its own: the controlled stop ends the run
+                self.daemon.loop.request_stop("emergency stop from teleop")
+            self.outbox.push_struct(ACK, K_ESTOP_DONE, 0, 0, b"", b"", b"")
+        if self._pending is not None and text == self._pending[1]:
+            req = self._pending[0]
+            self._pending = None
+            refused = [e for e in getattr(out, "events", ())
+                       if getattr(e, "kind", "") == "refused"]
+            self.outbox.push_struct(ACK, K_ACK, req, 1 if refused else 0,
+                                    _b(getattr(out, "phase", ""), 16),
+                                    _b(getattr(out, "jog_mode", "") or "", 16),
+                                    _b(refused[0].reason, 200) if refused else b"")
+
+    def _apply(self, loop: Any, kind: int, req: int, raw: bytes) -> None:
+        text = _s(raw)
+        if kind == K_CMD:
+            self.stats["commands"] += 1
+            self._pending = (req, text)
+            loop.submit_command(OperatorCommand.parse(text))
+        elif kind == K_ESTOP:
+            self._estop = True
+            loop.submit_command(OperatorCommand.parse(text))
+        elif kind == K_PROTECTIVE:
+            loop.protective_stop(f"teleop deadman: {text}")
+        elif kind == K_CONTROLLED:
+            loop.request_stop(f"teleop deadman: {text}")
+        elif kind == K_CLEAR:
+            loop.clear_protective_stop()
+
+    def _watch_heartbeat(self, loop: Any) -> None:
+        words = self.words
+        beats = words[W_SVC_BEATS]
+        now = time.monotonic_ns()
+        if beats != self._beats:
+            self._beats = beats
+            self._beat_seen_mono = now
+            return
+        gap = now - self._beat_seen_mono
+        if self._lost == 0 and gap > self.deadman_ns:
+            self._lost = 1
+            self.stats["heartbeat_losses"] += 1
+            loop.protective_stop("teleop service: no heartbeat")
+        elif self._lost == 1 and gap > self.deadman_ns + self.stop_ns:
+            self._lost = 2
+            loop.request_stop("teleop service: no heartbeat")
+
+    def _telemetry(self, record: Any) -> None:
+        out = record.outputs
+        motors = list(record.motors.items())[:MAX_MOTORS]
+        flat: list[Any] = []
+        for i in range(MAX_MOTORS):
+            if i < len(motors):
+                m_id, m = motors[i]
+                flat += (m_id, m.q_rad, m.dq_rad_s, m.tau_nm)
+            else:
+                flat += (0, math.nan, math.nan, math.nan)
+        stats = self.daemon.loop.stats
+        if not self.outbox.push_struct(
+                TEL, K_TELEMETRY, record.deadline_ns, record.tick, len(motors),
+                _b(record.mode, 16), _b(getattr(out, "phase", "") or "", 16),
+                _b(getattr(out, "jog_mode", "") or "", 16),
+                _f(getattr(out, "theta_rad", None)), _f(getattr(out, "delta_m", None)),
+                record.lateness_ns / 1e3, *flat,
+                stats.ticks, stats.overruns, stats.skipped_ticks):
+            self.stats["out_drops"] += 1
+
+    # ---- off the tick ----------------------------------------------------------------
+    def on_loop_event(self, event: Any) -> None:
+        self.outbox.push_struct(EVENT, K_EVENT, _b(event.kind, 32), _b(event.detail, 220))
+
+    async def serve(self, daemon: Any) -> None:
+        """Side task: start the service, send the status, watch that it lives."""
+        from tiltd.config import to_json
+
+        cfg = daemon.cfg
+        try:
+            config = to_json(cfg)
+        except (TypeError, ValueError):
+            config = "{}"
+        plan = getattr(daemon.controller, "plan", None)
+        to_dict = getattr(plan, "to_dict", None)
+        plan_d = {"plan": to_dict() if callable(to_dict) else None}
+        args = (cfg.robot.name, _section(cfg.zenoh), _section(cfg.teleop), config, plan_d,
+                self.inbox.name, self.outbox.name, self.words.name, logging.getLogger().level)
+        try:
+            self.service = await asyncio.to_thread(
+                start_service, "teleop", "tiltd.teleop.process:service_main", args)
+        except ServiceError as exc:
+            if not cfg.sim.enabled:
+                raise                        # on hardware an operator must reach the robot
+            log.error("teleop unavailable for this simulated run: %s", exc)
+            return
+        self._beat_seen_mono = time.monotonic_ns()
+        self.started = True
+        log.info("teleop serving tiltd/%s/ from process %d", cfg.robot.name, self.service.pid)
+        reported = False
+        while True:
+            loop = daemon.loop
+            if loop is not None:
+                self.outbox.push_struct(STATUS, K_STATUS, 1 if loop.protective else 0,
+                                        _b(loop.phase, 16), _b(daemon.status_text(), 220))
+            if not reported and not self.service.alive():
+                reported = True
+                log.error("teleop service process %d died (exit code %s): teleop-loss policy",
+                          self.service.pid, self.service.returncode)
+            await asyncio.sleep(STATUS_PERIOD_S)
+
+    def close(self) -> None:
+        if self.service is not None:
+            self.service.stop()
+            self.service = None
+        self.inbox.close()
+        self.outbox.close()
+        self.words.close()
+
+
+def _section(section: Any) -> dict[str, Any]:
+    from dataclasses import asdict
+
+    return asdict(section)
+
+
+def attach(daemon: Any) -> None:
+    """Serve teleop from a service process for this run."""
+    adapter = CoreTeleop(daemon)
+    daemon.teleop = adapter
+    daemon.extras.tasks.append(adapter.serve)
+    daemon.extras.sinks.append(adapter.on_tick)
+    daemon.extras.event_sinks.append(adapter.on_loop_event)
+    daemon.extras.closers.append(adapter.close)
+
+
+# ====================================================================== the service's side
+
+
+class _Bucket:
+    """A token bucket (zenoh threads share it: a lost update only miscounts one token)."""
+
+    def __init__(self, rate_hz: float, burst: float) -> None:
+        self.rate, self.burst = rate_hz, burst
+        self.tokens, self.t = burst, time.monotonic()
+
+    def allow(self) -> bool:
+        now = time.monotonic()
+        self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate)
+        self.t = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
+
+
+def _guarded_server_class(words: Counters, malformed: _Bucket) -> Any:
+    from tiltd.teleop import schemas
+    from tiltd.teleop.server import TeleopServer
+
+    # refusals of queries that name no sender: one shared bucket of replies
+    anonymous = {schemas.MALFORMED, schemas.VERSION, schemas.UNKNOWN_OP, schemas.INVALID,
+                 schemas.OUT_OF_RANGE}
+
+    class GuardedServer(TeleopServer):
+        """``TeleopServer`` that drops oversized queries before copying them and answers
+        undecodable ones from one shared bucket (they name no sender to limit)."""
+
+        def _zcb_cmd(self, query: zenoh.Query) -> None:
+            if not _too_large(query):
+                super()._zcb_cmd(query)
+
+        def _zcb_estop(self, query: zenoh.Query) -> None:
+            if not _too_large(query):
+                super()._zcb_estop(query)
+
+        def _reply(self, query: zenoh.Query, reply: Reply, client: str | None,
+                   seq: int | None, reply_key: str | None = None) -> None:
+            if client is None and not reply.ok and reply.code in anonymous \
+                    and not malformed.allow():
+                words[W_MALFORMED_DROPPED] = words[W_MALFORMED_DROPPED] + 1
+                with contextlib.suppress(zenoh.ZError):
+                    query.drop()
+                return
+            super()._reply(query, reply, client, seq, reply_key)
+
+    def _too_large(query: zenoh.Query) -> bool:
+        payload = query.payload
+        if payload is not None and len(payload) > MAX_PAYLOAD_BYTES:
+            words[W_OVERSIZE] = words[W_OVERSIZE] + 1
+            with contextlib.suppress(zenoh.ZError):
+                query.drop()
+            return True
+        return False
+
+    return GuardedServer
+
+
+class TeleopService:
+    """The service process's state: the server, the pending command, the shared memory."""
+
+    def __init__(self, args: tuple[Any, ...]) -> None:
+        (self.robot, zenoh_d, teleop_d, self.config_json, self.plan, in_name, out_name,
+         words_name, _level) = args
+        from tiltd.config import TeleopSection, ZenohSection
+
+        self.zenoh_section = _rebuild(ZenohSection, zenoh_d)
+        self.teleop_section = _rebuild(TeleopSection, teleop_d)
+        self.inbox = SpscRing.attach(in_name)
+        self.outbox = SpscRing.attach(out_name)
+        self.words = Counters.attach(words_name, N_WORDS)
+        self.server: Any = None
+        self._req = 0
+        self._pending: dict[int, asyncio.Future[Reply]] = {}
+        self._latest: int | None = None
+        self._estop_from: str | None = None
+        self._deadman_hold = False
+        self.status: dict[str, Any] = {"status": "starting", "phase": None,
+                                       "protective": False}
+
+    # ---- TeleopServer callbacks ------------------------------------------------------
+    def on_command(self, cmd: Command) -> Reply | asyncio.Future[Reply]:
+        from tiltd.teleop.service import controller_command
+
+        words = self.words
+        if words[W_CORE_TICK] == 0:
+            return Reply.refuse("the daemon is starting")
+        text = str(controller_command(cmd))
+        flags = words[W_CORE_FLAGS]
+        if cmd.op == "estop":
+            if not self.inbox.push_struct(IN, K_ESTOP, 0, _b(text, 112)):
+                return Reply.refuse("the core's command ring is full")
+            self._estop_from = cmd.client
+            return Reply.ack({"estop": True})
+        if flags & F_STOPPING:
+            return Reply.refuse("the daemon is stopping")
+        if self._estop_from is not None:
+            return Reply.refuse(f"an emergency stop from {self._estop_from} is pending")
+        if self._deadman_hold and flags & F_PROTECTIVE and self.server is not None \
+                and self.server.deadman.state.value == "armed":
+            self.inbox.push_struct(IN, K_CLEAR, 0, b"")
+            self._deadman_hold = False
+        if self._latest is not None:
+            old = self._pending.pop(self._latest, None)
+            if old is not None and not old.done():
+                old.set_result(Reply.refuse(f"superseded by {text}"))
+        self._req += 1
+        req = self._req
+        if not self.inbox.push_struct(IN, K_CMD, req, _b(text, 112)):
+            return Reply.refuse("the core's command ring is full")
+        fut: asyncio.Future[Reply] = asyncio.get_running_loop().create_future()
+        self._pending[req] = fut
+        self._latest = req
+        return asyncio.ensure_future(self._wait(req, fut, text))
+
+    async def _wait(self, req: int, fut: asyncio.Future[Reply], text: str) -> Reply:
+        try:
+            return await asyncio.wait_for(asyncio.shield(fut), CONSUME_TIMEOUT_S)
+        except TimeoutError:
+            self._pending.pop(req, None)
+            return Reply.refuse(f"{text} was not consumed by the loop within "
+                                f"{CONSUME_TIMEOUT_S:g} s")
+
+    def _protective(self, reason: str) -> None:
+        self._deadman_hold = True
+        self.inbox.push_struct(IN, K_PROTECTIVE, 0, _b(reason, 112))
+
+    def _controlled(self, reason: str) -> None:
+        self.inbox.push_struct(IN, K_CONTROLLED, 0, _b(reason, 112))
+
+    def status_now(self) -> dict[str, Any]:
+        return {**self.status, "protective": bool(self.words[W_CORE_FLAGS] & F_PROTECTIVE)}
+
+    # ---- the out ring ----------------------------------------------------------------
+    def drain(self) -> None:
+        outbox = self.outbox
+        while True:
+            raw = outbox.pop()
+            if raw is None:
+                return
+            kind = raw[0]
+            if kind == K_ACK:
+                _, req, refused, phase, mode, reason = ACK.unpack_from(raw)
+                fut = self._pending.pop(req, None)
+                if fut is not None and not fut.done():
+                    fut.set_result(Reply.refuse(_s(reason)) if refused else
+                                   Reply.ack({"phase": _s(phase) or None,
+                                              "mode": _s(mode) or None}))
+            elif kind == K_ESTOP_DONE:
+                self._estop_from = None
+            elif kind == K_TELEMETRY:
+                values = TEL.unpack_from(raw)
+                self.status["phase"] = _s(values[5]) or None     # fresher than K_STATUS
+                self._publish_telemetry(values)
+            elif kind == K_EVENT:
+                _, ev_kind, detail = EVENT.unpack_from(raw)
+                if self.server is not None:
+                    self.server.publish_event({"event": "loop_" + _s(ev_kind),
+                                               "detail": _s(detail)})
+            elif kind == K_STATUS:
+                _, protective, phase, text = STATUS.unpack_from(raw)
+                self.status = {"status": _s(text), "phase": _s(phase) or None,
+                               "protective": bool(protective)}
+
+    def _publish_telemetry(self, v: tuple[Any, ...]) -> None:
+        if self.server is None:
+            return
+        (_, t_ns, tick, n, loop_mode, phase, jog_mode, theta, delta, lateness) = v[:10]
+        motors = {}
+        for i in range(n):
+            m_id, q, dq, tau = v[10 + 4 * i:14 + 4 * i]
+            motors[str(m_id)] = {"q_rad": q, "dq_rad_s": dq, "tau_nm": tau}
+        ticks, overruns, skipped = v[10 + 4 * MAX_MOTORS:]
+        self.server.publish_telemetry({
+            "t_ns": t_ns, "tick": tick, "loop": _s(loop_mode), "phase": _s(phase) or None,
+            "mode": _s(jog_mode) or None, "theta_rad": _nf(theta), "delta_m": _nf(delta),
+            "motors": motors, "lateness_us": lateness,
+            "timing": {"ticks": ticks, "overruns": overruns, "skipped_ticks": skipped},
+        }, force=True)
+
+    def close(self) -> None:
+        if self.server is not None:
+            self.server.close()
+            self.server = None
+        for res in (self.inbox, self.outbox, self.words):
+            res.close()
+
+
+def _rebuild(cls: Any, d: dict[str, Any]) -> Any:
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+    return cls(**fields)
+
+
+async def _serve(conn: Any, svc: TeleopService) -> None:
+    from tiltd.teleop.link import LinkError, config_from_section, open_session
+    from tiltd.teleop.server import TeleopSettings
+
+    try:
+        session = await asyncio.to_thread(open_session, config_from_section(svc.zenoh_section))
+    except LinkError as exc:
+        child_failed(conn, str(exc))
+        return
+    cls = _guarded_server_class(svc.words, _Bucket(MALFORMED_REPLIES_HZ, MALFORMED_REPLIES_HZ))
+    settings = TeleopSettings.from_section(svc.teleop_section)
+    config = _json_or_empty(svc.config_json)
+    server = cls(session, svc.robot, asyncio.get_running_loop(), svc.on_command,
+                    settings=settings, on_protective_stop=svc._protective,
+                    on_controlled_stop=svc._controlled, status=svc.status_now,
+                    config=lambda: config, plan=lambda: dict(svc.plan))
+    svc.server = server
+    child_ready(conn, {"robot": svc.robot})
+    words = svc.words
+    next_beat = 0.0
+    next_hangup = 0.0
+    try:
+        while True:
+            now = time.monotonic()
+            if now >= next_beat:
+                words[W_SVC_MONO] = time.monotonic_ns()
+                words[W_SVC_BEATS] = words[W_SVC_BEATS] + 1
+                next_beat = now + HEARTBEAT_S
+            svc.drain()
+            if now >= next_hangup:
+                if hang_up_seen(conn):
+                    return
+                next_hangup = now + 0.05
+            await asyncio.sleep(POLL_S)
+    finally:
+        server.close()
+        session.close()
+
+
+def _json_or_empty(text: str) -> dict[str, Any]:
+    import json
+
+    try:
+        return dict(json.loads(text))
+    except (TypeError, ValueError):
+        return {}
+
+
+def service_main(fd: int) -> None:
+    """The service process's entry point (``tiltd.runtime.supervisor.start_service``)."""
+    conn, args = child_handshake(fd)
+    logging.basicConfig(level=args[-1] or logging.WARNING,
+                        format="%(asctime)s %(levelname)s teleop-service: %(message)s")
+    try:
+        svc = TeleopService(args)
+    except Exception as exc:  # noqa: BLE001 - reported to the parent, which decides
+        child_failed(conn, f"{type(exc).__name__}: {exc}")
+        return
+    try:
+        asyncio.run(_serve(conn, svc))
+    finally:
+        svc.close()
