@@ -37,6 +37,9 @@ def test_the_users_objects_get_a_verdict_with_a_physical_limit(
         assert rep["limit"] in LIMITS and rep["reason"]
         assert rep["limits"][0]["figures"], rep["limits"][0]
         assert all(math.isfinite(v) for v in rep["limits"][0]["figures"].values())
+        # pressing elsewhere up the side was tried too, each height with its own limit
+        assert rep["x_sweep"] and all(x["limit"] in LIMITS for x in rep["x_sweep"]
+                                      if not x["pickable"])
 
 
 def test_the_yoga_block_is_pickable_with_its_figures(capsys: pytest.CaptureFixture[str]) -> None:

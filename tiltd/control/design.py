@@ -90,6 +90,7 @@ class DesignReport:
     problems: list[str] = field(default_factory=list)
     fixes: list[str] = field(default_factory=list)
     limits: list[dict[str, Any]] = field(default_factory=list)   # see :func:`limits_of`
+    x_sweep: list[dict[str, Any]] = field(default_factory=list)  # see :func:`_x_sweep`
 
     @property
     def pickable(self) -> bool:
@@ -108,17 +109,44 @@ class DesignReport:
 
 
 def check_design(robot: RobotDescription, obj: ObjectLike,
-                 support_angle_rad: float = math.pi / 2, delta0_m: float | None = None
-                 ) -> DesignReport:
+                 support_angle_rad: float = math.pi / 2, delta0_m: float | None = None,
+                 *, sweep_x: bool = True) -> DesignReport:
     """The verdict for one object (see module docstring): the linkage's tilt, tuck and lift,
     the paper's force-closure planner for a secure tilt, the motor torque that holds the
     object in the tilt. ``ok`` (pickable) when no physical limit rules it out; ``limits``
-    names them, first the one that decides."""
+    names them, first the one that decides. ``sweep_x``: for an object ruled out, also
+    check the linkage pressing at other heights up the side (``x_sweep``)."""
     rep = _check_linkage(robot, obj, support_angle_rad, delta0_m)
     _friction_check(rep, obj, support_angle_rad)
     rep.limits = limits_of(rep)
     rep.ok = not rep.problems
+    if not rep.ok and delta0_m is None and sweep_x:
+        _x_sweep(rep, robot, obj, support_angle_rad)
     return rep
+
+
+X_SWEEP_MIN_M = 0.02     # the lowest palm contact the sweep tries (the arc's radius is 33 mm)
+X_SWEEP_N = 5
+
+
+def _x_sweep(rep: DesignReport, robot: RobotDescription, obj: ObjectLike,
+             support_angle_rad: float) -> None:
+    """Where else could the palm press? The linkage part of the check for palm contacts from
+    ``X_SWEEP_MIN_M`` up the side: each one's first limit (``x_sweep``), and a fix when one
+    passes (the robot's X, ``x_normal_deg``, is a property of the robot, not of the object)."""
+    top = min(obj.height_m - 0.002, 0.09)
+    if top <= X_SWEEP_MIN_M:
+        return
+    for d0 in np.linspace(X_SWEEP_MIN_M, top, X_SWEEP_N):
+        r = _check_linkage(robot, obj, support_angle_rad, float(d0))
+        lim = limits_of(r)
+        rep.x_sweep.append({"delta0_mm": round(1000 * float(d0), 1), "pickable": not lim,
+                            "limit": lim[0]["limit"] if lim else None,
+                            "detail": lim[0]["detail"] if lim else None})
+    ok = [x["delta0_mm"] for x in rep.x_sweep if x["pickable"]]
+    if ok:
+        rep.fixes.append(f"the linkage tilts, tucks and lifts it pressed {ok[0]:.0f} mm up the "
+                         "side: a robot whose X sits there (x_normal_deg)")
 
 
 class NotPickable(PlanningError):
