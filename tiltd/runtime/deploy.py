@@ -38,7 +38,8 @@ def motor_specs(cfg: DaemonConfig) -> list[MotorSpec]:
             raise
         except (OSError, TiltdError) as exc:
             raise ConfigError("config", f"motors.{m.id}.profile", f"{m.profile!r}: {exc}") from exc
-        specs.append(MotorSpec(m.id, profile, m.direction, m.zero_offset_rad, m.zero_on_start))
+        specs.append(MotorSpec(m.id, profile, m.direction, m.zero_offset_rad, m.zero_on_start,
+                               m.torque_bound_nm))
     return specs
 
 
