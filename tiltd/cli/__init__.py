@@ -44,7 +44,7 @@ def _no_traceback_for_tiltd_errors(record: logging.LogRecord) -> bool:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from tiltd.cli import daemon, demo, motor, pick, plan, record, teleop
+    from tiltd.cli import daemon, demo, envelope, motor, pick, plan, record, teleop
 
     parser = argparse.ArgumentParser(prog="tiltd", description=DESCRIPTION, allow_abbrev=False)
     parser.add_argument("-v", "--verbose", action="count", default=0,
@@ -60,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     motor.register(sub, sim)      # profiles, frame, sim serve
     plan.register(sub)            # plan
     pick.register(sub, sim)       # robot check, sim pick, sim campaign
+    envelope.register(sub)        # robot envelope (after pick: it joins the robot group)
     teleop.register(sub)          # teleop
     record.register(sub)          # log, replay, report
     return parser

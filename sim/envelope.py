@@ -1,0 +1,181 @@
+"""The robot's pickability envelope: a family of objects, each with the design check's verdict
+and, for those it accepts, the simulated outcome in both tilt modes (``tiltd robot envelope``).
+
+A family is a grid of prisms (and frusta) over bottom edge, height, mass and frictions
+(:class:`Family`); :func:`default_family` spans the paper's objects. Each object is one job:
+the verdict (:func:`tiltd.control.design.check_design`), then, when it is pickable,
+``trials`` randomized picks per tilt mode in the direct lockstep harness
+(:func:`tiltd_sim.campaign.run_campaign`, issue 5's draws). Jobs run in a process pool on
+all cores; results come back as they finish.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from typing import Any
+
+from tiltd.model.objects import ObjectProfile, make_profile
+
+MODES = ("motion-force", "motion")
+
+
+@dataclass(frozen=True, slots=True)
+class Family:
+    """A grid of objects: every combination of the values below (SI units). ``flare_m``:
+    top minus bottom edge (0: a prism; > 0: a frustum, the beverage container's shape)."""
+
+    bottom_m: tuple[float, ...] = (0.15, 0.19, 0.23)
+    height_m: tuple[float, ...] = (0.05, 0.076, 0.10)
+    mass_kg: tuple[float, ...] = (0.2, 0.5)
+    mu_support: tuple[float, ...] = (0.4,)
+    mu_palm: tuple[float, ...] = (0.8,)
+    flare_m: tuple[float, ...] = (0.0,)
+    depth_m: float = 0.15
+
+    def objects(self) -> list[ObjectProfile]:
+        out = []
+        for b, h, m, ms, mp, fl in itertools.product(self.bottom_m, self.height_m,
+                                                     self.mass_kg, self.mu_support,
+                                                     self.mu_palm, self.flare_m):
+            shape = "frustum" if fl > 0.0 else "prism"
+            name = (f"{shape}-b{1000 * b:.0f}-h{1000 * h:.0f}-m{1000 * m:.0f}"
+                    f"-s{ms:g}-p{mp:g}" + (f"-f{1000 * fl:.0f}" if fl > 0 else ""))
+            out.append(make_profile(name, b, b + fl, h, depth_m=self.depth_m, mass_kg=m,
+                                    mu_support=ms, mu_palm=mp, shape=shape,
+                                    source="tiltd robot envelope"))
+        return out
+
+
+def default_family() -> Family:
+    """Prisms around the yoga block (0.229 x 0.076 m, 0.2 kg) and the steel boxes
+    (0.18-0.24 x 0.06-0.09 m, 0.6-0.9 kg), catalogue frictions of the yoga block."""
+    return Family()
+
+
+def envelope_job(args: tuple[str, ObjectProfile, float, int, int, Sequence[str]]
+                 ) -> dict[str, Any]:
+    """One object: the verdict and, when pickable, ``trials`` picks per mode (worker side)."""
+    from tiltd.control.design import check_design
+    from tiltd.control.phases import PickParams
+    from tiltd.model.robot import load_robot
+    from tiltd.model.scenario import Scenario
+    from tiltd_sim.campaign import run_campaign
+
+    robot_name, obj, alpha_rad, trials, seed, modes = args
+    t0 = time.perf_counter()
+    robot = load_robot(robot_name)
+    rep = check_design(robot, obj, alpha_rad, sweep_x=False).to_dict()
+    out: dict[str, Any] = {
+        "object": obj.to_dict(), "pickable": rep["pickable"], "limit": rep["limit"],
+        "reason": rep["reason"], "figures": rep["limits"][0]["figures"] if rep["limits"]
+        else {}, "picks": {}, "failures": {}, "sim_s": 0.0, "wall_s": 0.0}
+    if rep["pickable"] and trials > 0:
+        sc = Scenario(f"{obj.name}-{math.degrees(alpha_rad):g}", obj.name, alpha_rad)
+        for mode in modes:
+            res = run_campaign(robot, sc, PickParams(mode=mode), trials, seed, obj=obj)
+            out["picks"][mode] = res["successes"]
+            out["failures"][mode] = res["failures"]
+            out["sim_s"] += res["sim_s"]
+            out["wall_s"] += res["wall_s"]
+    out["job_s"] = time.perf_counter() - t0
+    return out
+
+
+def run_envelope(objects: Iterable[ObjectProfile], *, robot: str = "default",
+                 support_angle_deg: float = 90.0, trials: int = 10, seed: int = 0,
+                 modes: Sequence[str] = MODES, workers: int | None = None,
+                 progress: Callable[[dict[str, Any]], None] | None = None
+                 ) -> dict[str, Any]:
+    """Every object's verdict and picks (see module docstring), in the family's order, with
+    the totals: accepted share, accepted objects picked >= 90 % in motion-force, speed."""
+    objs = list(objects)
+    alpha = math.radians(support_angle_deg)
+    workers = workers or os.cpu_count() or 1
+    jobs = [(robot, o, alpha, trials, seed, tuple(modes)) for o in objs]
+    t0 = time.perf_counter()
+    results: list[dict[str, Any] | None] = [None] * len(jobs)
+    if workers <= 1:
+        for i, job in enumerate(jobs):
+            results[i] = envelope_job(job)
+            if progress is not None:
+                progress(results[i])  # type: ignore[arg-type]
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = {pool.submit(envelope_job, job): i for i, job in enumerate(jobs)}
+            for fut in as_completed(futures):
+                results[futures[fut]] = fut.result()
+                if progress is not None:
+                    progress(fut.result())
+    wall = time.perf_counter() - t0
+    rows = [r for r in results if r is not None]
+    accepted = [r for r in rows if r["pickable"]]
+    first = modes[0] if modes else None
+    good = [r for r in accepted if first is not None and trials > 0
+            and r["picks"].get(first, 0) >= math.ceil(0.9 * trials)]
+    limits: dict[str, int] = {}
+    for r in rows:
+        if not r["pickable"]:
+            limits[r["limit"]] = limits.get(r["limit"], 0) + 1
+    sim_s = sum(r["sim_s"] for r in rows)
+    trial_wall = sum(r["wall_s"] for r in rows)
+    return {
+        "robot": robot, "support_angle_deg": support_angle_deg, "trials": trials,
+        "seed": seed, "modes": list(modes), "workers": workers, "objects": len(rows),
+        "accepted": len(accepted),
+        "accepted_share": len(accepted) / len(rows) if rows else 0.0,
+        "accepted_picked_90pct": len(good), "first_mode": first,
+        "limits": dict(sorted(limits.items(), key=lambda kv: -kv[1])),
+        "sim_s": sim_s, "trial_wall_s": trial_wall,
+        "speed_x_real_time_per_core": sim_s / trial_wall if trial_wall > 0 else None,
+        "wall_s": wall, "results": rows,
+    }
+
+
+def plot_envelope(res: dict[str, Any], path: str) -> None:
+    """The envelope as a chart: bottom edge against height, one panel per mass; rejected
+    objects marked by their limit, accepted ones coloured by their motion-force picks."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = res["results"]
+    masses = sorted({r["object"]["mass_kg"] for r in rows})
+    fig, axes = plt.subplots(1, max(1, len(masses)), figsize=(5 * max(1, len(masses)), 4.5),
+                             squeeze=False)
+    markers = {"reach": "x", "torque_rating": "s", "friction_cone": "v",
+               "collision_table": "^", "collision_wall": "<", "collision_object": ">",
+               "tuck_gap": "D", "lift_support": "P"}
+    first = res.get("first_mode")
+    trials = max(1, res["trials"])
+    for ax, m in zip(axes[0], masses, strict=False):
+        seen: set[str] = set()
+        for r in (r for r in rows if r["object"]["mass_kg"] == m):
+            b, h = 1000 * r["object"]["bottom_m"], 1000 * r["object"]["height_m"]
+            if r["pickable"]:
+                share = r["picks"].get(first, 0) / trials if first else 0.0
+                sc = ax.scatter([b], [h], c=[share], cmap="RdYlGn", vmin=0, vmax=1, s=120,
+                                edgecolors="k", label=None if "ok" in seen else "pickable")
+                seen.add("ok")
+            else:
+                lim = str(r["limit"])
+                ax.scatter([b], [h], marker=markers.get(lim, "o"), c="grey", s=70,
+                           label=None if lim in seen else lim)
+                seen.add(lim)
+        ax.set_title(f"mass {m:g} kg")
+        ax.set_xlabel("bottom edge (mm)")
+        ax.set_ylabel("height (mm)")
+        ax.legend(fontsize=7, loc="best")
+        if "ok" in seen:
+            fig.colorbar(sc, ax=ax, label=f"picks / trial ({first})")
+    fig.suptitle(f"robot {res['robot']}: {res['accepted']}/{res['objects']} accepted "
+                 f"at {res['support_angle_deg']:g} deg")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
