@@ -290,6 +290,7 @@ def _summary(cfg: DaemonConfig, daemon: Daemon, watch: DemoWatch, code: int,
         "error": report["exit"]["error"],
         "stop_reason": report["exit"]["reason"],
         "motors_stopped": report["exit"]["motors_stopped"],
+        "bus": report.get("bus", {}),     # replies, missed, implausible, malformed, late
         "loop": {k: report.get(k) for k in ("ticks", "overruns", "skipped_ticks",
                                             "stale_exchanges", "late_over_1ms",
                                             "max_consecutive_overruns", "lateness_us",

@@ -4,7 +4,8 @@
 tick, and folds the replies into per-motor state (:mod:`tiltd.motor.state`). A motor that misses
 ``max_missed`` replies in a row, or reports an error code, raises :class:`MotorFault`.
 ``start`` enters motor mode (with the profile's delays, optional zeroing); ``stop`` exits motor
-mode on every motor and is safe to call after any error.
+mode on every motor and is safe to call after any error; ``exit_unconfirmed`` then names the
+motors not known to have left motor mode (no answer to the exit frame).
 
 How replies reach asyncio (``receive``):
 
@@ -121,6 +122,7 @@ class MotorBus:
         self._reader_error: BaseException | None = None
         self._reader: can.AsyncBufferedReader | None = None
         self._logged_ns: dict[int, int] = {}
+        self.exit_unconfirmed: set[int] = set()   # after stop(): motors not known out of mode
         self.exchanges = 0
         self.started = False
 
@@ -411,6 +413,7 @@ class MotorBus:
         except BusError as exc:
             first = exc
         sent = []
+        self.exit_unconfirmed = {t.motor_id for t in self._order}
         for t in self._order:
             try:
                 self._send(t.codec.encode_special(t.motor_id, "exit"), f"exit to {t.motor_id}", t)
@@ -424,6 +427,12 @@ class MotorBus:
                 waiting = {t.motor_id for t in sent}
                 self._ensure_receiver()
                 await self._collect(waiting, self.clock.now_ns() + round(delay_s * 1e9))
+                # a motor whose firmware answers the exit frame and did is known out of motor
+                # mode; one that answers no special frame is taken at its send
+                self.exit_unconfirmed = {
+                    t.motor_id for t in self._order
+                    if t not in sent or (t.motor_id in waiting
+                                         and t.spec.profile.every_frame_answered)}
         except BusError as exc:
             first = first or exc
         self.started = False

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from tiltd.config import DaemonConfig, overrun_limit
-from tiltd.errors import TiltdError
+from tiltd.errors import MotorFault, TiltdError
 from tiltd.motor.clock import Clock, VirtualClock, WallClock
 from tiltd.motor.codec.types import MotorCommand
 from tiltd.runtime.controller import HoldController
@@ -240,6 +240,8 @@ class Daemon:
         except Exception as exc:
             self.error = exc
             self.stop_reason = "error"
+            if isinstance(exc, MotorFault):
+                self._motor_fault(exc)
             log.error("daemon failed: %s: %s", type(exc).__name__, exc, exc_info=exc)
             exit_code = EXIT_FAILED
         finally:
@@ -277,8 +279,14 @@ class Daemon:
         if started:
             try:
                 await asyncio.wait_for(self.motors.stop(), STOP_TIMEOUT_S)
-                self.motors_stopped = True
-                log.info("motors out of motor mode")
+                # true only when every motor confirmed leaving motor mode (a dead one cannot)
+                unconfirmed = sorted(getattr(self.motors, "exit_unconfirmed", ()))
+                self.motors_stopped = not unconfirmed
+                if unconfirmed:
+                    log.error("motors %s did not confirm leaving motor mode (their firmware "
+                              "watchdog is what stops them)", unconfirmed)
+                else:
+                    log.info("motors out of motor mode")
             except Exception as exc:  # noqa: BLE001
                 log.error("could not leave motor mode cleanly: %s", exc)
                 exit_code = exit_code or EXIT_FAILED
@@ -318,7 +326,17 @@ class Daemon:
             "realtime_applied": self.realtime.applied,
             "realtime_failed": self.realtime.failed,
         }
+        counters = getattr(self._motors, "counters", None)
+        if callable(counters):
+            out["bus"] = counters()     # replies, missed, implausible, malformed, late, bounded
         return out
+
+    def _motor_fault(self, exc: MotorFault) -> None:
+        """The ``motor_fault`` event (motor, reason, tick) to the log and every event sink."""
+        tick = self.loop.stats.ticks if self.loop is not None else 0
+        self._on_event(LoopEvent(self.clock.now_ns(), "motor_fault",
+                                 f"motor={exc.motor} reason={exc.reason or 'fault'} tick={tick}: "
+                                 f"{exc}"))
 
     # ---------------------------------------------------------------- systemd and events
 

@@ -1,0 +1,57 @@
+"""Faults that say what happened: the motor_fault event on the log, the bus counters in the
+report, motors_stopped only when every motor left motor mode; a dead motor stops the run
+within max_missed periods."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+from typing import Any
+
+from tiltd_sim.deploy import build_motors as sim_deploy
+
+from tiltd import names
+from tiltd.app import build_daemon
+from tiltd.config import load_config
+from tiltd.record import service as record_service
+from tiltd.record.reader import read_log
+from tiltd.runtime.scheduler import LoopEvent
+
+
+def _run(tmp_path: Path, *extra: str, duration_s: float = 1.0) -> tuple[Any, int,
+                                                                         list[LoopEvent]]:
+    cfg = load_config(None, environ={}, overrides=[
+        "sim.lockstep=true", 'sim.plant="inertia"', "zenoh.enabled=false",
+        f'record.dir="{tmp_path / "logs"}"', *extra])
+    d = build_daemon(cfg, install_signals=False, deploy=sim_deploy,
+                     parts=(record_service.attach,))
+    seen: list[LoopEvent] = []
+    d.extras.event_sinks.append(seen.append)
+    code = asyncio.run(asyncio.wait_for(d.run(duration_s), 60.0))
+    return d, code, seen
+
+
+def test_a_dead_motor_gives_a_motor_fault_event_and_motors_stopped_false(tmp_path: Path) -> None:
+    d, code, seen = _run(tmp_path, "sim.fault_motor=2", "sim.fault_after_s=0.2")
+    assert code == 1
+    (ev,) = [e for e in seen if e.kind == "motor_fault"]
+    assert ev.detail.startswith("motor=2 reason=missed tick=")
+    tick = int(ev.detail.split("tick=")[1].split(":")[0])
+    assert tick == d.loop.stats.ticks > 5
+    rep = d.report()
+    assert rep["exit"]["motors_stopped"] is False          # motor 2 cannot confirm its exit
+    bus = rep["bus"]
+    # the fault came on the 5th period without an answer (max_missed), not later
+    assert bus["motors"]["2"]["missed"] == 5 and bus["replies"] > 0
+    assert {"replies", "missed", "implausible", "malformed", "late"} <= set(bus)
+    (path,) = (tmp_path / "logs").glob("tiltd-*.mcap")
+    kinds = [m.message["kind"] for m in read_log(path).topic(names.TOPIC_EVENTS)]
+    assert "motor_fault" in kinds
+
+
+def test_a_clean_run_has_motors_stopped_and_counters(tmp_path: Path) -> None:
+    d, code, seen = _run(tmp_path, duration_s=0.1)
+    assert code == 0 and not [e for e in seen if e.kind == "motor_fault"]
+    rep = d.report()
+    assert rep["exit"]["motors_stopped"] is True
+    assert rep["bus"]["missed"] == 0 and rep["bus"]["implausible"] == 0
