@@ -15,7 +15,7 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from tiltd.cli.common import EXIT_FAILED, EXIT_USAGE, UsageError
+from tiltd.cli.common import EXIT_FAILED, EXIT_USAGE, UsageError, print_help_handler
 from tiltd.errors import TiltdError
 
 DESCRIPTION = (
@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
                         version=f"tiltd {package_version()}", help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sim_parser = sub.add_parser("sim", help="simulator commands (needs tiltd[sim])")
-    sim_parser.set_defaults(handler=lambda a: (sim_parser.print_help(), 2)[1])
+    sim_parser.set_defaults(handler=print_help_handler(sim_parser))
     sim = sim_parser.add_subparsers(dest="sim_command", metavar="SIMCOMMAND")
     daemon.register(sub)          # run, config
     demo.register(sub, sim)       # demo, sim campaign-daemon

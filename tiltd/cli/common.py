@@ -52,6 +52,16 @@ def usage_error(message: str) -> UsageError:
     return UsageError(message)
 
 
+def print_help_handler(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
+    """The handler of a command group run without its subcommand: its help, exit 2."""
+
+    def handler(_args: argparse.Namespace) -> int:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+
+    return handler
+
+
 # --- --json [FILE] ---------------------------------------------------------------------------
 
 def add_json_option(parser: argparse.ArgumentParser,
@@ -203,7 +213,25 @@ def output_dir(text: str) -> str:
 
 
 __all__ = [
-    "EXIT_FAILED", "EXIT_OK", "EXIT_USAGE", "STDOUT", "FileProblem", "UsageError", "add_json_option", "dumps",
-    "emit_json", "input_file", "json_handler", "json_to_stdout", "nonnegative_float", "nonnegative_int",
-    "output_dir", "output_file", "positive_float", "positive_int", "text_out", "usage_error",
+    "EXIT_FAILED",
+    "EXIT_OK",
+    "EXIT_USAGE",
+    "STDOUT",
+    "FileProblem",
+    "UsageError",
+    "add_json_option",
+    "dumps",
+    "emit_json",
+    "input_file",
+    "json_handler",
+    "json_to_stdout",
+    "nonnegative_float",
+    "nonnegative_int",
+    "output_dir",
+    "output_file",
+    "positive_float",
+    "positive_int",
+    "print_help_handler",
+    "text_out",
+    "usage_error",
 ]

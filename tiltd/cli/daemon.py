@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -64,9 +65,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     from tiltd.app import build_daemon
 
     cfg = load_config(args.config, overrides=_overrides(args))
-    deploy = None
+    deploy: Callable[..., Any] | None = None
     if cfg.sim.enabled:                       # the simulated deployment (extra "sim")
-        from tiltd_sim.deploy import build_motors as deploy
+        from tiltd_sim.deploy import build_motors
+
+        deploy = build_motors
     daemon = build_daemon(cfg, deploy=deploy)
     code = asyncio.run(daemon.run(args.duration))
     if code == 2:                             # the daemon's EXIT_ABORTED: a second signal

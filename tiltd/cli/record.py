@@ -20,6 +20,7 @@ from tiltd.cli.common import (
     output_dir,
     output_file,
     positive_int,
+    print_help_handler,
     text_out,
     usage_error,
 )
@@ -119,7 +120,7 @@ def register(subparsers: Any) -> None:
     """Add ``log``, ``replay`` and ``report`` to the ``tiltd`` command."""
     log_p = subparsers.add_parser("log", help="MCAP log tools (recover, info)")
     log_sub = log_p.add_subparsers(dest="log_command", metavar="LOGCMD")
-    log_p.set_defaults(handler=lambda _a: (log_p.print_help(), 2)[1])
+    log_p.set_defaults(handler=print_help_handler(log_p))
 
     rec = log_sub.add_parser("recover", help="make a valid log of every complete chunk of a cut one")
     rec.add_argument("input", type=input_file, help="the cut (or complete) MCAP log")
