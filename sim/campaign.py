@@ -94,6 +94,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     tilt_ticks = 0
     hold_since = -1
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     command: str | None = "pick"
     t_ns = 0
     for k in range(int(max_s * 1000)):
@@ -159,7 +160,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
         "theta_estimated_deg": math.degrees(st.tilt_end[0]) if st.eot_t_ns >= 0 else None,
         "object": obj.name, "support_angle_deg": math.degrees(scenario.support_angle_rad),
         "phase_start_s": phase_t, "truth_at_phase_start": truth_at_phase, "sim_s": t_ns / 1e9,
-        "wall_s": time.perf_counter() - wall0,
+        "wall_s": time.perf_counter() - wall0, "cpu_s": time.process_time() - cpu0,
         "max_torque_nm": {str(i): max_tau[i] for i in ids},
         "max_torque_tilt_nm": {str(i): max_tau_tilt[i] for i in ids},
         "eot_detected_s": st.eot_t_ns / 1e9 if st.eot_t_ns >= 0 else None,
@@ -216,12 +217,13 @@ def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams
                "theta_achieved_deg": r["theta_achieved_deg"],
                "theta_estimated_deg": r["theta_estimated_deg"],
                "last_event": r["events"][-1]["reason"] if r["events"] else "",
-               "sim_s": r["sim_s"], "wall_s": r["wall_s"]}
+               "sim_s": r["sim_s"], "wall_s": r["wall_s"], "cpu_s": r["cpu_s"]}
         records.append(rec)
         if progress is not None:
             progress(i, rec)
     sim_s = float(sum(r["sim_s"] for r in records))
     wall_s = float(sum(r["wall_s"] for r in records))
+    cpu_s = float(sum(r["cpu_s"] for r in records))
     ids = sorted(records[0]["max_torque_nm"]) if records else []
     def stat(key: str, m: str) -> dict[str, float]:
         v = [r[key][m] for r in records]
@@ -246,7 +248,9 @@ def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams
                          "p95": float(np.percentile(errs, 95)) if len(errs) else None,
                          "within_50ms": int(np.sum(errs <= 50.0)), "measured": len(errs)},
         "failures": failures(records),
-        "sim_s": sim_s, "wall_s": wall_s,
-        "speed_x_real_time": sim_s / wall_s if wall_s > 0 else None,
+        # speed per core: simulated time over the trials' CPU time (this process's; the
+        # wall time on a shared machine also counts other processes' turns)
+        "sim_s": sim_s, "wall_s": wall_s, "cpu_s": cpu_s,
+        "speed_x_real_time": sim_s / cpu_s if cpu_s > 0 else None,
         "records": records,
     }

@@ -74,7 +74,8 @@ def envelope_job(args: tuple[str, ObjectProfile, float, int, int, Sequence[str]]
     out: dict[str, Any] = {
         "object": obj.to_dict(), "pickable": rep["pickable"], "limit": rep["limit"],
         "reason": rep["reason"], "figures": rep["limits"][0]["figures"] if rep["limits"]
-        else {}, "picks": {}, "failures": {}, "sim_s": 0.0, "wall_s": 0.0}
+        else {}, "picks": {}, "failures": {}, "sim_s": 0.0, "wall_s": 0.0,
+        "cpu_s": 0.0}
     if rep["pickable"] and trials > 0:
         sc = Scenario(f"{obj.name}-{math.degrees(alpha_rad):g}", obj.name, alpha_rad)
         for mode in modes:
@@ -83,6 +84,7 @@ def envelope_job(args: tuple[str, ObjectProfile, float, int, int, Sequence[str]]
             out["failures"][mode] = res["failures"]
             out["sim_s"] += res["sim_s"]
             out["wall_s"] += res["wall_s"]
+            out["cpu_s"] += res["cpu_s"]
     out["job_s"] = time.perf_counter() - t0
     return out
 
@@ -124,6 +126,7 @@ def run_envelope(objects: Iterable[ObjectProfile], *, robot: str = "default",
             limits[r["limit"]] = limits.get(r["limit"], 0) + 1
     sim_s = sum(r["sim_s"] for r in rows)
     trial_wall = sum(r["wall_s"] for r in rows)
+    trial_cpu = sum(r["cpu_s"] for r in rows)
     return {
         "robot": robot, "support_angle_deg": support_angle_deg, "trials": trials,
         "seed": seed, "modes": list(modes), "workers": workers, "objects": len(rows),
@@ -131,8 +134,8 @@ def run_envelope(objects: Iterable[ObjectProfile], *, robot: str = "default",
         "accepted_share": len(accepted) / len(rows) if rows else 0.0,
         "accepted_picked_90pct": len(good), "first_mode": first,
         "limits": dict(sorted(limits.items(), key=lambda kv: -kv[1])),
-        "sim_s": sim_s, "trial_wall_s": trial_wall,
-        "speed_x_real_time_per_core": sim_s / trial_wall if trial_wall > 0 else None,
+        "sim_s": sim_s, "trial_wall_s": trial_wall, "trial_cpu_s": trial_cpu,
+        "speed_x_real_time_per_core": sim_s / trial_cpu if trial_cpu > 0 else None,
         "wall_s": wall, "results": rows,
     }
 

@@ -128,7 +128,7 @@ def _robot_envelope(args: argparse.Namespace) -> int:
         print("limits ruling objects out: " + ", ".join(
             f"{k} {v}" for k, v in res["limits"].items()))
     if res["speed_x_real_time_per_core"] is not None:
-        print(f"simulated {res['sim_s']:.0f} s in {res['trial_wall_s']:.0f} s of trial time "
+        print(f"simulated {res['sim_s']:.0f} s in {res['trial_cpu_s']:.0f} s of trial CPU time "
               f"({res['speed_x_real_time_per_core']:.1f}x real time per core); wall "
               f"{res['wall_s']:.0f} s on {res['workers']} workers")
     if args.plot:

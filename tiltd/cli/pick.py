@@ -196,8 +196,8 @@ def print_campaign_table(res: dict[str, Any]) -> None:
                   f"{_fmt(f['theta_achieved_deg'])} |")
     speed = res.get("speed_x_real_time")
     if speed is not None:
-        print(f"\n{res['sim_s']:.1f} s simulated in {res['wall_s']:.1f} s of trials: "
-              f"{speed:.1f}x real time")
+        print(f"\n{res['sim_s']:.1f} s simulated in {res['cpu_s']:.1f} s of CPU "
+              f"({res['wall_s']:.1f} s wall): {speed:.1f}x real time per core")
 
 
 @json_handler
