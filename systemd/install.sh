@@ -171,9 +171,9 @@ install_all() {
         fi
         cat <<EOF
 install.sh: done. Next:
-  systemctl enable --now systemd-networkd     # brings can0 up at 1 Mbit/s ($NETWORK)
-  edit $CONFIG                                 # motors, CPUs, record dir
-  systemctl enable --now tiltd                 # or: systemctl restart tiltd after an upgrade
+  systemctl enable --now systemd-networkd   # can0 up at 1 Mbit/s ($NETWORK)
+  sudoedit $CONFIG            # motors, CPU, record dir
+  systemctl enable --now tiltd              # after an upgrade: systemctl restart tiltd
   journalctl -u tiltd -f
 EOF
     fi

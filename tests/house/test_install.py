@@ -7,7 +7,9 @@ on the installed unit (ROOT gets a copy of this machine's own unit directory, as
 has, so the unit's dependencies resolve), ``systemd-sysusers --root`` on the installed
 sysusers file, the network file's keys against this systemd-networkd. One test builds the
 venv for real (pip from this checkout, no extras) and checks it has no MuJoCo and no
-matplotlib and that its ``tiltd run --help`` works.
+matplotlib and that its ``tiltd run --help`` works, also from /opt/tiltd itself. The robot's
+own path (no ``--destdir``, as root) runs in a private mount namespace whose /etc, /usr, /opt
+and /var are overlays, so this machine stays as it was.
 """
 
 from __future__ import annotations
@@ -38,6 +40,11 @@ INSTALLED = (
     "etc/systemd/network/80-can0.network",
     "etc/tiltd/tiltd.toml",
 )
+
+
+HOST_PATHS = tuple(Path(p) for p in ("/usr/lib/systemd/system/tiltd.service",
+                                      "/usr/lib/sysusers.d/tiltd.conf",
+                                      "/etc/tiltd/tiltd.toml", "/opt/tiltd"))
 
 
 def run_install(*args: str, timeout: float = 60,
@@ -84,6 +91,40 @@ def give_system_units(root: Path) -> None:
 def verify(root: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(["systemd-analyze", "verify", f"--root={root}", "tiltd.service"],
                           capture_output=True, text=True, check=False, timeout=60)
+
+
+def _overlays(upper: Path, dirs: tuple[str, ...]) -> str:
+    script = "".join(
+        f"mkdir -p {upper}/{d}/up {upper}/{d}/work\n"
+        f"mount -t overlay overlay -o lowerdir=/{d},upperdir={upper}/{d}/up,"
+        f"workdir={upper}/{d}/work /{d}\n" for d in dirs)
+    return script + "if [ -d /run/systemd ]; then mount -t tmpfs tmpfs /run/systemd; fi\n"
+
+
+def private_root_refused(upper: Path) -> str:
+    """Why this machine allows no private mount namespace with overlays ("" if it does)."""
+    if os.geteuid() != 0 or shutil.which("unshare") is None:
+        return "the install onto / needs root and unshare (util-linux)"
+    probe = subprocess.run(["unshare", "--mount", "--propagation", "private", "bash", "-euc",
+                            _overlays(upper, ("opt",))], capture_output=True, text=True,
+                           check=False, timeout=60)
+    shutil.rmtree(upper, ignore_errors=True)
+    if probe.returncode != 0:
+        return f"no private mount namespace with overlays here: {probe.stderr.strip()}"
+    return ""
+
+
+def in_private_root(upper: Path, script: str, timeout: float = 120,
+                    dirs: tuple[str, ...] = ("etc", "usr", "opt", "var")
+                    ) -> subprocess.CompletedProcess[str]:
+    """Run ``script`` (bash) in a private mount namespace where ``/etc``, ``/usr``, ``/opt``
+    and ``/var`` are overlays whose writes land in ``upper``, and ``/run/systemd`` is empty
+    (no systemctl reaches this machine's service manager): the install onto / as root,
+    without touching this machine."""
+    env = {k: v for k, v in os.environ.items() if k != "DESTDIR"}
+    return subprocess.run(["unshare", "--mount", "--propagation", "private", "bash", "-euc",
+                           _overlays(upper, dirs) + script], capture_output=True, text=True,
+                          check=False, timeout=timeout, env=env)
 
 
 def fake_tiltd(root: Path) -> None:
@@ -209,6 +250,39 @@ def test_install_keeps_an_edited_config_and_uninstall_keeps_the_admins_files(
     assert (tmp_path / "etc/systemd/network/80-can0.network").is_file()
 
 
+def test_install_onto_the_root_creates_the_user_and_uninstall_removes_the_files(
+        tmp_path: Path) -> None:
+    """The robot's path (no --destdir, as root): sysusers runs on the real /etc, systemctl
+    only where systemd runs (not here), uninstall removes what install put in place."""
+    script = f"""
+bash {INSTALL} --no-venv
+id tiltd
+getent group realtime
+test -f /usr/lib/systemd/system/tiltd.service
+test -f /etc/tiltd/tiltd.toml
+bash {INSTALL} --uninstall
+test ! -e /usr/lib/systemd/system/tiltd.service
+test ! -e /usr/lib/sysusers.d/tiltd.conf
+test -f /etc/tiltd/tiltd.toml
+echo all-checked
+"""
+    refused = private_root_refused(tmp_path / "upper")
+    if refused:
+        pytest.skip(refused)
+    host_before = {p: p.exists() for p in HOST_PATHS}
+    res = in_private_root(tmp_path / "upper", script)
+    assert res.returncode == 0 and res.stdout.rstrip().endswith("all-checked"), \
+        res.stdout + res.stderr
+    assert "uid=" in res.stdout and "groups=" in res.stdout
+    user = next(line for line in res.stdout.splitlines() if line.startswith("uid="))
+    assert "(tiltd)" in user and "(realtime)" in user.split("groups=")[1]
+    assert "no daemon-reload" in res.stdout           # /run/systemd hidden: not booted
+    # what it wrote landed in the overlays, and this machine is as it was
+    assert (tmp_path / "upper/etc/up/tiltd/tiltd.toml").is_file()
+    assert "tiltd:" in (tmp_path / "upper/etc/up/passwd").read_text()
+    assert {p: p.exists() for p in HOST_PATHS} == host_before
+
+
 def test_installer_refuses_bad_arguments(tmp_path: Path) -> None:
     res = run_install("--destdir")
     assert res.returncode == 2 and "--destdir needs a directory" in res.stderr
@@ -255,3 +329,15 @@ def test_install_builds_the_robot_venv_without_simulator_or_plotting(tmp_path: P
         give_system_units(tmp_path)
         out = verify(tmp_path)
         assert out.returncode == 0, out.stderr
+    # at its final path (the staged venv mounted on /opt/tiltd in a private namespace), the
+    # unit's ExecStart runs through its own shebang and imports from /opt/tiltd
+    if not private_root_refused(tmp_path / "upper"):
+        res = in_private_root(tmp_path / "upper", f"""
+mkdir -p /opt/tiltd
+mount --bind {venv} /opt/tiltd
+/opt/tiltd/bin/tiltd run --help | head -1
+cd / && /opt/tiltd/bin/python -c 'import tiltd; print(tiltd.__file__)'
+""", dirs=("opt",))
+        assert res.returncode == 0, res.stderr
+        assert res.stdout.splitlines()[0].startswith("usage: tiltd run"), res.stdout
+        assert res.stdout.splitlines()[1].startswith("/opt/tiltd/lib/python3"), res.stdout
