@@ -57,8 +57,12 @@ def children(pid: int) -> list[int]:
 
 
 FLOODER = r"""
-import sys, time, zenoh
+import os, sys, threading, time, zenoh
 from tiltd.teleop.link import safe_config
+if int(os.environ.get("FLOODER_FIFO", "0")):
+    # the flooder under SCHED_FIFO 1 (below the daemon's loop): the offered load arrives
+    # on time even on a machine that other processes keep busy
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
 endpoint, robot, n_small, n_big, big_mb, seconds = sys.argv[1:7]
 n_small, n_big, big_mb, seconds = int(n_small), int(n_big), int(big_mb), float(seconds)
 s = zenoh.open(safe_config("peer", [], [endpoint]))
@@ -66,27 +70,27 @@ time.sleep(0.5)                      # the session connects to the daemon's
 key = f"tiltd/{robot}/cmd"
 big = zenoh.ZBytes(b"{" + b"x" * (big_mb * 1000 * 1000 - 1))   # built once
 replies = [0]
+done = {}
 def on_reply(_r):
     replies[0] += 1
-t0 = time.monotonic()
-total = n_small + n_big
-every = max(1, n_small // max(n_big, 1))
-sent_big = sent_small = 0
-for i in range(total):
-    if sent_big < n_big and i % (every + 1) == every:
-        payload = big; sent_big += 1
-    elif sent_small < n_small:
-        payload = b'{"v": 1, "op": ' + str(i).encode(); sent_small += 1
-    else:
-        payload = big; sent_big += 1
-    s.get(key, on_reply, payload=payload, timeout=1.0)
-    target = t0 + seconds * (i + 1) / total
-    delay = target - time.monotonic()
-    if delay > 0:
-        time.sleep(delay)
-elapsed = time.monotonic() - t0
+def send(name, n, make):
+    t0 = time.monotonic()
+    for i in range(n):
+        s.get(key, on_reply, payload=make(i), timeout=1.0)
+        delay = t0 + seconds * (i + 1) / n - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+    done[name] = time.monotonic() - t0
+# two senders side by side, each paced over the same seconds
+threads = [threading.Thread(target=send, args=("small", n_small,
+                                               lambda i: b'{"v": 1, "op": ' + str(i).encode())),
+           threading.Thread(target=send, args=("big", n_big, lambda i: big))]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join()
 time.sleep(1.5)
-print(f"{sent_small} {sent_big} {elapsed:.2f} {replies[0]}")
+print(f"{n_small} {n_big} {max(done.values()):.2f} {replies[0]}")
 s.close()
 """
 
@@ -108,6 +112,7 @@ def valid_command(endpoint: str) -> dict[str, Any]:
         jog = client.jog("m1_pos", 1)
         out["jog_ok"], out["jog_reason"] = jog.ok, jog.reason
         out["jog_rtt_ms"] = round((time.perf_counter() - t0) * 1e3, 2)
+        client.release_control()       # leaving while holding control trips the deadman
     except TeleopError as exc:
         out["error"] = str(exc)
     finally:
@@ -145,10 +150,11 @@ def one_run(service: str, args: argparse.Namespace) -> dict[str, Any]:
             svc_pids = [p for p in children(daemon.pid)]
             rss0 = rss_kb(daemon.pid)
             svc0 = {p: rss_kb(p) for p in svc_pids}
+            env = {**os.environ, "FLOODER_FIFO": "1" if args.flooder_fifo else "0"}
             flood = subprocess.run(
                 [sys.executable, "-c", FLOODER, endpoint, ROBOT, str(args.small),
                  str(args.big), str(args.big_mb), str(args.flood_s)],
-                capture_output=True, text=True, timeout=args.flood_s + 120, check=False)
+                capture_output=True, text=True, timeout=args.flood_s + 120, check=False, env=env)
             rss1 = rss_kb(daemon.pid)
             svc1 = {p: rss_kb(p) for p in svc_pids}
             if flood.returncode != 0:
@@ -191,13 +197,15 @@ def one_run(service: str, args: argparse.Namespace) -> dict[str, Any]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--services", default="process,inline")
-    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--duration", type=float, default=75.0)
     ap.add_argument("--warmup", type=float, default=4.0)
     ap.add_argument("--flood-s", type=float, default=20.0)
     ap.add_argument("--small", type=int, default=20000)
     ap.add_argument("--big", type=int, default=100)
     ap.add_argument("--big-mb", type=int, default=10)
     ap.add_argument("--record", action="store_true", help="recording on (default off)")
+    ap.add_argument("--flooder-fifo", action="store_true",
+                    help="run the flooder under SCHED_FIFO 1 (a busy shared machine)")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args()

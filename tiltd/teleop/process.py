@@ -12,14 +12,18 @@ only through fixed-layout shared memory (:mod:`tiltd.runtime.shm`):
   consumed it (ack with phase and jog mode, or the controller's refusal), telemetry every
   ``1000 / telemetry_hz`` ticks, loop events, and the status text once a second (from a side
   task, never the tick).
-- ``words``: the service's heartbeat (a counter and its monotonic time, bumped by its event
-  loop every ``HEARTBEAT_S``), the core's tick counter and its flags (stopping, protective).
+- ``words``: the service's heartbeat (a counter and its monotonic time, bumped every
+  ``HEARTBEAT_S`` by a thread of the service's, so it stops when the process dies or its
+  interpreter freezes), the time its event loop last ran, the core's tick counter and its
+  flags (stopping, protective).
 
 On the tick, :meth:`CoreTeleop.on_tick` costs a few counter reads and, when there is
 something to do, a few ``struct`` packs: no JSON, no zenoh, no logging. It also watches the
-service's heartbeat: a service that is dead, frozen or too busy to beat for
-``teleop.deadman_s`` gets the teleop-loss policy, the same as an operator's deadman: the
-protective stop (hold), then after ``teleop.deadman_stop_s`` the controlled stop.
+service's heartbeat: a service that is dead or frozen for ``teleop.deadman_s`` gets the
+teleop-loss policy, the same as an operator's deadman: the protective stop (hold), then after
+``teleop.deadman_stop_s`` the controlled stop. A service whose event loop is only slow (a
+reply blocked behind a flooding client) keeps beating: it answers late, and the operator
+deadman it runs judges the holder's heartbeats when it catches up.
 
 Not carried over from the in-process adapter (:class:`tiltd.teleop.service.DaemonTeleop`):
 teleop commands are not written into the run's log (``/teleop``); ``config`` and ``plan``
@@ -33,6 +37,7 @@ import contextlib
 import logging
 import math
 import struct
+import threading
 import time
 from typing import Any
 
@@ -63,7 +68,8 @@ MAX_MOTORS = 4
 IN_SLOTS, OUT_SLOTS = 64, 256
 
 # words
-W_SVC_BEATS, W_SVC_MONO, W_CORE_TICK, W_CORE_FLAGS, W_OVERSIZE, W_MALFORMED_DROPPED = range(6)
+(W_SVC_BEATS, W_SVC_MONO, W_CORE_TICK, W_CORE_FLAGS, W_OVERSIZE, W_MALFORMED_DROPPED,
+ W_SVC_LOOP_MONO) = range(7)
 N_WORDS = 8
 F_STOPPING, F_PROTECTIVE = 1, 2
 
@@ -499,15 +505,15 @@ async def _serve(conn: Any, svc: TeleopService) -> None:
     svc.server = server
     child_ready(conn, {"robot": svc.robot})
     words = svc.words
-    next_beat = 0.0
+    stop = threading.Event()
+    beat = threading.Thread(target=_beat, args=(words, stop), name="teleop-heartbeat",
+                            daemon=True)
+    beat.start()
     next_hangup = 0.0
     try:
         while True:
             now = time.monotonic()
-            if now >= next_beat:
-                words[W_SVC_MONO] = time.monotonic_ns()
-                words[W_SVC_BEATS] = words[W_SVC_BEATS] + 1
-                next_beat = now + HEARTBEAT_S
+            words[W_SVC_LOOP_MONO] = time.monotonic_ns()
             svc.drain()
             if now >= next_hangup:
                 if hang_up_seen(conn):
@@ -515,8 +521,17 @@ async def _serve(conn: Any, svc: TeleopService) -> None:
                 next_hangup = now + 0.05
             await asyncio.sleep(POLL_S)
     finally:
+        stop.set()
         server.close()
         session.close()
+
+
+def _beat(words: Counters, stop: threading.Event) -> None:
+    """The service's heartbeat: the process lives and its interpreter runs."""
+    while not stop.is_set():
+        words[W_SVC_MONO] = time.monotonic_ns()
+        words[W_SVC_BEATS] = words[W_SVC_BEATS] + 1
+        stop.wait(HEARTBEAT_S)
 
 
 def _json_or_empty(text: str) -> dict[str, Any]:
