@@ -31,6 +31,20 @@ def test_scenario_file_carries_the_draw(tmp_path: Path, seed: int) -> None:
     assert resolve_object(got) == resolve_object(want)
 
 
+def test_a_trial_of_a_users_object_carries_its_catalogue(tmp_path: Path) -> None:
+    user = Path(__file__).parents[1] / "pick" / "data" / "user-objects.toml"
+    base = Scenario("cube-90", "cube-120", math.radians(90.0), catalogues=(str(user),))
+    want, draw = randomize(base, resolve_object(base), 3, CAMPAIGN_SPREAD)
+    path = tmp_path / "trial.toml"
+    path.write_text(scenario_toml("t", "cube-120", 90.0, draw, base.catalogues))
+    got = load_scenario(path)
+    assert got.catalogues == (str(user.resolve()),)
+    assert resolve_object(got) == resolve_object(want)
+    # the trial's scenario names the object: [pick] does not override it
+    cfg = load_config(environ={}, overrides=["pick.object=yoga-block"])
+    assert trial_config(cfg, path, 3, record=False).pick.object == ""
+
+
 def test_trial_config_is_lockstep_without_zenoh(tmp_path: Path) -> None:
     cfg = load_config(environ={})
     t = trial_config(cfg, tmp_path / "x.toml", 42, record=False)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import tomllib
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
@@ -45,7 +45,7 @@ class ObjectProfile:
     description: str = ""
     estimate: bool = True
     source: str = ""
-    source_file: str = ""        # the catalogue file the entry was read from
+    source_file: str = field(default="", compare=False)   # the catalogue file it came from
 
     @property
     def overhang_m(self) -> float:
