@@ -72,6 +72,7 @@ nav:
       - Real-time core: results/realtime.md
       - Force-closure maps: results/planning.md
       - Pick campaigns: results/pick.md
+      - "Motion-force against motion": results/report-modes.md
       - The paced demo: results/demo.md
       - Teleop latency: results/teleop.md
       - Recording: results/recording.md

@@ -122,3 +122,34 @@ def test_results_pages_say_when_and_where() -> None:
         assert re.search(r"\b\d{1,2} (" + MONTHS + r")[a-z]* \d{4}\b", text), \
             f"{page.name}: no date of measurement"
         assert re.search(r"machine", text, re.IGNORECASE), f"{page.name}: no machine"
+
+
+def _documented_graph() -> dict[str, set[str]]:
+    """The import graph written in docs/ARCHITECTURE.md ("tiltd.x -> a, b" lines)."""
+    text = (DOCS / "ARCHITECTURE.md").read_text(encoding="utf-8")
+    block = text.split("## Which way imports go", 1)[1].split("```text\n", 1)[1].split("```", 1)[0]
+    graph: dict[str, set[str]] = {}
+    node = ""
+    for line in block.splitlines():
+        if "->" in line:
+            node, rhs = (part.strip() for part in line.split("->", 1))
+            graph[node] = set()
+        else:
+            rhs = line.strip()
+        for name in re.sub(r"\([^)]*\)", "", rhs).split(","):
+            name = name.strip()
+            if name:
+                graph[node].add(name if name.startswith("tiltd") else f"tiltd.{name}")
+    return graph
+
+
+def test_architecture_import_graph_matches_the_code() -> None:
+    sys.path.insert(0, str(ROOT))
+    from tests.house.test_layout import _package_graph
+
+    code = {k: set(v) for k, v in _package_graph().items() if k != "tiltd.__main__"}
+    documented = _documented_graph()
+    nodes = set(code) | set(documented)
+    wrong = {n: {"code": sorted(code.get(n, ())), "docs": sorted(documented.get(n, ()))}
+             for n in sorted(nodes) if code.get(n, set()) != documented.get(n, set())}
+    assert not wrong, f"docs/ARCHITECTURE.md's import graph differs from the code: {wrong}"
