@@ -8,8 +8,8 @@ has, so the unit's dependencies resolve), ``systemd-sysusers --root`` on the ins
 sysusers file, the network file's keys against this systemd-networkd. One test builds the
 venv for real (pip from this checkout, no extras) and checks it has no MuJoCo and no
 matplotlib and that its ``tiltd run --help`` works, also from /opt/tiltd itself. The robot's
-own path (no ``--destdir``, as root) runs in a private mount namespace whose /etc, /usr, /opt
-and /var are overlays, so this machine stays as it was.
+own path (no ``--destdir``, as root) runs in a private mount namespace whose /etc, /usr and
+/opt are overlays, so this machine stays as it was.
 """
 
 from __future__ import annotations
@@ -105,6 +105,8 @@ def private_root_refused(upper: Path) -> str:
     """Why this machine allows no private mount namespace with overlays ("" if it does)."""
     if os.geteuid() != 0 or shutil.which("unshare") is None:
         return "the install onto / needs root and unshare (util-linux)"
+    if upper.resolve().parts[1] in ("etc", "usr", "opt"):
+        return f"the overlays' upper directory {upper} lies inside what they cover"
     probe = subprocess.run(["unshare", "--mount", "--propagation", "private", "bash", "-euc",
                             _overlays(upper, ("opt",))], capture_output=True, text=True,
                            check=False, timeout=60)
@@ -115,12 +117,12 @@ def private_root_refused(upper: Path) -> str:
 
 
 def in_private_root(upper: Path, script: str, timeout: float = 120,
-                    dirs: tuple[str, ...] = ("etc", "usr", "opt", "var")
+                    dirs: tuple[str, ...] = ("etc", "usr", "opt")
                     ) -> subprocess.CompletedProcess[str]:
-    """Run ``script`` (bash) in a private mount namespace where ``/etc``, ``/usr``, ``/opt``
-    and ``/var`` are overlays whose writes land in ``upper``, and ``/run/systemd`` is empty
-    (no systemctl reaches this machine's service manager): the install onto / as root,
-    without touching this machine."""
+    """Run ``script`` (bash) in a private mount namespace where ``/etc``, ``/usr`` and
+    ``/opt`` are overlays whose writes land in ``upper`` (which must lie outside them), and
+    ``/run/systemd`` is empty (no systemctl reaches this machine's service manager): the
+    install onto / as root, without touching this machine."""
     env = {k: v for k, v in os.environ.items() if k != "DESTDIR"}
     return subprocess.run(["unshare", "--mount", "--propagation", "private", "bash", "-euc",
                            _overlays(upper, dirs) + script], capture_output=True, text=True,
