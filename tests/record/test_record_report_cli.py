@@ -182,7 +182,9 @@ def test_a_log_without_phases_falls_back_to_the_whole_log_and_says_so(tmp_path: 
     rec.close()
     run = report.summarise_run(path)
     assert not run.phases_known and run.max_tau_nm == {1: 4.0} and run.max_tau_tilt_nm == {}
-    assert "no phases in these logs" in report.format_table(report.results_table([run]), [run])
+    text = report.format_table(report.results_table([run]), [run])
+    assert "no phases in these logs" in text and "no outcome in these logs" in text
+    assert " 0/0 " in text
 
 
 def test_plots_of_an_autonomous_run_have_no_command_panel(tmp_path: Path) -> None:

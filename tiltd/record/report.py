@@ -316,7 +316,8 @@ def format_table(rows: Sequence[GroupRow], runs: Sequence[RunSummary] = ()) -> s
 
     Torques are the runs' maxima averaged (± standard deviation) over the tilt and over the
     whole pick; the last columns are the operator commands of a teleoperated run or, for an
-    autonomous one, its control updates. Runs whose log has no phases are listed below.
+    autonomous one, its control updates. Runs whose log has no phases, and runs whose log has
+    no outcome (a daemon stopped by hand), are listed below.
     """
     header = (f"{'object':<18} {'tilt control':<13} {'succ/trials':>11}  "
               f"{'tilt: m1 (Nm)':>13} {'m2 (Nm)':>13}  {'pick: m1 (Nm)':>13} {'m2 (Nm)':>13}  "
@@ -340,6 +341,10 @@ def format_table(rows: Sequence[GroupRow], runs: Sequence[RunSummary] = ()) -> s
     unphased = [r.path for r in runs if not r.phases_known]
     if unphased:
         lines.append("no phases in these logs, maxima over the whole log: " + ", ".join(unphased))
+    unknown = [r.path for r in runs if r.success is None]
+    if unknown:
+        lines.append("no outcome in these logs (not counted in succ/trials): "
+                     + ", ".join(unknown))
     return "\n".join(lines)
 
 
