@@ -1,8 +1,17 @@
 """The async motor bus: one batched exchange per control tick over a python-can bus.
 
 ``exchange`` sends every motor's command, then awaits each reply up to a deadline inside the
-tick, and folds the replies into per-motor state (:mod:`tiltd.motor.state`). A motor that misses
-``max_missed`` replies in a row, or reports an error code, raises :class:`MotorFault`.
+tick, and folds the replies into per-motor state (:mod:`tiltd.motor.state`). A motor that
+reports an error code, or misses too many replies in a row, raises :class:`MotorFault`.
+
+The missed-reply rule (a reply that is implausible counts as missed): a motor faults after
+``max_missed`` replies in a row missing while its link has been clean. Each motor keeps the
+last 500 exchanges as a window; on a link that loses replies at rate ``r`` there (the current
+run of misses left out), a run that long is no longer evidence of a dead motor, so the limit
+becomes the shortest run as unlikely as 1e-7 at that rate, ``ceil(log(1e-7) / log(r))``, never
+below ``max_missed`` and never above ``2 * max_missed``. With ``max_missed = 5``: a dead motor
+on a link losing up to 4 % faults within 5 periods; at 10 % loss within 7; from 20 % within 10.
+While replies are missing the torque bound shrinks the commands (``tiltd.motor.state``).
 ``start`` enters motor mode (with the profile's delays, optional zeroing); ``stop`` exits motor
 mode on every motor and is safe to call after any error; ``exit_unconfirmed`` then names the
 motors not known to have left motor mode (no answer to the exit frame).
@@ -42,7 +51,7 @@ import can
 
 from tiltd.errors import BusError, CodecError, ConfigError, MotorFault
 from tiltd.motor.codec import Frame, MotorCommand
-from tiltd.motor.state import MotorSpec, MotorState, MotorTracker
+from tiltd.motor.state import WINDOW, MotorSpec, MotorState, MotorTracker
 
 log = logging.getLogger(__name__)
 
@@ -109,7 +118,7 @@ class MotorBus:
         for spec in motors:
             if spec.motor_id in self.trackers:
                 raise ConfigError("motor bus", f"motors.{spec.motor_id}", "motor id given twice")
-            self.trackers[spec.motor_id] = MotorTracker(spec)
+            self.trackers[spec.motor_id] = MotorTracker(spec, jitter_s=reply_timeout_ns * 1e-9)
         replies = {s.profile.ids.reply_id(s.motor_id) for s in motors}
         for spec in motors:
             if spec.profile.ids.command_id(spec.motor_id) in replies:
@@ -297,8 +306,12 @@ class MotorBus:
             deadline_ns = self.clock.now_ns() + self.reply_timeout_ns
         pending = self._send_commands(commands)
         await self._collect(pending, deadline_ns)
-        for m in pending:
-            self.trackers[m].on_miss()
+        for m in commands:
+            t = self.trackers[m]
+            missed = m in pending
+            t.record_exchange(missed)
+            if missed:
+                t.on_miss()
         self.exchanges += 1
         self._check_faults(commands)
         return self.states
@@ -323,10 +336,13 @@ class MotorBus:
         """Take the replies to the last exchange's commands, send these, return at once."""
         if self.receive == "loop":
             self._on_readable()            # what the socket holds now, not only what woke us
-        awaiting = self._awaiting
+        sent_to = set(awaiting := self._awaiting)
         self._drain(awaiting)
-        for m in awaiting:
-            self.trackers[m].on_miss()
+        for m in sent_to:
+            t = self.trackers[m]
+            t.record_exchange(m in awaiting)
+            if m in awaiting:
+                t.on_miss()
         self._check_faults(awaiting | commands.keys())
         self._awaiting = self._send_commands(commands)
         self.exchanges += 1
@@ -343,9 +359,10 @@ class MotorBus:
     def _check_faults(self, motor_ids: Iterable[int]) -> None:
         for m in motor_ids:
             t = self.trackers[m]
-            if t.missed >= self.max_missed:
+            if t.missed >= self.max_missed and t.missed >= t.miss_limit(self.max_missed):
                 raise MotorFault(f"motor {m} missed {t.missed} consecutive replies "
-                                 f"(max_missed {self.max_missed})", motor=m, reason="missed")
+                                 f"(max_missed {self.max_missed}, {t.window_missed} of the "
+                                 f"last {WINDOW} exchanges missed)", motor=m, reason="missed")
             if t.thermal is not None and t.thermal.tripped:
                 raise MotorFault(f"motor {m} over its I2t budget (host thermal model, "
                                  f"{t.thermal.integral:.0f} N m^2 s): controlled stop",

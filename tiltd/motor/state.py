@@ -6,7 +6,8 @@ No I/O here: :mod:`tiltd.motor.bus` does the sending and waiting and feeds repli
 
 Plausible replies only (:meth:`MotorTracker.check_reply`): a decoded reply is checked
 against the profile's ``[limits]`` and the last *trusted* reply, with ``dt`` the time since
-that reply plus one period of receive jitter (``jitter_s``):
+that reply (an upper bound of the time between the two samples, which can be up to
+``jitter_s``, the bus's reply timeout, shorter):
 
 - ``speed``: ``|v| <= max_speed_rad_s``; ``torque``: ``|tau| <=`` the firmware's torque limit;
 - ``position_step``: the unwrapped position change ``<= max_speed_rad_s * dt`` (+ two
@@ -16,7 +17,8 @@ that reply plus one period of receive jitter (``jitter_s``):
   deadline is taken later than it was made);
 - ``velocity_step``: the velocity change ``<= max_accel_rad_s2 * dt`` (+ two field steps);
 - ``velocity_vs_position``: the position change agrees with the mean of the two velocities
-  times ``dt`` within two position steps plus ``max_accel * dt**2 / 2``;
+  times the time between the samples, within two position steps, ``max_accel * dt**2 / 2``
+  and what the sample-time uncertainty explains;
 - ``torque_vs_command``: the reply's torque is the MIT law (clamped to the firmware limit) of
   one of the last two commands sent, or of none (limp), at the reply's own position and
   velocity, within ``torque_tolerance_nm`` (+ 10 %) plus what the motion since the last
@@ -33,8 +35,8 @@ rated torque), with ``|v| <= max_speed_rad_s`` and the gains within the profile'
 The state is extrapolated to the middle of the period the command acts in
 (``q + dq * (age + T/2)``); taken off the budget: kp times half a period's motion and
 ``a * reach**2 / 2``, kd times ``a * reach`` (``reach`` = age + one period, ``a`` the
-acceleration seen between the last two trusted replies, or ``max_accel_rad_s2`` while the
-motor's last reply is missing). The frame is then checked as the firmware
+acceleration seen between the last two trusted replies, times ``1 + missed`` while replies
+are missing, at most ``max_accel_rad_s2``). The frame is then checked as the firmware
 decodes it (truncation to the fields' steps) and tightened until the decoded command is within
 the bound too. Before the first reply only a feed-forward torque within the bound is sent.
 
@@ -56,6 +58,9 @@ from tiltd.motor.profiles import FirmwareProfile
 IMPLAUSIBLE_REASONS = ("speed", "torque", "position_step", "velocity_step",
                        "velocity_vs_position", "torque_vs_command")
 _ZERO = MotorCommand()
+WINDOW = 500                # exchanges in the miss-rate window
+_WINDOW_MASK = (1 << WINDOW) - 1
+FALSE_FAULT_P = 1e-7        # a run of misses this unlikely on the seen loss rate: a dead motor
 
 
 @dataclass(frozen=True, slots=True)
@@ -182,6 +187,8 @@ class MotorTracker:
         self.late = 0
         self.malformed = 0
         self.implausible = 0
+        self._window = 0        # the last WINDOW exchanges, one bit each: 1 = missed
+        self.window_missed = 0  # how many of them missed
         self.implausible_by = dict.fromkeys(IMPLAUSIBLE_REASONS, 0)
         self.bounded = 0        # commands the torque bound changed
         # plausibility windows (motor frame, SI)
@@ -292,7 +299,8 @@ class MotorTracker:
         half = 0.5 * self._period_s
         q_c = self._q_c = q + dq * (age + half)
         reach = age + 2.0 * half
-        a = self._a_max if self.missed else self._a_obs    # missing: it may have accelerated
+        # missing replies: it may have accelerated since, more the longer they are missing
+        a = min(self._a_max, self._a_obs * (1 + self.missed)) if self.missed else self._a_obs
         margin = (kp * (abs(dq) * half + 0.5 * a * reach * reach)
                   + min(self._kd_max, max(0.0, m_cmd.kd)) * a * reach)
         self._margin = margin
@@ -323,7 +331,10 @@ class MotorTracker:
             return "torque"
         if self._last_raw is None:
             return None
-        dt = max(0.0, (t_ns - self._t_trusted_ns) * 1e-9) + self.jitter_s
+        # elapsed: an upper bound of the time between the two samples (the trusted one was
+        # taken after its command was sent, this one before it came); the samples are at
+        # most jitter_s closer together than that
+        dt = max(0.0, (t_ns - self._t_trusted_ns) * 1e-9)
         delta = reply.p_rad - self._last_raw
         if self._span:
             delta -= self._span * round(delta / self._span)
@@ -333,8 +344,10 @@ class MotorTracker:
         a_dt = self._a_max * dt
         if abs(dv) > a_dt + self._v_tol:
             return "velocity_step"
-        if abs(delta - 0.5 * (v + self._dq_motor) * dt) > self._q_tol + 0.5 * a_dt * dt \
-                + self._v_tol * dt + self.jitter_s * (abs(v) + abs(self._dq_motor)):
+        u = 0.5 * min(dt, self.jitter_s)
+        mean_v = 0.5 * (v + self._dq_motor)
+        if abs(delta - mean_v * (dt - u)) > self._q_tol + 0.5 * a_dt * dt + self._v_tol * dt \
+                + (abs(mean_v) + a_dt) * u:
             return "velocity_vs_position"
         if self._commanded and not self._torque_explained(reply, dt):
             return "torque_vs_command"
@@ -392,6 +405,22 @@ class MotorTracker:
     def on_implausible(self, reason: str) -> None:
         self.implausible += 1
         self.implausible_by[reason] += 1
+
+    def record_exchange(self, missed: bool) -> None:
+        """One exchange into the sliding window of the last ``WINDOW`` (O(1), no allocation)."""
+        old = (self._window >> (WINDOW - 1)) & 1
+        self._window = ((self._window << 1) | int(missed)) & _WINDOW_MASK
+        self.window_missed += int(missed) - old
+
+    def miss_limit(self, max_missed: int) -> int:
+        """Missed replies in a row that fault this motor (see :mod:`tiltd.motor.bus`):
+        ``max_missed`` while the window's miss rate ``r`` (the current run left out) is low; on a lossy link the
+        smallest ``n`` with ``r**n <= FALSE_FAULT_P``, at most ``2 * max_missed``."""
+        r = max(0, self.window_missed - min(self.missed, WINDOW)) / WINDOW  # not this run
+        if r <= 0.0:
+            return max_missed
+        n = math.ceil(math.log(FALSE_FAULT_P) / math.log(r)) if r < 1.0 else max_missed
+        return min(2 * max_missed, max(max_missed, n))
 
     def on_miss(self) -> None:
         self.missed += 1
