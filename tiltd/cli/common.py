@@ -24,6 +24,7 @@ import contextlib
 import functools
 import json
 import math
+import re
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -181,6 +182,17 @@ def nonnegative_int(text: str) -> int:
     return int(value)
 
 
+_ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/\S+$")
+
+
+def endpoint(text: str) -> str:
+    """Argparse type: a zenoh endpoint, ``<protocol>/<address>`` (``tcp/127.0.0.1:7447``)."""
+    if not _ENDPOINT.match(text):
+        raise argparse.ArgumentTypeError(
+            f"expected an endpoint like tcp/127.0.0.1:7447, got {text!r}")
+    return text
+
+
 def input_file(text: str) -> str:
     """Argparse type: a file that exists (``-`` is let through for stdin); else FileProblem."""
     if text != STDOUT and not Path(text).is_file():
@@ -222,6 +234,7 @@ __all__ = [
     "add_json_option",
     "dumps",
     "emit_json",
+    "endpoint",
     "input_file",
     "json_handler",
     "json_to_stdout",

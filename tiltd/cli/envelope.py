@@ -85,9 +85,8 @@ def register(subparsers: Any) -> None:
 def _robot_envelope(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from tqdm import tqdm
-
     from tiltd_sim.envelope import MODES, default_family, plot_envelope, run_envelope
+    from tqdm import tqdm
 
     fam = default_family()
     for flag, key in (("bottom", "bottom_m"), ("height", "height_m"), ("mass", "mass_kg"),

@@ -137,8 +137,8 @@ def _printable(d: dict[str, Any]) -> Any:
 def _sim_pick(args: argparse.Namespace) -> int:
     from tiltd_sim.campaign import run_pick
 
-    from tiltd.control.phases import PickParams
     from tiltd.control.design import require_pickable
+    from tiltd.control.phases import PickParams
     from tiltd.model.robot import load_robot
     from tiltd.model.scenario import load_scenario, resolve_object
     sc = load_scenario(args.scenario)
@@ -205,8 +205,8 @@ def _sim_campaign(args: argparse.Namespace) -> int:
     from tiltd_sim.campaign import run_campaign
     from tqdm import tqdm
 
-    from tiltd.control.phases import PickParams
     from tiltd.control.design import require_pickable
+    from tiltd.control.phases import PickParams
     from tiltd.model.robot import load_robot
     from tiltd.model.scenario import Scenario, resolve_object
     sc = Scenario(f"{args.object}-{args.support_angle:g}", args.object,

@@ -15,6 +15,7 @@ from tiltd import names
 from tiltd.cli.common import (
     add_json_option,
     emit_json,
+    endpoint,
     input_file,
     nonnegative_float,
     output_dir,
@@ -149,9 +150,9 @@ def register(subparsers: Any) -> None:
                     help="stop after this many divergences (default 1)")
     rp.add_argument("--speed", type=nonnegative_float, default=1.0,
                     help="publish speed factor; 0 = as fast as possible")
-    rp.add_argument("--connect", action="append", default=[],
+    rp.add_argument("--connect", action="append", default=[], type=endpoint,
                     help="zenoh endpoint to connect to (tcp/127.0.0.1:PORT); repeatable")
-    rp.add_argument("--listen", action="append", default=[],
+    rp.add_argument("--listen", action="append", default=[], type=endpoint,
                     help="zenoh endpoint to listen on; repeatable (default, when no --connect: "
                          f"{names.DEFAULT_ENDPOINT}, where the daemon would listen)")
     rp.add_argument("--robot", default=None, help="robot name (default: from the log)")

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from tiltd import names
-from tiltd.cli.common import input_file, positive_float
+from tiltd.cli.common import endpoint, input_file, positive_float
 from tiltd.errors import TeleopError
 from tiltd.teleop.client import TeleopClient
 from tiltd.teleop.keys import KEY_HELP, line_for_key, next_mode
@@ -29,7 +29,7 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser("teleop", help="operator client: keys, live status, or a script",
                               description=__doc__.splitlines()[0])
     p.add_argument("--robot", default=names.DEFAULT_ROBOT, help="robot name (key space)")
-    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", type=endpoint,
                    help=f"zenoh endpoint of the daemon or router (default {names.DEFAULT_ENDPOINT})")
     p.add_argument("--mode", choices=("peer", "client"), default="peer",
                    help="zenoh mode (client when going through a router)")
@@ -50,7 +50,7 @@ def register(subparsers: Any) -> None:
     r = subparsers.add_parser("router", help="run a zenoh router (for a cell of several robots)",
                               description="A zenoh router in this process (no zenohd needed): "
                               "daemons and operators connect to it in client mode.")
-    r.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+    r.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", type=endpoint,
                    help=f"endpoint to listen on (default {names.DEFAULT_ENDPOINT})")
     r.add_argument("--zenoh-config", metavar="FILE", type=input_file,
                    help="JSON5 router config (TLS, ACL): docs/deploy/router-cell.json5")
