@@ -103,6 +103,8 @@ NON_POSITIVE = [
     ("replay", "pyproject.toml", "--check", "--max-divergences", "0"),
     ("replay", "pyproject.toml", "--publish", "--speed", "-1"), ("run", "--wake", "nap"),
     ("run", "--spin-us", "-5"), ("frame", "encode", "--profile", "ht8108-j6-mit"),
+    ("replay", "pyproject.toml", "--publish", "--listen", "bogus"),
+    ("teleop", "--connect", "bogus"), ("router", "--listen", "bogus"),
 ]
 
 
@@ -165,6 +167,7 @@ BAD_FILES = [
     ("sim", "campaign", "--json", "{nodir}"),
     ("sim", "campaign", "--object", "no-such-object", "--trials", "1"),
     ("sim", "campaign-daemon", "--config", "{toml}", "--trials", "1"),
+    ("run", "--set", "can.bitrate=abc"), ("config", "show", "--set", "nosection"),
 ]
 
 
