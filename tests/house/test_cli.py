@@ -168,6 +168,8 @@ BAD_FILES = [
     ("sim", "campaign", "--object", "no-such-object", "--trials", "1"),
     ("sim", "campaign-daemon", "--config", "{toml}", "--trials", "1"),
     ("run", "--set", "can.bitrate=abc"), ("config", "show", "--set", "nosection"),
+    ("robot", "envelope", "--robot", "no-such-robot"),
+    ("robot", "envelope", "--plot", "{nodir}"),
 ]
 
 

@@ -88,6 +88,9 @@ def _robot_envelope(args: argparse.Namespace) -> int:
     from tiltd_sim.envelope import MODES, default_family, plot_envelope, run_envelope
     from tqdm import tqdm
 
+    from tiltd.model.robot import load_robot
+
+    load_robot(args.robot)       # a bad robot file: its error here, not from inside the pool
     fam = default_family()
     for flag, key in (("bottom", "bottom_m"), ("height", "height_m"), ("mass", "mass_kg"),
                       ("mu_support", "mu_support"), ("mu_palm", "mu_palm"),
