@@ -91,22 +91,13 @@ class _InlineVirtualBus(_SimVirtualBus):
 
 
 def _fault_hook(cfg: DaemonConfig, emu: Any, start_ns: int) -> Callable[[int], None] | None:
-    """``sim.fault_motor`` dies (stops answering) ``sim.fault_after_s`` into the run."""
-    if cfg.sim.fault_motor == 0:
-        return None
-    from tiltd_sim.faults import FaultConfig
+    """The config's faults (``[sim.faults]``, ``sim.fault_motor``) as a hook on the sim time
+    (:class:`tiltd_sim.faults.FaultSchedule`, kept as ``emu.schedule``); None without any."""
+    from tiltd_sim.faults import FaultSchedule
 
-    at_ns = start_ns + round(cfg.sim.fault_after_s * 1e9)
-    fired = False
-
-    def hook(t_ns: int) -> None:
-        nonlocal fired
-        if not fired and t_ns >= at_ns:
-            fired = True
-            log.warning("sim: motor %d dies now (sim.fault_motor)", cfg.sim.fault_motor)
-            emu.set_faults(FaultConfig(dead_motors=frozenset({cfg.sim.fault_motor})))
-
-    return hook
+    schedule = FaultSchedule(cfg, emu, start_ns)
+    emu.schedule = schedule
+    return None if schedule.empty else schedule
 
 
 def _build_process(cfg: DaemonConfig, specs: list[MotorSpec], clock: Clock) -> Deployment:

@@ -1,14 +1,19 @@
 """Seeded fault injection for the emulated firmware: dropped commands and replies, delayed and
 corrupted replies, dead motors, forced error codes. Same seed, same faults, frame for frame.
+:class:`FaultSchedule` applies the config's ``[sim.faults]`` table as the run goes.
 """
 
 from __future__ import annotations
 
+import logging
 import random
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 from tiltd.errors import ConfigError
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,3 +93,53 @@ class FaultInjector:
         i = self._rng.randrange(len(b))
         b[i] ^= 1 << self._rng.randrange(8)
         return bytes(b)
+
+
+class FaultSchedule:
+    """``[sim.faults]`` (``cfg.sim_faults``) and the older ``sim.fault_motor`` applied to the
+    emulated firmware as the run goes: called with the sim time (a VirtualClock advance hook,
+    or after each frame on the inline wall-clock firmware). ``fired`` records when each fault
+    started (name -> t_ns)."""
+
+    def __init__(self, cfg: Any, emu: Any, start_ns: int) -> None:
+        f = cfg.sim_faults
+        self._emu = emu
+        self._random = FaultConfig(
+            drop_command_p=f.drop_command_p, drop_reply_p=f.drop_reply_p,
+            delay_reply_p=f.delay_reply_p, delay_reply_s=f.delay_reply_s,
+            corrupt_reply_p=f.corrupt_reply_p, motors=frozenset(f.motors) or None)
+        steps: list[tuple[int, str, Any]] = []
+        if self._random != FaultConfig(motors=self._random.motors):
+            steps.append((start_ns + round(f.after_s * 1e9), "random", None))
+        if f.dead_motors:
+            steps.append((start_ns + round(f.dead_after_s * 1e9), "dead", frozenset(f.dead_motors)))
+        if cfg.sim.fault_motor:
+            steps.append((start_ns + round(cfg.sim.fault_after_s * 1e9), "dead",
+                          frozenset({cfg.sim.fault_motor})))
+        if f.error_motor:
+            steps.append((start_ns + round(f.error_after_s * 1e9), "error",
+                          (f.error_motor, f.error_code)))
+        self._steps = sorted(steps, key=lambda s: s[0])
+        self.fired: dict[str, int] = {}
+
+    @property
+    def empty(self) -> bool:
+        return not self._steps
+
+    def __call__(self, t_ns: int) -> None:
+        if not self._steps or t_ns < self._steps[0][0]:
+            return
+        cur = self._emu.faults.config
+        while self._steps and t_ns >= self._steps[0][0]:
+            at, kind, arg = self._steps.pop(0)
+            self.fired.setdefault(kind, at)
+            if kind == "random":
+                cur = replace(self._random, dead_motors=cur.dead_motors,
+                              error_codes=cur.error_codes)
+            elif kind == "dead":
+                cur = replace(cur, dead_motors=cur.dead_motors | arg)
+                log.warning("sim: motors %s die now (%.4f s)", sorted(arg), t_ns * 1e-9)
+            else:
+                cur = replace(cur, error_codes={**cur.error_codes, arg[0]: arg[1]})
+                log.warning("sim: motor %d reports error code %d now", *arg)
+        self._emu.set_faults(cur)

@@ -87,6 +87,7 @@ class EmulatedMotors:
         self._dt_ns = round(dt_s * 1e9)
         self.t_ns = start_ns
         self.faults = FaultInjector(faults, seed)
+        self.schedule: object | None = None   # tiltd_sim.faults.FaultSchedule, when configured
         self.motors: dict[int, MotorFirmwareState] = {}
         self._by_id: dict[int, int] = {}
         for m, prof in profiles.items():

@@ -143,6 +143,26 @@ class SimSection:
 
 
 @dataclass(frozen=True, slots=True)
+class SimFaultsSection:
+    """``[sim.faults]``: what goes wrong in the simulator (``tiltd_sim.faults``), from when.
+    Probabilities are per frame; the random ones start ``after_s`` into the run and touch
+    ``motors`` (empty: all)."""
+
+    drop_command_p: float = 0.0
+    drop_reply_p: float = 0.0
+    delay_reply_p: float = 0.0
+    delay_reply_s: float = 0.0
+    corrupt_reply_p: float = 0.0
+    motors: tuple[int, ...] = ()
+    after_s: float = 0.0
+    dead_motors: tuple[int, ...] = ()   # stop answering (and driving) ...
+    dead_after_s: float = 0.0           # ... this long into the run
+    error_motor: int = 0                # >0: this motor's firmware reports error_code ...
+    error_code: int = 0                 # (and switches its output off) ...
+    error_after_s: float = 0.0          # ... from this long into the run
+
+
+@dataclass(frozen=True, slots=True)
 class PickSection:
     """What the pick picks (robot and simulator alike; ``tiltd.model.scenario.pick_scenario``)."""
 
@@ -167,6 +187,7 @@ class DaemonConfig:
     record: RecordSection = field(default_factory=RecordSection)
     sim: SimSection = field(default_factory=SimSection)
     pick: PickSection = field(default_factory=PickSection)
+    sim_faults: SimFaultsSection = field(default_factory=SimFaultsSection)  # TOML [sim.faults]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON/TOML-safe nested dict (tuples become lists)."""
@@ -316,6 +337,10 @@ class _Layered:
             if not isinstance(body, dict):
                 raise ConfigError(source, section, "expected a table")
             for key, value in body.items():
+                if section == "sim" and key == "faults" and isinstance(value, dict):
+                    for fkey, fvalue in value.items():      # [sim.faults]
+                        self.set_value("sim_faults", fkey, fvalue, source)
+                    continue
                 self.set_value(section, key, value, source)
 
     def apply_dotted(self, dotted: str, value: Any, source: str, raw: str | None = None) -> None:
@@ -324,6 +349,8 @@ class _Layered:
             if len(parts) != 3 or not parts[1].lstrip("-").isdigit():
                 raise ConfigError(source, dotted, "expected motors.<id>.<key>")
             self.set_motor_value(int(parts[1]), parts[2], value, source, raw)
+        elif len(parts) == 3 and parts[:2] == ["sim", "faults"]:
+            self.set_value("sim_faults", parts[2], value, source, raw)
         elif len(parts) == 2:
             self.set_value(parts[0], parts[1], value, source, raw)
         else:
@@ -496,6 +523,7 @@ def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
     if cfg.sim.fault_after_s < 0:
         fail("sim.fault_after_s", "expected >= 0")
     positive(cfg.sim, "max_consecutive_overruns", "sim")
+    _check_sim_faults(cfg, ids, fail)
     if cfg.sim.lockstep and not cfg.sim.enabled:
         fail("sim.lockstep", "lockstep needs sim.enabled = true (virtual time drives the sim)")
     a = cfg.pick.support_angle_deg
@@ -544,6 +572,25 @@ def _check_motors(cfg: DaemonConfig, fail: Callable[[str, str], None]) -> None:
                                     f"must be at most half the firmware watchdog of profile "
                                     f"{prof.name} ({wd.timeout_s * 1e3:g} ms), got "
                                     f"{c.rate_hz} Hz")
+
+
+def _check_sim_faults(cfg: DaemonConfig, ids: list[int], fail: Callable[[str, str], None]
+                      ) -> None:
+    f = cfg.sim_faults
+    for name in ("drop_command_p", "drop_reply_p", "delay_reply_p", "corrupt_reply_p"):
+        if not 0.0 <= getattr(f, name) <= 1.0:
+            fail(f"sim_faults.{name}", f"expected a probability in [0, 1], got "
+                                       f"{getattr(f, name)!r}")
+    for name in ("delay_reply_s", "after_s", "dead_after_s", "error_after_s"):
+        if getattr(f, name) < 0.0:
+            fail(f"sim_faults.{name}", "expected >= 0")
+    for name in ("motors", "dead_motors"):
+        if any(m not in ids for m in getattr(f, name)):
+            fail(f"sim_faults.{name}", f"expected configured motor ids {ids}")
+    if f.error_motor and f.error_motor not in ids:
+        fail("sim_faults.error_motor", f"expected 0 or a configured motor id {ids}")
+    if f.error_motor and not 1 <= f.error_code <= 255:
+        fail("sim_faults.error_code", "expected 1..255 with sim.faults.error_motor")
 
 
 def check_startup(cfg: DaemonConfig) -> list[str]:

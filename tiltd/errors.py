@@ -36,12 +36,15 @@ class MotorFault(TiltdError):
     """A motor stopped answering, reported an error code, or left its limits.
 
     ``motor`` (the motor id, 0 when not one motor's) and ``reason`` (a short word:
-    ``missed``, ``error_code``, ``thermal``, ``command``, ...) say which and why."""
+    ``missed``, ``error_code``, ``thermal``, ``command``, ...) say which and why, ``t_ns``
+    when."""
 
-    def __init__(self, message: str, *, motor: int = 0, reason: str = "") -> None:
+    def __init__(self, message: str, *, motor: int = 0, reason: str = "",
+                 t_ns: int | None = None) -> None:
         super().__init__(message)
         self.motor = motor
         self.reason = reason
+        self.t_ns = t_ns          # clock time the fault was found, when known
 
 
 class ControlError(TiltdError):

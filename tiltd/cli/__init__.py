@@ -44,7 +44,7 @@ def _no_traceback_for_tiltd_errors(record: logging.LogRecord) -> bool:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from tiltd.cli import daemon, demo, envelope, motor, pick, plan, record, teleop
+    from tiltd.cli import daemon, demo, envelope, faults, motor, pick, plan, record, teleop
 
     parser = argparse.ArgumentParser(prog="tiltd", description=DESCRIPTION, allow_abbrev=False)
     parser.add_argument("-v", "--verbose", action="count", default=0,
@@ -63,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     envelope.register(sub)        # robot envelope (after pick: it joins the robot group)
     teleop.register(sub)          # teleop
     record.register(sub)          # log, replay, report
+    faults.register(sim)          # sim faults
     return parser
 
 

@@ -362,16 +362,17 @@ class MotorBus:
             if t.missed >= self.max_missed and t.missed >= t.miss_limit(self.max_missed):
                 raise MotorFault(f"motor {m} missed {t.missed} consecutive replies "
                                  f"(max_missed {self.max_missed}, {t.window_missed} of the "
-                                 f"last {WINDOW} exchanges missed)", motor=m, reason="missed")
+                                 f"last {WINDOW} exchanges missed)", motor=m, reason="missed",
+                                 t_ns=self.clock.now_ns())
             if t.thermal is not None and t.thermal.tripped:
                 raise MotorFault(f"motor {m} over its I2t budget (host thermal model, "
                                  f"{t.thermal.integral:.0f} N m^2 s): controlled stop",
-                                 motor=m, reason="thermal")
+                                 motor=m, reason="thermal", t_ns=self.clock.now_ns())
             s = t.state
             if self.fault_on_error_code and s is not None and s.error_code:
                 meaning = t.spec.profile.error_codes.get(s.error_code, "unknown")
                 raise MotorFault(f"motor {m} reports error code {s.error_code} ({meaning})",
-                                 motor=m, reason="error_code")
+                                 motor=m, reason="error_code", t_ns=self.clock.now_ns())
 
     # ---- start-up and shutdown -----------------------------------------------------------
     async def _special_all(self, name: str, motors: Sequence[MotorTracker]) -> set[int]:

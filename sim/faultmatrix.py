@@ -1,0 +1,191 @@
+"""The fault matrix: the autonomous pick through the daemon (lockstep), one fault per cell,
+judged by the simulator's truth.
+
+Each cell is a set of config overrides (``[sim.faults]``, :class:`tiltd_sim.faults.FaultSchedule`)
+on the lockstep demo config. A run records, beside the demo summary: the largest torque the
+emulated motors applied (truth, every physics step, any motor), the ticks from the fault's start
+to the motors' stop (the ``motor_fault`` event or the end of the loop), which motors the
+emulated firmware left out of motor mode, and the loop's events by kind.
+
+``run_matrix`` runs the cells (``trials`` seeds each) and returns rows; ``format_table``
+prints them as a Markdown table. ``tiltd sim faults`` is the command line
+(:mod:`tiltd.cli.faults`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from tiltd.config import DaemonConfig, load_config
+
+log = logging.getLogger(__name__)
+
+# (name, overrides, what the fault is): phase times of the default yoga pick in lockstep
+# (slam 0-3.7 s, tilt 3.7-7.6 s, lift 11.9-15.3 s, after the 0.1 s of motor start-up)
+CELLS: tuple[tuple[str, tuple[str, ...], str], ...] = (
+    ("none", (), "no fault"),
+    ("dead motor 2 in slam", ("sim.faults.dead_motors=[2]", "sim.faults.dead_after_s=2.0"),
+     "motor 2 stops answering"),
+    ("dead motor 1 in tilt", ("sim.faults.dead_motors=[1]", "sim.faults.dead_after_s=5.5"),
+     "motor 1 stops answering"),
+    ("dead motor 2 in lift", ("sim.faults.dead_motors=[2]", "sim.faults.dead_after_s=13.0"),
+     "motor 2 stops answering"),
+    ("reply loss 1 %", ("sim.faults.drop_reply_p=0.01",), "random"),
+    ("reply loss 5 %", ("sim.faults.drop_reply_p=0.05",), "random"),
+    ("reply loss 10 %", ("sim.faults.drop_reply_p=0.10",), "random"),
+    ("reply loss 30 %", ("sim.faults.drop_reply_p=0.30",), "random"),
+    ("corruption 0.1 %", ("sim.faults.corrupt_reply_p=0.001",), "random"),
+    ("corruption 1 %", ("sim.faults.corrupt_reply_p=0.01",), "random"),
+    ("corruption 5 %", ("sim.faults.corrupt_reply_p=0.05",), "random"),
+    ("reply delay 10 % x 0.8 ms", ("sim.faults.delay_reply_p=0.1",
+                                    "sim.faults.delay_reply_s=0.0008"), "random"),
+    ("command drops 5 %", ("sim.faults.drop_command_p=0.05",), "random"),
+    ("over-temperature motor 2 in tilt", ("sim.faults.error_motor=2", "sim.faults.error_code=1",
+                                          "sim.faults.error_after_s=5.5"),
+     "error code, output off (the default profile cannot report it)"),
+)
+
+BASE = ("sim.lockstep=true", "zenoh.enabled=false", "record.enabled=false")
+
+
+@dataclass
+class CellResult:
+    name: str
+    seed: int
+    outcome: str                 # "picked", "fault: ...", "failed: ..."
+    success: bool
+    ticks_to_stop: int | None    # from the fault's start to the motors' stop
+    max_applied_nm: float        # truth: the emulated motors' torque, any motor, any step
+    bound_nm: float
+    out_of_motor_mode: str       # e.g. "2/2", "1/2 (motor 2 dead)"
+    events: dict[str, int]
+    bus: dict[str, int]
+    wall_s: float
+
+
+class _Truth:
+    """A daemon part: wraps the emulated firmware's physics step to keep the largest torque."""
+
+    def __init__(self) -> None:
+        self.max_nm = 0.0
+        self.emu: Any = None
+
+    def __call__(self, daemon: Any) -> None:
+        emu = daemon.deployment.sim if daemon.deployment is not None else None
+        if emu is None:
+            return
+        self.emu = emu
+        step = emu.step
+        motors = tuple(emu.motors.values())
+
+        def watched() -> None:
+            step()
+            for m in motors:
+                a = m.tau_nm if m.tau_nm >= 0 else -m.tau_nm
+                self.max_nm = max(self.max_nm, a)
+
+        emu.step = watched
+
+
+async def _run_cell(cfg: DaemonConfig, name: str, seed: int) -> CellResult:
+    from tiltd_sim.demo import DemoDaemon, DemoWatch, _summary
+    from tiltd_sim.deploy import build_motors
+
+    from tiltd.app import daemon_parts
+    from tiltd.runtime.daemon import Extras
+    from tiltd.runtime.sdnotify import Notifier
+
+    truth = _Truth()
+    watch = DemoWatch(1.0, 600.0, 30.0)
+    faults: list[Any] = []         # motor_fault goes to the event sinks, not the loop's list
+    daemon = DemoDaemon(cfg, notifier=Notifier({}),
+                        extras=Extras(sinks=[watch.on_tick], tasks=[watch.task],
+                                      event_sinks=[lambda e: faults.append(e)
+                                                   if e.kind == "motor_fault" else None]),
+                        install_signals=False, parts=(truth, *daemon_parts()),
+                        deploy=build_motors)
+    daemon.run_info = {"job": "faults", "scenario": cfg.sim.scenario}  # type: ignore[attr-defined]
+    t0 = time.perf_counter()
+    code = await daemon.run()
+    wall = time.perf_counter() - t0
+    summary = _summary(cfg, daemon, watch, code, wall)
+    events: dict[str, int] = {}
+    fault_t = None
+    stop_t = None
+    if daemon.loop is not None:
+        for e in daemon.loop.events:
+            events[e.kind] = events.get(e.kind, 0) + 1
+    for e in faults:
+        events[e.kind] = events.get(e.kind, 0) + 1
+        if e.kind == "motor_fault" and stop_t is None:
+            stop_t = e.t_ns
+    sched = getattr(truth.emu, "schedule", None)
+    if sched is not None:
+        fired = {k: v for k, v in sched.fired.items() if k in ("dead", "error")}
+        fault_t = min(fired.values()) if fired else None
+    if stop_t is None and daemon.loop is not None:
+        stops = [e.t_ns for e in daemon.loop.events if e.kind in ("stopping", "stopped")]
+        stop_t = stops[0] if stops else None
+    log.info("fault at %s ns, stop at %s ns", fault_t, stop_t)
+    period = round(1e9 / cfg.control.rate_hz)
+    ticks = None if fault_t is None or stop_t is None else max(0, (stop_t - fault_t) // period)
+    mode = daemon.deployment.sim_motor_mode() if daemon.deployment is not None else None
+    dead = set(cfg.sim_faults.dead_motors) if fault_t is not None else set()
+    out = sum(1 for m, on in (mode or {}).items() if not on)
+    note = f" (motor {', '.join(map(str, sorted(dead)))} dead)" if dead else ""
+    bound = min(daemon.deployment.bus.trackers[m.id].bound_nm for m in cfg.motors)
+    err = summary.get("error")
+    success = bool(summary.get("success"))
+    outcome = "picked" if success else (f"fault: {err}" if err else
+                                        f"not picked ({summary.get('finished')})")
+    bus = summary.get("bus") or {}
+    return CellResult(name, seed, outcome, success, ticks, truth.max_nm, bound,
+                      f"{out}/{len(mode or {})}{note}", events,
+                      {k: bus.get(k, 0) for k in ("replies", "missed", "implausible",
+                                                   "malformed", "late", "bounded")}, wall)
+
+
+def cell_config(overrides: Sequence[str], seed: int, base: Sequence[str] = BASE,
+                config_path: str | None = None) -> DaemonConfig:
+    cfg = load_config(config_path, environ={}, overrides=[*base, *overrides])
+    return dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, seed=seed))
+
+
+def run_matrix(cells: Sequence[tuple[str, tuple[str, ...], str]] = CELLS, *, trials: int = 1,
+               seed: int = 0, config_path: str | None = None) -> list[CellResult]:
+    """Run every cell ``trials`` times (seeds ``seed``, ``seed + 1``, ...)."""
+    import logging
+
+    rows = []
+    for name, overrides, _ in cells:
+        for k in range(trials):
+            cfg = cell_config(overrides, seed + k, config_path=config_path)
+            logging.getLogger(__name__).info("fault matrix: %s, seed %d", name, seed + k)
+            rows.append(asyncio.run(_run_cell(cfg, name, seed + k)))
+    return rows
+
+
+def format_table(rows: Sequence[CellResult]) -> str:
+    """The matrix as a Markdown table."""
+    head = ("| cell | seed | outcome | ticks fault to stop | largest applied torque (truth) "
+            "| bound | motors out of motor mode | events logged | bus: missed / implausible / "
+            "malformed / late |")
+    lines = [head, "|" + "---|" * 10]
+    for r in rows:
+        ev = ", ".join(f"{k} {v}" for k, v in sorted(r.events.items())
+                       if k not in ("stopped",)) or "-"
+        b = r.bus
+        outcome = r.outcome if len(r.outcome) < 90 else r.outcome[:87] + "..."
+        lines.append(f"| {r.name} | {r.seed} | {outcome} | "
+                     f"{'-' if r.ticks_to_stop is None else r.ticks_to_stop} | "
+                     f"{r.max_applied_nm:.2f} N m | {r.bound_nm:.2f} N m | "
+                     f"{r.out_of_motor_mode} | {ev} | {b.get('missed', 0)} / "
+                     f"{b.get('implausible', 0)} / {b.get('malformed', 0)} / "
+                     f"{b.get('late', 0)} |")
+    return "\n".join(lines)

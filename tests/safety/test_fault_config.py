@@ -1,0 +1,130 @@
+"""Fault injection from the config ([sim.faults]), the fault matrix harness, and the host's
+I2t model (thermal protection where the firmware reports no temperature)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from tiltd_sim.faultmatrix import CELLS, cell_config, format_table, run_matrix
+from tiltd_sim.faults import FaultConfig, FaultSchedule
+
+from tiltd.config import load_config
+from tiltd.errors import ConfigError, MotorFault
+from tiltd.motor.codec import MotorCommand, MotorReply
+from tiltd.motor.profiles import load_profile
+from tiltd.motor.state import MotorSpec, MotorTracker
+
+MS = 1_000_000
+
+
+def test_sim_faults_table_from_toml_and_flags(tmp_path: Path) -> None:
+    f = tmp_path / "faults.toml"
+    f.write_text("[sim.faults]\ndrop_reply_p = 0.1\ndead_motors = [2]\ndead_after_s = 1.5\n")
+    cfg = load_config(f, environ={}, overrides=["sim.faults.corrupt_reply_p=0.01"])
+    assert cfg.sim_faults.drop_reply_p == 0.1 and cfg.sim_faults.dead_motors == (2,)
+    assert cfg.sim_faults.corrupt_reply_p == 0.01
+
+
+@pytest.mark.parametrize(("override", "key"), [
+    ("sim.faults.drop_reply_p=1.5", "sim_faults.drop_reply_p"),
+    ("sim.faults.dead_motors=[7]", "sim_faults.dead_motors"),
+    ("sim.faults.delay_reply_s=-1.0", "sim_faults.delay_reply_s"),
+    ("sim.faults.no_such_key=1", "no_such_key"),
+])
+def test_bad_fault_values_are_refused(override: str, key: str) -> None:
+    with pytest.raises(ConfigError, match=key):
+        load_config(environ={}, overrides=[override])
+
+
+class _Emu:
+    def __init__(self) -> None:
+        self.faults = type("F", (), {"config": FaultConfig()})()
+
+    def set_faults(self, c: FaultConfig) -> None:
+        self.faults.config = c
+
+
+def test_the_schedule_applies_each_fault_at_its_time() -> None:
+    cfg = load_config(environ={}, overrides=[
+        "sim.faults.drop_reply_p=0.2", "sim.faults.after_s=1.0", "sim.faults.dead_motors=[1]",
+        "sim.faults.dead_after_s=2.0", "sim.faults.error_motor=2", "sim.faults.error_code=1",
+        "sim.faults.error_after_s=3.0"])
+    emu = _Emu()
+    s = FaultSchedule(cfg, emu, 0)
+    s(500 * MS)
+    assert emu.faults.config == FaultConfig()
+    s(1000 * MS)
+    assert emu.faults.config.drop_reply_p == 0.2 and not emu.faults.config.dead_motors
+    s(2500 * MS)
+    assert emu.faults.config.dead_motors == {1} and emu.faults.config.drop_reply_p == 0.2
+    s(3000 * MS)
+    assert emu.faults.config.error_codes == {2: 1} and emu.faults.config.dead_motors == {1}
+    assert s.fired == {"random": 1000 * MS, "dead": 2000 * MS, "error": 3000 * MS}
+
+
+def test_the_matrix_cell_of_a_dead_motor_stops_within_max_missed_and_within_the_bound() -> None:
+    cells = [c for c in CELLS if c[0] == "dead motor 2 in slam"]
+    (row,) = run_matrix(cells)
+    assert row.outcome.startswith("fault: MotorFault: motor 2 missed 5")
+    assert row.ticks_to_stop is not None and row.ticks_to_stop <= 5
+    assert row.max_applied_nm <= row.bound_nm
+    assert row.events.get("motor_fault") == 1
+    assert row.out_of_motor_mode == "1/2 (motor 2 dead)"
+    assert "dead motor 2 in slam" in format_table([row])
+
+
+def test_cell_config_sets_the_seed() -> None:
+    assert cell_config(("sim.faults.drop_reply_p=0.05",), 7).sim.seed == 7
+
+
+# ---- the host's I2t model ------------------------------------------------------------------
+
+def test_i2t_derates_then_trips() -> None:
+    prof = load_profile("ht8108-j6-mit")
+    tr = MotorTracker(MotorSpec(1, prof, torque_bound_nm=18.0))
+    tr.forget_commands(0)
+    tr.on_reply(MotorReply(1, 0.0, 0.0, 0.0), MS)
+    assert tr.thermal is not None
+    t = MS
+    first_derated = None
+    ask = MotorCommand(0.0, 0.0, 0.0, 0.0, 18.0)        # peak torque, held
+    while not tr.thermal.tripped and t < 20_000 * MS:
+        t += MS
+        frame = tr.command_frame(ask, t)
+        fw = tr.codec.decode_command(frame).command
+        assert fw is not None
+        if first_derated is None and fw.t_ff_nm < 17.0:
+            first_derated = t
+    lim = prof.limits
+    full_s = lim.i2t_budget_nm2s / (18.0**2 - lim.i2t_continuous_nm**2)
+    assert first_derated is not None
+    assert first_derated * 1e-9 == pytest.approx(lim.i2t_derate_fraction * full_s, rel=0.05)
+    assert t * 1e-9 == pytest.approx(full_s, rel=0.02)
+    assert fw.t_ff_nm <= lim.i2t_continuous_nm + 0.1      # derated to the continuous torque
+
+
+def test_i2t_trip_is_a_thermal_motor_fault_on_the_bus() -> None:
+    from tests.motor.rig import rig, run
+
+    prof = load_profile("ht8108-j6-mit")
+    specs = [MotorSpec(1, prof, torque_bound_nm=18.0)]
+
+    async def go() -> None:
+        with rig(specs=specs) as r:
+            await r.bus.start()
+            r.bus.trackers[1].thermal.integral = prof.limits.i2t_budget_nm2s * 0.999
+            with pytest.raises(MotorFault) as err:
+                await r.tick({1: MotorCommand(t_ff_nm=18.0)}, 200)
+            assert err.value.reason == "thermal" and err.value.motor == 1
+            await r.bus.stop()
+    run(go())
+
+
+def test_the_rated_bound_never_heats() -> None:
+    tr = MotorTracker(MotorSpec(1, load_profile("ht8108-j6-mit")))
+    tr.forget_commands(0)
+    tr.on_reply(MotorReply(1, 0.0, 0.0, 0.0), MS)
+    for k in range(2, 3000):
+        tr.command_frame(MotorCommand(t_ff_nm=18.0), k * MS)
+    assert tr.thermal is not None and tr.thermal.integral == 0.0

@@ -1,0 +1,39 @@
+"""``tiltd sim faults``: the fault matrix through the daemon on the simulator (lockstep)."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+
+def register(sim: Any) -> None:
+    p = sim.add_parser("faults", help="run the fault matrix (one pick per fault, lockstep) and "
+                                      "print the table")
+    p.add_argument("--config", metavar="FILE", help="deployment TOML under every cell")
+    p.add_argument("--trials", type=int, default=1, help="seeds per cell (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--cell", action="append", default=[], metavar="NAME",
+                   help="run only cells whose name contains NAME (repeatable)")
+    p.add_argument("--list", action="store_true", help="list the cells and exit")
+    p.set_defaults(handler=cmd_faults)
+
+
+def cmd_faults(args: argparse.Namespace) -> int:
+    from tiltd_sim.faultmatrix import CELLS, format_table, run_matrix
+
+    cells = [c for c in CELLS if not args.cell or any(n in c[0] for n in args.cell)]
+    if args.list:
+        for name, overrides, what in CELLS:
+            print(f"{name}: {what}; {' '.join(overrides) or '(defaults)'}")
+        return 0
+    if not cells:
+        print("no cell matches", args.cell)
+        return 2
+    rows = run_matrix(cells, trials=max(1, args.trials), seed=args.seed,
+                      config_path=args.config)
+    print(format_table(rows))
+    over = [r for r in rows if r.max_applied_nm > r.bound_nm + 1e-9]
+    if over:
+        print(f"applied torque above the bound in {len(over)} run(s)")
+        return 1
+    return 0
