@@ -334,7 +334,8 @@ class Daemon:
     def _motor_fault(self, exc: MotorFault) -> None:
         """The ``motor_fault`` event (motor, reason, tick) to the log and every event sink."""
         tick = self.loop.stats.ticks if self.loop is not None else 0
-        self._on_event(LoopEvent(self.clock.now_ns(), "motor_fault",
+        t_ns = exc.t_ns if exc.t_ns is not None else self.clock.now_ns()
+        self._on_event(LoopEvent(t_ns, "motor_fault",
                                  f"motor={exc.motor} reason={exc.reason or 'fault'} tick={tick}: "
                                  f"{exc}"))
 
