@@ -105,6 +105,7 @@ NON_POSITIVE = [
     ("run", "--spin-us", "-5"), ("frame", "encode", "--profile", "ht8108-j6-mit"),
     ("replay", "pyproject.toml", "--publish", "--listen", "bogus"),
     ("teleop", "--connect", "bogus"), ("router", "--listen", "bogus"),
+    ("sim", "faults", "--trials", "0"), ("sim", "faults", "--cell", "no-such-cell"),
 ]
 
 

@@ -5,13 +5,16 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from tiltd.cli.common import input_file, nonnegative_int, positive_int, usage_error
+
 
 def register(sim: Any) -> None:
     p = sim.add_parser("faults", help="run the fault matrix (one pick per fault, lockstep) and "
                                       "print the table")
-    p.add_argument("--config", metavar="FILE", help="deployment TOML under every cell")
-    p.add_argument("--trials", type=int, default=1, help="seeds per cell (default 1)")
-    p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--config", metavar="FILE", type=input_file,
+                   help="deployment TOML under every cell")
+    p.add_argument("--trials", type=positive_int, default=1, help="seeds per cell (default 1)")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="first seed (default 0)")
     p.add_argument("--cell", action="append", default=[], metavar="NAME",
                    help="run only cells whose name contains NAME (repeatable)")
     p.add_argument("--list", action="store_true", help="list the cells and exit")
@@ -27,9 +30,8 @@ def cmd_faults(args: argparse.Namespace) -> int:
             print(f"{name}: {what}; {' '.join(overrides) or '(defaults)'}")
         return 0
     if not cells:
-        print("no cell matches", args.cell)
-        return 2
-    rows = run_matrix(cells, trials=max(1, args.trials), seed=args.seed,
+        raise usage_error(f"no cell matches {args.cell} (--list shows them)")
+    rows = run_matrix(cells, trials=args.trials, seed=args.seed,
                       config_path=args.config)
     print(format_table(rows))
     over = [r for r in rows if r.max_applied_nm > r.bound_nm + 1e-9]
