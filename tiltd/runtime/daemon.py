@@ -237,12 +237,10 @@ class Daemon:
             current = asyncio.current_task()
             if current is not None and current.cancelling():
                 current.uncancel()             # the cancel was ours (second signal): handled
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - logged in _shutdown, after the exit frames
+            # the exit frames leave first (_shutdown); the event and the log line after them
             self.error = exc
             self.stop_reason = "error"
-            if isinstance(exc, MotorFault):
-                self._motor_fault(exc)
-            log.error("daemon failed: %s: %s", type(exc).__name__, exc, exc_info=exc)
             exit_code = EXIT_FAILED
         finally:
             exit_code = await self._shutdown(started, waker, side_tasks, exit_code)
@@ -267,15 +265,16 @@ class Daemon:
 
     async def _shutdown(self, started: bool, waker: Waker | None,
                         side_tasks: list[asyncio.Task[None]], exit_code: int) -> int:
-        self.notifier.stopping("stopping")
+        # Stops that do not wait: the motors leave motor mode before anything else is done
+        # (the services' tasks are cancelled, the failure logged, the closers run after the
+        # exit frames), with the helper threads' Python held back by the slack gate meanwhile.
+        gate = self.slack_gate
+        if gate is not None:
+            gate.shut()
         task = self._control_task
         if task is not None and not task.done():
             task.cancel()
             await asyncio.gather(task, return_exceptions=True)
-        for t in side_tasks:
-            t.cancel()
-        await asyncio.gather(*side_tasks, return_exceptions=True)
-        unfreeze_gc()
         if started:
             try:
                 await asyncio.wait_for(self.motors.stop(), STOP_TIMEOUT_S)
@@ -290,6 +289,18 @@ class Daemon:
             except Exception as exc:  # noqa: BLE001
                 log.error("could not leave motor mode cleanly: %s", exc)
                 exit_code = exit_code or EXIT_FAILED
+        if gate is not None:
+            gate.release()
+        self.notifier.stopping("stopping")
+        error = self.error
+        if error is not None:
+            if isinstance(error, MotorFault):
+                self._motor_fault(error)
+            log.error("daemon failed: %s: %s", type(error).__name__, error, exc_info=error)
+        for t in side_tasks:
+            t.cancel()
+        await asyncio.gather(*side_tasks, return_exceptions=True)
+        unfreeze_gc()
         if waker is not None:
             waker.close()
         for close in [*self.extras.closers, *self._closers]:

@@ -316,6 +316,12 @@ class ControlLoop:
                         self._collect(stats.ticks)
                     if gate is not None:
                         gate.open_until(deadline)   # WallClock: CLOCK_MONOTONIC ns
+        except BaseException:
+            # a failing run (MotorFault): the gate stays shut for the daemon's exit frames;
+            # the daemon releases it once they are sent (a helper still gets one message in
+            # after SlackGate's timeout meanwhile)
+            gate = None
+            raise
         finally:
             if gate is not None:
                 gate.release()
