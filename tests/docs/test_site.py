@@ -105,7 +105,7 @@ def test_configuration_reference_covers_every_field() -> None:
         if f.name == "motors":
             heading, cls = "`[[motors]]`", MotorSection
         else:
-            heading, cls = f"`[{f.name}]`", hints[f.name]
+            heading, cls = f"`[{f.name.replace('_', '.')}]`", hints[f.name]   # sim_faults: [sim.faults]
         body = by_heading.get(heading)
         if body is None:
             missing.append(f"section {heading}")
