@@ -89,6 +89,7 @@ def _sim_serve(args: argparse.Namespace) -> int:
     from tiltd_sim.serve import serve  # the simulator is only needed for this command
 
     motors = args.motors
+    load_profile(args.profile)          # a bad profile: its error before the bus opens
     print(f"serving motors {motors} ({args.profile}) on {args.interface}:{args.channel}; "
           "Ctrl-C stops", file=sys.stderr)
     serve(args.interface, args.channel, args.profile, motors, seed=args.seed,
