@@ -180,9 +180,10 @@ def run_plan(args: argparse.Namespace) -> int:
     if args.plot:
         from tiltd.mechanics.plot import plot_planning
 
+        mode_text = "" if report is None else f", initial mode {report.mode.mode.value}"
         plot_planning(maps, plan, args.plot,
                       f"{obj.name}, supports {args.support_angle:g} deg, "
-                      f"$\\mu_A$={mu_a:g}, $\\mu_B$={mu_b:g}")
+                      f"$\\mu_A$={mu_a:g}, $\\mu_B$={mu_b:g}{mode_text}")
         print(f"figure written to {args.plot}")
     result["elapsed_s"] = time.perf_counter() - t0
     written = emit_json(args, result)
