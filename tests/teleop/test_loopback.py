@@ -88,7 +88,7 @@ def test_garbage_is_refused_counted_and_daemon_keeps_running() -> None:
                 assert (await call(c.send_raw, extra)).code == schemas.INVALID
                 assert (await call(c.take)).ok
                 # Out of order: replay seq 1.
-                old = schemas.encode_command(c.client_id, 1, "abort")
+                old = schemas.encode_command(c.client_id, 1, "abort", token=c.token)
                 r = await call(c.send_raw, old)
                 assert r.code == schemas.OUT_OF_ORDER and "seq 1" in r.reason
                 assert (await call(c.jog, "m1_pos", -1)).ok

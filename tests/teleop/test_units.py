@@ -87,14 +87,18 @@ def test_rate_limiter_refills_per_sender() -> None:
 def test_arbiter_take_release_expiry() -> None:
     arb = Arbiter(expiry_s=1.0)
     assert arb.take("a", 0)[0]
+    ta = arb.token(0)
     ok, why = arb.take("b", 0)
     assert not ok and "a" in why
-    assert arb.check("a", 900 * MS) and not arb.check("b", 900 * MS)
+    assert not arb.check("a", 900 * MS)                # the name alone is not the holder
+    assert arb.check("a", 900 * MS, ta) and not arb.check("b", 900 * MS, ta)
     assert not arb.take("b", 1800 * MS)[0]           # lease refreshed at 0.9 s
     assert arb.holder(2000 * MS) is None               # expired 1 s after the last command
     assert arb.take("b", 2000 * MS)[0]
-    assert not arb.release("a", 2000 * MS)[0]
-    assert arb.release("b", 2000 * MS)[0] and arb.holder(2000 * MS) is None
+    tb = arb.token(2000 * MS)
+    assert tb != ta
+    assert not arb.release("a", 2000 * MS, ta)[0] and not arb.release("b", 2000 * MS)[0]
+    assert arb.release("b", 2000 * MS, tb)[0] and arb.holder(2000 * MS) is None
     arb.take("c", 0)
     assert arb.revoke() == "c" and arb.holder(0) is None
 

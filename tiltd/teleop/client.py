@@ -42,6 +42,7 @@ class TeleopClient:
         self.client_id = client_id or default_client_id()
         self.timeout_s = timeout_s
         self.seq = 0
+        self.token: str | None = None      # the session token from control_take
         self.sent = 0
         self.acked = 0
         self._lock = threading.Lock()
@@ -99,6 +100,8 @@ class TeleopClient:
         """Send one command with the next sequence number and wait for its reply."""
         with self._lock:
             self.seq += 1
+            if self.token is not None and "token" not in fields:
+                fields["token"] = self.token
             payload = schemas.encode_command(self.client_id, self.seq, op, **fields)
             self.sent += 1
             reply = self.send_raw(payload)
@@ -110,6 +113,9 @@ class TeleopClient:
     def take(self) -> Reply:
         """Take control; beat at least five times per the daemon's deadman time from now on."""
         reply = self.send("control_take")
+        token = reply.data.get("token")
+        if reply.ok and isinstance(token, str):
+            self.token = token                 # the session token: every command carries it
         deadman_s = reply.data.get("deadman_s")
         if reply.ok and isinstance(deadman_s, (int, float)) and deadman_s > 0 \
                 and self._heartbeat_s > 0:
@@ -117,7 +123,10 @@ class TeleopClient:
         return reply
 
     def release_control(self) -> Reply:
-        return self.send("control_release")
+        reply = self.send("control_release")
+        if reply.ok:
+            self.token = None
+        return reply
 
     def jog(self, axis: str, direction: int, steps: int | None = None) -> Reply:
         return self.send("jog", axis=axis, dir=direction, steps=steps)

@@ -67,6 +67,7 @@ COMMAND_SCHEMA: dict[str, Any] = {
         "steps": {"type": "integer", "minimum": 1, "maximum": 10},
         "mode": {"enum": list(MODES)},
         "object": {"type": "string", "pattern": "^[A-Za-z0-9_.-]{1,64}$"},
+        "token": {"type": "string", "pattern": "^[0-9a-f]{32}$"},
     },
     "allOf": [
         {"if": {"properties": {"op": {"const": "phase"}}}, "then": {"required": ["phase"]}},
@@ -147,6 +148,7 @@ class Command:
     delta: float = 0.0            # signed jog step: rad for *_pos, N m for m2_torque
     mode: str | None = None       # target mode; None with op "mode" means toggle
     object: str | None = None
+    token: str | None = None      # the session token control_take issued (holder's commands)
 
     def to_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.__slots__}  # type: ignore[attr-defined]
@@ -265,7 +267,7 @@ def decode_command(payload: bytes | bytearray | memoryview | str, *, t_ns: int =
         delta = float(msg["dir"]) * float(msg.get("steps", 1)) * step[msg["axis"]]
     return Command(client=msg["client"], seq=msg["seq"], op=msg["op"], t_ns=t_ns,
                    phase=msg.get("phase"), axis=msg.get("axis"), delta=delta,
-                   mode=msg.get("mode"), object=msg.get("object"))
+                   mode=msg.get("mode"), object=msg.get("object"), token=msg.get("token"))
 
 
 def decode_heartbeat(payload: bytes | bytearray | memoryview | str) -> tuple[str, int]:

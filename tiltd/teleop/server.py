@@ -237,39 +237,57 @@ class TeleopServer:
         s = self.settings
         cmd = schemas.decode_command(payload, t_ns=t_ns, jog_m1_rad=s.jog_m1_rad,
                                      jog_m2_torque_nm=s.jog_m2_torque_nm, jog_m2_rad=s.jog_m2_rad)
-        last = self._last_seq.get(cmd.client)
+        # identity first: a motion command or a release must carry the holder's session
+        # token, so a client that only copies the holder's name is refused here, before its
+        # sequence number is remembered anywhere
+        if cmd.op in schemas.MOTION_OPS and not self.arbiter.check(cmd.client, t_ns, cmd.token):
+            holder = self.arbiter.holder(t_ns)
+            who = f"{holder.client} holds control" if holder else "nobody holds control"
+            raise Refusal(schemas.NOT_HOLDER, f"{cmd.op} needs control ({who}) and its session "
+                          "token; send control_take first", cmd.client, cmd.seq)
+        # sequence numbers are scoped to the session token (a token's commands come from the
+        # one client that holds it); without one, to the name; control_take is not ordered
+        # (taking is idempotent, and a high seq sent under someone's name must not lock them
+        # out of taking control)
+        seq_key = f"token:{cmd.token}" if cmd.token is not None else f"client:{cmd.client}"
+        ordered = cmd.op != "control_take"
+        last = self._last_seq.get(seq_key) if ordered else None
         if last is not None and cmd.seq <= last:
             raise Refusal(schemas.OUT_OF_ORDER, f"seq {cmd.seq} is not above the last accepted "
                           f"seq {last} from {cmd.client}", cmd.client, cmd.seq)
         if cmd.op != "estop" and not self.limiter.allow(cmd.client, t_ns):
             raise Refusal(schemas.RATE_LIMITED, f"more than {s.rate_limit_hz:g} commands/s from "
                           f"{cmd.client}", cmd.client, cmd.seq)
-        self._last_seq.pop(cmd.client, None)
-        self._last_seq[cmd.client] = cmd.seq
-        while len(self._last_seq) > 4096:
-            self._last_seq.popitem(last=False)
-        if cmd.op in schemas.MOTION_OPS and not self.arbiter.check(cmd.client, t_ns):
-            holder = self.arbiter.holder(t_ns)
-            who = f"{holder.client} holds control" if holder else "nobody holds control"
-            raise Refusal(schemas.NOT_HOLDER, f"{cmd.op} needs control ({who}); send "
-                          "control_take first", cmd.client, cmd.seq)
+        if ordered:
+            self._last_seq.pop(seq_key, None)
+            self._last_seq[seq_key] = cmd.seq
+            while len(self._last_seq) > 4096:
+                self._last_seq.popitem(last=False)
         return cmd
 
     def _control(self, cmd: Command) -> Reply:
+        token = None
         if cmd.op == "control_take":
-            ok, reason = self.arbiter.take(cmd.client, cmd.t_ns)
+            ok, reason = self.arbiter.take(cmd.client, cmd.t_ns, cmd.token)
             if ok:
+                token = self.arbiter.token(cmd.t_ns)
+                # the session's commands are ordered from the take's seq on
+                key = f"token:{token}"
+                self._last_seq[key] = max(cmd.seq, self._last_seq.get(key, -1))
                 self.deadman.arm(cmd.client, cmd.t_ns)
                 self.publish_event({"event": "control_taken", "client": cmd.client})
         else:
-            ok, reason = self.arbiter.release(cmd.client, cmd.t_ns)
+            ok, reason = self.arbiter.release(cmd.client, cmd.t_ns, cmd.token)
             if ok:
                 self.deadman.disarm()
                 self.publish_event({"event": "control_released", "client": cmd.client})
         if ok:
             self.counters["acked"] += 1
-            return Reply.ack({"holder": cmd.client if cmd.op == "control_take" else None,
-                              "deadman_s": self.settings.deadman_s}, reason)
+            data: dict[str, Any] = {"holder": cmd.client if cmd.op == "control_take" else None,
+                                    "deadman_s": self.settings.deadman_s}
+            if token is not None:
+                data["token"] = token      # only in the reply to the taker's own query
+            return Reply.ack(data, reason)
         code = schemas.HELD if cmd.op == "control_take" else schemas.NOT_HOLDER
         self._refused(code, reason, cmd.client, cmd.seq)
         return Reply.refuse(reason, code)
