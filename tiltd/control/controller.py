@@ -28,6 +28,7 @@ from tiltd.control.estimator import estimate_tilt
 from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.control.phases import MODES, MOVING, PickParams, clip_command
 from tiltd.control.plan import JointPath, PickPlanner
+from tiltd.control.press import hold_torque_nm, scaled_press
 from tiltd.control.trajectories import TimeLaw
 from tiltd.control.types import (
     ControllerInputs,
@@ -95,6 +96,13 @@ class PickController:
             raise ControlError(f"no pick plan for {obj.name}: {exc}") from exc
         self.theta_target = (self.p.tilt_theta_rad if early
                              else float(self.tilt_path.theta_rad[-1]))
+        if self.p.press_margin > 0.0:
+            # the press from the physics: at least press_margin times the holding torque
+            d_last = (self.planner.contact_on_path(self.tilt_path, self.theta_target)[1]
+                      if early else 0.0)
+            self.hold_torque_nm = hold_torque_nm(self.kin, self.geom, self.tilt_path, obj,
+                                                 self.p.delta0_m, d_last)
+            self.p = scaled_press(self.p, self.hold_torque_nm)
         # pressing torque: crank torque whose static force at X points into the object
         q0 = self.tilt_path.q[0]
         x_local = arc_point(robot.palm, robot.palm.x_normal_rad)

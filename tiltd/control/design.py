@@ -244,32 +244,13 @@ def _friction_check(rep: DesignReport, obj: ObjectLike, support_angle_rad: float
 
 def _press_needed(rep: DesignReport, kin: Kinematics, planner: PickPlanner, tilt: JointPath,
                   obj: ObjectLike, d0: float, delta_last: float, limit_nm: float) -> None:
-    """The largest motor torque that holds the object against gravity along the tilt (the
-    least palm normal force of :func:`tiltd.mechanics.force_closure.holding_force` at C,
-    through the linkage's Jacobian); a torque problem when it passes ``limit_nm``."""
-    from tiltd.mechanics.force_closure import Friction, holding_force
-    from tiltd.mechanics.geometry import contact_geometry
-    from tiltd.model.objects import ObjectProfile
+    """The largest motor torque that holds the object against gravity along the tilt
+    (:func:`tiltd.control.press.hold_torque_nm`); a torque problem when it passes
+    ``limit_nm``."""
+    from tiltd.control.press import hold_torque_nm
     rep.torque_limit_nm = limit_nm
-    if not isinstance(obj, ObjectProfile):
-        return
-    fr = Friction(obj.mu_support, obj.mu_support, obj.mu_palm)
-    geom = planner.geom
-    worst = 0.0
-    found = False
-    for k in range(0, len(tilt.sigma), max(1, len(tilt.sigma) // 12)):
-        th = float(tilt.theta_rad[k])
-        de = d0 - float(tilt.sigma[k]) * (d0 - delta_last)
-        f_n = holding_force(contact_geometry(obj, geom.alpha, th, de), fr, obj.mass_kg)
-        if not math.isfinite(f_n):
-            continue
-        found = True
-        _, _, n_out = geom.side_frame(th)
-        c_world = geom.contact_c(th, de)
-        q = tilt.q[k]
-        tau = kin.torques_from_wrench(q, kin.fk(q).local(c_world), -f_n * n_out)
-        worst = max(worst, float(np.abs(tau).max()))
-    if not found:
+    worst = hold_torque_nm(kin, planner.geom, tilt, obj, d0, delta_last)
+    if not math.isfinite(worst):
         return
     rep.press_needed_nm = worst
     if worst > limit_nm:

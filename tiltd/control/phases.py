@@ -47,6 +47,8 @@ class PickParams:
                                           # palm) motor angles after the planned end of tilt,
                                           # joined by straight lines in joint space
     press_tau_nm: float = 0.8             # motion-force: constant crank torque pressing C
+    press_margin: float = 0.0             # > 0: press at least this many times the torque
+                                          # that holds the object in the tilt (tiltd.control.press)
     eot_delta_m: float = 0.003            # end of tilt: estimated delta below this ...
     eot_theta_margin_rad: float = math.radians(0.5)   # ... or theta within this of target
     stall_window_s: float = 0.15          # model-free backup: no progress for this long
