@@ -126,6 +126,9 @@ class RecordSection:
     rotate_s: int = 3600
     queue_size: int = 200_000
     compression: str = "zstd"
+    # wall clock: every tick also to a journal written by its own process (survives a
+    # SIGKILL of the daemon: tiltd.runtime.journal)
+    journal: bool = False
 
 
 @dataclass(frozen=True, slots=True)

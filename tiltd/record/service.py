@@ -271,6 +271,10 @@ def attach(daemon: Any) -> None:
     cfg = daemon.cfg
     if not cfg.record.enabled:
         return
+    if getattr(cfg.record, "journal", False) and not cfg.sim.lockstep:
+        from tiltd.runtime import journal
+
+        journal.attach(daemon)
     from tiltd.config import to_toml
 
     controller = daemon.controller

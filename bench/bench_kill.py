@@ -1,0 +1,112 @@
+"""SIGKILL the daemon at random times: does the tick journal hold every tick up to the kill?
+
+Each run: ``tiltd run`` on the paced simulator (defaults: palm plant, recorder, teleop) with
+``record.journal = true``; once the journal file exists, a random wait of ``--min`` to
+``--max`` seconds, then SIGKILL of the daemon (CLOCK_MONOTONIC read just before the kill).
+The journal process then drains the ring and closes its file; the bench reads it with the
+seeking MCAP reader (which refuses an unclosed file) and prints, per run, the ticks it holds
+and the time from the last tick's wake to the kill (``sim`` wall clock is CLOCK_MONOTONIC).
+
+    python bench/bench_kill.py                  # 20 runs
+    python bench/bench_kill.py --runs 5 --set 'sim.plant="inertia"'
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from mcap.reader import make_reader
+
+TOPIC = "/tiltd/journal"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def one(rng: random.Random, args: argparse.Namespace) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", "tiltd", "run", "--duration", "600",
+               "--set", "record.journal=true", "--set", f'record.dir="{tmp}/logs"',
+               "--set", f'zenoh.listen=["tcp/127.0.0.1:{free_port()}"]']
+        for s in args.sets:
+            cmd += ["--set", s]
+        proc = subprocess.Popen(cmd, cwd=tmp, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        try:
+            logs = Path(tmp) / "logs"
+            deadline = time.monotonic() + 120
+            while not list(logs.glob("journal-*.mcap")):
+                if time.monotonic() > deadline or proc.poll() is not None:
+                    raise SystemExit(f"no journal (exit code {proc.poll()})")
+                time.sleep(0.05)
+            time.sleep(rng.uniform(args.min, args.max))
+            kill_ns = time.monotonic_ns()
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(10)
+        path = next(logs.glob("journal-*.mcap"))
+        for _ in range(200):
+            try:
+                with path.open("rb") as fh:
+                    msgs = [json.loads(m.data)
+                            for _s, _c, m in make_reader(fh).iter_messages(topics=[TOPIC])]
+                break
+            except Exception as exc:  # noqa: BLE001 - not closed yet: wait for the journal
+                err = exc
+                time.sleep(0.05)
+        else:
+            return {"closed": False, "error": repr(err)}
+    ticks = [m["tick"] for m in msgs]
+    return {"closed": True, "ticks": len(ticks),
+            "contiguous": ticks == list(range(ticks[0], ticks[0] + len(ticks))),
+            "last_wake_to_kill_ms": (kill_ns - msgs[-1]["wake_ns"]) / 1e6}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--min", type=float, default=0.5, help="seconds after the journal opens")
+    ap.add_argument("--max", type=float, default=4.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--json", metavar="FILE")
+    args = ap.parse_args()
+    rng = random.Random(args.seed)
+    results = []
+    for i in range(args.runs):
+        r = one(rng, args)
+        results.append(r)
+        print(f"run {i}: {r}", flush=True)
+    gaps = [r["last_wake_to_kill_ms"] for r in results if r.get("closed")]
+    ok = sum(1 for r in results if r.get("closed") and r["contiguous"]
+             and r["last_wake_to_kill_ms"] <= 2.0)
+    if gaps:
+        print(f"{len(gaps)} of {len(results)} journals closed cleanly; last tick -> kill: "
+              f"median {statistics.median(gaps):.2f} ms, max {max(gaps):.2f} ms; "
+              f"{ok} of {len(results)} hold every tick up to <= 2 ms before the kill; "
+              f"overrides {args.sets}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
