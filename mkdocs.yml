@@ -51,6 +51,7 @@ nav:
   - Parts:
       - Motor layer and profiles: motor.md
       - Daemon and real time: daemon.md
+      - The real-time core: realtime.md
       - Configuration reference: configuration.md
       - Planning: planning.md
       - The pick: pick.md
@@ -72,6 +73,7 @@ nav:
       - Real-time core: results/realtime.md
       - Force-closure maps: results/planning.md
       - Pick campaigns: results/pick.md
+      - Verdicts and the envelope: results/envelope.md
       - "Motion-force against motion": results/report-modes.md
       - The paced demo: results/demo.md
       - Teleop latency: results/teleop.md
