@@ -55,3 +55,18 @@ def test_a_clean_run_has_motors_stopped_and_counters(tmp_path: Path) -> None:
     rep = d.report()
     assert rep["exit"]["motors_stopped"] is True
     assert rep["bus"]["missed"] == 0 and rep["bus"]["implausible"] == 0
+
+
+def test_a_jog_during_a_protective_stop_is_refused_with_the_reason() -> None:
+    from types import SimpleNamespace
+
+    from tiltd.teleop.schemas import Command
+    from tiltd.teleop.service import DaemonTeleop
+
+    cfg = load_config(None, environ={}, overrides=["zenoh.enabled=false"])
+    loop = SimpleNamespace(protective=True, stop_requested=False, submit_command=lambda c: None,
+                           events=[LoopEvent(0, "protective_stop", "12 missed periods in a row")])
+    daemon = SimpleNamespace(cfg=cfg, loop=loop, extras=None)
+    t = DaemonTeleop(daemon)
+    r = t.on_command(Command(client="a", seq=1, op="jog", axis="m1_pos", delta=0.04))
+    assert not r.ok and "protective stop" in r.reason and "12 missed periods" in r.reason

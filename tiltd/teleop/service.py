@@ -63,6 +63,10 @@ def _plain(x: Any) -> Any:
     return x if isinstance(x, (str, int, float, bool)) or x is None else str(x)
 
 
+# operator commands that would move the robot and that a protective stop does not execute
+REFUSED_IN_PROTECTIVE_STOP = ("jog", "mode", "pick_start")
+
+
 class DaemonTeleop:
     """The adapter between one ``Daemon`` and its ``TeleopServer``."""
 
@@ -170,6 +174,12 @@ class DaemonTeleop:
                 and self.server.deadman.state.value == "armed":
             loop.clear_protective_stop()
             self._deadman_hold = False
+        if loop.protective and cmd.op in REFUSED_IN_PROTECTIVE_STOP:
+            # the loop holds the motors and does not run the controller's commands: say so
+            why = next((e.detail for e in reversed(loop.events)
+                        if e.kind == "protective_stop"), "latched")
+            return Reply.refuse(f"{cmd.op} refused: a protective stop holds the motors ({why});"
+                                " nothing moves until it is cleared")
         if self._pending is not None and not self._pending[1].done():
             self._pending[1].set_result(Reply.refuse(f"superseded by {text}"))
         fut: asyncio.Future[Reply] = asyncio.get_running_loop().create_future()
