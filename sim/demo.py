@@ -297,6 +297,7 @@ def _summary(cfg: DaemonConfig, daemon: Daemon, watch: DemoWatch, code: int,
                                             "tick_us")},
         # CPU time of the core's own work per tick by phase, without the simulator
         "tick_cpu_us": report.get("tick_cpu_us", {}),
+        "tick_cpu_parts_us": report.get("tick_cpu_parts_us", {}),
         "timing": {
             "protective_stop_after": overrun_limit(cfg),
             "robot_protective_stop_after": cfg.control.max_consecutive_overruns,

@@ -256,6 +256,7 @@ class ControlLoop:
 
                 motors = await exchange(sent, wake + self.reply_timeout_ns)
                 t_ex = now()
+                cpu_ex, excl_ex = cpu(), excluded()
                 stats.exchange.add(t_ex - wake)
                 self.last_motors = motors
                 self.last_sent = sent
@@ -265,6 +266,7 @@ class ControlLoop:
                 if state is None:
                     state = controller.initial_state(inputs)
                 state, outputs = controller.step(state, inputs)
+                cpu_step = cpu()
                 self.phase = outputs.phase
                 commands: Mapping[int, MotorCommand] = outputs.commands
 
@@ -291,7 +293,10 @@ class ControlLoop:
                 for sink in self._sinks:
                     sink(record)
                 end = now()
-                stats.add_tick_cpu(self.phase, cpu() - cpu0 - (excluded() - excl0))
+                cpu_end, excl_end = cpu(), excluded()
+                stats.add_tick_cpu(self.phase, cpu_end - cpu0 - (excl_end - excl0))
+                stats.add_tick_cpu_parts(cpu_ex - cpu0 - (excl_ex - excl0), cpu_step - cpu_ex,
+                                         cpu_end - cpu_step - (excl_end - excl_ex))
                 stats.compute.add(end - t_ex)
                 stats.tick.add(end - wake)
                 stats.ticks += 1

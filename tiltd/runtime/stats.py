@@ -104,6 +104,9 @@ class LoopStats:
     tick: Histogram = field(default_factory=Histogram)       # wake to end of the tick's work
     # thread CPU time of the core's own work per tick, by controller phase (tiltd.runtime.budget)
     tick_cpu: dict[str, Histogram] = field(default_factory=dict)
+    # the same, split: the exchange, inputs + controller step, the rest (stop logic, sinks)
+    tick_cpu_parts: dict[str, Histogram] = field(default_factory=lambda: {
+        "exchange": Histogram(), "step": Histogram(), "sinks": Histogram()})
     _wall0_ns: int = 0
     _cpu0_s: float = 0.0
     _wall1_ns: int = 0
@@ -115,6 +118,12 @@ class LoopStats:
         if h is None:
             h = self.tick_cpu[phase] = Histogram()
         h.add(ns)
+
+    def add_tick_cpu_parts(self, exchange_ns: int, step_ns: int, sinks_ns: int) -> None:
+        parts = self.tick_cpu_parts
+        parts["exchange"].add(exchange_ns)
+        parts["step"].add(step_ns)
+        parts["sinks"].add(sinks_ns)
 
     def tick_cpu_summary(self) -> dict[str, dict[str, float]]:
         """``{phase: {"p50", "p99", "max", "n"}}`` in us (the ``tick_cpu_us`` object)."""
@@ -161,6 +170,9 @@ class LoopStats:
             "exchange_us": self.exchange.summary(),
             "tick_us": self.tick.summary(),
             "tick_cpu_us": self.tick_cpu_summary(),
+            "tick_cpu_parts_us": {k: {"p50": h.percentile_us(50), "p99": h.percentile_us(99),
+                                      "max": h.max_ns / 1000.0}
+                                  for k, h in self.tick_cpu_parts.items()},
             "cpu_percent": round(self.cpu_percent(), 2),
             "gc_collections": self.gc_collections,
         }
