@@ -46,6 +46,7 @@ from tiltd.model.kinematics import Kinematics, arc_point
 from tiltd.model.robot import RobotDescription
 
 ICR_TOLERANCE_M = 0.002
+WALL_TOLERANCE_M = 0.002       # as the planner's tolerance for the palm into the object
 TUCK_TURN_DEG = 100.0
 TUCK_LOWER_DEG = 6.0
 
@@ -189,6 +190,14 @@ _FIGURES = {
 }
 
 
+def _mm_before(text: str, tail: str) -> float:
+    """The number just before ``tail`` in a planner message ("palm -1.2 mm from the wall")."""
+    head = text.split(tail)[0].split()
+    try:
+        return float(head[-1])
+    except (IndexError, ValueError):
+        return -math.inf                 # unreadable: keep the problem
+
 def _kind(problem: str) -> str:
     """The physical limit a problem of the report is."""
     p = problem.lower()
@@ -278,9 +287,11 @@ def _check_linkage(robot: RobotDescription, obj: ObjectLike, support_angle_rad: 
             palm.y_normal_rad - palm.x_normal_rad))
     early = p.ends_early                 # the object's plan ends the tilt up the side
     rep.x_to_y_mm, rep.side_mm = 1000 * d0, 1000 * obj.height_m
-    if d0 > obj.height_m:
+    if d0 > obj.height_m + palm.arc_radius_m:
+        # X above the side by more than the arc's radius: the arc cannot roll onto the side
         rep.problems.append(f"X to Y is {1000 * d0:.1f} mm of arc but the object's side is "
-                            f"{1000 * obj.height_m:.1f} mm: X would start above the object")
+                            f"{1000 * obj.height_m:.1f} mm: X would start above the object "
+                            f"by more than the arc's radius ({1000 * palm.arc_radius_m:.1f} mm)")
         rep.fixes.append("move X closer to Y on the arc (x_normal_deg) or pick a taller pose")
         return rep
     try:
@@ -491,7 +502,11 @@ def _tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray, th_e
     arc_len = palm.arc_radius_m * (palm.arc_to_rad - palm.arc_from_rad)
     rep.tail_under_mm = 1000 * (palm.tail_length_m - max(0.0, float(sig[-1]) - arc_len))
     found = planner.check(path, skip_object=True)
-    rep.problems.extend(p for p in found if "wall" in p)
+    # the wall: only where the planned palm goes more than WALL_TOLERANCE_M into it (the
+    # planner's check flags a palm closer than its 3 mm clearance; the tuck presses the face
+    # on D with a torque, so the planned path's millimetre is not the palm's)
+    rep.problems.extend(p for p in found if "wall" in p
+                        and _mm_before(p, "mm from the wall") < -1000 * WALL_TOLERANCE_M)
     table = [p for p in found if "table" in p]
     if table:
         rep.problems.append(
