@@ -192,10 +192,10 @@ def journal_main(fd: int) -> None:
             v = ring.pop_struct(TICK)
             if v is None:
                 return n
-            t = int(v[1])
+            t, tick = int(v[1]), int(v[0])  # type: ignore[call-overload]
             writer.add_message(channel, log_time=t, publish_time=t,
                                data=json.dumps(_message(v), separators=(",", ":")).encode(),
-                               sequence=int(v[0]) & 0xFFFFFFFF)
+                               sequence=tick & 0xFFFFFFFF)
             n += 1
 
     try:

@@ -39,6 +39,13 @@ class ShmError(TiltdError):
     """A shared-memory block is missing, too small or of another layout."""
 
 
+def _buf(shm: shared_memory.SharedMemory) -> memoryview:
+    buf = shm.buf
+    if buf is None:
+        raise ShmError(f"shared memory {shm.name!r} is closed")
+    return buf
+
+
 def _attach(name: str) -> shared_memory.SharedMemory:
     try:
         shm = shared_memory.SharedMemory(name=name)
@@ -55,7 +62,7 @@ class SpscRing:
     def __init__(self, shm: shared_memory.SharedMemory, owner: bool) -> None:
         self.shm = shm
         self.owner = owner
-        buf = shm.buf
+        buf = _buf(shm)
         self._w = buf[0:8].cast("Q")                     # write_seq
         self._drops = buf[8:16].cast("Q")                # messages the producer dropped
         self._r = buf[_CACHE_LINE:_CACHE_LINE + 8].cast("Q")   # read_seq
@@ -65,7 +72,7 @@ class SpscRing:
             raise ShmError(f"shared memory {shm.name!r} is not a tiltd ring")
         self.n_slots, self.slot_bytes = int(n), int(slot)
         self._stride = self.slot_bytes + _LEN.size
-        self._buf = buf
+        self._buf: memoryview = buf
         self._closed = False
 
     @classmethod
@@ -74,8 +81,9 @@ class SpscRing:
             raise ValueError("n_slots and slot_bytes must be >= 1")
         size = _HEADER + n_slots * (slot_bytes + _LEN.size)
         shm = shared_memory.SharedMemory(create=True, size=size)
-        shm.buf[:_HEADER] = bytes(_HEADER)
-        struct.pack_into("<QQQ", shm.buf, 2 * _CACHE_LINE, n_slots, slot_bytes, _MAGIC)
+        buf = _buf(shm)
+        buf[:_HEADER] = bytes(_HEADER)
+        struct.pack_into("<QQQ", buf, 2 * _CACHE_LINE, n_slots, slot_bytes, _MAGIC)
         return cls(shm, owner=True)
 
     @classmethod
@@ -181,13 +189,13 @@ class Counters:
         self.shm = shm
         self.owner = owner
         self.n = n
-        self.words = shm.buf[:n * 8].cast("Q")
+        self.words = _buf(shm)[:n * 8].cast("Q")
         self._closed = False
 
     @classmethod
     def create(cls, n: int) -> Counters:
         shm = shared_memory.SharedMemory(create=True, size=max(8, n * 8))
-        shm.buf[:n * 8] = bytes(n * 8)
+        _buf(shm)[:n * 8] = bytes(n * 8)
         return cls(shm, n, owner=True)
 
     @classmethod
