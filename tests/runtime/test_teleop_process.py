@@ -78,6 +78,14 @@ class PhaseController:
         return state, Out({1: MotorCommand(), 2: MotorCommand()}, state, events)
 
 
+class FakeRecorder:
+    def __init__(self) -> None:
+        self.records: list[tuple[str, int, dict[str, Any]]] = []
+
+    def record(self, topic: str, t_ns: int, message: dict[str, Any]) -> None:
+        self.records.append((topic, t_ns, message))
+
+
 def make_daemon(port: int, *extra: str) -> tuple[Daemon, PhaseController]:
     cfg = load_config(environ={}, overrides=[
         "control.wake=sleep", "control.rate_hz=500", "record.enabled=false",
@@ -95,6 +103,8 @@ def test_commands_cross_the_process_and_are_acked_after_their_tick() -> None:
     async def body() -> None:
         port = free_tcp_port()
         daemon, controller = make_daemon(port)
+        recorder = FakeRecorder()
+        daemon.recorder = recorder                       # type: ignore[attr-defined]
         run = asyncio.create_task(daemon.run(None))
         client = await call(make_client, f"tcp/127.0.0.1:{port}", "proc-palm")
         try:
@@ -117,6 +127,12 @@ def test_commands_cross_the_process_and_are_acked_after_their_tick() -> None:
             assert st["phase"] == "slam" and st["teleop"]["holder"] == client.client_id
             conf = await call(client.query, "config")
             assert conf["robot"]["name"] == "proc-palm"
+            # the service's records reach the run's recorder through the records ring
+            await until(lambda: len(recorder.records) >= 4, timeout=5.0)
+            msgs = [m for topic, _t, m in recorder.records if topic == "/tiltd/teleop"]
+            ops = [(m["command"].get("op"), m["reply"]["ok"]) for m in msgs]
+            assert ("jog", True) in ops and ("pick_start", True) in ops
+            assert ("phase", False) in ops
             # the holder goes silent: the service's deadman, through the ring, holds then stops
             client._stop.set()
             await until(lambda: daemon.loop is not None and daemon.loop.protective, timeout=5.0)

@@ -25,15 +25,18 @@ teleop-loss policy, the same as an operator's deadman: the protective stop (hold
 reply blocked behind a flooding client) keeps beating: it answers late, and the operator
 deadman it runs judges the holder's heartbeats when it catches up.
 
-Not carried over from the in-process adapter (:class:`tiltd.teleop.service.DaemonTeleop`):
-teleop commands are not written into the run's log (``/teleop``); ``config`` and ``plan``
-are served as they were at start-up.
+Teleop's records for the run's log (``/tiltd/teleop``: each command and its reply) come back
+through a fourth ring, 1 KiB a record, drained into the recorder by the core's side task
+every 20 ms (never on the tick; a full ring drops). Not carried over from the in-process
+adapter (:class:`tiltd.teleop.service.DaemonTeleop`): ``config`` and ``plan`` are served as
+they were at start-up.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import math
 import struct
@@ -66,6 +69,10 @@ MAX_PAYLOAD_BYTES = 64 * 1024  # larger queries on cmd/estop are dropped before 
 MALFORMED_REPLIES_HZ = 50     # replies to undecodable queries (all senders together)
 MAX_MOTORS = 4
 IN_SLOTS, OUT_SLOTS = 64, 256
+REC_SLOTS, REC_BYTES = 512, 1024   # teleop records for the run's log (service -> core)
+REC_PER_DRAIN = 64                 # the core's side task takes at most this many per pass
+REC_DRAIN_S = 0.02
+ANONYMOUS_RECORDS_HZ = 10          # records of refused queries that name no sender
 
 # words
 (W_SVC_BEATS, W_SVC_MONO, W_CORE_TICK, W_CORE_FLAGS, W_OVERSIZE, W_MALFORMED_DROPPED,
@@ -82,6 +89,7 @@ ACK = struct.Struct("<BQB16s16s200s")
 TEL = struct.Struct("<BqqB16s16s16sddd" + "qddd" * MAX_MOTORS + "qqq")
 EVENT = struct.Struct("<B32s220s")
 STATUS = struct.Struct("<BB16s220s")
+REC_HEAD = struct.Struct("<q32s")   # t_ns, topic; then the message as JSON
 
 
 def _b(text: Any, n: int) -> bytes:
@@ -121,6 +129,7 @@ class CoreTeleop:
         self.outbox = SpscRing.create(OUT_SLOTS, max(ACK.size, TEL.size, EVENT.size,
                                                      STATUS.size))
         self.words = Counters.create(N_WORDS)
+        self.records = SpscRing.create(REC_SLOTS, REC_BYTES)
         self.service: ServiceProcess | None = None
         self.started = False               # the service answered ready
         self._beats = 0
@@ -240,7 +249,9 @@ class CoreTeleop:
         to_dict = getattr(plan, "to_dict", None)
         plan_d = {"plan": to_dict() if callable(to_dict) else None}
         args = (cfg.robot.name, _section(cfg.zenoh), _section(cfg.teleop), config, plan_d,
-                self.inbox.name, self.outbox.name, self.words.name, logging.getLogger().level)
+                self.inbox.name, self.outbox.name, self.words.name,
+                self.records.name if getattr(daemon, "recorder", None) is not None else "",
+                logging.getLogger().level)
         try:
             self.service = await asyncio.to_thread(
                 start_service, "teleop", "tiltd.teleop.process:service_main", args)
@@ -253,16 +264,35 @@ class CoreTeleop:
         self.started = True
         log.info("teleop serving tiltd/%s/ from process %d", cfg.robot.name, self.service.pid)
         reported = False
+        next_status = 0.0
         while True:
             loop = daemon.loop
-            if loop is not None:
+            now = time.monotonic()
+            if loop is not None and now >= next_status:
                 self.outbox.push_struct(STATUS, K_STATUS, 1 if loop.protective else 0,
                                         _b(loop.phase, 16), _b(daemon.status_text(), 220))
+                next_status = now + STATUS_PERIOD_S
+            self._drain_records(getattr(daemon, "recorder", None))
             if not reported and not self.service.alive():
                 reported = True
                 log.error("teleop service process %d died (exit code %s): teleop-loss policy",
                           self.service.pid, self.service.returncode)
-            await asyncio.sleep(STATUS_PERIOD_S)
+            await asyncio.sleep(REC_DRAIN_S)
+
+    def _drain_records(self, recorder: Any) -> None:
+        """Off the tick: the service's teleop records into the run's log."""
+        if recorder is None:
+            return
+        for _ in range(REC_PER_DRAIN):
+            raw = self.records.pop()
+            if raw is None:
+                return
+            t_ns, topic = REC_HEAD.unpack_from(raw)
+            try:
+                message = json.loads(raw[REC_HEAD.size:])
+            except ValueError:
+                continue
+            recorder.record(_s(topic), t_ns, message)
 
     def close(self) -> None:
         if self.service is not None:
@@ -271,6 +301,7 @@ class CoreTeleop:
         self.inbox.close()
         self.outbox.close()
         self.words.close()
+        self.records.close()
 
 
 def _section(section: Any) -> dict[str, Any]:
@@ -356,7 +387,7 @@ class TeleopService:
 
     def __init__(self, args: tuple[Any, ...]) -> None:
         (self.robot, zenoh_d, teleop_d, self.config_json, self.plan, in_name, out_name,
-         words_name, _level) = args
+         words_name, records_name, _level) = args
         from tiltd.config import TeleopSection, ZenohSection
 
         self.zenoh_section = _rebuild(ZenohSection, zenoh_d)
@@ -364,6 +395,9 @@ class TeleopService:
         self.inbox = SpscRing.attach(in_name)
         self.outbox = SpscRing.attach(out_name)
         self.words = Counters.attach(words_name, N_WORDS)
+        self.records = SpscRing.attach(records_name) if records_name else None
+        self.records_dropped = 0
+        self._anonymous_records = _Bucket(ANONYMOUS_RECORDS_HZ, ANONYMOUS_RECORDS_HZ)
         self.server: Any = None
         self._req = 0
         self._pending: dict[int, asyncio.Future[Reply]] = {}
@@ -423,6 +457,20 @@ class TeleopService:
     def _controlled(self, reason: str) -> None:
         self.inbox.push_struct(IN, K_CONTROLLED, 0, _b(reason, 112))
 
+    def record(self, topic: str, t_ns: int, message: dict[str, Any]) -> None:
+        """The server's recorder: one record into the core's ring (dropped when full or too
+        large for a slot)."""
+        ring = self.records
+        if ring is None:
+            return
+        if not message.get("sender") and not self._anonymous_records.allow():
+            self.records_dropped += 1      # garbage without a sender: a sample of it only
+            return
+        data = REC_HEAD.pack(t_ns, _b(topic, 32)) + json.dumps(
+            message, separators=(",", ":"), default=str).encode()
+        if len(data) > ring.slot_bytes or not ring.push(data):
+            self.records_dropped += 1
+
     def status_now(self) -> dict[str, Any]:
         return {**self.status, "protective": bool(self.words[W_CORE_FLAGS] & F_PROTECTIVE)}
 
@@ -477,8 +525,9 @@ class TeleopService:
         if self.server is not None:
             self.server.close()
             self.server = None
-        for res in (self.inbox, self.outbox, self.words):
-            res.close()
+        for res in (self.inbox, self.outbox, self.words, self.records):
+            if res is not None:
+                res.close()
 
 
 def _rebuild(cls: Any, d: dict[str, Any]) -> Any:
@@ -501,7 +550,9 @@ async def _serve(conn: Any, svc: TeleopService) -> None:
     server = cls(session, svc.robot, asyncio.get_running_loop(), svc.on_command,
                     settings=settings, on_protective_stop=svc._protective,
                     on_controlled_stop=svc._controlled, status=svc.status_now,
-                    config=lambda: config, plan=lambda: dict(svc.plan))
+                    config=lambda: config, plan=lambda: dict(svc.plan),
+                    recorder=svc if svc.records is not None else None,
+                    stamp_ns=time.monotonic_ns)
     svc.server = server
     child_ready(conn, {"robot": svc.robot})
     words = svc.words
@@ -535,8 +586,6 @@ def _beat(words: Counters, stop: threading.Event) -> None:
 
 
 def _json_or_empty(text: str) -> dict[str, Any]:
-    import json
-
     try:
         return dict(json.loads(text))
     except (TypeError, ValueError):
