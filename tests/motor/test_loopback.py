@@ -26,9 +26,10 @@ def test_enable_hold_move_read_back() -> None:
             assert all(r.sim.motor(m).motor_mode for m in (1, 2))
             s = await r.tick({1: MotorCommand(0.0, **HOLD), 2: MotorCommand(0.0, **HOLD)}, 200)
             assert abs(s[1].q_rad) < 0.01 and abs(s[2].q_rad) < 0.01
-            s = await r.tick({1: MotorCommand(1.0, **HOLD), 2: MotorCommand(-0.5, **HOLD)}, 800)
-            assert s[1].q_rad == pytest.approx(1.0, abs=0.01)
-            assert s[2].q_rad == pytest.approx(-0.5, abs=0.01)
+            # steps the hold reaches within the rated torque (kp * 0.05 rad = 5 N m)
+            s = await r.tick({1: MotorCommand(0.05, **HOLD), 2: MotorCommand(-0.05, **HOLD)}, 800)
+            assert s[1].q_rad == pytest.approx(0.05, abs=0.008)
+            assert s[2].q_rad == pytest.approx(-0.05, abs=0.008)
             assert r.load.joint_state(1)[0] == pytest.approx(s[1].q_rad, abs=0.005)
             assert s[1].missed == 0 and r.bus.stats()[1]["missed_total"] == 0
             await r.bus.stop()
@@ -64,6 +65,7 @@ def test_torque_clamped_to_profile_limit() -> None:
                                                                       torque_bound_nm=bound)]
         with rig(specs=specs) as r:
             await r.bus.start()
+            await r.tick({1: MotorCommand(), 2: MotorCommand()}, 3)   # fresh states first
             s = await r.tick({1: MotorCommand(50.0, kp=500.0), 2: MotorCommand(t_ff_nm=-17.0)})
             # the host's bound (here the firmware's limit) leaves what truncation may add
             assert 16.0 < r.sim.motor(1).tau_nm <= bound
@@ -297,7 +299,9 @@ def test_frame_hook_sees_raw_frames() -> None:
             await r.bus.stop()
     run(go())
     assert seen[0][0] == "tx" and seen[0][2] == "001#FFFFFFFFFFFFFFFC"
-    assert ("tx", 100_000_000, "001#7FFF7FF3337AD7FF") in seen
+    # the first command after start() acts on the enter reply's state, 100 ms old: the bound
+    # softens its gains (kp 100 -> about 0.1); decided on a fresh reply it is the full hold
+    assert ("tx", 100_000_000, "001#7FFF7FF0010037FF") in seen
     rx = [s for s in seen if s[0] == "rx"]
     assert len(rx) == 6 and all(s[2].startswith("000#0") for s in rx)
 
@@ -354,10 +358,10 @@ def test_pipeline_takes_replies_one_exchange_later() -> None:
             s = await r.tick({1: MotorCommand(0.0, **HOLD), 2: MotorCommand(0.0, **HOLD)})
             assert s[1].t_ns == t_start               # sent, not waited for: start()'s state
             assert r.bus._awaiting == {1, 2}
-            for _ in range(600):
-                s = await r.tick({1: MotorCommand(1.0, **HOLD), 2: MotorCommand(-0.5, **HOLD)})
-            assert s[1].q_rad == pytest.approx(1.0, abs=0.01)
-            assert s[2].q_rad == pytest.approx(-0.5, abs=0.01)
+            for _ in range(600):    # a step the hold reaches within the rated torque
+                s = await r.tick({1: MotorCommand(0.05, **HOLD), 2: MotorCommand(-0.05, **HOLD)})
+            assert s[1].q_rad == pytest.approx(0.05, abs=0.008)
+            assert s[2].q_rad == pytest.approx(-0.05, abs=0.008)
             # the state is the reply to the previous exchange's command: one tick old
             assert r.clock.now_ns() - s[1].t_ns >= 1_000_000
             stats = r.bus.stats()

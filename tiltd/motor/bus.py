@@ -430,29 +430,36 @@ class MotorBus:
             await self._settle()
         except BusError as exc:
             first = exc
-        sent = []
         self.exit_unconfirmed = {t.motor_id for t in self._order}
-        for t in self._order:
+        todo = list(self._order)
+        for _ in range(self.start_attempts):     # unanswered exits are sent again
+            sent = []
+            for t in todo:
+                try:
+                    self._send(t.codec.encode_special(t.motor_id, "exit"),
+                               f"exit to {t.motor_id}", t)
+                    t.forget_commands(self.clock.now_ns())
+                    sent.append(t)
+                except BusError as exc:
+                    first = first or exc
+            if not sent:
+                break
             try:
-                self._send(t.codec.encode_special(t.motor_id, "exit"), f"exit to {t.motor_id}", t)
-                t.forget_commands(self.clock.now_ns())
-                sent.append(t)
-            except BusError as exc:
-                first = first or exc
-        try:
-            if sent:
                 delay_s = max(t.spec.profile.frames["exit"].delay_s for t in sent)
                 waiting = {t.motor_id for t in sent}
                 self._ensure_receiver()
                 await self._collect(waiting, self.clock.now_ns() + round(delay_s * 1e9))
-                # a motor whose firmware answers the exit frame and did is known out of motor
-                # mode; one that answers no special frame is taken at its send
-                self.exit_unconfirmed = {
-                    t.motor_id for t in self._order
-                    if t not in sent or (t.motor_id in waiting
-                                         and t.spec.profile.every_frame_answered)}
-        except BusError as exc:
-            first = first or exc
+            except BusError as exc:
+                first = first or exc
+                break
+            # a motor whose firmware answers the exit frame and did is known out of motor
+            # mode; one that answers no special frame is taken at its send
+            for t in sent:
+                if t.motor_id not in waiting or not t.spec.profile.every_frame_answered:
+                    self.exit_unconfirmed.discard(t.motor_id)
+            todo = [t for t in sent if t.motor_id in self.exit_unconfirmed]
+            if not todo:
+                break
         self.started = False
         if first is not None:
             raise first

@@ -20,7 +20,8 @@ that reply (an upper bound of the time between the two samples, which can be up 
   times the time between the samples, within two position steps, ``max_accel * dt**2 / 2``
   and what the sample-time uncertainty explains;
 - ``torque_vs_command``: the reply's torque is the MIT law (clamped to the firmware limit) of
-  one of the last two commands sent, or of none (limp), at the reply's own position and
+  one of the last two commands sent (a special frame counts as a zero command), at the
+  reply's own position and
   velocity, within ``torque_tolerance_nm`` (+ 10 %) plus what the motion since the last
   trusted reply (position and velocity change, one period at the reply's speed) and the
   fields' quantization explain. Checked only once a command has been sent.
@@ -33,10 +34,13 @@ passed through :func:`tiltd.motor.mit.bound_command` from the last trusted state
 ``|kp (p - q) + kd (v - dq) + t_ff| <= torque_bound_nm`` (per motor; default the profile's
 rated torque), with ``|v| <= max_speed_rad_s`` and the gains within the profile's ranges.
 The state is extrapolated to the middle of the period the command acts in
-(``q + dq * (age + T/2)``); taken off the budget: kp times half a period's motion and
-``a * reach**2 / 2``, kd times ``a * reach`` (``reach`` = age + one period, ``a`` the
+(``q + dq * (age + T/2)``); taken off the budget: kp times how far off that can be (half a
+period's motion, the sample time's uncertainty, ``a * reach**2 / 2``) and kd times
+``a * reach`` (``reach`` = the state's age, an upper bound, + one period; ``a`` the
 acceleration seen between the last two trusted replies, times ``1 + missed`` while replies
-are missing, at most ``max_accel_rad_s2``). The frame is then checked as the firmware
+are missing, and ``max_accel_rad_s2`` once the state is older than three periods). When that
+margin would be more than half the bound, kp and kd are scaled down until it is half: an
+uncertain state gets a soft command, not a stiff one at a guessed position. The frame is then checked as the firmware
 decodes it (truncation to the fields' steps) and tightened until the decoded command is within
 the bound too. Before the first reply only a feed-forward torque within the bound is sent.
 
@@ -292,17 +296,31 @@ class MotorTracker:
                              and m_cmd.v_rad_s == 0.0) else MotorCommand(m_cmd.p_rad, 0.0,
                                                                          0.0, 0.0, t)
         # where the motor is while this command acts: extrapolated from the trusted reply
-        # over its age to the middle of the coming period, half a period's motion as margin
+        # (sampled between _t_trusted_ns, when the frame it answers went out, and _t_rx_ns)
+        # to the middle of the coming period; dq_pos is how far off that can be
         q, dq = self._q_motor, self._dq_motor
-        kp = min(self._kp_max, max(0.0, m_cmd.kp))
-        age = max(0.0, (now_ns - self._t_rx_ns) * 1e-9)
         half = 0.5 * self._period_s
-        q_c = self._q_c = q + dq * (age + half)
+        sampled_ns = 0.5 * (self._t_trusted_ns + self._t_rx_ns)
+        age = max(0.0, (now_ns - self._t_trusted_ns) * 1e-9)          # upper bound
+        q_c = self._q_c = q + dq * (max(0.0, (now_ns - sampled_ns) * 1e-9) + half)
         reach = age + 2.0 * half
-        # missing replies: it may have accelerated since, more the longer they are missing
-        a = min(self._a_max, self._a_obs * (1 + self.missed)) if self.missed else self._a_obs
-        margin = (kp * (abs(dq) * half + 0.5 * a * reach * reach)
-                  + min(self._kd_max, max(0.0, m_cmd.kd)) * a * reach)
+        if self.missed or age > 3.0 * self._period_s:
+            # replies missing, or a state older than a few periods (a start-up's delays):
+            # it may have accelerated since, more the longer
+            a = self._a_max if age > 3.0 * self._period_s else min(
+                self._a_max, self._a_obs * (1 + self.missed))
+        else:
+            a = self._a_obs
+        d_pos = abs(dq) * (half + max(0.0, (self._t_rx_ns - self._t_trusted_ns) * 0.5e-9)) \
+            + 0.5 * a * reach * reach
+        d_vel = a * reach
+        kp = min(self._kp_max, max(0.0, m_cmd.kp))
+        kd = min(self._kd_max, max(0.0, m_cmd.kd))
+        margin = kp * d_pos + kd * d_vel
+        if margin > 0.5 * bound:       # too uncertain for these gains: soften them
+            f = 0.5 * bound / margin
+            kp, kd, margin = kp * f, kd * f, 0.5 * bound
+            m_cmd = MotorCommand(m_cmd.p_rad, m_cmd.v_rad_s, kp, kd, m_cmd.t_ff_nm)
         self._margin = margin
         return bound_command(m_cmd, q_c, dq, bound, kp_max=self._kp_max, kd_max=self._kd_max,
                              v_max=self._v_max, margin_nm=margin)
@@ -356,8 +374,6 @@ class MotorTracker:
     def _torque_explained(self, reply: MotorReply, dt: float) -> bool:
         tau = reply.tau_nm
         base = self._tau_tol + 2.0 * self._t_step
-        if abs(tau) <= base:                       # limp, watchdog, or near zero anyway
-            return True
         delta = self._unwrapped_delta(reply.p_rad)
         q = self._q_motor + delta
         dq = reply.v_rad_s
