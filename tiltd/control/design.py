@@ -164,7 +164,8 @@ def require_pickable(robot: RobotDescription, obj: ObjectLike,
     """
     rep = check_design(robot, obj, support_angle_rad)
     if not rep.ok:
-        first = rep.limits[0] if rep.limits else {"limit": "unknown", "detail": "no plan"}
+        first: dict[str, Any] = (rep.limits[0] if rep.limits
+                                 else {"limit": "unknown", "detail": "no plan"})
         figs = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
                          for k, v in first.get("figures", {}).items())
         raise NotPickable(
