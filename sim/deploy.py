@@ -170,7 +170,7 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
                     fault(t)
                 emu.advance_to(t)
 
-            inline.after_send = budget.wrap(after_send)
+            inline.after_send = after_send
             emu.t_ns = now()
             bus = MotorBus(inline, specs, clock, receive="poll", owns_bus=True, **kwargs)
             how = "wall clock, firmware inline on the loop"
@@ -191,7 +191,7 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
                  cfg.can.channel, how)
         if how.endswith("inline on the loop"):
             closers.insert(0, bus.close)
-            return Deployment(bus, closers, emu, budget)
+            return Deployment(bus, closers, emu)    # tick_cpu: lockstep only
     elif cfg.sim.lockstep:
         raise ConfigError("config", "sim.lockstep", "lockstep needs sim.enabled = true")
     if cfg.sim.enabled:
@@ -199,5 +199,6 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
         bus = MotorBus(_SimVirtualBus(channel=cfg.can.channel), specs, clock, owns_bus=True,
                        **bus_kwargs(cfg))
         closers.insert(0, bus.close)
-        return Deployment(bus, closers, emu, budget)
+        return Deployment(bus, closers, emu,
+                          budget if isinstance(clock, VirtualClock) else None)
     return robot_deploy.build_motors(cfg, clock)

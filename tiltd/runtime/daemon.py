@@ -219,6 +219,7 @@ class Daemon:
                 slack_gate=self.slack_gate,
                 stale_command_ns=getattr(self.motors, "limp_after_ns", 0),
                 cpu_excluded=self._cpu_excluded(),
+                measure_cpu=isinstance(self.clock, VirtualClock),
             )
             if self.signals_received:          # a signal during start-up: stop right away
                 self.loop.request_stop("signal during start-up")

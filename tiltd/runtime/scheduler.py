@@ -126,6 +126,7 @@ class ControlLoop:
         slack_gate: SlackGate | None = None,
         stale_command_ns: int = 0,
         cpu_excluded: Callable[[], int] | None = None,
+        measure_cpu: bool = True,
     ) -> None:
         self.clock = clock
         self._exchange = exchange
@@ -145,6 +146,9 @@ class ControlLoop:
         # cumulative thread CPU ns of work on this thread that is not the core's (the
         # simulator's hooks, tiltd.runtime.budget.CpuExcluder): left out of tick_cpu
         self._cpu_excluded = cpu_excluded
+        # tick_cpu: four thread-CPU clock reads a tick (about 2 us each on this VM: a
+        # system call); the daemon measures on virtual time only, where it is deterministic
+        self._measure_cpu = measure_cpu
         self.stats = LoopStats(rate_hz=rate_hz)
         self.mode = STARTING
         self.phase = STARTING
@@ -221,7 +225,8 @@ class ControlLoop:
         exchange = self._exchange
         now = clock.now_ns
         mono = time.monotonic_ns
-        cpu = time.thread_time_ns
+        measure = self._measure_cpu
+        cpu = time.thread_time_ns if measure else _no_excluded
         excluded = self._cpu_excluded or _no_excluded
         stop_at = None if duration_s is None else now() + round(duration_s * 1e9)
         zero: Mapping[int, MotorCommand] = {i: ZERO_COMMAND for i in self.motor_ids}
@@ -293,10 +298,12 @@ class ControlLoop:
                 for sink in self._sinks:
                     sink(record)
                 end = now()
-                cpu_end, excl_end = cpu(), excluded()
-                stats.add_tick_cpu(self.phase, cpu_end - cpu0 - (excl_end - excl0))
-                stats.add_tick_cpu_parts(cpu_ex - cpu0 - (excl_ex - excl0), cpu_step - cpu_ex,
-                                         cpu_end - cpu_step - (excl_end - excl_ex))
+                if measure:
+                    cpu_end, excl_end = cpu(), excluded()
+                    stats.add_tick_cpu(self.phase, cpu_end - cpu0 - (excl_end - excl0))
+                    stats.add_tick_cpu_parts(cpu_ex - cpu0 - (excl_ex - excl0),
+                                             cpu_step - cpu_ex,
+                                             cpu_end - cpu_step - (excl_end - excl_ex))
                 stats.compute.add(end - t_ex)
                 stats.tick.add(end - wake)
                 stats.ticks += 1
