@@ -174,7 +174,8 @@ def plot_envelope(res: dict[str, Any], path: str) -> None:
         ax.set_title(f"mass {m:g} kg")
         ax.set_xlabel("bottom edge (mm)")
         ax.set_ylabel("height (mm)")
-        ax.legend(fontsize=7, loc="best")
+        ax.margins(0.15)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3)
         if "ok" in seen:
             fig.colorbar(sc, ax=ax, label=f"picks / trial ({first})")
     fig.suptitle(f"robot {res['robot']}: {res['accepted']}/{res['objects']} accepted "
