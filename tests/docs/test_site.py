@@ -153,3 +153,13 @@ def test_architecture_import_graph_matches_the_code() -> None:
     wrong = {n: {"code": sorted(code.get(n, ())), "docs": sorted(documented.get(n, ()))}
              for n in sorted(nodes) if code.get(n, set()) != documented.get(n, set())}
     assert not wrong, f"docs/ARCHITECTURE.md's import graph differs from the code: {wrong}"
+
+
+def test_architecture_names_every_module() -> None:
+    text = (DOCS / "ARCHITECTURE.md").read_text(encoding="utf-8")
+    block = text.split("## Packages", 1)[1].split("```text\n", 1)[1].split("```", 1)[0]
+    words = set(re.findall(r"[A-Za-z_][A-Za-z0-9_]*", block))
+    modules = sorted(p for d in ("tiltd", "sim") for p in (ROOT / d).rglob("*.py")
+                     if p.stem not in ("__init__", "__main__"))
+    missing = [str(p.relative_to(ROOT)) for p in modules if p.stem not in words]
+    assert not missing, f"docs/ARCHITECTURE.md's package map does not name: {missing}"
