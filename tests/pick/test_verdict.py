@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -79,3 +80,20 @@ def test_the_daemon_refuses_to_attach_the_pick_of_a_ruled_out_object() -> None:
     with pytest.raises(NotPickable, match="not pickable"):
         attach(daemon)
     assert daemon.controller is None
+
+
+def test_the_daemon_checks_the_catalogue_object_not_a_campaign_draw(tmp_path: Path) -> None:
+    from tiltd.control.pick import attach
+
+    # a draw at the edge of the campaign's spread: the check's own worst case (support
+    # friction +20 %, palm -20 %) applied on top of it would rule the block out
+    sc = tmp_path / "draw.toml"
+    sc.write_text('[scenario]\nobject = "yoga-block"\nsupport_angle_deg = 90.0\n'
+                  "mu_support = 0.48\nmu_palm = 0.64\n")
+    drawn = check_design(load_robot("default"),
+                         replace(get_object("yoga-block"), mu_support=0.48, mu_palm=0.64))
+    assert not drawn.ok
+    cfg = load_config(None, environ={}, overrides=[f"sim.scenario={sc}"])
+    daemon = SimpleNamespace(cfg=cfg, controller=None)
+    attach(daemon)
+    assert daemon.controller is not None

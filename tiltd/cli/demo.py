@@ -149,10 +149,10 @@ def check_pick(cfg: Any) -> None:
     object a physical limit rules out, with that limit; the daemon checks again)."""
     from tiltd.control.design import require_pickable
     from tiltd.model.robot import load_robot
-    from tiltd.model.scenario import pick_scenario, resolve_object
+    from tiltd.model.scenario import nominal_object, pick_scenario
 
     sc = pick_scenario(cfg)
-    require_pickable(load_robot(cfg.robot.description), resolve_object(sc),
+    require_pickable(load_robot(cfg.robot.description), nominal_object(sc),
                      sc.support_angle_rad)
 
 

@@ -140,7 +140,7 @@ def _sim_pick(args: argparse.Namespace) -> int:
     from tiltd.control.design import require_pickable
     from tiltd.control.phases import PickParams
     from tiltd.model.robot import load_robot
-    from tiltd.model.scenario import load_scenario, resolve_object
+    from tiltd.model.scenario import load_scenario, nominal_object
     sc = load_scenario(args.scenario)
     changes: dict[str, Any] = {"catalogues": sc.catalogues + tuple(args.catalogue)}
     if args.object is not None and args.object != sc.object_name:
@@ -149,7 +149,7 @@ def _sim_pick(args: argparse.Namespace) -> int:
         changes["support_angle_rad"] = math.radians(args.support_angle)
     sc = dataclasses.replace(sc, **changes)
     robot = load_robot(args.robot)
-    require_pickable(robot, resolve_object(sc), sc.support_angle_rad)
+    require_pickable(robot, nominal_object(sc), sc.support_angle_rad)
     res = run_pick(robot, sc, PickParams(mode=args.mode))
     print(f"{res['object']} at {res['support_angle_deg']:g} deg, {res['mode']}: "
           f"{'SUCCESS' if res['success'] else 'FAILED'} (final phase {res['final_phase']})")
@@ -208,11 +208,11 @@ def _sim_campaign(args: argparse.Namespace) -> int:
     from tiltd.control.design import require_pickable
     from tiltd.control.phases import PickParams
     from tiltd.model.robot import load_robot
-    from tiltd.model.scenario import Scenario, resolve_object
+    from tiltd.model.scenario import Scenario, nominal_object
     sc = Scenario(f"{args.object}-{args.support_angle:g}", args.object,
                   math.radians(args.support_angle), catalogues=tuple(args.catalogue))
     robot = load_robot(args.robot)
-    require_pickable(robot, resolve_object(sc), sc.support_angle_rad)
+    require_pickable(robot, nominal_object(sc), sc.support_angle_rad)
     bar = tqdm(total=args.trials, file=sys.stderr, desc="trials")
 
     def progress(i: int, rec: dict[str, Any]) -> None:

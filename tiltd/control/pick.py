@@ -43,14 +43,15 @@ def attach(daemon: Any) -> None:
     from tiltd.control.design import require_pickable
     from tiltd.control.phases import PickParams
     from tiltd.model.robot import load_robot
-    from tiltd.model.scenario import pick_scenario, resolve_object
+    from tiltd.model.scenario import nominal_object, pick_scenario, resolve_object
 
     cfg = daemon.cfg
     robot = load_robot(cfg.robot.description)
     scenario = pick_scenario(cfg)
     obj = resolve_object(scenario)
     # the design check before any motion: an object it rules out is refused with the reason
-    require_pickable(robot, obj, scenario.support_angle_rad)
+    # (on the catalogue's object: a scenario's overrides are the simulated world's draw)
+    require_pickable(robot, nominal_object(scenario), scenario.support_angle_rad)
     params = PickParams()
     daemon.controller = PickController(robot, obj, scenario.support_angle_rad, params,
                                        dt_s=1.0 / cfg.control.rate_hz)

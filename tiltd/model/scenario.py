@@ -101,6 +101,14 @@ def pick_scenario(cfg: Any) -> Scenario:
     return replace(sc, **changes) if changes else sc
 
 
+def nominal_object(scenario: Scenario) -> Any:
+    """The scenario's object as its catalogue describes it, without the scenario's mass and
+    friction overrides (what the robot knows of it: the design check's input; a campaign's
+    draws perturb the simulated world around it)."""
+    from tiltd.model.objects import get_object
+    return get_object(scenario.object_name, catalogues=scenario.catalogues)
+
+
 def resolve_object(scenario: Scenario, obj: Any = None) -> Any:
     """The scenario's object from the catalogues (packaged, then the scenario's files), with
     the scenario's overrides."""
