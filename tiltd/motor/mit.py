@@ -53,6 +53,10 @@ def bound_command(cmd: MotorCommand, q: float, dq: float, bound_nm: float, *,
     kd = cmd.kd if 0.0 <= cmd.kd <= kd_max else min(kd_max, max(0.0, cmd.kd))
     t_ff = cmd.t_ff_nm if -budget <= cmd.t_ff_nm <= budget else min(budget, max(-budget,
                                                                                cmd.t_ff_nm))
+    if kp < 1e-9:           # a gain that small acts as none (and would overflow the window)
+        kp = 0.0
+    if kd < 1e-9:
+        kd = 0.0
     v = cmd.v_rad_s if -v_max <= cmd.v_rad_s <= v_max else min(v_max, max(-v_max, cmd.v_rad_s))
     c = kd * (v - dq) + t_ff
     if not -budget <= c <= budget:
