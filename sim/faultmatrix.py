@@ -18,7 +18,7 @@ import asyncio
 import dataclasses
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -46,6 +46,8 @@ CELLS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("reply delay 10 % x 0.8 ms", ("sim.faults.delay_reply_p=0.1",
                                     "sim.faults.delay_reply_s=0.0008"), "random"),
     ("command drops 5 %", ("sim.faults.drop_command_p=0.05",), "random"),
+    ("bus-off in tilt", ("sim.faults.bus_off_after_s=5.5",),
+     "nothing answers on the bus any more (every motor silent)"),
     ("over-temperature motor 2 in tilt", ("sim.faults.error_motor=2", "sim.faults.error_code=1",
                                           "sim.faults.error_after_s=5.5"),
      "error code, output off (the default profile cannot report it)"),
@@ -127,7 +129,7 @@ async def _run_cell(cfg: DaemonConfig, name: str, seed: int) -> CellResult:
             stop_t = e.t_ns
     sched = getattr(truth.emu, "schedule", None)
     if sched is not None:
-        fired = {k: v for k, v in sched.fired.items() if k in ("dead", "error")}
+        fired = {k: v for k, v in sched.fired.items() if k in ("dead", "error", "bus_off")}
         fault_t = min(fired.values()) if fired else None
     if stop_t is None and daemon.loop is not None:
         stops = [e.t_ns for e in daemon.loop.events if e.kind in ("stopping", "stopped")]
@@ -137,9 +139,13 @@ async def _run_cell(cfg: DaemonConfig, name: str, seed: int) -> CellResult:
     ticks = None if fault_t is None or stop_t is None else max(0, (stop_t - fault_t) // period)
     mode = daemon.deployment.sim_motor_mode() if daemon.deployment is not None else None
     dead = set(cfg.sim_faults.dead_motors) if fault_t is not None else set()
+    if cfg.sim_faults.bus_off_after_s > 0 and fault_t is not None:
+        dead = {m.id for m in cfg.motors}
     out = sum(1 for m, on in (mode or {}).items() if not on)
     note = f" (motor {', '.join(map(str, sorted(dead)))} dead)" if dead else ""
-    bound = min(daemon.deployment.bus.trackers[m.id].bound_nm for m in cfg.motors)
+    from tiltd.runtime.deploy import motor_specs
+
+    bound = min(s.bound_nm for s in motor_specs(cfg))
     err = summary.get("error")
     success = bool(summary.get("success"))
     outcome = "picked" if success else (f"fault: {err}" if err else
@@ -158,25 +164,28 @@ def cell_config(overrides: Sequence[str], seed: int, base: Sequence[str] = BASE,
 
 
 def run_matrix(cells: Sequence[tuple[str, tuple[str, ...], str]] = CELLS, *, trials: int = 1,
-               seed: int = 0, config_path: str | None = None) -> list[CellResult]:
-    """Run every cell ``trials`` times (seeds ``seed``, ``seed + 1``, ...)."""
-    import logging
-
+               seed: int = 0, config_path: str | None = None,
+               on_row: Callable[[CellResult], None] | None = None) -> list[CellResult]:
+    """Run every cell ``trials`` times (seeds ``seed``, ``seed + 1``, ...); ``on_row`` gets
+    each result as it is done."""
     rows = []
     for name, overrides, _ in cells:
         for k in range(trials):
             cfg = cell_config(overrides, seed + k, config_path=config_path)
-            logging.getLogger(__name__).info("fault matrix: %s, seed %d", name, seed + k)
-            rows.append(asyncio.run(_run_cell(cfg, name, seed + k)))
+            log.info("fault matrix: %s, seed %d", name, seed + k)
+            row = asyncio.run(_run_cell(cfg, name, seed + k))
+            rows.append(row)
+            if on_row is not None:
+                on_row(row)
     return rows
 
 
-def format_table(rows: Sequence[CellResult]) -> str:
-    """The matrix as a Markdown table."""
+def format_table(rows: Sequence[CellResult], header: bool = True) -> str:
+    """The matrix as a Markdown table (``header=False``: the rows only)."""
     head = ("| cell | seed | outcome | ticks fault to stop | largest applied torque (truth) "
             "| bound | motors out of motor mode | events logged | bus: missed / implausible / "
             "malformed / late |")
-    lines = [head, "|" + "---|" * 10]
+    lines = [head, "|" + "---|" * 9] if header else []
     for r in rows:
         ev = ", ".join(f"{k} {v}" for k, v in sorted(r.events.items())
                        if k not in ("stopped",)) or "-"

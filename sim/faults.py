@@ -119,6 +119,9 @@ class FaultSchedule:
         if f.error_motor:
             steps.append((start_ns + round(f.error_after_s * 1e9), "error",
                           (f.error_motor, f.error_code)))
+        if f.bus_off_after_s > 0:
+            steps.append((start_ns + round(f.bus_off_after_s * 1e9), "bus_off",
+                          frozenset(m.id for m in cfg.motors)))
         self._steps = sorted(steps, key=lambda s: s[0])
         self.fired: dict[str, int] = {}
 
@@ -136,7 +139,7 @@ class FaultSchedule:
             if kind == "random":
                 cur = replace(self._random, dead_motors=cur.dead_motors,
                               error_codes=cur.error_codes)
-            elif kind == "dead":
+            elif kind in ("dead", "bus_off"):
                 cur = replace(cur, dead_motors=cur.dead_motors | arg)
                 log.warning("sim: motors %s die now (%.4f s)", sorted(arg), t_ns * 1e-9)
             else:

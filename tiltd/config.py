@@ -163,6 +163,8 @@ class SimFaultsSection:
     error_motor: int = 0                # >0: this motor's firmware reports error_code ...
     error_code: int = 0                 # (and switches its output off) ...
     error_after_s: float = 0.0          # ... from this long into the run
+    bus_off_after_s: float = 0.0        # >0: from then on nothing answers on the bus (every
+                                        # motor silent, as after the controller's bus-off)
 
 
 @dataclass(frozen=True, slots=True)
@@ -584,7 +586,8 @@ def _check_sim_faults(cfg: DaemonConfig, ids: list[int], fail: Callable[[str, st
         if not 0.0 <= getattr(f, name) <= 1.0:
             fail(f"sim_faults.{name}", f"expected a probability in [0, 1], got "
                                        f"{getattr(f, name)!r}")
-    for name in ("delay_reply_s", "after_s", "dead_after_s", "error_after_s"):
+    for name in ("delay_reply_s", "after_s", "dead_after_s", "error_after_s",
+                 "bus_off_after_s"):
         if getattr(f, name) < 0.0:
             fail(f"sim_faults.{name}", "expected >= 0")
     for name in ("motors", "dead_motors"):

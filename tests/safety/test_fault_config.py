@@ -128,3 +128,13 @@ def test_the_rated_bound_never_heats() -> None:
     for k in range(2, 3000):
         tr.command_frame(MotorCommand(t_ff_nm=18.0), k * MS)
     assert tr.thermal is not None and tr.thermal.integral == 0.0
+
+
+def test_bus_off_silences_every_motor_from_its_time() -> None:
+    cfg = load_config(environ={}, overrides=["sim.faults.bus_off_after_s=1.0"])
+    emu = _Emu()
+    s = FaultSchedule(cfg, emu, 0)
+    s(999 * MS)
+    assert not emu.faults.config.dead_motors
+    s(1000 * MS)
+    assert emu.faults.config.dead_motors == {1, 2} and s.fired == {"bus_off": 1000 * MS}

@@ -31,9 +31,9 @@ def cmd_faults(args: argparse.Namespace) -> int:
         return 0
     if not cells:
         raise usage_error(f"no cell matches {args.cell} (--list shows them)")
-    rows = run_matrix(cells, trials=args.trials, seed=args.seed,
-                      config_path=args.config)
-    print(format_table(rows))
+    print(format_table([]), flush=True)
+    rows = run_matrix(cells, trials=args.trials, seed=args.seed, config_path=args.config,
+                      on_row=lambda r: print(format_table([r], header=False), flush=True))
     over = [r for r in rows if r.max_applied_nm > r.bound_nm + 1e-9]
     if over:
         print(f"applied torque above the bound in {len(over)} run(s)")
