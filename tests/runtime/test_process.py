@@ -133,8 +133,9 @@ def test_motor_fault_ends_in_safe_shutdown_and_nonzero_exit(service) -> None:
     rc, report, err = s.finish()
     assert rc == 1
     assert report["exit"]["error"].startswith("MotorFault")
-    assert report["exit"]["motors_stopped"] is True
-    # Motor 2 is dead (cannot hear the exit frame); motor 1 left motor mode.
+    # Motor 2 is dead (cannot hear the exit frame): not every motor is known out of motor
+    # mode, so motors_stopped is false; motor 1 left motor mode.
+    assert report["exit"]["motors_stopped"] is False
     assert report["exit"]["sim_motor_mode"]["1"] is False
     assert "MotorFault" in err
     assert any("STOPPING=1" in m for m in s.messages)
