@@ -61,6 +61,7 @@ nav:
       - Simulator: simulator.md
   - Operating:
       - Deployment on the robot: deployment.md
+      - Safety: safety.md
       - Command line: cli.md
       - Benchmarks: benchmarks.md
       - Troubleshooting: troubleshooting.md
@@ -77,6 +78,7 @@ nav:
       - "Motion-force against motion": results/report-modes.md
       - The paced demo: results/demo.md
       - Teleop latency: results/teleop.md
+      - Faults: results/faults.md
       - Recording: results/recording.md
   - API:
       - api/index.md
