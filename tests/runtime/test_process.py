@@ -121,7 +121,7 @@ def test_second_signal_stops_at_once_still_leaving_motor_mode(service) -> None:
     s.proc.send_signal(signal.SIGTERM)
     rc, report, err = s.finish()
     assert time.monotonic() - t0 < 15.0               # nowhere near the 20 s ramp
-    assert rc == 2, err[-2000:]
+    assert rc == 130, err[-2000:]           # 2 is a usage error; a second signal is 130
     assert "second signal" in report["exit"]["reason"]
     assert report["exit"]["motors_stopped"] is True
     assert report["exit"]["sim_motor_mode"] == {"1": False, "2": False}
