@@ -27,10 +27,12 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tiltd_sim.deploy import build_motors as sim_deploy
+
 from tests.record.toy import ToyRun, simulate
 from tiltd.app import build_daemon
-from tiltd.record.writer import Recorder, RecorderOptions
-from tiltd_sim.deploy import build_motors as sim_deploy
+from tiltd.config import RecordSection
+from tiltd.record.writer import Recorder
 
 
 class TimedRecorder:
@@ -141,7 +143,7 @@ def main() -> int:
               f"{stats.written} written, {stats.dropped} dropped")
 
         print("2. writer throughput (flood, queue 10^6)")
-        rec = Recorder(out / "flood.mcap", RecorderOptions(queue_size=1_000_000))
+        rec = Recorder(out / "flood.mcap", RecordSection(queue_size=1_000_000))
         t0 = time.perf_counter()
         simulate(rec, 20_000)
         t_enqueue = time.perf_counter() - t0
@@ -155,7 +157,7 @@ def main() -> int:
         print(f"3. file size, {args.minute_ticks} ticks at 1 kHz (virtual time)")
         for compression in ("zstd", "lz4", "none"):
             path = out / f"minute-{compression}.mcap"
-            rec = Recorder(path, RecorderOptions(queue_size=2_000_000, compression=compression),
+            rec = Recorder(path, RecordSection(queue_size=2_000_000, compression=compression),
                            metadata={"tiltd.controller": {
                                "factory": "toy"}})
             simulate(rec, args.minute_ticks)
@@ -204,12 +206,13 @@ def bench_pick(duration_s: float) -> int:
     """A simulated pick recorded by ``tiltd run``'s plug-ins, then every reader on its log."""
     import asyncio
 
+    from tiltd_sim.simreplay import replay_in_sim
+
     from tiltd.config import load_config
     from tiltd.record.info import log_info
     from tiltd.record.replay import check_log
     from tiltd.record.report import format_table, results_table, summarise_run
     from tiltd.runtime import daemon as dm
-    from tiltd_sim.simreplay import replay_in_sim
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = load_config(None, environ={}, overrides=[
@@ -252,7 +255,7 @@ def bench_daemon_sink(path: Path, n: int) -> tuple[list[float], float]:
     from tiltd.runtime.controller import HoldInputs, HoldOutputs
     from tiltd.runtime.scheduler import TickRecord
 
-    rec = Recorder(path, RecorderOptions(queue_size=1_000_000))
+    rec = Recorder(path, RecordSection(queue_size=1_000_000))
     sink = RecordingSink(rec)
     cmd = {1: MotorCommand(0.1, 0.0, 100.0, 2.4, 0.0), 2: MotorCommand(0.2, 0.0, 100.0, 2.4, 0.0)}
     costs: list[float] = []

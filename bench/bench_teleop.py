@@ -43,13 +43,15 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tiltd_sim.deploy import build_motors as sim_deploy
+
 from tiltd.app import build_daemon
+from tiltd.config import TeleopSection
 from tiltd.teleop import schemas
 from tiltd.teleop.client import TeleopClient
 from tiltd.teleop.link import safe_config
 from tiltd.teleop.schemas import Command, Reply
-from tiltd.teleop.server import TeleopServer, TeleopSettings
-from tiltd_sim.deploy import build_motors as sim_deploy
+from tiltd.teleop.server import TeleopServer
 
 
 def free_port() -> int:
@@ -245,7 +247,7 @@ async def bench(args: argparse.Namespace) -> None:
         return Reply.ack()
 
     ses = zenoh.open(safe_config("peer", [endpoint]))
-    settings = TeleopSettings(rate_limit_hz=1e6, telemetry_hz=1e6)
+    settings = TeleopSection(rate_limit_hz=1e6, telemetry_hz=1e6)
     server = TeleopServer(ses, "bench", loop, on_command, settings=settings)
 
     # Decode cost alone (jsonschema validation included).

@@ -103,11 +103,14 @@ class ZenohSection:
 
 @dataclass(frozen=True, slots=True)
 class TeleopSection:
-    telemetry_hz: int = 100
+    """``[teleop]``: what the teleop server reads (telemetry rate, deadman, control expiry,
+    rate limit, jog steps) and where it runs."""
+
+    telemetry_hz: float = 100.0
     deadman_s: float = 0.5
     deadman_stop_s: float = 2.0
     control_expiry_s: float = 300.0
-    rate_limit_hz: int = 100
+    rate_limit_hz: float = 100.0
     jog_m1_rad: float = 0.04
     jog_m2_torque_nm: float = 0.1
     jog_m2_rad: float = 0.04
@@ -118,14 +121,20 @@ class TeleopSection:
 
 @dataclass(frozen=True, slots=True)
 class RecordSection:
+    """``[record]``: the run log, and the recorder's tuning (``tiltd.record.writer.Recorder``
+    takes this section as its options)."""
+
     enabled: bool = True
     dir: str = "logs"
     chunk_size: int = 65536
     flush_interval_s: float = 0.05
-    rotate_mb: int = 512
-    rotate_s: int = 3600
+    rotate_mb: float = 512.0
+    rotate_s: float = 3600.0
     queue_size: int = 200_000
     compression: str = "zstd"
+    stats_interval_s: float = 1.0       # /tiltd/recorder/stats every this long
+    snapshot_interval_s: float = 1.0    # controller-state snapshot (replay start points)
+    validate: bool = False              # check every message against its schema (slow: tests)
     # wall clock: every tick also to a journal written by its own process (survives a
     # SIGKILL of the daemon: tiltd.runtime.journal)
     journal: bool = False

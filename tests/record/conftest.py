@@ -9,7 +9,8 @@ from typing import Any
 import pytest
 
 from tests.record import toy
-from tiltd.record.writer import Recorder, RecorderOptions
+from tiltd.config import RecordSection
+from tiltd.record.writer import Recorder
 
 ToyLog = Callable[..., Path]
 
@@ -26,7 +27,7 @@ def toy_log(tmp_path: Path) -> ToyLog:
         meta.update(metadata or {})
         path = tmp_path / f"{name}.mcap"
         options.setdefault("validate", False)    # schema checks cost ~10x the write
-        rec = Recorder(path, RecorderOptions(**options), metadata=meta,
+        rec = Recorder(path, RecordSection(**options), metadata=meta,
                        attachments={"config.toml": "[robot]\nname = \"palm\"\n"})
         toy.simulate(rec, n_ticks, controller, success=success)
         stats = rec.close()

@@ -14,13 +14,14 @@ import sys
 import time
 
 from tests.record.toy import ToyRun
-from tiltd.record.writer import Recorder, RecorderOptions
+from tiltd.config import RecordSection
+from tiltd.record.writer import Recorder
 
 
 def main(out: str, progress: str) -> None:
     with open(progress, "r+b") as f:
         mem = mmap.mmap(f.fileno(), 16)
-    rec = Recorder(out, RecorderOptions(),
+    rec = Recorder(out, RecordSection(),
                    metadata={"tiltd.controller": {"factory": "toy"}})
     run = ToyRun(rec)
     period_ns = 1_000_000

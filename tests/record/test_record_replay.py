@@ -139,9 +139,10 @@ def test_publish_over_loopback_zenoh(toy_log: ToyLog) -> None:
 
 
 def test_every_rotated_file_replays_from_its_first_snapshot(tmp_path: Path) -> None:
-    from tiltd.record.writer import Recorder, RecorderOptions
+    from tiltd.config import RecordSection
+    from tiltd.record.writer import Recorder
 
-    rec = Recorder(tmp_path / "rot.mcap", RecorderOptions(rotate_mb=0.15, chunk_size=16384),
+    rec = Recorder(tmp_path / "rot.mcap", RecordSection(rotate_mb=0.15, chunk_size=16384),
                    metadata={"tiltd.controller": {"factory": "toy"}})
     run = toy.ToyRun(rec)
     for k in range(3000):

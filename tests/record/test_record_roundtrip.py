@@ -10,11 +10,12 @@ import pytest
 from mcap.reader import make_reader
 
 from tiltd import names
+from tiltd.config import RecordSection
 from tiltd.errors import RecordError
 from tiltd.record import foxglove, schemas
 from tiltd.record.info import log_info
 from tiltd.record.reader import read_log
-from tiltd.record.writer import Recorder, RecorderOptions
+from tiltd.record.writer import Recorder
 
 
 def sample_messages(t_ns: int) -> dict[str, dict[str, Any]]:
@@ -50,7 +51,7 @@ def sample_messages(t_ns: int) -> dict[str, dict[str, Any]]:
 def test_every_topic_round_trips_exactly(tmp_path: Path) -> None:
     path = tmp_path / "all.mcap"
     sent: list[tuple[str, int, dict[str, Any]]] = []
-    with Recorder(path, RecorderOptions(validate=True),
+    with Recorder(path, RecordSection(validate=True),
                   metadata={"tiltd.config": {"robot": {"name": "palm"}},
                             "tiltd.run": {"object": "yoga", "tilt_control": "motion"}},
                   attachments={"robot.toml": "name = 'palm'", "blob.bin": b"\x00\xff"}) as rec:
@@ -92,7 +93,7 @@ def test_schemas_reject_bad_messages() -> None:
 
 def test_invalid_messages_are_dropped_and_counted_not_fatal(tmp_path: Path) -> None:
     path = tmp_path / "bad.mcap"
-    rec = Recorder(path, RecorderOptions(validate=True))
+    rec = Recorder(path, RecordSection(validate=True))
     rec.record(names.TOPIC_ESTIMATE, 1, {"t_ns": 1, "theta_rad": "x", "delta_m": 0.0})
     rec.record("/not/a/topic", 2, {"t_ns": 2})
     rec.record(names.TOPIC_ESTIMATE, 3, {"t_ns": 3, "theta_rad": 0.1, "delta_m": 0.0})
@@ -105,7 +106,7 @@ def test_invalid_messages_are_dropped_and_counted_not_fatal(tmp_path: Path) -> N
 
 def test_full_queue_drops_are_counted_and_written_into_the_log(tmp_path: Path) -> None:
     path = tmp_path / "drops.mcap"
-    rec = Recorder(path, RecorderOptions(queue_size=0))
+    rec = Recorder(path, RecordSection(queue_size=0))
     for k in range(500):
         rec.record(names.TOPIC_ESTIMATE, k, {"t_ns": k, "theta_rad": 0.0, "delta_m": 0.0})
     stats = rec.close()
@@ -119,7 +120,7 @@ def test_full_queue_drops_are_counted_and_written_into_the_log(tmp_path: Path) -
 
 def test_small_queue_conserves_messages(tmp_path: Path) -> None:
     path = tmp_path / "small.mcap"
-    rec = Recorder(path, RecorderOptions(queue_size=8))
+    rec = Recorder(path, RecordSection(queue_size=8))
     n = 20_000
     for k in range(n):
         rec.record(names.TOPIC_ESTIMATE, k, {"t_ns": k, "theta_rad": 0.0, "delta_m": 0.0})
@@ -138,7 +139,7 @@ def test_record_after_close_is_dropped(tmp_path: Path) -> None:
 
 def test_rotation_by_size_keeps_every_message_and_metadata(tmp_path: Path) -> None:
     base = tmp_path / "rot.mcap"
-    rec = Recorder(base, RecorderOptions(rotate_mb=0.02, flush_interval_s=0.0, chunk_size=4096),
+    rec = Recorder(base, RecordSection(rotate_mb=0.02, flush_interval_s=0.0, chunk_size=4096),
                    metadata={"tiltd.config": {"a": 1}}, attachments={"config.toml": "a = 1"})
     n = 4000
     snapshots = 0
@@ -165,7 +166,7 @@ def test_rotation_by_size_keeps_every_message_and_metadata(tmp_path: Path) -> No
 
 
 def test_snapshot_due_by_interval(tmp_path: Path) -> None:
-    rec = Recorder(tmp_path / "s.mcap", RecorderOptions(snapshot_interval_s=0.5))
+    rec = Recorder(tmp_path / "s.mcap", RecordSection(snapshot_interval_s=0.5))
     due = [t for t in range(0, 2_000_000_000, 100_000_000) if rec.snapshot_due(t)]
     rec.close()
     assert due == [0, 500_000_000, 1_000_000_000, 1_500_000_000]
@@ -177,7 +178,7 @@ def test_directory_path_gets_a_named_file_and_bad_options_raise(tmp_path: Path) 
     files = list((tmp_path / "logs").glob("tiltd-*.mcap"))
     assert len(files) == 1
     with pytest.raises(RecordError, match="compression"):
-        Recorder(tmp_path / "x.mcap", RecorderOptions(compression="brotli"))
+        Recorder(tmp_path / "x.mcap", RecordSection(compression="brotli"))
     (tmp_path / "file").write_text("x")
     with pytest.raises(RecordError, match="cannot open"):
         Recorder(tmp_path / "file" / "x.mcap")
@@ -186,7 +187,7 @@ def test_directory_path_gets_a_named_file_and_bad_options_raise(tmp_path: Path) 
 def test_options_from_a_config_section() -> None:
     from tiltd.config import RecordSection
 
-    opts = RecorderOptions.from_section(RecordSection(chunk_size=1024, compression="lz4"))
+    opts = RecordSection(chunk_size=1024, compression="lz4")
     assert (opts.chunk_size, opts.compression, opts.flush_interval_s) == (1024, "lz4", 0.05)
 
 

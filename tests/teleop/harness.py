@@ -11,9 +11,10 @@ import zenoh
 
 from tests.conftest import free_tcp_port
 from tests.teleop.fakes import FakeDaemon
+from tiltd.config import TeleopSection
 from tiltd.teleop.client import TeleopClient
 from tiltd.teleop.link import safe_config
-from tiltd.teleop.server import TeleopServer, TeleopSettings
+from tiltd.teleop.server import TeleopServer
 
 T = TypeVar("T")
 TIMEOUT_S = 10.0
@@ -33,7 +34,7 @@ async def until(pred: Callable[[], bool], timeout: float = 5.0, step_s: float = 
 
 
 @asynccontextmanager
-async def served(settings: TeleopSettings | None = None, robot: str = "palm",
+async def served(settings: TeleopSection | None = None, robot: str = "palm",
                  port: int | None = None, **kw: Any
                  ) -> AsyncIterator[tuple[TeleopServer, FakeDaemon, str]]:
     """A server on its own session listening on a free port; yields (server, fake, endpoint)."""

@@ -10,11 +10,12 @@ import sys
 from pathlib import Path
 
 from tests.teleop.harness import served, until
+from tiltd.config import TeleopSection
 from tiltd.teleop.deadman import DeadmanState
-from tiltd.teleop.server import TeleopServer, TeleopSettings
+from tiltd.teleop.server import TeleopServer
 
 REPO = Path(__file__).resolve().parents[2]
-SETTINGS = TeleopSettings(deadman_s=0.5, deadman_stop_s=1.5)
+SETTINGS = TeleopSection(deadman_s=0.5, deadman_stop_s=1.5)
 
 
 def spawn_holder(endpoint: str, client_id: str, tmp_path: Path) -> subprocess.Popen[bytes]:
@@ -49,7 +50,7 @@ def test_killed_client_protective_then_controlled_stop(tmp_path: Path) -> None:
     async def body() -> None:
         # A generous deadman here: the check that heartbeats keep it armed must not depend
         # on this shared machine never stalling a process for half a second.
-        settings = TeleopSettings(deadman_s=1.5, deadman_stop_s=2.5)
+        settings = TeleopSection(deadman_s=1.5, deadman_stop_s=2.5)
         async with served(settings) as (server, fake, ep):
             proc = spawn_holder(ep, "victim", tmp_path)
             try:
@@ -87,7 +88,7 @@ def test_frozen_client_trips_on_heartbeat_timeout(tmp_path: Path) -> None:
 
 def test_thawed_client_rearms_without_controlled_stop(tmp_path: Path) -> None:
     async def body() -> None:
-        settings = TeleopSettings(deadman_s=0.5, deadman_stop_s=5.0)
+        settings = TeleopSection(deadman_s=0.5, deadman_stop_s=5.0)
         async with served(settings) as (server, fake, ep):
             proc = spawn_holder(ep, "thawed", tmp_path)
             try:

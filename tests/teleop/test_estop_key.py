@@ -11,9 +11,9 @@ from hypothesis import strategies as st
 
 from tests.teleop.harness import call, make_client, served
 from tiltd import names
+from tiltd.config import TeleopSection
 from tiltd.teleop import schemas
 from tiltd.teleop.schemas import Command, Refusal, decode_estop, encode_estop
-from tiltd.teleop.server import TeleopSettings
 
 
 def test_decode_estop() -> None:
@@ -48,7 +48,7 @@ def test_fuzz_estop_decoding(payload: bytes) -> None:
 
 def test_estop_key_from_a_non_holder_past_rate_limit_and_order() -> None:
     async def body() -> None:
-        async with served(TeleopSettings(rate_limit_hz=1.0)) as (server, fake, endpoint):
+        async with served(TeleopSection(rate_limit_hz=1.0)) as (server, fake, endpoint):
             holder = await call(make_client, endpoint)
             other = await call(make_client, endpoint, timeout_s=2.0)
             try:

@@ -7,8 +7,8 @@ import asyncio
 import pytest
 
 from tests.teleop.harness import call, make_client, served, until
+from tiltd.config import TeleopSection
 from tiltd.teleop import schemas
-from tiltd.teleop.server import TeleopSettings
 
 
 def run(coro: object) -> None:
@@ -105,7 +105,7 @@ def test_garbage_is_refused_counted_and_daemon_keeps_running() -> None:
 
 def test_rate_limit_per_sender() -> None:
     async def body() -> None:
-        settings = TeleopSettings(rate_limit_hz=2.0)  # burst 1, then one per 0.5 s
+        settings = TeleopSection(rate_limit_hz=2.0)  # burst 1, then one per 0.5 s
         async with served(settings) as (server, _fake, ep):
             a = await call(make_client, ep)
             b = await call(make_client, ep)
@@ -125,7 +125,7 @@ def test_rate_limit_per_sender() -> None:
 
 def test_telemetry_ring_and_events() -> None:
     async def body() -> None:
-        async with served(TeleopSettings(telemetry_hz=1000)) as (server, _fake, ep):
+        async with served(TeleopSection(telemetry_hz=1000)) as (server, _fake, ep):
             c = await call(make_client, ep)
             try:
                 assert (await call(c.take)).ok
@@ -157,7 +157,7 @@ def test_telemetry_ring_and_events() -> None:
 def test_telemetry_is_decimated() -> None:
     async def body() -> None:
         now = [0]
-        async with served(TeleopSettings(telemetry_hz=100), clock_ns=lambda: now[0]) as (s, _, _e):
+        async with served(TeleopSection(telemetry_hz=100), clock_ns=lambda: now[0]) as (s, _, _e):
             sent = []
             for t_ms in range(100):  # 1 kHz calls for 100 ms of fake time
                 now[0] = t_ms * 1_000_000
@@ -202,7 +202,7 @@ def test_commands_and_telemetry_are_recorded_in_the_log_schemas() -> None:
 def test_control_lease_expires_and_disarms_the_deadman() -> None:
     async def body() -> None:
         now = [0]
-        settings = TeleopSettings(control_expiry_s=1.0, deadman_s=0.5, deadman_stop_s=1.0)
+        settings = TeleopSection(control_expiry_s=1.0, deadman_s=0.5, deadman_stop_s=1.0)
         async with served(settings, clock_ns=lambda: now[0]) as (server, fake, ep):
             a = await call(make_client, ep, heartbeat_s=0)   # no heartbeats at all
             b = await call(make_client, ep)
@@ -263,7 +263,7 @@ def test_handler_errors_async_replies_and_bad_returns() -> None:
 
 def test_commands_get_through_while_telemetry_floods_a_reader_that_never_reads() -> None:
     async def body() -> None:
-        async with served(TeleopSettings(telemetry_hz=1e6)) as (server, fake, ep):
+        async with served(TeleopSection(telemetry_hz=1e6)) as (server, fake, ep):
             lazy = await call(make_client, ep)      # subscribed to telemetry, never reads it
             op = await call(make_client, ep)
             try:
@@ -290,7 +290,7 @@ def test_commands_get_through_while_telemetry_floods_a_reader_that_never_reads()
 
 def test_client_heartbeat_follows_a_short_deadman() -> None:
     async def body() -> None:
-        async with served(TeleopSettings(deadman_s=0.1, deadman_stop_s=0.5)) as (server, _f, ep):
+        async with served(TeleopSection(deadman_s=0.1, deadman_stop_s=0.5)) as (server, _f, ep):
             c = await call(make_client, ep)          # default heartbeat 0.1 s
             try:
                 assert (await call(c.take)).ok

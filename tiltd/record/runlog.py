@@ -13,11 +13,12 @@ attachments ``config.toml``, ``firmware_profiles/<name>.toml``, ``robot/<name>``
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from tiltd.record.writer import Recorder, RecorderOptions
+from tiltd.record.writer import Recorder
 
 
 def run_metadata(config: Mapping[str, Any] | None = None, run: Mapping[str, Any] | None = None,
@@ -70,7 +71,7 @@ def open_run_log(section: Any, *, base_dir: str | Path | None = None,
     Args:
         section: the ``[record]`` section (``enabled``, ``dir`` and the option fields).
         base_dir: where a relative ``dir`` is resolved (default: the working directory).
-        option_overrides: ``RecorderOptions`` fields to override (e.g. ``validate=True``).
+        option_overrides: ``RecordSection`` fields to override (e.g. ``validate=True``).
 
     Raises:
         RecordError: the log file cannot be created.
@@ -80,7 +81,7 @@ def open_run_log(section: Any, *, base_dir: str | Path | None = None,
     directory = Path(getattr(section, "dir", "logs"))
     if base_dir is not None and not directory.is_absolute():
         directory = Path(base_dir) / directory
-    options = RecorderOptions.from_section(section, **option_overrides)
+    options = dataclasses.replace(section, **option_overrides)
     return Recorder(directory, options,
                     metadata=run_metadata(config, run, controller_factory, versions,
                                           controller_class),

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Self
 
 from tiltd import names
+from tiltd.config import RecordSection
 from tiltd.errors import RecordError
 from tiltd.record import schemas
 from tiltd.record.mcapfile import (
@@ -36,7 +37,7 @@ from tiltd.record.mcapfile import (
     encode_message,
 )
 
-__all__ = ["PROFILE", "Item", "Recorder", "RecorderOptions", "RecorderStats",
+__all__ = ["PROFILE", "Item", "Recorder", "RecorderStats",
            "default_versions", "encode_message"]
 
 log = logging.getLogger(__name__)
@@ -49,31 +50,6 @@ _ROTATE_GRACE_S = 1.0      # rotate anyway if no snapshot_due call queued the ma
 _GATE_TIMEOUT_S = 0.02     # no slack from the loop for this long: write one message anyway
 
 Item = tuple[str, int, Mapping[str, Any]]   # (topic, t_ns, message)
-
-
-@dataclass(frozen=True, slots=True)
-class RecorderOptions:
-    """Tuning of a recorder; field names match the ``[record]`` config section."""
-
-    chunk_size: int = 65536
-    flush_interval_s: float = 0.05
-    rotate_mb: float = 512.0
-    rotate_s: float = 3600.0
-    queue_size: int = 200_000
-    compression: str = "zstd"
-    stats_interval_s: float = 1.0
-    snapshot_interval_s: float = 1.0
-    validate: bool = False       # check every message against its schema (tests, not the robot)
-
-    @classmethod
-    def from_section(cls, section: Any, **overrides: Any) -> RecorderOptions:
-        """Options from a ``RecordSection`` (or any object with those attribute names)."""
-        kwargs: dict[str, Any] = {}
-        for name in cls.__dataclass_fields__:
-            if hasattr(section, name):
-                kwargs[name] = getattr(section, name)
-        kwargs.update(overrides)
-        return cls(**kwargs)
 
 
 @dataclass(slots=True)
@@ -106,11 +82,11 @@ class Recorder:
         RecordError: the file cannot be created.
     """
 
-    def __init__(self, path: str | Path, options: RecorderOptions | None = None, *,
+    def __init__(self, path: str | Path, options: RecordSection | None = None, *,
                  metadata: Mapping[str, Any] | None = None,
                  attachments: Mapping[str, bytes | str] | None = None,
                  clock_ns: Callable[[], int] = time.time_ns) -> None:
-        self.options = options or RecorderOptions()
+        self.options = options or RecordSection()
         if self.options.compression not in COMPRESSION:
             raise RecordError(f"record.compression: expected one of zstd, lz4, none, "
                               f"got {self.options.compression!r}")

@@ -115,11 +115,10 @@ class CoreTeleop:
     """The core's end: the shared memory, the service process, the tick sink."""
 
     def __init__(self, daemon: Any) -> None:
-        from tiltd.teleop.server import TeleopSettings
 
         cfg = daemon.cfg
         self.daemon = daemon
-        settings = TeleopSettings.from_section(cfg.teleop)
+        settings = cfg.teleop
         rate_hz = float(cfg.control.rate_hz)
         self.every_ticks = max(1, round(rate_hz / settings.telemetry_hz)) \
             if settings.telemetry_hz > 0 else 0
@@ -537,7 +536,6 @@ def _rebuild(cls: Any, d: dict[str, Any]) -> Any:
 
 async def _serve(conn: Any, svc: TeleopService) -> None:
     from tiltd.teleop.link import LinkError, config_from_section, open_session
-    from tiltd.teleop.server import TeleopSettings
 
     try:
         session = await asyncio.to_thread(open_session, config_from_section(svc.zenoh_section))
@@ -545,7 +543,7 @@ async def _serve(conn: Any, svc: TeleopService) -> None:
         child_failed(conn, str(exc))
         return
     cls = _guarded_server_class(svc.words, _Bucket(MALFORMED_REPLIES_HZ, MALFORMED_REPLIES_HZ))
-    settings = TeleopSettings.from_section(svc.teleop_section)
+    settings = svc.teleop_section
     config = _json_or_empty(svc.config_json)
     server = cls(session, svc.robot, asyncio.get_running_loop(), svc.on_command,
                     settings=settings, on_protective_stop=svc._protective,

@@ -29,15 +29,15 @@ from typing import Any
 import zenoh
 
 from tiltd import names
+from tiltd.config import TeleopSection
 from tiltd.teleop import schemas
 from tiltd.teleop.arbitration import Arbiter
 from tiltd.teleop.deadman import Deadman, DeadmanState
 from tiltd.teleop.link import open_session
 from tiltd.teleop.ratelimit import RateLimiter
 from tiltd.teleop.schemas import Command, Refusal, Reply
-from tiltd.teleop.settings import TeleopSettings
 
-__all__ = ["TeleopServer", "TeleopSettings"]
+__all__ = ["TeleopServer"]
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +56,7 @@ class TeleopServer:
 
     def __init__(self, session: zenoh.Session | zenoh.Config, robot: str,
                  loop: asyncio.AbstractEventLoop, on_command: OnCommand, *,
-                 settings: TeleopSettings | None = None,
+                 settings: TeleopSection | None = None,
                  on_protective_stop: StopAction | None = None,
                  on_controlled_stop: StopAction | None = None,
                  status: Provider | None = None, config: Provider | None = None,
@@ -68,7 +68,7 @@ class TeleopServer:
         self.session = open_session(session) if isinstance(session, zenoh.Config) else session
         self.robot = robot
         self.loop = loop
-        self.settings = settings or TeleopSettings()
+        self.settings = settings or TeleopSection()
         self._on_command = on_command
         self._on_protective = on_protective_stop
         self._on_controlled = on_controlled_stop

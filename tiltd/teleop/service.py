@@ -28,7 +28,7 @@ from typing import Any
 from tiltd.control.types import OperatorCommand
 from tiltd.teleop.link import LinkError, config_from_section, open_session
 from tiltd.teleop.schemas import Command, Reply
-from tiltd.teleop.server import TeleopServer, TeleopSettings
+from tiltd.teleop.server import TeleopServer
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +72,7 @@ class DaemonTeleop:
 
     def __init__(self, daemon: Any) -> None:
         self.daemon = daemon
-        self.settings = TeleopSettings.from_section(daemon.cfg.teleop)
+        self.settings = daemon.cfg.teleop
         rate_hz = float(daemon.cfg.control.rate_hz)
         self.every_ticks = max(1, round(rate_hz / self.settings.telemetry_hz)) \
             if self.settings.telemetry_hz > 0 else 0
