@@ -27,12 +27,11 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tiltd_sim.deploy import build_motors as sim_deploy
-
 from tests.record.toy import ToyRun, simulate
 from tiltd.app import build_daemon
 from tiltd.config import RecordSection
 from tiltd.record.writer import Recorder
+from tiltd_sim.deploy import build_motors as sim_deploy
 
 
 class TimedRecorder:
@@ -206,13 +205,12 @@ def bench_pick(duration_s: float) -> int:
     """A simulated pick recorded by ``tiltd run``'s plug-ins, then every reader on its log."""
     import asyncio
 
-    from tiltd_sim.simreplay import replay_in_sim
-
     from tiltd.config import load_config
     from tiltd.record.info import log_info
     from tiltd.record.replay import check_log
     from tiltd.record.report import format_table, results_table, summarise_run
     from tiltd.runtime import daemon as dm
+    from tiltd_sim.simreplay import replay_in_sim
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = load_config(None, environ={}, overrides=[

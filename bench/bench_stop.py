@@ -25,13 +25,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from tiltd_sim.deploy import build_motors
-
 from tiltd.app import daemon_parts
 from tiltd.config import load_config
 from tiltd.errors import MotorFault
 from tiltd.runtime.daemon import Daemon
 from tiltd.runtime.sdnotify import Notifier
+from tiltd_sim.deploy import build_motors
 
 
 def free_port() -> int:

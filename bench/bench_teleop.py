@@ -43,8 +43,6 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tiltd_sim.deploy import build_motors as sim_deploy
-
 from tiltd.app import build_daemon
 from tiltd.config import TeleopSection
 from tiltd.teleop import schemas
@@ -52,6 +50,7 @@ from tiltd.teleop.client import TeleopClient
 from tiltd.teleop.link import safe_config
 from tiltd.teleop.schemas import Command, Reply
 from tiltd.teleop.server import TeleopServer
+from tiltd_sim.deploy import build_motors as sim_deploy
 
 
 def free_port() -> int:

@@ -16,8 +16,6 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-from tiltd_sim.observer import EotTruth, failure_of, failures
-from tiltd_sim.plant import PalmPlant
 
 from tiltd.control import scoop
 from tiltd.control.controller import PickController
@@ -30,6 +28,8 @@ from tiltd.model.robot import RobotDescription
 from tiltd.model.scenario import Scenario, resolve_object
 from tiltd.motor.codec.types import MotorCommand
 from tiltd.motor.mit import mit_torque_clamped
+from tiltd_sim.observer import EotTruth, failure_of, failures
+from tiltd_sim.plant import PalmPlant
 
 PEAK_TORQUE_NM = 18.0
 ENCODER_RAD = 2 * math.pi / (2 ** 14 * 6.0)   # 14-bit rotor encoder behind a 6:1 gear

@@ -25,10 +25,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tiltd_sim.demo import run_demo_async, strict_json
-from tiltd_sim.observer import failures
 
 from tiltd.config import DaemonConfig
+from tiltd_sim.demo import run_demo_async, strict_json
+from tiltd_sim.observer import failures
 
 TRIAL_TIMEOUT_S = 600.0        # wall clock per trial (lockstep runs as fast as the CPU allows)
 
@@ -116,10 +116,9 @@ def direct_comparison(cfg: DaemonConfig, scenario: Any, mode: str, rec: dict[str
                       ) -> dict[str, Any]:
     """The same trial in the direct harness (``tiltd_sim.campaign.run_pick``) beside the
     daemon's record: outcome, final phase, end-of-tilt error and whether they agree."""
-    from tiltd_sim.campaign import run_pick
-
     from tiltd.control.phases import PickParams
     from tiltd.model.robot import load_robot
+    from tiltd_sim.campaign import run_pick
 
     r = run_pick(load_robot(cfg.robot.description), scenario, PickParams(mode=mode))
     err = r["eot_error_ms"]
@@ -141,9 +140,8 @@ def run_daemon_campaign(cfg: DaemonConfig, *, object_name: str, mode: str,
     """``trials`` randomized picks through the daemon; trial i uses seed ``seed + i``.
     ``compare_direct``: also run each trial in the direct harness (record key ``direct``,
     aggregate key ``direct_agreement``)."""
-    from tiltd_sim.campaign import CAMPAIGN_SPREAD, randomize
-
     from tiltd.model.scenario import Scenario, resolve_object
+    from tiltd_sim.campaign import CAMPAIGN_SPREAD, randomize
 
     base = Scenario(f"{object_name}-{support_angle_deg:g}", object_name,
                     math.radians(support_angle_deg), catalogues=tuple(catalogues))

@@ -61,12 +61,11 @@ def default_family() -> Family:
 def envelope_job(args: tuple[str, ObjectProfile, float, int, int, Sequence[str]]
                  ) -> dict[str, Any]:
     """One object: the verdict and, when pickable, ``trials`` picks per mode (worker side)."""
-    from tiltd_sim.campaign import run_campaign
-
     from tiltd.control.design import check_design
     from tiltd.control.phases import PickParams
     from tiltd.model.robot import load_robot
     from tiltd.model.scenario import Scenario
+    from tiltd_sim.campaign import run_campaign
 
     robot_name, obj, alpha_rad, trials, seed, modes = args
     t0 = time.perf_counter()

@@ -96,12 +96,11 @@ class _Truth:
 
 
 async def _run_cell(cfg: DaemonConfig, name: str, seed: int) -> CellResult:
-    from tiltd_sim.demo import DemoDaemon, DemoWatch, _summary
-    from tiltd_sim.deploy import build_motors
-
     from tiltd.app import daemon_parts
     from tiltd.runtime.daemon import Extras
     from tiltd.runtime.sdnotify import Notifier
+    from tiltd_sim.demo import DemoDaemon, DemoWatch, _summary
+    from tiltd_sim.deploy import build_motors
 
     truth = _Truth()
     watch = DemoWatch(1.0, 600.0, 30.0)

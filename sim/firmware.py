@@ -30,9 +30,6 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import can
-from tiltd_sim.faults import FaultConfig, FaultInjector
-from tiltd_sim.loads import Load
-from tiltd_sim.motor_model import quantize_encoder, step_temperature, wrap_position
 
 from tiltd.errors import CodecError, ConfigError
 from tiltd.motor.codec import (
@@ -45,6 +42,9 @@ from tiltd.motor.codec import (
 )
 from tiltd.motor.mit import mit_torque_clamped
 from tiltd.motor.profiles import FirmwareProfile
+from tiltd_sim.faults import FaultConfig, FaultInjector
+from tiltd_sim.loads import Load
+from tiltd_sim.motor_model import quantize_encoder, step_temperature, wrap_position
 
 log = logging.getLogger(__name__)
 

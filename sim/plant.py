@@ -19,12 +19,12 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from tiltd_sim.scene import MotorMechanics, build_mjcf
 
 from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.model.kinematics import Kinematics
 from tiltd.model.robot import RobotDescription
 from tiltd.model.scenario import Scenario, pick_scenario, resolve_object
+from tiltd_sim.scene import MotorMechanics, build_mjcf
 
 
 class PalmPlant:

@@ -8,12 +8,12 @@ import math
 from pathlib import Path
 
 import pytest
-from tiltd_sim.campaign import CAMPAIGN_SPREAD, randomize
-from tiltd_sim.demo_campaign import aggregate, scenario_toml, trial_config
 
 from tiltd.cli import build_parser
 from tiltd.config import load_config
 from tiltd.model.scenario import Scenario, load_scenario, resolve_object
+from tiltd_sim.campaign import CAMPAIGN_SPREAD, randomize
+from tiltd_sim.demo_campaign import aggregate, scenario_toml, trial_config
 
 
 @pytest.mark.parametrize("seed", [0, 7, 123])

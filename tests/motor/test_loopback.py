@@ -6,12 +6,12 @@ import math
 
 import can
 import pytest
-from tiltd_sim.faults import FaultConfig
 
 from tiltd.errors import BusError, MotorFault
 from tiltd.motor.codec import MotorCommand
 from tiltd.motor.profiles import load_profile
 from tiltd.motor.state import MotorSpec
+from tiltd_sim.faults import FaultConfig
 
 from .rig import rig, run
 

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tiltd_sim.campaign import initial_tilt_mode, run_pick
 
 from tiltd.control import scoop
 from tiltd.control.controller import PickController
@@ -29,6 +28,7 @@ from tiltd.errors import ConfigError, PlanningError
 from tiltd.model.objects import get_object
 from tiltd.model.robot import load_robot
 from tiltd.model.scenario import Scenario
+from tiltd_sim.campaign import initial_tilt_mode, run_pick
 
 BEV = "beverage-container"
 

@@ -7,10 +7,10 @@ import json
 from pathlib import Path
 
 import pytest
-from tiltd_sim.envelope import Family, default_family, run_envelope
 
 from tiltd.cli import main
 from tiltd.cli.envelope import _values
+from tiltd_sim.envelope import Family, default_family, run_envelope
 
 
 def test_values_take_lists_and_ranges() -> None:

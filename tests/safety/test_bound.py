@@ -8,7 +8,6 @@ import math
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from tiltd_sim.faults import FaultConfig
 
 from tests.motor.rig import rig, run
 from tiltd.errors import CodecError
@@ -16,6 +15,7 @@ from tiltd.motor.codec import Frame, MotorCommand, MotorReply
 from tiltd.motor.mit import bound_command, mit_torque
 from tiltd.motor.profiles import list_profiles, load_profile
 from tiltd.motor.state import MotorSpec, MotorTracker
+from tiltd_sim.faults import FaultConfig
 
 MIT = load_profile("ht8108-j6-mit")
 BOUND = MIT.mechanics.rated_torque_nm

@@ -6,14 +6,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from tiltd_sim.faultmatrix import CELLS, cell_config, format_table, run_matrix
-from tiltd_sim.faults import FaultConfig, FaultSchedule
 
 from tiltd.config import load_config
 from tiltd.errors import ConfigError, MotorFault
 from tiltd.motor.codec import MotorCommand, MotorReply
 from tiltd.motor.profiles import load_profile
 from tiltd.motor.state import MotorSpec, MotorTracker
+from tiltd_sim.faultmatrix import CELLS, cell_config, format_table, run_matrix
+from tiltd_sim.faults import FaultConfig, FaultSchedule
 
 MS = 1_000_000
 

@@ -8,14 +8,13 @@ import asyncio
 from pathlib import Path
 from typing import Any
 
-from tiltd_sim.deploy import build_motors as sim_deploy
-
 from tiltd import names
 from tiltd.app import build_daemon
 from tiltd.config import load_config
 from tiltd.record import service as record_service
 from tiltd.record.reader import read_log
 from tiltd.runtime.scheduler import LoopEvent
+from tiltd_sim.deploy import build_motors as sim_deploy
 
 
 def _run(tmp_path: Path, *extra: str, duration_s: float = 1.0) -> tuple[Any, int,

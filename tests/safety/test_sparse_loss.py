@@ -6,13 +6,13 @@ from __future__ import annotations
 import random
 
 import pytest
-from tiltd_sim.faults import FaultConfig
 
 from tests.motor.rig import rig, run
 from tiltd.errors import MotorFault
 from tiltd.motor.codec import MotorCommand
 from tiltd.motor.profiles import load_profile
 from tiltd.motor.state import WINDOW, MotorSpec, MotorTracker
+from tiltd_sim.faults import FaultConfig
 
 HOLD = {1: MotorCommand(0.0, 0.0, 100.0, 2.4), 2: MotorCommand(0.0, 0.0, 100.0, 2.4)}
 

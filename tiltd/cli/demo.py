@@ -175,8 +175,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 @json_handler
 def cmd_campaign_daemon(args: argparse.Namespace) -> int:
-    from tiltd_sim.demo_campaign import run_daemon_campaign
     from tqdm import tqdm
+
+    from tiltd_sim.demo_campaign import run_daemon_campaign
 
     cfg = load_config(args.config, overrides=args.overrides)
     check_pick(with_pick(cfg, args.object, args.catalogue, args.support_angle))

@@ -85,10 +85,10 @@ def register(subparsers: Any) -> None:
 def _robot_envelope(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from tiltd_sim.envelope import MODES, default_family, plot_envelope, run_envelope
     from tqdm import tqdm
 
     from tiltd.model.robot import load_robot
+    from tiltd_sim.envelope import MODES, default_family, plot_envelope, run_envelope
 
     load_robot(args.robot)       # a bad robot file: its error here, not from inside the pool
     fam = default_family()

@@ -135,12 +135,11 @@ def _printable(d: dict[str, Any]) -> Any:
 
 @json_handler
 def _sim_pick(args: argparse.Namespace) -> int:
-    from tiltd_sim.campaign import run_pick
-
     from tiltd.control.design import require_pickable
     from tiltd.control.phases import PickParams
     from tiltd.model.robot import load_robot
     from tiltd.model.scenario import load_scenario, nominal_object
+    from tiltd_sim.campaign import run_pick
     sc = load_scenario(args.scenario)
     changes: dict[str, Any] = {"catalogues": sc.catalogues + tuple(args.catalogue)}
     if args.object is not None and args.object != sc.object_name:
@@ -202,13 +201,13 @@ def print_campaign_table(res: dict[str, Any]) -> None:
 
 @json_handler
 def _sim_campaign(args: argparse.Namespace) -> int:
-    from tiltd_sim.campaign import run_campaign
     from tqdm import tqdm
 
     from tiltd.control.design import require_pickable
     from tiltd.control.phases import PickParams
     from tiltd.model.robot import load_robot
     from tiltd.model.scenario import Scenario, nominal_object
+    from tiltd_sim.campaign import run_campaign
     sc = Scenario(f"{args.object}-{args.support_angle:g}", args.object,
                   math.radians(args.support_angle), catalogues=tuple(args.catalogue))
     robot = load_robot(args.robot)
