@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from tiltd.config import MotorSection
 from tiltd.control import scoop
 from tiltd.control.controller import PickController
 from tiltd.control.phases import PickParams
@@ -28,14 +29,18 @@ from tiltd.model.robot import RobotDescription
 from tiltd.model.scenario import Scenario, resolve_object
 from tiltd.motor.codec.types import MotorCommand
 from tiltd.motor.mit import mit_torque_clamped
+from tiltd.motor.profiles import FirmwareProfile, load_profile
 from tiltd_sim.observer import EotTruth, failure_of, failures
 from tiltd_sim.plant import PalmPlant
 
-PEAK_TORQUE_NM = 18.0
-ENCODER_RAD = 2 * math.pi / (2 ** 14 * 6.0)   # 14-bit rotor encoder behind a 6:1 gear
+
+def default_firmware() -> FirmwareProfile:
+    """The firmware profile of the default deployment's motors: its torque limit and encoder
+    step are what the direct harness applies and reads."""
+    return load_profile(MotorSection().profile)
 
 
-def mit_torque(cmd: MotorCommand, q: float, dq: float, limit_nm: float = PEAK_TORQUE_NM) -> float:
+def mit_torque(cmd: MotorCommand, q: float, dq: float, limit_nm: float) -> float:
     """The MIT impedance law the firmware runs (:func:`tiltd.motor.mit.mit_torque_clamped`)."""
     return mit_torque_clamped(cmd, q, dq, limit_nm)
 
@@ -74,6 +79,8 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     params = params or PickParams()
     obj = resolve_object(scenario, obj)
     plant = PalmPlant(robot, scenario, obj)
+    firmware = default_firmware()
+    limit_nm, encoder_rad = firmware.torque_limit_nm, firmware.mechanics.encoder_step_rad
     ctl = PickController(robot, obj, scenario.support_angle_rad, params)
     home = ctl.home_q()
     plant.set_motor_angles((float(home[0]), float(home[1])))
@@ -102,7 +109,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
         samples = {}
         for i in ids:
             q, dq = plant.joint_state(i)
-            samples[i] = MotorSample(round(q / ENCODER_RAD) * ENCODER_RAD, dq, tau[i])
+            samples[i] = MotorSample(round(q / encoder_rad) * encoder_rad, dq, tau[i])
         st, out = ctl.step(st, ControllerInputs(t_ns, samples, command))
         command = None
         if st.eot_t_ns == t_ns:
@@ -124,7 +131,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
                     "force_a_n": tr_ph["force_a_n"], "force_c_n": tr_ph["force_c_n"]}
         for i in ids:
             q, dq = plant.joint_state(i)
-            tau[i] = mit_torque(out.commands[i], q, dq)
+            tau[i] = mit_torque(out.commands[i], q, dq, limit_nm)
             if out.phase in ("slam", "tilt", "tuck", "lift", "hold"):
                 max_tau[i] = max(max_tau[i], abs(tau[i]))
             if out.phase == "tilt":

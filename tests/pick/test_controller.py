@@ -15,8 +15,10 @@ from tiltd.model.objects import get_object
 from tiltd.model.robot import load_robot
 from tiltd.model.scenario import load_scenario
 from tiltd.motor.codec.types import MotorCommand
-from tiltd_sim.campaign import mit_torque
+from tiltd_sim.campaign import default_firmware, mit_torque
 from tiltd_sim.plant import PalmPlant
+
+LIMIT_NM = default_firmware().torque_limit_nm   # what the firmware applies at most
 
 ROBOT = load_robot("coaxial-press")  # the first design; the default (scoop) is in test_scoop.py
 OBJ = get_object("yoga-block")
@@ -43,7 +45,7 @@ def _run(ctl: PickController, seconds: float) -> list[tuple[dict, dict, dict]]:
         st, out = ctl.step(st, inp)
         log.append((before, inp.to_dict(), out.to_dict()))
         for i in (1, 2):
-            tau[i] = mit_torque(out.commands[i], *plant.joint_state(i))
+            tau[i] = mit_torque(out.commands[i], *plant.joint_state(i), LIMIT_NM)
         plant.step(tau, 0.001)
     return log
 

@@ -11,8 +11,10 @@ from tiltd.errors import ConfigError
 from tiltd.model.robot import load_robot
 from tiltd.model.scenario import load_scenario
 from tiltd.motor.codec.types import MotorCommand
-from tiltd_sim.campaign import mit_torque
+from tiltd_sim.campaign import default_firmware, mit_torque
 from tiltd_sim.plant import PalmPlant
+
+LIMIT_NM = default_firmware().torque_limit_nm   # what the firmware applies at most
 
 ROBOT = load_robot("coaxial-press")  # the first design; the default (scoop) is in test_scoop.py
 
@@ -24,7 +26,7 @@ def _hold(plant: PalmPlant, q_ref: dict[int, float], seconds: float,
         for mid in plant.motor_ids:
             q, dq = plant.joint_state(mid)
             cmd = MotorCommand(q_ref[mid], 0.0, 100.0, 2.4, (t_ff or {}).get(mid, 0.0))
-            tau[mid] = mit_torque(cmd, q, dq)
+            tau[mid] = mit_torque(cmd, q, dq, LIMIT_NM)
         plant.step(tau, 0.001)
 
 

@@ -86,7 +86,8 @@ class PickParams:
     timeout_tilt_s: float = 8.0
     timeout_tuck_s: float = 8.0
     timeout_lift_s: float = 6.0
-    torque_limit_nm: float = 6.9          # rated torque: every command is clipped to it
+    torque_limit_nm: float = 6.9          # every command is clipped to it (the daemon sets it
+                                          # from the motors' bound: tiltd.control.pick)
     v_limit_rad_s: float = 10.0
     kp_max: float = 500.0
     kd_max: float = 5.0

@@ -38,6 +38,16 @@ def _manual(pick: Any, cfg: Any) -> Any:
                             t_range_nm={k: v for k, v in t_range.items() if k in ids})
 
 
+def _torque_limit_nm(cfg: Any, default: float) -> float:
+    """The torque every pick command is clipped to: the smallest of the motors' host bounds
+    (``motors.<id>.torque_bound_nm``, else the profile's rated torque)."""
+    from tiltd.motor.profiles import load_profile
+
+    bounds = [m.torque_bound_nm or load_profile(m.profile).mechanics.rated_torque_nm
+              for m in getattr(cfg, "motors", ())]
+    return min(bounds) if bounds else default
+
+
 def attach(daemon: Any) -> None:
     from tiltd.control.controller import PickController
     from tiltd.control.design import require_pickable
@@ -52,7 +62,7 @@ def attach(daemon: Any) -> None:
     # the design check before any motion: an object it rules out is refused with the reason
     # (on the catalogue's object: a scenario's overrides are the simulated world's draw)
     require_pickable(robot, nominal_object(scenario), scenario.support_angle_rad)
-    params = PickParams()
+    params = PickParams(torque_limit_nm=_torque_limit_nm(cfg, PickParams().torque_limit_nm))
     daemon.controller = PickController(robot, obj, scenario.support_angle_rad, params,
                                        dt_s=1.0 / cfg.control.rate_hz)
     # read back: a daemon may swap the pick on assignment (tiltd demo's tilt mode)

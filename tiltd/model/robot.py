@@ -39,7 +39,7 @@ class MotorJoint:
     zero_offset_rad: float
     q_min_rad: float
     q_max_rad: float
-    rated_torque_nm: float
+    rated_torque_nm: float | None     # None: the motor's firmware profile says
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,7 +186,8 @@ def parse_robot(data: dict[str, Any], source: str) -> RobotDescription:
             motor_id=mid, role=role, direction=int(direction),
             zero_offset_rad=_num(m, "zero_offset_rad", where, default=0.0),
             q_min_rad=q_min, q_max_rad=q_max,
-            rated_torque_nm=_num(m, "rated_torque_nm", where, positive=True, default=6.9)))
+            rated_torque_nm=(_num(m, "rated_torque_nm", where, positive=True)
+                             if "rated_torque_nm" in m else None)))
     if sorted(m.role for m in motors) != sorted(ROLES):
         raise ConfigError(source, "motors", "expected one motor with role 'crank', one 'palm'")
     if motors[0].motor_id == motors[1].motor_id:
