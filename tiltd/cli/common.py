@@ -224,13 +224,35 @@ def output_dir(text: str) -> str:
     return text
 
 
+TILT_MODES = ("motion-force", "motion")
+
+
+def add_campaign_options(parser: argparse.ArgumentParser, catalogue_help: str) -> None:
+    """The options of a randomized pick campaign: object, catalogues, tilt mode, support
+    angle, trial count and first seed."""
+    parser.add_argument("--object", default="yoga-block",
+                        help="object name from the catalogue (default yoga-block)")
+    parser.add_argument("--catalogue", action="append", default=[], metavar="FILE",
+                        help=catalogue_help)
+    parser.add_argument("--mode", choices=TILT_MODES, default="motion-force",
+                        help="tilt control (default motion-force)")
+    parser.add_argument("--support-angle", type=positive_float, default=90.0, metavar="DEG",
+                        help="angle between the supports, degrees (default 90)")
+    parser.add_argument("--trials", type=positive_int, default=20,
+                        help="number of randomized picks (default 20)")
+    parser.add_argument("--seed", type=nonnegative_int, default=0,
+                        help="trial i uses seed + i (default 0)")
+
+
 __all__ = [
     "EXIT_FAILED",
     "EXIT_OK",
     "EXIT_USAGE",
     "STDOUT",
+    "TILT_MODES",
     "FileProblem",
     "UsageError",
+    "add_campaign_options",
     "add_json_option",
     "dumps",
     "emit_json",

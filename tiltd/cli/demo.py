@@ -10,16 +10,16 @@ import sys
 from typing import Any
 
 from tiltd.cli.common import (
+    TILT_MODES,
+    add_campaign_options,
     add_json_option,
     emit_json,
     json_handler,
-    nonnegative_int,
     positive_float,
-    positive_int,
 )
 from tiltd.config import load_config
 
-MODES = ("motion-force", "motion")
+MODES = TILT_MODES
 
 
 def register(subparsers: Any, sim: Any) -> None:
@@ -58,18 +58,7 @@ def register(subparsers: Any, sim: Any) -> None:
     camp.add_argument("--config", metavar="FILE", help="deployment TOML (default: embedded)")
     camp.add_argument("--set", dest="overrides", action="append", default=[],
                       metavar="KEY=VALUE", help="override one config key (repeatable)")
-    camp.add_argument("--object", default="yoga-block",
-                      help="object name from the catalogue (default yoga-block)")
-    camp.add_argument("--catalogue", action="append", default=[], metavar="FILE",
-                     help="a catalogue file over the packaged one (repeatable; pick.catalogues)")
-    camp.add_argument("--mode", choices=MODES, default="motion-force",
-                      help="tilt control (default motion-force)")
-    camp.add_argument("--support-angle", type=positive_float, default=90.0, metavar="DEG",
-                      help="angle between the supports, degrees (default 90)")
-    camp.add_argument("--trials", type=positive_int, default=20,
-                      help="number of randomized picks (default 20)")
-    camp.add_argument("--seed", type=nonnegative_int, default=0,
-                      help="trial i uses seed + i (default 0)")
+    add_campaign_options(camp, "a catalogue file over the packaged one (repeatable; pick.catalogues)")
     camp.add_argument("--record", action="store_true", help="write a log per trial")
     camp.add_argument("--compare-direct", action="store_true",
                       help="also run each trial in the direct harness and compare")

@@ -14,15 +14,15 @@ import sys
 from typing import Any
 
 from tiltd.cli.common import (
+    TILT_MODES,
+    add_campaign_options,
     add_json_option,
     emit_json,
     json_handler,
-    nonnegative_int,
     positive_float,
-    positive_int,
 )
 
-MODES = ("motion-force", "motion")
+MODES = TILT_MODES
 ROBOT_HELP = "robot description: packaged name or TOML path (default: default)"
 CATALOGUE_HELP = "a catalogue file over the packaged one (repeatable)"
 
@@ -56,18 +56,7 @@ def register(subparsers: Any, sim: Any) -> None:
 
     camp = sim.add_parser("campaign", help="randomized picks on virtual time, paper-style table")
     camp.add_argument("--robot", default="default", help=ROBOT_HELP)
-    camp.add_argument("--object", default="yoga-block",
-                      help="object name from the catalogue (default yoga-block)")
-    camp.add_argument("--catalogue", action="append", default=[], metavar="FILE",
-                     help="a catalogue file over the packaged one (repeatable)")
-    camp.add_argument("--mode", choices=MODES, default="motion-force",
-                      help="tilt control (default motion-force)")
-    camp.add_argument("--support-angle", type=positive_float, default=90.0, metavar="DEG",
-                      help="angle between the supports, degrees (default 90)")
-    camp.add_argument("--trials", type=positive_int, default=20,
-                      help="number of randomized picks (default 20)")
-    camp.add_argument("--seed", type=nonnegative_int, default=0,
-                      help="trial i uses seed + i (default 0)")
+    add_campaign_options(camp, CATALOGUE_HELP)
     add_json_option(camp, "write aggregate and per-trial records as JSON to FILE "
                           "(stdout without FILE)")
     camp.set_defaults(handler=_sim_campaign)
