@@ -54,7 +54,7 @@ class Randomization:
     placement_m: float = 0.0
 
 
-# issue 5's campaign draws: friction +-20 %, mass +-20 %, object placement up to 5 mm
+# the campaigns' draws: friction +-20 %, mass +-20 %, object placement up to 5 mm
 CAMPAIGN_SPREAD = Randomization(friction=0.2, mass=0.2, placement_m=0.005)
 
 

@@ -179,8 +179,8 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
                 raise ConfigError("config", "sim.fault_motor",
                                   "fault injection needs sim.responder = \"inline\" or lockstep")
             if cfg.realtime.switch_interval_us == 0:
-                # Measured here: with the default 5 ms GIL switch interval the firmware thread
-                # answers too late and the motors fault within a second under load.
+                # With the default 5 ms GIL switch interval the firmware thread answers too
+                # late and the motors fault within a second under load.
                 log.warning("sim.responder = thread: set realtime.switch_interval_us (about 100) "
                             "or replies may miss their deadline")
             emu.start()

@@ -5,7 +5,7 @@ A family is a grid of prisms (and frusta) over bottom edge, height, mass and fri
 (:class:`Family`); :func:`default_family` spans the paper's objects. Each object is one job:
 the verdict (:func:`tiltd.control.design.check_design`), then, when it is pickable,
 ``trials`` randomized picks per tilt mode in the direct lockstep harness
-(:func:`tiltd_sim.campaign.run_campaign`, issue 5's draws). Jobs run in a process pool on
+(:func:`tiltd_sim.campaign.run_campaign` with ``CAMPAIGN_SPREAD``). Jobs run in a process pool on
 all cores; results come back as they finish.
 """
 

@@ -287,8 +287,8 @@ class EmulatedMotors:
         Physics may lag the wall clock by up to one step: a due step waits for the next frame
         (then runs right after the replies, as ``advance_to`` does inline) or for one more
         step's time. Stepping on a fixed grid instead phase-locks with the daemon's 1 kHz
-        ticks: if the commands land during a step they wait for it every tick (measured here:
-        replies 300-700 us later)."""
+        ticks: if the commands land during a step they wait for it every tick (replies 300-700 us
+        later)."""
         self._stop.clear()
         self.t_ns = time_ns()
         self._run(time_ns, lag_ns=self._dt_ns)

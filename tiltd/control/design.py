@@ -471,7 +471,7 @@ def _tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray, th_e
             else 0.0
         rep.problems.append(f"corner tuck: {msg}")
         rep.fixes.append("re-choose the pin J and the base O together so the tilt still "
-                         "reaches and the face can follow D round the turn (README, The pick, "
+                         "reaches and the face can follow D round the turn (docs: The pick, "
                          "The tuck; tiltd/data/robots/corner-tuck.toml passes this part)")
         return
     rep.tuck_reach_deg = rep.tuck_turn_deg

@@ -16,8 +16,8 @@ motors where they are (hold controller) until :meth:`ControlLoop.clear_protectiv
 Stale commands: the commands a tick sends were decided on the previous tick. When more than
 ``stale_command_ns`` passed since the previous exchange (the motors' firmware watchdog: they
 have gone limp and moved), those commands are stale: applied at where the motors are now they
-can ask for far more than the controller's torque bound (seen on this VM: a 157 ms stall, the
-pick's lift reference re-applied 0.22 rad away, 18 Nm). That exchange and the next send zero
+can ask for far more than the controller's torque bound (a lift reference re-applied a
+fraction of a radian from where the limp palm fell). That exchange and the next send zero
 commands instead (the motors stay limp for two more periods): the replies the first one takes
 may still be from before the gap (late answers to the last commands, or, with ``can.pipeline``,
 the answers to them by design), those the second takes answer a command sent after it, so the

@@ -4,8 +4,8 @@ In CPython one thread runs Python at a time. A helper thread of the daemon (the 
 writer, which converts and encodes every tick's messages) that holds the GIL when the loop's
 timer fires delays the wake by up to the GIL switch interval (5 ms by default, ``realtime.
 switch_interval_us`` when set), and one that asks for the GIL during the loop's busy-wait tail
-takes it from the spinning loop. Measured here with the recorder on, that was the difference
-between a loop p99 of about 100 us and several hundred.
+takes it from the spinning loop: with the recorder on, that is the difference between a loop
+p99 of about 100 us and several hundred (docs/results/recording.md).
 
 A :class:`SlackGate` schedules such a thread around the ticks instead: at the end of each tick
 the loop opens the gate until ``guard`` before the next deadline; the helper calls
