@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from tiltd.control import scoop
+from tiltd.control import scoop, tuning
 from tiltd.control.design import lift_support_margin
 from tiltd.control.geometry import SceneGeometry
 from tiltd.control.phases import PickParams
@@ -71,7 +71,7 @@ FLUSH_BOX = {"flush_deg": (34.0, 56.0)}
 
 def start_params(robot: RobotDescription) -> dict[str, float]:
     """The candidate that is ``robot`` itself."""
-    p = scoop.apply_tuning(PickParams(), robot)
+    p = tuning.apply_tuning(PickParams(), robot)
     return {"base_x": robot.base_m[0], "base_z": robot.base_m[1],
             "pin_r": math.hypot(*robot.pin_m),
             "pin_deg": math.degrees(math.atan2(robot.pin_m[1], robot.pin_m[0])),
@@ -213,7 +213,7 @@ def evaluate(base: RobotDescription, obj: Any, x: dict[str, float], *,
              full: bool = False) -> dict[str, Any]:
     """Score candidate ``x`` (see the module docstring). ``full``: the planner's own tilt."""
     geom = SceneGeometry(obj, support_angle_rad)
-    params = scoop.apply_tuning(PickParams(), base)
+    params = tuning.apply_tuning(PickParams(), base)
     out: dict[str, Any] = {"x": x, "ok": False}
     robot = build(base, geom, x, params.delta0_m)
     kin = Kinematics(robot)
@@ -278,7 +278,7 @@ CONTAINER_BOX = {
 
 def container_params(robot: RobotDescription, obj: Any) -> dict[str, float]:
     """The candidate that is the robot's own ``[pick.objects.<obj>]`` tuning."""
-    p = scoop.apply_tuning(PickParams(), robot, obj.name)
+    p = tuning.apply_tuning(PickParams(), robot, obj.name)
     return {"c_delta0_mm": 1000 * p.delta0_m, "c_tilt_deg": math.degrees(p.tilt_theta_rad),
             "c_slide_rise_deg": math.degrees(p.slide_rise_rad),
             "c_rise_deg": -math.degrees(p.corner_lower_rad), "c_bump_rad": p.corner_bump_rad,
@@ -296,7 +296,7 @@ def evaluate_container(robot: RobotDescription, obj: Any, xc: dict[str, float], 
     geom = SceneGeometry(obj, support_angle_rad)
     kin = Kinematics(robot)
     planner = PickPlanner(kin, geom, n=n)
-    params = scoop.apply_tuning(PickParams(), robot, obj.name)
+    params = tuning.apply_tuning(PickParams(), robot, obj.name)
     out: dict[str, Any] = {"xc": xc, "ok": False}
     d0, th_t = xc["c_delta0_mm"] / 1000, math.radians(xc["c_tilt_deg"])
     try:
@@ -544,7 +544,7 @@ def main(argv: list[str] | None = None) -> int:
         print("   " + json.dumps({k: round(v, 5) for k, v in r["x"].items()}))
     if args.write_best and best and best[0].get("ok"):
         geom = SceneGeometry(obj)
-        params = scoop.apply_tuning(PickParams(), base)
+        params = tuning.apply_tuning(PickParams(), base)
         robot = build(base, geom, best[0]["x"], params.delta0_m)
         src = base.source
         text = (resources.files("tiltd.data").joinpath(src[len("tiltd/data/"):]).read_text(

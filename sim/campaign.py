@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from tiltd.config import MotorSection
-from tiltd.control import scoop
+from tiltd.control import tuning
 from tiltd.control.controller import PickController
 from tiltd.control.phases import PickParams
 from tiltd.control.types import ControllerInputs, MotorSample
@@ -244,7 +244,7 @@ def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams
         "object": base_obj.name, "mode": params.mode,
         "initial_tilt_mode": initial_tilt_mode(
             base_obj, scenario.support_angle_rad,
-            scoop.apply_tuning(params, robot, base_obj.name).delta0_m),
+            tuning.apply_tuning(params, robot, base_obj.name).delta0_m),
         "support_angle_deg": math.degrees(scenario.support_angle_rad), "seed": seed,
         "trials": trials, "successes": sum(r["success"] for r in records),
         "tilt_successes": sum(r["tilt_success"] for r in records),

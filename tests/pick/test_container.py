@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tiltd.control import scoop
+from tiltd.control import tuning
 from tiltd.control.controller import PickController
 from tiltd.control.design import check_design
 from tiltd.control.phases import PickParams
@@ -35,8 +35,8 @@ BEV = "beverage-container"
 
 def test_per_object_tuning_applies_to_its_object_only() -> None:
     robot = load_robot("default")
-    bev = scoop.apply_tuning(PickParams(), robot, BEV)
-    yoga = scoop.apply_tuning(PickParams(), robot, "yoga-block")
+    bev = tuning.apply_tuning(PickParams(), robot, BEV)
+    yoga = tuning.apply_tuning(PickParams(), robot, "yoga-block")
     assert bev.delta0_m == pytest.approx(0.140)
     assert bev.tilt_theta_rad == pytest.approx(math.radians(29.5), abs=1e-4)
     assert len(bev.tuck_waypoints) == 7 and all(len(w) == 2 for w in bev.tuck_waypoints)
@@ -46,7 +46,7 @@ def test_per_object_tuning_applies_to_its_object_only() -> None:
     assert yoga.delta0_m == PickParams().delta0_m and yoga.tilt_theta_rad == 0.0
     assert yoga.press_tau_nm == pytest.approx(1.4) and yoga.tilt_pivot == "A"
     # the caller's own value wins over the table
-    assert scoop.apply_tuning(PickParams(delta0_m=0.12), robot, BEV).delta0_m == 0.12
+    assert tuning.apply_tuning(PickParams(delta0_m=0.12), robot, BEV).delta0_m == 0.12
 
 
 def test_bad_per_object_key_names_file_and_key(tmp_path: Path) -> None:
@@ -55,11 +55,11 @@ def test_bad_per_object_key_names_file_and_key(tmp_path: Path) -> None:
     src.write_text(text + "\n[pick.objects.steel-box-3]\nno_such_field = 1.0\n", "utf-8")
     for name in ("steel-box-3", "yoga-block", None):     # found whichever object is picked
         with pytest.raises(ConfigError, match="pick.objects.steel-box-3.no_such_field"):
-            scoop.robot_tuning(load_robot(str(src)), name)
+            tuning.robot_tuning(load_robot(str(src)), name)
 
 
 def test_the_contact_is_high_enough_for_the_wedge() -> None:
-    p = scoop.apply_tuning(PickParams(), load_robot("default"), BEV)
+    p = tuning.apply_tuning(PickParams(), load_robot("default"), BEV)
     mode = initial_tilt_mode(get_object(BEV), math.pi / 2, p.delta0_m)
     assert mode["mode"] == "{B'1 C B'2}" and mode["wedged"]
     assert mode["delta_b2_m"] < p.delta0_m
@@ -104,7 +104,7 @@ def test_bad_waypoints_name_file_and_key(tmp_path: Path) -> None:
     src.write_text(text.replace("[pick]\n", "[pick]\ntuck_waypoints = [[0.1, 0.2, 0.3]]\n", 1),
                    "utf-8")
     with pytest.raises(ConfigError, match="pick.tuck_waypoints"):
-        scoop.robot_tuning(load_robot(str(src)), None)
+        tuning.robot_tuning(load_robot(str(src)), None)
 
 
 def test_design_check_passes_the_container_plan() -> None:

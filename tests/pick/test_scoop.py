@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tiltd.control import scoop
+from tiltd.control import scoop, tuning
 from tiltd.control.controller import PickController
 from tiltd.control.phases import PickParams
 from tiltd.errors import ConfigError
@@ -29,13 +29,13 @@ def _ctl(robot: str = "default", **kw: object) -> PickController:
 
 def test_robot_tuning_applies_where_the_caller_kept_defaults() -> None:
     rb = load_robot("default")
-    tune = scoop.robot_tuning(rb)
+    tune = tuning.robot_tuning(rb)
     assert tune["corner_stop_flush"] is True and tune["lift_style"] == "turn"
-    p = scoop.apply_tuning(PickParams(mode="motion", corner_press_tau_nm=0.3), rb)
+    p = tuning.apply_tuning(PickParams(mode="motion", corner_press_tau_nm=0.3), rb)
     assert p.mode == "motion" and p.corner_stop_flush and p.lift_style == "turn"
     assert p.corner_press_tau_nm == 0.3          # the caller's explicit value wins
     # robots without a [pick] table are untouched
-    assert scoop.apply_tuning(PickParams(), load_robot("coaxial-press")) == PickParams()
+    assert tuning.apply_tuning(PickParams(), load_robot("coaxial-press")) == PickParams()
     assert _ctl("coaxial-press").p == PickParams()
 
 
@@ -47,7 +47,7 @@ def test_robot_tuning_rejects_unknown_keys_and_wrong_types(tmp_path: Path) -> No
         # in the robot-wide [pick] table (the file ends with an object's own table)
         f.write_text(text.replace("[pick]\n", f"[pick]\n{bad}\n", 1), "utf-8")
         with pytest.raises(ConfigError) as exc:
-            scoop.robot_tuning(load_robot(f))
+            tuning.robot_tuning(load_robot(f))
         assert key in str(exc.value) and str(f) in str(exc.value)
 
 

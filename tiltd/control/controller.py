@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from tiltd.control import scoop
+from tiltd.control import scoop, tuning
 from tiltd.control.estimator import estimate_tilt
 from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.control.phases import MODES, MOVING, PickParams, clip_command
@@ -72,7 +72,7 @@ class PickController:
                  params: PickParams | None = None, dt_s: float = 0.001) -> None:
         # the robot description's own [pick] tuning (and its table for this object), where
         # the caller kept a default
-        self.p = scoop.apply_tuning(params or PickParams(), robot, obj.name)
+        self.p = tuning.apply_tuning(params or PickParams(), robot, obj.name)
         if self.p.mode not in MODES:
             raise ControlError(f"unknown tilt mode {self.p.mode!r}; expected one of {MODES}")
         if self.p.tilt_pivot not in ("A", "B"):

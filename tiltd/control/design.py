@@ -273,16 +273,16 @@ def _check_linkage(robot: RobotDescription, obj: ObjectLike, support_angle_rad: 
                    delta0_m: float | None) -> DesignReport:
     """The linkage's part of :func:`check_design` (``ok`` left to the caller)."""
     kin = Kinematics(robot)
-    from tiltd.control import scoop
+    from tiltd.control import tuning
     geom = SceneGeometry(obj, support_angle_rad,
-                         pivot=scoop.apply_tuning(PickParams(), robot, obj.name).tilt_pivot)
+                         pivot=tuning.apply_tuning(PickParams(), robot, obj.name).tilt_pivot)
     planner = PickPlanner(kin, geom)
     palm = robot.palm
     rep = DesignReport(robot.name, obj.name, math.degrees(support_angle_rad),
                        y_deg=math.degrees(palm.y_normal_rad))
-    from tiltd.control import scoop
-    tuned = scoop.robot_tuning(robot, obj.name)
-    p = scoop.apply_tuning(PickParams(), robot, obj.name)
+    from tiltd.control import tuning
+    tuned = tuning.robot_tuning(robot, obj.name)
+    p = tuning.apply_tuning(PickParams(), robot, obj.name)
     d0 = delta0_m if delta0_m is not None else (
         p.delta0_m if "delta0_m" in tuned else palm.arc_radius_m * (
             palm.y_normal_rad - palm.x_normal_rad))
@@ -451,9 +451,9 @@ def _tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray, th_e
     """The corner-following tuck from the end of tilt, as the robot's [pick] tuning runs it:
     reach, clearance, tail under the object, and the support margin at the start of the lift.
     ``slide``: an early tilt's slide down the side to D, which the tuck starts with."""
-    from tiltd.control import scoop
+    from tiltd.control import scoop, tuning
     palm = planner.palm
-    p = scoop.apply_tuning(PickParams(), robot, obj.name)
+    p = tuning.apply_tuning(PickParams(), robot, obj.name)
     if slide is not None:
         q_end, th_end = slide.q[-1], float(slide.theta_rad[-1])
     if p.tuck_waypoints:

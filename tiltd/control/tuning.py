@@ -1,0 +1,94 @@
+"""A robot's own tuning of the pick: the ``[pick]`` table of a robot description.
+
+``robot_tuning`` reads it (``PickParams`` field names, angles in radians; a
+``[pick.objects.<name>]`` table tunes the pick of one catalogue object) and ``apply_tuning``
+applies it over the defaults, for the fields the caller left at their default value (never
+``mode``). The meaning of each field is in the docs (The pick, per-robot tuning).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import fields, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from tiltd.control.phases import PickParams
+from tiltd.errors import ConfigError
+from tiltd.model.robot import RobotDescription
+
+_PACKAGED = "tiltd/data/robots/"
+
+
+def robot_tuning(robot: RobotDescription, object_name: str | None = None) -> dict[str, Any]:
+    """The ``[pick]`` table of the robot's description file (empty if none or unreadable),
+    with the object's own table ``[pick.objects.<object_name>]`` over it when there is one
+    (a per-object plan choice: e.g. where the palm meets the side, where the tilt ends).
+
+    Raises:
+        ConfigError: a key that is not a PickParams field, or a value of the wrong type.
+    """
+    src = robot.source
+    path = Path(src)
+    try:
+        if path.is_file():
+            text = path.read_text("utf-8")
+        elif src.startswith(_PACKAGED):
+            text = resources.files("tiltd.data").joinpath(
+                "robots", src[len(_PACKAGED):]).read_text("utf-8")
+        else:
+            return {}
+        table = dict(tomllib.loads(text).get("pick", {}))
+    except (OSError, tomllib.TOMLDecodeError):
+        return {}
+    per_object = table.pop("objects", {})
+    if not isinstance(per_object, dict):
+        raise ConfigError(src, "pick.objects", "expected a table of object names")
+    out = _checked(src, "pick", table)
+    # every object's table is checked, so a bad key shows whichever object is picked
+    for name, sub in per_object.items():
+        if not isinstance(sub, dict):
+            raise ConfigError(src, f"pick.objects.{name}", "expected a table")
+        tuned = _checked(src, f"pick.objects.{name}", sub)
+        if name == object_name:
+            out.update(tuned)
+    return out
+
+
+def _checked(src: str, where: str, table: dict[str, Any]) -> dict[str, Any]:
+    defaults = {f.name: f.default for f in fields(PickParams)}
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in defaults or key == "mode":
+            raise ConfigError(src, f"{where}.{key}",
+                              "expected a PickParams field other than mode")
+        want = type(defaults[key])
+        if want is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if want is tuple:
+            value = _waypoints(src, f"{where}.{key}", value)
+        if not isinstance(value, want) or (want is not bool and isinstance(value, bool)):
+            raise ConfigError(src, f"{where}.{key}", f"expected {want.__name__}, got {value!r}")
+        out[key] = value
+    return out
+
+
+def _waypoints(src: str, where: str, value: Any) -> tuple[tuple[float, float], ...]:
+    """A list of [crank, palm] motor angle pairs (rad) as a tuple of float pairs."""
+    ok = isinstance(value, list) and all(
+        isinstance(w, list) and len(w) == 2 and all(
+            isinstance(x, int | float) and not isinstance(x, bool) for x in w) for w in value)
+    if not ok:
+        raise ConfigError(src, where, f"expected a list of [crank, palm] pairs, got {value!r}")
+    return tuple((float(w[0]), float(w[1])) for w in value)
+
+
+def apply_tuning(params: PickParams, robot: RobotDescription,
+                 object_name: str | None = None) -> PickParams:
+    """``params`` with the robot's ``[pick]`` tuning (and the object's own table in it, given
+    ``object_name``) applied to fields still at default."""
+    base = PickParams()
+    tune = {k: v for k, v in robot_tuning(robot, object_name).items()
+            if getattr(params, k) == getattr(base, k)}
+    return replace(params, **tune) if tune else params
