@@ -136,3 +136,18 @@ def test_the_daemon_runs_without_mujoco_and_matplotlib() -> None:
                          text=True, timeout=60, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     assert "usage: tiltd run" in res.stdout and res.stdout.rstrip().endswith("ok")
+
+
+def test_simulator_commands_without_the_sim_extra_say_what_to_install() -> None:
+    code = (
+        "import sys\n"
+        "sys.modules['mujoco'] = None\n"
+        "from tiltd.cli import main\n"
+        "sys.exit(main(sys.argv[1:]))\n"
+    )
+    for argv in (["demo", "--lockstep"], ["run", "--duration", "0.1"], ["sim", "pick"]):
+        res = subprocess.run([sys.executable, "-c", code, *argv], check=False,
+                             capture_output=True, text=True, timeout=60, cwd=ROOT)
+        out = res.stdout + res.stderr
+        assert res.returncode == 1, (argv, out)
+        assert "pip install 'tiltd[sim]'" in out and "Traceback" not in out, (argv, out)

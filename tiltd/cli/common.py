@@ -224,6 +224,13 @@ def output_dir(text: str) -> str:
     return text
 
 
+def need_plant(plant: str = "palm") -> None:
+    """Import the simulator's MuJoCo plant up front when a run will use it, so that a missing
+    ``sim`` extra ends the command with the install hint before any run starts."""
+    if plant == "palm":
+        import tiltd_sim.plant  # noqa: F401
+
+
 TILT_MODES = ("motion-force", "motion")
 
 
@@ -260,6 +267,7 @@ __all__ = [
     "input_file",
     "json_handler",
     "json_to_stdout",
+    "need_plant",
     "nonnegative_float",
     "nonnegative_int",
     "output_dir",

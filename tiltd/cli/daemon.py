@@ -67,8 +67,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, overrides=_overrides(args))
     deploy: Callable[..., Any] | None = None
     if cfg.sim.enabled:                       # the simulated deployment (extra "sim")
+        from tiltd.cli.common import need_plant
         from tiltd_sim.deploy import build_motors
 
+        need_plant(cfg.sim.plant)
         deploy = build_motors
     daemon = build_daemon(cfg, deploy=deploy)
     code = asyncio.run(daemon.run(args.duration))

@@ -15,6 +15,7 @@ from tiltd.cli.common import (
     add_json_option,
     emit_json,
     json_handler,
+    need_plant,
     positive_float,
 )
 from tiltd.config import load_config
@@ -153,6 +154,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     cfg = demo_config(cfg, lockstep=True if args.lockstep else None, scenario=args.scenario,
                       strict_timing=args.strict_timing)
     cfg = with_pick(cfg, args.object, args.catalogue, args.support_angle)
+    need_plant(cfg.sim.plant)
     check_pick(cfg)
     summary = run_demo(cfg, timeout_s=args.timeout, mode=args.mode, install_signals=True)
     print_summary(summary)
@@ -169,6 +171,7 @@ def cmd_campaign_daemon(args: argparse.Namespace) -> int:
     from tiltd_sim.demo_campaign import run_daemon_campaign
 
     cfg = load_config(args.config, overrides=args.overrides)
+    need_plant(cfg.sim.plant)
     check_pick(with_pick(cfg, args.object, args.catalogue, args.support_angle))
     bar = tqdm(total=args.trials, file=sys.stderr, desc="trials (daemon)")
 
