@@ -78,7 +78,7 @@ def test_readme_commands_are_what_ci_runs() -> None:
     text = README.read_text(encoding="utf-8")
     blocks = re.findall(r"```sh\n(.*?)```", text, re.DOTALL)
     commands = [ln for ln in blocks[0].splitlines() if ln and not ln.startswith("#")]
-    assert commands[0] == 'pip install ".[sim]" && tiltd demo'
+    assert commands[0] == 'pip install ".[sim]" && tiltd demo --lockstep'
     ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
     assert commands[1] in ci, f".ci/run must run the README's test command {commands[1]!r}"
 
