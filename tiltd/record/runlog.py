@@ -18,7 +18,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from tiltd.record.writer import Recorder
+from tiltd.record.writer import Recorder, new_log_path
 
 
 def run_metadata(config: Mapping[str, Any] | None = None, run: Mapping[str, Any] | None = None,
@@ -69,7 +69,8 @@ def open_run_log(section: Any, *, base_dir: str | Path | None = None,
     """A recorder for one run from a ``RecordSection``; None when recording is disabled.
 
     Args:
-        section: the ``[record]`` section (``enabled``, ``dir`` and the option fields).
+        section: the ``[record]`` section (``enabled``, ``dir`` and the option fields);
+            ``dir`` is always a directory (``logs.v2`` too), each run a new file in it.
         base_dir: where a relative ``dir`` is resolved (default: the working directory).
         option_overrides: ``RecordSection`` fields to override (e.g. ``validate=True``).
 
@@ -82,7 +83,7 @@ def open_run_log(section: Any, *, base_dir: str | Path | None = None,
     if base_dir is not None and not directory.is_absolute():
         directory = Path(base_dir) / directory
     options = dataclasses.replace(section, **option_overrides)
-    return Recorder(directory, options,
+    return Recorder(new_log_path(directory), options,
                     metadata=run_metadata(config, run, controller_factory, versions,
                                           controller_class),
                     attachments=run_attachments(config_toml, firmware_profiles,

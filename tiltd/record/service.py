@@ -143,9 +143,15 @@ class RecordingSink:
         self.truth = truth              # the simulated plant (``truth()``, ``object_pose()``)
         self.truth_every = truth_every
         self._converter = TickConverter(scene)
+        self._failed = False
 
     def on_tick(self, record: Any) -> None:
-        """Tick sink: defer the conversion to the writer thread."""
+        """Tick sink: defer the conversion to the writer thread. A writer that failed (disk
+        full, I/O error) ends the run: see :meth:`_recording_failed`."""
+        if self.recorder.error is not None:
+            if not self._failed:
+                self._recording_failed(self.recorder.error)
+            return
         state = None
         if self.controller is not None and self.recorder.snapshot_due(int(record.deadline_ns)):
             state = getattr(self.controller, "last_state_before_step", None)
@@ -158,7 +164,24 @@ class RecordingSink:
         self.recorder.record_deferred(names.TOPIC_TICK,
                                       lambda: convert(record, state, frames, truth))
 
+    def _recording_failed(self, exc: BaseException) -> None:
+        """The policy for a recording failure: a run is not carried on unlogged. The daemon
+        gets the error (summary, report, exit 1) and the loop its controlled stop (torque
+        ramped to zero, motors out of motor mode), whose ``stopping`` event names the cause."""
+        self._failed = True
+        reason = f"recording failed: {type(exc).__name__}: {exc}"
+        daemon = self.daemon
+        if daemon is None:
+            return
+        if getattr(daemon, "error", None) is None:
+            daemon.error = RecordError(reason)
+        loop = getattr(daemon, "loop", None)
+        if loop is not None:
+            loop.request_stop(reason)
+
     def on_event(self, event: Any) -> None:
+        if self.recorder.error is not None:
+            return
         topic, t_ns, message = loop_event_message(event)
         self.recorder.record(topic, t_ns, message)
 

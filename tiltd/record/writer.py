@@ -37,8 +37,15 @@ from tiltd.record.mcapfile import (
     encode_message,
 )
 
-__all__ = ["PROFILE", "Item", "Recorder", "RecorderStats",
-           "default_versions", "encode_message"]
+__all__ = [
+    "PROFILE",
+    "Item",
+    "Recorder",
+    "RecorderStats",
+    "default_versions",
+    "encode_message",
+    "new_log_path",
+]
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +57,29 @@ _ROTATE_GRACE_S = 1.0      # rotate anyway if no snapshot_due call queued the ma
 _GATE_TIMEOUT_S = 0.02     # no slack from the loop for this long: write one message anyway
 
 Item = tuple[str, int, Mapping[str, Any]]   # (topic, t_ns, message)
+
+
+def new_log_path(directory: str | Path) -> Path:
+    """A new ``tiltd-YYYYmmddTHHMMSSZ.mcap`` in ``directory`` (created), with ``-2``, ``-3``...
+    when a run of the same second, or its rotated files, already has that name: no run
+    overwrites another's log.
+
+    Raises:
+        RecordError: ``directory`` exists and is not a directory, or cannot be created.
+    """
+    d = Path(directory)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError) as exc:
+        raise RecordError(f"record.dir {str(d)!r}: not a directory") from exc
+    except OSError as exc:
+        raise RecordError(f"record.dir {str(d)!r}: {exc.strerror or exc}") from exc
+    stem = time.strftime("tiltd-%Y%m%dT%H%M%SZ", time.gmtime())
+    name, n = stem, 1
+    while any(d.glob(f"{name}.mcap")) or any(d.glob(f"{name}_[0-9][0-9][0-9].mcap")):
+        n += 1
+        name = f"{stem}-{n}"
+    return d / f"{name}.mcap"
 
 
 @dataclass(slots=True)
@@ -92,8 +122,7 @@ class Recorder:
                               f"got {self.options.compression!r}")
         path = Path(path)
         if path.is_dir() or (not path.suffix and not path.exists()):
-            path.mkdir(parents=True, exist_ok=True)
-            path = path / time.strftime("tiltd-%Y%m%dT%H%M%SZ.mcap", time.gmtime())
+            path = new_log_path(path)
         self._base = path
         versions = default_versions()
         meta: dict[str, dict[str, str]] = {}
