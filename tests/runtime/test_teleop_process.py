@@ -4,78 +4,18 @@ consuming tick, refusals, telemetry, and the teleop-loss policy when the service
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import pytest
 
 from tests.conftest import free_tcp_port
+from tests.teleop.fakes import PhaseController, StillBus
 from tests.teleop.harness import call, make_client, until
 from tiltd.config import load_config
 from tiltd.motor.clock import WallClock
-from tiltd.motor.codec.types import MotorCommand
 from tiltd.runtime.daemon import Daemon
 from tiltd.runtime.sdnotify import Notifier
 from tiltd.teleop import process
-
-
-@dataclass(frozen=True, slots=True)
-class State:
-    motor_id: int
-    q_rad: float
-    dq_rad_s: float
-    tau_nm: float
-    t_ns: int
-
-
-class StillBus:
-    """Motors that stay where they are."""
-
-    async def start(self) -> None: ...
-
-    async def stop(self) -> None: ...
-
-    async def exchange(self, commands: Mapping[int, MotorCommand],
-                       deadline_ns: int) -> dict[int, State]:
-        return {i: State(i, 0.1 * i, 0.0, c.t_ff_nm, deadline_ns) for i, c in commands.items()}
-
-
-@dataclass(frozen=True, slots=True)
-class Out:
-    commands: dict[int, MotorCommand]
-    phase: str
-    events: tuple[Any, ...] = ()
-
-
-@dataclass(frozen=True, slots=True)
-class Ev:
-    kind: str
-    reason: str
-
-
-class PhaseController:
-    """Reads operator commands by their text; refuses what it does not know."""
-
-    def __init__(self) -> None:
-        self.seen: list[str] = []
-
-    def make_inputs(self, t_ns: int, motors: Any, command: Any) -> Any:
-        return type("In", (), {"t_ns": t_ns, "motors": motors, "command": command})()
-
-    def initial_state(self, inputs: Any) -> str:
-        return "idle"
-
-    def step(self, state: str, inputs: Any) -> tuple[str, Out]:
-        events: tuple[Any, ...] = ()
-        if inputs.command is not None:
-            cmd = str(inputs.command)
-            self.seen.append(cmd)
-            if cmd == "pick":
-                state = "slam"
-            elif not cmd.startswith("jog:"):
-                events = (Ev("refused", f"{cmd} not allowed now"),)
-        return state, Out({1: MotorCommand(), 2: MotorCommand()}, state, events)
 
 
 class FakeRecorder:

@@ -1,9 +1,13 @@
-"""A small fake daemon for teleop tests: applies jogs to a fake state and clamps them."""
+"""Stand-ins for teleop tests: a small fake daemon that applies jogs to a fake state and clamps
+them; motors that stay still and a phase controller for runs of a real ``Daemon``."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
+from tiltd.motor.codec.types import MotorCommand
 from tiltd.teleop.schemas import Command, Reply
 
 Q1_LIMITS_RAD = (-1.0, 1.0)
@@ -74,3 +78,64 @@ class FakeDaemon:
 
 def _clamp(x: float, lim: tuple[float, float]) -> float:
     return min(max(x, lim[0]), lim[1])
+
+
+@dataclass(frozen=True, slots=True)
+class State:
+    motor_id: int
+    q_rad: float
+    dq_rad_s: float
+    tau_nm: float
+    t_ns: int
+
+
+class StillBus:
+    """Motors that stay where they are and report the commanded torque."""
+
+    async def start(self) -> None: ...
+
+    async def stop(self) -> None: ...
+
+    async def exchange(self, commands: Mapping[int, MotorCommand],
+                       deadline_ns: int) -> dict[int, State]:
+        return {i: State(i, 0.1 * i, 0.0, c.t_ff_nm, deadline_ns) for i, c in commands.items()}
+
+
+@dataclass(frozen=True, slots=True)
+class Out:
+    commands: dict[int, MotorCommand]
+    phase: str
+    events: tuple[Any, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class Ev:
+    kind: str
+    reason: str
+
+
+class PhaseController:
+    """A stand-in for the pick controller: reads commands by their text form, refuses what it
+    does not know."""
+
+    def __init__(self) -> None:
+        self.seen: list[str] = []
+
+    def make_inputs(self, t_ns: int, motors: Any, command: Any) -> Any:
+        text = None if command is None else str(command)
+        return type("In", (), {"t_ns": t_ns, "motors": motors, "command": text})()
+
+    def initial_state(self, inputs: Any) -> str:
+        return "idle"
+
+    def step(self, state: str, inputs: Any) -> tuple[str, Out]:
+        cmd, events = inputs.command, ()
+        if cmd is not None:
+            self.seen.append(cmd)
+            if cmd == "pick":
+                state = "slam"
+            elif cmd == "estop":
+                state = "estop"
+            elif not cmd.startswith("jog:"):
+                events = (Ev("refused", f"{cmd} not allowed now"),)
+        return state, Out({1: MotorCommand(), 2: MotorCommand()}, state, events)

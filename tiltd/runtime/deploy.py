@@ -88,31 +88,8 @@ def bus_kwargs(cfg: DaemonConfig) -> dict[str, Any]:
             "max_missed": cfg.can.max_missed, "pipeline": cfg.can.pipeline}
 
 
-def _open_bus(cfg: DaemonConfig, specs: list[MotorSpec], clock: Clock,
-              host: str | None = None, port: int | None = None) -> MotorBus:
-    """The daemon's MotorBus on ``can.interface``; ``socketcand``: python-can's client to
-    ``host``:``port`` (default ``can.host``/``can.port``), replies read on the event loop."""
-    kwargs = bus_kwargs(cfg)
-    if host is None and cfg.can.interface != "socketcand":
-        return MotorBus.open(cfg.can.interface, cfg.can.channel, cfg.can.bitrate, specs, clock,
-                             **kwargs)
-    host = host or cfg.can.host
-    port = cfg.can.port if port is None else port
-    try:
-        # tcp_tune: TCP_NODELAY (and QUICKACK): a tick's commands must not wait for Nagle
-        client = _SocketcandClient(channel=cfg.can.channel, host=host, port=port,
-                                   tcp_tune=True)
-    except (can.CanError, OSError, ValueError) as exc:
-        raise BusError(f"cannot open CAN bus socketcand:{cfg.can.channel} at {host}:{port}: "
-                       f"{exc}") from exc
-    return MotorBus(client, specs, clock, receive="loop", owns_bus=True,
-                    reply_spin_ns=cfg.can.reply_spin_us * 1000, **kwargs)
-
-
-
-
 def open_bus(cfg: DaemonConfig, specs: list[MotorSpec], clock: Clock,
-              host: str | None = None, port: int | None = None) -> MotorBus:
+             host: str | None = None, port: int | None = None) -> MotorBus:
     """The daemon's MotorBus on ``can.interface``; ``socketcand``: python-can's client to
     ``host``:``port`` (default ``can.host``/``can.port``), replies read on the event loop."""
     kwargs = bus_kwargs(cfg)
