@@ -207,6 +207,9 @@ class FirmwareProfile:
     mechanics: MotorMechanics
     thermal: Thermal | None
     limits: Limits
+    # from a command frame's end on the wire to its reply being ready to send (the simulator's
+    # paced motors answer after the frames' wire time plus this)
+    reply_latency_s: float = 0.0
 
     @property
     def command_layout(self) -> Layout:
@@ -362,6 +365,7 @@ def parse_profile(data: Mapping[str, Any], source: str) -> FirmwareProfile:
     wrap = r.get("position_wrap", bool, True)
     answered = r.get("every_frame_answered", bool, True)
     duration = r.num("command_duration_s", 0.0, lo=0.0, hi=60.0)
+    latency = r.num("reply_latency_s", 0.0, lo=0.0, hi=0.01)
 
     ri = r.sub("ids")
     assert ri is not None
@@ -448,7 +452,7 @@ def parse_profile(data: Mapping[str, Any], source: str) -> FirmwareProfile:
     _check_ranges(r, family, commands[kind], mech)
     return FirmwareProfile(name, family, description, source, bitrate, rounding, ids, commands,
                            reply, frames, wrap, answered, duration, watchdog, error_codes, mech,
-                           thermal, limits)
+                           thermal, limits, latency)
 
 
 def _limits(r: _Reader, command: Layout, reply: Layout, mech: MotorMechanics) -> Limits:
