@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import replace
+from operator import attrgetter, itemgetter
 from typing import Any
 
 import numpy as np
@@ -46,6 +47,15 @@ from tiltd.motor.codec.types import MotorCommand
 NS = 1_000_000_000
 _ALIASES = {"autonomous_pick": "pick", "start_pick": "pick", "stop": "abort",
             "emergency_stop": "estop", "e-stop": "estop"}
+_FIELDS = tuple(ControllerState.__dataclass_fields__)  # type: ignore[attr-defined]
+_state_values = attrgetter(*_FIELDS)
+_work_values = itemgetter(*_FIELDS)
+
+
+class _Work:
+    """The tick's mutable copy of :class:`ControllerState`'s fields (one per controller,
+    reloaded from the state passed in at every step): the phase code sets fields on it, and
+    the step makes one new state from it at its end."""
 
 
 def operator_command(command: Any | None) -> OperatorCommand | None:
@@ -110,6 +120,9 @@ class PickController:
         tau = self.kin.torques_from_wrench(q0, x_local, -nf)
         self.press_sign = 1.0 if tau[0] >= 0 else -1.0
         self._law1 = TimeLaw(1, dt_s)
+        self._work = _Work()
+        self._limits = {self.crank_id: (self.kin.q_min[0], self.kin.q_max[0]),
+                        self.palm_id: (self.kin.q_min[1], self.kin.q_max[1])}
         self._cache: dict[tuple[object, ...], object] = {}
         # the tuck's second segment and the lift are planned once, here, from the planned end
         # of the first segment: planning them at run time took ~50 ms inside one tick
@@ -241,262 +254,273 @@ class PickController:
         return {self.crank_id: MotorCommand(float(q[0]), float(dq[0]), kp, kd, 0.0),
                 self.palm_id: MotorCommand(float(q[1]), float(dq[1]), kp, kd, 0.0)}
 
-    def _sigma(self, st: ControllerState, duration_s: float) -> tuple[float, float, float, bool]:
+    def _sigma(self, st: _Work, duration_s: float) -> tuple[float, float, float, bool]:
         v = 1.0 / duration_s
         s, sv, sa, done = self._law1.step([st.sigma], [st.sigma_v], [st.sigma_a], [1.0],
                                           [v], [4.0 * v], [40.0 * v])
         return s[0], sv[0], sa[0], done
 
     @staticmethod
-    def _go(st: ControllerState, t_ns: int, phase: str, reason: str, events: list[Event],
-            **kw: object) -> ControllerState:
-        events.append(Event(t_ns, "transition", st.phase, phase, reason))
-        return replace(st, phase=phase, stage=str(kw.pop("stage", "")), t_phase_ns=t_ns,
-                       sigma=0.0, sigma_v=0.0, sigma_a=0.0, **kw)  # type: ignore[arg-type]
+    def _go(w: _Work, t_ns: int, phase: str, reason: str, events: list[Event],
+            **kw: object) -> None:
+        events.append(Event(t_ns, "transition", w.phase, phase, reason))
+        w.phase = phase
+        w.stage = str(kw.pop("stage", ""))
+        w.t_phase_ns = t_ns
+        w.sigma = w.sigma_v = w.sigma_a = 0.0
+        w.__dict__.update(kw)
 
     # ------------------------------------------------------------------ the step
     def step(self, st: ControllerState, inp: ControllerInputs
              ) -> tuple[ControllerState, ControllerOutputs]:
-        """One tick. Pure: same (state, inputs) in, same (state, outputs) out."""
+        """One tick. Pure: same (state, inputs) in, same (state, outputs) out.
+
+        The tick works on one reused mutable copy of the state's fields (``_Work``) and makes
+        one new :class:`ControllerState` at its end (not one per field change)."""
         p = self.p
         t = inp.t_ns
         mc, mp = inp.motors[self.crank_id], inp.motors[self.palm_id]
         q = np.array([mc.q_rad, mp.q_rad])
         events: list[Event] = []
-        st = replace(st, ticks=st.ticks + 1,
-                     max_tau=(max(st.max_tau[0], abs(mc.tau_nm)),
-                              max(st.max_tau[1], abs(mp.tau_nm))))
+        w = self._work
+        w.__dict__.update(zip(_FIELDS, _state_values(st)))
+        w.ticks += 1
+        mt = w.max_tau
+        w.max_tau = (max(mt[0], abs(mc.tau_nm)), max(mt[1], abs(mp.tau_nm)))
         # operator commands ------------------------------------------------------------
         cmd = None if inp.command is None else str(inp.command)
         if cmd == "estop":
-            st = self._go(st, t, "estop", "operator emergency stop", events)
-        elif cmd == "abort" and st.phase in MOVING:
-            st = self._go(st, t, "stopping", "operator abort", events, q_from=tuple(q))
-        elif cmd == "pick" and st.phase in ("idle", "stopped"):
-            st = self._go(st, t, "slam", "operator pick", events, stage="move", q_from=tuple(q),
-                          max_tau=(0.0, 0.0), eot_t_ns=-1, eot_reason="")
-        elif cmd == "release" and st.phase == "hold":
-            st = self._go(st, t, "release", "operator release", events, q_from=st.q_from)
-        elif cmd == "reset" and st.phase in ("stopped", "estop"):
-            st = self._go(st, t, "idle", "operator reset", events, q_hold=tuple(q))
+            self._go(w, t, "estop", "operator emergency stop", events)
+        elif cmd == "abort" and w.phase in MOVING:
+            self._go(w, t, "stopping", "operator abort", events, q_from=tuple(q))
+        elif cmd == "pick" and w.phase in ("idle", "stopped"):
+            self._go(w, t, "slam", "operator pick", events, stage="move", q_from=tuple(q),
+                     max_tau=(0.0, 0.0), eot_t_ns=-1, eot_reason="")
+        elif cmd == "release" and w.phase == "hold":
+            self._go(w, t, "release", "operator release", events, q_from=w.q_from)
+        elif cmd == "reset" and w.phase in ("stopped", "estop"):
+            self._go(w, t, "idle", "operator reset", events, q_hold=tuple(q))
         elif cmd is not None:
-            events.append(Event(t, "refused", st.phase, st.phase, f"{cmd} not allowed now"))
+            events.append(Event(t, "refused", w.phase, w.phase, f"{cmd} not allowed now"))
         # estimate (tilt only: before contact and after the tilt the model does not apply) --
         valid = False
-        if st.phase == "tilt":
-            th, de, valid = estimate_tilt(self.kin, self.geom, q, st.theta_est, st.contact0[1],
-                                          st.contact0[0])
-            st = replace(st, theta_est=th, delta_est=de,
-                         invalid_ticks=0 if valid else st.invalid_ticks + 1)
-        st, cmds = self._phase(st, inp, q, events)
-        lim = {self.crank_id: (self.kin.q_min[0], self.kin.q_max[0]),
-               self.palm_id: (self.kin.q_min[1], self.kin.q_max[1])}
-        cmds = {k: clip_command(c, lim[k][0], lim[k][1], p, inp.motors[k].q_rad,
-                                inp.motors[k].dq_rad_s) for k, c in cmds.items()}
-        return st, ControllerOutputs(cmds, st.phase, st.theta_est, st.delta_est, valid,
+        if w.phase == "tilt":
+            th, de, valid = estimate_tilt(self.kin, self.geom, q, w.theta_est, w.contact0[1],
+                                          w.contact0[0])
+            w.theta_est = th
+            w.delta_est = de
+            w.invalid_ticks = 0 if valid else w.invalid_ticks + 1
+        cmds = self._phase(w, inp, q, events)
+        lim = self._limits
+        motors = inp.motors
+        for k, c in cmds.items():
+            lo, hi = lim[k]
+            m = motors[k]
+            cmds[k] = clip_command(c, lo, hi, p, m.q_rad, m.dq_rad_s)
+        st = ControllerState(*_work_values(w.__dict__))
+        return st, ControllerOutputs(cmds, w.phase, w.theta_est, w.delta_est, valid,
                                      tuple(events))
 
-    def _phase(self, st: ControllerState, inp: ControllerInputs, q: np.ndarray,
-               events: list[Event]) -> tuple[ControllerState, dict[int, MotorCommand]]:
+    def _phase(self, w: _Work, inp: ControllerInputs, q: np.ndarray,
+               events: list[Event]) -> dict[int, MotorCommand]:
         p = self.p
         t = inp.t_ns
-        elapsed = (t - st.t_phase_ns) / NS
+        elapsed = (t - w.t_phase_ns) / NS
         zero = np.zeros(2)
-        ph = st.phase
+        ph = w.phase
         if ph in ("idle", "hold", "stopped"):
-            return st, self._pos(np.array(st.q_hold), zero, p.kp_hold, p.kd_hold)
+            return self._pos(np.array(w.q_hold), zero, p.kp_hold, p.kd_hold)
         if ph == "estop":
-            return st, {i: MotorCommand(0.0, 0.0, 0.0, p.kd_estop, 0.0)
-                        for i in (self.crank_id, self.palm_id)}
+            return {i: MotorCommand(0.0, 0.0, 0.0, p.kd_estop, 0.0)
+                    for i in (self.crank_id, self.palm_id)}
         speed = max(abs(inp.motors[i].dq_rad_s) for i in (self.crank_id, self.palm_id))
         if ph in MOVING and speed > p.guard_speed_rad_s:
-            st = self._go(st, t, "stopping", f"guard: motor speed {speed:.1f} rad/s "
-                          "(runaway or lost load)", events, q_from=tuple(q))
+            self._go(w, t, "stopping", f"guard: motor speed {speed:.1f} rad/s "
+                     "(runaway or lost load)", events, q_from=tuple(q))
             ph = "stopping"
         if ph == "stopping":
             # every move here is slow (< 1 rad/s): holding where the abort found the motors
             # brings them to rest within a few ticks without a torque step
-            st = self._go(st, t, "stopped", "controlled stop complete", events,
-                          q_hold=st.q_from)
-            return st, self._pos(np.array(st.q_from), zero, p.kp_hold, p.kd_hold)
+            self._go(w, t, "stopped", "controlled stop complete", events, q_hold=w.q_from)
+            return self._pos(np.array(w.q_from), zero, p.kp_hold, p.kd_hold)
         if ph == "slam":
-            return self._slam(st, inp, q, events, elapsed)
+            return self._slam(w, inp, q, events, elapsed)
         if ph == "tilt":
-            return self._tilt(st, inp, q, events, elapsed)
-        return self._carry(st, inp, q, events, elapsed)
+            return self._tilt(w, inp, q, events, elapsed)
+        return self._carry(w, inp, q, events, elapsed)
 
-    def _slam(self, st: ControllerState, inp: ControllerInputs, q: np.ndarray,
-              events: list[Event], elapsed: float
-              ) -> tuple[ControllerState, dict[int, MotorCommand]]:
+    def _slam(self, w: _Work, inp: ControllerInputs, q: np.ndarray,
+              events: list[Event], elapsed: float) -> dict[int, MotorCommand]:
         p, t = self.p, inp.t_ns
         if elapsed > p.timeout_slam_s:
-            st = self._go(st, t, "stopping", "slam timeout: no contact", events, q_from=tuple(q))
-            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
-        if st.stage == "move":
+            self._go(w, t, "stopping", "slam timeout: no contact", events, q_from=tuple(q))
+            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+        if w.stage == "move":
             target = list(self.approach.at(0.0))
             # free move: the time law's own state lives in sigma fields (scalar progress)
-            s, sv, sa, done = self._sigma(st, 1.5)
-            ref = np.array(st.q_from) + s * (np.array(target) - np.array(st.q_from))
-            dref = sv * (np.array(target) - np.array(st.q_from))
-            st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa)
+            s, sv, sa, done = self._sigma(w, 1.5)
+            ref = np.array(w.q_from) + s * (np.array(target) - np.array(w.q_from))
+            dref = sv * (np.array(target) - np.array(w.q_from))
+            w.sigma, w.sigma_v, w.sigma_a = s, sv, sa
             if done:
-                tau = (inp.motors[self.crank_id].tau_nm, inp.motors[self.palm_id].tau_nm)
-                st = replace(st, stage="approach", sigma=0.0, sigma_v=0.0, sigma_a=0.0,
-                             t_phase_ns=st.t_phase_ns, tau_base=tau, contact_ticks=0,
-                             stall_t_ns=t)
-            return st, self._pos(ref, dref, p.kp_hold, p.kd_hold)
+                w.stage = "approach"
+                w.sigma = w.sigma_v = w.sigma_a = 0.0
+                w.tau_base = (inp.motors[self.crank_id].tau_nm,
+                              inp.motors[self.palm_id].tau_nm)
+                w.contact_ticks = 0
+                w.stall_t_ns = t
+            return self._pos(ref, dref, p.kp_hold, p.kd_hold)
         # approach: slow and soft; contact = torque residual against the free-motion torque
-        s, sv, sa, done = self._sigma(st, p.approach_s)
+        s, sv, sa, done = self._sigma(w, p.approach_s)
         ref = self.approach.at(s)
         dref = self.approach.slope(s) * sv
-        settle = (t - st.stall_t_ns) / NS > 0.3
+        settle = (t - w.stall_t_ns) / NS > 0.3
         if not settle:
-            tau = (inp.motors[self.crank_id].tau_nm, inp.motors[self.palm_id].tau_nm)
-            st = replace(st, tau_base=tau)
-        res = max(abs(inp.motors[self.crank_id].tau_nm - st.tau_base[0]),
-                  abs(inp.motors[self.palm_id].tau_nm - st.tau_base[1]))
-        n = st.contact_ticks + 1 if (settle and res > p.contact_tau_nm) else 0
-        st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa, contact_ticks=n)
+            w.tau_base = (inp.motors[self.crank_id].tau_nm, inp.motors[self.palm_id].tau_nm)
+        res = max(abs(inp.motors[self.crank_id].tau_nm - w.tau_base[0]),
+                  abs(inp.motors[self.palm_id].tau_nm - w.tau_base[1]))
+        n = w.contact_ticks + 1 if (settle and res > p.contact_tau_nm) else 0
+        w.sigma, w.sigma_v, w.sigma_a, w.contact_ticks = s, sv, sa, n
         if n >= p.contact_ticks:
             # the object lies flat at contact: where the arc touches it is well determined
             c0, d0 = self.contact_at_rest(q)
-            st = self._go(st, t, "tilt", f"contact: torque residual {res:.2f} Nm, "
-                          f"delta0 {1000 * d0:.1f} mm", events, q_from=tuple(q), stall_t_ns=t,
-                          stall_q=float(q[1]), invalid_ticks=0, unloaded_ticks=0,
-                          contact0=(c0, d0), theta_est=0.0, delta_est=d0)
-            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+            self._go(w, t, "tilt", f"contact: torque residual {res:.2f} Nm, "
+                     f"delta0 {1000 * d0:.1f} mm", events, q_from=tuple(q), stall_t_ns=t,
+                     stall_q=float(q[1]), invalid_ticks=0, unloaded_ticks=0,
+                     contact0=(c0, d0), theta_est=0.0, delta_est=d0)
+            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         if done:
-            st = self._go(st, t, "stopping", "approach finished without contact", events,
-                          q_from=tuple(q))
-        return st, self._pos(ref, dref, p.kp_approach, p.kd_approach)
+            self._go(w, t, "stopping", "approach finished without contact", events,
+                     q_from=tuple(q))
+        return self._pos(ref, dref, p.kp_approach, p.kd_approach)
 
-    def _tilt(self, st: ControllerState, inp: ControllerInputs, q: np.ndarray,
-              events: list[Event], elapsed: float
-              ) -> tuple[ControllerState, dict[int, MotorCommand]]:
+    def _tilt(self, w: _Work, inp: ControllerInputs, q: np.ndarray,
+              events: list[Event], elapsed: float) -> dict[int, MotorCommand]:
         p, t = self.p, inp.t_ns
         # ramp from where contact happened onto the planned path
-        s, sv, sa, done = self._sigma(st, p.tilt_s)
-        w = min(1.0, s / 0.1)
-        ref = (1.0 - w) * np.array(st.q_from) + w * self.tilt_path.at(s)
+        s, sv, sa, done = self._sigma(w, p.tilt_s)
+        wt = min(1.0, s / 0.1)
+        ref = (1.0 - wt) * np.array(w.q_from) + wt * self.tilt_path.at(s)
         dref = self.tilt_path.slope(s) * sv
-        invalid = st.invalid_ticks
+        invalid = w.invalid_ticks
         # motion mode: the palm follows its plan whatever the object does, so the encoders
         # alone cannot tell a palm in free air (the object left behind) from one that tilts the
         # object; the motors' torques can: the palm's push at C along its normal, from the
         # torques above their free-motion level at the slam (tau = J^T f)
         pressing = math.inf
         if p.mode == "motion" and s > 0.1:
-            pressing = self.press_force_n(q, st.theta_est,
-                                          (inp.motors[self.crank_id].tau_nm - st.tau_base[0],
-                                           inp.motors[self.palm_id].tau_nm - st.tau_base[1]))
-        unloaded = st.unloaded_ticks + 1 if pressing < p.unload_force_n else 0
-        st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa, unloaded_ticks=unloaded)
+            pressing = self.press_force_n(q, w.theta_est,
+                                          (inp.motors[self.crank_id].tau_nm - w.tau_base[0],
+                                           inp.motors[self.palm_id].tau_nm - w.tau_base[1]))
+        unloaded = w.unloaded_ticks + 1 if pressing < p.unload_force_n else 0
+        w.sigma, w.sigma_v, w.sigma_a, w.unloaded_ticks = s, sv, sa, unloaded
         # model-free backup: the palm motor stops following its ramp
         err = abs(ref[1] - q[1])
-        if abs(q[1] - st.stall_q) > p.stall_progress_rad:
-            st = replace(st, stall_t_ns=t, stall_q=float(q[1]))
-        stalled = err > p.stall_error_rad and (t - st.stall_t_ns) / NS > p.stall_window_s
+        if abs(q[1] - w.stall_q) > p.stall_progress_rad:
+            w.stall_t_ns = t
+            w.stall_q = float(q[1])
+        stalled = err > p.stall_error_rad and (t - w.stall_t_ns) / NS > p.stall_window_s
         reason = ""
-        if st.delta_est <= p.eot_delta_m and st.theta_est > 0.5 * self.theta_target:
-            reason = f"end of tilt: delta {1000 * st.delta_est:.1f} mm"
-        elif st.theta_est >= self.theta_target + p.eot_theta_margin_rad:
-            reason = f"end of tilt: theta {math.degrees(st.theta_est):.1f} deg past target"
-        elif stalled and st.theta_est < 0.8 * self.theta_target:
-            st = self._go(st, t, "stopping", f"stalled at theta {math.degrees(st.theta_est):.1f}"
-                          f" deg of {math.degrees(self.theta_target):.1f}: too heavy or jammed",
-                          events, q_from=tuple(q))
-            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+        if w.delta_est <= p.eot_delta_m and w.theta_est > 0.5 * self.theta_target:
+            reason = f"end of tilt: delta {1000 * w.delta_est:.1f} mm"
+        elif w.theta_est >= self.theta_target + p.eot_theta_margin_rad:
+            reason = f"end of tilt: theta {math.degrees(w.theta_est):.1f} deg past target"
+        elif stalled and w.theta_est < 0.8 * self.theta_target:
+            self._go(w, t, "stopping", f"stalled at theta {math.degrees(w.theta_est):.1f}"
+                     f" deg of {math.degrees(self.theta_target):.1f}: too heavy or jammed",
+                     events, q_from=tuple(q))
+            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         elif stalled:
             reason = "end of tilt: stall (palm motor stopped following)"
         elif done:
             reason = "end of tilt: ramp complete"
         if invalid > p.invalid_ticks_max:
             why = "lost load: no tangency for the estimate"
-            if st.theta_est < -math.radians(0.5):
+            if w.theta_est < -math.radians(0.5):
                 # an overhanging object pushed low turns back until its wall side lies on the
                 # wall and wedges between wall and palm, lifted off the table
                 why += (f" (the object turned back towards the wall, theta "
-                        f"{math.degrees(st.theta_est):.1f} deg)")
-            st = self._go(st, t, "stopping", why, events, q_from=tuple(q))
-            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+                        f"{math.degrees(w.theta_est):.1f} deg)")
+            self._go(w, t, "stopping", why, events, q_from=tuple(q))
+            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         if unloaded > p.unload_ticks_max:
-            st = self._go(st, t, "stopping", f"lost load: the palm pushes {pressing:.1f} N "
-                          f"into the object (the palm left the object)", events,
-                          q_from=tuple(q))
-            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+            self._go(w, t, "stopping", f"lost load: the palm pushes {pressing:.1f} N "
+                     f"into the object (the palm left the object)", events, q_from=tuple(q))
+            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         if elapsed > p.timeout_tilt_s:
-            st = self._go(st, t, "stopping", "tilt timeout", events, q_from=tuple(q))
-            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+            self._go(w, t, "stopping", "tilt timeout", events, q_from=tuple(q))
+            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         if reason:
-            end = (round(st.theta_est, 4), round(float(q[0]), 4), round(float(q[1]), 4))
+            end = (round(w.theta_est, 4), round(float(q[0]), 4), round(float(q[1]), 4))
             self.tuck_plan(*end)
             # corner tuck: straight onto the planned path (blended from where the tilt ended)
             stage = "y" if self.tuck_style == "press" else "tip"
-            st = self._go(st, t, "tuck", reason, events, stage=stage, tilt_end=end, eot_t_ns=t,
-                          eot_reason=reason, q_from=tuple(q))
-            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+            self._go(w, t, "tuck", reason, events, stage=stage, tilt_end=end, eot_t_ns=t,
+                     eot_reason=reason, q_from=tuple(q))
+            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         if p.mode == "motion":
             # both motors on the path; the crank's reference sits a little into the object so
             # the position loop presses with about press_tau_nm when the palm is blocked
             ref = ref + np.array([self.press_sign * p.press_tau_nm / p.kp_hold, 0.0])
-            return st, self._pos(ref, dref, p.kp_hold, p.kd_hold)
+            return self._pos(ref, dref, p.kp_hold, p.kd_hold)
         cmds = self._pos(ref, dref, p.kp_hold, p.kd_hold)
         cmds[self.crank_id] = MotorCommand(0.0, 0.0, 0.0, 0.0, self.press_sign * p.press_tau_nm)
-        return st, cmds
+        return cmds
 
-    def _carry(self, st: ControllerState, inp: ControllerInputs, q: np.ndarray,
-               events: list[Event], elapsed: float
-               ) -> tuple[ControllerState, dict[int, MotorCommand]]:
+    def _carry(self, w: _Work, inp: ControllerInputs, q: np.ndarray,
+               events: list[Event], elapsed: float) -> dict[int, MotorCommand]:
         """tuck, lift and release: follow planned paths (the first tuck segment pressing)."""
         p, t = self.p, inp.t_ns
-        if st.phase == "tuck" and st.stage == "y":
-            path, dur, timeout = self.tuck_plan(*st.tilt_end), p.tuck_s, p.timeout_tuck_s
+        if w.phase == "tuck" and w.stage == "y":
+            path, dur, timeout = self.tuck_plan(*w.tilt_end), p.tuck_s, p.timeout_tuck_s
         else:
-            tt, lf = self.tip_plan(*st.q_from)
-            if st.phase == "tuck":
+            tt, lf = self.tip_plan(*w.q_from)
+            if w.phase == "tuck":
                 dur = p.corner_tuck_s if self.tuck_style in ("corner", "waypoints") \
                     else p.tuck_tip_s
                 path, timeout = tt, p.timeout_tuck_s
             else:
                 path, dur, timeout = lf, p.lift_s, p.timeout_lift_s
         if elapsed > timeout:
-            st = self._go(st, t, "stopping", f"{st.phase} timeout", events, q_from=tuple(q))
-            return st, self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
-        s, sv, sa, done = self._sigma(st, dur)
-        if st.phase == "release":
+            self._go(w, t, "stopping", f"{w.phase} timeout", events, q_from=tuple(q))
+            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+        s, sv, sa, done = self._sigma(w, dur)
+        if w.phase == "release":
             ref, dref = path.at(1.0 - s), -path.slope(1.0 - s) * sv
         else:
             ref, dref = path.at(s), path.slope(s) * sv
-        if st.phase == "tuck" and st.stage == "tip":
+        if w.phase == "tuck" and w.stage == "tip":
             # blend from where the first segment really ended onto the planned path
-            w = min(1.0, s / 0.2)
-            ref = (1.0 - w) * np.array(st.q_from) + w * ref
-        st = replace(st, sigma=s, sigma_v=sv, sigma_a=sa)
+            wt = min(1.0, s / 0.2)
+            ref = (1.0 - wt) * np.array(w.q_from) + wt * ref
+        w.sigma, w.sigma_v, w.sigma_a = s, sv, sa
         cmds = self._pos(ref, dref, p.kp_hold, p.kd_hold)
-        if st.phase == "tuck" and st.stage == "tip" and self.tuck_style == "corner" \
+        if w.phase == "tuck" and w.stage == "tip" and self.tuck_style == "corner" \
                 and p.corner_press_tau_nm > 0.0:
             # corner tuck: the crank's reference a little into the object, so the position loop
             # keeps the face on D with about corner_press_tau_nm
             sign = float(np.interp(s, path.sigma, self.corner_press))
             cmds[self.crank_id] = replace(cmds[self.crank_id], p_rad=cmds[self.crank_id].p_rad
                                           + sign * p.corner_press_tau_nm / p.kp_hold)
-        if st.phase == "tuck" and st.stage == "y":
+        if w.phase == "tuck" and w.stage == "y":
             # keep pressing with the crank (as in the motion-force tilt) while the palm turns,
             # so the palm stays on the object as its contact slides round the corner
             cmds[self.crank_id] = MotorCommand(0.0, 0.0, 0.0, 0.0,
                                                self.press_sign * p.tuck_press_tau_nm)
         if done:
-            if st.phase == "tuck" and st.stage == "y":
+            if w.phase == "tuck" and w.stage == "y":
                 qe = (round(float(q[0]), 4), round(float(q[1]), 4))
-                st = replace(st, stage="tip", sigma=0.0, sigma_v=0.0, sigma_a=0.0,
-                             q_from=qe, t_phase_ns=t)
+                w.stage = "tip"
+                w.sigma = w.sigma_v = w.sigma_a = 0.0
+                w.q_from = qe
+                w.t_phase_ns = t
                 events.append(Event(t, "transition", "tuck", "tuck", "turned about Y; now "
                                     "about the tip"))
-            elif st.phase == "tuck":
-                st = self._go(st, t, "lift", "tuck complete", events, q_from=st.q_from)
-            elif st.phase == "lift":
-                st = self._go(st, t, "hold", "lift complete: holding the object", events,
-                              q_hold=tuple(ref), q_from=st.q_from)
+            elif w.phase == "tuck":
+                self._go(w, t, "lift", "tuck complete", events, q_from=w.q_from)
+            elif w.phase == "lift":
+                self._go(w, t, "hold", "lift complete: holding the object", events,
+                         q_hold=tuple(ref), q_from=w.q_from)
             else:
-                st = self._go(st, t, "idle", "released", events, q_hold=tuple(ref))
-        return st, cmds
+                self._go(w, t, "idle", "released", events, q_hold=tuple(ref))
+        return cmds
