@@ -30,7 +30,7 @@ from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.control.phases import MODES, MOVING, PickParams, clip_command
 from tiltd.control.plan import JointPath, PickPlanner
 from tiltd.control.press import hold_torque_nm, scaled_press
-from tiltd.control.trajectories import TimeLaw
+from tiltd.control.trajectories import PathTable, TimeLaw
 from tiltd.control.types import (
     ControllerInputs,
     ControllerOutputs,
@@ -50,6 +50,7 @@ _ALIASES = {"autonomous_pick": "pick", "start_pick": "pick", "stop": "abort",
 _FIELDS = tuple(ControllerState.__dataclass_fields__)  # type: ignore[attr-defined]
 _state_values = attrgetter(*_FIELDS)
 _work_values = itemgetter(*_FIELDS)
+_ZERO2 = (0.0, 0.0)
 
 
 class _Work:
@@ -121,6 +122,7 @@ class PickController:
         self.press_sign = 1.0 if tau[0] >= 0 else -1.0
         self._law1 = TimeLaw(1, dt_s)
         self._work = _Work()
+        self._tables: dict[int, PathTable | JointPath] = {}
         self._limits = {self.crank_id: (self.kin.q_min[0], self.kin.q_max[0]),
                         self.palm_id: (self.kin.q_min[1], self.kin.q_max[1])}
         self._cache: dict[tuple[object, ...], object] = {}
@@ -229,6 +231,18 @@ class PickController:
         first from wherever the first tuck segment really ended (``q_crank``, ``q_palm``)."""
         return self.tip_path, self.lift_path
 
+    def _table(self, path: JointPath) -> PathTable | JointPath:
+        """The tick's plain-float form of ``path`` (the path itself if its parameter repeats a
+        value): the same ``at`` and ``slope`` numbers."""
+        tb = self._tables.get(id(path))
+        if tb is None or (tb.path if isinstance(tb, PathTable) else tb) is not path:
+            try:
+                tb = PathTable(path)
+            except ValueError:
+                tb = path
+            self._tables[id(path)] = tb
+        return tb
+
     def contact_at_rest(self, q: np.ndarray) -> tuple[float, float]:
         """(arc normal angle, delta) where the arc touches the untilted object's side."""
         pose = self.kin.fk(q)
@@ -249,8 +263,8 @@ class PickController:
             return math.inf
         return float(f[0] * math.cos(nw) + f[1] * math.sin(nw))
 
-    def _pos(self, q: np.ndarray, dq: np.ndarray, kp: float, kd: float
-             ) -> dict[int, MotorCommand]:
+    def _pos(self, q: np.ndarray | tuple[float, float], dq: np.ndarray | tuple[float, float],
+             kp: float, kd: float) -> dict[int, MotorCommand]:
         return {self.crank_id: MotorCommand(float(q[0]), float(dq[0]), kp, kd, 0.0),
                 self.palm_id: MotorCommand(float(q[1]), float(dq[1]), kp, kd, 0.0)}
 
@@ -326,14 +340,14 @@ class PickController:
         p = self.p
         t = inp.t_ns
         elapsed = (t - w.t_phase_ns) / NS
-        zero = np.zeros(2)
         ph = w.phase
         if ph in ("idle", "hold", "stopped"):
-            return self._pos(np.array(w.q_hold), zero, p.kp_hold, p.kd_hold)
+            return self._pos(w.q_hold, _ZERO2, p.kp_hold, p.kd_hold)
         if ph == "estop":
             return {i: MotorCommand(0.0, 0.0, 0.0, p.kd_estop, 0.0)
                     for i in (self.crank_id, self.palm_id)}
-        speed = max(abs(inp.motors[i].dq_rad_s) for i in (self.crank_id, self.palm_id))
+        speed = max(abs(inp.motors[self.crank_id].dq_rad_s),
+                    abs(inp.motors[self.palm_id].dq_rad_s))
         if ph in MOVING and speed > p.guard_speed_rad_s:
             self._go(w, t, "stopping", f"guard: motor speed {speed:.1f} rad/s "
                      "(runaway or lost load)", events, q_from=tuple(q))
@@ -342,7 +356,7 @@ class PickController:
             # every move here is slow (< 1 rad/s): holding where the abort found the motors
             # brings them to rest within a few ticks without a torque step
             self._go(w, t, "stopped", "controlled stop complete", events, q_hold=w.q_from)
-            return self._pos(np.array(w.q_from), zero, p.kp_hold, p.kd_hold)
+            return self._pos(w.q_from, _ZERO2, p.kp_hold, p.kd_hold)
         if ph == "slam":
             return self._slam(w, inp, q, events, elapsed)
         if ph == "tilt":
@@ -356,11 +370,12 @@ class PickController:
             self._go(w, t, "stopping", "slam timeout: no contact", events, q_from=tuple(q))
             return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         if w.stage == "move":
-            target = list(self.approach.at(0.0))
+            g0, g1 = self._table(self.approach).at(0.0)
             # free move: the time law's own state lives in sigma fields (scalar progress)
             s, sv, sa, done = self._sigma(w, 1.5)
-            ref = np.array(w.q_from) + s * (np.array(target) - np.array(w.q_from))
-            dref = sv * (np.array(target) - np.array(w.q_from))
+            f0, f1 = w.q_from
+            ref = (f0 + s * (g0 - f0), f1 + s * (g1 - f1))
+            dref = (sv * (g0 - f0), sv * (g1 - f1))
             w.sigma, w.sigma_v, w.sigma_a = s, sv, sa
             if done:
                 w.stage = "approach"
@@ -372,8 +387,10 @@ class PickController:
             return self._pos(ref, dref, p.kp_hold, p.kd_hold)
         # approach: slow and soft; contact = torque residual against the free-motion torque
         s, sv, sa, done = self._sigma(w, p.approach_s)
-        ref = self.approach.at(s)
-        dref = self.approach.slope(s) * sv
+        tb = self._table(self.approach)
+        ref = tb.at(s)
+        k0, k1 = tb.slope(s)
+        dref = (k0 * sv, k1 * sv)
         settle = (t - w.stall_t_ns) / NS > 0.3
         if not settle:
             w.tau_base = (inp.motors[self.crank_id].tau_nm, inp.motors[self.palm_id].tau_nm)
@@ -400,8 +417,12 @@ class PickController:
         # ramp from where contact happened onto the planned path
         s, sv, sa, done = self._sigma(w, p.tilt_s)
         wt = min(1.0, s / 0.1)
-        ref = (1.0 - wt) * np.array(w.q_from) + wt * self.tilt_path.at(s)
-        dref = self.tilt_path.slope(s) * sv
+        tb = self._table(self.tilt_path)
+        f0, f1 = w.q_from
+        a0, a1 = tb.at(s)
+        ref = ((1.0 - wt) * f0 + wt * a0, (1.0 - wt) * f1 + wt * a1)
+        k0, k1 = tb.slope(s)
+        dref = (k0 * sv, k1 * sv)
         invalid = w.invalid_ticks
         # motion mode: the palm follows its plan whatever the object does, so the encoders
         # alone cannot tell a palm in free air (the object left behind) from one that tilts the
@@ -461,7 +482,7 @@ class PickController:
         if p.mode == "motion":
             # both motors on the path; the crank's reference sits a little into the object so
             # the position loop presses with about press_tau_nm when the palm is blocked
-            ref = ref + np.array([self.press_sign * p.press_tau_nm / p.kp_hold, 0.0])
+            ref = (ref[0] + self.press_sign * p.press_tau_nm / p.kp_hold, ref[1] + 0.0)
             return self._pos(ref, dref, p.kp_hold, p.kd_hold)
         cmds = self._pos(ref, dref, p.kp_hold, p.kd_hold)
         cmds[self.crank_id] = MotorCommand(0.0, 0.0, 0.0, 0.0, self.press_sign * p.press_tau_nm)
@@ -485,14 +506,20 @@ class PickController:
             self._go(w, t, "stopping", f"{w.phase} timeout", events, q_from=tuple(q))
             return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         s, sv, sa, done = self._sigma(w, dur)
+        tb = self._table(path)
         if w.phase == "release":
-            ref, dref = path.at(1.0 - s), -path.slope(1.0 - s) * sv
+            ref = tb.at(1.0 - s)
+            k0, k1 = tb.slope(1.0 - s)
+            dref = (-k0 * sv, -k1 * sv)
         else:
-            ref, dref = path.at(s), path.slope(s) * sv
+            ref = tb.at(s)
+            k0, k1 = tb.slope(s)
+            dref = (k0 * sv, k1 * sv)
         if w.phase == "tuck" and w.stage == "tip":
             # blend from where the first segment really ended onto the planned path
             wt = min(1.0, s / 0.2)
-            ref = (1.0 - wt) * np.array(w.q_from) + wt * ref
+            f0, f1 = w.q_from
+            ref = ((1.0 - wt) * f0 + wt * ref[0], (1.0 - wt) * f1 + wt * ref[1])
         w.sigma, w.sigma_v, w.sigma_a = s, sv, sa
         cmds = self._pos(ref, dref, p.kp_hold, p.kd_hold)
         if w.phase == "tuck" and w.stage == "tip" and self.tuck_style == "corner" \

@@ -6,6 +6,9 @@ state), so each call is a pure function of its arguments and replay is exact.
 
 from __future__ import annotations
 
+from bisect import bisect_left, bisect_right
+from itertools import pairwise
+
 from ruckig import InputParameter, OutputParameter, Result, Ruckig
 
 
@@ -42,3 +45,46 @@ class TimeLaw:
         out = self._out
         return (list(out.new_position), list(out.new_velocity), list(out.new_acceleration),
                 res == Result.Finished)
+
+
+class PathTable:
+    """A joint path's table as plain floats, for the tick: (crank, palm) at and slope at a
+    path parameter, the same numbers as ``JointPath.at`` / ``JointPath.slope`` (``np.interp``'s
+    formula, ``searchsorted``'s segment) without numpy's per-call overhead on two values."""
+
+    __slots__ = ("_last", "_q0", "_q1", "_s", "path")
+
+    def __init__(self, path: object) -> None:
+        self.path = path
+        sigma = [float(x) for x in path.sigma]  # type: ignore[attr-defined]
+        if any(b <= a for a, b in pairwise(sigma)):
+            raise ValueError("path parameter not strictly increasing")
+        self._s = sigma
+        q = path.q  # type: ignore[attr-defined]
+        self._q0 = [float(x) for x in q[:, 0]]
+        self._q1 = [float(x) for x in q[:, 1]]
+        self._last = len(sigma) - 1
+
+    def at(self, s: float) -> tuple[float, float]:
+        """(crank, palm) at ``s`` clamped to [0, 1], interpolated as ``np.interp`` does."""
+        s = min(1.0, max(0.0, s))
+        xs = self._s
+        q0, q1 = self._q0, self._q1
+        if s > xs[-1]:
+            return q0[-1], q1[-1]
+        if s < xs[0]:
+            return q0[0], q1[0]
+        j = bisect_right(xs, s) - 1
+        if j == self._last or xs[j] == s:
+            return q0[j], q1[j]
+        x0 = xs[j]
+        dx = xs[j + 1] - x0
+        return ((q0[j + 1] - q0[j]) / dx * (s - x0) + q0[j],
+                (q1[j + 1] - q1[j]) / dx * (s - x0) + q1[j])
+
+    def slope(self, s: float) -> tuple[float, float]:
+        """dq/dsigma at ``s``: the table's finite difference on the segment ``JointPath.slope``
+        takes."""
+        i = min(self._last - 1, max(0, bisect_left(self._s, s) - 1))
+        ds = self._s[i + 1] - self._s[i]
+        return (self._q0[i + 1] - self._q0[i]) / ds, (self._q1[i + 1] - self._q1[i]) / ds
