@@ -30,7 +30,7 @@ from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.control.phases import MODES, MOVING, PickParams, clip_command
 from tiltd.control.plan import JointPath, PickPlanner
 from tiltd.control.press import hold_torque_nm, scaled_press
-from tiltd.control.trajectories import PathTable, TimeLaw
+from tiltd.control.trajectories import Interp1, PathTable, TimeLaw
 from tiltd.control.types import (
     ControllerInputs,
     ControllerOutputs,
@@ -123,6 +123,7 @@ class PickController:
         self._law1 = TimeLaw(1, dt_s)
         self._work = _Work()
         self._tables: dict[int, PathTable | JointPath] = {}
+        self._press_table: Interp1 | None = None
         self._limits = {self.crank_id: (self.kin.q_min[0], self.kin.q_max[0]),
                         self.palm_id: (self.kin.q_min[1], self.kin.q_max[1])}
         self._cache: dict[tuple[object, ...], object] = {}
@@ -242,6 +243,17 @@ class PickController:
                 tb = path
             self._tables[id(path)] = tb
         return tb
+
+    def _corner_sign(self, path: JointPath, s: float) -> float:
+        """``np.interp(s, path.sigma, self.corner_press)`` (the corner tuck's press sign), from
+        a plain-float table made once."""
+        tb = self._press_table
+        if tb is None or tb.xs is not path.sigma or tb.ys is not self.corner_press:
+            try:
+                tb = self._press_table = Interp1(path.sigma, self.corner_press)
+            except ValueError:
+                return float(np.interp(s, path.sigma, self.corner_press))
+        return tb(s)
 
     def contact_at_rest(self, q: np.ndarray) -> tuple[float, float]:
         """(arc normal angle, delta) where the arc touches the untilted object's side."""
@@ -526,9 +538,10 @@ class PickController:
                 and p.corner_press_tau_nm > 0.0:
             # corner tuck: the crank's reference a little into the object, so the position loop
             # keeps the face on D with about corner_press_tau_nm
-            sign = float(np.interp(s, path.sigma, self.corner_press))
-            cmds[self.crank_id] = replace(cmds[self.crank_id], p_rad=cmds[self.crank_id].p_rad
-                                          + sign * p.corner_press_tau_nm / p.kp_hold)
+            sign = self._corner_sign(path, s)
+            c = cmds[self.crank_id]
+            cmds[self.crank_id] = MotorCommand(c.p_rad + sign * p.corner_press_tau_nm / p.kp_hold,
+                                               c.v_rad_s, c.kp, c.kd, c.t_ff_nm)
         if w.phase == "tuck" and w.stage == "y":
             # keep pressing with the crank (as in the motion-force tilt) while the palm turns,
             # so the palm stays on the object as its contact slides round the corner

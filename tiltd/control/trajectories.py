@@ -88,3 +88,31 @@ class PathTable:
         i = min(self._last - 1, max(0, bisect_left(self._s, s) - 1))
         ds = self._s[i + 1] - self._s[i]
         return (self._q0[i + 1] - self._q0[i]) / ds, (self._q1[i + 1] - self._q1[i]) / ds
+
+
+class Interp1:
+    """``np.interp(x, xs, ys)`` for one scalar ``x`` on a fixed table, in plain floats (the
+    same numbers: numpy's segment search and formula); ``xs`` strictly increasing."""
+
+    __slots__ = ("_last", "_xs", "_ys", "xs", "ys")
+
+    def __init__(self, xs: object, ys: object) -> None:
+        self.xs, self.ys = xs, ys
+        self._xs = [float(x) for x in xs]  # type: ignore[attr-defined]
+        self._ys = [float(y) for y in ys]  # type: ignore[attr-defined]
+        if len(self._xs) != len(self._ys) or not self._xs:
+            raise ValueError("table sizes differ or are empty")
+        if any(b <= a for a, b in pairwise(self._xs)):
+            raise ValueError("table abscissae not strictly increasing")
+        self._last = len(self._xs) - 1
+
+    def __call__(self, x: float) -> float:
+        xs, ys = self._xs, self._ys
+        if x > xs[-1]:
+            return ys[-1]
+        if x < xs[0]:
+            return ys[0]
+        j = bisect_right(xs, x) - 1
+        if j == self._last or xs[j] == x:
+            return ys[j]
+        return (ys[j + 1] - ys[j]) / (xs[j + 1] - xs[j]) * (x - xs[j]) + ys[j]
