@@ -52,6 +52,50 @@ class Family:
         return out
 
 
+_FAMILY_KEYS = ("bottom_m", "height_m", "mass_kg", "mu_support", "mu_palm", "flare_m")
+
+
+def load_family(path: str) -> Family:
+    """A family from a TOML file: a ``[family]`` table with any of ``bottom_m``, ``height_m``,
+    ``mass_kg``, ``mu_support``, ``mu_palm``, ``flare_m`` (a number or a list of numbers >= 0)
+    and ``depth_m`` (a number); keys left out keep :func:`default_family`'s values.
+
+    Raises:
+        ConfigError: unreadable file, bad TOML, an unknown key or a bad value (naming the
+            file and the key).
+    """
+    from tiltd.data import read_toml
+    from tiltd.errors import ConfigError
+
+    if not path.endswith(".toml"):
+        raise ConfigError(path, "<file>", "expected a .toml file with a [family] table")
+    data, source = read_toml(path, "families", "family")
+    table = data.get("family")
+    if not isinstance(table, dict):
+        raise ConfigError(source, "family", "expected a [family] table")
+    fam = default_family()
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        if key == "depth_m":
+            ok = isinstance(value, int | float) and not isinstance(value, bool) and value > 0
+            if not ok or not math.isfinite(value):
+                raise ConfigError(source, "family.depth_m", f"expected a number > 0, got "
+                                                            f"{value!r}")
+            out[key] = float(value)
+            continue
+        if key not in _FAMILY_KEYS:
+            raise ConfigError(source, f"family.{key}", "unknown key; expected one of "
+                              f"{list(_FAMILY_KEYS) + ['depth_m']}")
+        vals = value if isinstance(value, list) else [value]
+        if not vals or not all(isinstance(v, int | float) and not isinstance(v, bool)
+                               and math.isfinite(v) and v >= 0 for v in vals):
+            raise ConfigError(source, f"family.{key}",
+                              f"expected a number >= 0 or a list of them, got {value!r}")
+        out[key] = tuple(float(v) for v in vals)
+    from dataclasses import replace
+    return replace(fam, **out)
+
+
 def default_family() -> Family:
     """Prisms around the yoga block (0.229 x 0.076 m, 0.2 kg) and the steel boxes
     (0.18-0.24 x 0.06-0.09 m, 0.6-0.9 kg), catalogue frictions of the yoga block."""
