@@ -49,14 +49,17 @@ def estimate_tilt(kin: Kinematics, geom: SceneGeometry, q: np.ndarray | tuple[fl
     phi = pose.phi_rad
     theta_min = geom.theta_min_rad
     side = geom.side_frame_f      # plain floats: this runs on every tick of the tilt
+    gamma = geom.side_normal_angle_body_rad
+    pi = math.pi
+    cos, sin = math.cos, math.sin
 
     def resid(c: float) -> tuple[float, float]:
         a = c + phi
-        th = geom.theta_from_palm_normal(a)
+        th = a - pi - gamma                       # geom.theta_from_palm_normal(a)
         dx, dz, tx, tz, _, _ = side(max(th, theta_min))
         delta = d0 - rho * (c - c0)
-        return (pcx + rho * math.cos(a) - (dx + delta * tx),
-                pcz + rho * math.sin(a) - (dz + delta * tz))
+        return (pcx + rho * cos(a) - (dx + delta * tx),
+                pcz + rho * sin(a) - (dz + delta * tz))
 
     c = max(c0, geom.palm_normal_at(theta_guess_rad) - phi)
     h = 1e-6

@@ -128,11 +128,15 @@ class SceneGeometry:
             return (self._b_rest[0] - (c * bx - s * bz),
                     self._b_rest[1] + lift_m - (s * bx + c * bz), c, s)
         n0, n1 = self._wall_normal_f
+        # the lowest corner and the one nearest the wall, corners in order (as min() would)
         zmin = best = math.inf
         for px, pz in self._corners_f:
-            x, z = c * px - s * pz, s * px + c * pz
-            zmin = min(zmin, z)
-            best = min(best, x * n0 + z * n1)
+            z = s * px + c * pz
+            if z < zmin:  # noqa: PLR1730 (no call: this runs ~15 times a tick)
+                zmin = z
+            v = (c * px - s * pz) * n0 + z * n1
+            if v < best:  # noqa: PLR1730
+                best = v
         az = lift_m - zmin
         return (self.gap - best - az * n1) / n0, az, c, s
 

@@ -103,6 +103,9 @@ class Kinematics:
         self.ids = (mc.motor_id, mp.motor_id)
         self.q_min = np.array([mc.q_min_rad, mp.q_min_rad])
         self.q_max = np.array([mc.q_max_rad, mp.q_max_rad])
+        # plain floats for fk (every tick): the same numbers as the arrays' elements
+        self._o_f = (float(self.o[0]), float(self.o[1]))
+        self._pin_f = (float(self.pin[0]), float(self.pin[1]))
 
     # angles ---------------------------------------------------------------------------------
     def crank_angles(self, q: tuple[float, float] | np.ndarray) -> tuple[float, float]:
@@ -119,13 +122,15 @@ class Kinematics:
     # forward ----------------------------------------------------------------------------------
     def fk(self, q: tuple[float, float] | np.ndarray) -> PalmPose:
         """Palm pose from motor angles."""
-        a1, a2 = self.crank_angles(q)
+        d, z = self._d, self._z
+        a1, a2 = d[0] * q[0] + z[0], d[1] * q[1] + z[1]      # crank_angles
         phi = a2 + self.mount
-        jx = self.o[0] + self.l1 * math.cos(a1)
-        jz = self.o[1] + self.l1 * math.sin(a1)
+        ox, oz = self._o_f
+        px, pz = self._pin_f
+        jx = ox + self.l1 * math.cos(a1)
+        jz = oz + self.l1 * math.sin(a1)
         c, s = math.cos(phi), math.sin(phi)
-        return PalmPose(jx - (c * self.pin[0] - s * self.pin[1]),
-                        jz - (s * self.pin[0] + c * self.pin[1]), phi)
+        return PalmPose(jx - (c * px - s * pz), jz - (s * px + c * pz), phi)
 
     def pin_world(self, q: tuple[float, float] | np.ndarray) -> np.ndarray:
         a1, _ = self.crank_angles(q)
