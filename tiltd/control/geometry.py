@@ -160,8 +160,23 @@ class SceneGeometry:
 
     def side_frame_f(self, theta_rad: float, lift_m: float = 0.0
                      ) -> tuple[float, float, float, float, float, float]:
-        """:meth:`side_frame` as six plain floats (D, direction, normal): the per-tick form."""
-        ax, az, c, s = self._pose_f(theta_rad, lift_m)
+        """:meth:`side_frame` as six plain floats (D, direction, normal): the per-tick form
+        (:meth:`_pose_f` written out for the object's four corners: the same numbers)."""
+        c, s = math.cos(theta_rad), math.sin(theta_rad)
+        if self._b_rest is not None and theta_rad > 0.0:
+            ax, az, _, _ = self._pose_f(theta_rad, lift_m)
+        else:
+            n0, n1 = self._wall_normal_f
+            zmin = best = math.inf
+            for px, pz in self._corners_f:
+                z = s * px + c * pz
+                if z < zmin:  # noqa: PLR1730
+                    zmin = z
+                v = (c * px - s * pz) * n0 + z * n1
+                if v < best:  # noqa: PLR1730
+                    best = v
+            az = lift_m - zmin
+            ax = (self.gap - best - az * n1) / n0
         bx, bz = self._corners_f[1]
         t0, t1 = self._side_dir_f
         n0, n1 = self._side_normal_f
