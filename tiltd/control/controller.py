@@ -282,9 +282,7 @@ class PickController:
 
     def _sigma(self, st: _Work, duration_s: float) -> tuple[float, float, float, bool]:
         v = 1.0 / duration_s
-        s, sv, sa, done = self._law1.step([st.sigma], [st.sigma_v], [st.sigma_a], [1.0],
-                                          [v], [4.0 * v], [40.0 * v])
-        return s[0], sv[0], sa[0], done
+        return self._law1.step1(st.sigma, st.sigma_v, st.sigma_a, 1.0, v, 4.0 * v, 40.0 * v)
 
     @staticmethod
     def _go(w: _Work, t_ns: int, phase: str, reason: str, events: list[Event],

@@ -20,12 +20,14 @@ class TimeLaw:
         self._otg = Ruckig(dofs, dt_s)
         self._inp = InputParameter(dofs)
         self._out = OutputParameter(dofs)
+        self._limits1: tuple[float, float, float] | None = None   # step1's limits, as set
 
     def step(self, pos: list[float], vel: list[float], acc: list[float], target: list[float],
              v_max: list[float], a_max: list[float], j_max: list[float]
              ) -> tuple[list[float], list[float], list[float], bool]:
         """(position, velocity, acceleration, finished) one tick later."""
         inp = self._inp
+        self._limits1 = None
         inp.current_position = pos
         inp.current_velocity = vel
         inp.current_acceleration = acc
@@ -44,6 +46,31 @@ class TimeLaw:
             return list(pos), [0.0] * self.dofs, [0.0] * self.dofs, True
         out = self._out
         return (list(out.new_position), list(out.new_velocity), list(out.new_acceleration),
+                res == Result.Finished)
+
+    def step1(self, pos: float, vel: float, acc: float, target: float, v_max: float,
+              a_max: float, j_max: float) -> tuple[float, float, float, bool]:
+        """:meth:`step` of a one-coordinate law in plain floats: the same Ruckig input, so the
+        same numbers (the zero target velocity and acceleration and the limits are set only
+        when they change: the input parameter keeps them between calls)."""
+        inp = self._inp
+        if self._limits1 != (v_max, a_max, j_max):
+            inp.target_velocity = [0.0]
+            inp.target_acceleration = [0.0]
+            inp.max_velocity = [v_max]
+            inp.max_acceleration = [a_max]
+            inp.max_jerk = [j_max]
+            self._limits1 = (v_max, a_max, j_max)
+        inp.current_position = [pos]
+        inp.current_velocity = [vel]
+        inp.current_acceleration = [acc]
+        inp.target_position = [target]
+        self._otg.reset()
+        res = self._otg.update(inp, self._out)
+        if res not in (Result.Working, Result.Finished):
+            return pos, 0.0, 0.0, True
+        out = self._out
+        return (out.new_position[0], out.new_velocity[0], out.new_acceleration[0],
                 res == Result.Finished)
 
 
