@@ -76,6 +76,9 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
              on_tick: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """One autonomous pick in lockstep. Returns the summary (success, phase times, torques,
     end-of-tilt detection time against ground truth, events)."""
+    # the trial's time from here: building the scene and planning the pick count with it
+    wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     params = params or PickParams()
     obj = resolve_object(scenario, obj)
     plant = PalmPlant(robot, scenario, obj)
@@ -100,16 +103,19 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     max_tau_tilt = {i: 0.0 for i in ids}
     tilt_ticks = 0
     hold_since = -1
-    wall0 = time.perf_counter()
-    cpu0 = time.process_time()
     command: str | None = "pick"
     t_ns = 0
+    if tuple(plant.motor_ids) != ids:
+        raise ValueError(f"plant motors {plant.motor_ids} are not the controller's {ids}")
+    i1, i2 = ids
+    hold_ns = int(hold_s * 1e9)
+    cpu_setup = time.process_time() - cpu0
     for k in range(int(max_s * 1000)):
         t_ns = k * dt_ns
-        samples = {}
-        for i in ids:
-            q, dq = plant.joint_state(i)
-            samples[i] = MotorSample(round(q / encoder_rad) * encoder_rad, dq, tau[i])
+        # the plant does not move between here and its step: one read serves both
+        q1, dq1, q2, dq2 = plant.joint_states()
+        samples = {i1: MotorSample(round(q1 / encoder_rad) * encoder_rad, dq1, tau[i1]),
+                   i2: MotorSample(round(q2 / encoder_rad) * encoder_rad, dq2, tau[i2])}
         st, out = ctl.step(st, ControllerInputs(t_ns, samples, command))
         command = None
         if st.eot_t_ns == t_ns:
@@ -129,20 +135,23 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
                     "theta_rad": tr_ph["theta_rad"], "on_palm": bool(tr_ph["on_palm"]),
                     "object_com_z_m": float(tr_ph["object_com_m"][1]),
                     "force_a_n": tr_ph["force_a_n"], "force_c_n": tr_ph["force_c_n"]}
-        for i in ids:
-            q, dq = plant.joint_state(i)
-            tau[i] = mit_torque(out.commands[i], q, dq, limit_nm)
-            if out.phase in ("slam", "tilt", "tuck", "lift", "hold"):
-                max_tau[i] = max(max_tau[i], abs(tau[i]))
-            if out.phase == "tilt":
-                max_tau_tilt[i] = max(max_tau_tilt[i], abs(tau[i]))
+        cmds = out.commands
+        tau[i1] = t1 = mit_torque(cmds[i1], q1, dq1, limit_nm)
+        tau[i2] = t2 = mit_torque(cmds[i2], q2, dq2, limit_nm)
+        if out.phase in ("slam", "tilt", "tuck", "lift", "hold"):
+            max_tau[i1] = max(max_tau[i1], abs(t1))
+            max_tau[i2] = max(max_tau[i2], abs(t2))
+        if out.phase == "tilt":
+            max_tau_tilt[i1] = max(max_tau_tilt[i1], abs(t1))
+            max_tau_tilt[i2] = max(max_tau_tilt[i2], abs(t2))
         plant.step(tau, 0.001)
         if out.phase == "tilt":
             tilt_ticks += 1
         if "tilt" in phase_t and eot.needs_truth:
             # the truth's end of tilt by the controller's own rule (its params carry the
             # robot's tuning); detected first: extrapolated (tiltd_sim.observer.EotTruth)
-            eot.update(t_ns, plant.truth() if st.eot_t_ns < 0 else None, True, st.eot_t_ns)
+            eot.update(t_ns, plant.tilt_truth() if st.eot_t_ns < 0 else None, True,
+                       st.eot_t_ns)
         if on_tick is not None:
             on_tick(t_ns, {"phase": out.phase, "theta": out.theta_rad, "delta": out.delta_m,
                            "q": [samples[i].q_rad for i in ids], "tau": [tau[i] for i in ids]})
@@ -150,7 +159,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
             hold_since = t_ns
         if out.phase in ("stopped", "estop", "idle") and k > 10:
             break
-        if hold_since >= 0 and t_ns - hold_since >= int(hold_s * 1e9):
+        if hold_since >= 0 and t_ns - hold_since >= hold_ns:
             break
     tr = plant.truth()
     lifted = bool(st.phase == "hold" and tr["force_a_n"] == 0.0 and tr["force_b_n"] == 0.0
@@ -168,6 +177,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
         "object": obj.name, "support_angle_deg": math.degrees(scenario.support_angle_rad),
         "phase_start_s": phase_t, "truth_at_phase_start": truth_at_phase, "sim_s": t_ns / 1e9,
         "wall_s": time.perf_counter() - wall0, "cpu_s": time.process_time() - cpu0,
+        "cpu_setup_s": cpu_setup,
         "max_torque_nm": {str(i): max_tau[i] for i in ids},
         "max_torque_tilt_nm": {str(i): max_tau_tilt[i] for i in ids},
         "eot_detected_s": st.eot_t_ns / 1e9 if st.eot_t_ns >= 0 else None,

@@ -68,10 +68,16 @@ class PalmPlant:
         for other in range(ng):
             code = 0 if other == self._g_floor else 1 if other == self._g_wall else 2
             self._support_lut[self._g_obj, other] = self._support_lut[other, self._g_obj] = code
+        self._support_rows = self._support_lut.tolist()   # the same, for the per-step loop
         if self.model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
             raise ValueError("the palm plant reads contact forces for elliptic cones "
                              "(sim/scene.py's option)")
         self._palm_body = int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "palm"))
+        # views on MjData's fixed buffers (the constraint arrays move every step: not these)
+        self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
+        self._m1, self._m2 = self.kin.ids
+        self._q1, self._q2 = self._qadr[self._m1], self._qadr[self._m2]
+        self._v1, self._v2 = self._vadr[self._m1], self._vadr[self._m2]
         self.t_s = 0.0
         self._state = {"A": False, "B": False, "C": False}
         self._toggles = {"A": 0, "B": 0, "C": 0}
@@ -83,18 +89,26 @@ class PalmPlant:
     # --- Load protocol -----------------------------------------------------------------------
     def step(self, tau_nm: Mapping[int, float], dt_s: float) -> None:
         """Apply output-shaft torques for ``dt_s`` (whole physics steps)."""
+        ctrl = self._ctrl
         for mid, tau in tau_nm.items():
-            self.data.ctrl[self._act[mid]] = float(tau)
+            ctrl[self._act[mid]] = float(tau)
         n = max(1, round(dt_s / self.dt))
+        model, data, step, track = self.model, self.data, mujoco.mj_step, self._track_contacts
         for _ in range(n):
-            mujoco.mj_step(self.model, self.data)
+            step(model, data)
             self._steps += 1
-            self._track_contacts()
+            track()
         self.t_s += n * self.dt
 
     def joint_state(self, motor_id: int) -> tuple[float, float]:
-        return (float(self.data.qpos[self._qadr[motor_id]]),
-                float(self.data.qvel[self._vadr[motor_id]]))
+        return (float(self._qpos[self._qadr[motor_id]]),
+                float(self._qvel[self._vadr[motor_id]]))
+
+    def joint_states(self) -> tuple[float, float, float, float]:
+        """(q, dq) of both motors in ``motor_ids`` order: (q1, dq1, q2, dq2)."""
+        qp, qv = self._qpos, self._qvel
+        return (float(qp[self._q1]), float(qv[self._v1]), float(qp[self._q2]),
+                float(qv[self._v2]))
 
     # --- set-up --------------------------------------------------------------------------------
     def set_motor_angles(self, q: tuple[float, float]) -> None:
@@ -170,10 +184,16 @@ class PalmPlant:
         return key, fn
 
     def _track_contacts(self) -> None:
-        found = self._object_forces()
-        # bincount adds in contact order: the same sums as _contacts
-        sums = (np.bincount(found[0], weights=found[1], minlength=4).tolist()
-                if found is not None else [0.0, 0.0, 0.0])
+        d = self.data
+        sums = [0.0, 0.0, 0.0, 0.0]
+        if d.ncon:
+            # per contact in contact order (the sums of _contacts): its support and its normal
+            # force (0 for an excluded contact, which has no constraint rows)
+            con = d.contact
+            rows = self._support_rows
+            efc = d.efc_force
+            for (g1, g2), a in zip(con.geom.tolist(), con.efc_address.tolist()):
+                sums[rows[g1][g2]] += abs(float(efc[a])) if a >= 0 else 0.0
         for k, total in zip(("A", "B", "C"), sums):
             on = total > 0.05
             if on != self._state[k]:
@@ -184,6 +204,20 @@ class PalmPlant:
         """Contact on/off changes per second of simulated time, per support (A, B, C)."""
         t = max(self._steps * self.dt, 1e-9)
         return {k: v / t for k, v in self._toggles.items()}
+
+    def tilt_truth(self) -> dict[str, float]:
+        """The ``theta_rad`` and ``delta_m`` of :meth:`truth` alone (the same numbers), for the
+        harness's tick-by-tick end-of-tilt truth."""
+        ax, az, th = self.object_pose()
+        _, t, _ = self.geom.side_frame(th)
+        c, s = math.cos(th), math.sin(th)
+        d = np.array([ax + c * self.obj.bottom_m, az + s * self.obj.bottom_m])
+        on_palm = False
+        found = self._object_forces()
+        if found is not None:
+            on_palm = bool(np.any(found[1][found[0] == 2] > 0.0))
+        delta = float((self.palm_centre() - d) @ t) if on_palm else float("nan")
+        return {"theta_rad": th, "delta_m": delta}
 
     def truth(self) -> dict[str, Any]:
         """Ground truth for tests and logs (never for the controller)."""
