@@ -103,8 +103,12 @@ def _root(f: object, lo: float, hi: float, guess: float | None = None) -> float:
         mid = 0.5 * (lo + hi)
         fm = fn(mid)  # type: ignore[operator]
         if fm * flo <= 0:
+            if mid == hi:
+                break       # a fixed point (lo and hi adjacent): the rest of the 80 change nothing
             hi = mid
         else:
+            if mid == lo:
+                break       # likewise (fm is flo: the same f at the same point)
             lo, flo = mid, fm
     return 0.5 * (lo + hi)
 
