@@ -33,7 +33,7 @@ the linkage's distance from a dead point along the way.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -69,7 +69,7 @@ class DesignReport:
     normal_crossing_mm: float = float("nan")    # where OJ crosses D's contact normal, from D
     oj_normal_angle_deg: float = float("nan")   # angle between OJ and that normal
     tilt_end_delta_mm: float = 0.0              # contact up the side where the tilt ends
-    tuck_style: str = "corner"                  # "corner" or "waypoints" (a taught tuck)
+    tuck_style: str = "corner"                  # "corner" or "waypoints" (a searched tuck)
     lift_min_table_clearance_mm: float = float("nan")
     tuck_turn_deg: float = TUCK_TURN_DEG        # the corner-following tuck asked for ...
     tuck_reach_deg: float = float("nan")        # ... and how far it gets with the face on D
@@ -92,6 +92,7 @@ class DesignReport:
     fixes: list[str] = field(default_factory=list)
     limits: list[dict[str, Any]] = field(default_factory=list)   # see :func:`limits_of`
     x_sweep: list[dict[str, Any]] = field(default_factory=list)  # see :func:`_x_sweep`
+    plan: dict[str, Any] = field(default_factory=dict)   # the object's plan (pickplan.PickPlan)
 
     @property
     def pickable(self) -> bool:
@@ -274,20 +275,29 @@ def _check_linkage(robot: RobotDescription, obj: ObjectLike, support_angle_rad: 
     """The linkage's part of :func:`check_design` (``ok`` left to the caller)."""
     kin = Kinematics(robot)
     from tiltd.control import tuning
-    geom = SceneGeometry(obj, support_angle_rad,
-                         pivot=tuning.apply_tuning(PickParams(), robot, obj.name).tilt_pivot)
-    planner = PickPlanner(kin, geom)
+    from tiltd.control.pickplan import plan_pick, x_delta_m
     palm = robot.palm
     rep = DesignReport(robot.name, obj.name, math.degrees(support_angle_rad),
                        y_deg=math.degrees(palm.y_normal_rad))
-    from tiltd.control import tuning
-    tuned = tuning.robot_tuning(robot, obj.name)
-    p = tuning.apply_tuning(PickParams(), robot, obj.name)
-    d0 = delta0_m if delta0_m is not None else (
-        p.delta0_m if "delta0_m" in tuned else palm.arc_radius_m * (
-            palm.y_normal_rad - palm.x_normal_rad))
+    rep.side_mm = 1000 * obj.height_m
+    base = tuning.apply_tuning(PickParams(), robot)
+    if delta0_m is not None:
+        base = replace(base, delta0_m=delta0_m)
+    try:
+        # the object's plan: where to press, the tilt's model and end, the tuck, the lift
+        plan = plan_pick(robot, obj, support_angle_rad, base)
+    except PlanningError as exc:
+        rep.x_to_y_mm = 1000 * (delta0_m if delta0_m is not None else x_delta_m(robot))
+        rep.problems.append(str(exc) if str(exc).startswith("friction cone")
+                            else f"no rolling tilt from X: {exc}")
+        return rep
+    rep.plan = plan.to_dict()
+    p = plan.params
+    geom = SceneGeometry(obj, support_angle_rad, pivot=p.tilt_pivot)
+    planner = PickPlanner(kin, geom)
+    d0 = p.delta0_m
     early = p.ends_early                 # the object's plan ends the tilt up the side
-    rep.x_to_y_mm, rep.side_mm = 1000 * d0, 1000 * obj.height_m
+    rep.x_to_y_mm = 1000 * d0
     if d0 > obj.height_m + palm.arc_radius_m:
         # X above the side by more than the arc's radius: the arc cannot roll onto the side
         rep.problems.append(f"X to Y is {1000 * d0:.1f} mm of arc but the object's side is "
@@ -355,7 +365,7 @@ def _check_linkage(robot: RobotDescription, obj: ObjectLike, support_angle_rad: 
     rep.rotate_about_y = bool(rep.icr_offset_mm <= 1000 * ICR_TOLERANCE_M)
     rep.icr_offset_mm = float(rep.icr_offset_mm)
     rep.y_icr_offset_mm = float(rep.y_icr_offset_mm)
-    _tuck_check(rep, planner, q_end, th_end, obj, robot, slide)
+    _tuck_check(rep, planner, q_end, th_end, obj, robot, p, slide)
     if not rep.rotate_about_y and not rep.tuck_reach_deg >= TUCK_TURN_DEG \
             and rep.tuck_style != "waypoints":
         n = np.array([-oj[1], oj[0]])
@@ -364,7 +374,7 @@ def _check_linkage(robot: RobotDescription, obj: ObjectLike, support_angle_rad: 
                          f"along ({n[0]:+.2f}, {n[1]:+.2f}) (then re-fit crank_m), or the pin J "
                          f"by the same amount in the palm frame, so that O, J and Y line up "
                          f"(Y is {rep.icr_offset_mm:.1f} mm off OJ)")
-    if abs(rep.y_gap_mm) > 2.0 and not early:
+    if abs(rep.y_gap_mm) > 2.0 and not early and abs(d0 - x_delta_m(robot)) < 1e-9:
         rep.problems.append(f"the contact ends {rep.y_gap_mm:+.1f} mm of arc from Y as described")
         rep.fixes.append(f"set y_normal_deg = {rep.contact_end_deg:.2f}")
     return rep
@@ -407,9 +417,9 @@ def lift_support_margin(geom: SceneGeometry, theta_rad: float, tip_from_a_m: flo
     return float("-inf")
 
 
-def _taught_tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray,
+def _searched_tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray,
                        th_end: float, robot: RobotDescription, p: PickParams) -> None:
-    """A taught tuck (``tuck_waypoints``): the object, let go at the end of tilt, leans on the
+    """A searched tuck (``tuck_waypoints``): the object, let go at the end of tilt, leans on the
     wall with A on the table; the path must clear it (after its first tenth, where the palm
     leaves it), the table and the wall, and so must the lift that follows."""
     from tiltd.control import scoop
@@ -427,7 +437,7 @@ def _taught_tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarra
             continue
         depth = lean.penetration_m(planner.kin.fk(q), th_end)
         if depth > 0.002:
-            rep.problems.append(f"taught tuck sigma={path.sigma[i]:.2f}: palm {1000 * depth:.1f} "
+            rep.problems.append(f"searched tuck sigma={path.sigma[i]:.2f}: palm {1000 * depth:.1f} "
                                 "mm into the leaning object")
             break
     found = planner.check(path, skip_object=True) + planner.check(
@@ -436,28 +446,28 @@ def _taught_tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarra
     lift = scoop.turn_lift(planner.kin, path.q[-1], p.lift_crank_rad, p.lift_turn_rad)
     rep.lift_min_table_clearance_mm = 1000 * min(
         min(float(planner.kin.fk(q).point(v)[1]) for v in out) for q in lift.q)
-    # the taught path runs within a millimetre or two of the table by design: only contact
+    # the searched path runs within a millimetre or two of the table by design: only contact
     # (or worse) is a problem; limits, dead points and the wall count as the planner says
     rep.problems.extend(x for x in found if "table" not in x)
     if min(rep.tuck_min_table_clearance_mm, rep.lift_min_table_clearance_mm) < 0.0:
-        rep.problems.append(f"taught tuck / lift: the palm goes into the table (tuck "
+        rep.problems.append(f"searched tuck / lift: the palm goes into the table (tuck "
                             f"{rep.tuck_min_table_clearance_mm:+.1f} mm, lift "
                             f"{rep.lift_min_table_clearance_mm:+.1f} mm)")
 
 
 def _tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray, th_end: float,
-                obj: ObjectLike, robot: RobotDescription, slide: JointPath | None = None
-                ) -> None:
-    """The corner-following tuck from the end of tilt, as the robot's [pick] tuning runs it:
-    reach, clearance, tail under the object, and the support margin at the start of the lift.
-    ``slide``: an early tilt's slide down the side to D, which the tuck starts with."""
-    from tiltd.control import scoop, tuning
+                obj: ObjectLike, robot: RobotDescription, p: PickParams,
+                slide: JointPath | None = None) -> None:
+    """The tuck from the end of tilt as the object's plan ``p`` runs it (the searched path,
+    else the corner-following tuck): reach, clearance, tail under the object, and the support
+    margin at the start of the lift. ``slide``: an early tilt's slide down the side to D,
+    which the corner tuck starts with."""
+    from tiltd.control import scoop
     palm = planner.palm
-    p = tuning.apply_tuning(PickParams(), robot, obj.name)
     if slide is not None:
         q_end, th_end = slide.q[-1], float(slide.theta_rad[-1])
     if p.tuck_waypoints:
-        _taught_tuck_check(rep, planner, q_end, th_end, robot, p)
+        _searched_tuck_check(rep, planner, q_end, th_end, robot, p)
         return
     turn = p.corner_turn_rad
     rep.tuck_turn_deg = math.degrees(turn)

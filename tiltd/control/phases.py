@@ -82,6 +82,20 @@ class PickParams:
     move_v_rad_s: float = 1.0             # free moves (to pre-contact, stopping)
     move_a_rad_s2: float = 4.0
     move_j_rad_s3: float = 40.0
+    # per-robot rules of the object's plan (tiltd.control.pickplan) and of the tilt's watch
+    fc_margin_min: float = 0.03           # least force-closure margin of the paper's straight
+                                          # tilt path from the press point (plan time)
+    friction_spread: float = 0.2          # the plan's lean check holds for frictions this
+                                          # share below the object's
+    lean_margin_rad: float = math.radians(5.0)   # an early end: this far past the least tilt
+                                          # at which the object leans on the wall by itself
+    contact_speed_m_s: float = 0.06       # an early end: the contact's mean speed down the side
+    free_tuck_speed_rad_s: float = 0.6    # a searched tuck: the largest motor's mean speed
+    fc_watch_margin: float = 0.01         # tilt: an event when the estimate's margin to the
+                                          # force-closure boundary falls below this ...
+    fc_watch_ticks: int = 300             # ... a controlled stop when it stays below this long
+    track_lead_rad: float = math.radians(8.0)    # tilt: the path's reference leads the
+                                          # estimated tilt by at most this much
     timeout_slam_s: float = 10.0
     timeout_tilt_s: float = 8.0
     timeout_tuck_s: float = 8.0

@@ -5,7 +5,7 @@ pick's press scaled to it.
 force at C that holds the object against gravity on its supports
 (:func:`tiltd.mechanics.force_closure.holding_force`, the paper's contact model with the
 object's frictions), mapped to motor torques through the linkage's Jacobian; it returns the
-largest. :func:`scaled_press` raises the tilt's and the corner tuck's press torques so that the
+largest (for a tilt about B, the wedge, with A carrying nothing). :func:`scaled_press` raises the tilt's and the corner tuck's press torques so that the
 tilt presses at least ``press_margin`` times that torque (a per-robot tunable: the robot's own
 press is kept where it is larger, so the objects it was laid out for are pressed as before).
 """
@@ -34,11 +34,14 @@ def hold_torque_nm(kin: Kinematics, geom: SceneGeometry, tilt: JointPath, obj: O
     if not isinstance(obj, ObjectProfile):
         return float("nan")
     fr = Friction(obj.mu_support, obj.mu_support, obj.mu_palm)
+    # the wedge model (pivot B): A off the table, the squeeze between B and C carries it
+    unloaded = ("A",) if geom.pivot == "B" else ()
     worst, found = 0.0, False
     for k in range(0, len(tilt.sigma), max(1, len(tilt.sigma) // samples)):
         th = float(tilt.theta_rad[k])
         de = delta0_m - float(tilt.sigma[k]) * (delta0_m - delta_last_m)
-        f_n = holding_force(contact_geometry(obj, geom.alpha, th, de), fr, obj.mass_kg)
+        f_n = holding_force(contact_geometry(obj, geom.alpha, th, de), fr, obj.mass_kg,
+                            unloaded)
         if not math.isfinite(f_n):
             continue
         found = True

@@ -1,9 +1,10 @@
 """A robot's own tuning of the pick: the ``[pick]`` table of a robot description.
 
-``robot_tuning`` reads it (``PickParams`` field names, angles in radians; a
-``[pick.objects.<name>]`` table tunes the pick of one catalogue object) and ``apply_tuning``
-applies it over the defaults, for the fields the caller left at their default value (never
-``mode``). The meaning of each field is in the docs (The pick, per-robot tuning).
+``robot_tuning`` reads it (``PickParams`` field names, angles in radians; every number is per
+robot: what depends on the object is planned, :mod:`tiltd.control.pickplan`) and
+``apply_tuning`` applies it over the defaults, for the fields the caller left at their default
+value (never ``mode``). The meaning of each field is in the docs (The pick, per-robot tuning).
+A ``[pick.objects.<name>]`` table (per-object numbers) is refused with the file and the key.
 """
 
 from __future__ import annotations
@@ -22,12 +23,12 @@ _PACKAGED = "tiltd/data/robots/"
 
 
 def robot_tuning(robot: RobotDescription, object_name: str | None = None) -> dict[str, Any]:
-    """The ``[pick]`` table of the robot's description file (empty if none or unreadable),
-    with the object's own table ``[pick.objects.<object_name>]`` over it when there is one
-    (a per-object plan choice: e.g. where the palm meets the side, where the tilt ends).
+    """The ``[pick]`` table of the robot's description file (empty if none or unreadable).
+    ``object_name`` is not used (nothing in a robot file is per object); callers may pass it.
 
     Raises:
-        ConfigError: a key that is not a PickParams field, or a value of the wrong type.
+        ConfigError: a key that is not a PickParams field, a value of the wrong type, or a
+            per-object table (``pick.objects``).
     """
     src = robot.source
     path = Path(src)
@@ -42,18 +43,14 @@ def robot_tuning(robot: RobotDescription, object_name: str | None = None) -> dic
         table = dict(tomllib.loads(text).get("pick", {}))
     except (OSError, tomllib.TOMLDecodeError):
         return {}
-    per_object = table.pop("objects", {})
-    if not isinstance(per_object, dict):
-        raise ConfigError(src, "pick.objects", "expected a table of object names")
-    out = _checked(src, "pick", table)
-    # every object's table is checked, so a bad key shows whichever object is picked
-    for name, sub in per_object.items():
-        if not isinstance(sub, dict):
-            raise ConfigError(src, f"pick.objects.{name}", "expected a table")
-        tuned = _checked(src, f"pick.objects.{name}", sub)
-        if name == object_name:
-            out.update(tuned)
-    return out
+    if "objects" in table:
+        sub = table["objects"]
+        name = next(iter(sub), "") if isinstance(sub, dict) else ""
+        raise ConfigError(src, f"pick.objects{'.' + name if name else ''}",
+                          "per-object numbers are not allowed in a robot file: the pick of "
+                          "each object is planned (tiltd.control.pickplan); keep only "
+                          "per-robot [pick] fields")
+    return _checked(src, "pick", table)
 
 
 def _checked(src: str, where: str, table: dict[str, Any]) -> dict[str, Any]:
@@ -86,9 +83,9 @@ def _waypoints(src: str, where: str, value: Any) -> tuple[tuple[float, float], .
 
 def apply_tuning(params: PickParams, robot: RobotDescription,
                  object_name: str | None = None) -> PickParams:
-    """``params`` with the robot's ``[pick]`` tuning (and the object's own table in it, given
-    ``object_name``) applied to fields still at default."""
+    """``params`` with the robot's ``[pick]`` tuning applied to fields still at default
+    (``object_name`` is not used: the object's fields come from :mod:`tiltd.control.pickplan`)."""
     base = PickParams()
-    tune = {k: v for k, v in robot_tuning(robot, object_name).items()
+    tune = {k: v for k, v in robot_tuning(robot).items()
             if getattr(params, k) == getattr(base, k)}
     return replace(params, **tune) if tune else params

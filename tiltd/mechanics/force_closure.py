@@ -337,12 +337,16 @@ class BatchSolver:
         return out
 
 
-def holding_force(geom: ContactGeometry, friction: Friction, mass_kg: float) -> float:
+def holding_force(geom: ContactGeometry, friction: Friction, mass_kg: float,
+                  unloaded: tuple[str, ...] = ()) -> float:
     """The least palm normal force (N) at C that holds the object against gravity.
 
     Solves: minimise f_nC over contact forces inside their friction cones that balance the
-    gravity wrench (quasi-static equilibrium). Returns ``inf`` when gravity cannot be balanced
-    at all (no force closure and no equilibrium), e.g. on an invalid pose.
+    gravity wrench (quasi-static equilibrium). ``unloaded`` names contacts ("A", "B") that
+    carry no force (a corner lifted off its support: "A" for the wedge between B and C).
+    Returns ``inf`` when gravity cannot be balanced at all (no force closure and no
+    equilibrium), e.g. on an invalid pose. 0 means the supports alone hold the object (it
+    stays where it is when the palm lets go: see :func:`stands_unaided`).
     """
     if not geom.valid:
         return float("inf")
@@ -364,11 +368,15 @@ def holding_force(geom: ContactGeometry, friction: Friction, mass_kg: float) -> 
         r3 = np.zeros(6)
         r3[i] = -1.0
         rows += [r1, r2, r3]
+    for name in unloaded:
+        r4 = np.zeros(6)
+        r4["AB".index(name)] = 1.0
+        rows.append(r4)                      # f_n <= 0, with f_n >= 0 above: no force
     a = sparse.csc_matrix(np.vstack([a_eq, np.array(rows)]))
-    b = np.concatenate([-w_ref, np.zeros(9)])
+    b = np.concatenate([-w_ref, np.zeros(len(rows))])
     q = np.zeros(6)
     q[2] = 1.0
-    cones = [clarabel.ZeroConeT(3), clarabel.NonnegativeConeT(9)]
+    cones = [clarabel.ZeroConeT(3), clarabel.NonnegativeConeT(len(rows))]
     settings = _settings()
     settings.presolve_enable = True
     sol = clarabel.DefaultSolver(sparse.csc_matrix((6, 6)), q, a, b, cones, settings).solve()
@@ -376,3 +384,11 @@ def holding_force(geom: ContactGeometry, friction: Friction, mass_kg: float) -> 
     if status in _SOLVED:
         return float(np.asarray(sol.x)[2])
     return float("inf")
+
+
+def stands_unaided(geom: ContactGeometry, friction: Friction, mass_kg: float,
+                   tol_n: float = 1e-6) -> bool:
+    """Whether the object stays in this configuration on its supports alone when the palm
+    lets go (quasi-static: A on support #1 and B on support #2 balance gravity inside their
+    friction cones, the palm's force 0)."""
+    return holding_force(geom, friction, mass_kg) <= tol_n * max(1.0, mass_kg * 9.81)
