@@ -1,11 +1,11 @@
-"""SIGKILL the daemon at random times: does the tick journal hold every tick up to the kill?
+"""SIGKILL the daemon at random times: does the run's log hold every tick up to the kill?
 
-Each run: ``tiltd run`` on the paced simulator (defaults: palm plant, recorder, teleop) with
-``record.journal = true``; once the journal file exists, a random wait of ``--min`` to
-``--max`` seconds, then SIGKILL of the daemon (CLOCK_MONOTONIC read just before the kill).
-The journal process then drains the ring and closes its file; the bench reads it with the
-seeking MCAP reader (which refuses an unclosed file) and prints, per run, the ticks it holds
-and the time from the last tick's wake to the kill (``sim`` wall clock is CLOCK_MONOTONIC).
+Each run: ``tiltd run`` on the paced simulator (defaults: palm plant, the recorder and teleop
+in their processes); once the log file exists, a random wait of ``--min`` to ``--max``
+seconds, then SIGKILL of the daemon (CLOCK_MONOTONIC read just before the kill). The recorder
+process then drains the ring and closes the file; the bench waits until the log is complete
+(summary written: closed cleanly) and prints, per run, the ticks it holds and the time from
+the last tick's wake to the kill (the wall clock is CLOCK_MONOTONIC).
 
     python bench/bench_kill.py                  # 20 runs
     python bench/bench_kill.py --runs 5 --set 'sim.plant="inertia"'
@@ -27,9 +27,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mcap.reader import make_reader
-
-TOPIC = "/tiltd/journal"
+from tiltd import names
+from tiltd.record.info import log_info
+from tiltd.record.reader import read_log
 
 
 def free_port() -> int:
@@ -41,7 +41,7 @@ def free_port() -> int:
 def one(rng: random.Random, args: argparse.Namespace) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "tiltd", "run", "--duration", "600",
-               "--set", "record.journal=true", "--set", f'record.dir="{tmp}/logs"',
+               "--set", f'record.dir="{tmp}/logs"',
                "--set", f'zenoh.listen=["tcp/127.0.0.1:{free_port()}"]']
         for s in args.sets:
             cmd += ["--set", s]
@@ -50,9 +50,9 @@ def one(rng: random.Random, args: argparse.Namespace) -> dict[str, Any]:
         try:
             logs = Path(tmp) / "logs"
             deadline = time.monotonic() + 120
-            while not list(logs.glob("journal-*.mcap")):
+            while not list(logs.glob("tiltd-*.mcap")):
                 if time.monotonic() > deadline or proc.poll() is not None:
-                    raise SystemExit(f"no journal (exit code {proc.poll()})")
+                    raise SystemExit(f"no log (exit code {proc.poll()})")
                 time.sleep(0.05)
             time.sleep(rng.uniform(args.min, args.max))
             kill_ns = time.monotonic_ns()
@@ -62,28 +62,31 @@ def one(rng: random.Random, args: argparse.Namespace) -> dict[str, Any]:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait(10)
-        path = next(logs.glob("journal-*.mcap"))
-        for _ in range(200):
-            try:
-                with path.open("rb") as fh:
-                    msgs = [json.loads(m.data)
-                            for _s, _c, m in make_reader(fh).iter_messages(topics=[TOPIC])]
+        path = next(logs.glob("tiltd-*.mcap"))
+        for _ in range(600):                   # the recorder drains, then closes the file
+            if log_info(path).complete:
                 break
-            except Exception as exc:  # noqa: BLE001 - not closed yet: wait for the journal
-                err = exc
-                time.sleep(0.05)
+            time.sleep(0.05)
         else:
-            return {"closed": False, "error": repr(err)}
+            return {"closed": False, "error": "the log was not closed within 30 s"}
+        msgs = [m.message for m in read_log(path).topic(names.TOPIC_TICK)]
+        outcome = read_log(path).metadata_json("tiltd.outcome")
     ticks = [m["tick"] for m in msgs]
+    if not ticks:
+        return {"closed": True, "ticks": 0, "contiguous": True, "last_wake_to_kill_ms": None}
+    last = msgs[-1]
+    wake_ns = last["t_ns"] + last["timing"]["wake_late_ns"]
     return {"closed": True, "ticks": len(ticks),
             "contiguous": ticks == list(range(ticks[0], ticks[0] + len(ticks))),
-            "last_wake_to_kill_ms": (kill_ns - msgs[-1]["wake_ns"]) / 1e6}
+            "first_tick": ticks[0],
+            "last_wake_to_kill_ms": (kill_ns - wake_ns) / 1e6,
+            "outcome": outcome.get("exit", {}).get("reason", "")[:40]}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=20)
-    ap.add_argument("--min", type=float, default=0.5, help="seconds after the journal opens")
+    ap.add_argument("--min", type=float, default=0.5, help="seconds after the log opens")
     ap.add_argument("--max", type=float, default=4.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
@@ -95,11 +98,12 @@ def main() -> int:
         r = one(rng, args)
         results.append(r)
         print(f"run {i}: {r}", flush=True)
-    gaps = [r["last_wake_to_kill_ms"] for r in results if r.get("closed")]
+    gaps = [r["last_wake_to_kill_ms"] for r in results
+            if r.get("closed") and r["last_wake_to_kill_ms"] is not None]
     ok = sum(1 for r in results if r.get("closed") and r["contiguous"]
-             and r["last_wake_to_kill_ms"] <= 2.0)
+             and r["last_wake_to_kill_ms"] is not None and r["last_wake_to_kill_ms"] <= 2.0)
     if gaps:
-        print(f"{len(gaps)} of {len(results)} journals closed cleanly; last tick -> kill: "
+        print(f"{len(gaps)} of {len(results)} logs closed cleanly; last tick -> kill: "
               f"median {statistics.median(gaps):.2f} ms, max {max(gaps):.2f} ms; "
               f"{ok} of {len(results)} hold every tick up to <= 2 ms before the kill; "
               f"overrides {args.sets}")

@@ -135,9 +135,10 @@ class RecordSection:
     stats_interval_s: float = 1.0       # /tiltd/recorder/stats every this long
     snapshot_interval_s: float = 1.0    # controller-state snapshot (replay start points)
     validate: bool = False              # check every message against its schema (slow: tests)
-    # wall clock: every tick also to a journal written by its own process (survives a
-    # SIGKILL of the daemon: tiltd.runtime.journal)
-    journal: bool = False
+    # wall clock: "process" (the recorder in its own process, fed from shared memory: a
+    # SIGKILL of the daemon loses no tick; tiltd.record.process) or "inline" (a writer thread
+    # in the daemon's process). Lockstep runs always record inline.
+    service: str = "process"
 
 
 @dataclass(frozen=True, slots=True)
@@ -526,6 +527,8 @@ def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
         positive(rec, name, "record")
     if rec.compression not in ("zstd", "lz4", "none"):
         fail("record.compression", f"expected zstd, lz4 or none, got {rec.compression!r}")
+    if rec.service not in ("inline", "process"):
+        fail("record.service", f"expected inline or process, got {rec.service!r}")
     if cfg.sim.plant not in ("palm", "inertia"):
         fail("sim.plant", f"expected palm or inertia, got {cfg.sim.plant!r}")
     if cfg.sim.responder not in SIM_RESPONDERS:

@@ -60,7 +60,8 @@ def test_a_recording_failure_ends_the_run_in_a_safe_stop_with_the_error(
     monkeypatch.setattr(mcapfile.McapFile, "add", full_after_a_while)
     cfg = load_config(None, environ={}, overrides=[
         'sim.plant="inertia"', "zenoh.enabled=false", "control.wake=sleep",
-        f'record.dir="{tmp_path / "logs"}"', "control.stop_ramp_s=0.05"])
+        f'record.dir="{tmp_path / "logs"}"', "control.stop_ramp_s=0.05",
+        'record.service="inline"'])   # the in-process writer (the process: test_record_process)
     daemon = Daemon(cfg, notifier=Notifier({}), install_signals=False, deploy=build_motors,
                     parts=(service.attach,))
     code = asyncio.run(asyncio.wait_for(daemon.run(10.0), 60.0))     # wall clock

@@ -290,14 +290,13 @@ def replay_factory_of(controller: Any) -> str | None:
 
 
 def attach(daemon: Any) -> None:
-    """Open the run log and plug the recorder into the daemon (no-op when disabled)."""
+    """Open the run log and plug the recorder into the daemon (no-op when disabled): in its
+    own process with ``[record] service = "process"`` on the wall clock
+    (:mod:`tiltd.record.process`), else a writer thread in the daemon's process (lockstep
+    runs always: they stay in one process and deterministic)."""
     cfg = daemon.cfg
     if not cfg.record.enabled:
         return
-    if getattr(cfg.record, "journal", False) and not cfg.sim.lockstep:
-        from tiltd.runtime import journal
-
-        journal.attach(daemon)
     from tiltd.config import to_toml
 
     controller = daemon.controller
@@ -309,11 +308,15 @@ def attach(daemon: Any) -> None:
             profiles[found[0]] = found[1]
     run = _run_facts(cfg, controller)
     run.update(getattr(daemon, "run_info", None) or {})
-    recorder = open_run_log(cfg.record, config=cfg.to_dict(), config_toml=to_toml(cfg),
-                            firmware_profiles=profiles,
-                            robot_description=_robot_text(cfg.robot.description),
-                            controller_factory=factory, run=run,
-                            controller_class=controller_class_of(controller))
+    log_args: dict[str, Any] = {
+        "config": cfg.to_dict(), "config_toml": to_toml(cfg), "firmware_profiles": profiles,
+        "robot_description": _robot_text(cfg.robot.description),
+        "controller_factory": factory, "run": run,
+        "controller_class": controller_class_of(controller)}
+    if getattr(cfg.record, "service", "inline") == "process" and not cfg.sim.lockstep:
+        _attach_process(daemon, log_args, run)
+        return
+    recorder = open_run_log(cfg.record, **log_args)
     if recorder is None:
         return
     recorder.gate = getattr(daemon, "slack_gate", None)   # write in the loop's slack
@@ -328,6 +331,29 @@ def attach(daemon: Any) -> None:
     daemon.extras.event_sinks.append(sink.on_event)
     daemon.extras.closers.append(sink.close)
     log.info("recording to %s", recorder.stats.files[0])
+
+
+def _attach_process(daemon: Any, log_args: dict[str, Any], run: dict[str, Any]) -> None:
+    from tiltd.record import process
+    from tiltd.record.runlog import run_attachments, run_metadata
+
+    cfg = daemon.cfg
+    tap = StateTap(daemon.controller)
+    daemon.controller = tap
+    frames = _tap_frames(daemon)
+    plant = _plant_of(daemon)
+    outline = None
+    corners = getattr(getattr(plant, "obj", None), "corners_body_m", None)
+    if callable(corners):
+        outline = [(float(x), float(z)) for x, z in corners()]
+    spec = process.LogSpec(
+        directory=Path(cfg.record.dir), options=cfg.record,
+        metadata=run_metadata(log_args["config"], run, log_args["controller_factory"], None,
+                              log_args["controller_class"]),
+        attachments=run_attachments(log_args["config_toml"], log_args["firmware_profiles"],
+                                    log_args["robot_description"]),
+        description=cfg.robot.description, outline=outline, alpha_deg=run.get("alpha_deg"))
+    process.attach(daemon, spec, tap, frames, plant)
 
 
 # -- replay factories --------------------------------------------------------------------------

@@ -219,6 +219,12 @@ class Recorder:
         return self._last_t_ns
 
     @property
+    def rotation_wanted(self) -> bool:
+        """The writer wants to start a new file (size or age): the next :meth:`snapshot_due`
+        call makes its tick the new file's first."""
+        return self._rotate_wanted_since is not None and not self._rotate_queued
+
+    @property
     def queue_depth(self) -> int:
         return len(self._queue)
 

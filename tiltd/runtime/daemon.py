@@ -138,6 +138,8 @@ class Daemon:
         self._control_task: asyncio.Task[None] | None = None
         self._run_task: asyncio.Task[Any] | None = None
         self._closers: list[Callable[[], Any]] = []
+        # sections a part adds to report() (``--stats-json``): name -> callable
+        self.reports: dict[str, Callable[[], Any]] = {}
 
     def _cpu_excluded(self) -> Callable[[], int] | None:
         budget = getattr(self.deployment, "cpu_budget", None)
@@ -295,6 +297,8 @@ class Daemon:
         self.notifier.stopping("stopping")
         error = self.error
         if error is not None:
+            # also an error a part reported without raising (a recording failure)
+            exit_code = exit_code or EXIT_FAILED
             if isinstance(error, MotorFault):
                 self._motor_fault(error)
             log.error("daemon failed: %s: %s", type(error).__name__, error, exc_info=error)
@@ -341,7 +345,20 @@ class Daemon:
         counters = getattr(self._motors, "counters", None)
         if callable(counters):
             out["bus"] = counters()     # replies, missed, implausible, malformed, late, bounded
+        for name, section in self.reports.items():
+            try:
+                out[name] = section()
+            except Exception as exc:  # noqa: BLE001 - a part's section must not lose the rest
+                out[name] = {"error": f"{type(exc).__name__}: {exc}"}
         return out
+
+    def event(self, kind: str, detail: str) -> None:
+        """An event of the run that is not the loop's (a service restarted): to the log and
+        every event sink, like the loop's own."""
+        event = LoopEvent(self.clock.now_ns(), kind, detail)
+        if self.loop is not None:
+            self.loop.events.append(event)
+        self._on_event(event)
 
     def _motor_fault(self, exc: MotorFault) -> None:
         """The ``motor_fault`` event (motor, reason, tick) to the log and every event sink."""

@@ -14,6 +14,12 @@ counter is written by one side only, with one aligned 8-byte store (a ``memoryvi
 ``Q``), after the slot's bytes: on x86-64 (total store order) and on the interpreter, which does
 not reorder the two stores, a reader that sees the new counter sees the slot's bytes.
 
+:class:`ByteRing` is the same protocol over a byte stream: records of any length up to the
+ring's size, each a 4-byte length and the bytes, 8-byte aligned; a record that would run past
+the end leaves a wrap marker and starts again at the beginning. The producer writes a record
+in place (:meth:`ByteRing.reserve`, then ``struct.pack_into`` at the offset it returns, then
+:meth:`ByteRing.commit`), so a tick's record costs no intermediate bytes object.
+
 :class:`Counters` is a small array of 64-bit words for heartbeats and flags, each word written
 by one side only.
 
@@ -168,6 +174,142 @@ class SpscRing:
 
     def close(self) -> None:
         """Detach; the owner also unlinks the block."""
+        if self._closed:
+            return
+        self._closed = True
+        self._release()
+        if self.owner:
+            try:
+                self.shm.unlink()
+            except FileNotFoundError:
+                pass
+
+
+_WRAP = 0xFFFFFFFF
+_BMAGIC = 0x7417B71E
+
+
+class ByteRing:
+    """One producer, one consumer, variable-length records in ``capacity`` bytes."""
+
+    def __init__(self, shm: shared_memory.SharedMemory, owner: bool) -> None:
+        self.shm = shm
+        self.owner = owner
+        buf = _buf(shm)
+        self._w = buf[0:8].cast("Q")                     # write position (bytes, ever growing)
+        self._drops = buf[8:16].cast("Q")
+        self._r = buf[_CACHE_LINE:_CACHE_LINE + 8].cast("Q")   # read position
+        cap, magic = struct.unpack_from("<QQ", buf, 2 * _CACHE_LINE)
+        if magic != _BMAGIC or cap == 0 or cap % 8 or _HEADER + cap > shm.size:
+            self._release()
+            raise ShmError(f"shared memory {shm.name!r} is not a tiltd byte ring")
+        self.capacity = int(cap)
+        self.buf: memoryview = buf
+        self._pending_w = 0
+        self._next_r = 0
+        self._closed = False
+
+    @classmethod
+    def create(cls, capacity: int) -> ByteRing:
+        """A ring of ``capacity`` bytes (rounded up to 8), every page written once now (so
+        the memory is resident from the start, not faulted in on the tick)."""
+        if capacity < 64:
+            raise ValueError("capacity must be >= 64 bytes")
+        capacity = (capacity + 7) & ~7
+        shm = shared_memory.SharedMemory(create=True, size=_HEADER + capacity)
+        buf = _buf(shm)
+        buf[:] = bytes(len(buf))
+        struct.pack_into("<QQ", buf, 2 * _CACHE_LINE, capacity, _BMAGIC)
+        return cls(shm, owner=True)
+
+    @classmethod
+    def attach(cls, name: str) -> ByteRing:
+        return cls(_attach(name), owner=False)
+
+    @property
+    def name(self) -> str:
+        return self.shm.name
+
+    # ---------------------------------------------------------------- producer side
+
+    def reserve(self, size: int) -> int:
+        """Room for a record of ``size`` bytes: the offset in :attr:`buf` to write it at, or
+        -1 (one drop counted) when the ring is full. Publish it with :meth:`commit`."""
+        cap = self.capacity
+        total = (4 + size + 7) & ~7
+        if total > cap:
+            raise ValueError(f"record of {size} bytes; the ring holds {cap}")
+        w = self._w[0]
+        off = w % cap
+        skip = cap - off if off + total > cap else 0
+        if w + skip + total - self._r[0] > cap:
+            self._drops[0] += 1
+            return -1
+        if skip:
+            _LEN.pack_into(self.buf, _HEADER + off, _WRAP)
+            w += skip
+            off = 0
+        _LEN.pack_into(self.buf, _HEADER + off, size)
+        self._pending_w = w + total
+        return _HEADER + off + 4
+
+    def commit(self) -> None:
+        """Publish the record :meth:`reserve` made room for."""
+        self._w[0] = self._pending_w
+
+    def push(self, data: bytes | bytearray | memoryview) -> bool:
+        off = self.reserve(len(data))
+        if off < 0:
+            return False
+        self.buf[off:off + len(data)] = data
+        self.commit()
+        return True
+
+    def push_struct(self, st: struct.Struct, *values: object) -> bool:
+        off = self.reserve(st.size)
+        if off < 0:
+            return False
+        st.pack_into(self.buf, off, *values)
+        self.commit()
+        return True
+
+    @property
+    def drops(self) -> int:
+        return int(self._drops[0])
+
+    # ---------------------------------------------------------------- consumer side
+
+    def pending_bytes(self) -> int:
+        return int(self._w[0] - self._r[0])
+
+    def pop(self) -> bytes | None:
+        """The oldest record, or None when the ring is empty (never waits)."""
+        r = self._r[0]
+        if r == self._w[0]:
+            return None
+        cap = self.capacity
+        off = r % cap
+        (size,) = _LEN.unpack_from(self.buf, _HEADER + off)
+        if size == _WRAP:
+            r += cap - off
+            off = 0
+            (size,) = _LEN.unpack_from(self.buf, _HEADER)
+        start = _HEADER + off + 4
+        data = bytes(self.buf[start:start + size])
+        self._r[0] = r + ((4 + size + 7) & ~7)       # free it after copying it out
+        return data
+
+    # ---------------------------------------------------------------- life cycle
+
+    def _release(self) -> None:
+        for view in ("_w", "_drops", "_r"):
+            v = getattr(self, view, None)
+            if v is not None:
+                v.release()
+        self.buf = None  # type: ignore[assignment]
+        self.shm.close()
+
+    def close(self) -> None:
         if self._closed:
             return
         self._closed = True
