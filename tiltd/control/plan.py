@@ -164,6 +164,32 @@ def _touch(f: object, a_prev: float, span: float = 0.5, n: int = 41) -> float:
     return float(xs[int(np.argmin(np.abs(fs)))])
 
 
+# tilt_pose / rolling_pose results by their exact inputs and what they depend on (the robot,
+# the object's outline on its supports): a campaign's trials differ in mass and friction, not
+# in these poses, and each solves the same ~200 of them (root finding: most of a plan's time)
+_POSE_MEMO: dict[tuple[object, ...], tuple[np.ndarray, float]] = {}
+_POSE_MEMO_MAX = 50_000
+
+
+def _pose_key(planner: PickPlanner, kind: str, *args: object) -> tuple[object, ...]:
+    g = planner.geom
+    return (kind, planner.kin.robot, g._corners_f, g.alpha, g.gap, g.pivot,
+            *(None if a is None else tuple(float(x) for x in np.ravel(a))
+              if isinstance(a, (np.ndarray, list, tuple)) else float(a)  # type: ignore[arg-type]
+              for a in args))
+
+
+def _memo_get(key: tuple[object, ...]) -> tuple[np.ndarray, float] | None:
+    hit = _POSE_MEMO.get(key)
+    return None if hit is None else (hit[0].copy(), hit[1])
+
+
+def _memo_put(key: tuple[object, ...], q: np.ndarray, x: float) -> None:
+    if len(_POSE_MEMO) >= _POSE_MEMO_MAX:
+        _POSE_MEMO.clear()
+    _POSE_MEMO[key] = (q.copy(), x)
+
+
 class PickPlanner:
     """Plans the pick's joint paths for one robot, object and support angle."""
 
@@ -189,6 +215,10 @@ class PickPlanner:
                   c_guess: float | None = None) -> tuple[np.ndarray, float]:
         """Motor angles with the arc tangent to the side at C(theta, delta); returns (q, c)
         where c is the arc's normal angle (palm frame) at the contact."""
+        key = _pose_key(self, "tilt", theta, delta, q_ref, c_guess)
+        hit = _memo_get(key)
+        if hit is not None:
+            return hit
         c_pt = self.geom.contact_c(theta, delta)
         _, _, nf = self.geom.side_frame(theta)
         nw = math.atan2(-nf[1], -nf[0])           # palm outward normal at C, world
@@ -200,12 +230,18 @@ class PickPlanner:
 
         c = _scan_root(resid, self.palm.arc_from_rad, self.palm.arc_to_rad, c_guess)
         phi = nw - c
-        return self._q_from(pc + rot(phi) @ self.pin, phi, q_ref), c
+        q = self._q_from(pc + rot(phi) @ self.pin, phi, q_ref)
+        _memo_put(key, q, c)
+        return q, c
 
     def rolling_pose(self, c: float, delta: float, theta_guess: float,
                      q_ref: np.ndarray | None = None) -> tuple[np.ndarray, float]:
         """Motor angles with arc point c (palm-frame normal angle) touching the side at
         distance ``delta`` from D, tangent; solves theta. Returns (q, theta)."""
+        key = _pose_key(self, "roll", c, delta, theta_guess, q_ref)
+        hit = _memo_get(key)
+        if hit is not None:
+            return hit
         p_local = arc_point(self.palm, c)
 
         def resid(th: float) -> float:
@@ -219,7 +255,9 @@ class PickPlanner:
         _, _, nf = self.geom.side_frame(th)
         phi = math.atan2(-nf[1], -nf[0]) - c
         j = self.geom.contact_c(th, delta) + rot(phi) @ (self.pin - p_local)
-        return self._q_from(j, phi, q_ref), th
+        q = self._q_from(j, phi, q_ref)
+        _memo_put(key, q, th)
+        return q, th
 
     def tilt_rolling(self, delta0: float, q_ref: np.ndarray | None = None,
                      theta_end: float | None = None) -> JointPath:
