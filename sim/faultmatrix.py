@@ -122,8 +122,10 @@ async def _run_cell(cfg: DaemonConfig, name: str, seed: int) -> CellResult:
     if daemon.loop is not None:
         for e in daemon.loop.events:
             events[e.kind] = events.get(e.kind, 0) + 1
+    seen = set(map(id, daemon.loop.events)) if daemon.loop is not None else set()
     for e in faults:
-        events[e.kind] = events.get(e.kind, 0) + 1
+        if id(e) not in seen:             # the daemon's own (a fault the loop did not see)
+            events[e.kind] = events.get(e.kind, 0) + 1
         if e.kind == "motor_fault" and stop_t is None:
             stop_t = e.t_ns
     sched = getattr(truth.emu, "schedule", None)

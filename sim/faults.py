@@ -11,9 +11,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+import can
+
 from tiltd.errors import ConfigError
 
 log = logging.getLogger(__name__)
+
+BUS_OFF_CLASS = 0x40        # CAN_ERR_BUSOFF (linux/can/error.h)
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,7 +103,11 @@ class FaultSchedule:
     """``[sim.faults]`` (``cfg.sim_faults``) and the older ``sim.fault_motor`` applied to the
     emulated firmware as the run goes: called with the sim time (a VirtualClock advance hook,
     or after each frame on the inline wall-clock firmware). ``fired`` records when each fault
-    started (name -> t_ns)."""
+    started (name -> t_ns).
+
+    Bus-off: every motor goes silent, and the bus carries a SocketCAN bus-off error frame
+    (class ``CAN_ERR_BUSOFF``, 0x40), as the host's CAN controller reports its own bus-off to
+    its socket."""
 
     def __init__(self, cfg: Any, emu: Any, start_ns: int) -> None:
         f = cfg.sim_faults
@@ -142,7 +150,16 @@ class FaultSchedule:
             elif kind in ("dead", "bus_off"):
                 cur = replace(cur, dead_motors=cur.dead_motors | arg)
                 log.warning("sim: motors %s die now (%.4f s)", sorted(arg), t_ns * 1e-9)
+                if kind == "bus_off":
+                    self._bus_off_frame()
             else:
                 cur = replace(cur, error_codes={**cur.error_codes, arg[0]: arg[1]})
                 log.warning("sim: motor %d reports error code %d now", *arg)
         self._emu.set_faults(cur)
+
+    def _bus_off_frame(self) -> None:
+        try:
+            self._emu.bus.send(can.Message(arbitration_id=BUS_OFF_CLASS, is_error_frame=True,
+                                           is_extended_id=True, data=bytes(8)))
+        except can.CanError as exc:
+            log.warning("sim: bus-off error frame not sent: %s", exc)

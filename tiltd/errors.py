@@ -37,14 +37,16 @@ class MotorFault(TiltdError):
 
     ``motor`` (the motor id, 0 when not one motor's) and ``reason`` (a short word:
     ``missed``, ``error_code``, ``thermal``, ``command``, ...) say which and why, ``t_ns``
-    when."""
+    when. ``healthy``: the motors the bus still commands after it disabled the faulted one
+    (the loop ramps them down; empty: nothing is left to command)."""
 
     def __init__(self, message: str, *, motor: int = 0, reason: str = "",
-                 t_ns: int | None = None) -> None:
+                 t_ns: int | None = None, healthy: tuple[int, ...] = ()) -> None:
         super().__init__(message)
         self.motor = motor
         self.reason = reason
         self.t_ns = t_ns          # clock time the fault was found, when known
+        self.healthy = healthy
 
 
 class ControlError(TiltdError):

@@ -227,13 +227,16 @@ def test_multi_turn_unwrap() -> None:
     run(go())
 
 
-def test_send_failure_is_bus_error() -> None:
+def test_send_failure_is_a_bus_fault() -> None:
     async def go() -> None:
         with rig() as r:
             await r.bus.start()
             r.bus.can_bus.shutdown()
-            with pytest.raises(BusError, match="CAN (send|receive) failed on Virtual bus"):
+            with pytest.raises(MotorFault, match="CAN (send|receive) failed on Virtual bus") \
+                    as err:
                 await r.bus.exchange({1: MotorCommand()})
+            assert err.value.motor == 0 and err.value.reason in ("bus_send", "bus_receive")
+            assert not err.value.healthy
             with pytest.raises(BusError):
                 await r.bus.stop()
     run(go())

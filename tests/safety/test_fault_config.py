@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import can
 import pytest
 
 from tiltd.config import load_config
@@ -40,6 +41,8 @@ def test_bad_fault_values_are_refused(override: str, key: str) -> None:
 class _Emu:
     def __init__(self) -> None:
         self.faults = type("F", (), {"config": FaultConfig()})()
+        self.sent: list[can.Message] = []
+        self.bus = type("B", (), {"send": lambda _, msg: self.sent.append(msg)})()
 
     def set_faults(self, c: FaultConfig) -> None:
         self.faults.config = c
@@ -136,5 +139,8 @@ def test_bus_off_silences_every_motor_from_its_time() -> None:
     s = FaultSchedule(cfg, emu, 0)
     s(999 * MS)
     assert not emu.faults.config.dead_motors
+    assert not emu.sent
     s(1000 * MS)
     assert emu.faults.config.dead_motors == {1, 2} and s.fired == {"bus_off": 1000 * MS}
+    (frame,) = emu.sent                # the host controller's bus-off report (CAN_ERR_BUSOFF)
+    assert frame.is_error_frame and frame.arbitration_id & 0x40

@@ -11,6 +11,7 @@ from typing import Any
 from tiltd import names
 from tiltd.app import build_daemon
 from tiltd.config import load_config
+from tiltd.errors import MotorFault
 from tiltd.record import service as record_service
 from tiltd.record.reader import read_log
 from tiltd.runtime.scheduler import LoopEvent
@@ -36,7 +37,9 @@ def test_a_dead_motor_gives_a_motor_fault_event_and_motors_stopped_false(tmp_pat
     (ev,) = [e for e in seen if e.kind == "motor_fault"]
     assert ev.detail.startswith("motor=2 reason=missed tick=")
     tick = int(ev.detail.split("tick=")[1].split(":")[0])
-    assert tick == d.loop.stats.ticks > 5
+    # motor 1 is ramped down after the fault (control.stop_ramp_s), then the run ends
+    assert 5 < tick < d.loop.stats.ticks
+    assert isinstance(d.error, MotorFault) and d.error.motor == 2
     rep = d.report()
     assert rep["exit"]["motors_stopped"] is False          # motor 2 cannot confirm its exit
     bus = rep["bus"]

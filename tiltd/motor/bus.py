@@ -57,6 +57,13 @@ log = logging.getLogger(__name__)
 
 LOG_EVERY_NS = 1_000_000_000     # implausible replies: one log line per motor per second
 COUNTERS = ("replies", "missed", "implausible", "malformed", "late", "bounded")
+# SocketCAN error classes (linux/can/error.h), in an error frame's arbitration id; python-can's
+# socketcan and socketcand interfaces pass them on that way
+CAN_ERR_BUSOFF = 0x40
+CAN_ERR_CLASSES = ((0x001, "tx timeout"), (0x002, "lost arbitration"),
+                   (0x004, "controller problem"), (0x008, "protocol violation"),
+                   (0x010, "transceiver"), (0x020, "no ack"), (CAN_ERR_BUSOFF, "bus-off"),
+                   (0x080, "bus error"), (0x100, "controller restarted"))
 
 FrameHook = Callable[[str, int, Frame], None]  # ("tx" | "rx", t_ns, frame)
 
@@ -131,6 +138,10 @@ class MotorBus:
         self._reader_error: BaseException | None = None
         self._reader: can.AsyncBufferedReader | None = None
         self._logged_ns: dict[int, int] = {}
+        self.disabled: set[int] = set()           # faulted motors: sent exit, not commanded
+        self._stopping = False                    # in stop(): every motor's replies count
+        self.error_frames = 0                     # CAN error frames the bus delivered
+        self._bus_fault: tuple[str, str] | None = None   # (reason, message) from the bus
         self.exit_unconfirmed: set[int] = set()   # after stop(): motors not known out of mode
         self.exchanges = 0
         self.started = False
@@ -178,7 +189,8 @@ class MotorBus:
             if t.thermal is not None:
                 per[str(m)]["i2t_fraction"] = round(t.thermal.fraction, 4)
         total = {k: sum(p[k] for p in per.values()) for k in COUNTERS}
-        return {**total, "motors": per}
+        return {**total, "error_frames": self.error_frames, "disabled": sorted(self.disabled),
+                "motors": per}
 
     # ---- frames --------------------------------------------------------------------------
     def _send(self, frame: Frame, what: str, t: MotorTracker) -> None:
@@ -192,8 +204,44 @@ class MotorBus:
         if self.frame_hook is not None:
             self.frame_hook("tx", self.clock.now_ns(), frame)
 
+    def _on_error_frame(self, msg: can.Message) -> None:
+        """A CAN error frame: counted; bus-off (its class, or the bus's state) faults the bus at
+        the next check. Other classes are logged at most once a second."""
+        self.error_frames += 1
+        cls = msg.arbitration_id & 0x1FFFFFFF
+        names = ", ".join(n for bit, n in CAN_ERR_CLASSES if cls & bit) or "unknown class"
+        if cls & CAN_ERR_BUSOFF or self._state_is_error():
+            if self._bus_fault is None:
+                self._bus_fault = ("bus_off", (
+                    f"CAN controller bus-off on {self.can_bus.channel_info} "
+                    f"(error frame 0x{cls:03X}: {names})"))
+            return
+        now = self.clock.now_ns()
+        if now - self._logged_ns.get(-1, -LOG_EVERY_NS) >= LOG_EVERY_NS:
+            self._logged_ns[-1] = now
+            log.warning("CAN error frame 0x%03X (%s) on %s, %d so far", cls, names,
+                        self.can_bus.channel_info, self.error_frames)
+
+    def _state_is_error(self) -> bool:
+        """python-can's bus state says bus-off (``BusState.ERROR``); False if it cannot say."""
+        try:
+            return bool(self.can_bus.state == can.BusState.ERROR)
+        except (can.CanError, OSError, NotImplementedError):
+            return False
+
+    def _bus_failure(self, exc: BusError) -> MotorFault:
+        """A failed send or receive as the bus's fault (motor 0): bus-off when python-can's
+        state says so."""
+        reason = "bus_off" if self._state_is_error() else (
+            "bus_send" if str(exc).startswith("CAN send") else "bus_receive")
+        return MotorFault(f"CAN bus fault ({reason.replace('_', ' ')}): {exc}", motor=0,
+                          reason=reason, t_ns=self.clock.now_ns())
+
     def _handle(self, msg: can.Message, pending: set[int] | None) -> None:
-        if msg.is_error_frame or msg.is_remote_frame:
+        if msg.is_error_frame:
+            self._on_error_frame(msg)
+            return
+        if msg.is_remote_frame:
             return
         frame = Frame(msg.arbitration_id, bytes(msg.data))
         now = self.clock.now_ns()
@@ -202,6 +250,8 @@ class MotorBus:
         for t in self._order:
             if t.codec.reply_motor_id(frame) != t.motor_id:
                 continue
+            if self.disabled and not self._stopping and t.motor_id in self.disabled:
+                return          # a faulted motor's replies are not used until stop()
             try:
                 reply = t.codec.decode_reply(frame)
             except CodecError as exc:
@@ -297,10 +347,23 @@ class MotorBus:
     async def exchange(self, commands: Mapping[int, MotorCommand],
                        deadline_ns: int | None = None) -> dict[int, MotorState]:
         """Send all commands, await the replies until ``deadline_ns`` (default: now +
-        ``reply_timeout_ns``), update states. Raises MotorFault, BusError."""
+        ``reply_timeout_ns``), update states. Raises MotorFault (a failing bus too: motor 0,
+        reason ``bus_off``, ``bus_send`` or ``bus_receive``).
+
+        Commands to a disabled (faulted) motor are not sent: when a motor faults the bus sends
+        it the exit frame, and the fault's ``healthy`` names the motors still commanded."""
         self._ensure_receiver()
-        if self.pipeline:
-            return self._exchange_pipelined(commands)
+        if self.disabled:
+            commands = {m: c for m, c in commands.items() if m not in self.disabled}
+        try:
+            if self.pipeline:
+                return self._exchange_pipelined(commands)
+            return await self._exchange(commands, deadline_ns)
+        except BusError as exc:
+            raise self._bus_failure(exc) from exc
+
+    async def _exchange(self, commands: Mapping[int, MotorCommand],
+                        deadline_ns: int | None) -> dict[int, MotorState]:
         self._drain(None)  # replies that came after the last deadline: late, still data
         if deadline_ns is None:
             deadline_ns = self.clock.now_ns() + self.reply_timeout_ns
@@ -336,7 +399,7 @@ class MotorBus:
         """Take the replies to the last exchange's commands, send these, return at once."""
         if self.receive == "loop":
             self._on_readable()            # what the socket holds now, not only what woke us
-        sent_to = set(awaiting := self._awaiting)
+        sent_to = set(awaiting := self._awaiting - self.disabled)
         self._drain(awaiting)
         for m in sent_to:
             t = self.trackers[m]
@@ -357,22 +420,65 @@ class MotorBus:
             await self._collect(waiting, self.clock.now_ns() + self.reply_timeout_ns)
 
     def _check_faults(self, motor_ids: Iterable[int]) -> None:
+        """Raise the first fault found; every faulted motor is disabled first (exit frame,
+        no more commands), so the fault's ``healthy`` are the motors left to ramp down."""
+        if self._bus_fault is not None:
+            reason, message = self._bus_fault
+            raise MotorFault(message, motor=0, reason=reason, t_ns=self.clock.now_ns())
+        first: MotorFault | None = None
         for m in motor_ids:
-            t = self.trackers[m]
-            if t.missed >= self.max_missed and t.missed >= t.miss_limit(self.max_missed):
-                raise MotorFault(f"motor {m} missed {t.missed} consecutive replies "
-                                 f"(max_missed {self.max_missed}, {t.window_missed} of the "
-                                 f"last {WINDOW} exchanges missed)", motor=m, reason="missed",
-                                 t_ns=self.clock.now_ns())
-            if t.thermal is not None and t.thermal.tripped:
-                raise MotorFault(f"motor {m} over its I2t budget (host thermal model, "
-                                 f"{t.thermal.integral:.0f} N m^2 s): controlled stop",
-                                 motor=m, reason="thermal", t_ns=self.clock.now_ns())
-            s = t.state
-            if self.fault_on_error_code and s is not None and s.error_code:
-                meaning = t.spec.profile.error_codes.get(s.error_code, "unknown")
-                raise MotorFault(f"motor {m} reports error code {s.error_code} ({meaning})",
-                                 motor=m, reason="error_code", t_ns=self.clock.now_ns())
+            if m in self.disabled:
+                continue
+            fault = self._fault_of(self.trackers[m])
+            if fault is not None:
+                self._disable(self.trackers[m])
+                first = first or fault
+        if first is not None:
+            first.healthy = tuple(m for m in self.trackers if m not in self.disabled)
+            raise first
+
+    def _fault_of(self, t: MotorTracker) -> MotorFault | None:
+        m, now = t.motor_id, self.clock.now_ns()
+        if t.missed >= self.max_missed and t.missed >= t.miss_limit(self.max_missed):
+            if t.torque_run >= t.missed:     # every one a reply whose torque is not the law's
+                return MotorFault(f"motor {m} is not applying its torque: its last {t.missed} "
+                                  "replies said a torque none of the commands in flight asks "
+                                  "for (output off: over-temperature or a firmware fault its "
+                                  "reply cannot report)", motor=m, reason="torque_loss",
+                                  t_ns=now)
+            return MotorFault(f"motor {m} missed {t.missed} consecutive replies "
+                              f"(max_missed {self.max_missed}, {t.window_missed} of the "
+                              f"last {WINDOW} exchanges missed)", motor=m, reason="missed",
+                              t_ns=now)
+        w = t.torque_watch
+        if w is not None and w.lost:
+            return MotorFault(f"motor {m} is not applying its torque: over the last "
+                              f"{w.window * 1e3:.0f} ms it gave {w.lost_ratio:.0%} of the "
+                              f"{w.lost_asked_nm:.2f} N m the MIT law asked for (output off: "
+                              "over-temperature or a firmware fault its reply cannot report)",
+                              motor=m, reason="torque_loss", t_ns=now)
+        if t.thermal is not None and t.thermal.tripped:
+            return MotorFault(f"motor {m} over its I2t budget (host thermal model, "
+                              f"{t.thermal.integral:.0f} N m^2 s)", motor=m, reason="thermal",
+                              t_ns=now)
+        s = t.state
+        if self.fault_on_error_code and s is not None and s.error_code:
+            meaning = t.spec.profile.error_codes.get(s.error_code, "unknown")
+            return MotorFault(f"motor {m} reports error code {s.error_code} ({meaning})",
+                              motor=m, reason="error_code", t_ns=now)
+        return None
+
+    def _disable(self, t: MotorTracker) -> None:
+        """A faulted motor: out of motor mode now (exit frame, not waited for), no more
+        commands; its firmware watchdog covers an exit frame that does not arrive."""
+        self.disabled.add(t.motor_id)
+        self._awaiting.discard(t.motor_id)
+        try:
+            self._send(t.codec.encode_special(t.motor_id, "exit"),
+                       f"exit to faulted motor {t.motor_id}", t)
+        except BusError as exc:
+            log.error("motor %d: exit frame after its fault not sent: %s", t.motor_id, exc)
+        t.forget_commands(self.clock.now_ns())
 
     # ---- start-up and shutdown -----------------------------------------------------------
     async def _special_all(self, name: str, motors: Sequence[MotorTracker]) -> set[int]:
@@ -426,6 +532,7 @@ class MotorBus:
         """Exit motor mode on every motor, even after errors. Raises the first BusError only
         after trying them all."""
         first: BusError | None = None
+        self._stopping = True
         try:
             await self._settle()
         except BusError as exc:

@@ -174,7 +174,12 @@ class Limits:
     into a budget of ``i2t_budget_nm2s`` (N m squared seconds, leaking at the continuous
     torque); past ``i2t_derate_fraction`` of it the torque bound is derated linearly to the
     continuous torque, at the full budget the motor faults (a controlled stop).
-    ``i2t_continuous_nm`` 0: the model is off.
+    ``i2t_continuous_nm`` 0: the model is off. ``torque_loss_*``: the host's check that the
+    motor applies the torque it is commanded (:class:`tiltd.motor.state.TorqueWatch`): over a
+    window of time constant ``torque_loss_window_s``, while the MIT law asks for at least
+    ``torque_loss_min_nm`` on average, the replies' torque in the law's direction must be at
+    least ``torque_loss_fraction`` of it, else the motor faults (``torque_loss``).
+    ``torque_loss_window_s`` 0: the check is off.
     """
 
     max_speed_rad_s: float
@@ -183,6 +188,9 @@ class Limits:
     i2t_continuous_nm: float = 0.0
     i2t_budget_nm2s: float = 0.0
     i2t_derate_fraction: float = 0.8
+    torque_loss_window_s: float = 0.0
+    torque_loss_min_nm: float = 0.0
+    torque_loss_fraction: float = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -473,6 +481,10 @@ def _limits(r: _Reader, command: Layout, reply: Layout, mech: MotorMechanics) ->
         i2t_continuous_nm=rl.num("i2t_continuous_nm", 0.0, lo=0.0, hi=mech.peak_torque_nm),
         i2t_budget_nm2s=rl.num("i2t_budget_nm2s", 0.0, lo=0.0, hi=1e6),
         i2t_derate_fraction=rl.num("i2t_derate_fraction", 0.8, lo=0.0, hi=1.0),
+        torque_loss_window_s=rl.num("torque_loss_window_s", 0.0, lo=0.0, hi=1.0),
+        torque_loss_min_nm=rl.num("torque_loss_min_nm", 0.1 * mech.rated_torque_nm,
+                                  positive=True, hi=mech.peak_torque_nm),
+        torque_loss_fraction=rl.num("torque_loss_fraction", 0.5, positive=True, hi=1.0),
     )
     if limits.i2t_continuous_nm > 0 and limits.i2t_budget_nm2s <= 0:
         raise rl.fail("i2t_budget_nm2s", "expected > 0 when i2t_continuous_nm is set")

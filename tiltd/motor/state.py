@@ -56,7 +56,7 @@ from dataclasses import dataclass
 
 from tiltd.errors import CodecError, ConfigError
 from tiltd.motor.codec import Frame, MotorCodec, MotorCommand, MotorReply, codec_for
-from tiltd.motor.mit import bound_command, is_finite_command, mit_torque, mit_torque_clamped
+from tiltd.motor.mit import bound_command, is_finite_command, mit_torque
 from tiltd.motor.profiles import FirmwareProfile
 
 IMPLAUSIBLE_REASONS = ("speed", "torque", "position_step", "velocity_step",
@@ -162,6 +162,71 @@ class ThermalGuard:
         return bound_nm - x * (bound_nm - self.continuous)
 
 
+class TorqueWatch:
+    """Whether a motor applies the torque it is commanded (``[limits] torque_loss_*`` of its
+    profile): the host's view of a firmware that switched its output off and cannot say so
+    (the default profile's reply has no error field).
+
+    Each reply whose kinematics are plausible gives ``e``, the MIT law's torque of the command
+    in flight closest to the reply (at the reply's own position and velocity, clamped to the
+    firmware limit), ``r``, the reply's torque, and ``s``, what the motion since the last
+    trusted reply and the fields' quantization explain (``kp`` times the position's, ``kd``
+    times the velocity's, two torque steps; no flat tolerance). The
+    shortfall is ``|e| - sign(e) r - s``, within ``[0, |e|]``. Over an exponential window of
+    time constant ``window_s`` (each reply weighing the time it stands for, at most one
+    period): ``asked = sum |e| dt`` and ``short = sum shortfall dt``. The motor has lost its
+    torque (:attr:`lost`) when the law asked for at least ``min_nm`` on average
+    (``asked >= min_nm * window_s``), the motor gave less than ``fraction`` of it
+    (``short > (1 - fraction) * asked``), and most replies say so: the share (by time) of the
+    window's replies short by more than ``1 - fraction`` of their ``|e|`` (and by more than
+    ``s``) is over ``1 - fraction`` too. One wrong reply (a corrupted velocity that makes
+    ``e`` large) weighs one period, not the window.
+    """
+
+    __slots__ = ("_t_ns", "asked", "fraction", "lost", "lost_asked_nm", "lost_ratio",
+                 "min_impulse", "n_short", "n_weighed", "short", "window")
+
+    def __init__(self, window_s: float, min_nm: float, fraction: float) -> None:
+        self.window = window_s
+        self.min_impulse = min_nm * window_s
+        self.fraction = fraction
+        self.asked = 0.0
+        self.short = 0.0
+        self.n_weighed = 0.0      # time of the replies in the window ...
+        self.n_short = 0.0        # ... and of those short by more than 1 - fraction
+        self.lost = False
+        self.lost_asked_nm = 0.0    # when lost: the mean torque the law asked for ...
+        self.lost_ratio = 0.0       # ... and the part of it the motor gave
+        self._t_ns = -1
+
+    def add(self, expected_nm: float, reply_nm: float, slack_nm: float, t_ns: int,
+            period_s: float) -> None:
+        last, self._t_ns = self._t_ns, t_ns
+        if last < 0 or t_ns <= last:
+            return
+        dt = (t_ns - last) * 1e-9
+        k = math.exp(-dt / self.window)
+        w = min(period_s, dt)
+        if expected_nm >= 0.0:
+            a, short = expected_nm, expected_nm - reply_nm - slack_nm
+        else:
+            a, short = -expected_nm, reply_nm - expected_nm - slack_nm
+        short = min(a, max(0.0, short))
+        self.asked = self.asked * k + a * w
+        self.short = self.short * k + short * w
+        self.n_weighed *= k
+        self.n_short *= k
+        off = 1.0 - self.fraction
+        self.n_weighed += w
+        if a > slack_nm and short > off * a:
+            self.n_short += w
+        if self.asked >= self.min_impulse and self.short > off * self.asked \
+                and self.n_short > off * self.n_weighed and not self.lost:
+            self.lost = True
+            self.lost_asked_nm = self.asked / self.window
+            self.lost_ratio = 1.0 - self.short / self.asked
+
+
 class MotorTracker:
     """Host-side state of one motor: builds its frames and folds its replies in."""
 
@@ -186,6 +251,7 @@ class MotorTracker:
         self.host_zero_rad = 0.0  # extra offset when the firmware cannot zero itself
         self.state: MotorState | None = None
         self.missed = 0
+        self.torque_run = 0     # replies in a row refused as torque_vs_command only
         self.replies = 0
         self.missed_total = 0
         self.late = 0
@@ -224,6 +290,10 @@ class MotorTracker:
         self._sent_before: MotorCommand = _ZERO
         self._commanded = False
         self._t_sent_ns = 0
+        self.torque_watch: TorqueWatch | None = None
+        if lim.torque_loss_window_s > 0:
+            self.torque_watch = TorqueWatch(lim.torque_loss_window_s, lim.torque_loss_min_nm,
+                                            lim.torque_loss_fraction)
         self.thermal: ThermalGuard | None = None
         if lim.i2t_continuous_nm > 0:
             self.thermal = ThermalGuard(lim.i2t_continuous_nm, lim.i2t_budget_nm2s,
@@ -367,25 +437,44 @@ class MotorTracker:
         if abs(delta - mean_v * (dt - u)) > self._q_tol + 0.5 * a_dt * dt + self._v_tol * dt \
                 + (abs(mean_v) + a_dt) * u:
             return "velocity_vs_position"
-        if self._commanded and not self._torque_explained(reply, dt):
-            return "torque_vs_command"
+        if self._commanded:
+            explained, expected, slack = self._torque_explained(reply, delta)
+            if self.torque_watch is not None:
+                self.torque_watch.add(expected, reply.tau_nm, slack, t_ns, self._period_s)
+            if not explained:
+                return "torque_vs_command"
         return None
 
-    def _torque_explained(self, reply: MotorReply, dt: float) -> bool:
+    def _torque_explained(self, reply: MotorReply, delta: float) -> tuple[bool, float, float]:
+        """Whether the reply's torque is the law of one of the last two commands (within the
+        tolerances); the law's torque of the one closest to it, and what the motion since the
+        last trusted reply and the fields' quantization explain of it (no flat tolerance)."""
         tau = reply.tau_nm
-        base = self._tau_tol + 2.0 * self._t_step
-        delta = self._unwrapped_delta(reply.p_rad)
         q = self._q_motor + delta
         dq = reply.v_rad_s
         # the firmware's torque was made between the last trusted sample and this one
-        moved = self._q_tol + abs(delta) + abs(dq) * self.jitter_s
-        dv = self._v_tol + abs(dq - self._dq_motor)
+        moved = self._q_tol + (delta if delta >= 0.0 else -delta) \
+            + (dq if dq >= 0.0 else -dq) * self.jitter_s
+        dv = dq - self._dq_motor
+        dv = self._v_tol + (dv if dv >= 0.0 else -dv)
+        lim = self._tau_limit
+        base = self._tau_tol + 2.0 * self._t_step
+        best = 0.0
+        best_err = math.inf
+        best_c = self._sent
         for c in (self._sent, self._sent_before):
-            exp = mit_torque_clamped(c, q, dq, self._tau_limit) if not self.torque_only \
-                else min(self._tau_limit, max(-self._tau_limit, c.t_ff_nm))
-            if abs(tau - exp) <= base + 0.1 * abs(exp) + c.kp * moved + c.kd * dv:
-                return True
-        return False
+            if self.torque_only:
+                exp = c.t_ff_nm
+            else:
+                exp = c.kp * (c.p_rad - q) + c.kd * (c.v_rad_s - dq) + c.t_ff_nm
+            exp = min(lim, max(-lim, exp))
+            err = tau - exp
+            err = err if err >= 0.0 else -err
+            if err <= base + 0.1 * (exp if exp >= 0.0 else -exp) + c.kp * moved + c.kd * dv:
+                return True, exp, c.kp * moved + c.kd * dv + 2.0 * self._t_step
+            if err < best_err:
+                best, best_err, best_c = exp, err, c
+        return False, best, best_c.kp * moved + best_c.kd * dv + 2.0 * self._t_step
 
     def _unwrapped_delta(self, raw: float) -> float:
         if self._last_raw is None:
@@ -412,6 +501,7 @@ class MotorTracker:
         self._t_rx_ns = t_ns
         d = self.spec.direction
         self.missed = 0
+        self.torque_run = 0
         self.replies += 1
         self.state = MotorState(
             self.motor_id, d * (self._q_motor - self.spec.zero_offset_rad - self.host_zero_rad),
@@ -421,6 +511,7 @@ class MotorTracker:
     def on_implausible(self, reason: str) -> None:
         self.implausible += 1
         self.implausible_by[reason] += 1
+        self.torque_run = self.torque_run + 1 if reason == "torque_vs_command" else 0
 
     def record_exchange(self, missed: bool) -> None:
         """One exchange into the sliding window of the last ``WINDOW`` (O(1), no allocation)."""

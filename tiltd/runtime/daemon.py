@@ -233,6 +233,8 @@ class Daemon:
                 side_tasks.append(aio.create_task(factory(self), name=getattr(
                     factory, "__name__", "extra")))
             await self._wait(side_tasks)
+            if self.loop.fault is not None:     # ridden out with a ramped stop: still a fault
+                raise self.loop.fault
         except asyncio.CancelledError:
             if self.signals_received < 2:
                 raise
@@ -299,7 +301,7 @@ class Daemon:
         if error is not None:
             # also an error a part reported without raising (a recording failure)
             exit_code = exit_code or EXIT_FAILED
-            if isinstance(error, MotorFault):
+            if isinstance(error, MotorFault) and not self._fault_logged(error):
                 self._motor_fault(error)
             log.error("daemon failed: %s: %s", type(error).__name__, error, exc_info=error)
         for t in side_tasks:
@@ -359,6 +361,12 @@ class Daemon:
         if self.loop is not None:
             self.loop.events.append(event)
         self._on_event(event)
+
+    def _fault_logged(self, exc: MotorFault) -> bool:
+        """The loop already sent this fault's ``motor_fault`` event."""
+        loop = self.loop
+        return loop is not None and (exc is loop.fault or any(
+            e.kind == "motor_fault" and e.detail.endswith(str(exc)) for e in loop.events))
 
     def _motor_fault(self, exc: MotorFault) -> None:
         """The ``motor_fault`` event (motor, reason, tick) to the log and every event sink."""

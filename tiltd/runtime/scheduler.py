@@ -27,6 +27,11 @@ controller's next command is decided on where the motors are now. The event
 :meth:`ControlLoop.request_stop` starts the controlled stop: stiffness, damping and torque
 ramp to zero over ``stop_ramp_s`` (damping kept so the motors come to rest), then one zero
 command, then :meth:`ControlLoop.run` returns. Exiting motor mode is the daemon's job.
+
+A motor fault from the exchange (:class:`~tiltd.errors.MotorFault`) whose ``healthy`` motors
+are still commanded (the bus disabled the faulted one) starts the same controlled stop for
+them, with the event ``motor_fault``; the fault is kept as :attr:`ControlLoop.fault` and the
+run ends when the ramp does. A fault that leaves no motor to command ends the loop at once.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from tiltd.errors import MotorFault
 from tiltd.motor.clock import Clock
 from tiltd.motor.codec.types import MotorCommand
 from tiltd.runtime.controller import (
@@ -163,6 +169,7 @@ class ControlLoop:
         self.last_motors: Mapping[int, Any] = {}
         self.last_sent: Mapping[int, MotorCommand] = {}
         self._ramp_base: dict[int, MotorCommand] | None = None
+        self.fault: MotorFault | None = None     # the first motor fault the loop rode out
 
     # ---------------------------------------------------------------- control from other tasks
 
@@ -259,7 +266,10 @@ class ControlLoop:
                     sent = zero
                 last_exchange = wake
 
-                motors = await exchange(sent, wake + self.reply_timeout_ns)
+                try:
+                    motors = await exchange(sent, wake + self.reply_timeout_ns)
+                except MotorFault as exc:
+                    motors = self._on_motor_fault(exc)
                 t_ex = now()
                 cpu_ex, excl_ex = cpu(), excluded()
                 stats.exchange.add(t_ex - wake)
@@ -340,6 +350,20 @@ class ControlLoop:
             stats.finish()
             self.mode = STOPPED
             self._event(STOPPED, f"after {stats.ticks} ticks")
+
+    def _on_motor_fault(self, exc: MotorFault) -> Mapping[int, Any]:
+        """The controlled stop of the motors still commanded (``exc.healthy``), with the event
+        ``motor_fault``; with none, the fault is raised on (the daemon sends the exit frames,
+        then the event)."""
+        if not exc.healthy:
+            raise exc
+        self._event("motor_fault", f"motor={exc.motor} reason={exc.reason or 'fault'} "
+                                   f"tick={self.stats.ticks}: {exc}")
+        if self.fault is None:
+            self.fault = exc
+        self.request_stop(f"motor fault: motor {exc.motor} ({exc.reason}); motors "
+                          f"{list(exc.healthy)} ramped down")
+        return self.last_motors
 
     def _account(self, end_ns: int, next_deadline_ns: int, missed: int) -> None:
         stats = self.stats
