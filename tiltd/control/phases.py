@@ -43,7 +43,7 @@ class PickParams:
     slide_share: float = 0.3              # ... the slide's share of the corner tuck's time
     tilt_pivot: str = "A"                 # the tilt model: "A" (bottom corner on the table) or
                                           # "B" (a wedge: about the top corner on the wall)
-    tuck_waypoints: tuple[tuple[float, float], ...] = ()   # a taught tuck instead: (crank,
+    tuck_waypoints: tuple[tuple[float, float], ...] = ()   # a searched tuck instead: (crank,
                                           # palm) motor angles after the planned end of tilt,
                                           # joined by straight lines in joint space
     press_tau_nm: float = 0.8             # motion-force: constant crank torque pressing C
@@ -117,7 +117,8 @@ def clip_command(cmd: MotorCommand, q_min: float, q_max: float, p: PickParams,
     """Enforce limits on one command: position range, speed, gains, feed-forward torque, and
     (given the measured ``q_rad``, ``dq_rad_s``) the torque the MIT law will ask for: the
     position reference is kept close enough to q that kp|p - q| + kd|v - dq| + |t_ff| stays
-    within the torque limit (the rated torque)."""
+    within the torque limit (the rated torque). Returns ``cmd`` itself when no field changed
+    (``min``/``max`` return the very object of a value within its range)."""
     kp = min(p.kp_max, max(0.0, cmd.kp))
     kd = min(p.kd_max, max(0.0, cmd.kd))
     t_ff = min(p.torque_limit_nm, max(-p.torque_limit_nm, cmd.t_ff_nm))
@@ -130,4 +131,7 @@ def clip_command(cmd: MotorCommand, q_min: float, q_max: float, p: PickParams,
             budget = max(0.0, p.torque_limit_nm - abs(t_ff))
         m = budget / kp
         pos = min(q_rad + m, max(q_rad - m, pos))
+    if (pos is cmd.p_rad and v is cmd.v_rad_s and kp is cmd.kp and kd is cmd.kd
+            and t_ff is cmd.t_ff_nm):
+        return cmd
     return MotorCommand(p_rad=pos, v_rad_s=v, kp=kp, kd=kd, t_ff_nm=t_ff)
