@@ -17,13 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from tiltd.config import MotorSection
 from tiltd.control import tuning
 from tiltd.control.controller import PickController
 from tiltd.control.phases import PickParams
 from tiltd.control.types import ControllerInputs, MotorSample
-from tiltd.mechanics.force_closure import Friction
-from tiltd.mechanics.modes import classify
 from tiltd.model.objects import ObjectProfile
 from tiltd.model.robot import RobotDescription
 from tiltd.model.scenario import Scenario, resolve_object
@@ -37,6 +34,8 @@ from tiltd_sim.plant import PalmPlant
 def default_firmware() -> FirmwareProfile:
     """The firmware profile of the default deployment's motors: its torque limit and encoder
     step are what the direct harness applies and reads."""
+    from tiltd.config import MotorSection
+
     return load_profile(MotorSection().profile)
 
 
@@ -200,6 +199,10 @@ def initial_tilt_mode(obj: Any, support_angle_rad: float, delta_m: float) -> dic
     catalogue profile."""
     if not isinstance(obj, ObjectProfile):
         return {}
+    # the force-closure stack (scipy, clarabel) only here: a campaign's ticks do not need it
+    from tiltd.mechanics.force_closure import Friction
+    from tiltd.mechanics.modes import classify
+
     fr = Friction(obj.mu_support, obj.mu_support, obj.mu_palm)
     out = classify(obj, support_angle_rad, fr, delta_m).to_dict()
     # strict JSON: no palm force balances gravity -> null
