@@ -144,3 +144,23 @@ def test_bus_off_silences_every_motor_from_its_time() -> None:
     assert emu.faults.config.dead_motors == {1, 2} and s.fired == {"bus_off": 1000 * MS}
     (frame,) = emu.sent                # the host controller's bus-off report (CAN_ERR_BUSOFF)
     assert frame.is_error_frame and frame.arbitration_id & 0x40
+
+
+def test_the_matrix_checks_say_what_failed() -> None:
+    from tiltd.cli.faults import check_rows
+    from tiltd_sim.faultmatrix import DRIVERS, CellResult
+
+    assert set(DRIVERS) <= {c[0] for c in CELLS}
+    assert {"teleop loss in tilt", "recorder loss in tilt", "bus-off in tilt"} <= \
+        {c[0] for c in CELLS}
+
+    def row(name: str, success: bool = True, ticks: int | None = None,
+            applied: float = 1.0) -> CellResult:
+        return CellResult(name, 0, "x", success, ticks, applied, 6.9, "2/2", {}, {}, 0.0)
+
+    assert check_rows([row("none"), row("dead motor 1 in tilt", False, 4)]) == []
+    bad = check_rows([row("corruption 1 %", applied=7.5), row("dead motor 2 in lift", False, 9),
+                      *[row("reply loss 10 %", k < 8) for k in range(10)]])
+    assert bad == ["applied torque above the bound in 1 run(s)",
+                   "a dead motor not stopped within 5 ticks in 1 run(s)",
+                   "reply loss 10 %: 8 of 10 picked"]

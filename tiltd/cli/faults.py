@@ -34,8 +34,26 @@ def cmd_faults(args: argparse.Namespace) -> int:
     print(format_table([]), flush=True)
     rows = run_matrix(cells, trials=args.trials, seed=args.seed, config_path=args.config,
                       on_row=lambda r: print(format_table([r], header=False), flush=True))
+    failed = check_rows(rows)
+    for line in failed:
+        print(line)
+    return 1 if failed else 0
+
+
+def check_rows(rows: list[Any]) -> list[str]:
+    """What the matrix must show (issue's acceptance): the applied torque within the bound in
+    every run; a dead motor stopped within 5 ticks; reply loss up to 10 % picking at least
+    9 runs in 10; corruption never a success with the torque above the bound."""
+    out = []
     over = [r for r in rows if r.max_applied_nm > r.bound_nm + 1e-9]
     if over:
-        print(f"applied torque above the bound in {len(over)} run(s)")
-        return 1
-    return 0
+        out.append(f"applied torque above the bound in {len(over)} run(s)")
+    slow = [r for r in rows if r.name.startswith("dead motor")
+            and (r.ticks_to_stop is None or r.ticks_to_stop > 5)]
+    if slow:
+        out.append(f"a dead motor not stopped within 5 ticks in {len(slow)} run(s)")
+    for cell in ("reply loss 1 %", "reply loss 5 %", "reply loss 10 %"):
+        runs = [r for r in rows if r.name == cell]
+        if runs and sum(r.success for r in runs) < 0.9 * len(runs):
+            out.append(f"{cell}: {sum(r.success for r in runs)} of {len(runs)} picked")
+    return out
