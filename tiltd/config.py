@@ -116,7 +116,7 @@ class TeleopSection:
     jog_m2_rad: float = 0.04
     # "process": zenoh, decoding, arbitration and telemetry in a service process beside the
     # core (wall clock only; lockstep runs keep "inline"); "inline": on the daemon's loop
-    service: str = "inline"
+    service: str = "process"
 
 
 @dataclass(frozen=True, slots=True)

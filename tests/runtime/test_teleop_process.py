@@ -110,3 +110,64 @@ def test_a_dead_service_gets_the_teleop_loss_policy() -> None:
                 daemon.loop.request_stop("test over")
                 await asyncio.wait_for(run, 10.0)
     asyncio.run(asyncio.wait_for(body(), 60))
+
+
+class CountingBus(StillBus):
+    """StillBus with the motor layer's counters."""
+
+    def __init__(self) -> None:
+        self.exchanges = 0
+
+    async def exchange(self, commands: Any, deadline_ns: int) -> Any:
+        self.exchanges += 1
+        return await super().exchange(commands, deadline_ns)
+
+    def counters(self) -> dict[str, Any]:
+        return {"replies": 2 * self.exchanges, "missed": 0, "implausible": 0, "malformed": 0,
+                "late": 0, "motors": {}}
+
+
+def test_parity_with_inline_teleop_protective_refusal_live_queries_bus_counters() -> None:
+    async def body() -> None:
+        port = free_tcp_port()
+        cfg = load_config(environ={}, overrides=[
+            "control.wake=sleep", "control.rate_hz=500", "record.enabled=false",
+            f'zenoh.listen=["tcp/127.0.0.1:{port}"]', "robot.name=proc-palm",
+            "control.stop_ramp_s=0.05", "teleop.service=process"])
+        controller = PhaseController()
+        daemon = Daemon(cfg, motors=CountingBus(), clock=WallClock(), controller=controller,
+                        notifier=Notifier({}), install_signals=False)
+        process.attach(daemon)
+        run = asyncio.create_task(daemon.run(None))
+        client = await call(make_client, f"tcp/127.0.0.1:{port}", "proc-palm")
+        try:
+            assert (await call(client.take)).ok
+            assert (await call(client.jog, "m1_pos", 1)).ok
+            # a protective stop latched: jog, mode and pick refused with its reason
+            daemon.loop.protective_stop("test hold")
+            for send in (lambda: client.jog("m1_pos", 1), client.mode, client.pick_start):
+                r = await call(send)
+                assert not r.ok and "protective stop" in r.reason and "test hold" in r.reason
+            assert controller.seen == ["jog:m1_pos:+0.04"]      # nothing reached the step
+            assert daemon.loop.clear_protective_stop()
+            assert (await call(client.jog, "m1_pos", 1)).ok
+            # the bus counters in telemetry and status, from the core's latest
+            seen: list[Any] = []
+            await until(lambda: bool(seen.append(client.latest_telemetry())) or (
+                seen[-1] or {}).get("bus") is not None, timeout=15.0)
+            assert seen[-1]["bus"]["replies"] > 0
+            st = await call(client.query, "status")
+            assert st["bus"]["replies"] > 0
+            # config and plan answered from what the core sent (a plan appears: served)
+            controller.plan = {"tilt": [1, 2, 3]}                # type: ignore[attr-defined]
+            for _ in range(50):
+                if (await call(client.query, "plan")).get("plan") is not None:
+                    break
+                await asyncio.sleep(0.1)
+            assert (await call(client.query, "plan"))["plan"] == {"tilt": [1, 2, 3]}
+            assert (await call(client.query, "config"))["robot"]["name"] == "proc-palm"
+        finally:
+            await call(client.close)
+            daemon.loop.request_stop("test over")
+            await asyncio.wait_for(run, 10.0)
+    asyncio.run(asyncio.wait_for(body(), 90))

@@ -35,6 +35,7 @@ def test_daemon_serves_teleop_and_deadman_stops_the_run() -> None:
         port = free_tcp_port()
         cfg = load_config(environ={}, overrides=[
             "control.wake=sleep", "control.rate_hz=500", "record.enabled=false",
+            "teleop.service=inline",    # the in-process adapter (the process: tests/runtime)
             f'zenoh.listen=["tcp/127.0.0.1:{port}"]', "teleop.deadman_s=1.0",
             "teleop.deadman_stop_s=2.0", "teleop.telemetry_hz=50", "robot.name=bench-palm",
             "control.stop_ramp_s=0.05"])
@@ -110,6 +111,7 @@ def test_estop_on_a_controller_without_one_stops_the_run() -> None:
         port = free_tcp_port()
         cfg = load_config(environ={}, overrides=[
             "control.wake=sleep", "control.rate_hz=500", "record.enabled=false",
+            "teleop.service=inline",    # the in-process adapter (the process: tests/runtime)
             f'zenoh.listen=["tcp/127.0.0.1:{port}"]', "control.stop_ramp_s=0.05"])
         daemon = Daemon(cfg, motors=StillBus(), clock=WallClock(), notifier=Notifier({}),
                         install_signals=False)      # the plain hold controller
@@ -179,6 +181,7 @@ def test_estop_key_reaches_the_daemons_controller_from_a_non_holder() -> None:
         port = free_tcp_port()
         cfg = load_config(environ={}, overrides=[
             "control.wake=sleep", "control.rate_hz=500", "record.enabled=false",
+            "teleop.service=inline",    # the in-process adapter (the process: tests/runtime)
             f'zenoh.listen=["tcp/127.0.0.1:{port}"]', "robot.name=estop-palm"])
         controller = PhaseController()
         daemon = Daemon(cfg, motors=StillBus(), clock=WallClock(), controller=controller,

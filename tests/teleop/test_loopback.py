@@ -299,3 +299,35 @@ def test_client_heartbeat_follows_a_short_deadman() -> None:
             finally:
                 await call(c.close)
     run(body())
+
+
+def test_heartbeats_under_the_holders_name_without_its_token_keep_nothing_alive() -> None:
+    """The deadman counts only heartbeats that carry the holder's session token: a client that
+    copies the holder's name cannot keep its deadman (and so its control) alive."""
+    from tiltd.teleop.schemas import encode_heartbeat
+
+    async def body() -> None:
+        async with served(TeleopSection(deadman_s=0.3, deadman_stop_s=3.0)) as (server, fake,
+                                                                                 ep):
+            holder = await call(make_client, ep)
+            impostor = await call(make_client, ep, heartbeat_s=0)
+            try:
+                assert (await call(holder.take)).ok and holder.token is not None
+                await until(lambda: server.counters["heartbeats"] >= 3)
+                holder._stop.set()                   # the holder's heartbeats stop
+                for i in range(20):                  # forged: the holder's name, no token
+                    impostor.session.put("tiltd/palm/heartbeat",
+                                         encode_heartbeat(holder.client_id, 10_000 + i))
+                    await asyncio.sleep(0.05)
+                await until(lambda: bool(fake.protective), timeout=5.0)
+                assert "no heartbeat" in fake.protective[0]
+                assert server.refusals["heartbeat_not_holder"] >= 10
+                # the real holder's heartbeat (with its token) re-arms the deadman
+                beats = server.counters["heartbeats"]
+                await call(holder.heartbeat)
+                await until(lambda: server.counters["heartbeats"] > beats)
+                assert server.deadman.state.value == "armed"
+            finally:
+                await call(impostor.close)
+                await call(holder.close)
+    run(body())

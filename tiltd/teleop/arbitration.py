@@ -71,6 +71,12 @@ class Arbiter:
         h, self._holder = self._holder, None
         return h.client if h is not None else None
 
+    def is_holder(self, client: str, t_ns: int, token: str | None) -> bool:
+        """True if ``client`` holds control and ``token`` is its session token (the lease is
+        not refreshed: heartbeats prove the holder lives, only its commands extend it)."""
+        h = self.holder(t_ns)
+        return h is not None and _same(h, client, token)
+
     def check(self, client: str, t_ns: int, token: str | None = None) -> bool:
         """True if ``client`` holds control and ``token`` is its session token; refreshes the
         lease."""

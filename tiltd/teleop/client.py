@@ -78,7 +78,7 @@ class TeleopClient:
         """Send one heartbeat now (the background thread does this every ``heartbeat_s``)."""
         self._hb_seq += 1
         try:
-            self._hb_pub.put(schemas.encode_heartbeat(self.client_id, self._hb_seq))
+            self._hb_pub.put(schemas.encode_heartbeat(self.client_id, self._hb_seq, self.token))
         except zenoh.ZError:  # session closing: nothing to beat for
             return
 

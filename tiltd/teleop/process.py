@@ -27,9 +27,13 @@ deadman it runs judges the holder's heartbeats when it catches up.
 
 Teleop's records for the run's log (``/tiltd/teleop``: each command and its reply) come back
 through a fourth ring, 1 KiB a record, drained into the recorder by the core's side task
-every 20 ms (never on the tick; a full ring drops). Not carried over from the in-process
-adapter (:class:`tiltd.teleop.service.DaemonTeleop`): ``config`` and ``plan`` are served as
-they were at start-up.
+every 20 ms (never on the tick; a full ring drops). A fifth ring (``docs``, core -> service)
+carries the effective config and the controller's plan when they change and the bus counters
+(replies, missed, implausible, malformed, late) every 0.5 s, from the same side task: the
+service answers ``config`` and ``plan`` queries from the latest, and puts the counters into
+telemetry and status (``bus``). As in the in-process adapter, a jog, mode or pick command
+that arrives while the loop's protective stop is latched is refused with its reason (the
+core answers it on the tick that reads it; the motors are held and would not move).
 """
 
 from __future__ import annotations
@@ -47,7 +51,7 @@ from typing import Any
 import zenoh
 
 from tiltd.control.types import OperatorCommand
-from tiltd.runtime.shm import Counters, SpscRing
+from tiltd.runtime.shm import ByteRing, Counters, SpscRing
 from tiltd.runtime.supervisor import (
     ServiceError,
     ServiceProcess,
@@ -90,6 +94,10 @@ TEL = struct.Struct("<BqqB16s16s16sddd" + "qddd" * MAX_MOTORS + "qqq")
 EVENT = struct.Struct("<B32s220s")
 STATUS = struct.Struct("<BB16s220s")
 REC_HEAD = struct.Struct("<q32s")   # t_ns, topic; then the message as JSON
+DOCS_BYTES = 1 << 20               # docs ring (core -> service): b"<name>\0" + JSON
+DOC_CONFIG, DOC_PLAN, DOC_BUS = b"config", b"plan", b"bus"
+# the controller's commands a protective stop does not execute: refused with its reason
+_HELD_OPS = {"jog": "jog", "mode": "mode", "pick": "pick_start"}
 
 
 def _b(text: Any, n: int) -> bytes:
@@ -129,6 +137,11 @@ class CoreTeleop:
                                                      STATUS.size))
         self.words = Counters.create(N_WORDS)
         self.records = SpscRing.create(REC_SLOTS, REC_BYTES)
+        # the effective config, the controller's plan and the bus counters, sent by the side
+        # task when they change (never the tick): the service answers config/plan queries
+        # and puts the counters in telemetry and status from the latest
+        self.docs = ByteRing.create(DOCS_BYTES)
+        self._docs_sent: dict[bytes, Any] = {}
         self.service: ServiceProcess | None = None
         self.started = False               # the service answered ready
         self._beats = 0
@@ -182,8 +195,19 @@ class CoreTeleop:
         text = _s(raw)
         if kind == K_CMD:
             self.stats["commands"] += 1
+            command = OperatorCommand.parse(text)
+            op = _HELD_OPS.get(command.name)
+            if op is not None and loop.protective:
+                # the loop holds the motors and would not run it: refused, with the reason
+                why = next((e.detail for e in reversed(loop.events)
+                            if e.kind == "protective_stop"), "latched")
+                self.stats["refusals"] += 1
+                self.outbox.push_struct(ACK, K_ACK, req, 1, b"", b"", _b(
+                    f"{op} refused: a protective stop holds the motors ({why}); nothing moves "
+                    "until it is cleared", 200))
+                return
             self._pending = (req, text)
-            loop.submit_command(OperatorCommand.parse(text))
+            loop.submit_command(command)
         elif kind == K_ESTOP:
             self._estop = True
             loop.submit_command(OperatorCommand.parse(text))
@@ -250,7 +274,7 @@ class CoreTeleop:
         args = (cfg.robot.name, _section(cfg.zenoh), _section(cfg.teleop), config, plan_d,
                 self.inbox.name, self.outbox.name, self.words.name,
                 self.records.name if getattr(daemon, "recorder", None) is not None else "",
-                logging.getLogger().level)
+                self.docs.name, logging.getLogger().level)
         try:
             self.service = await asyncio.to_thread(
                 start_service, "teleop", "tiltd.teleop.process:service_main", args)
@@ -270,6 +294,7 @@ class CoreTeleop:
             if loop is not None and now >= next_status:
                 self.outbox.push_struct(STATUS, K_STATUS, 1 if loop.protective else 0,
                                         _b(loop.phase, 16), _b(daemon.status_text(), 220))
+                self._send_docs(daemon)
                 next_status = now + STATUS_PERIOD_S
             self._drain_records(getattr(daemon, "recorder", None))
             if not reported and not self.service.alive():
@@ -277,6 +302,33 @@ class CoreTeleop:
                 log.error("teleop service process %d died (exit code %s): teleop-loss policy",
                           self.service.pid, self.service.returncode)
             await asyncio.sleep(REC_DRAIN_S)
+
+    def _send_docs(self, daemon: Any) -> None:
+        """Off the tick: the config and the plan when they changed, the bus counters."""
+        from tiltd.config import to_json
+
+        cfg = daemon.cfg
+        if self._docs_sent.get(DOC_CONFIG) is not cfg:
+            try:
+                self._push_doc(DOC_CONFIG, to_json(cfg).encode())
+                self._docs_sent[DOC_CONFIG] = cfg
+            except (TypeError, ValueError):
+                pass
+        plan = getattr(daemon.controller, "plan", None)
+        if DOC_PLAN not in self._docs_sent or self._docs_sent[DOC_PLAN] is not plan:
+            from tiltd.teleop.service import _plain
+
+            to_dict = getattr(plan, "to_dict", None)
+            doc = {"plan": to_dict() if callable(to_dict) else _plain(plan)}
+            self._push_doc(DOC_PLAN, json.dumps(doc, default=str).encode())
+            self._docs_sent[DOC_PLAN] = plan
+        counters = getattr(getattr(daemon, "_motors", None), "counters", None)
+        if callable(counters):
+            self._push_doc(DOC_BUS, json.dumps(counters(), default=str).encode())
+
+    def _push_doc(self, name: bytes, data: bytes) -> None:
+        if len(data) + len(name) + 1 < DOCS_BYTES // 2:
+            self.docs.push(name + b"\0" + data)
 
     def _drain_records(self, recorder: Any) -> None:
         """Off the tick: the service's teleop records into the run's log."""
@@ -301,6 +353,7 @@ class CoreTeleop:
         self.outbox.close()
         self.words.close()
         self.records.close()
+        self.docs.close()
 
 
 def _section(section: Any) -> dict[str, Any]:
@@ -386,7 +439,7 @@ class TeleopService:
 
     def __init__(self, args: tuple[Any, ...]) -> None:
         (self.robot, zenoh_d, teleop_d, self.config_json, self.plan, in_name, out_name,
-         words_name, records_name, _level) = args
+         words_name, records_name, docs_name, _level) = args
         from tiltd.config import TeleopSection, ZenohSection
 
         self.zenoh_section = _rebuild(ZenohSection, zenoh_d)
@@ -395,6 +448,9 @@ class TeleopService:
         self.outbox = SpscRing.attach(out_name)
         self.words = Counters.attach(words_name, N_WORDS)
         self.records = SpscRing.attach(records_name) if records_name else None
+        self.docs = ByteRing.attach(docs_name)
+        self.config_doc: dict[str, Any] = _json_or_empty(self.config_json)
+        self.bus: dict[str, Any] | None = None
         self.records_dropped = 0
         self._anonymous_records = _Bucket(ANONYMOUS_RECORDS_HZ, ANONYMOUS_RECORDS_HZ)
         self.server: Any = None
@@ -471,7 +527,25 @@ class TeleopService:
             self.records_dropped += 1
 
     def status_now(self) -> dict[str, Any]:
-        return {**self.status, "protective": bool(self.words[W_CORE_FLAGS] & F_PROTECTIVE)}
+        return {**self.status, "protective": bool(self.words[W_CORE_FLAGS] & F_PROTECTIVE),
+                "bus": self.bus}
+
+    def drain_docs(self) -> None:
+        while True:
+            raw = self.docs.pop()
+            if raw is None:
+                return
+            name, _, data = raw.partition(b"\0")
+            try:
+                doc = json.loads(data)
+            except ValueError:
+                continue
+            if name == DOC_CONFIG and isinstance(doc, dict):
+                self.config_doc = doc
+            elif name == DOC_PLAN and isinstance(doc, dict):
+                self.plan = doc
+            elif name == DOC_BUS and isinstance(doc, dict):
+                self.bus = doc
 
     # ---- the out ring ----------------------------------------------------------------
     def drain(self) -> None:
@@ -518,13 +592,14 @@ class TeleopService:
             "mode": _s(jog_mode) or None, "theta_rad": _nf(theta), "delta_m": _nf(delta),
             "motors": motors, "lateness_us": lateness,
             "timing": {"ticks": ticks, "overruns": overruns, "skipped_ticks": skipped},
+            "bus": self.bus,
         }, force=True)
 
     def close(self) -> None:
         if self.server is not None:
             self.server.close()
             self.server = None
-        for res in (self.inbox, self.outbox, self.words, self.records):
+        for res in (self.inbox, self.outbox, self.words, self.records, self.docs):
             if res is not None:
                 res.close()
 
@@ -544,11 +619,10 @@ async def _serve(conn: Any, svc: TeleopService) -> None:
         return
     cls = _guarded_server_class(svc.words, _Bucket(MALFORMED_REPLIES_HZ, MALFORMED_REPLIES_HZ))
     settings = svc.teleop_section
-    config = _json_or_empty(svc.config_json)
     server = cls(session, svc.robot, asyncio.get_running_loop(), svc.on_command,
                     settings=settings, on_protective_stop=svc._protective,
                     on_controlled_stop=svc._controlled, status=svc.status_now,
-                    config=lambda: config, plan=lambda: dict(svc.plan),
+                    config=lambda: dict(svc.config_doc), plan=lambda: dict(svc.plan),
                     recorder=svc if svc.records is not None else None,
                     stamp_ns=time.monotonic_ns)
     svc.server = server
@@ -564,6 +638,7 @@ async def _serve(conn: Any, svc: TeleopService) -> None:
             now = time.monotonic()
             words[W_SVC_LOOP_MONO] = time.monotonic_ns()
             svc.drain()
+            svc.drain_docs()
             if now >= next_hangup:
                 if hang_up_seen(conn):
                     return

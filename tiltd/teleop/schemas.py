@@ -85,7 +85,10 @@ HEARTBEAT_SCHEMA: dict[str, Any] = {
     "type": "object",
     "required": ["v", "client", "seq"],
     "additionalProperties": False,
-    "properties": {"v": {"const": SCHEMA_VERSION}, "client": _CLIENT, "seq": _SEQ},
+    # token: the holder's session token (control_take's reply); the deadman counts only
+    # heartbeats that carry it, so a client that copies the holder's name keeps nothing alive
+    "properties": {"v": {"const": SCHEMA_VERSION}, "client": _CLIENT, "seq": _SEQ,
+                   "token": {"type": "string", "pattern": "^[0-9a-f]{32}$"}},
 }
 
 # A query on tiltd/<robot>/estop: the e-stop channel every authorised client may use (the ACL
@@ -272,9 +275,17 @@ def decode_command(payload: bytes | bytearray | memoryview | str, *, t_ns: int =
 
 def decode_heartbeat(payload: bytes | bytearray | memoryview | str) -> tuple[str, int]:
     """Decode a heartbeat into ``(client, seq)``. Raises ``Refusal``."""
+    client, seq, _token = decode_heartbeat_token(payload)
+    return client, seq
+
+
+def decode_heartbeat_token(payload: bytes | bytearray | memoryview | str
+                           ) -> tuple[str, int, str | None]:
+    """Decode a heartbeat into ``(client, seq, token)`` (token None when it carries none).
+    Raises ``Refusal``."""
     msg = _parse_object(payload)
     _check(_HEARTBEAT_VALIDATOR, msg)
-    return msg["client"], msg["seq"]
+    return msg["client"], msg["seq"], msg.get("token")
 
 
 def decode_estop(payload: bytes | bytearray | memoryview | str, *, t_ns: int = 0) -> Command:
@@ -299,6 +310,9 @@ def encode_command(client: str, seq: int, op: str, **fields: Any) -> bytes:
     return json.dumps(msg, separators=(",", ":")).encode()
 
 
-def encode_heartbeat(client: str, seq: int) -> bytes:
-    return json.dumps({"v": SCHEMA_VERSION, "client": client, "seq": seq},
-                      separators=(",", ":")).encode()
+def encode_heartbeat(client: str, seq: int, token: str | None = None) -> bytes:
+    """A heartbeat (client side); the holder's carry its session token."""
+    msg: dict[str, Any] = {"v": SCHEMA_VERSION, "client": client, "seq": seq}
+    if token is not None:
+        msg["token"] = token
+    return json.dumps(msg, separators=(",", ":")).encode()

@@ -310,10 +310,15 @@ class TeleopServer:
 
     def _handle_heartbeat(self, payload: bytes, t_ns: int) -> None:
         try:
-            client, _seq = schemas.decode_heartbeat(payload)
+            client, _seq, token = schemas.decode_heartbeat_token(payload)
         except Refusal as r:
             self.counters["bad_heartbeats"] += 1
             self.refusals["heartbeat_" + r.code] += 1
+            return
+        if client == self.deadman.client and not self.arbiter.is_holder(client, t_ns, token):
+            # the holder's name without its session token: keeps nothing alive
+            self.counters["bad_heartbeats"] += 1
+            self.refusals["heartbeat_" + schemas.NOT_HOLDER] += 1
             return
         self.counters["heartbeats"] += 1
         if self.deadman.beat(client, t_ns) is DeadmanState.ARMED:

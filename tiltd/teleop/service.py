@@ -33,6 +33,7 @@ from tiltd.teleop.server import TeleopServer
 log = logging.getLogger(__name__)
 
 CONSUME_TIMEOUT_S = 0.5   # a command not consumed by a tick within this is refused
+BUS_EVERY = 50            # telemetry messages between two reads of the bus counters
 
 
 def controller_command(cmd: Command) -> OperatorCommand:
@@ -81,6 +82,8 @@ class DaemonTeleop:
         self._pending: tuple[str, asyncio.Future[Reply]] | None = None
         self._deadman_hold = False
         self._estop_from: str | None = None
+        self._bus: dict[str, Any] | None = None
+        self._telemetry_sent = 0
 
     # ---- daemon hooks ------------------------------------------------------------------
     async def serve(self, daemon: Any) -> None:
@@ -128,6 +131,10 @@ class DaemonTeleop:
         if server is None or not self.every_ticks or record.tick % self.every_ticks:
             return
         out = record.outputs
+        if self._telemetry_sent % BUS_EVERY == 0:        # the bus counters, twice a second
+            counters = getattr(getattr(self.daemon, "_motors", None), "counters", None)
+            self._bus = counters() if callable(counters) else None
+        self._telemetry_sent += 1
         server.publish_telemetry({
             "t_ns": record.deadline_ns, "tick": record.tick, "loop": record.mode,
             "phase": getattr(out, "phase", None), "mode": getattr(out, "jog_mode", None),
@@ -137,6 +144,7 @@ class DaemonTeleop:
                        for i, m in record.motors.items()},
             "lateness_us": record.lateness_ns / 1e3,
             "timing": self._timing(),
+            "bus": self._bus,
         }, force=True)
 
     def _timing(self) -> dict[str, Any]:
@@ -207,8 +215,10 @@ class DaemonTeleop:
 
     def _status(self) -> dict[str, Any]:
         d = self.daemon
+        counters = getattr(getattr(d, "_motors", None), "counters", None)
         return {"status": d.status_text(), "phase": getattr(d.loop, "phase", None),
-                "protective": bool(getattr(d.loop, "protective", False))}
+                "protective": bool(getattr(d.loop, "protective", False)),
+                "bus": counters() if callable(counters) else None}
 
     def _config(self) -> dict[str, Any]:
         try:
