@@ -55,6 +55,7 @@ nav:
       - Configuration reference: configuration.md
       - Planning: planning.md
       - The pick: pick.md
+      - "Designing the robot: robot design": design.md
       - Teleop and security: teleop.md
       - Teleop deployment files: deploy/README.md
       - Recording and replay: recording.md

@@ -1,6 +1,10 @@
 """Search the palm linkage and its [pick] tuning for a yoga-block pick that survives the
 campaign's friction draws, with cheap (no physics) objectives.
 
+For a family of objects, scored by the verdict itself, use ``tiltd robot design``
+(:mod:`tiltd.control.design_search`, docs/design.md); this script keeps the one-object
+objectives (tuck clearance and lift support margin in millimetres, the container's plans).
+
 For a candidate (base O, pin J in the palm frame, tail length, the tuck's turn / tilt change /
 mid-turn bump; everything else as in the robot file it starts from) it plans what the pick
 plans -- slam contact at X, rolling tilt, corner-following tuck stopped flush, turn lift -- and

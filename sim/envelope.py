@@ -64,12 +64,18 @@ def load_family(path: str) -> Family:
         ConfigError: unreadable file, bad TOML, an unknown key or a bad value (naming the
             file and the key).
     """
-    from tiltd.data import read_toml
+    import tomllib
+
     from tiltd.errors import ConfigError
 
-    if not path.endswith(".toml"):
-        raise ConfigError(path, "<file>", "expected a .toml file with a [family] table")
-    data, source = read_toml(path, "families", "family")
+    source = path
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except OSError as exc:
+        raise ConfigError(source, "<file>", f"cannot read: {exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(source, "<toml>", f"invalid TOML: {exc}") from exc
     table = data.get("family")
     if not isinstance(table, dict):
         raise ConfigError(source, "family", "expected a [family] table")

@@ -17,6 +17,7 @@ from tiltd.control.design_search import (
     SearchSpec,
     build_variant,
     robot_toml,
+    screen_objects,
     search,
     start_params,
     variant_pick,
@@ -63,6 +64,13 @@ def test_a_changed_tail_is_in_the_variant() -> None:
     assert math.degrees(robot.palm.arc_to_rad) == pytest.approx(300.0)
     with pytest.raises(DesignSearchError, match="must lie on the arc"):
         build_variant(base, {**x, "arc_to_deg": 270.0}, get_object("yoga-block"))
+
+
+def test_the_screen_keeps_the_heaviest_of_each_shape() -> None:
+    objs = Family(bottom_m=(0.15, 0.23), height_m=(0.076,), mass_kg=(0.2, 0.5, 0.3)).objects()
+    screen = screen_objects(objs)
+    assert len(screen) == 2 and {o.mass_kg for o in screen} == {0.5}
+    assert {o.bottom_m for o in screen} == {0.15, 0.23}
 
 
 def test_the_search_is_deterministic_for_a_seed() -> None:

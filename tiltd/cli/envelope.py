@@ -174,6 +174,12 @@ def register(subparsers: Any) -> None:
     des.add_argument("--explore", type=_share, default=0.25,
                      help="share of random variants after the first generation (default "
                           "0.25)")
+    des.add_argument("--no-screen", action="store_true",
+                     help="score every variant on the whole family (default: on one mass "
+                          "per shape, the best --final variants on the whole family)")
+    des.add_argument("--final", type=positive_int, default=4,
+                     help="variants re-scored on the whole family after a screened search "
+                          "(default 4)")
     des.add_argument("--seed", type=nonnegative_int, default=0, help="(default 0)")
     des.add_argument("--workers", type=positive_int, default=None,
                      help="processes (default: all cores)")
@@ -268,7 +274,8 @@ def _robot_design(args: argparse.Namespace) -> int:
 
     try:
         res = search(spec, samples=args.samples, batch=args.batch, seed=args.seed,
-                     explore=args.explore, step=args.step, workers=workers, progress=progress)
+                     explore=args.explore, step=args.step, workers=workers,
+                     screen=not args.no_screen, final=args.final, progress=progress)
     finally:
         bar.close()
     st, best = res["start"], res["best"]

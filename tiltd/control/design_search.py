@@ -22,6 +22,9 @@ so far (step ``step`` times the box's width, normal). All draws come from one ge
 with ``seed``, and a generation's variants are scored against the best of the generations
 before it, so the result is the same for a seed whatever the number of worker processes. A
 variant is dropped once it rejects more objects than the best so far (it cannot beat it).
+By default the search scores one object per shape (the heaviest of those that differ only in
+mass: the linkage's part of the verdict does not depend on the mass), then scores the start
+and the best few variants on the whole family and keeps the best of those.
 """
 
 from __future__ import annotations
@@ -244,10 +247,24 @@ def _verdict(robot: RobotDescription, obj: ObjectLike, alpha: float) -> dict[str
             "reason": d["reason"], "figures": d["limits"][0]["figures"] if d["limits"] else {}}
 
 
+def screen_objects(objects: Sequence[ObjectLike]) -> tuple[ObjectLike, ...]:
+    """One object per shape (every number but the mass equal): the heaviest. The linkage's
+    part of the verdict does not depend on the mass; the torque's does, and grows with it."""
+    groups: dict[tuple[Any, ...], ObjectLike] = {}
+    for o in objects:
+        key = (getattr(o, "shape", ""), o.bottom_m, o.top_m, o.height_m,
+               getattr(o, "depth_m", 0.0), getattr(o, "mu_support", 0.0),
+               getattr(o, "mu_palm", 0.0), tuple(getattr(o, "com_m", ()) or ()))
+        if key not in groups or o.mass_kg > groups[key].mass_kg:
+            groups[key] = o
+    return tuple(groups.values())
+
+
 def evaluate(spec: SearchSpec, x: dict[str, float], max_rejected: int | None = None,
-             workdir: str | None = None) -> dict[str, Any]:
-    """Score variant ``x`` over ``spec.objects`` (module docstring); stops early (``pruned``)
-    once more than ``max_rejected`` objects are rejected."""
+             workdir: str | None = None,
+             objects: Sequence[ObjectLike] | None = None) -> dict[str, Any]:
+    """Score variant ``x`` over ``objects`` (default ``spec.objects``; module docstring);
+    stops early (``pruned``) once more than ``max_rejected`` objects are rejected."""
     base = load_robot(spec.robot)
     out: dict[str, Any] = {"x": x, "accepted": 0, "objective": -1.0, "pruned": False,
                            "verdicts": [], "limits": {}}
@@ -267,7 +284,7 @@ def evaluate(spec: SearchSpec, x: dict[str, float], max_rejected: int | None = N
             out["why"] = str(exc)
             return out
         rejected = 0
-        for obj in spec.objects:
+        for obj in (spec.objects if objects is None else objects):
             v = _verdict(robot, obj, spec.support_angle_rad)
             out["verdicts"].append(v)
             if v["pickable"]:
@@ -290,19 +307,23 @@ def evaluate(spec: SearchSpec, x: dict[str, float], max_rejected: int | None = N
     return out
 
 
-def _job(args: tuple[SearchSpec, dict[str, float], int | None]) -> dict[str, Any]:
-    spec, x, max_rej = args
-    return evaluate(spec, x, max_rej)
+def _job(args: tuple[SearchSpec, dict[str, float], int | None,
+                    Sequence[ObjectLike] | None]) -> dict[str, Any]:
+    spec, x, max_rej, objects = args
+    return evaluate(spec, x, max_rej, objects=objects)
 
 
 def search(spec: SearchSpec, *, samples: int = 64, batch: int = 8, seed: int = 0,
-           explore: float = 0.25, step: float = 0.06, workers: int = 1,
+           explore: float = 0.25, step: float = 0.06, workers: int = 1, screen: bool = True,
+           final: int = 4,
            progress: Callable[[dict[str, Any], dict[str, Any]], None] | None = None
            ) -> dict[str, Any]:
     """Search ``samples`` variants (the start robot first) for the largest accepted share of
-    ``spec.objects``; deterministic for ``seed`` (module docstring). ``progress(result,
-    best)`` after each variant. Returns the start's and the best's results, the history and
-    the settings.
+    ``spec.objects``; deterministic for ``seed`` (module docstring). With ``screen`` the
+    search scores each variant on :func:`screen_objects` (one mass per shape), then the best
+    ``final`` variants and the start again on the whole family, the best of those winning.
+    ``progress(result, best)`` after each variant. Returns the start's and the best's
+    results (on the whole family), the history (on the screen) and the settings.
 
     Raises:
         DesignSearchError: an unknown parameter in ``spec.vary`` or ``spec.box``, or an empty
@@ -321,7 +342,8 @@ def search(spec: SearchSpec, *, samples: int = 64, batch: int = 8, seed: int = 0
     base = load_robot(spec.robot)
     x0 = start_params(base)
     rng = np.random.default_rng(seed)
-    n_obj = len(spec.objects)
+    scored = screen_objects(spec.objects) if screen else tuple(spec.objects)
+    n_obj = len(scored)
     history: list[dict[str, Any]] = []
     best: dict[str, Any] | None = None
     pool = ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
@@ -346,7 +368,7 @@ def search(spec: SearchSpec, *, samples: int = 64, batch: int = 8, seed: int = 0
                                              lo, hi))
                 xs.append(x)
             max_rej = None if best is None else n_obj - best["accepted"]
-            jobs = [(spec, x, max_rej) for x in xs]
+            jobs = [(spec, x, max_rej, scored) for x in xs]
             results = (list(pool.map(_job, jobs)) if pool is not None
                        else [_job(j) for j in jobs])
             for r in results:
@@ -356,15 +378,29 @@ def search(spec: SearchSpec, *, samples: int = 64, batch: int = 8, seed: int = 0
                     best = r
                 if progress is not None:
                     progress(r, best)
+        assert best is not None
+        start = history[0]
+        if len(scored) < len(spec.objects):
+            # the finalists on the whole family: the start and the best distinct variants
+            ranked = sorted((r for r in history[1:] if not r["pruned"]),
+                            key=lambda r: (-r["objective"], r["index"]))
+            finalists = [start] + ranked[:final]
+            jobs = [(spec, r["x"], None, None) for r in finalists]
+            full = (list(pool.map(_job, jobs)) if pool is not None
+                    else [_job(j) for j in jobs])
+            for r, f in zip(finalists, full, strict=True):
+                f["index"] = r["index"]
+            start = full[0]
+            best = max(full, key=lambda r: (r["objective"], -r["index"]))
     finally:
         if pool is not None:
             pool.shutdown()
-    assert best is not None
-    start = history[0]
+    n_obj = len(spec.objects)
     return {
         "robot": spec.robot, "name": spec.name, "reference": spec.reference.name,
         "support_angle_deg": math.degrees(spec.support_angle_rad),
-        "objects": [o.name for o in spec.objects], "vary": list(spec.vary),
+        "objects": [o.name for o in spec.objects],
+        "screen": [o.name for o in scored], "vary": list(spec.vary),
         "box": {k: list(bounds[k]) for k in spec.vary}, "samples": len(history),
         "batch": batch, "seed": seed, "explore": explore, "step": step,
         "start": _summary(start, n_obj), "best": _summary(best, n_obj),
