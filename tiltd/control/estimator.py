@@ -48,7 +48,7 @@ def estimate_tilt(kin: Kinematics, geom: SceneGeometry, q: np.ndarray | tuple[fl
     c0 = palm.x_normal_rad if c0_rad is None else c0_rad
     phi = pose.phi_rad
     theta_min = geom.theta_min_rad
-    side = geom.side_frame_f      # plain floats: this runs on every tick of the tilt
+    side = geom.side_point_dir_fn()   # plain floats: this runs on every tick of the tilt
     gamma = geom.side_normal_angle_body_rad
     pi = math.pi
     cos, sin = math.cos, math.sin
@@ -56,7 +56,7 @@ def estimate_tilt(kin: Kinematics, geom: SceneGeometry, q: np.ndarray | tuple[fl
     def resid(c: float) -> tuple[float, float]:
         a = c + phi
         th = a - pi - gamma                       # geom.theta_from_palm_normal(a)
-        dx, dz, tx, tz, _, _ = side(max(th, theta_min))
+        dx, dz, tx, tz = side(max(th, theta_min))
         delta = d0 - rho * (c - c0)
         return (pcx + rho * cos(a) - (dx + delta * tx),
                 pcz + rho * sin(a) - (dz + delta * tz))
@@ -76,7 +76,7 @@ def estimate_tilt(kin: Kinematics, geom: SceneGeometry, q: np.ndarray | tuple[fl
             break
     th = max(theta_min, geom.theta_from_palm_normal(c + phi))
     # delta where C really is along the side (slip included), given theta
-    dx, dz, tx, tz, _, _ = side(th)
+    dx, dz, tx, tz = side(th)
     a = c + phi
     delta = (pcx + rho * math.cos(a) - dx) * tx + (pcz + rho * math.sin(a) - dz) * tz
     err = math.hypot(*resid(c))

@@ -14,6 +14,7 @@ on the wall, A rising off the table: the wedge of a tall object pushed high up i
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -182,6 +183,42 @@ class SceneGeometry:
         n0, n1 = self._side_normal_f
         return (ax + c * bx - s * bz, az + s * bx + c * bz,
                 c * t0 - s * t1, s * t0 + c * t1, c * n0 - s * n1, s * n0 + c * n1)
+
+    def side_point_dir_fn(self) -> Callable[[float], tuple[float, float, float, float]]:
+        """A function of theta giving D and the side's direction (the first four numbers of
+        :meth:`side_frame_f` at ``lift_m`` 0, the same numbers) with this geometry's constants
+        bound once: the form the per-tick estimate calls a dozen times a tick (made once)."""
+        made = getattr(self, "_side_fn", None)
+        if made is not None:
+            return made  # type: ignore[no-any-return]
+        corners = self._corners_f
+        wn0, wn1 = self._wall_normal_f
+        gap = self.gap
+        bx, bz = corners[1]
+        t0, t1 = self._side_dir_f
+        cos, sin, inf = math.cos, math.sin, math.inf
+        pose = self._pose_f if self._b_rest is not None else None
+
+        def side(theta_rad: float) -> tuple[float, float, float, float]:
+            c, s = cos(theta_rad), sin(theta_rad)
+            if pose is not None and theta_rad > 0.0:
+                ax, az, _, _ = pose(theta_rad, 0.0)
+            else:
+                zmin = best = inf
+                for px, pz in corners:
+                    z = s * px + c * pz
+                    if z < zmin:  # noqa: PLR1730
+                        zmin = z
+                    v = (c * px - s * pz) * wn0 + z * wn1
+                    if v < best:  # noqa: PLR1730
+                        best = v
+                az = 0.0 - zmin
+                ax = (gap - best - az * wn1) / wn0
+            return (ax + c * bx - s * bz, az + s * bx + c * bz, c * t0 - s * t1,
+                    s * t0 + c * t1)
+
+        self._side_fn = side
+        return side
 
     def theta_from_palm_normal(self, normal_world_rad: float) -> float:
         """The tilt at which the palm-side edge is tangent to a palm whose outward normal at
