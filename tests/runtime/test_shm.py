@@ -78,3 +78,53 @@ def test_attach_refuses_what_is_not_a_ring() -> None:
             SpscRing.attach("tiltd-no-such-block")
     finally:
         other.unlink()
+
+
+def test_byte_ring_keeps_order_wraps_and_refuses_when_full() -> None:
+    from tiltd.runtime.shm import ByteRing
+
+    ring = ByteRing.create(256)
+    try:
+        assert ring.pop() is None
+        sizes = [1, 30, 7, 60, 0, 100, 13]
+        for round_ in range(20):                       # many wraps of the 256 bytes
+            for n in sizes:
+                assert ring.push(bytes([round_ % 256]) * n)
+                assert ring.pop() == bytes([round_ % 256]) * n
+        n = 0
+        while ring.push(b"x" * 40):                    # 48 bytes a record: 5 fit, or 4
+            n += 1                                     # and the skip to the wrap
+        assert n in (4, 5) and ring.drops == 1
+        assert [ring.pop() for _ in range(n)] == [b"x" * 40] * n and ring.pop() is None
+        st = struct.Struct("<qd")
+        off = ring.reserve(st.size)                    # in place: reserve, pack, commit
+        st.pack_into(ring.buf, off, 7, 2.5)
+        assert ring.pop() is None                      # not published before commit
+        ring.commit()
+        assert st.unpack(ring.pop()) == (7, 2.5)
+        with pytest.raises(ValueError):
+            ring.push(b"y" * 300)
+    finally:
+        ring.close()
+
+
+def test_byte_ring_across_processes() -> None:
+    from tiltd.runtime.shm import ByteRing
+
+    ring = ByteRing.create(1 << 12)
+    code = ("import sys; from tiltd.runtime.shm import ByteRing\n"
+            "r = ByteRing.attach(sys.argv[1])\n"
+            "n = sum(r.push(b'm%d' % i * (i % 50)) for i in range(1, 2000))\n"
+            "r.close(); print(n)\n")
+    try:
+        out = subprocess.run([sys.executable, "-c", code, ring.name], capture_output=True,
+                             text=True, timeout=60, check=False)
+        assert out.returncode == 0, out.stderr
+        n = int(out.stdout)
+        got = []
+        while (m := ring.pop()) is not None:
+            got.append(m)
+        assert len(got) == n and n + ring.drops == 1999 and ring.drops > 0
+        assert got[:3] == [b"m1", b"m2m2", b"m3m3m3"]
+    finally:
+        ring.close()

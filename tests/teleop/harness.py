@@ -56,7 +56,7 @@ async def served(settings: TeleopSection | None = None, robot: str = "palm",
 
 def make_client(endpoint: str, robot: str = "palm", **kw: Any) -> TeleopClient:
     client = TeleopClient(safe_config("peer", [], [endpoint]), robot, **kw)
-    if not client.wait_for_daemon(5.0):
+    if not client.wait_for_daemon(20.0):     # a service process may take a while to start
         client.close()
         raise AssertionError("daemon not visible")
     return client

@@ -106,6 +106,9 @@ class CoreRecorder:
         self.frames = frames                # FrameTap or None
         self.truth = truth                  # the simulated plant or None
         self.truth_every = truth_every
+        from tiltd.record.service import _truth_reader
+
+        self._read_truth = _truth_reader(truth, daemon)
         self.ring = ByteRing.create(RING_BYTES)
         self.words = Counters.create(N_WORDS)
         self.packer = TickPacker(self.ring)
@@ -137,7 +140,7 @@ class CoreRecorder:
         frames = self.frames.take() if self.frames is not None else None
         truth = None
         if self.truth is not None and record.tick % self.truth_every == 0:
-            truth = (self.truth.truth(), self.truth.object_pose())
+            truth = self._read_truth()
         self.packer.pack(record, state, frames, truth)
 
     def on_event(self, event: Any) -> None:

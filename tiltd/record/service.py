@@ -144,6 +144,8 @@ class RecordingSink:
         self.truth_every = truth_every
         self._converter = TickConverter(scene)
         self._failed = False
+        # the plant's truth is the simulator's work: left out of the tick's CPU budget
+        self._read_truth = _truth_reader(truth, daemon)
 
     def on_tick(self, record: Any) -> None:
         """Tick sink: defer the conversion to the writer thread. A writer that failed (disk
@@ -159,7 +161,7 @@ class RecordingSink:
         truth = None
         if self.truth is not None and record.tick % self.truth_every == 0:
             # read now, on the loop thread: the plant moves on (about 40 us at 50 Hz)
-            truth = (self.truth.truth(), self.truth.object_pose())
+            truth = self._read_truth()
         convert = self._converter.tick_messages
         self.recorder.record_deferred(names.TOPIC_TICK,
                                       lambda: convert(record, state, frames, truth))
@@ -210,6 +212,16 @@ class RecordingSink:
         stats = self.recorder.close(metadata=metadata)
         log.info("recorded %d messages (%d dropped) to %s", stats.written, stats.dropped,
                  ", ".join(str(p) for p in stats.files))
+
+
+def _truth_reader(plant: Any, daemon: Any) -> Callable[[], Any]:
+    """``(plant.truth(), plant.object_pose())``, through the deployment's CPU excluder when it
+    has one (``tiltd.runtime.budget``: the simulator's work is not the core's)."""
+    def read() -> Any:
+        return (plant.truth(), plant.object_pose())
+
+    budget = getattr(getattr(daemon, "deployment", None), "cpu_budget", None)
+    return budget.wrap(read) if budget is not None and plant is not None else read
 
 
 def _run_facts(cfg: Any, controller: Any) -> dict[str, Any]:

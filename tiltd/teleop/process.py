@@ -670,6 +670,11 @@ def service_main(fd: int) -> None:
     conn, args = child_handshake(fd)
     logging.basicConfig(level=args[-1] or logging.WARNING,
                         format="%(asctime)s %(levelname)s teleop-service: %(message)s")
+    # a terminal's Ctrl-C reaches the whole process group: the daemon decides the end (it
+    # hangs up, or stops the service)
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         svc = TeleopService(args)
     except Exception as exc:  # noqa: BLE001 - reported to the parent, which decides

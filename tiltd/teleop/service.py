@@ -110,7 +110,8 @@ class DaemonTeleop:
             self.close()
 
     def on_tick(self, record: Any) -> None:
-        """Tick sink: resolve a consumed command; publish telemetry every N ticks."""
+        """Tick sink: resolve a consumed command; telemetry every N ticks (published just
+        after the tick)."""
         if self._estop_from is not None and str(getattr(record.inputs, "command", None)) == "estop":
             who, self._estop_from = self._estop_from, None
             if getattr(record.outputs, "phase", None) != "estop" and self.daemon.loop is not None:
@@ -130,6 +131,14 @@ class DaemonTeleop:
         server = self.server
         if server is None or not self.every_ticks or record.tick % self.every_ticks:
             return
+        # built and published just after the tick, when the loop's task next waits (the
+        # JSON and the zenoh put are not the tick's work); the record holds references only
+        asyncio.get_running_loop().call_soon(self._publish, record, self._timing())
+
+    def _publish(self, record: Any, timing: dict[str, Any]) -> None:
+        server = self.server
+        if server is None:
+            return
         out = record.outputs
         if self._telemetry_sent % BUS_EVERY == 0:        # the bus counters, twice a second
             counters = getattr(getattr(self.daemon, "_motors", None), "counters", None)
@@ -143,7 +152,7 @@ class DaemonTeleop:
             "motors": {str(i): {"q_rad": m.q_rad, "dq_rad_s": m.dq_rad_s, "tau_nm": m.tau_nm}
                        for i, m in record.motors.items()},
             "lateness_us": record.lateness_ns / 1e3,
-            "timing": self._timing(),
+            "timing": timing,
             "bus": self._bus,
         }, force=True)
 
