@@ -302,9 +302,21 @@ def _summary(cfg: DaemonConfig, daemon: Daemon, watch: DemoWatch, code: int,
             "protective_stop_after": overrun_limit(cfg),
             "robot_protective_stop_after": cfg.control.max_consecutive_overruns,
             "steady_at_pick": watch.steady_at_pick,
+            "simulator": simulator_placement(cfg),
         },
     })
     return out
+
+
+def simulator_placement(cfg: DaemonConfig) -> str:
+    """Where the simulator ran and how it answered (the summary's ``timing.simulator``)."""
+    if cfg.sim.lockstep:
+        return "lockstep, in the daemon's process"
+    if cfg.sim.responder != "process":
+        return f"{cfg.sim.responder}, in the daemon's process"
+    how = "socketcand on loopback" if cfg.can.interface == "socketcand" else "shared memory"
+    wire = f", wire time at {cfg.can.bitrate} bit/s" if cfg.sim.wire_timing else ""
+    return f"own process, {how}{wire}"
 
 
 def run_demo(cfg: DaemonConfig, *, json_path: str | Path | None = None,

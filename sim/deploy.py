@@ -7,10 +7,12 @@ Simulated (``sim.enabled``, needs ``can.interface = "virtual"``): the emulated f
 (:class:`tiltd_sim.firmware.EmulatedMotors`) answers on a second python-can ``virtual`` bus on
 the same channel, in this process. On a VirtualClock (``sim.lockstep``) its ``advance_to`` is the
 clock's advance hook (deterministic, as fast as possible). On the wall clock ``sim.responder``
-chooses: ``"inline"`` runs the firmware on the event loop right after each frame the daemon
-sends; ``"thread"`` serves from the firmware's own thread; ``"process"`` runs the simulator in
-a child process behind python-can's socketcand client on loopback TCP. The load is
-``sim.plant``: ``"inertia"`` (plain inertia) or ``"palm"`` (the MuJoCo palm).
+chooses: ``"process"`` (the default) runs the simulator in a child process, its frames on
+shared-memory rings (or python-can's socketcand client on loopback TCP with ``can.interface =
+"socketcand"``), its replies paced to the wire time of the bus; ``"inline"`` runs the firmware
+on the event loop right after each frame the daemon sends; ``"thread"`` serves from the
+firmware's own thread. The load is ``sim.plant``: ``"inertia"`` (plain inertia) or ``"palm"``
+(the MuJoCo palm).
 """
 
 from __future__ import annotations
@@ -33,6 +35,10 @@ from tiltd.runtime.budget import CpuExcluder
 from tiltd.runtime.deploy import Deployment, bus_kwargs, motor_specs, open_bus
 
 log = logging.getLogger(__name__)
+
+# the simulator process's SCHED_FIFO priority when the daemon's loop is not real-time: above
+# every ordinary process, as hardware would be (realtime.priority when realtime.sched_fifo)
+SIM_PRIORITY = 1
 
 __all__ = ["Deployment", "build_load", "build_motors", "motor_specs"]
 
@@ -101,33 +107,46 @@ def _fault_hook(cfg: DaemonConfig, emu: Any, start_ns: int) -> Callable[[int], N
 
 
 def _build_process(cfg: DaemonConfig, specs: list[MotorSpec], clock: Clock) -> Deployment:
-    """``sim.responder = "process"``: the simulator in a child process, the daemon on python-can's
-    socketcand client to it over loopback TCP (the code a socketcand CAN gateway would get)."""
+    """``sim.responder = "process"``: the simulator in a child process. ``can.interface =
+    "virtual"``: the frames cross two shared-memory rings (:mod:`tiltd_sim.shmcan`);
+    ``"socketcand"``: python-can's socketcand client to the child's server over loopback TCP
+    (the code a socketcand CAN gateway would get). The child paces its replies to the wire
+    time of ``can.bitrate`` plus the profiles' ``reply_latency_s`` (``sim.wire_timing``) and
+    runs the config's fault schedule."""
     from functools import partial
 
     from tiltd_sim.remote import start_sim_process
 
-    if cfg.sim.fault_motor:
-        raise ConfigError("config", "sim.fault_motor",
-                          "fault injection needs sim.responder = \"inline\" or lockstep")
     if cfg.realtime.switch_interval_us == 0:
         # The loop gives the GIL up while it waits for the child's replies; a busy recorder
         # or zenoh thread may then keep it up to the default 5 ms switch interval.
-        log.warning("sim.responder = process: set realtime.switch_interval_us (about 100) or "
-                    "replies may wait for the GIL behind the daemon's other threads")
-    port = cfg.can.port if cfg.can.interface == "socketcand" else 0
+        log.info("sim.responder = process: realtime.switch_interval_us (about 100) bounds how "
+                 "long a reply may wait for the GIL behind the daemon's other threads")
+    socketcand = cfg.can.interface == "socketcand"
     remote = start_sim_process({s.motor_id: s.profile for s in specs},
                                partial(build_load, cfg, specs), seed=cfg.sim.seed,
-                               channel=cfg.can.channel, host="127.0.0.1", port=port,
+                               channel=cfg.can.channel,
+                               transport="socketcand" if socketcand else "shm",
+                               host="127.0.0.1", port=cfg.can.port if socketcand else 0,
                                rt_priority=(cfg.realtime.priority if cfg.realtime.sched_fifo
-                                            else 0))
+                                            else SIM_PRIORITY),
+                               wire_bitrate=cfg.can.bitrate if cfg.sim.wire_timing else 0,
+                               faults=(cfg, 0))
     try:
-        bus = open_bus(cfg, specs, clock, host="127.0.0.1", port=remote.port)
+        if socketcand:
+            bus = open_bus(cfg, specs, clock, host="127.0.0.1", port=remote.port)
+        else:
+            bus = MotorBus(remote.daemon_bus(cfg.can.channel), specs, clock, receive="loop",
+                           owns_bus=True, reply_spin_ns=cfg.can.reply_spin_us * 1000,
+                           **bus_kwargs(cfg))
     except BusError:
         remote.stop()
         raise
-    log.info("simulated motors %s in process %d, socketcand on 127.0.0.1:%d channel %s",
-             [s.motor_id for s in specs], remote.pid, remote.port, cfg.can.channel)
+    where = (f"socketcand on 127.0.0.1:{remote.port}" if socketcand
+             else "shared-memory rings")
+    log.info("simulated motors %s in process %d, %s, channel %s%s",
+             [s.motor_id for s in specs], remote.pid, where, cfg.can.channel,
+             f", wire time at {cfg.can.bitrate} bit/s" if cfg.sim.wire_timing else "")
     return Deployment(bus, [bus.close, remote.stop], remote)
 
 

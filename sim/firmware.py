@@ -45,8 +45,11 @@ from tiltd.motor.profiles import FirmwareProfile
 from tiltd_sim.faults import FaultConfig, FaultInjector
 from tiltd_sim.loads import Load
 from tiltd_sim.motor_model import quantize_encoder, step_temperature, wrap_position
+from tiltd_sim.wire import CanWire
 
 log = logging.getLogger(__name__)
+
+STEP_GUARD_NS = 150_000    # serve(): no physics step starts while a reply is due this soon
 
 
 @dataclass(slots=True)
@@ -96,7 +99,10 @@ class EmulatedMotors:
                 st.temperature_c = prof.thermal.ambient_c
             self.motors[m] = st
             self._by_id[prof.ids.command_id(m)] = m
-        self._pending: list[tuple[int, int, Frame, bool]] = []  # (due_ns, seq, frame, extended)
+        # (due_ns, seq, frame, extended, on_wire): on_wire False = ready, waits for the bus
+        self._pending: list[tuple[int, int, Frame, bool, bool]] = []
+        self.wire: CanWire | None = None      # paced serving: replies after their wire time
+        self._arrived_ns = 0                  # the frame being handled: its end on the wire
         self._seq = 0
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -114,6 +120,9 @@ class EmulatedMotors:
         """Handle one received frame at the current sim time (ignores frames of others)."""
         if msg.is_error_frame or msg.is_remote_frame:
             return
+        if self.wire is not None:       # every frame holds the bus, whoever it is for
+            self._arrived_ns = self.wire.transmit(round(msg.timestamp * 1e9), msg.dlc,
+                                                  msg.is_extended_id)
         m = self._by_id.get(msg.arbitration_id)
         if m is None:
             return
@@ -177,10 +186,14 @@ class EmulatedMotors:
             frame = Frame(frame.arbitration_id, self.faults.corrupt(frame.data))
         ext = st.profile.ids.extended
         st.replies_sent += 1
-        if fate.delay_s > 0:
+        if self.wire is not None:       # ready after the firmware's latency, then the bus
+            self._seq += 1
+            ready = self._arrived_ns + round((st.profile.reply_latency_s + fate.delay_s) * 1e9)
+            heapq.heappush(self._pending, (ready, self._seq, frame, ext, False))
+        elif fate.delay_s > 0:
             self._seq += 1
             heapq.heappush(self._pending,
-                           (self.t_ns + round(fate.delay_s * 1e9), self._seq, frame, ext))
+                           (self.t_ns + round(fate.delay_s * 1e9), self._seq, frame, ext, True))
         else:
             self._send(frame, ext)
 
@@ -193,7 +206,11 @@ class EmulatedMotors:
 
     def _send_due(self, t_ns: int) -> None:
         while self._pending and self._pending[0][0] <= t_ns:
-            _, _, frame, ext = heapq.heappop(self._pending)
+            due, seq, frame, ext, on_wire = heapq.heappop(self._pending)
+            if not on_wire and self.wire is not None:   # ready: on the bus when it is free
+                end = self.wire.transmit(due, len(frame.data), ext)
+                heapq.heappush(self._pending, (end, seq, frame, ext, True))
+                continue
             self._send(frame, ext)
 
     def _error_code(self, st: MotorFirmwareState) -> int:
@@ -280,18 +297,59 @@ class EmulatedMotors:
                 self.t_ns = now  # fell far behind (CPU starved): skip time, do not spiral
             self._send_due(now)
 
-    def serve(self, time_ns: Callable[[], int] = time.monotonic_ns) -> None:
+    def serve(self, time_ns: Callable[[], int] = time.monotonic_ns,
+              hook: Callable[[int], None] | None = None) -> None:
         """Serve in the calling thread, paced to ``time_ns``, until :meth:`stop` or the bus
         raises (the simulator process's main loop, ``tiltd_sim.serve.serve_process``).
 
-        Physics may lag the wall clock by up to one step: a due step waits for the next frame
-        (then runs right after the replies, as ``advance_to`` does inline) or for one more
-        step's time. Stepping on a fixed grid instead phase-locks with the daemon's 1 kHz
-        ticks: if the commands land during a step they wait for it every tick (replies 300-700 us
-        later)."""
+        ``hook(now_ns)`` runs first on every pass (the fault schedule). With :attr:`wire`
+        set, each reply leaves when the model says (its command's end on the wire plus the
+        profile's ``reply_latency_s``, then its own frame once the bus is free) and frames
+        carry their send time in ``Message.timestamp`` (monotonic seconds); without it,
+        replies go at once. A physics step is due when its time has passed; it waits while a
+        reply is due within :data:`STEP_GUARD_NS` (so a step never delays a reply), at most
+        one step; a frame that waited first gets the steps due before it was sent."""
         self._stop.clear()
         self.t_ns = time_ns()
-        self._run(time_ns, lag_ns=self._dt_ns)
+        dt = self._dt_ns
+        max_catch_up = 50          # steps; beyond that, drop time rather than spiral
+        pending = self._pending
+        while not self._stop.is_set():
+            now = time_ns()
+            if hook is not None:
+                hook(now)
+            self._send_due(now)
+            step_at = self.t_ns + dt
+            if step_at <= now and pending and pending[0][0] - now < STEP_GUARD_NS:
+                step_at += dt          # a reply first; the step at most one step later
+            if step_at <= now:
+                steps = 0
+                while self.t_ns + dt <= now and steps < max_catch_up:
+                    self.step()
+                    steps += 1
+                    self.poll()        # frames still handled between catch-up steps
+                    self._send_due(time_ns())
+                if self.t_ns + dt <= now:
+                    self.t_ns = now    # fell far behind (CPU starved): skip time
+                continue
+            next_ns = min(step_at, pending[0][0]) if pending else step_at
+            wait_s = (next_ns - time_ns()) * 1e-9
+            msg = self.bus.recv(timeout=min(wait_s, 0.05) if wait_s > 0 else 0)
+            while msg is not None:     # this frame, then the tick's other frames
+                self._take_at_send_time(msg, max_catch_up)
+                msg = self.bus.recv(timeout=0)
+
+    def _take_at_send_time(self, msg: can.Message, max_steps: int) -> None:
+        """Step physics up to the frame's send time (``Message.timestamp``, monotonic s),
+        then handle it: a frame that waited (this process was not running) is answered with
+        the state it would have met, later, instead of a state older than itself."""
+        if self.wire is not None:
+            sent_ns = round(msg.timestamp * 1e9)
+            steps = 0
+            while self.t_ns + self._dt_ns <= sent_ns and steps < max_steps:
+                self.step()
+                steps += 1
+        self.handle_message(msg)
 
     def stop(self) -> None:
         """Stop the wall-clock thread (if running)."""

@@ -1,11 +1,13 @@
 """The simulator in its own process: start it, and read its ground truth through shared memory.
 
 :func:`start_sim_process` starts a child (a fresh interpreter, no fork of the daemon's
-threads) that runs :func:`tiltd_sim.serve.serve_process`: the emulated
-firmware and its load, paced to the wall clock, on a socketcand server
-(:class:`tiltd_sim.socketcand.SocketcandServerBus`) on loopback. The parent waits, with a
-timeout, until the child listens and gets its port; the daemon then connects with python-can's
-``socketcand`` client, as it would to a CAN gateway.
+threads) that runs :func:`tiltd_sim.serve.serve_process`: the emulated firmware and its load,
+paced to the wall clock. The frames cross on ``transport``: ``"shm"`` (the default), two
+shared-memory rings with an eventfd each (:class:`tiltd_sim.shmcan.ShmCanLink`; the daemon's
+bus is :meth:`RemoteSim.daemon_bus`), or ``"socketcand"``, a socketcand server
+(:class:`tiltd_sim.socketcand.SocketcandServerBus`) on loopback that the daemon connects to
+with python-can's ``socketcand`` client, as it would to a CAN gateway. The parent waits, with a
+timeout, until the child is ready (and, for socketcand, gets its port).
 
 Ground truth crosses the boundary in a :class:`SnapshotBuffer`: one
 ``multiprocessing.shared_memory`` block of float64, written by the child after every physics
@@ -19,8 +21,9 @@ recorder and ``Deployment.sim_motor_mode`` read. Truth is for tests and logs, ne
 controller.
 
 Lifetime: the child dies with the parent. It ignores SIGINT/SIGTERM (the daemon's controlled
-stop still needs it to answer the exit frames) and ends when the daemon's connection closes or
-when its end of the start-up socket pair reports a hang-up (the parent closed it, or died: the
+stop still needs it to answer the exit frames) and ends when the daemon closes the link (its
+"bye" frame, or the socketcand connection's end) or when its end of the start-up socket pair
+reports a hang-up (the parent closed it, or died: the
 kernel closes a dead process's descriptors). :meth:`RemoteSim.stop` closes it, waits, then
 kills if it must. The snapshot stays readable after the stop (a private copy).
 """
@@ -40,6 +43,7 @@ from dataclasses import dataclass
 from multiprocessing import shared_memory
 from typing import Any
 
+import can
 import numpy as np
 
 from tiltd.errors import BusError
@@ -251,6 +255,15 @@ class RemoteSim:
         self.load: RemoteLoad = (RemotePlant(load_motor_ids, layout, buf, obj) if has_truth
                                  else RemoteLoad(load_motor_ids))
         self.motors = {m: RemoteMotorState(m, self) for m in layout.motor_ids}
+        self.link: Any = None           # tiltd_sim.shmcan.ShmCanLink with transport "shm"
+        self.transport = "socketcand"
+
+    def daemon_bus(self, channel: str = "tiltd-sim") -> can.BusABC:
+        """The daemon's side of the shared-memory link (transport ``"shm"``)."""
+        if self.link is None:
+            raise SimProcessError("the simulator process serves socketcand: connect to "
+                                  f"127.0.0.1:{self.port}")
+        return self.link.daemon_bus(channel)
 
     @property
     def pid(self) -> int:
@@ -285,12 +298,17 @@ class RemoteSim:
         if p.returncode != 0:
             log.warning("sim process %d exited with code %s", p.pid, p.returncode)
         self._buf.close()
+        if self.link is not None:
+            self.link.close()
+            self.link = None
 
 
 def start_sim_process(profiles: Mapping[int, FirmwareProfile], load_factory: Callable[[], Any],
-                      *, seed: int = 0, channel: str = "tiltd-sim", host: str = "127.0.0.1",
-                      port: int = 0, start_timeout_s: float = 60.0,
-                      accept_timeout_s: float = 30.0, rt_priority: int = 0) -> RemoteSim:
+                      *, seed: int = 0, channel: str = "tiltd-sim", transport: str = "shm",
+                      host: str = "127.0.0.1", port: int = 0, start_timeout_s: float = 60.0,
+                      accept_timeout_s: float = 30.0, rt_priority: int = 0,
+                      wire_bitrate: int = 0, faults: tuple[Any, int] | None = None
+                      ) -> RemoteSim:
     """Start the simulator process and wait until it listens.
 
     The child is a fresh interpreter (``python -c``, not a fork of the daemon and its threads,
@@ -301,28 +319,43 @@ def start_sim_process(profiles: Mapping[int, FirmwareProfile], load_factory: Cal
         profiles: firmware profile per motor id.
         load_factory: picklable callable that builds the load in the child (the MuJoCo
             plant is built there, not here).
-        channel, host, port: what the socketcand server serves and where (loopback; port 0
-            picks a free one).
+        channel: the CAN channel's name.
+        transport: ``"shm"`` (shared-memory rings) or ``"socketcand"`` (a server on
+            ``host``:``port``, loopback; port 0 picks a free one).
         start_timeout_s: how long to wait for the child to listen.
         accept_timeout_s: how long the child then waits for the daemon to connect.
         rt_priority: > 0: the child runs SCHED_FIFO at this priority (as the daemon's loop
             does with ``realtime.sched_fifo``), so it answers before ordinary processes.
+        wire_bitrate: > 0: replies after the frames' wire time at this bitrate plus the
+            profiles' ``reply_latency_s`` (:mod:`tiltd_sim.wire`); 0: at once.
+        faults: ``(config, start_ns)``: the config's fault schedule, run in the child.
 
     Raises:
         SimProcessError: the child failed, died or did not listen in time (the message says
             which, with the child's own error when it sent one).
     """
+    if transport not in ("shm", "socketcand"):
+        raise SimProcessError(f"simulator process: transport {transport!r}: expected shm or "
+                              "socketcand")
+    from tiltd_sim.shmcan import ShmCanLink
+
     shm = SnapshotBuffer.create()
+    link = ShmCanLink() if transport == "shm" else None
+    where: dict[str, Any] = ({"kind": "shm", **link.child_args()} if link is not None
+                             else {"kind": "socketcand", "host": host, "port": port})
     ours, theirs = socket.socketpair()
     code = f"from tiltd_sim.serve import child_main; child_main({theirs.fileno()})"
     t0 = time.monotonic()
     try:
-        proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=[theirs.fileno()],
+        proc = subprocess.Popen([sys.executable, "-c", code],
+                                pass_fds=[theirs.fileno(), *(link.fds if link else ())],
                                 stdin=subprocess.DEVNULL)
     except BaseException:
         ours.close()
         shm.close()
         shm.unlink()
+        if link is not None:
+            link.close()
         raise
     finally:
         theirs.close()                  # so the parent sees EOF if the child dies
@@ -340,11 +373,13 @@ def start_sim_process(profiles: Mapping[int, FirmwareProfile], load_factory: Cal
         else:
             shm.close()
             shm.unlink()
+        if link is not None:
+            link.close()
         return SimProcessError(f"simulator process (sim.responder = \"process\"): {why}")
 
     try:
-        conn.send((shm.name, dict(profiles), load_factory, seed, channel, host, port,
-                   accept_timeout_s, rt_priority))
+        conn.send((shm.name, dict(profiles), load_factory, seed, channel, where,
+                   accept_timeout_s, rt_priority, wire_bitrate, faults))
         if not conn.poll(start_timeout_s):
             raise fail(f"not listening within {start_timeout_s:g} s")
         what, info = conn.recv()
@@ -356,7 +391,10 @@ def start_sim_process(profiles: Mapping[int, FirmwareProfile], load_factory: Cal
         raise fail(f"start-up failed in the child: {info}")
     layout = TruthLayout.from_dict(info["layout"])
     buf = SnapshotBuffer(shm, layout.size, owner=True)
-    log.info("sim process %d listening on %s:%d (%.2f s to start)", proc.pid, host,
-             info["port"], time.monotonic() - t0)
-    return RemoteSim(proc, conn, buf, layout, int(info["port"]), info.get("obj"),
-                     bool(info["has_truth"]), tuple(info["load_motor_ids"]))
+    log.info("sim process %d ready, %s (%.2f s to start)", proc.pid, info["transport"],
+             time.monotonic() - t0)
+    remote = RemoteSim(proc, conn, buf, layout, int(info["port"]), info.get("obj"),
+                       bool(info["has_truth"]), tuple(info["load_motor_ids"]))
+    remote.link = link
+    remote.transport = transport
+    return remote

@@ -52,7 +52,9 @@ def format_frame(msg: can.Message, timestamp: float | None = None) -> bytes:
 
 
 def parse_send(body: str) -> can.Message:
-    """The message of a ``send ID DLC B0 ...`` command (``body`` without ``< `` and `` >``).
+    """The message of a ``send ID DLC B0 ...`` command (``body`` without ``< `` and `` >``),
+    stamped with its arrival on the monotonic clock (the protocol carries no send time; the
+    paced simulator's wire model starts from it).
 
     Raises:
         ValueError: not a well-formed send command.
@@ -64,7 +66,7 @@ def parse_send(body: str) -> can.Message:
     data = bytes(int(b, 16) for b in parts[3:])
     if not 0 <= dlc <= 8 or len(data) != dlc:
         raise ValueError(f"DLC {dlc} with {len(data)} data bytes: {body!r}")
-    return can.Message(timestamp=time.time(), arbitration_id=int(parts[1], 16),
+    return can.Message(timestamp=time.monotonic(), arbitration_id=int(parts[1], 16),
                        is_extended_id=len(parts[1]) == 8, dlc=dlc, data=data, is_rx=True)
 
 

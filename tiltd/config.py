@@ -148,8 +148,9 @@ class SimSection:
     scenario: str = "yoga-90"
     seed: int = 0
     lockstep: bool = False
-    responder: str = "inline"      # wall clock: "inline" (firmware on the loop), "process"
-                                   # (own process, socketcand on loopback) or "thread"
+    responder: str = "process"     # wall clock: "process" (own process, shared-memory rings
+                                   # or socketcand), "inline" (firmware on the loop), "thread"
+    wire_timing: bool = True       # "process": replies after the frames' wire time on the bus
     fault_motor: int = 0           # >0: this motor dies (stops answering) ...
     fault_after_s: float = 1.0     # ... this long into the run (fault-path checks)
     max_consecutive_overruns: int = 1000  # the simulator's protective stop (control.* on the robot)

@@ -72,6 +72,7 @@ def test_cli_writes_the_summary_and_exit_code_follows_success(cli_run: Any) -> N
     assert ("SUCCESS" if summary["success"] else "FAILED") in output
     assert summary["exit_code"] == 0 and summary["error"] is None   # the daemon itself ran fine
     assert summary["lockstep"] and summary["object"] == "yoga-block"
+    assert summary["timing"]["simulator"] == "lockstep, in the daemon's process"
     assert summary["log_path"] and summary["log_path"] in output
 
 
@@ -221,5 +222,7 @@ def test_the_main_job_paced_by_the_wall_clock_picks(tmp_path: Path) -> None:
     assert s["eot_reason"].startswith("end of tilt")
     assert s["timing"]["protective_stop_after"] == 1000
     assert s["timing"]["robot_protective_stop_after"] == 10
+    # the simulator in its own process by default, answering with the bus's wire time
+    assert s["timing"]["simulator"] == "own process, shared memory, wire time at 1000000 bit/s"
     assert s["loop"]["ticks"] > 10_000 and s["motors_stopped"]
     assert "leaked" not in output                 # nothing left for nanobind at shutdown

@@ -1,7 +1,9 @@
-"""The simulator in its own process (``sim.responder = "process"``): the socketcand server bus
-against python-can's client, the daemon on the wall clock against the child, ground truth
-through shared memory, the child's life tied to the parent's, config errors, and the plant's
-vectorized contact forces. No timing thresholds: late replies are allowed (generous limits)."""
+"""The simulator in its own process (``sim.responder = "process"``, the default on the wall
+clock): the shared-memory CAN link and the socketcand server bus against python-can's client,
+the wire-time model of the paced replies, the daemon on the wall clock against the child on
+both transports, faults run in the child, ground truth through shared memory, the child's
+life tied to the parent's, config errors, and the plant's vectorized contact forces. No timing
+thresholds: late replies are allowed (generous limits)."""
 
 from __future__ import annotations
 
@@ -25,11 +27,13 @@ from can.interfaces.socketcand.socketcand import SocketCanDaemonBus
 from tiltd.config import load_config
 from tiltd.errors import ConfigError
 from tiltd.motor.clock import WallClock
+from tiltd.motor.codec import Frame
 from tiltd.runtime.daemon import EXIT_OK, Daemon, Extras
 from tiltd.runtime.scheduler import TickRecord
 from tiltd.runtime.sdnotify import Notifier
 from tiltd_sim.deploy import build_load, build_motors, motor_specs
 from tiltd_sim.remote import SimProcessError, start_sim_process
+from tiltd_sim.shmcan import LinkClosed, ShmCanBus, ShmCanLink
 from tiltd_sim.socketcand import PeerGone, SocketcandServerBus
 
 REPO = Path(__file__).resolve().parents[2]
@@ -78,17 +82,201 @@ def test_socketcand_server_round_trips_frames_with_python_cans_client() -> None:
         server.shutdown()
 
 
+_ECHO = textwrap.dedent("""
+    import json, sys
+    from tiltd_sim.shmcan import LinkClosed, ShmCanLink
+    bus = ShmCanLink.attach(json.loads(sys.argv[1]))
+    n = 0
+    try:
+        while True:
+            msg = bus.recv(30.0)
+            if msg is None:
+                break
+            bus.send(msg)
+            n += 1
+    except LinkClosed as exc:
+        print("closed", n, exc, flush=True)
+    bus.shutdown()
+""")
+
+
+def _frames() -> list[can.Message]:
+    return [can.Message(arbitration_id=0x001, data=bytes([1, 2, 0xFF]), is_extended_id=False),
+            can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False),
+            can.Message(arbitration_id=0x1ABCDEF0, data=bytes(range(8)), is_extended_id=True)]
+
+
+def _same(a: can.Message, b: can.Message) -> bool:
+    return (a.arbitration_id, a.is_extended_id, a.dlc, bytes(a.data)) == (
+        b.arbitration_id, b.is_extended_id, b.dlc, bytes(b.data))
+
+
+def test_shm_link_round_trips_frames_with_another_process_and_says_bye() -> None:
+    import json
+
+    link = ShmCanLink()
+    child = subprocess.Popen([sys.executable, "-c", _ECHO, json.dumps(link.child_args())],
+                             cwd=REPO, pass_fds=link.fds, stdout=subprocess.PIPE, text=True)
+    bus = link.daemon_bus()
+    try:
+        out = _frames() * 50
+        back = []
+        for msg in out:
+            sent_ns = time.monotonic_ns()
+            bus.send(msg)
+            got = bus.recv(10.0)
+            assert got is not None
+            back.append(got)
+            # the echo's own send time travels with it: after ours, on the same clock
+            assert sent_ns * 1e-9 <= got.timestamp <= time.monotonic_ns() * 1e-9
+        assert all(_same(a, b) for a, b in zip(out, back))
+        assert bus.recv(0) is None and bus.frames_out == bus.frames_in == len(out)
+        bus.shutdown()                               # the bye frame ends the echo
+        stdout, _ = child.communicate(timeout=30)
+        assert child.returncode == 0
+        assert stdout.startswith(f"closed {len(out)} ") and "closed the link" in stdout
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait(10)
+        bus.shutdown()
+        link.close()
+
+
+def test_shm_link_eventfd_is_readable_exactly_while_frames_wait() -> None:
+    import select
+
+    link = ShmCanLink()
+    ours = link.daemon_bus()
+    theirs = ShmCanLink.attach(link.child_args())
+    try:
+        def readable() -> bool:
+            return bool(select.select([ours.fileno()], [], [], 0)[0])
+
+        assert not readable() and ours.recv(0) is None
+        for msg in _frames():
+            theirs.send(msg)
+        assert readable()
+        got = [ours.recv(0) for _ in range(3)]
+        assert all(m is not None and _same(m, s) for m, s in zip(got, _frames()))
+        assert readable()                  # the counter is cleared by the empty look ...
+        assert ours.recv(0) is None
+        assert not readable()              # ... after which the loop's reader stays quiet
+    finally:
+        theirs.shutdown()
+        ours.shutdown()
+        link.close()
+
+
+def test_shm_link_hang_up_gives_the_waiting_frames_first() -> None:
+    import socket as socket_mod
+
+    link = ShmCanLink()
+    ours = link.daemon_bus()
+    parent_end, child_end = socket_mod.socketpair()
+    theirs = ShmCanLink.attach(link.child_args(), hangup_fd=child_end.fileno())
+    try:
+        for msg in _frames()[:2]:
+            ours.send(msg)
+        assert theirs.recv(0.01) is not None          # no hang-up yet: an ordinary read
+        parent_end.close()                            # the parent closed (or died)
+        last = theirs.recv(5.0)
+        assert last is not None and _same(last, _frames()[1])
+        with pytest.raises(LinkClosed, match="hang-up"):
+            theirs.recv(5.0)
+        with pytest.raises(LinkClosed):               # and stays closed
+            theirs.recv(0)
+    finally:
+        child_end.close()
+        theirs.shutdown()
+        ours.shutdown()
+        link.close()
+
+
+def test_shm_link_full_ring_refuses_the_frame() -> None:
+    link = ShmCanLink(n_slots=4)
+    ours = link.daemon_bus()
+    try:
+        for _ in range(4):
+            ours.send(_frames()[0])
+        with pytest.raises(can.CanOperationError, match="ring full"):
+            ours.send(_frames()[0])
+        assert ours.dropped == 1 and ours.frames_out == 4
+    finally:
+        ours.shutdown()
+        link.close()
+
+
+class _Sent(can.BusABC):
+    """A bus that keeps what is sent on it (the wire model's test)."""
+
+    def __init__(self) -> None:
+        self.sent: list[can.Message] = []
+        super().__init__(channel="test")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return None, False
+
+
+def test_paced_replies_leave_after_the_wire_time_and_the_firmware_latency() -> None:
+    from tiltd.motor.codec import MotorCommand, codec_for
+    from tiltd_sim.firmware import EmulatedMotors
+    from tiltd_sim.loads import InertiaLoad
+    from tiltd_sim.wire import CanWire
+
+    cfg = load_config(environ={}, overrides=['sim.plant="inertia"'])
+    specs = motor_specs(cfg)
+    prof = specs[0].profile
+    assert prof.reply_latency_s == pytest.approx(100e-6)
+    wire = CanWire(1_000_000)
+    cmd_ns, reply_ns = wire.frame_ns(8), wire.frame_ns(6)
+    assert (cmd_ns, reply_ns) == (135_000, 115_000)    # worst-case stuffing, with the IFS
+    bus = _Sent()
+    emu = EmulatedMotors(bus, {s.motor_id: s.profile for s in specs},
+                         InertiaLoad({s.motor_id: s.profile.mechanics for s in specs}))
+    emu.wire = wire
+    t0 = 1_000_000_000
+    codec = codec_for(prof)
+
+    def frame(m: int, special: str | None = None) -> can.Message:
+        f = (codec.encode_special(m, special) if special
+             else codec.encode_command(m, MotorCommand(kp=1.0)))
+        return can.Message(timestamp=t0 * 1e-9, arbitration_id=f.arbitration_id, data=f.data,
+                           is_extended_id=False)
+
+    emu.t_ns = t0
+    for m in (1, 2):
+        emu.handle_message(frame(m, "enter"))
+    lat = round(prof.reply_latency_s * 1e9)
+    # motor 1's reply is ready after its command and the latency, but the bus carries motor
+    # 2's command until 2 * cmd_ns; motor 2's reply queues behind motor 1's
+    first_end = max(cmd_ns + lat, 2 * cmd_ns) + reply_ns
+    second_end = max(2 * cmd_ns + lat, first_end) + reply_ns
+    for t, n in ((first_end - 1, 0), (first_end, 1), (second_end - 1, 1), (second_end, 2)):
+        emu._send_due(t0 + t)
+        assert len(bus.sent) == n, (t, n)
+    assert [codec.reply_motor_id(Frame(m.arbitration_id, bytes(m.data))) for m in bus.sent] \
+        == [1, 2]
+    bus.shutdown()
+
+
 def test_socketcand_server_listens_on_loopback_only() -> None:
     with pytest.raises(ValueError, match="loopback"):
         SocketcandServerBus(host="0.0.0.0")
 
 
-def test_daemon_with_the_process_responder_on_the_wall_clock() -> None:
+@pytest.mark.parametrize("transport", ["shm", "socketcand"])
+def test_daemon_with_the_process_responder_on_the_wall_clock(transport: str) -> None:
     cfg = load_config(environ={}, overrides=[
-        'sim.responder="process"', 'sim.plant="palm"', "record.enabled=false",
+        'sim.plant="palm"', "record.enabled=false",
         "zenoh.enabled=false", "control.stop_ramp_s=0.05", "can.reply_spin_us=300",
         # a loaded 2-core machine may answer late; this test is about the wiring, not timing
-        "can.max_missed=100000", "sim.max_consecutive_overruns=100000"])
+        "can.max_missed=100000", "sim.max_consecutive_overruns=100000",
+        *(['can.interface="socketcand"'] if transport == "socketcand" else [])])
+    assert cfg.sim.responder == "process" and cfg.sim.wire_timing      # the defaults
     seen: dict[str, Any] = {"ticks": 0, "answered": 0, "modes": [], "truth_q": [], "pid": None}
     daemon: Daemon
 
@@ -129,6 +317,12 @@ def test_daemon_with_the_process_responder_on_the_wall_clock() -> None:
     assert len(sim.load.obj.corners_body_m()) >= 3
     assert sim.snapshots > 1000       # one snapshot per physics step
     assert dep.bus.receive == "loop" and dep.bus.reply_spin_ns == 300_000
+    assert sim.transport == transport
+    if transport == "shm":
+        assert isinstance(dep.bus.can_bus, ShmCanBus) and sim.link is None   # closed
+        assert dep.bus.can_bus.dropped == 0
+    else:
+        assert isinstance(dep.bus.can_bus, SocketCanDaemonBus)
 
 
 def test_the_truth_proxy_has_the_plants_keys_and_values() -> None:
@@ -173,10 +367,15 @@ _PARENT = textwrap.dedent("""
     from tiltd_sim.remote import start_sim_process
     cfg = load_config(environ={}, overrides=['sim.plant="inertia"'])
     specs = motor_specs(cfg)
-    r = start_sim_process({s.motor_id: s.profile for s in specs}, partial(build_load, cfg, specs))
-    if sys.argv[1] == "connected":
+    stage = sys.argv[1]
+    r = start_sim_process({s.motor_id: s.profile for s in specs}, partial(build_load, cfg, specs),
+                          transport="socketcand" if "socketcand" in stage else "shm")
+    if stage == "connected-socketcand":
         bus = can.Bus(interface="socketcand", channel="tiltd-sim", host="127.0.0.1",
                       port=r.port)
+    elif stage == "connected-shm":
+        bus = r.daemon_bus()
+        bus.send(can.Message(arbitration_id=1, data=bytes(8), is_extended_id=False))
     print(r.pid, flush=True)
     time.sleep(120)
 """)
@@ -190,7 +389,8 @@ def _alive(pid: int) -> bool:
     return "State:\tZ" not in state
 
 
-@pytest.mark.parametrize("stage", ["listening", "connected"])
+@pytest.mark.parametrize("stage", ["listening-socketcand", "connected-socketcand",
+                                   "listening-shm", "connected-shm"])
 def test_the_child_dies_when_the_parent_is_killed(stage: str) -> None:
     parent = subprocess.Popen([sys.executable, "-c", _PARENT, stage], cwd=REPO,
                               stdout=subprocess.PIPE, text=True)
@@ -247,11 +447,18 @@ def test_config_errors_name_the_key(sets: list[str], key: str) -> None:
     assert info.value.key == key
 
 
-def test_fault_injection_stays_inline_or_lockstep() -> None:
-    cfg = load_config(environ={}, overrides=['sim.responder="process"', "sim.fault_motor=1"])
-    with pytest.raises(ConfigError) as info:
-        build_motors(cfg, WallClock())
-    assert info.value.key == "sim.fault_motor"
+def test_faults_run_in_the_simulator_process() -> None:
+    cfg = load_config(environ={}, overrides=[
+        'sim.plant="inertia"', "record.enabled=false", "zenoh.enabled=false",
+        "sim.fault_motor=2", "sim.fault_after_s=0.3", "control.stop_ramp_s=0.05",
+        "sim.max_consecutive_overruns=100000"])
+    daemon = Daemon(cfg, notifier=Notifier({}), install_signals=False, deploy=build_motors)
+    code = asyncio.run(asyncio.wait_for(daemon.run(20.0), 120))
+    assert code != EXIT_OK
+    assert "motor 2" in str(daemon.error) and "missed" in str(daemon.error)
+    assert daemon.deployment.sim.transport == "shm"
+    report = daemon.report()
+    assert report["exit"]["sim_motor_mode"] == {1: False, 2: True}   # the dead motor stays
 
 
 def _contacts_by_loop(plant: Any) -> dict[str, tuple[float, Any]]:

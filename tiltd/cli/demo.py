@@ -102,6 +102,8 @@ def print_summary(s: dict[str, Any]) -> None:
              if stale else "")
           + f"; wall {s['wall_s']:.1f} s; daemon exit {s['exit_code']}")
     timing = s.get("timing") or {}
+    if timing.get("simulator"):
+        print(f"  simulator: {timing['simulator']}")
     longest = loop.get("max_consecutive_overruns") or 0
     robot_limit = timing.get("robot_protective_stop_after")
     if not s["lockstep"] and robot_limit is not None and (

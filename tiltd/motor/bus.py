@@ -133,6 +133,26 @@ class MotorBus:
                                   f"command id 0x{spec.profile.ids.command_id(spec.motor_id):03X} "
                                   "is also a reply id on this bus")
         self._order = tuple(self.trackers.values())
+        # replies routed without asking every tracker: by arbitration id (profiles that add
+        # the motor id to the reply id), or by arbitration id then the payload's motor id
+        # (profiles with one reply id) where every tracker on that id reads the same field
+        self._route_id: dict[int, MotorTracker] = {}
+        self._route_payload: dict[int, tuple[MotorTracker, dict[int, MotorTracker]]] = {}
+        self._route_slow = False
+        for t in self._order:
+            ids = t.spec.profile.ids
+            rid = ids.reply_id(t.motor_id)
+            if ids.reply_adds_motor_id:
+                self._route_id[rid] = t
+                continue
+            first, by_motor = self._route_payload.setdefault(rid, (t, {}))
+            if first.spec.profile.reply.field("motor_id") != t.spec.profile.reply.field(
+                    "motor_id"):
+                self._route_slow = True
+            by_motor[t.motor_id] = t
+        if set(self._route_id) & set(self._route_payload):
+            self._route_slow = True
+        self._tx: dict[int, can.Message] = {}     # one message object per motor, reused
         self._notifier: can.Notifier | None = None
         self._reader_fd = -1                     # receive "loop": the watched descriptor
         self._reader_error: BaseException | None = None
@@ -194,8 +214,17 @@ class MotorBus:
 
     # ---- frames --------------------------------------------------------------------------
     def _send(self, frame: Frame, what: str, t: MotorTracker) -> None:
-        msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
-                          is_extended_id=t.spec.profile.ids.extended)
+        # python-can's send takes the frame's fields before it returns (socketcan, socketcand,
+        # virtual), so one message object per motor is refilled instead of built each tick
+        msg = self._tx.get(t.motor_id)
+        if msg is None:
+            msg = self._tx[t.motor_id] = can.Message(
+                arbitration_id=frame.arbitration_id, data=frame.data,
+                is_extended_id=t.spec.profile.ids.extended)
+        else:
+            msg.arbitration_id = frame.arbitration_id
+            msg.data = bytearray(frame.data)
+            msg.dlc = len(frame.data)
         try:
             self.can_bus.send(msg)
         except (can.CanError, OSError) as exc:  # OSError: a TCP transport (socketcand) lost
@@ -247,13 +276,12 @@ class MotorBus:
         now = self.clock.now_ns()
         if self.frame_hook is not None:
             self.frame_hook("rx", now, frame)
-        for t in self._order:
-            if t.codec.reply_motor_id(frame) != t.motor_id:
-                continue
+        t = self._route(frame)
+        if t is not None:
             if self.disabled and not self._stopping and t.motor_id in self.disabled:
                 return          # a faulted motor's replies are not used until stop()
             try:
-                reply = t.codec.decode_reply(frame)
+                reply = t.codec.decode_reply(frame, t.motor_id)
             except CodecError as exc:
                 t.malformed += 1
                 log.debug("motor %d: malformed reply %s: %s", t.motor_id, frame.cansend(), exc)
@@ -271,7 +299,23 @@ class MotorBus:
                 t.late += 1
             else:
                 pending.discard(t.motor_id)
-            return
+
+    def _route(self, frame: Frame) -> MotorTracker | None:
+        """The tracker a received frame is a reply of (None: no motor's)."""
+        if not self._route_slow:
+            t = self._route_id.get(frame.arbitration_id)
+            if t is not None:
+                return t
+            group = self._route_payload.get(frame.arbitration_id)
+            if group is None:
+                return None
+            first, by_motor = group
+            m = first.codec.reply_motor_id(frame)
+            return None if m is None else by_motor.get(m)
+        for t in self._order:
+            if t.codec.reply_motor_id(frame) == t.motor_id:
+                return t
+        return None
 
     def _drain(self, pending: set[int] | None) -> None:
         if self.receive == "poll":
@@ -313,13 +357,18 @@ class MotorBus:
         while pending:
             remaining_ns = deadline_ns - self.clock.now_ns()
             if remaining_ns <= 0:
-                return
+                break
             try:
                 async with asyncio.timeout(remaining_ns * 1e-9):
                     msg = await q.get()
             except TimeoutError:
-                return
+                break
             self._handle(msg, pending)
+            self._drain(pending)
+        if pending and self.receive == "loop":
+            # a last look at the descriptor: replies waiting there when the loop got the CPU
+            # back after the deadline are this exchange's, not misses
+            self._on_readable()
             self._drain(pending)
 
     def _on_readable(self) -> None:
