@@ -82,6 +82,8 @@ class PalmPlant:
         self._state = {"A": False, "B": False, "C": False}
         self._toggles = {"A": 0, "B": 0, "C": 0}
         self._steps = 0
+        self._sums: list[float] = [0.0, 0.0, 0.0, 0.0]   # the last step's sums per support
+        self._sums_at = -1                   # ... valid while _steps equals this
         if q0 != (0.0, 0.0):
             self.set_motor_angles(q0)
         mujoco.mj_forward(self.model, self.data)
@@ -124,6 +126,7 @@ class PalmPlant:
         self.data.qpos[jp("kjoint")] = (a1 - a1_0) - (a2 - a2_0)
         self.data.qpos[jp("kjoint2")] = (a1 - a1_0) - (a2 - a2_0)
         mujoco.mj_forward(self.model, self.data)
+        self._sums_at = -1
 
     # --- ground truth --------------------------------------------------------------------------
     def object_pose(self) -> tuple[float, float, float]:
@@ -194,6 +197,7 @@ class PalmPlant:
             efc = d.efc_force
             for (g1, g2), a in zip(con.geom.tolist(), con.efc_address.tolist()):
                 sums[rows[g1][g2]] += abs(float(efc[a])) if a >= 0 else 0.0
+        self._sums, self._sums_at = sums, self._steps
         for k, total in zip(("A", "B", "C"), sums):
             on = total > 0.05
             if on != self._state[k]:
@@ -209,15 +213,20 @@ class PalmPlant:
         """The ``theta_rad`` and ``delta_m`` of :meth:`truth` alone (the same numbers), for the
         harness's tick-by-tick end-of-tilt truth."""
         ax, az, th = self.object_pose()
-        _, t, _ = self.geom.side_frame(th)
+        if self._sums_at == self._steps:
+            on_palm = self._sums[2] > 0.0     # a sum of magnitudes: > 0 iff one of them is
+        else:
+            found = self._object_forces()
+            on_palm = found is not None and bool(np.any(found[1][found[0] == 2] > 0.0))
+        if not on_palm:
+            return {"theta_rad": th, "delta_m": float("nan")}
+        _, _, tx, tz, _, _ = self.geom.side_frame_f(th)
         c, s = math.cos(th), math.sin(th)
-        d = np.array([ax + c * self.obj.bottom_m, az + s * self.obj.bottom_m])
-        on_palm = False
-        found = self._object_forces()
-        if found is not None:
-            on_palm = bool(np.any(found[1][found[0] == 2] > 0.0))
-        delta = float((self.palm_centre() - d) @ t) if on_palm else float("nan")
-        return {"theta_rad": th, "delta_m": delta}
+        b = self.obj.bottom_m
+        x = self.data.xpos[self._palm_body]
+        # (palm centre - D) . t as truth() computes it (the same dot on the same values)
+        v = np.array([float(x[0]) - (ax + c * b), float(x[2]) - (az + s * b)])
+        return {"theta_rad": th, "delta_m": float(v @ np.array([tx, tz]))}
 
     def truth(self) -> dict[str, Any]:
         """Ground truth for tests and logs (never for the controller)."""
