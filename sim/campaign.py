@@ -135,8 +135,8 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
                     "object_com_z_m": float(tr_ph["object_com_m"][1]),
                     "force_a_n": tr_ph["force_a_n"], "force_c_n": tr_ph["force_c_n"]}
         cmds = out.commands
-        tau[i1] = t1 = mit_torque(cmds[i1], q1, dq1, limit_nm)
-        tau[i2] = t2 = mit_torque(cmds[i2], q2, dq2, limit_nm)
+        tau[i1] = t1 = mit_torque_clamped(cmds[i1], q1, dq1, limit_nm)   # mit_torque
+        tau[i2] = t2 = mit_torque_clamped(cmds[i2], q2, dq2, limit_nm)
         if out.phase in ("slam", "tilt", "tuck", "lift", "hold"):
             max_tau[i1] = max(max_tau[i1], abs(t1))
             max_tau[i2] = max(max_tau[i2], abs(t2))
