@@ -123,3 +123,33 @@ def test_frame_parse() -> None:
     for bad in ("7FFF", "#12", "can0 001 [3] 0A", "zz#00", ""):
         with pytest.raises(CodecError):
             Frame.parse(bad)
+
+
+@pytest.mark.parametrize("name", sorted(CODECS))
+@settings(max_examples=200, deadline=None)
+@given(values=st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=8, max_size=8),
+       raw=st.binary(min_size=8, max_size=8))
+def test_the_ticks_fast_paths_give_the_same_bytes_and_values(
+        name: str, values: list[float], raw: bytes) -> None:
+    """pack_seq / unpack_seq (the tick's paths) agree with pack / unpack bit for bit, clamping
+    out-of-range values included."""
+    from tiltd.motor.codec.layout import Packer
+
+    prof = CODECS[name].profile
+    for layout in (prof.command_layout, prof.reply):
+        pk = Packer(layout, prof.rounding)
+        if not pk.simple:
+            continue
+        xs = tuple(values[:len(pk.names)])
+        assert pk.pack_seq(xs) == pk.pack(dict(zip(pk.names, xs, strict=True)))
+        data = raw[:pk.length]
+        assert pk.unpack_seq(data) == list(pk.unpack(data).values())
+    cmd = MotorCommand(*values[:5])
+    codec = CODECS[name]
+    if prof.family == "mit":
+        slow = Frame(prof.ids.command_id(1), Packer(prof.command_layout, prof.rounding).pack(
+            cmd.to_dict()))
+        assert codec.encode_command(1, cmd) == slow
+        fw = codec.decode_command(slow).command
+        assert fw is not None
+        assert fw.to_dict() == Packer(prof.command_layout).unpack(slow.data)

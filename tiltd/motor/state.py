@@ -311,8 +311,12 @@ class MotorTracker:
         if not is_finite_command(cmd):
             raise CodecError(f"not a finite command: {cmd}")
         d = self.spec.direction
-        p_m = d * cmd.p_rad + self.spec.zero_offset_rad + self.host_zero_rad
-        m_cmd = MotorCommand(p_m, d * cmd.v_rad_s, cmd.kp, cmd.kd, d * cmd.t_ff_nm)
+        off = self.spec.zero_offset_rad + self.host_zero_rad
+        if d == 1 and off == 0.0:
+            m_cmd = cmd                       # joint frame is the motor frame
+        else:
+            m_cmd = MotorCommand(d * cmd.p_rad + off, d * cmd.v_rad_s, cmd.kp, cmd.kd,
+                                 d * cmd.t_ff_nm)
         bound = self.bound_nm
         guard = self.thermal
         if guard is not None and self._t_sent_ns and now_ns > self._t_sent_ns:

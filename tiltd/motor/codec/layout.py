@@ -55,9 +55,13 @@ class Packer:
 
     Arithmetic is written exactly as in the reference firmware's float_to_uint/uint_to_float
     (``(x - min) * mask / (max - min)``), so rounding at exact boundaries is reproducible.
+
+    ``pack_seq`` / ``unpack_seq`` are the tick's paths for layouts whose fields are all
+    big-endian fixed point or unsigned integers (:attr:`simple`): values in field order, no
+    dict, the same arithmetic (the same bytes and values as ``pack`` / ``unpack``).
     """
 
-    __slots__ = ("_fields", "_truncate", "layout", "length")
+    __slots__ = ("_fields", "_simple", "_truncate", "layout", "length", "names", "simple")
 
     def __init__(self, layout: Layout, rounding: str = "truncate") -> None:
         self.layout = layout
@@ -69,6 +73,53 @@ class Packer:
              f.bits // 8 if f.byte_order == "little" else 0, f.min, f.max, f.max - f.min,
              f.scale, f.offset)
             for f in layout.fields)
+        self.names = tuple(f.name for f in layout.fields)
+        self.simple = all(f.kind in ("fixed", "uint") and f.byte_order == "big"
+                          for f in layout.fields)
+        # (shift, mask, fixed?, lo, hi, span, scale, offset) per field
+        self._simple = tuple(
+            (total - f.bit - f.bits, (1 << f.bits) - 1, f.kind == "fixed", f.min, f.max,
+             f.max - f.min, f.scale, f.offset)
+            for f in layout.fields) if self.simple else ()
+
+    def pack_seq(self, xs: tuple[float, ...]) -> bytes:
+        """Pack values given in field order (a :attr:`simple` layout). Raises CodecError."""
+        n = 0
+        trunc = self._truncate
+        for (shift, mask, fixed, lo, hi, span, scale, offset), x in zip(self._simple, xs,
+                                                                         strict=True):
+            try:
+                finite = math.isfinite(x)
+            except TypeError:
+                finite = False
+            if not finite:
+                name = self.names[xs.index(x) if x in xs else 0]
+                raise CodecError(f"field {name}: expected a finite number, got {x!r}")
+            if fixed:
+                v = x / scale if scale != 1.0 else x
+                v = lo if v < lo else min(v, hi)
+                u_f = (v - lo) * mask / span
+                u = int(u_f) if trunc else int(u_f + 0.5)
+                u = min(u, mask)
+            else:
+                u = min(max(round((x - offset) / scale), 0), mask)
+            n |= u << shift
+        return n.to_bytes(self.length, "big")
+
+    def unpack_seq(self, data: bytes) -> list[float]:
+        """Unpack into values in field order (a :attr:`simple` layout); the length must match."""
+        if len(data) != self.length:
+            raise CodecError(f"expected {self.length} data bytes, got {len(data)}")
+        n = int.from_bytes(data, "big")
+        out = []
+        for shift, mask, fixed, lo, _hi, span, scale, offset in self._simple:
+            u = (n >> shift) & mask
+            if fixed:
+                x = u * span / mask + lo
+                out.append(x * scale if scale != 1.0 else x)
+            else:
+                out.append(u * scale + offset)
+        return out
 
     def pack(self, values: Mapping[str, float]) -> bytes:
         """Pack named physical values into bytes (missing fields are 0). Raises CodecError."""
@@ -127,6 +178,19 @@ class MotorCodec:
         self._cmd = Packer(profile.command_layout, profile.rounding)
         self._reply = Packer(profile.reply, profile.rounding)
         self._specials = {f.data: name for name, f in profile.frames.items()}
+        # the tick's paths: command fields by MotorCommand attribute order, reply fields by
+        # MotorReply's (-1: not in the layout); None where the layout is not simple
+        order = ("p_rad", "v_rad_s", "kp", "kd", "t_ff_nm")
+        names = self._cmd.names
+        self._cmd_index: tuple[int, ...] | None = (
+            tuple(order.index(n) for n in names)
+            if self._cmd.simple and set(names) <= set(order) else None)
+        rnames = self._reply.names
+        self._reply_index: tuple[int, ...] | None = (
+            tuple(rnames.index(n) if n in rnames else -1
+                  for n in ("motor_id", "p_rad", "v_rad_s", "tau_nm", "temperature_c",
+                            "error_code", "voltage_v", "opcode"))
+            if self._reply.simple and {"p_rad", "v_rad_s", "tau_nm"} <= set(rnames) else None)
 
     # ---- host side -----------------------------------------------------------------------
     def _check_id(self, motor_id: int) -> None:
@@ -165,12 +229,26 @@ class MotorCodec:
         return (int.from_bytes(frame.data, "big") >> (8 * len(frame.data) - f.bit - f.bits)) \
             & ((1 << f.bits) - 1) if 8 * len(frame.data) >= f.bit + f.bits else None
 
-    def decode_reply(self, frame: Frame) -> MotorReply:
-        """Decode a status reply. Raises CodecError on a wrong id, length or value."""
-        motor_id = self.reply_motor_id(frame)
+    def decode_reply(self, frame: Frame, motor_id: int | None = None) -> MotorReply:
+        """Decode a status reply (``motor_id``: what :meth:`reply_motor_id` said, when the
+        caller asked already). Raises CodecError on a wrong id, length or value."""
+        if motor_id is None:
+            motor_id = self.reply_motor_id(frame)
         if motor_id is None:
             raise CodecError(f"id 0x{frame.arbitration_id:03X} is no reply of "
                              f"{self.profile.name}")
+        ri = self._reply_index
+        if ri is not None:
+            vals = self._reply.unpack_seq(frame.data)
+            i_id, i_p, i_v, i_t, i_temp, i_err, i_volt, i_op = ri
+            if i_id >= 0 and int(vals[i_id]) != motor_id:
+                raise CodecError(f"reply on id of motor {motor_id} names motor "
+                                 f"{int(vals[i_id])}")
+            return MotorReply(motor_id, vals[i_p], vals[i_v], vals[i_t],
+                              vals[i_temp] if i_temp >= 0 else None,
+                              int(vals[i_err]) if i_err >= 0 else None,
+                              vals[i_volt] if i_volt >= 0 else None,
+                              int(vals[i_op]) if i_op >= 0 else None)
         v = self._reply.unpack(frame.data)
         if "motor_id" in v and int(v["motor_id"]) != motor_id:
             raise CodecError(f"reply on id of motor {motor_id} names motor {int(v['motor_id'])}")
@@ -196,6 +274,13 @@ class MotorCodec:
         special = self._specials.get(bytes(frame.data))
         if special is not None:
             return FirmwareCommand(motor_id, special, opcode=frame.data[0])
+        ci = self._cmd_index
+        if ci is not None:
+            vals = self._cmd.unpack_seq(frame.data)
+            xs = [0.0] * 5
+            for i, x in zip(ci, vals, strict=True):
+                xs[i] = x
+            return FirmwareCommand(motor_id, "command", MotorCommand(*xs))
         v = self._cmd.unpack(frame.data)
         cmd = MotorCommand(v.get("p_rad", 0.0), v.get("v_rad_s", 0.0), v.get("kp", 0.0),
                            v.get("kd", 0.0), v.get("t_ff_nm", 0.0))

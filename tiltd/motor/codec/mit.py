@@ -5,6 +5,8 @@ from __future__ import annotations
 from tiltd.motor.codec.layout import MotorCodec
 from tiltd.motor.codec.types import Frame, MotorCommand
 
+_IDENTITY = (0, 1, 2, 3, 4)
+
 
 class MitCodec(MotorCodec):
     """Codec for ``family = "mit"`` profiles."""
@@ -12,7 +14,11 @@ class MitCodec(MotorCodec):
     def encode_command(self, motor_id: int, cmd: MotorCommand) -> Frame:
         """The impedance command frame; values are clamped to the profile's ranges."""
         self._check_id(motor_id)
-        values = {"p_rad": cmd.p_rad, "v_rad_s": cmd.v_rad_s, "kp": cmd.kp, "kd": cmd.kd,
-                  "t_ff_nm": cmd.t_ff_nm}
-        data = self._cmd.pack(values)
+        ci = self._cmd_index
+        if ci is not None:
+            xs = (cmd.p_rad, cmd.v_rad_s, cmd.kp, cmd.kd, cmd.t_ff_nm)
+            data = self._cmd.pack_seq(tuple([xs[i] for i in ci]) if ci != _IDENTITY else xs)
+        else:
+            data = self._cmd.pack({"p_rad": cmd.p_rad, "v_rad_s": cmd.v_rad_s, "kp": cmd.kp,
+                                   "kd": cmd.kd, "t_ff_nm": cmd.t_ff_nm})
         return Frame(self.profile.ids.command_id(motor_id), data)
