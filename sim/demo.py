@@ -223,12 +223,16 @@ class DemoWatch:
 
 
 def demo_config(cfg: DaemonConfig, *, lockstep: bool | None = None,
-                scenario: str | None = None, strict_timing: bool = False) -> DaemonConfig:
+                scenario: str | None = None, strict_timing: bool = False,
+                realtime: bool = True) -> DaemonConfig:
     """``cfg`` with the demo's switches applied (lockstep, scenario, timing policy).
 
     ``strict_timing``: the simulator's protective stop latches after the robot's
     ``control.max_consecutive_overruns`` instead of ``sim.max_consecutive_overruns``
-    (:func:`tiltd.config.overrun_limit`).
+    (:func:`tiltd.config.overrun_limit`). ``realtime`` (paced runs): the loop runs with the
+    robot's real-time settings (``systemd/tiltd.toml``): ``realtime.sched_fifo`` on and, if
+    unset, ``realtime.switch_interval_us = 100``; without the permission for SCHED_FIFO the
+    daemon says so and runs with the ordinary policy.
     """
     sim = cfg.sim
     if lockstep is not None:
@@ -238,7 +242,11 @@ def demo_config(cfg: DaemonConfig, *, lockstep: bool | None = None,
     if strict_timing:
         sim = dataclasses.replace(
             sim, max_consecutive_overruns=cfg.control.max_consecutive_overruns)
-    return dataclasses.replace(cfg, sim=sim)
+    rt = cfg.realtime
+    if realtime and not sim.lockstep and sim.enabled:
+        rt = dataclasses.replace(rt, sched_fifo=True,
+                                 switch_interval_us=rt.switch_interval_us or 100)
+    return dataclasses.replace(cfg, sim=sim, realtime=rt)
 
 
 async def run_demo_async(cfg: DaemonConfig, *, mode: str | None = None, hold_s: float = 1.0,
@@ -272,7 +280,11 @@ def _summary(cfg: DaemonConfig, daemon: Daemon, watch: DemoWatch, code: int,
         "tilt_success": False, "events": [], "last_event": ""}
     ctl = _pick_controller(daemon.controller)
     recorder = getattr(daemon, "recorder", None)
-    files = [str(p) for p in recorder.stats.files] if recorder is not None else []
+    # the recorder in the daemon's process keeps its files in stats, its process's core end
+    # (tiltd.record.process.CoreRecorder) in files
+    paths = (getattr(getattr(recorder, "stats", None), "files", None)
+             or getattr(recorder, "files", None) or [])
+    files = [str(p) for p in paths]
     report = daemon.report()
     out["success"] = bool(out["success"] and code == 0 and daemon.error is None)
     out.update({

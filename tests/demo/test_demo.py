@@ -186,6 +186,20 @@ def test_the_simulator_gets_its_own_protective_stop() -> None:
     assert overrun_limit(hw) == robot_limit
 
 
+def test_the_paced_demo_runs_the_loop_with_the_robots_real_time_settings() -> None:
+    from tiltd_sim.demo import demo_config
+
+    cfg = load_config(environ={})
+    assert not cfg.realtime.sched_fifo and cfg.realtime.switch_interval_us == 0
+    paced = demo_config(cfg)
+    assert paced.realtime.sched_fifo and paced.realtime.switch_interval_us == 100
+    assert paced.realtime.priority == cfg.realtime.priority
+    assert demo_config(cfg, realtime=False).realtime == cfg.realtime
+    assert demo_config(cfg, lockstep=True).realtime == cfg.realtime     # virtual time
+    mine = load_config(environ={}, overrides=["realtime.switch_interval_us=250"])
+    assert demo_config(mine).realtime.switch_interval_us == 250
+
+
 def test_on_the_paced_simulator_a_never_steady_loop_still_gets_its_pick(
         monkeypatch: pytest.MonkeyPatch) -> None:
     import tiltd_sim.demo as demo_mod

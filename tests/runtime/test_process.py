@@ -37,10 +37,13 @@ class Service:
         self.sock.bind(str(self.sock_path))
         self.sock.settimeout(0.2)
         self.messages: list[str] = []
-        # the life cycle, not the pick: the plain-inertia load keeps the tick cheap, so READY
-        # (sent once the loop runs steadily) does not depend on how loaded the machine is
+        # the life cycle, not the pick: the plain-inertia load keeps the tick cheap and the
+        # loop runs SCHED_FIFO as on the robot (systemd/tiltd.toml), so READY (sent once the
+        # loop runs steadily; its exchange waits for the simulator process's paced replies)
+        # does not depend on how loaded the machine is
         env = clean_env(NOTIFY_SOCKET=str(self.sock_path), WATCHDOG_USEC="2000000",
-                        TILTD_SIM__PLANT="inertia")
+                        TILTD_SIM__PLANT="inertia", TILTD_REALTIME__SCHED_FIFO="true",
+                        TILTD_REALTIME__SWITCH_INTERVAL_US="100")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "tiltd", "run", "--stats-json", str(self.stats_path), *args],
             cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -233,7 +233,7 @@ def test_paced_replies_leave_after_the_wire_time_and_the_firmware_latency() -> N
     assert prof.reply_latency_s == pytest.approx(100e-6)
     wire = CanWire(1_000_000)
     cmd_ns, reply_ns = wire.frame_ns(8), wire.frame_ns(6)
-    assert (cmd_ns, reply_ns) == (135_000, 115_000)    # worst-case stuffing, with the IFS
+    assert (cmd_ns, reply_ns) == (119_000, 101_000)    # mean stuffing, with the IFS
     bus = _Sent()
     emu = EmulatedMotors(bus, {s.motor_id: s.profile for s in specs},
                          InertiaLoad({s.motor_id: s.profile.mechanics for s in specs}))

@@ -38,6 +38,9 @@ def register(subparsers: Any, sim: Any) -> None:
                       help="paced simulator: the robot's protective stop "
                            "(control.max_consecutive_overruns, 10) instead of the "
                            "simulator's (sim.max_consecutive_overruns, 1000)")
+    demo.add_argument("--no-realtime", action="store_true",
+                      help="paced simulator: the config's real-time settings instead of the "
+                           "robot's (SCHED_FIFO, switch interval 100 us)")
     demo.add_argument("--mode", choices=MODES, default=None,
                       help="tilt mode (default: the controller's, motion-force)")
     demo.add_argument("--scenario", metavar="NAME",
@@ -154,7 +157,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config, overrides=args.overrides)
     cfg = demo_config(cfg, lockstep=True if args.lockstep else None, scenario=args.scenario,
-                      strict_timing=args.strict_timing)
+                      strict_timing=args.strict_timing, realtime=not args.no_realtime)
     cfg = with_pick(cfg, args.object, args.catalogue, args.support_angle)
     need_plant(cfg.sim.plant)
     check_pick(cfg)
