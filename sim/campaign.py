@@ -20,6 +20,7 @@ import numpy as np
 from tiltd.control import tuning
 from tiltd.control.controller import PickController
 from tiltd.control.phases import PickParams
+from tiltd.control.pickplan import plan_pick
 from tiltd.control.types import ControllerInputs, MotorSample
 from tiltd.model.objects import ObjectProfile
 from tiltd.model.robot import RobotDescription
@@ -257,7 +258,8 @@ def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams
         "object": base_obj.name, "mode": params.mode,
         "initial_tilt_mode": initial_tilt_mode(
             base_obj, scenario.support_angle_rad,
-            tuning.apply_tuning(params, robot, base_obj.name).delta0_m),
+            plan_pick(robot, base_obj, scenario.support_angle_rad,
+                      tuning.apply_tuning(params, robot)).params.delta0_m),
         "support_angle_deg": math.degrees(scenario.support_angle_rad), "seed": seed,
         "trials": trials, "successes": sum(r["success"] for r in records),
         "tilt_successes": sum(r["tilt_success"] for r in records),

@@ -17,6 +17,7 @@ from tiltd.control.phases import PickParams
 from tiltd.errors import ConfigError
 from tiltd.model.kinematics import rot, tail_direction
 from tiltd.model.objects import get_object
+from tiltd.control.pickplan import plan_pick
 from tiltd.model.robot import load_robot
 from tiltd.model.scenario import load_scenario
 from tiltd_sim.campaign import run_pick
@@ -36,7 +37,10 @@ def test_robot_tuning_applies_where_the_caller_kept_defaults() -> None:
     assert p.corner_press_tau_nm == 0.3          # the caller's explicit value wins
     # robots without a [pick] table are untouched
     assert tuning.apply_tuning(PickParams(), load_robot("coaxial-press")) == PickParams()
-    assert _ctl("coaxial-press").p == PickParams()
+    # the controller's parameters are the plan's, made from those defaults
+    assert _ctl("coaxial-press").p == plan_pick(load_robot("coaxial-press"),
+                                                get_object("yoga-block"), math.pi / 2,
+                                                PickParams()).params
 
 
 def test_robot_tuning_rejects_unknown_keys_and_wrong_types(tmp_path: Path) -> None:

@@ -65,7 +65,8 @@ def test_pick_commands_refuse_a_ruled_out_object_before_motion(
         capsys: pytest.CaptureFixture[str]) -> None:
     rc = main(["sim", "pick", "--object", "book-box", "--catalogue", str(USER)])
     err = capsys.readouterr().err
-    assert rc == 1 and "not pickable" in err and "reach" in err
+    assert rc == 1 and "not pickable" in err
+    assert any(f": {lim}: " in err for lim in LIMITS), err
     with pytest.raises(NotPickable, match="book-box"):
         require_pickable(load_robot("default"), get_object("book-box", catalogues=[USER]),
                          math.pi / 2)

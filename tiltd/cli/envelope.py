@@ -252,6 +252,7 @@ def _robot_design(args: argparse.Namespace) -> int:
         DEFAULT_VARY,
         SearchSpec,
         describe_change,
+        screen_objects,
         search,
         start_params,
         write_variant,
@@ -266,11 +267,13 @@ def _robot_design(args: argparse.Namespace) -> int:
     spec = SearchSpec(args.robot, tuple(objects), ref, math.radians(args.support_angle),
                       tuple(args.vary or DEFAULT_VARY), tuple(args.box), name)
     workers = args.workers or os.cpu_count() or 1
+    scored = len(objects) if args.no_screen else len(screen_objects(objects))
     bar = tqdm(total=args.samples, file=sys.stderr, desc="variants")
 
     def progress(r: dict[str, Any], best: dict[str, Any]) -> None:
         bar.update(1)
-        bar.set_postfix_str(f"best {best['accepted']}/{len(objects)}")
+        bar.set_postfix_str(f"best {best['accepted']}/{scored}"
+                            + ("" if scored == len(objects) else " (one mass per shape)"))
 
     try:
         res = search(spec, samples=args.samples, batch=args.batch, seed=args.seed,

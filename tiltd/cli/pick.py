@@ -74,6 +74,13 @@ def _robot_check(args: argparse.Namespace) -> int:
     if args.json != "-":                 # bare --json: the JSON alone
         rep = _printable(rep.to_dict())  # a figure not reached prints as "-", never nan
         print(f"robot {rep.robot}, object {rep.object}, supports at {rep.support_angle_deg:g} deg")
+        plan = rep.plan if isinstance(rep.plan, dict) else {}
+        if plan:
+            margin = plan.get("fc_margin")
+            print(f"  plan: press {plan['delta0_mm']:.1f} mm up the side (force-closure margin "
+                  f"{'-' if margin is None else f'{margin:.3f}'}, mode {plan['mode'] or '-'}), "
+                  f"tilt about {plan['tilt_pivot']} in {plan['tilt_s']:.2f} s, tuck "
+                  f"{plan['tuck']}")
         print(f"  end of tilt: theta {rep.theta_end_deg:.1f} deg, contact at arc angle "
               f"{rep.contact_end_deg:.1f} deg (Y {rep.y_deg:.1f} deg, {rep.y_gap_mm:+.1f} mm)")
         if rep.tilt_end_delta_mm > 0.0:
@@ -84,7 +91,7 @@ def _robot_check(args: argparse.Namespace) -> int:
         print(f"  turn about Y: {'yes' if rep.rotate_about_y else 'no'}; OJ crosses D's contact "
               f"normal {rep.normal_crossing_mm:+.1f} mm from D at {rep.oj_normal_angle_deg:.0f} deg")
         if rep.tuck_style == "waypoints":
-            print(f"  taught tuck (the object let go, leaning at {rep.tuck_end_theta_deg:.1f} deg):"
+            print(f"  searched tuck (the object let go, leaning at {rep.tuck_end_theta_deg:.1f} deg):"
                   f" lowest palm point {rep.tuck_min_table_clearance_mm:+.1f} mm over the table;"
                   f" lift {rep.lift_min_table_clearance_mm:+.1f} mm")
         else:

@@ -9,9 +9,12 @@ Phases (see :mod:`tiltd.control.phases`): slam (free move to a pre-contact pose,
 soft approach until the torque residual says contact), tilt (motion-force: palm motor on its
 planned ramp, crank motor at a constant pressing torque; motion: both on the planned path),
 end of tilt from the live (theta, delta) estimate with a stall detector and guards behind it,
-tuck (a taught joint-space path when the robot's plan for the object gives one, else
+tuck (the object's plan's searched joint-space path when it leans on the wall by itself, else
 corner-following where the linkage allows it, else press-and-turn about Y then about the tip;
-planned at start-up, blended in from the real end of tilt), lift, hold, release.
+planned at start-up, blended in from the real end of tilt), lift, hold, release. What depends
+on the object comes from its plan (:mod:`tiltd.control.pickplan`), made at construction; the
+tilt waits for the object when it lags the plan and watches the force-closure margin of the
+live estimate in the plan's table.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from tiltd.control import scoop, tuning
 from tiltd.control.estimator import estimate_tilt
 from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.control.phases import MODES, MOVING, PickParams, clip_command
+from tiltd.control.pickplan import plan_pick
 from tiltd.control.plan import JointPath, PickPlanner
 from tiltd.control.press import hold_torque_nm, scaled_press
 from tiltd.control.trajectories import Interp1, PathTable, TimeLaw
@@ -81,9 +85,16 @@ class PickController:
 
     def __init__(self, robot: RobotDescription, obj: ObjectLike, support_angle_rad: float,
                  params: PickParams | None = None, dt_s: float = 0.001) -> None:
-        # the robot description's own [pick] tuning (and its table for this object), where
-        # the caller kept a default
-        self.p = tuning.apply_tuning(params or PickParams(), robot, obj.name)
+        # the robot description's own [pick] tuning where the caller kept a default, then
+        # the object's plan over it (press point, tilt model and end, press, tuck, lift)
+        base = tuning.apply_tuning(params or PickParams(), robot)
+        if base.mode not in MODES:
+            raise ControlError(f"unknown tilt mode {base.mode!r}; expected one of {MODES}")
+        try:
+            self.plan = plan_pick(robot, obj, support_angle_rad, base)
+        except PlanningError as exc:
+            raise ControlError(f"no pick plan for {obj.name}: {exc}") from exc
+        self.p = self.plan.params
         if self.p.mode not in MODES:
             raise ControlError(f"unknown tilt mode {self.p.mode!r}; expected one of {MODES}")
         if self.p.tilt_pivot not in ("A", "B"):
@@ -98,9 +109,10 @@ class PickController:
         try:
             # an early end (a tall object touched high): planned a little past the target so
             # the end of tilt (theta past the target) fires on the path, not at its end
-            self.tilt_path = self.planner.tilt_rolling(
-                self.p.delta0_m, None,
-                self.p.tilt_theta_rad + self.p.tilt_overshoot_rad if early else None)
+            self.tilt_path = self.plan.tilt if self.plan.tilt is not None else \
+                self.planner.tilt_rolling(
+                    self.p.delta0_m, None,
+                    self.p.tilt_theta_rad + self.p.tilt_overshoot_rad if early else None)
             self.approach = self.planner.approach(self.p.delta0_m, self.p.standoff_m,
                                                   self.p.overtravel_m, self.tilt_path.q[0])
         except PlanningError as exc:
@@ -121,6 +133,10 @@ class PickController:
         tau = self.kin.torques_from_wrench(q0, x_local, -nf)
         self.press_sign = 1.0 if tau[0] >= 0 else -1.0
         self._law1 = TimeLaw(1, dt_s)
+        # the tilt's tracking (the plan's tilt along sigma) and margin watch (the paper's
+        # force-closure margin over (theta, delta), tabulated at plan time)
+        self._tilt_theta = Interp1(self.tilt_path.sigma, self.tilt_path.theta_rad)
+        self._margins = self.plan.margins
         self._work = _Work()
         self._tables: dict[int, PathTable | JointPath] = {}
         self._press_table: Interp1 | None = None
@@ -133,7 +149,7 @@ class PickController:
         slide = None
         if early:
             # the tuck starts where the tilt ends, the contact still up the side (a corner tuck
-            # first slides down to D; a taught tuck lets go there)
+            # first slides down to D; a searched tuck lets go there)
             q_end, delta_end, c_end = self.planner.contact_on_path(self.tilt_path,
                                                                    self.theta_target)
         # the corner-following tuck where the linkage allows it (face kept on corner D for the
@@ -142,8 +158,8 @@ class PickController:
         self.tuck_note = ""
         self.corner_press = np.zeros(0)
         if self.p.tuck_waypoints:
-            # a taught tuck: the palm lets go, and its tail goes under the object along
-            # straight joint-space segments (the object leaning on the wall by itself)
+            # the plan's searched tuck: the palm lets go, and its tail goes under the object
+            # along straight joint-space segments (the object leaning on the wall by itself)
             self.tip_path = self.planner.waypoints(q_end, self.p.tuck_waypoints)
             self.tuck_style = "waypoints"
         elif self.p.tuck_style in ("auto", "corner"):
@@ -414,7 +430,7 @@ class PickController:
             self._go(w, t, "tilt", f"contact: torque residual {res:.2f} Nm, "
                      f"delta0 {1000 * d0:.1f} mm", events, q_from=tuple(q), stall_t_ns=t,
                      stall_q=float(q[1]), invalid_ticks=0, unloaded_ticks=0,
-                     contact0=(c0, d0), theta_est=0.0, delta_est=d0)
+                     fc_low_ticks=0, contact0=(c0, d0), theta_est=0.0, delta_est=d0)
             return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
         if done:
             self._go(w, t, "stopping", "approach finished without contact", events,
@@ -424,8 +440,24 @@ class PickController:
     def _tilt(self, w: _Work, inp: ControllerInputs, q: np.ndarray,
               events: list[Event], elapsed: float) -> dict[int, MotorCommand]:
         p, t = self.p, inp.t_ns
-        # ramp from where contact happened onto the planned path
+        # ramp from where contact happened onto the planned path; it waits while the plan's
+        # tilt leads the estimated one by more than track_lead_rad (the object lags the palm)
+        # (stage "wait"; it goes on once the lead is back under three quarters of the bound)
         s, sv, sa, done = self._sigma(w, p.tilt_s)
+        lead = self._tilt_theta(s) - w.theta_est
+        if s > 0.1 and (lead > p.track_lead_rad
+                        or (w.stage == "wait" and lead > 0.75 * p.track_lead_rad)):
+            if w.stage != "wait":
+                w.stage = "wait"
+                events.append(Event(t, "tracking", "tilt", "tilt", (
+                    f"tracking: the plan's tilt {math.degrees(self._tilt_theta(s)):.1f} deg "
+                    f"leads the estimate {math.degrees(w.theta_est):.1f} deg: the ramp "
+                    "waits")))
+            s, sv, sa, done = w.sigma, 0.0, 0.0, False
+        elif w.stage == "wait":
+            w.stage = ""
+            events.append(Event(t, "tracking", "tilt", "tilt",
+                                "tracking: the object caught up, the ramp goes on"))
         wt = min(1.0, s / 0.1)
         tb = self._table(self.tilt_path)
         f0, f1 = w.q_from
@@ -481,6 +513,24 @@ class PickController:
         if elapsed > p.timeout_tilt_s:
             self._go(w, t, "stopping", "tilt timeout", events, q_from=tuple(q))
             return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+        if self._margins is not None and invalid == 0 and not reason:
+            # the margin watch: the estimate against the paper's force-closure map
+            m = self._margins.at(w.theta_est, w.delta_est)
+            if m < p.fc_watch_margin:
+                where = (f"at theta {math.degrees(w.theta_est):.1f} deg, delta "
+                         f"{1000 * w.delta_est:.1f} mm")
+                if w.fc_low_ticks == 0:
+                    events.append(Event(t, "margin", "tilt", "tilt", (
+                        f"force-closure margin {m:.3f} below {p.fc_watch_margin:.3f} {where}")))
+                w.fc_low_ticks += 1
+                if w.fc_low_ticks > p.fc_watch_ticks:
+                    self._go(w, t, "stopping", f"force-closure margin lost: {m:.3f} {where} "
+                             f"for {w.fc_low_ticks} ms", events, q_from=tuple(q))
+                    return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+            elif w.fc_low_ticks:
+                events.append(Event(t, "margin", "tilt", "tilt",
+                                    f"force-closure margin {m:.3f}: recovered"))
+                w.fc_low_ticks = 0
         if reason:
             end = (round(w.theta_est, 4), round(float(q[0]), 4), round(float(q[1]), 4))
             self.tuck_plan(*end)

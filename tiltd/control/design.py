@@ -265,8 +265,11 @@ def _press_needed(rep: DesignReport, kin: Kinematics, planner: PickPlanner, tilt
         return
     rep.press_needed_nm = worst
     if worst > limit_nm:
-        rep.problems.insert(0, f"torque: holding the object in the tilt takes {worst:.2f} Nm "
-                               f"at a motor, over the robot's limit of {limit_nm:.2f} Nm")
+        how = (" (wedged between B and C, A off the table)" if planner.geom.pivot == "B"
+               else "")
+        rep.problems.insert(0, f"torque: holding the object in the tilt{how} takes "
+                               f"{worst:.2f} Nm at a motor, over the robot's limit of "
+                               f"{limit_nm:.2f} Nm")
         rep.fixes.append("motors with a higher rating, or a shorter crank (more force per Nm)")
 
 

@@ -129,12 +129,14 @@ def _is_profile(obj: ObjectLike) -> bool:
     return isinstance(obj, ObjectProfile)
 
 
-def fc_scores(obj: ObjectLike, alpha: float, deltas: list[float]
+def fc_scores(obj: ObjectLike, alpha: float, deltas: list[float],
+              field: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
               ) -> list[tuple[float, float]]:
     """Per initial contact: (estimated least margin, target tilt) of the paper's best straight
     tilt path from (0, delta) (:func:`tiltd.mechanics.planning.initial_scores`)."""
     from tiltd.mechanics.planning import initial_scores
-    sc, t1 = initial_scores(obj, alpha, _friction(obj), np.array(deltas))  # type: ignore[arg-type]
+    sc, t1 = initial_scores(obj, alpha, _friction(obj), np.array(deltas),  # type: ignore[arg-type]
+                            field=field)
     return [(float(a), float(b)) for a, b in zip(sc, t1, strict=True)]
 
 
@@ -156,13 +158,16 @@ class MarginTable:
     values: tuple[tuple[float, ...], ...]    # [i theta][j delta]; -1 where the pose is invalid
 
     @classmethod
-    def build(cls, obj: ObjectLike, alpha: float, n: int = 41) -> MarginTable:
-        from tiltd.mechanics.geometry import theta_range_rad
-        from tiltd.mechanics.maps import grid_axes, margin_map
-        th_max = max(theta_range_rad(obj, alpha), math.radians(1.0))  # type: ignore[arg-type]
-        th, de = grid_axes(obj, n, n, th_max)  # type: ignore[arg-type]
-        f = margin_map(obj, alpha, _friction(obj), th, de)  # type: ignore[arg-type]
-        f = np.where(np.isfinite(f), f, -1.0)
+    def build(cls, obj: ObjectLike, alpha: float, n: int = 41,
+              field: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+              ) -> MarginTable | None:
+        """The table of :func:`tiltd.mechanics.planning.margin_field` (or ``field``); None
+        when no tilt is valid."""
+        from tiltd.mechanics.planning import margin_field
+        th, de, f = field if field is not None else margin_field(
+            obj, alpha, _friction(obj), n)  # type: ignore[arg-type]
+        if th.size < 2:
+            return None
         return cls(float(th[0]), float(th[1] - th[0]), float(de[0]), float(de[1] - de[0]),
                    tuple(tuple(float(v) for v in row) for row in f))
 
@@ -273,7 +278,11 @@ def _plan(robot: RobotDescription, obj: ObjectLike, alpha: float, p: PickParams)
             PRESS_GRID_M * math.ceil(0.02 / PRESS_GRID_M), side - 0.002, PRESS_GRID_M)
             if abs(d - x_d) > 1e-9]
     profile = _is_profile(obj)
-    scores = fc_scores(obj, alpha, candidates) if profile else [(math.inf, 0.0)] * len(
+    field = None
+    if profile:
+        from tiltd.mechanics.planning import margin_field
+        field = margin_field(obj, alpha, _friction(obj))  # type: ignore[arg-type]
+    scores = fc_scores(obj, alpha, candidates, field) if profile else [(math.inf, 0.0)] * len(
         candidates)
     secure_seen, best_seen, why = False, -math.inf, ""
     chosen = None
@@ -336,7 +345,7 @@ def _plan(robot: RobotDescription, obj: ObjectLike, alpha: float, p: PickParams)
                            lift_style="turn", lift_crank_rad=dc, lift_turn_rad=dt)
                 tuck = "searched"
     out = replace(p, **new)
-    table = MarginTable.build(obj, alpha) if profile else None
+    table = MarginTable.build(obj, alpha, field=field) if profile else None
     return PickPlan(out, delta0, pivot, None if not profile else float(margin),
                     None if not profile else float(theta1), mode,
                     None if lean is None else lean[0], tuck, tuple(notes), table, tilt)

@@ -15,7 +15,7 @@ and the robot's kinematics only:
 - tuck, about the tip: the palm turns outwards with its distal tip held just above the table
   (``tip_on_table``); the first tuck segment (about Y) is a palm-only turn the controller runs
   with the crank pressing, so it needs no plan here.
-- tuck, taught (``waypoints``): straight joint-space segments through given motor angles, for
+- tuck, searched (``waypoints``): straight joint-space segments through given motor angles, for
   an object that stays up by itself once let go (the beverage container leaning on the wall).
 - lift: raise the pin along its crank circle and turn the tail a little more level.
 

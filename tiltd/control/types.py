@@ -137,6 +137,7 @@ class ControllerState:
     ticks: int = 0
     max_tau: tuple[float, float] = (0.0, 0.0)   # (crank, palm) peak |tau| so far
     unloaded_ticks: int = 0                  # motion tilt: ticks the palm's push is low
+    fc_low_ticks: int = 0                    # tilt: ticks the force-closure margin is low
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -161,7 +162,7 @@ class Event:
     """A phase transition (or refusal) with its reason."""
 
     t_ns: int
-    kind: str            # "transition", "refused", "fault"
+    kind: str            # "transition", "refused", "fault", "margin" (the tilt's watch), "tracking"
     from_phase: str
     to_phase: str
     reason: str

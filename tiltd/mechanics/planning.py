@@ -153,22 +153,33 @@ def best_plan(profile: ObjectProfile, alpha_rad: float, friction: Friction, *,
         f"(mu_A={friction.mu_a}, mu_B={friction.mu_b}, mu_C={friction.mu_c})")
 
 
-def initial_scores(profile: ObjectProfile, alpha_rad: float, friction: Friction,
-                   deltas_m: np.ndarray, grid: int = 41) -> tuple[np.ndarray, np.ndarray]:
-    """For each initial contact in ``deltas_m``: the best straight path's smallest margin on
-    the interpolated margin field (one ``grid`` x ``grid`` LP map for all) and its target
-    tilt. A score is an estimate; :func:`evaluate_path` checks a chosen pair by the LP.
-    Scores are -1 where no target gives a positive one."""
+def margin_field(profile: ObjectProfile, alpha_rad: float, friction: Friction, grid: int = 41
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(theta axis, delta axis, margins) of a ``grid`` x ``grid`` LP map over the valid tilts
+    and the whole edge; -1 where a pose is invalid (empty axes when no tilt is valid)."""
     theta_max = theta_range_rad(profile, alpha_rad)
-    deltas = np.asarray(deltas_m, dtype=float)
     if theta_max <= 0.0:
-        return np.full(deltas.shape, -1.0), np.zeros(deltas.shape)
+        return np.zeros(0), np.zeros(0), np.zeros((0, 0))
     th, de = grid_axes(profile, grid, grid, theta_max)
     field = margin_map(profile, alpha_rad, friction, th, de)
-    field = np.where(np.isfinite(field), field, -1.0)
+    return th, de, np.where(np.isfinite(field), field, -1.0)
+
+
+def initial_scores(profile: ObjectProfile, alpha_rad: float, friction: Friction,
+                   deltas_m: np.ndarray, grid: int = 41,
+                   field: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """For each initial contact in ``deltas_m``: the best straight path's smallest margin on
+    the interpolated margin field (:func:`margin_field`, one LP map for all; or ``field``) and
+    its target tilt. A score is an estimate; :func:`evaluate_path` checks a chosen pair by the
+    LP. Scores are -1 where no target gives a positive one."""
+    deltas = np.asarray(deltas_m, dtype=float)
+    th, de, f = field if field is not None else margin_field(profile, alpha_rad, friction, grid)
+    if th.size == 0:
+        return np.full(deltas.shape, -1.0), np.zeros(deltas.shape)
     cand_t = th[th > 0]
-    s = np.linspace(0.0, 1.0, 2 * grid)
+    s = np.linspace(0.0, 1.0, 2 * th.size)
     tt, dd = np.meshgrid(cand_t, deltas, indexing="ij")
-    score = _interp(field, th, de, tt[..., None] * s, dd[..., None] * (1.0 - s)).min(axis=-1)
+    score = _interp(f, th, de, tt[..., None] * s, dd[..., None] * (1.0 - s)).min(axis=-1)
     best = np.argmax(score, axis=0)
     return score[best, np.arange(deltas.size)], cand_t[best]
