@@ -1,8 +1,8 @@
 """A teleop flood against a running ``tiltd run``, with teleop inline and in its own process.
 
 For each ``--services`` value (``teleop.service``), one after the other: ``tiltd run`` on the
-simulator for ``--duration`` seconds (zenoh on a free loopback port, recording off unless
-``--record``), and after ``--warmup`` seconds a flooder in another process (its own zenoh
+simulator for ``--duration`` seconds (zenoh on a free loopback port, the recorder on as in
+``tiltd run``, off with ``--no-record``), and after ``--warmup`` seconds a flooder in another process (its own zenoh
 session, peer on loopback) sends on ``tiltd/<robot>/cmd`` 20,000 malformed queries and 100
 queries of 10 MB, spread over 20 s. Then this process takes control and sends one valid jog
 and times its ack. Printed per run: ticks, ticks on time (not late by more than 1 ms, over
@@ -132,7 +132,7 @@ def one_run(service: str, args: argparse.Namespace) -> dict[str, Any]:
                "--stats-json", str(stats), "--set", f'zenoh.listen=["{endpoint}"]',
                "--set", f"teleop.service={service}", "--set", f"robot.name={ROBOT}",
                "--set", "control.stop_ramp_s=0.05"]
-        if not args.record:
+        if args.no_record:
             cmd += ["--set", "record.enabled=false"]
         for s in args.sets:
             cmd += ["--set", s]
@@ -203,7 +203,7 @@ def main() -> int:
     ap.add_argument("--small", type=int, default=20000)
     ap.add_argument("--big", type=int, default=100)
     ap.add_argument("--big-mb", type=int, default=10)
-    ap.add_argument("--record", action="store_true", help="recording on (default off)")
+    ap.add_argument("--no-record", action="store_true", help="recording off (default on)")
     ap.add_argument("--flooder-fifo", action="store_true",
                     help="run the flooder under SCHED_FIFO 1 (a busy shared machine)")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")

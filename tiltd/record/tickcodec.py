@@ -213,7 +213,8 @@ class TickPacker:
             flags |= F_STATE
             # the pick's states: orjson's own dataclass encoding is their to_dict() (about
             # 4 us); other states through to_jsonable
-            blobs.append(orjson.dumps(state) if type(state) in _NATIVE_STATES
+            blobs.append(orjson.dumps(state, option=orjson.OPT_SERIALIZE_NUMPY)
+                         if type(state) in _NATIVE_STATES
                          else orjson.dumps(to_jsonable(state), option=_OPTS))
         if truth is not None:
             flags |= F_TRUTH
