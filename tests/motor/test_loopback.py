@@ -67,8 +67,10 @@ def test_torque_clamped_to_profile_limit() -> None:
             await r.bus.start()
             await r.tick({1: MotorCommand(), 2: MotorCommand()}, 3)   # fresh states first
             s = await r.tick({1: MotorCommand(50.0, kp=500.0), 2: MotorCommand(t_ff_nm=-17.0)})
-            # the host's bound (here the firmware's limit) leaves what truncation may add
-            assert 16.0 < r.sim.motor(1).tau_nm <= bound
+            # the host's bound (here the firmware's limit) leaves what truncation may add and,
+            # at kp 500, what the reply's position resolution hides (one field step, one count)
+            res = prof.reply.field("p_rad").step + prof.mechanics.encoder_step_rad
+            assert bound - 500.0 * res - 2.0 < r.sim.motor(1).tau_nm <= bound
             s = await r.tick({1: MotorCommand(50.0, kp=500.0), 2: MotorCommand(t_ff_nm=-17.0)})
             assert s[2].tau_nm == pytest.approx(-17.0, abs=0.01)
             # a frame past every bound, sent around the host: the firmware clamps it

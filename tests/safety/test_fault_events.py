@@ -8,6 +8,8 @@ import asyncio
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from tiltd import names
 from tiltd.app import build_daemon
 from tiltd.config import load_config
@@ -72,3 +74,73 @@ def test_a_jog_during_a_protective_stop_is_refused_with_the_reason() -> None:
     t = DaemonTeleop(daemon)
     r = t.on_command(Command(client="a", seq=1, op="jog", axis="m1_pos", delta=0.04))
     assert not r.ok and "protective stop" in r.reason and "12 missed periods" in r.reason
+
+
+class _FaultOnDemand:
+    """Motors that stay where they are until ``armed``; then motor 2 faults (reason missed,
+    motor 1 still commanded), as MotorBus reports a dead motor."""
+
+    def __init__(self) -> None:
+        self.armed = False
+        self.faulted = False
+
+    async def start(self) -> None: ...
+
+    async def stop(self) -> None: ...
+
+    async def exchange(self, commands: Any, deadline_ns: int) -> Any:
+        from tests.teleop.fakes import State
+
+        if self.armed and not self.faulted:
+            self.faulted = True
+            raise MotorFault("motor 2 missed 5 consecutive replies", motor=2, reason="missed",
+                             healthy=(1,))
+        return {i: State(i, 0.1 * i, 0.0, c.t_ff_nm, deadline_ns) for i, c in commands.items()
+                if not (self.faulted and i == 2)}
+
+
+@pytest.mark.parametrize("service", ["inline", "process"])
+def test_a_motor_fault_is_published_on_the_robots_events_key(service: str) -> None:
+    """``tiltd/<robot>/events`` carries the loop's motor_fault (motor, reason, tick) through
+    either teleop adapter."""
+    from tests.conftest import free_tcp_port
+    from tests.teleop.fakes import PhaseController
+    from tests.teleop.harness import call, make_client
+    from tiltd.motor.clock import WallClock
+    from tiltd.runtime.daemon import Daemon
+    from tiltd.runtime.sdnotify import Notifier
+    from tiltd.teleop import process
+    from tiltd.teleop import service as inline
+
+    async def body() -> None:
+        port = free_tcp_port()
+        cfg = load_config(environ={}, overrides=[
+            "control.wake=sleep", "control.rate_hz=500", "record.enabled=false",
+            f'zenoh.listen=["tcp/127.0.0.1:{port}"]', "robot.name=fault-palm",
+            "control.stop_ramp_s=0.05", f"teleop.service={service}"])
+        bus = _FaultOnDemand()
+        daemon = Daemon(cfg, motors=bus, clock=WallClock(), controller=PhaseController(),
+                        notifier=Notifier({}), install_signals=False)
+        (process if service == "process" else inline).attach(daemon)
+        run = asyncio.create_task(daemon.run(None))
+        client = await call(make_client, f"tcp/127.0.0.1:{port}", "fault-palm")
+        try:
+            await asyncio.sleep(0.3)                  # the subscriber is matched by now
+            bus.armed = True
+            faults: list[dict[str, Any]] = []
+            for _ in range(200):
+                faults += [e for e in client.events() if e.get("event") == "loop_motor_fault"]
+                if faults or run.done():
+                    break
+                await asyncio.sleep(0.05)
+            await asyncio.wait_for(run, 20.0)
+            faults += [e for e in client.events() if e.get("event") == "loop_motor_fault"]
+            assert len(faults) == 1, faults
+            assert faults[0]["detail"].startswith("motor=2 reason=missed tick=")
+            assert "motor 2 missed 5 consecutive replies" in faults[0]["detail"]
+        finally:
+            await call(client.close)
+            if not run.done():
+                daemon.loop.request_stop("test over")
+                await asyncio.wait_for(run, 10.0)
+    asyncio.run(asyncio.wait_for(body(), 90.0))

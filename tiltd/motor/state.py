@@ -35,8 +35,10 @@ passed through :func:`tiltd.motor.mit.bound_command` from the last trusted state
 rated torque), with ``|v| <= max_speed_rad_s`` and the gains within the profile's ranges.
 The state is extrapolated to the middle of the period the command acts in
 (``q + dq * (age + T/2)``); taken off the budget: kp times how far off that can be (half a
-period's motion, the sample time's uncertainty, ``a * reach**2 / 2``) and kd times
-``a * reach`` (``reach`` = the state's age, an upper bound, + one period; ``a`` the
+period's motion, the sample time's uncertainty, ``a * reach**2 / 2``, one step of the reply's
+position field and one encoder count: the firmware's law uses its own encoder) and kd times
+``a * reach`` plus one step of the reply's velocity field (``reach`` = the state's age, an
+upper bound, + one period; ``a`` the
 acceleration seen between the last two trusted replies, times ``1 + missed`` while replies
 are missing, and ``max_accel_rad_s2`` once the state is older than three periods). When that
 margin would be more than half the bound, kp and kd are scaled down until it is half: an
@@ -271,6 +273,10 @@ class MotorTracker:
         rp, rv, rt = (prof.reply.field(n) for n in ("p_rad", "v_rad_s", "tau_nm"))
         self._q_tol = 2.0 * (rp.step if rp else 0.0) + prof.mechanics.encoder_step_rad
         self._v_tol = 2.0 * (rv.step if rv else 0.0)
+        # how far the reply's fields can be from what the firmware's law uses (its own encoder
+        # and velocity): one step of each field, one encoder count
+        self._q_res = (rp.step if rp else 0.0) + prof.mechanics.encoder_step_rad
+        self._v_res = rv.step if rv else 0.0
         self._t_step = rt.step if rt else 0.0
         self._tau_reply_max = self._tau_limit + 2.0 * self._t_step
         # the torque bound and the command fields' windows
@@ -386,8 +392,8 @@ class MotorTracker:
         else:
             a = self._a_obs
         d_pos = abs(dq) * (half + max(0.0, (self._t_rx_ns - self._t_trusted_ns) * 0.5e-9)) \
-            + 0.5 * a * reach * reach
-        d_vel = a * reach
+            + 0.5 * a * reach * reach + self._q_res
+        d_vel = a * reach + self._v_res
         kp = min(self._kp_max, max(0.0, m_cmd.kp))
         kd = min(self._kd_max, max(0.0, m_cmd.kd))
         margin = kp * d_pos + kd * d_vel
