@@ -98,3 +98,43 @@ def test_the_daemon_checks_the_catalogue_object_not_a_campaign_draw(tmp_path: Pa
     daemon = SimpleNamespace(cfg=cfg, controller=None)
     attach(daemon)
     assert daemon.controller is not None
+
+
+def test_a_path_problem_is_one_limit_with_its_worst_figure_not_one_per_sample() -> None:
+    from tiltd.control.design import merge_path_problems
+    probs = [f"approach sigma={s:.2f}: palm {v:.1f} mm from the table"
+             for s, v in ((0.0, -12.8), (0.5, -13.5), (1.0, -12.9))]
+    probs += ["tilt sigma=0.10: palm 1.0 mm from the wall", "tilt: joint limits [0.1, 0.2]"]
+    assert merge_path_problems(probs) == [
+        "approach sigma=0.00-1.00: palm -13.5 mm from the table (the worst)",
+        "tilt sigma=0.10: palm 1.0 mm from the wall", "tilt: joint limits [0.1, 0.2]"]
+
+
+def test_the_users_objects_are_ruled_out_by_their_physics_with_figures() -> None:
+    robot = load_robot("default")
+    book = check_design(robot, get_object("book-box", catalogues=[USER])).to_dict()
+    # a 30 mm high book: the palm's approach to its side passes into the table, once
+    assert book["limit"] == "collision_table"
+    assert book["limits"][0]["figures"]["min_table_clearance_mm"] < 0.0
+    assert sum(lim["detail"].startswith("approach") for lim in book["limits"]) == 1
+    cube = check_design(robot, get_object("cube-120", catalogues=[USER]), sweep_x=False)
+    # the cube is secure only in the wedge (pressed high); the squeeze that carries it there
+    # is many times its weight
+    assert cube.limits[0]["limit"] == "torque_rating" and cube.plan["tilt_pivot"] == "B"
+    figs = cube.limits[0]["figures"]
+    assert figs["press_needed_nm"] > figs["torque_limit_nm"]
+    assert figs["press_needed_n"] > 5 * 0.5 * 9.81
+    assert "N at C" in cube.limits[0]["detail"]
+    tall = check_design(robot, get_object("tall-box", catalogues=[USER]), sweep_x=False)
+    # secure only pressed near the top of its 300 mm side, out of the linkage's reach
+    assert tall.limits[0]["limit"] == "reach"
+    figs = tall.limits[0]["figures"]
+    assert 250.0 < figs["secure_press_from_mm"] <= figs["secure_press_to_mm"] < 300.0
+    assert "secure tilt only pressed" in tall.limits[0]["detail"]
+
+
+def test_a_press_height_the_caller_fixes_is_named_in_the_friction_limit() -> None:
+    rep = check_design(load_robot("default"), get_object("tall-box", catalogues=[USER]),
+                       delta0_m=0.05)
+    assert rep.limits[0]["limit"] == "friction_cone"
+    assert "pressed 50 mm up the side" in rep.limits[0]["detail"]

@@ -88,6 +88,10 @@ class DesignReport:
     tilt_fc_margin: float = float("nan")       # the paper's best straight tilt path's margin
     press_needed_nm: float = float("nan")      # largest motor torque holding the object in the tilt
     torque_limit_nm: float = float("nan")      # ... against the robot's torque limit
+    press_needed_n: float = float("nan")       # ... the palm's normal force at C there
+    press_needed_theta_deg: float = float("nan")   # ... and the tilt where it is largest
+    secure_press_from_mm: float = float("nan")  # lowest press up the side with a secure tilt
+    secure_press_to_mm: float = float("nan")    # ... and the highest
     problems: list[str] = field(default_factory=list)
     fixes: list[str] = field(default_factory=list)
     limits: list[dict[str, Any]] = field(default_factory=list)   # see :func:`limits_of`
@@ -179,8 +183,10 @@ def require_pickable(robot: RobotDescription, obj: ObjectLike,
 
 # figures of the report that back each kind of limit
 _FIGURES = {
-    "reach": ("x_to_y_mm", "side_mm", "min_linkage_margin_deg"),
-    "torque_rating": ("press_needed_nm", "torque_limit_nm"),
+    "reach": ("x_to_y_mm", "side_mm", "secure_press_from_mm", "secure_press_to_mm",
+              "min_linkage_margin_deg"),
+    "torque_rating": ("press_needed_nm", "torque_limit_nm", "press_needed_n",
+                      "press_needed_theta_deg"),
     "friction_cone": ("tilt_fc_margin",),
     "collision_table": ("min_table_clearance_mm", "tuck_min_table_clearance_mm",
                         "lift_min_table_clearance_mm"),
@@ -207,6 +213,8 @@ def _kind(problem: str) -> str:
         return "friction_cone"
     if p.startswith("torque"):
         return "torque_rating"
+    if p.startswith("no rolling tilt"):
+        return "reach"
     if "face leaves corner d" in p or "contact ends" in p:
         return "tuck_gap"
     if "tail under" in p or "lift start" in p:
@@ -258,18 +266,22 @@ def _press_needed(rep: DesignReport, kin: Kinematics, planner: PickPlanner, tilt
     """The largest motor torque that holds the object against gravity along the tilt
     (:func:`tiltd.control.press.hold_torque_nm`); a torque problem when it passes
     ``limit_nm``."""
-    from tiltd.control.press import hold_torque_nm
+    from tiltd.control.press import hold_worst
     rep.torque_limit_nm = limit_nm
-    worst = hold_torque_nm(kin, planner.geom, tilt, obj, d0, delta_last)
+    worst, force_n, theta = hold_worst(kin, planner.geom, tilt, obj, d0, delta_last)
     if not math.isfinite(worst):
         return
     rep.press_needed_nm = worst
+    rep.press_needed_n = force_n
+    rep.press_needed_theta_deg = math.degrees(theta)
     if worst > limit_nm:
         how = (" (wedged between B and C, A off the table)" if planner.geom.pivot == "B"
                else "")
         rep.problems.insert(0, f"torque: holding the object in the tilt{how} takes "
                                f"{worst:.2f} Nm at a motor, over the robot's limit of "
-                               f"{limit_nm:.2f} Nm")
+                               f"{limit_nm:.2f} Nm (a palm force of {force_n:.1f} N at C, "
+                               f"{obj.mass_kg * 9.81:.1f} N of weight, at a tilt of "
+                               f"{math.degrees(theta):.1f} deg)")
         rep.fixes.append("motors with a higher rating, or a shorter crank (more force per Nm)")
 
 
@@ -291,8 +303,12 @@ def _check_linkage(robot: RobotDescription, obj: ObjectLike, support_angle_rad: 
         plan = plan_pick(robot, obj, support_angle_rad, base)
     except PlanningError as exc:
         rep.x_to_y_mm = 1000 * (delta0_m if delta0_m is not None else x_delta_m(robot))
+        secure = getattr(exc, "secure_m", ())
+        if secure:
+            rep.secure_press_from_mm = 1000 * min(secure)
+            rep.secure_press_to_mm = 1000 * max(secure)
         rep.problems.append(str(exc) if str(exc).startswith("friction cone")
-                            else f"no rolling tilt from X: {exc}")
+                            else f"no rolling tilt: {exc}")
         return rep
     rep.plan = plan.to_dict()
     p = plan.params
@@ -342,7 +358,8 @@ def _check_linkage(robot: RobotDescription, obj: ObjectLike, support_angle_rad: 
     rep.icr_offset_mm = 1000 * kin.icr_offset_m(q_end, c_world)
     rep.y_icr_offset_mm = 1000 * kin.icr_offset_m(q_end, y_world)
     for path in (approach, tilt):
-        rep.problems.extend(planner.check(path, skip_object=path.name == "approach"))
+        rep.problems.extend(merge_path_problems(
+            planner.check(path, skip_object=path.name == "approach")))
     zs, margins = [], []
     from tiltd.model.kinematics import outline
     out = outline(palm)
@@ -381,6 +398,39 @@ def _check_linkage(robot: RobotDescription, obj: ObjectLike, support_angle_rad: 
         rep.problems.append(f"the contact ends {rep.y_gap_mm:+.1f} mm of arc from Y as described")
         rep.fixes.append(f"set y_normal_deg = {rep.contact_end_deg:.2f}")
     return rep
+
+
+def merge_path_problems(problems: list[str]) -> list[str]:
+    """A path's problems (``"approach sigma=0.05: palm -12.9 mm from the table"``, one per
+    sample) as one per path and kind, with the worst figure and the stretch of the path:
+    ``"approach sigma=0.00-0.38: palm -13.1 mm from the table (the worst)"``."""
+    import re
+    pat = re.compile(r"^(\S+) sigma=([-\d.]+): palm (-?[\d.]+) mm (from the table|from the "
+                     r"wall|into the object)$")
+    groups: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    out: list[str | tuple[str, str]] = []
+    for prob in problems:
+        m = pat.match(prob)
+        if m is None:
+            out.append(prob)
+            continue
+        key = (m.group(1), m.group(4))
+        if key not in groups:
+            groups[key] = []
+            out.append(key)
+        groups[key].append((float(m.group(2)), float(m.group(3))))
+    merged = []
+    for item in out:
+        if isinstance(item, str):
+            merged.append(item)
+            continue
+        pts = groups[item]
+        # from the table / wall: the least is the worst; into the object: the largest
+        worst = (max if item[1] == "into the object" else min)(v for _, v in pts)
+        span = (f"{pts[0][0]:.2f}" if len(pts) == 1 else f"{pts[0][0]:.2f}-{pts[-1][0]:.2f}")
+        merged.append(f"{item[0]} sigma={span}: palm {worst:.1f} mm {item[1]}"
+                      + (" (the worst)" if len(pts) > 1 else ""))
+    return merged
 
 
 def lift_support_margin(geom: SceneGeometry, theta_rad: float, tip_from_a_m: float,

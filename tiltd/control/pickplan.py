@@ -284,7 +284,8 @@ def _plan(robot: RobotDescription, obj: ObjectLike, alpha: float, p: PickParams)
         field = margin_field(obj, alpha, _friction(obj))  # type: ignore[arg-type]
     scores = fc_scores(obj, alpha, candidates, field) if profile else [(math.inf, 0.0)] * len(
         candidates)
-    secure_seen, best_seen, why = False, -math.inf, ""
+    secure: list[float] = []             # press heights with a secure straight tilt
+    best_seen, why = -math.inf, ""
     chosen = None
     for d0, (score, theta1) in zip(candidates, scores, strict=True):
         best_seen = max(best_seen, score)
@@ -293,7 +294,7 @@ def _plan(robot: RobotDescription, obj: ObjectLike, alpha: float, p: PickParams)
         margin = fc_margin_exact(obj, alpha, d0, theta1) if profile else math.inf
         if margin < p.fc_margin_min:
             continue
-        secure_seen = True
+        secure.append(d0)
         piv, md = _pivot(obj, alpha, d0)
         planner = PickPlanner(kin, SceneGeometry(obj, alpha, pivot=piv))
         try:
@@ -304,18 +305,22 @@ def _plan(robot: RobotDescription, obj: ObjectLike, alpha: float, p: PickParams)
                                         if theta_end > 0.0 else None)
             planner.approach(d0, p.standoff_m, p.overtravel_m, tilt.q[0])
         except PlanningError as exc:
-            why = why or str(exc)
+            why = why or f"{1000 * d0:.0f} mm: {exc}"
             continue
         chosen = (d0, margin, theta1, piv, md, planner, theta_end, lean, tilt)
         break
     if chosen is None:
-        if not secure_seen:
-            raise PlanningError(
-                f"friction cone: pressed anywhere up the side of {obj.name}, the paper's "
-                f"planner finds no straight tilt path with a force-closure margin of "
-                f"{p.fc_margin_min:.2f} (the best: {max(best_seen, 0.0):.3f})")
-        raise PlanningError(f"no rolling tilt from any press point where the paper's planner "
-                            f"finds a secure path on {obj.name}: {why}")
+        where = (f"pressed {1000 * candidates[0]:.0f} mm up the side of {obj.name}"
+                 if len(candidates) == 1 else f"pressed anywhere up the side of {obj.name}")
+        if not secure:
+            raise NoSecurePress(
+                f"friction cone: {where}, the paper's planner finds no straight tilt path "
+                f"with a force-closure margin of {p.fc_margin_min:.2f} (the best: "
+                f"{max(best_seen, 0.0):.3f})", secure)
+        raise NoSecurePress(
+            f"the paper's planner finds a secure tilt only pressed {_span_mm(secure)} up the "
+            f"{1000 * side:.0f} mm side of {obj.name}, and the linkage rolls the object from "
+            f"none of them (at {why})", secure)
     delta0, margin, theta1, pivot, mode, planner, theta_end, lean, tilt = chosen
     if abs(delta0 - x_d) > 1e-9:
         notes.append(f"pressed {1000 * delta0:.0f} mm up the side, not at the robot's X "
@@ -349,6 +354,28 @@ def _plan(robot: RobotDescription, obj: ObjectLike, alpha: float, p: PickParams)
     return PickPlan(out, delta0, pivot, None if not profile else float(margin),
                     None if not profile else float(theta1), mode,
                     None if lean is None else lean[0], tuck, tuple(notes), table, tilt)
+
+
+class NoSecurePress(PlanningError):
+    """No press point from which the linkage rolls the object inside the force-closure
+    region; ``secure_m``: the heights up the side where the paper's planner finds a secure
+    straight tilt (empty: none, the friction cone rules the object out)."""
+
+    def __init__(self, message: str, secure_m: list[float]) -> None:
+        super().__init__(message)
+        self.secure_m = tuple(secure_m)
+
+
+def _span_mm(heights: list[float]) -> str:
+    """Press heights on the grid as "280-295 mm" (one run) or "20, 35-40 mm"."""
+    runs: list[list[float]] = []
+    for d in sorted(heights):
+        if runs and d - runs[-1][-1] <= PRESS_GRID_M + 1e-9:
+            runs[-1].append(d)
+        else:
+            runs.append([d])
+    return ", ".join(f"{1000 * r[0]:.0f}" if len(r) == 1 else
+                     f"{1000 * r[0]:.0f}-{1000 * r[-1]:.0f}" for r in runs) + " mm"
 
 
 def robot_tilt_s(robot: RobotDescription, base: PickParams) -> float:

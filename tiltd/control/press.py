@@ -28,15 +28,23 @@ def hold_torque_nm(kin: Kinematics, geom: SceneGeometry, tilt: JointPath, obj: O
     """The largest motor torque holding ``obj`` against gravity along the planned ``tilt``
     (contact from ``delta0_m`` up the side to ``delta_last_m``); NaN when no sample has an
     equilibrium (or the object is not a catalogue profile)."""
+    return hold_worst(kin, geom, tilt, obj, delta0_m, delta_last_m, samples)[0]
+
+
+def hold_worst(kin: Kinematics, geom: SceneGeometry, tilt: JointPath, obj: ObjectLike,
+               delta0_m: float, delta_last_m: float, samples: int = 12
+               ) -> tuple[float, float, float]:
+    """:func:`hold_torque_nm` with where it is largest: (motor torque, the palm's normal
+    force at C there, the tilt there); NaNs when no sample has an equilibrium."""
     from tiltd.mechanics.force_closure import Friction, holding_force
     from tiltd.mechanics.geometry import contact_geometry
     from tiltd.model.objects import ObjectProfile
     if not isinstance(obj, ObjectProfile):
-        return float("nan")
+        return math.nan, math.nan, math.nan
     fr = Friction(obj.mu_support, obj.mu_support, obj.mu_palm)
     # the wedge model (pivot B): A off the table, the squeeze between B and C carries it
     unloaded = ("A",) if geom.pivot == "B" else ()
-    worst, found = 0.0, False
+    worst, found, at_n, at_theta = 0.0, False, math.nan, math.nan
     for k in range(0, len(tilt.sigma), max(1, len(tilt.sigma) // samples)):
         th = float(tilt.theta_rad[k])
         de = delta0_m - float(tilt.sigma[k]) * (delta0_m - delta_last_m)
@@ -49,8 +57,10 @@ def hold_torque_nm(kin: Kinematics, geom: SceneGeometry, tilt: JointPath, obj: O
         q = tilt.q[k]
         tau = kin.torques_from_wrench(q, kin.fk(q).local(geom.contact_c(th, de)),
                                       -f_n * n_out)
-        worst = max(worst, float(np.abs(tau).max()))
-    return worst if found else float("nan")
+        t = float(np.abs(tau).max())
+        if t >= worst:
+            worst, at_n, at_theta = t, float(f_n), th
+    return (worst, at_n, at_theta) if found else (math.nan, math.nan, math.nan)
 
 
 def scaled_press(p: PickParams, hold_nm: float) -> PickParams:
