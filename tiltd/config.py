@@ -614,19 +614,35 @@ def _check_sim_faults(cfg: DaemonConfig, ids: list[int], fail: Callable[[str, st
 
 def check_startup(cfg: DaemonConfig) -> list[str]:
     """The daemon's start-up validation without touching a bus: the config (already checked
-    when loaded, profiles included), the robot description, the scenario and its object.
+    when loaded, profiles included), the robot description and its ``[pick]`` tuning (finite,
+    gains within every motor profile's kp/kd range), the scenario and its object, and the
+    design check the pick makes before any motion (``require_pickable``).
     Returns what was checked, one line each; raises a TiltdError naming what is wrong."""
+    from tiltd.control.design import require_pickable
+    from tiltd.control.tuning import robot_tuning
     from tiltd.model.robot import load_robot
-    from tiltd.model.scenario import pick_scenario, resolve_object
+    from tiltd.model.scenario import nominal_object, pick_scenario, resolve_object
     from tiltd.motor.profiles import load_profile
 
-    done = [f"profile {p.name} ({p.source})"
-            for p in {m.profile: load_profile(m.profile) for m in cfg.motors}.values()]
+    profiles = {m.profile: load_profile(m.profile) for m in cfg.motors}
+    done = [f"profile {p.name} ({p.source})" for p in profiles.values()]
     robot = load_robot(cfg.robot.description)
-    done.append(f"robot {robot.name}")
+    tuning = robot_tuning(robot)
+    for key, value in tuning.items():         # the gains the pick commands, per profile
+        if key.startswith(("kp_", "kd_")) and key not in ("kp_max", "kd_max"):
+            for p in profiles.values():
+                field = "kp" if key.startswith("kp_") else "kd"
+                if p.family == "mit" and value > p.range_of(field)[1]:
+                    raise ConfigError(robot.source, f"pick.{key}",
+                                      f"expected at most {p.range_of(field)[1]:g}, the {field} "
+                                      f"range of profile {p.name}, got {value!r}")
+    done.append(f"robot {robot.name} ({len(tuning)} pick tuning values)")
     scenario = pick_scenario(cfg)
     obj = resolve_object(scenario)
     done.append(f"scenario {cfg.sim.scenario}: object {getattr(obj, 'name', obj)}")
+    # what the daemon refuses before any motion: an object the robot's design rules out
+    require_pickable(robot, nominal_object(scenario), scenario.support_angle_rad)
+    done.append("the design admits the object at the scenario's support angle")
     return done
 
 

@@ -100,3 +100,46 @@ def test_config_check_passes_a_good_file(tmp_path: Path) -> None:
     f = tmp_path / "robot.toml"
     f.write_text("[control]\nhold_kp = 80.0\n")
     assert check_file(f).control.hold_kp == 80.0
+
+
+ROBOT = Path(__file__).resolve().parents[2] / "tiltd" / "data" / "robots" / "default.toml"
+USER_OBJECTS = Path(__file__).resolve().parents[1] / "pick" / "data" / "user-objects.toml"
+
+
+@pytest.mark.parametrize(("old", "new", "key", "why"), [
+    ("press_tau_nm = 1.4 ", "press_tau_nm = nan ", "pick.press_tau_nm", "finite"),
+    ("press_tau_nm = 1.4 ", "press_tau_nm = inf ", "pick.press_tau_nm", "finite"),
+    ("[pick]\n", "[pick]\nkd_approach = -1.0\n", "pick.kd_approach", "gain >= 0"),
+    ("[pick]\n", "[pick]\nkp_approach = 900.0\n", "pick.kp_approach", "kp_max"),
+    ("[pick]\n", "[pick]\nkp_max = 2000.0\nkp_approach = 900.0\n", "pick.kp_approach",
+     "kp range of profile ht8108-j6-mit"),
+])
+def test_a_robots_pick_tuning_is_checked_before_start(tmp_path: Path, old: str, new: str,
+                                                      key: str, why: str) -> None:
+    """A robot file's [pick] numbers the pick would command: refused by ``tiltd config check``
+    (and the daemon's load of the tuning), naming the robot file and the key."""
+    text = ROBOT.read_text()
+    assert old in text
+    robot = tmp_path / "robot-desc.toml"
+    robot.write_text(text.replace(old, new, 1))
+    f = tmp_path / "robot.toml"
+    f.write_text(f'[robot]\ndescription = "{robot}"\n')
+    with pytest.raises(ConfigError) as err:
+        check_file(f)
+    text = str(err.value)
+    assert str(robot) in text and key in text and why in text
+    if why != "kp range of profile ht8108-j6-mit":      # the daemon's pick refuses it too
+        from tiltd.control.tuning import robot_tuning
+        from tiltd.model.robot import load_robot
+
+        with pytest.raises(ConfigError, match=key):
+            robot_tuning(load_robot(str(robot)))
+
+
+def test_config_check_refuses_an_object_the_design_rules_out(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]
+                                                              ) -> None:
+    f = tmp_path / "robot.toml"
+    f.write_text(f'[pick]\nobject = "book-box"\ncatalogues = ["{USER_OBJECTS}"]\n')
+    assert main(["config", "check", str(f)]) != 0
+    assert "not pickable" in capsys.readouterr().err

@@ -9,6 +9,7 @@ A ``[pick.objects.<name>]`` table (per-object numbers) is refused with the file 
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import fields, replace
 from importlib import resources
@@ -67,7 +68,20 @@ def _checked(src: str, where: str, table: dict[str, Any]) -> dict[str, Any]:
             value = _waypoints(src, f"{where}.{key}", value)
         if not isinstance(value, want) or (want is not bool and isinstance(value, bool)):
             raise ConfigError(src, f"{where}.{key}", f"expected {want.__name__}, got {value!r}")
+        if want is float and not math.isfinite(value):
+            raise ConfigError(src, f"{where}.{key}", f"expected a finite number, got {value!r}")
+        if want is tuple and not all(math.isfinite(x) for w in value for x in w):
+            raise ConfigError(src, f"{where}.{key}", "expected finite angles")
+        if key.startswith(("kp_", "kd_")) and value < 0.0:
+            raise ConfigError(src, f"{where}.{key}", f"expected a gain >= 0, got {value!r}")
         out[key] = value
+    for key in (k for k in out if k.startswith(("kp_", "kd_"))):
+        top = "kp_max" if key.startswith("kp_") else "kd_max"
+        hi = out.get(top, defaults[top])
+        if out[key] > hi:
+            raise ConfigError(src, f"{where}.{key}", f"expected at most {top} = {hi:g} (every "
+                                                     f"pick command is clipped to it), got "
+                                                     f"{out[key]!r}")
     return out
 
 
