@@ -4,9 +4,11 @@
 ``tiltd.runtime.deploy.build_motors`` (which it calls when ``sim.enabled`` is false).
 
 Simulated (``sim.enabled``, needs ``can.interface = "virtual"``): the emulated firmware
-(:class:`tiltd_sim.firmware.EmulatedMotors`) answers on a second python-can ``virtual`` bus on
-the same channel, in this process. On a VirtualClock (``sim.lockstep``) its ``advance_to`` is the
-clock's advance hook (deterministic, as fast as possible). On the wall clock ``sim.responder``
+(:class:`tiltd_sim.firmware.EmulatedMotors`) answers in this process. On a VirtualClock
+(``sim.lockstep``) the two sides are the ends of a :class:`LockstepLink` (one thread, no locks)
+and the firmware's ``advance_to`` is the clock's advance hook (deterministic, as fast as
+possible); on the wall clock in this process it answers on a second python-can ``virtual`` bus
+on the same channel. On the wall clock ``sim.responder``
 chooses: ``"process"`` (the default) runs the simulator in a child process, its frames on
 shared-memory rings (or python-can's socketcand client on loopback TCP with ``can.interface =
 "socketcand"``), its replies paced to the wire time of the bus; ``"inline"`` runs the firmware
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -80,6 +83,55 @@ class _SimVirtualBus(VirtualBus):
                 data=bytes(msg.data), is_fd=msg.is_fd, is_rx=bus_queue is not self.queue,
                 bitrate_switch=msg.bitrate_switch, error_state_indicator=msg.error_state_indicator,
             ), block=True, timeout=timeout)
+
+
+class LockstepLink:
+    """Two python-can bus ends joined in this process for lockstep runs: what one end sends,
+    the other receives, in order. One thread, no locks: each end's inbox is a deque; ``send``
+    on the daemon's end appends a copy of the frame (the motor bus refills its message
+    objects), the simulator's end hands its messages over as they are (the emulated firmware
+    builds a new one per frame); ``recv`` pops or returns None at once whatever the timeout:
+    on virtual time nothing arrives while a caller waits (the firmware answers inside the
+    clock's advance hook)."""
+
+    def __init__(self, channel: str) -> None:
+        self.daemon = _LockstepBus(channel, copy=True)
+        self.sim = _LockstepBus(channel, copy=False)
+        self.daemon.peer, self.sim.peer = self.sim, self.daemon
+
+
+class _LockstepBus(can.BusABC):
+    """One end of a :class:`LockstepLink` (``copy``: send a copy of each message)."""
+
+    def __init__(self, channel: str, *, copy: bool, **kwargs: Any) -> None:
+        self.channel = channel
+        self.channel_info = f"lockstep link {channel!r}"
+        self.inbox: deque[can.Message] = deque()
+        self.peer: _LockstepBus | None = None
+        self._copy = copy
+        super().__init__(channel=channel, **kwargs)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        peer = self.peer
+        if self._is_shutdown or peer is None or peer._is_shutdown:
+            raise can.CanOperationError(f"{self.channel_info}: closed")
+        if not self._copy:
+            peer.inbox.append(msg)
+            return
+        peer.inbox.append(can.Message(
+            timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
+            is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+            is_error_frame=msg.is_error_frame, channel=self.channel, dlc=msg.dlc,
+            data=bytes(msg.data), is_rx=True, check=False))
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self._is_shutdown:
+            raise can.CanOperationError(f"{self.channel_info}: closed")
+        inbox = self.inbox
+        return inbox.popleft() if inbox else None
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.recv(0 if timeout is None else timeout), True
 
 
 class _InlineVirtualBus(_SimVirtualBus):
@@ -167,7 +219,8 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
 
         from tiltd_sim.firmware import EmulatedMotors
 
-        sim_bus = _SimVirtualBus(channel=cfg.can.channel)
+        link = LockstepLink(cfg.can.channel) if isinstance(clock, VirtualClock) else None
+        sim_bus = link.sim if link is not None else _SimVirtualBus(channel=cfg.can.channel)
         emu = EmulatedMotors(sim_bus, {s.motor_id: s.profile for s in specs},
                              build_load(cfg, specs), seed=cfg.sim.seed, start_ns=clock.now_ns())
         kwargs = bus_kwargs(cfg)
@@ -214,9 +267,9 @@ def build_motors(cfg: DaemonConfig, clock: Clock) -> Deployment:
     elif cfg.sim.lockstep:
         raise ConfigError("config", "sim.lockstep", "lockstep needs sim.enabled = true")
     if cfg.sim.enabled:
-        # lockstep or firmware thread: the daemon's side of the simulator's virtual bus
-        bus = MotorBus(_SimVirtualBus(channel=cfg.can.channel), specs, clock, owns_bus=True,
-                       **bus_kwargs(cfg))
+        # lockstep (the link's other end) or firmware thread (the simulator's virtual bus)
+        bus = MotorBus(link.daemon if link is not None else _SimVirtualBus(
+            channel=cfg.can.channel), specs, clock, owns_bus=True, **bus_kwargs(cfg))
         closers.insert(0, bus.close)
         return Deployment(bus, closers, emu,
                           budget if isinstance(clock, VirtualClock) else None)

@@ -23,10 +23,12 @@ How replies reach asyncio (``receive``):
   socket (no thread); on ``virtual`` it runs one reader thread that hands frames over with
   ``call_soon_threadsafe``. Waiting uses one ``asyncio.timeout`` to the deadline.
 - ``"poll"`` (lockstep on a VirtualClock): no thread. After sending, the bus drains its
-  receive queue without blocking, then ``await clock.sleep_until(deadline)``: the clock's
-  advance hook steps the emulated firmware, whose replies land synchronously in the virtual
-  bus queue, and the bus drains again. Nothing depends on thread timing, so a lockstep run is
-  deterministic for a seed.
+  receive queue without blocking, then advances the clock to the deadline
+  (``clock.advance_to``, without yielding to the event loop: no other task runs inside the
+  exchange): the clock's advance hook steps the emulated firmware, whose replies land
+  synchronously in the bus's queue, and the bus drains again. Nothing depends on thread
+  timing, so a lockstep run is deterministic for a seed. On a clock without ``advance_to``
+  (the inline responder on the wall clock) it awaits ``clock.sleep_until(deadline)``.
 - ``"loop"`` (wall clock, a bus with ``fileno()`` that buffers frames itself, such as the
   socketcand client the simulator process is reached with): the event loop watches the
   descriptor (``add_reader``, no thread) and drains ``recv(0)`` on each wake-up (a Notifier
@@ -342,7 +344,11 @@ class MotorBus:
         if not pending:
             return
         if self.receive == "poll":
-            await self.clock.sleep_until(deadline_ns)
+            advance = getattr(self.clock, "advance_to", None)
+            if advance is not None:
+                advance(deadline_ns)       # VirtualClock: the firmware answers in its hooks
+            else:
+                await self.clock.sleep_until(deadline_ns)
             self._drain(pending)
             return
         assert self._reader is not None

@@ -52,11 +52,14 @@ class Histogram:
         return _LINEAR_US * 2.0 ** ((index - _LINEAR_US + 1) / _PER_OCTAVE)
 
     def add(self, ns: int) -> None:
-        ns = max(ns, 0)
-        self.counts[self.bin_of(ns // 1000)] += 1
+        if ns < 0:
+            ns = 0
+        us = ns // 1000
+        self.counts[us if us < _LINEAR_US else self.bin_of(us)] += 1
         self.n += 1
         self.sum_ns += ns
-        self.max_ns = max(self.max_ns, ns)
+        if ns > self.max_ns:
+            self.max_ns = ns
 
     def percentile_us(self, q: float) -> float:
         """The ``q``-th percentile (0..100) in us; 0.0 when empty; never above the max."""

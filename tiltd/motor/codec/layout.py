@@ -84,26 +84,33 @@ class Packer:
 
     def pack_seq(self, xs: tuple[float, ...]) -> bytes:
         """Pack values given in field order (a :attr:`simple` layout). Raises CodecError."""
+        if len(xs) != len(self._simple):
+            raise CodecError(f"expected {len(self._simple)} values, got {len(xs)}")
         n = 0
         trunc = self._truncate
-        for (shift, mask, fixed, lo, hi, span, scale, offset), x in zip(self._simple, xs,
-                                                                         strict=True):
-            try:
-                finite = math.isfinite(x)
-            except TypeError:
-                finite = False
-            if not finite:
-                name = self.names[xs.index(x) if x in xs else 0]
-                raise CodecError(f"field {name}: expected a finite number, got {x!r}")
-            if fixed:
-                v = x / scale if scale != 1.0 else x
-                v = lo if v < lo else min(v, hi)
-                u_f = (v - lo) * mask / span
-                u = int(u_f) if trunc else int(u_f + 0.5)
-                u = min(u, mask)
-            else:
-                u = min(max(round((x - offset) / scale), 0), mask)
-            n |= u << shift
+        try:
+            for (shift, mask, fixed, lo, hi, span, scale, offset), x in zip(self._simple, xs):
+                if x - x != 0.0:            # inf or nan (a non-number raises TypeError)
+                    raise ValueError
+                if fixed:
+                    v = x / scale if scale != 1.0 else x
+                    v = lo if v < lo else (hi if v > hi else v)
+                    u_f = (v - lo) * mask / span
+                    u = int(u_f) if trunc else int(u_f + 0.5)
+                    n |= (mask if u > mask else u) << shift
+                else:
+                    u = round((x - offset) / scale)
+                    n |= (0 if u < 0 else (mask if u > mask else u)) << shift
+        except (TypeError, ValueError):
+            for name, x in zip(self.names, xs):
+                try:
+                    finite = math.isfinite(x)
+                except TypeError:
+                    finite = False
+                if not finite:
+                    raise CodecError(f"field {name}: expected a finite number, got {x!r}"
+                                     ) from None
+            raise
         return n.to_bytes(self.length, "big")
 
     def unpack_seq(self, data: bytes) -> list[float]:
@@ -191,6 +198,10 @@ class MotorCodec:
                   for n in ("motor_id", "p_rad", "v_rad_s", "tau_nm", "temperature_c",
                             "error_code", "voltage_v", "opcode"))
             if self._reply.simple and {"p_rad", "v_rad_s", "tau_nm"} <= set(rnames) else None)
+        # the reply's motor id field (profiles with one reply id): bits to its end, mask
+        f = profile.reply.field("motor_id")
+        self._reply_id_end = (f.bit + f.bits, (1 << f.bits) - 1) if f is not None else None
+        self._command_ids: dict[int, int] = {}    # motor id -> command id, checked once
 
     # ---- host side -----------------------------------------------------------------------
     def _check_id(self, motor_id: int) -> None:
@@ -199,6 +210,16 @@ class MotorCodec:
         if not isinstance(motor_id, int) or not 0 <= ids.command_id(motor_id) <= limit \
                 or motor_id < 0 or motor_id > 0xFF:
             raise CodecError(f"motor id {motor_id!r} out of range for {self.profile.name}")
+
+    def _command_id(self, motor_id: int) -> int:
+        """The command frame's arbitration id; raises CodecError for an id out of range."""
+        cid = self._command_ids.get(motor_id) if type(motor_id) is int else None
+        if cid is None:
+            self._check_id(motor_id)
+            cid = self.profile.ids.command_id(motor_id)
+            if type(motor_id) is int:
+                self._command_ids[motor_id] = cid
+        return cid
 
     def encode_command(self, motor_id: int, cmd: MotorCommand) -> Frame:
         raise NotImplementedError
@@ -222,12 +243,13 @@ class MotorCodec:
         if ids.reply_adds_motor_id:
             m = frame.arbitration_id - ids.reply_base
             return m if 0 <= m <= 0xFF else None
-        if frame.arbitration_id != ids.reply_base or not frame.data:
+        data = frame.data
+        if frame.arbitration_id != ids.reply_base or not data:
             return None
-        f = self.profile.reply.field("motor_id")
-        assert f is not None  # validated by the loader
-        return (int.from_bytes(frame.data, "big") >> (8 * len(frame.data) - f.bit - f.bits)) \
-            & ((1 << f.bits) - 1) if 8 * len(frame.data) >= f.bit + f.bits else None
+        assert self._reply_id_end is not None  # validated by the loader
+        end, mask = self._reply_id_end
+        bits = 8 * len(data)
+        return (int.from_bytes(data, "big") >> (bits - end)) & mask if bits >= end else None
 
     def decode_reply(self, frame: Frame, motor_id: int | None = None) -> MotorReply:
         """Decode a status reply (``motor_id``: what :meth:`reply_motor_id` said, when the

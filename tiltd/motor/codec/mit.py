@@ -13,7 +13,7 @@ class MitCodec(MotorCodec):
 
     def encode_command(self, motor_id: int, cmd: MotorCommand) -> Frame:
         """The impedance command frame; values are clamped to the profile's ranges."""
-        self._check_id(motor_id)
+        cid = self._command_id(motor_id)
         ci = self._cmd_index
         if ci is not None:
             xs = (cmd.p_rad, cmd.v_rad_s, cmd.kp, cmd.kd, cmd.t_ff_nm)
@@ -21,4 +21,4 @@ class MitCodec(MotorCodec):
         else:
             data = self._cmd.pack({"p_rad": cmd.p_rad, "v_rad_s": cmd.v_rad_s, "kp": cmd.kp,
                                    "kd": cmd.kd, "t_ff_nm": cmd.t_ff_nm})
-        return Frame(self.profile.ids.command_id(motor_id), data)
+        return Frame(cid, data)

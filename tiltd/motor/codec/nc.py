@@ -25,10 +25,10 @@ class NcCodec(MotorCodec):
     def encode_torque(self, motor_id: int, tau_nm: float, duration_s: float | None = None
                       ) -> Frame:
         """The torque frame, clamped to the firmware's torque limit, with its duration."""
-        self._check_id(motor_id)
+        cid = self._command_id(motor_id)
         lim = self.profile.torque_limit_nm
         if isinstance(tau_nm, (int, float)) and math.isfinite(tau_nm):  # pack() rejects others
             tau_nm = min(max(tau_nm, -lim), lim)
         d = self.profile.command_duration_s if duration_s is None else duration_s
         data = self._cmd.pack({"t_ff_nm": tau_nm, "duration_s": d})
-        return Frame(self.profile.ids.command_id(motor_id), data)
+        return Frame(cid, data)
