@@ -263,7 +263,11 @@ async def _run_cell(cfg: DaemonConfig, name: str, seed: int,
     success = bool(summary.get("success"))
     outcome = "picked" if success else (f"fault: {err}" if err else
                                         f"not picked ({summary.get('finished')})")
-    if not success and daemon.stop_reason and daemon.stop_reason != "error":
+    if not success and not err and summary.get("failure"):
+        # the controller's own reason (the transition into its stop, with the phase it left)
+        outcome += f"; {summary.get('failure_phase')}: {summary['failure']}"
+    if not success and daemon.stop_reason and daemon.stop_reason != "error" \
+            and daemon.stop_reason != f"demo: {summary.get('finished')}":
         outcome += f"; stop: {daemon.stop_reason}"
     if driver is not None and driver.note:
         outcome += f" [{driver.note}]"
@@ -314,7 +318,7 @@ def format_table(rows: Sequence[CellResult], header: bool = True) -> str:
         ev = ", ".join(f"{k} {v}" for k, v in sorted(r.events.items())
                        if k not in ("stopped",)) or "-"
         b = r.bus
-        outcome = r.outcome if len(r.outcome) < 150 else r.outcome[:147] + "..."
+        outcome = r.outcome if len(r.outcome) < 200 else r.outcome[:197] + "..."
         lines.append(f"| {r.name} | {r.seed} | {outcome} | "
                      f"{'-' if r.ticks_to_stop is None else r.ticks_to_stop} | "
                      f"{r.max_applied_nm:.2f} N m | {r.bound_nm:.2f} N m | "
