@@ -68,7 +68,17 @@ class PalmPlant:
         for other in range(ng):
             code = 0 if other == self._g_floor else 1 if other == self._g_wall else 2
             self._support_lut[self._g_obj, other] = self._support_lut[other, self._g_obj] = code
-        self._support_rows = self._support_lut.tolist()   # the same, for the per-step loop
+        # the object's contacts per support (A, B, C) as the scene's contact sensors give them
+        # after each step: their numbers (three values side by side), and per support the
+        # force of each contact in contact order in the contact frame, normal first (the
+        # elliptic cone's efc_force[efc_address], as _object_forces reads it; 0 if excluded)
+        self._sensordata = self.data.sensordata          # MjData's fixed buffer: a view kept
+        sadr = lambda n: int(self.model.sensor_adr[int(mujoco.mj_name2id(
+            self.model, mujoco.mjtObj.mjOBJ_SENSOR, n))])
+        self._found_adr = sadr("found_a")
+        if (sadr("found_b"), sadr("found_c")) != (self._found_adr + 1, self._found_adr + 2):
+            raise ValueError("the scene's found_* contact sensors are not side by side")
+        self._force_adr = tuple(sadr(f"force_{k}") for k in "abc")
         if self.model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
             raise ValueError("the palm plant reads contact forces for elliptic cones "
                              "(sim/scene.py's option)")
@@ -187,16 +197,18 @@ class PalmPlant:
         return key, fn
 
     def _track_contacts(self) -> None:
-        d = self.data
+        sd = self._sensordata
+        a = self._found_adr
         sums = [0.0, 0.0, 0.0, 0.0]
-        if d.ncon:
-            # per contact in contact order (the sums of _contacts): its support and its normal
-            # force (0 for an excluded contact, which has no constraint rows)
-            con = d.contact
-            rows = self._support_rows
-            efc = d.efc_force
-            for (g1, g2), a in zip(con.geom.tolist(), con.efc_address.tolist()):
-                sums[rows[g1][g2]] += abs(float(efc[a])) if a >= 0 else 0.0
+        for i, n in enumerate(sd[a:a + 3].tolist()):
+            if n:
+                # this support's normal forces in contact order (the sums of _contacts, added
+                # in the same order)
+                total = 0.0
+                f0 = self._force_adr[i]
+                for f in sd[f0:f0 + 3 * int(n):3].tolist():
+                    total += abs(f)
+                sums[i] = total
         self._sums, self._sums_at = sums, self._steps
         for k, total in zip(("A", "B", "C"), sums):
             on = total > 0.05

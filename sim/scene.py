@@ -26,6 +26,7 @@ from tiltd.model.kinematics import Kinematics, arc_point, tail_direction
 
 CAPSULE_R_M = 0.008
 ARC_STEP_RAD = math.radians(3.0)
+CONTACT_SLOTS_FLAT = 50       # MuJoCo's mjMAXCONPAIR: the most contacts one geom pair makes
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,6 +131,11 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
     ax2 = "0 -1 0" if mp.direction > 0 else "0 1 0"
     lm = rb.link_mass_kg
     o = rb.base_m
+    # the object's contacts per support (A floor, B wall, C palm) for PalmPlant to read after
+    # each step: their number (found_*, side by side), and their forces in contact order
+    # (force_*), a slot for every contact the scene's pairs can make (one per capsule pair
+    # with the mesh, up to mjMAXCONPAIR for a pair of flat faces)
+    n_slots = len(names_palm) + CONTACT_SLOTS_FLAT
     return f"""<mujoco model="tiltd-pick">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{timestep_s}" integrator="implicitfast" solver="Newton" cone="elliptic"
@@ -186,5 +192,13 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
     <motor name="tau1" joint="m1" gear="1"/>
     <motor name="tau2" joint="m2" gear="1"/>
   </actuator>
+  <sensor>
+    <contact name="found_a" geom1="object" geom2="floor" data="found" num="1"/>
+    <contact name="found_b" geom1="object" geom2="wall" data="found" num="1"/>
+    <contact name="found_c" geom1="object" body2="palm" data="found" num="1"/>
+    <contact name="force_a" geom1="object" geom2="floor" data="force" num="{n_slots}"/>
+    <contact name="force_b" geom1="object" geom2="wall" data="force" num="{n_slots}"/>
+    <contact name="force_c" geom1="object" body2="palm" data="force" num="{n_slots}"/>
+  </sensor>
 </mujoco>
 """

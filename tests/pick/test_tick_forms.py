@@ -135,3 +135,134 @@ def test_tilt_truth_is_truth() -> None:
                 seen_palm = True
                 assert quick["delta_m"] == full["delta_m"]
     assert seen_palm                                     # the approach pressed the object
+
+
+def _clip_reference(cmd: MotorCommand, q_min: float, q_max: float, p: PickParams,
+                    q_rad: float | None, dq_rad_s: float) -> MotorCommand:
+    """clip_command as min/max calls (the form the comparisons stand in for)."""
+    kp = min(p.kp_max, max(0.0, cmd.kp))
+    kd = min(p.kd_max, max(0.0, cmd.kd))
+    t_ff = min(p.torque_limit_nm, max(-p.torque_limit_nm, cmd.t_ff_nm))
+    v = min(p.v_limit_rad_s, max(-p.v_limit_rad_s, cmd.v_rad_s))
+    pos = min(q_max, max(q_min, cmd.p_rad))
+    if q_rad is not None and kp > 0.0:
+        budget = p.torque_limit_nm - abs(t_ff) - kd * abs(v - dq_rad_s)
+        if budget <= 0.0:
+            v = dq_rad_s
+            budget = max(0.0, p.torque_limit_nm - abs(t_ff))
+        m = budget / kp
+        pos = min(q_rad + m, max(q_rad - m, pos))
+    if (pos is cmd.p_rad and v is cmd.v_rad_s and kp is cmd.kp and kd is cmd.kd
+            and t_ff is cmd.t_ff_nm):
+        return cmd
+    return MotorCommand(p_rad=pos, v_rad_s=v, kp=kp, kd=kd, t_ff_nm=t_ff)
+
+
+def test_clip_command_is_its_min_max_form() -> None:
+    p = PickParams()
+    edge = [0.0, -0.0, 1.0, -1.0, p.kp_max, p.kd_max, p.torque_limit_nm, -p.torque_limit_nm,
+            p.v_limit_rad_s, -p.v_limit_rad_s, math.nan, math.inf, -math.inf]
+    for k in range(3000):
+        vals = [float(x) for x in RNG.normal(0.0, [1.0, 12.0, 400.0, 4.0, 6.0])]
+        if k % 3 == 0:                                # limits, zeros and non-finite values
+            # new float objects (a constant of this module could be the very object of the
+            # reference's own constants, which the function under test does not share)
+            vals = [float(np.float64(edge[int(i)])) if RNG.uniform() < 0.4 else v
+                    for v, i in zip(vals, RNG.integers(0, len(edge), 5), strict=True)]
+        cmd = MotorCommand(*vals)
+        q, dq = float(RNG.normal(0.0, 1.0)), float(RNG.normal(0.0, 3.0))
+        for q_rad in (None, q):
+            want = _clip_reference(cmd, -1.0, 1.0, p, q_rad, dq)
+            got = clip_command(cmd, -1.0, 1.0, p, q_rad, dq)
+            assert (got is cmd) == (want is cmd)
+            assert repr(got) == repr(want)            # nan-safe, -0.0 kept apart
+
+
+def _estimate_reference(kin: Kinematics, geom: SceneGeometry, q: tuple[float, float],
+                        guess: float, d0: float, c0: float) -> tuple[float, float, bool]:
+    """estimate_tilt with its residual as a function and min/max calls."""
+    pose = kin.fk(q)
+    pcx, pcz, phi = pose.x_m, pose.z_m, pose.phi_rad
+    palm = kin.robot.palm
+    rho = palm.arc_radius_m
+    side = geom.side_point_dir_fn()
+
+    def resid(c: float) -> tuple[float, float]:
+        a = c + phi
+        th = a - math.pi - geom.side_normal_angle_body_rad
+        dx, dz, tx, tz = side(max(th, geom.theta_min_rad))
+        delta = d0 - rho * (c - c0)
+        return (pcx + rho * math.cos(a) - (dx + delta * tx),
+                pcz + rho * math.sin(a) - (dz + delta * tz))
+
+    c = max(c0, geom.palm_normal_at(guess) - phi)
+    h = 1e-6
+    for _ in range(6):
+        r0, r1 = resid(c)
+        e0, e1 = resid(c + h)
+        j0, j1 = (e0 - r0) / h, (e1 - r1) / h
+        den = j0 * j0 + j1 * j1
+        if den < 1e-12:
+            break
+        step = -(j0 * r0 + j1 * r1) / den
+        c += max(-0.2, min(0.2, step))
+        if abs(step) < 1e-8:
+            break
+    th = max(geom.theta_min_rad, geom.theta_from_palm_normal(c + phi))
+    dx, dz, tx, tz = side(th)
+    a = c + phi
+    delta = (pcx + rho * math.cos(a) - dx) * tx + (pcz + rho * math.sin(a) - dz) * tz
+    err = math.hypot(*resid(c))
+    valid = err < 0.006 and palm.arc_from_rad - 0.05 <= c <= palm.arc_to_rad + 0.05
+    return th, float(delta), bool(valid)
+
+
+@pytest.mark.parametrize(("name", "pivot"), [("yoga-block", "A"), ("beverage-container", "B")])
+def test_estimate_is_its_reference_form(name: str, pivot: str) -> None:
+    from tiltd.control.estimator import estimate_tilt
+
+    robot = load_robot()
+    obj = get_object(name)
+    ctl = PickController(robot, obj, math.pi / 2)
+    kin = ctl.kin
+    geom = SceneGeometry(obj, math.pi / 2, pivot=pivot)
+    path = ctl.tilt_path
+    c0, d0 = ctl.contact_at_rest(path.q[0])
+    n_valid = 0
+    for k in range(400):
+        i = int(RNG.integers(0, len(path.sigma)))
+        q = (float(path.q[i, 0] + RNG.normal(0.0, 0.01)),
+             float(path.q[i, 1] + RNG.normal(0.0, 0.01)))
+        guess = float(path.theta_rad[i] + RNG.normal(0.0, 0.05)) if k % 4 else 0.0
+        want = _estimate_reference(kin, geom, q, guess, d0, c0)
+        got = estimate_tilt(kin, geom, q, guess, d0, c0)
+        assert repr(got) == repr(want)
+        n_valid += want[2]
+    assert n_valid > 50                                   # poses on the tilt, mostly valid
+
+
+def test_contact_sensor_sums_are_the_contact_loop() -> None:
+    robot = load_robot()
+    sc = load_scenario("yoga-90")
+    plant = PalmPlant(robot, sc)
+    ctl = PickController(robot, plant.obj, sc.support_angle_rad)
+    home = ctl.home_q()
+    plant.set_motor_angles((float(home[0]), float(home[1])))
+    limit = default_firmware().torque_limit_nm
+    target = ctl.approach.q[-1]
+    touched = set()
+    for _ in range(2500):
+        tau = {}
+        for i, mid in enumerate(plant.motor_ids):
+            q, dq = plant.joint_state(mid)
+            tau[mid] = mit_torque(MotorCommand(float(target[i]), 0.0, 40.0, 1.5, 0.0), q, dq,
+                                  limit)
+        plant.step(tau, 0.001)
+        want = [0.0, 0.0, 0.0, 0.0]
+        found = plant._object_forces()
+        if found is not None:
+            for key, f in zip(found[0].tolist(), found[1].tolist(), strict=True):
+                want[key] += f
+        assert plant._sums[:3] == want[:3]
+        touched.update(i for i in range(3) if want[i] > 0.0)
+    assert touched == {0, 1, 2}                           # table, wall and palm all seen

@@ -57,6 +57,19 @@ _work_values = itemgetter(*_FIELDS)
 _ZERO2 = (0.0, 0.0)
 
 
+_SLOT_SETTERS = tuple(getattr(ControllerState, f).__set__ for f in _FIELDS)
+
+
+def _make_state(fields: dict[str, Any]) -> ControllerState:
+    """The :class:`ControllerState` holding ``fields`` (the work's field dict): the slots set
+    through their descriptors (the dataclass's ``__init__`` sets each one through the frozen
+    class's ``object.__setattr__``: the same object, at two thirds of the cost)."""
+    st = object.__new__(ControllerState)
+    for put, v in zip(_SLOT_SETTERS, _work_values(fields)):
+        put(st, v)
+    return st
+
+
 class _Work:
     """The tick's mutable copy of :class:`ControllerState`'s fields (one per controller,
     reloaded from the state passed in at every step): the phase code sets fields on it, and
@@ -138,6 +151,7 @@ class PickController:
         self._tilt_theta = Interp1(self.tilt_path.sigma, self.tilt_path.theta_rad)
         self._margins = self.plan.margins
         self._work = _Work()
+        self._made: ControllerState | None = None   # the state the last step returned
         self._tables: dict[int, PathTable | JointPath] = {}
         self._press_table: Interp1 | None = None
         self._limits = {self.crank_id: (self.kin.q_min[0], self.kin.q_max[0]),
@@ -316,14 +330,18 @@ class PickController:
         """One tick. Pure: same (state, inputs) in, same (state, outputs) out.
 
         The tick works on one reused mutable copy of the state's fields (``_Work``) and makes
-        one new :class:`ControllerState` at its end (not one per field change)."""
+        one new :class:`ControllerState` at its end (not one per field change); given the
+        state it made last, the copy already holds its fields and is not reloaded."""
         p = self.p
         t = inp.t_ns
-        mc, mp = inp.motors[self.crank_id], inp.motors[self.palm_id]
-        q = np.array([mc.q_rad, mp.q_rad])
+        motors = inp.motors
+        mc, mp = motors[self.crank_id], motors[self.palm_id]
+        q = (mc.q_rad, mp.q_rad)
         events: list[Event] = []
         w = self._work
-        w.__dict__.update(zip(_FIELDS, _state_values(st)))
+        if st is not self._made:
+            w.__dict__.update(zip(_FIELDS, _state_values(st)))
+        self._made = None           # the copy changes from here on
         w.ticks += 1
         mt = w.max_tau
         w.max_tau = (max(mt[0], abs(mc.tau_nm)), max(mt[1], abs(mp.tau_nm)))
@@ -332,14 +350,14 @@ class PickController:
         if cmd == "estop":
             self._go(w, t, "estop", "operator emergency stop", events)
         elif cmd == "abort" and w.phase in MOVING:
-            self._go(w, t, "stopping", "operator abort", events, q_from=tuple(q))
+            self._go(w, t, "stopping", "operator abort", events, q_from=q)
         elif cmd == "pick" and w.phase in ("idle", "stopped"):
-            self._go(w, t, "slam", "operator pick", events, stage="move", q_from=tuple(q),
+            self._go(w, t, "slam", "operator pick", events, stage="move", q_from=q,
                      max_tau=(0.0, 0.0), eot_t_ns=-1, eot_reason="")
         elif cmd == "release" and w.phase == "hold":
             self._go(w, t, "release", "operator release", events, q_from=w.q_from)
         elif cmd == "reset" and w.phase in ("stopped", "estop"):
-            self._go(w, t, "idle", "operator reset", events, q_hold=tuple(q))
+            self._go(w, t, "idle", "operator reset", events, q_hold=q)
         elif cmd is not None:
             events.append(Event(t, "refused", w.phase, w.phase, f"{cmd} not allowed now"))
         # estimate (tilt only: before contact and after the tilt the model does not apply) --
@@ -352,12 +370,11 @@ class PickController:
             w.invalid_ticks = 0 if valid else w.invalid_ticks + 1
         cmds = self._phase(w, inp, q, events)
         lim = self._limits
-        motors = inp.motors
         for k, c in cmds.items():
             lo, hi = lim[k]
             m = motors[k]
             cmds[k] = clip_command(c, lo, hi, p, m.q_rad, m.dq_rad_s)
-        st = ControllerState(*_work_values(w.__dict__))
+        st = self._made = _make_state(w.__dict__)
         return st, ControllerOutputs(cmds, w.phase, w.theta_est, w.delta_est, valid,
                                      tuple(events))
 
@@ -376,7 +393,7 @@ class PickController:
                     abs(inp.motors[self.palm_id].dq_rad_s))
         if ph in MOVING and speed > p.guard_speed_rad_s:
             self._go(w, t, "stopping", f"guard: motor speed {speed:.1f} rad/s "
-                     "(runaway or lost load)", events, q_from=tuple(q))
+                     "(runaway or lost load)", events, q_from=q)
             ph = "stopping"
         if ph == "stopping":
             # every move here is slow (< 1 rad/s): holding where the abort found the motors
@@ -393,8 +410,8 @@ class PickController:
               events: list[Event], elapsed: float) -> dict[int, MotorCommand]:
         p, t = self.p, inp.t_ns
         if elapsed > p.timeout_slam_s:
-            self._go(w, t, "stopping", "slam timeout: no contact", events, q_from=tuple(q))
-            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+            self._go(w, t, "stopping", "slam timeout: no contact", events, q_from=q)
+            return self._pos(q, _ZERO2, p.kp_hold, p.kd_hold)
         if w.stage == "move":
             g0, g1 = self._table(self.approach).at(0.0)
             # free move: the time law's own state lives in sigma fields (scalar progress)
@@ -428,13 +445,13 @@ class PickController:
             # the object lies flat at contact: where the arc touches it is well determined
             c0, d0 = self.contact_at_rest(q)
             self._go(w, t, "tilt", f"contact: torque residual {res:.2f} Nm, "
-                     f"delta0 {1000 * d0:.1f} mm", events, q_from=tuple(q), stall_t_ns=t,
+                     f"delta0 {1000 * d0:.1f} mm", events, q_from=q, stall_t_ns=t,
                      stall_q=float(q[1]), invalid_ticks=0, unloaded_ticks=0,
                      fc_low_ticks=0, contact0=(c0, d0), theta_est=0.0, delta_est=d0)
-            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+            return self._pos(q, _ZERO2, p.kp_hold, p.kd_hold)
         if done:
             self._go(w, t, "stopping", "approach finished without contact", events,
-                     q_from=tuple(q))
+                     q_from=q)
         return self._pos(ref, dref, p.kp_approach, p.kd_approach)
 
     def _tilt(self, w: _Work, inp: ControllerInputs, q: np.ndarray,
@@ -491,8 +508,8 @@ class PickController:
         elif stalled and w.theta_est < 0.8 * self.theta_target:
             self._go(w, t, "stopping", f"stalled at theta {math.degrees(w.theta_est):.1f}"
                      f" deg of {math.degrees(self.theta_target):.1f}: too heavy or jammed",
-                     events, q_from=tuple(q))
-            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+                     events, q_from=q)
+            return self._pos(q, _ZERO2, p.kp_hold, p.kd_hold)
         elif stalled:
             reason = "end of tilt: stall (palm motor stopped following)"
         elif done:
@@ -504,15 +521,15 @@ class PickController:
                 # wall and wedges between wall and palm, lifted off the table
                 why += (f" (the object turned back towards the wall, theta "
                         f"{math.degrees(w.theta_est):.1f} deg)")
-            self._go(w, t, "stopping", why, events, q_from=tuple(q))
-            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+            self._go(w, t, "stopping", why, events, q_from=q)
+            return self._pos(q, _ZERO2, p.kp_hold, p.kd_hold)
         if unloaded > p.unload_ticks_max:
             self._go(w, t, "stopping", f"lost load: the palm pushes {pressing:.1f} N "
-                     f"into the object (the palm left the object)", events, q_from=tuple(q))
-            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+                     f"into the object (the palm left the object)", events, q_from=q)
+            return self._pos(q, _ZERO2, p.kp_hold, p.kd_hold)
         if elapsed > p.timeout_tilt_s:
-            self._go(w, t, "stopping", "tilt timeout", events, q_from=tuple(q))
-            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+            self._go(w, t, "stopping", "tilt timeout", events, q_from=q)
+            return self._pos(q, _ZERO2, p.kp_hold, p.kd_hold)
         if self._margins is not None and invalid == 0 and not reason:
             # the margin watch: the estimate against the paper's force-closure map
             m = self._margins.at(w.theta_est, w.delta_est)
@@ -525,8 +542,8 @@ class PickController:
                 w.fc_low_ticks += 1
                 if w.fc_low_ticks > p.fc_watch_ticks:
                     self._go(w, t, "stopping", f"force-closure margin lost: {m:.3f} {where} "
-                             f"for {w.fc_low_ticks} ms", events, q_from=tuple(q))
-                    return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+                             f"for {w.fc_low_ticks} ms", events, q_from=q)
+                    return self._pos(q, _ZERO2, p.kp_hold, p.kd_hold)
             elif w.fc_low_ticks:
                 events.append(Event(t, "margin", "tilt", "tilt",
                                     f"force-closure margin {m:.3f}: recovered"))
@@ -537,8 +554,8 @@ class PickController:
             # corner tuck: straight onto the planned path (blended from where the tilt ended)
             stage = "y" if self.tuck_style == "press" else "tip"
             self._go(w, t, "tuck", reason, events, stage=stage, tilt_end=end, eot_t_ns=t,
-                     eot_reason=reason, q_from=tuple(q))
-            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+                     eot_reason=reason, q_from=q)
+            return self._pos(q, _ZERO2, p.kp_hold, p.kd_hold)
         if p.mode == "motion":
             # both motors on the path; the crank's reference sits a little into the object so
             # the position loop presses with about press_tau_nm when the palm is blocked
@@ -563,8 +580,8 @@ class PickController:
             else:
                 path, dur, timeout = lf, p.lift_s, p.timeout_lift_s
         if elapsed > timeout:
-            self._go(w, t, "stopping", f"{w.phase} timeout", events, q_from=tuple(q))
-            return self._pos(q, np.zeros(2), p.kp_hold, p.kd_hold)
+            self._go(w, t, "stopping", f"{w.phase} timeout", events, q_from=q)
+            return self._pos(q, _ZERO2, p.kp_hold, p.kd_hold)
         s, sv, sa, done = self._sigma(w, dur)
         tb = self._table(path)
         if w.phase == "release":

@@ -52,36 +52,50 @@ def estimate_tilt(kin: Kinematics, geom: SceneGeometry, q: np.ndarray | tuple[fl
     gamma = geom.side_normal_angle_body_rad
     pi = math.pi
     cos, sin = math.cos, math.sin
+    # the residual at c (the arc point of normal c + phi minus the side's point at the rolled
+    # delta), written out where it is used: a = c + phi, th = a - pi - gamma (the geometry's
+    # theta_from_palm_normal), the side at max(th, theta_min), delta = d0 - rho (c - c0);
+    # min/max written as comparisons that pick the same operand
 
-    def resid(c: float) -> tuple[float, float]:
-        a = c + phi
-        th = a - pi - gamma                       # geom.theta_from_palm_normal(a)
-        dx, dz, tx, tz = side(max(th, theta_min))
-        delta = d0 - rho * (c - c0)
-        return (pcx + rho * cos(a) - (dx + delta * tx),
-                pcz + rho * sin(a) - (dz + delta * tz))
-
-    c = max(c0, geom.palm_normal_at(theta_guess_rad) - phi)
+    c = geom.palm_normal_at(theta_guess_rad) - phi
+    c = c if c > c0 else c0                                      # max(c0, .)
     h = 1e-6
     for _ in range(iterations):
-        r0, r1 = resid(c)
-        e0, e1 = resid(c + h)
+        a = c + phi
+        th = a - pi - gamma
+        dx, dz, tx, tz = side(theta_min if theta_min > th else th)   # max(th, theta_min)
+        delta = d0 - rho * (c - c0)
+        r0 = pcx + rho * cos(a) - (dx + delta * tx)
+        r1 = pcz + rho * sin(a) - (dz + delta * tz)
+        ch = c + h
+        a = ch + phi
+        th = a - pi - gamma
+        dx, dz, tx, tz = side(theta_min if theta_min > th else th)
+        delta = d0 - rho * (ch - c0)
+        e0 = pcx + rho * cos(a) - (dx + delta * tx)
+        e1 = pcz + rho * sin(a) - (dz + delta * tz)
         j0, j1 = (e0 - r0) / h, (e1 - r1) / h
         den = j0 * j0 + j1 * j1
         if den < 1e-12:
             break
         step = -(j0 * r0 + j1 * r1) / den
-        c += max(-0.2, min(0.2, step))
+        lim = step if step < 0.2 else 0.2                        # max(-0.2, min(0.2, step))
+        c += lim if lim > -0.2 else -0.2
         if abs(step) < 1e-8:
             break
-    th = max(theta_min, geom.theta_from_palm_normal(c + phi))
-    # delta where C really is along the side (slip included), given theta
-    dx, dz, tx, tz = side(th)
     a = c + phi
-    delta = (pcx + rho * math.cos(a) - dx) * tx + (pcz + rho * math.sin(a) - dz) * tz
-    err = math.hypot(*resid(c))
+    th_est = geom.theta_from_palm_normal(a)
+    th_est = th_est if th_est > theta_min else theta_min         # max(theta_min, .)
+    # delta where C really is along the side (slip included), given theta
+    dx, dz, tx, tz = side(th_est)
+    ca, sa = cos(a), sin(a)
+    delta = (pcx + rho * ca - dx) * tx + (pcz + rho * sa - dz) * tz
+    # the residual at the final c (its side is the one above: a - pi - gamma is th_est's
+    # theta before the clamp)
+    dr = d0 - rho * (c - c0)
+    err = math.hypot(pcx + rho * ca - (dx + dr * tx), pcz + rho * sa - (dz + dr * tz))
     valid = err < 0.006 and palm.arc_from_rad - 0.05 <= c <= palm.arc_to_rad + 0.05
-    return th, float(delta), bool(valid)
+    return th_est, float(delta), bool(valid)
 
 
 def _on_arc(kin: Kinematics, geom: SceneGeometry, phi: float, th: float) -> bool:

@@ -119,18 +119,36 @@ def clip_command(cmd: MotorCommand, q_min: float, q_max: float, p: PickParams,
     position reference is kept close enough to q that kp|p - q| + kd|v - dq| + |t_ff| stays
     within the torque limit (the rated torque). Returns ``cmd`` itself when no field changed
     (``min``/``max`` return the very object of a value within its range)."""
-    kp = min(p.kp_max, max(0.0, cmd.kp))
-    kd = min(p.kd_max, max(0.0, cmd.kd))
-    t_ff = min(p.torque_limit_nm, max(-p.torque_limit_nm, cmd.t_ff_nm))
-    v = min(p.v_limit_rad_s, max(-p.v_limit_rad_s, cmd.v_rad_s))
-    pos = min(q_max, max(q_min, cmd.p_rad))
+    # min(hi, max(lo, x)) written out (the same value and, in range, the very object): for
+    # max(lo, x), x if x > lo else lo; for min(hi, y), y if y < hi else hi
+    x = cmd.kp
+    x = x if x > 0.0 else 0.0
+    kp = x if x < p.kp_max else p.kp_max
+    x = cmd.kd
+    x = x if x > 0.0 else 0.0
+    kd = x if x < p.kd_max else p.kd_max
+    lim = p.torque_limit_nm
+    x = cmd.t_ff_nm
+    x = x if x > -lim else -lim
+    t_ff = x if x < lim else lim
+    vl = p.v_limit_rad_s
+    x = cmd.v_rad_s
+    x = x if x > -vl else -vl
+    v = x if x < vl else vl
+    x = cmd.p_rad
+    x = x if x > q_min else q_min
+    pos = x if x < q_max else q_max
     if q_rad is not None and kp > 0.0:
-        budget = p.torque_limit_nm - abs(t_ff) - kd * abs(v - dq_rad_s)
+        budget = lim - abs(t_ff) - kd * abs(v - dq_rad_s)
         if budget <= 0.0:
             v = dq_rad_s
-            budget = max(0.0, p.torque_limit_nm - abs(t_ff))
+            budget = lim - abs(t_ff)
+            budget = budget if budget > 0.0 else 0.0
         m = budget / kp
-        pos = min(q_rad + m, max(q_rad - m, pos))
+        lo = q_rad - m
+        x = pos if pos > lo else lo
+        hi = q_rad + m
+        pos = x if x < hi else hi
     if (pos is cmd.p_rad and v is cmd.v_rad_s and kp is cmd.kp and kd is cmd.kd
             and t_ff is cmd.t_ff_nm):
         return cmd
