@@ -108,6 +108,30 @@ def default_family() -> Family:
     return Family()
 
 
+def failure_kind(failure: dict[str, Any]) -> str:
+    """A failed trial's reason without its figures: the phase it failed in and the reason's
+    head (``"tilt: lost load"``, ``"hold: held but not carried"``)."""
+    reason = str(failure.get("failure") or "unknown")
+    return f"{failure.get('failure_phase') or '?'}: {reason.split(':')[0].strip()}"
+
+
+def failure_kinds(failures: Iterable[dict[str, Any]]) -> dict[str, int]:
+    """How many failed trials of each :func:`failure_kind`, most frequent first."""
+    counts: dict[str, int] = {}
+    for f in failures:
+        k = failure_kind(f)
+        counts[k] = counts.get(k, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))
+
+
+def _plan_summary(plan: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The verdict's plan in brief: where it presses, the tilt's pivot and end, the tuck."""
+    if not plan:
+        return None
+    keys = ("delta0_mm", "tilt_pivot", "fc_margin", "tilt_theta_deg", "tuck")
+    return {k: plan.get(k) for k in keys}
+
+
 def envelope_job(args: tuple[str, ObjectProfile, float, int, int, Sequence[str]]
                  ) -> dict[str, Any]:
     """One object: the verdict and, when pickable, ``trials`` picks per mode (worker side)."""
@@ -124,14 +148,15 @@ def envelope_job(args: tuple[str, ObjectProfile, float, int, int, Sequence[str]]
     out: dict[str, Any] = {
         "object": obj.to_dict(), "pickable": rep["pickable"], "limit": rep["limit"],
         "reason": rep["reason"], "figures": rep["limits"][0]["figures"] if rep["limits"]
-        else {}, "picks": {}, "failures": {}, "sim_s": 0.0, "wall_s": 0.0,
-        "cpu_s": 0.0}
+        else {}, "plan": _plan_summary(rep.get("plan")), "picks": {}, "failures": {},
+        "failure_kinds": {}, "sim_s": 0.0, "wall_s": 0.0, "cpu_s": 0.0}
     if rep["pickable"] and trials > 0:
         sc = Scenario(f"{obj.name}-{math.degrees(alpha_rad):g}", obj.name, alpha_rad)
         for mode in modes:
             res = run_campaign(robot, sc, PickParams(mode=mode), trials, seed, obj=obj)
             out["picks"][mode] = res["successes"]
             out["failures"][mode] = res["failures"]
+            out["failure_kinds"][mode] = failure_kinds(res["failures"])
             out["sim_s"] += res["sim_s"]
             out["wall_s"] += res["wall_s"]
             out["cpu_s"] += res["cpu_s"]
@@ -145,7 +170,9 @@ def run_envelope(objects: Iterable[ObjectProfile], *, robot: str = "default",
                  progress: Callable[[dict[str, Any]], None] | None = None
                  ) -> dict[str, Any]:
     """Every object's verdict and picks (see module docstring), in the family's order, with
-    the totals: accepted share, accepted objects picked >= 90 % in motion-force, speed."""
+    the totals: accepted share, accepted objects picked >= 90 % in the first mode and the
+    share of them that are not, the failed trials' kinds (:func:`failure_kind`) in that mode,
+    speed."""
     objs = list(objects)
     alpha = math.radians(support_angle_deg)
     workers = workers or os.cpu_count() or 1
@@ -170,6 +197,11 @@ def run_envelope(objects: Iterable[ObjectProfile], *, robot: str = "default",
     first = modes[0] if modes else None
     good = [r for r in accepted if first is not None and trials > 0
             and r["picks"].get(first, 0) >= math.ceil(0.9 * trials)]
+    # the accepted objects' failed trials in the first mode, by kind
+    kinds: dict[str, int] = {}
+    for r in accepted:
+        for k, n in r["failure_kinds"].get(first, {}).items():
+            kinds[k] = kinds.get(k, 0) + n
     limits: dict[str, int] = {}
     for r in rows:
         if not r["pickable"]:
@@ -183,6 +215,9 @@ def run_envelope(objects: Iterable[ObjectProfile], *, robot: str = "default",
         "accepted": len(accepted),
         "accepted_share": len(accepted) / len(rows) if rows else 0.0,
         "accepted_picked_90pct": len(good), "first_mode": first,
+        "accepted_failing_share": ((len(accepted) - len(good)) / len(accepted)
+                                   if accepted and trials > 0 and first else None),
+        "failure_kinds": dict(sorted(kinds.items(), key=lambda kv: (-kv[1], kv[0]))),
         "limits": dict(sorted(limits.items(), key=lambda kv: -kv[1])),
         "sim_s": sim_s, "trial_wall_s": trial_wall, "trial_cpu_s": trial_cpu,
         "speed_x_real_time_per_core": sim_s / trial_cpu if trial_cpu > 0 else None,

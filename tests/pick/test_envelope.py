@@ -10,7 +10,7 @@ import pytest
 
 from tiltd.cli import main
 from tiltd.cli.envelope import _values
-from tiltd_sim.envelope import Family, default_family, run_envelope
+from tiltd_sim.envelope import Family, default_family, failure_kinds, run_envelope
 
 
 def test_values_take_lists_and_ranges() -> None:
@@ -42,6 +42,21 @@ def test_verdicts_of_a_small_family(tmp_path: Path) -> None:
         assert res["limits"][r["limit"]] >= 1
     assert res["accepted"] == 2 - len(ruled_out)
     assert res["accepted_share"] == pytest.approx(res["accepted"] / 2)
+    # the accepted object's plan in brief; no picks simulated, so no failing share
+    assert by[0.229]["plan"]["tilt_pivot"] in ("A", "B")
+    assert by[0.229]["plan"]["delta0_mm"] > 0
+    assert res["accepted_failing_share"] is None and res["failure_kinds"] == {}
+
+
+def test_failed_trials_are_counted_by_phase_and_reason() -> None:
+    fails = [{"failure": "lost load: no tangency for the estimate", "failure_phase": "tilt"},
+             {"failure": "held but not carried: the object is on the table (1.7 N at A)",
+              "failure_phase": "hold"},
+             {"failure": "lost load: no tangency for the estimate", "failure_phase": "tilt"},
+             {"failure": None, "failure_phase": None}]
+    assert failure_kinds(fails) == {"tilt: lost load": 2, "hold: held but not carried": 1,
+                                    "?: unknown": 1}
+    assert list(failure_kinds(fails))[0] == "tilt: lost load"
 
 
 def test_the_command_writes_json_and_chart(tmp_path: Path) -> None:

@@ -217,16 +217,25 @@ def _robot_envelope(args: argparse.Namespace) -> int:
     print(f"robot {res['robot']} at {res['support_angle_deg']:g} deg: {res['accepted']}/"
           f"{res['objects']} objects accepted ({100 * res['accepted_share']:.0f} %)")
     modes = res["modes"]
-    print("| object | verdict | " + " | ".join(f"picks {m}" for m in modes) + " |")
-    print("|---|---|" + "---|" * len(modes))
+    print("| object | verdict | " + " | ".join(f"picks {m}" for m in modes)
+          + " | failed trials |")
+    print("|---|---|" + "---|" * len(modes) + "---|")
     for r in res["results"]:
         verdict = "pickable" if r["pickable"] else f"{r['limit']}: {r['reason']}"
+        if r["pickable"] and r.get("plan"):
+            verdict += f" (pivot {r['plan']['tilt_pivot']})"
         picks = " | ".join(f"{r['picks'][m]}/{res['trials']}" if m in r["picks"] else "-"
                            for m in modes)
-        print(f"| {r['object']['name']} | {verdict} | {picks} |")
+        failed = "; ".join(f"{m}: " + ", ".join(f"{n} {k}" for k, n in kinds.items())
+                           for m, kinds in r.get("failure_kinds", {}).items() if kinds)
+        print(f"| {r['object']['name']} | {verdict} | {picks} | {failed or '-'} |")
     if res["trials"] and res["accepted"]:
         print(f"accepted objects picked >= 90 % in {res['first_mode']}: "
-              f"{res['accepted_picked_90pct']}/{res['accepted']}")
+              f"{res['accepted_picked_90pct']}/{res['accepted']} (failing: "
+              f"{100 * res['accepted_failing_share']:.0f} %)")
+        if res.get("failure_kinds"):
+            print(f"failed trials of accepted objects in {res['first_mode']}: " + ", ".join(
+                f"{k} {n}" for k, n in res["failure_kinds"].items()))
     if res["limits"]:
         print("limits ruling objects out: " + ", ".join(
             f"{k} {v}" for k, v in res["limits"].items()))
