@@ -140,6 +140,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{max(eots) if eots else float('nan'):.1f} ms")
     print(f"the robot's protective stop ({limit} overruns in a row) would have ended "
           f"{len(stopped)}/{len(paced)} of them")
+    worst = max(share) if share else float("nan")
+    print(f"target (issue 14): every paced run overruns <= 1 % of its ticks: worst "
+          f"{worst:.2f} %: {'met' if share and worst <= 1.0 else 'NOT met'}")
     if baseline is not None and baseline.get("eot_error_ms") is not None:
         print(f"lockstep baseline: {'SUCCESS' if baseline.get('success') else 'FAILED'}, "
               f"EOT error {baseline['eot_error_ms']:.1f} ms, peaks "

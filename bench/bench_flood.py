@@ -27,6 +27,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+# The robot's real-time settings (systemd/tiltd.toml), as the paced `tiltd demo` applies them
+# (tiltd_sim.demo.demo_config): the loop under SCHED_FIFO (priority 80, realtime.priority's
+# default) with a 100 us GIL switch interval. --ordinary-policy runs the config's own.
+ROBOT_REALTIME = ("realtime.sched_fifo=true", "realtime.switch_interval_us=100")
+
+
 ROBOT = "flood-palm"
 
 
@@ -208,7 +214,12 @@ def main() -> int:
                     help="run the flooder under SCHED_FIFO 1 (a busy shared machine)")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--ordinary-policy", action="store_true",
+                    help="the config's real-time settings instead of the robot's (SCHED_FIFO, "
+                         "switch interval 100 us)")
     args = ap.parse_args()
+    if not args.ordinary_policy:
+        args.sets = [*ROBOT_REALTIME, *args.sets]       # --set still overrides them
     if args.duration < args.warmup + args.flood_s + 5:
         ap.error("--duration must cover the warm-up, the flood and the valid command")
     print(f"teleop flood: {args.small} malformed + {args.big} x {args.big_mb} MB queries in "
@@ -226,6 +237,22 @@ def main() -> int:
               f"protective stops {r['protective_stops']} {r['protective_stop_reasons']}; core RSS {r['core_rss_mb'][0]} -> "
               f"{r['core_rss_mb'][1]} MB (+{r['core_rss_growth_mb']}); service RSS "
               f"{r['service_rss_mb']}; flood {r['flood']}; after: {r['after']}", flush=True)
+        after = r["after"] or {}
+        checks = [
+            (f"ticks on time {r['on_time_percent']}% >= 99.5%", r["on_time_percent"] >= 99.5),
+            (f"stale-command events {r['stale_exchanges']} = 0", r["stale_exchanges"] == 0),
+            (f"protective stops {r['protective_stops']} = 0", r["protective_stops"] == 0),
+            (f"core RSS growth {r['core_rss_growth_mb']} MB < 10",
+             r["core_rss_mb"][1] > 0 and r["core_rss_growth_mb"] < 10),
+            ("valid command acked after the flood", bool(after.get("jog_ok"))),
+        ]
+        sent_s = (r["flood"] or {}).get("seconds")
+        if sent_s is not None and sent_s > args.flood_s * 1.1:
+            print(f"  note: the flooder needed {sent_s} s for what should take {args.flood_s:g} s "
+                  "(a loaded machine): a gentler flood than the target's")
+        for what, ok in checks:
+            print(f"  target (issue 14), teleop.service={r['service']}: {what}: "
+                  f"{'met' if ok else 'NOT met'}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     return 0

@@ -31,6 +31,12 @@ from pathlib import Path
 from typing import Any
 
 
+# The robot's real-time settings (systemd/tiltd.toml), as the paced `tiltd demo` applies them
+# (tiltd_sim.demo.demo_config): the loop under SCHED_FIFO (priority 80, realtime.priority's
+# default) with a 100 us GIL switch interval. --ordinary-policy runs the config's own.
+ROBOT_REALTIME = ("realtime.sched_fifo=true", "realtime.switch_interval_us=100")
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -153,7 +159,12 @@ def main() -> int:
     ap.add_argument("--logs", default="/tmp/bench-jog-logs", help="record.dir")
     ap.add_argument("--client", metavar="ENDPOINT", help=argparse.SUPPRESS)
     ap.add_argument("--robot", default="palm", help=argparse.SUPPRESS)
+    ap.add_argument("--ordinary-policy", action="store_true",
+                    help="the config's real-time settings instead of the robot's (SCHED_FIFO, "
+                         "switch interval 100 us)")
     args = ap.parse_args()
+    if not args.ordinary_policy:
+        args.sets = [*ROBOT_REALTIME, *args.sets]       # --set still overrides them
     if args.client:
         client(args.client, args.robot, args.n)
         return 0

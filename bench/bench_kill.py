@@ -32,6 +32,12 @@ from tiltd.record.info import log_info
 from tiltd.record.reader import read_log
 
 
+# The robot's real-time settings (systemd/tiltd.toml), as the paced `tiltd demo` applies them
+# (tiltd_sim.demo.demo_config): the loop under SCHED_FIFO (priority 80, realtime.priority's
+# default) with a 100 us GIL switch interval. --ordinary-policy runs the config's own.
+ROBOT_REALTIME = ("realtime.sched_fifo=true", "realtime.switch_interval_us=100")
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -91,7 +97,12 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--ordinary-policy", action="store_true",
+                    help="the config's real-time settings instead of the robot's (SCHED_FIFO, "
+                         "switch interval 100 us)")
     args = ap.parse_args()
+    if not args.ordinary_policy:
+        args.sets = [*ROBOT_REALTIME, *args.sets]       # --set still overrides them
     rng = random.Random(args.seed)
     results = []
     for i in range(args.runs):
@@ -107,6 +118,8 @@ def main() -> int:
               f"median {statistics.median(gaps):.2f} ms, max {max(gaps):.2f} ms; "
               f"{ok} of {len(results)} hold every tick up to <= 2 ms before the kill; "
               f"overrides {args.sets}")
+    print(f"target (issue 14): every recovered log holds the ticks up to <= 2 ms before the "
+          f"kill: {ok} of {len(results)}: {'met' if results and ok == len(results) else 'NOT met'}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     return 0

@@ -4,7 +4,9 @@ First runs ``cyclictest -m -p PRIO -i 1000`` (rt-tests: a C thread waking every 
 SCHED_FIFO, the best this machine does right now) for ``--duration`` seconds, then ``tiltd
 run`` as a subprocess once per wake mode, one after the other (never at the same time), each
 for ``--duration`` seconds on the wall clock against the emulated motors (palm plant,
-recorder and teleop on, defaults otherwise), and prints from each run's ``--stats-json``: tick lateness median / p99 / p99.9 / max,
+recorder and teleop on, the robot's real-time settings as the paced ``tiltd demo`` applies
+them: SCHED_FIFO and a 100 us switch interval, ``--ordinary-policy`` for the config's;
+defaults otherwise), and prints from each run's ``--stats-json``: tick lateness median / p99 / p99.9 / max,
 ticks later than 1 ms, overruns, compute per tick (controller + sinks) median / p99, the
 batched exchange (including the emulated firmware when inline; the round trip to the simulator
 process with ``sim.responder = "process"``) median / p99, and the process's CPU (``tree``: with
@@ -36,6 +38,12 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+# The robot's real-time settings (systemd/tiltd.toml), as the paced `tiltd demo` applies them
+# (tiltd_sim.demo.demo_config): the loop under SCHED_FIFO (priority 80, realtime.priority's
+# default) with a 100 us GIL switch interval. --ordinary-policy runs the config's own.
+ROBOT_REALTIME = ("realtime.sched_fifo=true", "realtime.switch_interval_us=100")
+
 
 TARGETS = {"p99": 50.0, "p999": 250.0}
 
@@ -186,7 +194,12 @@ def main() -> int:
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                     help="config override for every run")
     ap.add_argument("--json", metavar="FILE", help="also write all results here")
+    ap.add_argument("--ordinary-policy", action="store_true",
+                    help="the config's real-time settings instead of the robot's (SCHED_FIFO, "
+                         "switch interval 100 us)")
     args = ap.parse_args()
+    if not args.ordinary_policy:
+        args.sets = [*ROBOT_REALTIME, *args.sets]       # --set still overrides them
 
     modes = []
     for item in args.modes.split(","):

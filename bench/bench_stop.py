@@ -33,6 +33,12 @@ from tiltd.runtime.sdnotify import Notifier
 from tiltd_sim.deploy import build_motors
 
 
+# The robot's real-time settings (systemd/tiltd.toml), as the paced `tiltd demo` applies them
+# (tiltd_sim.demo.demo_config): the loop under SCHED_FIFO (priority 80, realtime.priority's
+# default) with a 100 us GIL switch interval. --ordinary-policy runs the config's own.
+ROBOT_REALTIME = ("realtime.sched_fifo=true", "realtime.switch_interval_us=100")
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -90,7 +96,12 @@ def main() -> int:
     ap.add_argument("--fault-after", type=float, default=3.0)
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--ordinary-policy", action="store_true",
+                    help="the config's real-time settings instead of the robot's (SCHED_FIFO, "
+                         "switch interval 100 us)")
     args = ap.parse_args()
+    if not args.ordinary_policy:
+        args.sets = [*ROBOT_REALTIME, *args.sets]       # --set still overrides them
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         import os
@@ -110,6 +121,10 @@ def main() -> int:
         print(f"fault -> first exit frame: median {statistics.median(firsts):.2f} ms, max "
               f"{max(firsts):.2f} ms; last exit frame: median {statistics.median(lasts):.2f} "
               f"ms, max {max(lasts):.2f} ms over {len(firsts)} trials; overrides {args.sets}")
+    worst = max(lasts) if lasts else float("inf")
+    print(f"target (issue 14): exit frames within 2 ms of the MotorFault: worst last exit frame "
+          f"{worst:.2f} ms over {len(lasts)} of {len(results)} trials: "
+          f"{'met' if len(lasts) == len(results) and worst <= 2.0 else 'NOT met'}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     return 0
