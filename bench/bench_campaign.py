@@ -6,7 +6,8 @@ trials again with timers around the parts:
 
 - setup: building the MuJoCo scene (``PalmPlant``) and planning the pick (``PickController``);
 - controller: ``PickController.step`` (the pure tick: estimate, phase logic, command limits);
-- plant: ``PalmPlant.step`` (``mj_step`` plus the contact bookkeeping), and, separately, bare
+- plant: ``PalmPlant.step_torques`` (the harness's tick: ``mj_step`` plus the contact
+  bookkeeping; ``PalmPlant.step`` where the harness uses it), and, separately, bare
   ``mj_step`` replaying the trial's own torques (the same trajectory: the floor of the physics);
 - harness: the rest of the loop (encoder samples, the MIT law, ground truth, summaries);
 - start-up: importing the campaign's modules in a fresh interpreter (once per process).
@@ -78,7 +79,7 @@ def main() -> int:
     acc = {"setup": 0.0, "controller": 0.0, "plant": 0.0, "mj_step_floor": 0.0}
     pt = time.process_time
     c_init, c_step = PickController.__init__, PickController.step
-    p_init, p_step = PalmPlant.__init__, PalmPlant.step
+    p_init, p_step, p_tick = PalmPlant.__init__, PalmPlant.step, PalmPlant.step_torques
 
     def timed(fn: Any, key: str) -> Any:
         def wrap(*a: Any, **k: Any) -> Any:
@@ -93,6 +94,7 @@ def main() -> int:
     PickController.step = timed(c_step, "controller")     # type: ignore[method-assign]
     PalmPlant.__init__ = timed(p_init, "setup")           # type: ignore[method-assign]
     PalmPlant.step = timed(p_step, "plant")               # type: ignore[method-assign]
+    PalmPlant.step_torques = timed(p_tick, "plant")       # type: ignore[method-assign]
     sim_s = cpu_s = 0.0
     runs: list[tuple[Any, list[tuple[float, float]]]] = []
     base = resolve_object(sc)
@@ -109,6 +111,7 @@ def main() -> int:
     finally:
         PickController.__init__, PickController.step = c_init, c_step  # type: ignore[method-assign]
         PalmPlant.__init__, PalmPlant.step = p_init, p_step              # type: ignore[method-assign]
+        PalmPlant.step_torques = p_tick                                  # type: ignore[method-assign]
     # the physics floor: each trial's torques through bare mj_step from the same start (the
     # same trajectory: the plant is deterministic and the torques did not depend on timing)
     for tr, taus in runs:

@@ -71,6 +71,34 @@ def randomize(scenario: Scenario, obj: Any, seed: int, spread: Randomization
     return replace(scenario, **draw), draw
 
 
+_PICK_PHASES = ("slam", "tilt", "tuck", "lift", "hold")
+_END_PHASES = ("stopped", "estop", "idle")
+_SAMPLE_SLOTS = tuple(getattr(MotorSample, f).__set__ for f in ("q_rad", "dq_rad_s", "tau_nm"))
+_INPUT_SLOTS = tuple(getattr(ControllerInputs, f).__set__ for f in ("t_ns", "motors", "command"))
+
+
+def _sample(q_rad: float, dq_rad_s: float, tau_nm: float) -> MotorSample:
+    """``MotorSample(q_rad, dq_rad_s, tau_nm)`` with its slots set through their descriptors
+    (the frozen dataclass's ``__init__`` goes through ``object.__setattr__``: the same object,
+    cheaper)."""
+    m = object.__new__(MotorSample)
+    a, b, c = _SAMPLE_SLOTS
+    a(m, q_rad)
+    b(m, dq_rad_s)
+    c(m, tau_nm)
+    return m
+
+
+def _inputs(t_ns: int, motors: dict[int, MotorSample]) -> ControllerInputs:
+    """``ControllerInputs(t_ns, motors)`` (no command), made as :func:`_sample` is."""
+    x = object.__new__(ControllerInputs)
+    a, b, c = _INPUT_SLOTS
+    a(x, t_ns)
+    b(x, motors)
+    c(x, None)
+    return x
+
+
 def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | None = None,
              *, obj: Any = None, max_s: float = 30.0, hold_s: float = 1.0,
              on_tick: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
@@ -109,14 +137,20 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
         raise ValueError(f"plant motors {plant.motor_ids} are not the controller's {ids}")
     i1, i2 = ids
     hold_ns = int(hold_s * 1e9)
+    step, joint_states, step_torques = ctl.step, plant.joint_states, plant.step_torques
+    if max(1, round(0.001 / plant.dt)) != 1:          # a finer physics step: several a tick
+        def step_torques(t1: float, t2: float) -> None:
+            plant.step(tau, 0.001)                     # tau holds t1, t2
+    needs_tilt_truth = False           # from the tilt's start while the truth's EOT is open
     cpu_setup = time.process_time() - cpu0
     for k in range(int(max_s * 1000)):
         t_ns = k * dt_ns
         # the plant does not move between here and its step: one read serves both
-        q1, dq1, q2, dq2 = plant.joint_states()
-        samples = {i1: MotorSample(round(q1 / encoder_rad) * encoder_rad, dq1, tau[i1]),
-                   i2: MotorSample(round(q2 / encoder_rad) * encoder_rad, dq2, tau[i2])}
-        st, out = ctl.step(st, ControllerInputs(t_ns, samples, command))
+        q1, dq1, q2, dq2 = joint_states()
+        samples = {i1: _sample(round(q1 / encoder_rad) * encoder_rad, dq1, tau[i1]),
+                   i2: _sample(round(q2 / encoder_rad) * encoder_rad, dq2, tau[i2])}
+        st, out = step(st, ControllerInputs(t_ns, samples, command) if command is not None
+                       else _inputs(t_ns, samples))
         command = None
         if st.eot_t_ns == t_ns:
             tr_eot = plant.truth()
@@ -125,6 +159,8 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
             toggles_eot = plant.contact_toggles()
         for e in out.events:
             events.append(e.to_dict())
+            if e.kind == "transition" and e.to_phase == "tilt":
+                needs_tilt_truth = True
             if e.kind == "transition" and e.from_phase == "tilt" and e.to_phase != "tilt" \
                     and math.isnan(theta_tilt_exit):
                 theta_tilt_exit = float(plant.truth()["theta_rad"])
@@ -136,28 +172,37 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
                     "object_com_z_m": float(tr_ph["object_com_m"][1]),
                     "force_a_n": tr_ph["force_a_n"], "force_c_n": tr_ph["force_c_n"]}
         cmds = out.commands
-        tau[i1] = t1 = mit_torque_clamped(cmds[i1], q1, dq1, limit_nm)   # mit_torque
-        tau[i2] = t2 = mit_torque_clamped(cmds[i2], q2, dq2, limit_nm)
-        if out.phase in ("slam", "tilt", "tuck", "lift", "hold"):
+        # the clamped MIT law (tiltd.motor.mit.mit_torque_clamped) written out: the same sum,
+        # min(limit, max(-limit, tau)) as comparisons picking the same operand
+        c = cmds[i1]
+        t1 = c.kp * (c.p_rad - q1) + c.kd * (c.v_rad_s - dq1) + c.t_ff_nm
+        t1 = t1 if t1 > -limit_nm else -limit_nm
+        tau[i1] = t1 = t1 if t1 < limit_nm else limit_nm
+        c = cmds[i2]
+        t2 = c.kp * (c.p_rad - q2) + c.kd * (c.v_rad_s - dq2) + c.t_ff_nm
+        t2 = t2 if t2 > -limit_nm else -limit_nm
+        tau[i2] = t2 = t2 if t2 < limit_nm else limit_nm
+        phase = out.phase
+        if phase in _PICK_PHASES:
             max_tau[i1] = max(max_tau[i1], abs(t1))
             max_tau[i2] = max(max_tau[i2], abs(t2))
-        if out.phase == "tilt":
-            max_tau_tilt[i1] = max(max_tau_tilt[i1], abs(t1))
-            max_tau_tilt[i2] = max(max_tau_tilt[i2], abs(t2))
-        plant.step(tau, 0.001)
-        if out.phase == "tilt":
-            tilt_ticks += 1
-        if "tilt" in phase_t and eot.needs_truth:
+            if phase == "tilt":
+                max_tau_tilt[i1] = max(max_tau_tilt[i1], abs(t1))
+                max_tau_tilt[i2] = max(max_tau_tilt[i2], abs(t2))
+                tilt_ticks += 1
+        step_torques(t1, t2)
+        if needs_tilt_truth:
             # the truth's end of tilt by the controller's own rule (its params carry the
             # robot's tuning); detected first: extrapolated (tiltd_sim.observer.EotTruth)
             eot.update(t_ns, plant.tilt_truth() if st.eot_t_ns < 0 else None, True,
                        st.eot_t_ns)
+            needs_tilt_truth = eot.needs_truth
         if on_tick is not None:
             on_tick(t_ns, {"phase": out.phase, "theta": out.theta_rad, "delta": out.delta_m,
                            "q": [samples[i].q_rad for i in ids], "tau": [tau[i] for i in ids]})
-        if out.phase == "hold" and hold_since < 0:
+        if phase == "hold" and hold_since < 0:
             hold_since = t_ns
-        if out.phase in ("stopped", "estop", "idle") and k > 10:
+        if phase in _END_PHASES and k > 10:
             break
         if hold_since >= 0 and t_ns - hold_since >= hold_ns:
             break

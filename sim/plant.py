@@ -88,6 +88,11 @@ class PalmPlant:
         self._m1, self._m2 = self.kin.ids
         self._q1, self._q2 = self._qadr[self._m1], self._qadr[self._m2]
         self._v1, self._v2 = self._vadr[self._m1], self._vadr[self._m2]
+        self._act1, self._act2 = self._act[self._m1], self._act[self._m2]
+        # the object's three joints (x, z, theta) are consecutive in qpos: one slice reads them
+        self._obj_slice = (slice(self._obj_adr[0], self._obj_adr[0] + 3)
+                           if self._obj_adr == list(range(self._obj_adr[0], self._obj_adr[0] + 3))
+                           else None)
         self.t_s = 0.0
         self._state = {"A": False, "B": False, "C": False}
         self._toggles = {"A": 0, "B": 0, "C": 0}
@@ -111,6 +116,17 @@ class PalmPlant:
             self._steps += 1
             track()
         self.t_s += n * self.dt
+
+    def step_torques(self, tau1: float, tau2: float) -> None:
+        """:meth:`step` for one physics step with torques ``tau1``, ``tau2`` of the motors in
+        ``motor_ids`` order (the harness's tick: no mapping; the same step)."""
+        ctrl = self._ctrl
+        ctrl[self._act1] = tau1
+        ctrl[self._act2] = tau2
+        mujoco.mj_step(self.model, self.data)
+        self._steps += 1
+        self._track_contacts()
+        self.t_s += self.dt                # step: n * dt with n = 1
 
     def joint_state(self, motor_id: int) -> tuple[float, float]:
         return (float(self._qpos[self._qadr[motor_id]]),
@@ -141,6 +157,9 @@ class PalmPlant:
     # --- ground truth --------------------------------------------------------------------------
     def object_pose(self) -> tuple[float, float, float]:
         """(x of corner A, z of corner A, theta) of the object."""
+        if self._obj_slice is not None:
+            x, z, th = self._qpos[self._obj_slice].tolist()
+            return self._x0 + x, z, th
         q = self.data.qpos
         return (self._x0 + float(q[self._obj_adr[0]]), float(q[self._obj_adr[1]]),
                 float(q[self._obj_adr[2]]))
@@ -235,10 +254,11 @@ class PalmPlant:
         _, _, tx, tz, _, _ = self.geom.side_frame_f(th)
         c, s = math.cos(th), math.sin(th)
         b = self.obj.bottom_m
-        x = self.data.xpos[self._palm_body]
-        # (palm centre - D) . t as truth() computes it (the same dot on the same values)
-        v = np.array([float(x[0]) - (ax + c * b), float(x[2]) - (az + s * b)])
-        return {"theta_rad": th, "delta_m": float(v @ np.array([tx, tz]))}
+        px, _, pz = self.data.xpos[self._palm_body].tolist()
+        # (palm centre - D) . t as truth() computes it (the same products and sum as numpy's
+        # two-element dot on the same values)
+        v0, v1 = px - (ax + c * b), pz - (az + s * b)
+        return {"theta_rad": th, "delta_m": v0 * tx + v1 * tz}
 
     def truth(self) -> dict[str, Any]:
         """Ground truth for tests and logs (never for the controller)."""

@@ -70,6 +70,32 @@ def _make_state(fields: dict[str, Any]) -> ControllerState:
     return st
 
 
+# corner tucks by their exact inputs and what they depend on (the robot, the object's outline
+# on its supports): a campaign's trials differ in mass and friction, not in the tuck, and its
+# root finding was most of a trial's set-up
+_TUCK_MEMO: dict[tuple[object, ...], tuple[JointPath, np.ndarray]] = {}
+_TUCK_MEMO_MAX = 256
+
+
+def _corner_tuck(planner: PickPlanner, q_start: np.ndarray, theta0: float, theta1: float,
+                 turn_rad: float, bump_rad: float) -> tuple[JointPath, np.ndarray]:
+    """``planner.corner_tuck`` (the path) and its ``corner_press`` (a copy each), kept by
+    their exact inputs."""
+    g = planner.geom
+    key = (planner.kin.robot, g._corners_f, g.alpha, g.gap, g.pivot, planner.n,
+           tuple(float(x) for x in np.ravel(q_start)), float(theta0), float(theta1),
+           float(turn_rad), float(bump_rad))
+    hit = _TUCK_MEMO.get(key)
+    if hit is None:
+        path, _ = planner.corner_tuck(q_start, theta0, theta1, turn_rad, bump_rad=bump_rad)
+        if len(_TUCK_MEMO) >= _TUCK_MEMO_MAX:
+            _TUCK_MEMO.clear()
+        hit = _TUCK_MEMO[key] = (path, planner.corner_press.copy())
+    path, press = hit
+    return (JointPath(path.name, path.sigma.copy(), path.q.copy(), path.theta_rad.copy()),
+            press.copy())
+
+
 class _Work:
     """The tick's mutable copy of :class:`ControllerState`'s fields (one per controller,
     reloaded from the state passed in at every step): the phase code sets fields on it, and
@@ -184,11 +210,10 @@ class PickController:
                     slide, slide_press = self.planner.slide_to_corner(
                         q_end, self.theta_target, th0, delta_end, c_end)
                     q_end = slide.q[-1]
-                self.tip_path, _ = self.planner.corner_tuck(
-                    q_end, th0, th0 - self.p.corner_lower_rad,
-                    self.p.corner_turn_rad, bump_rad=self.p.corner_bump_rad)
+                self.tip_path, self.corner_press = _corner_tuck(
+                    self.planner, q_end, th0, th0 - self.p.corner_lower_rad,
+                    self.p.corner_turn_rad, self.p.corner_bump_rad)
                 self.tuck_style = "corner"
-                self.corner_press = self.planner.corner_press.copy()
                 if self.p.corner_stop_flush:
                     k, _ = scoop.flush_index(self.kin, self.geom, self.tip_path)
                     self.tip_path = scoop.cut(self.tip_path, k)
