@@ -227,7 +227,8 @@ def run_envelope(objects: Iterable[ObjectProfile], *, robot: str = "default",
 
 def plot_envelope(res: dict[str, Any], path: str) -> None:
     """The envelope as a chart: bottom edge against height, one panel per mass; rejected
-    objects marked by their limit, accepted ones coloured by their motion-force picks."""
+    objects marked by their limit, accepted ones coloured by their picks in the first mode
+    and labelled with them ("B": the plan tilts the object about B, wedged)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -251,6 +252,14 @@ def plot_envelope(res: dict[str, Any], path: str) -> None:
                 sc = ax.scatter([b], [h], c=[share], cmap="RdYlGn", vmin=0, vmax=1, s=120,
                                 edgecolors="k", label=None if "ok" in seen else "pickable")
                 seen.add("ok")
+                # the picks out of the trials, and "B" for a tilt about B (the wedge)
+                label = (f"{r['picks'][first]}/{res['trials']}" if first in r["picks"]
+                         else "")
+                if (r.get("plan") or {}).get("tilt_pivot") == "B":
+                    label += " B"
+                if label:
+                    ax.annotate(label.strip(), (b, h), xytext=(8, 6),
+                                textcoords="offset points", fontsize=7)
             else:
                 lim = str(r["limit"])
                 ax.scatter([b], [h], marker=markers.get(lim, "o"), c="grey", s=70,
@@ -264,6 +273,9 @@ def plot_envelope(res: dict[str, Any], path: str) -> None:
         if "ok" in seen:
             fig.colorbar(sc, ax=ax, label=f"picks / trial ({first})")
     fig.suptitle(f"robot {res['robot']}: {res['accepted']}/{res['objects']} accepted "
+                 f"at {res['support_angle_deg']:g} deg (labels: picks / trials in {first}; "
+                 "B: tilted about B, wedged)" if first and res["trials"] else
+                 f"robot {res['robot']}: {res['accepted']}/{res['objects']} accepted "
                  f"at {res['support_angle_deg']:g} deg")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
