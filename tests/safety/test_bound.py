@@ -188,3 +188,47 @@ def test_corrupted_replies_never_drive_the_motors_past_the_bound(p: float) -> No
         assert c["implausible"] + c["malformed"] > 0
         assert r.sim.faults.counts["replies_corrupted"] > 0
     assert peak <= BOUND + 1e-9
+
+
+class _LyingVelocity:
+    """A firmware codec whose replies say 25 rad/s (within the speed window) while the motor
+    holds still: implausible against the trusted history (velocity_step)."""
+
+    def __init__(self, inner) -> None:  # type: ignore[no-untyped-def]
+        self._inner = inner
+
+    def __getattr__(self, name: str):  # type: ignore[no-untyped-def]
+        return getattr(self._inner, name)
+
+    def encode_reply(self, motor_id: int, reply: MotorReply, opcode: int = 0) -> Frame:
+        from dataclasses import replace
+
+        return self._inner.encode_reply(motor_id, replace(reply, v_rad_s=25.0), opcode)
+
+
+def test_implausible_replies_are_taken_as_missed_and_fault_the_motor() -> None:
+    """Replies that decode but cannot be true are counted per reason, not folded into the
+    state, and count as missed: max_missed of them in a row fault the motor."""
+    from tiltd.errors import MotorFault
+
+    hold = {1: MotorCommand(0.0, 0.0, 100.0, 2.4), 2: MotorCommand(0.0, 0.0, 100.0, 2.4)}
+
+    async def go() -> None:
+        with rig(max_missed=5) as r:
+            await r.bus.start()
+            await r.tick(hold, 20)
+            before = r.bus.trackers[2].state
+            assert before is not None and abs(before.dq_rad_s) < 1.0
+            fw = r.sim.motor(2)
+            fw.codec = _LyingVelocity(fw.codec)  # type: ignore[assignment]
+            n = 0
+            with pytest.raises(MotorFault) as err:
+                while n < 20:
+                    n += 1
+                    await r.tick(hold)
+            assert err.value.motor == 2 and err.value.reason == "missed" and n == 5
+            t = r.bus.trackers[2]
+            assert t.implausible == 5 and t.implausible_by["velocity_step"] == 5
+            assert t.state is not None and t.state.dq_rad_s == before.dq_rad_s   # not used
+            await r.bus.stop()
+    run(go(), 60.0)

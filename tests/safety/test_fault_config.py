@@ -74,6 +74,7 @@ def test_the_matrix_cell_of_a_dead_motor_stops_within_max_missed_and_within_the_
     assert row.max_applied_nm <= row.bound_nm
     assert row.events.get("motor_fault") == 1
     assert row.out_of_motor_mode == "1/2 (motor 2 dead)"
+    assert row.bus["missed"] == 5 and row.bus["replies"] > 0     # the demo summary's counters
     assert "dead motor 2 in slam" in format_table([row])
 
 
@@ -164,3 +165,6 @@ def test_the_matrix_checks_say_what_failed() -> None:
     assert bad == ["applied torque above the bound in 1 run(s)",
                    "a dead motor not stopped within 5 ticks in 1 run(s)",
                    "reply loss 10 %: 8 of 10 picked"]
+    assert check_rows([row("recorder loss in tilt"), row("teleop loss in tilt")]) == [
+        "a recorder loss without the recording's error in 1 run(s)",
+        "a teleop loss that did not stop the pick in 1 run(s)"]

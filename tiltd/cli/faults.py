@@ -41,9 +41,10 @@ def cmd_faults(args: argparse.Namespace) -> int:
 
 
 def check_rows(rows: list[Any]) -> list[str]:
-    """What the matrix must show (issue's acceptance): the applied torque within the bound in
-    every run; a dead motor stopped within 5 ticks; reply loss up to 10 % picking at least
-    9 runs in 10; corruption never a success with the torque above the bound."""
+    """What the matrix must show: the applied torque within the bound in every run (so
+    corruption is never a success with a spike); a dead motor stopped within 5 ticks; reply
+    loss up to 10 % picking at least 9 runs in 10; a recorder loss and a teleop loss never
+    a success (the recording's error ends the run; the deadman stops it)."""
     out = []
     over = [r for r in rows if r.max_applied_nm > r.bound_nm + 1e-9]
     if over:
@@ -56,4 +57,11 @@ def check_rows(rows: list[Any]) -> list[str]:
         runs = [r for r in rows if r.name == cell]
         if runs and sum(r.success for r in runs) < 0.9 * len(runs):
             out.append(f"{cell}: {sum(r.success for r in runs)} of {len(runs)} picked")
+    rec = [r for r in rows if r.name.startswith("recorder loss")
+           and (r.success or "RecordError" not in r.outcome)]
+    if rec:
+        out.append(f"a recorder loss without the recording's error in {len(rec)} run(s)")
+    tel = [r for r in rows if r.name.startswith("teleop loss") and r.success]
+    if tel:
+        out.append(f"a teleop loss that did not stop the pick in {len(tel)} run(s)")
     return out
