@@ -188,9 +188,12 @@ def _build_process(cfg: DaemonConfig, specs: list[MotorSpec], clock: Clock) -> D
         if socketcand:
             bus = open_bus(cfg, specs, clock, host="127.0.0.1", port=remote.port)
         else:
-            bus = MotorBus(remote.daemon_bus(cfg.can.channel), specs, clock, receive="loop",
-                           owns_bus=True, reply_spin_ns=cfg.can.reply_spin_us * 1000,
-                           **bus_kwargs(cfg))
+            # the replies waited for in select on the link's eventfd (no event-loop round
+            # per reply); can.reply_spin_us keeps the event loop's reader with a busy tail
+            spin = cfg.can.reply_spin_us
+            bus = MotorBus(remote.daemon_bus(cfg.can.channel), specs, clock,
+                           receive="loop" if spin > 0 else "select", owns_bus=True,
+                           reply_spin_ns=spin * 1000, **bus_kwargs(cfg))
     except BusError:
         remote.stop()
         raise

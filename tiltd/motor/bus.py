@@ -33,6 +33,12 @@ How replies reach asyncio (``receive``):
   socketcand client the simulator process is reached with): the event loop watches the
   descriptor (``add_reader``, no thread) and drains ``recv(0)`` on each wake-up (a Notifier
   takes one frame per wake-up and would leave a tick's second reply in the client's buffer).
+- ``"select"`` (wall clock, a bus with ``fileno()`` whose descriptor is readable while frames
+  wait, such as the shared-memory link to the simulator's process): the exchange waits for
+  the replies in ``select`` on the descriptor up to the deadline and takes them with
+  ``recv(0)``, without returning to the event loop (no task switch, queue or timer handle per
+  reply: the loop's other tasks run after the tick). Frames that come between exchanges stay
+  in the bus until the next one takes them (late, still data).
 - ``"auto"``: ``poll`` if the clock has ``add_advance_hook`` (a VirtualClock), else ``notify``.
 
 ``pipeline`` (``can.pipeline``): ``exchange`` sends the tick's commands and returns at once,
@@ -46,6 +52,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import select
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, Protocol, Self
 
@@ -108,9 +115,9 @@ class MotorBus:
             raise ConfigError("motor bus", "motors", "expected at least one motor")
         if receive == "auto":
             receive = "poll" if hasattr(clock, "add_advance_hook") else "notify"
-        if receive not in ("poll", "notify", "loop"):
+        if receive not in ("poll", "notify", "loop", "select"):
             raise ConfigError("motor bus", "receive",
-                              f"expected auto, poll, notify or loop, got {receive!r}")
+                              f"expected auto, poll, notify, loop or select, got {receive!r}")
         self.can_bus = can_bus
         self.clock = clock
         self.reply_timeout_ns = reply_timeout_ns
@@ -320,7 +327,7 @@ class MotorBus:
         return None
 
     def _drain(self, pending: set[int] | None) -> None:
-        if self.receive == "poll":
+        if self.receive == "poll" or self.receive == "select":
             while (msg := self._recv_nowait()) is not None:
                 self._handle(msg, pending)
         else:
@@ -351,6 +358,9 @@ class MotorBus:
                 await self.clock.sleep_until(deadline_ns)
             self._drain(pending)
             return
+        if self.receive == "select":
+            self._select_replies(pending, deadline_ns)
+            return
         assert self._reader is not None
         q = self._reader.buffer
         if self.receive == "loop" and self.reply_spin_ns > 0:
@@ -375,6 +385,24 @@ class MotorBus:
             # a last look at the descriptor: replies waiting there when the loop got the CPU
             # back after the deadline are this exchange's, not misses
             self._on_readable()
+            self._drain(pending)
+
+    def _select_replies(self, pending: set[int], deadline_ns: int) -> None:
+        """receive "select": wait on the bus's descriptor until every pending motor answered
+        or the deadline passed (blocking this thread, not the other processes)."""
+        fd = self._reader_fd
+        if fd < 0:
+            fd = self._reader_fd = self.can_bus.fileno()
+        now = self.clock.now_ns
+        while pending:
+            remaining_ns = deadline_ns - now()
+            if remaining_ns <= 0:
+                break
+            try:
+                select.select((fd,), (), (), remaining_ns * 1e-9)
+            except OSError as exc:
+                raise BusError(f"CAN receive failed on {self.can_bus.channel_info}: {exc}"
+                               ) from exc
             self._drain(pending)
 
     def _on_readable(self) -> None:

@@ -58,7 +58,7 @@ from dataclasses import dataclass
 
 from tiltd.errors import CodecError, ConfigError
 from tiltd.motor.codec import Frame, MotorCodec, MotorCommand, MotorReply, codec_for
-from tiltd.motor.mit import bound_command, is_finite_command, mit_torque
+from tiltd.motor.mit import bound_command, mit_torque
 from tiltd.motor.profiles import FirmwareProfile
 
 IMPLAUSIBLE_REASONS = ("speed", "torque", "position_step", "velocity_step",
@@ -100,7 +100,7 @@ class MotorSpec:
         return self.torque_bound_nm or self.profile.mechanics.rated_torque_nm
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class MotorState:
     """The latest known state of one motor, joint units (see the module docstring)."""
 
@@ -112,6 +112,21 @@ class MotorState:
     error_code: int | None
     t_ns: int               # clock time the reply was received
     missed: int             # consecutive missed replies
+
+    def __init__(self, motor_id: int, q_rad: float, dq_rad_s: float, tau_nm: float,
+                 temperature_c: float | None, error_code: int | None, t_ns: int,
+                 missed: int) -> None:
+        # built once per reply on the tick: each field stored through its slot descriptor
+        # (the generated frozen __init__ goes through object.__setattr__, twice the cost)
+        s = _state_set
+        s[0](self, motor_id)
+        s[1](self, q_rad)
+        s[2](self, dq_rad_s)
+        s[3](self, tau_nm)
+        s[4](self, temperature_c)
+        s[5](self, error_code)
+        s[6](self, t_ns)
+        s[7](self, missed)
 
     def to_dict(self) -> dict[str, float | int | None]:
         return {"motor_id": self.motor_id, "q_rad": self.q_rad, "dq_rad_s": self.dq_rad_s,
@@ -125,6 +140,10 @@ class MotorState:
                    float(d["dq_rad_s"] or 0.0), float(d["tau_nm"] or 0.0),
                    None if temp is None else float(temp), None if err is None else int(err),
                    int(d["t_ns"] or 0), int(d["missed"] or 0))
+
+
+_state_set = tuple(MotorState.__dict__[n].__set__ for n in (
+    "motor_id", "q_rad", "dq_rad_s", "tau_nm", "temperature_c", "error_code", "t_ns", "missed"))
 
 
 class ThermalGuard:
@@ -314,7 +333,9 @@ class MotorTracker:
         """The frame for a joint-space command, held to the torque bound from the last
         trusted state (NC: the MIT law computed here). Raises CodecError on a non-finite
         command."""
-        if not is_finite_command(cmd):
+        # finite: x - x is 0.0 for every finite number, nan for inf and nan
+        if (cmd.p_rad - cmd.p_rad) + (cmd.v_rad_s - cmd.v_rad_s) + (cmd.kp - cmd.kp) \
+                + (cmd.kd - cmd.kd) + (cmd.t_ff_nm - cmd.t_ff_nm) != 0.0:
             raise CodecError(f"not a finite command: {cmd}")
         d = self.spec.direction
         off = self.spec.zero_offset_rad + self.host_zero_rad
