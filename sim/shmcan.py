@@ -128,6 +128,13 @@ class ShmCanBus(can.BusABC):
                 self._gone = "hang-up (the parent closed or died)"
                 raise LinkClosed(f"{self.channel_info}: {self._gone}")
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """python-can's ``recv``; ``recv(0)`` without filters straight from the ring (the
+        daemon's exchange drains with it: no clock read, log call or filter pass per frame)."""
+        if timeout == 0 and not self._filters:
+            return self._recv_internal(0)[0]
+        return super().recv(timeout)
+
     def fileno(self) -> int:
         """The receive eventfd: readable while frames wait (for ``loop.add_reader``)."""
         return self._rx_event
