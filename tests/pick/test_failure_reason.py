@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+
+import pytest
 from types import SimpleNamespace
 
 from tiltd_sim.observer import PickObserver, failure_of, failures
@@ -57,3 +59,24 @@ def test_the_observer_reports_reason_phase_and_theta_at_the_end_of_tilt() -> Non
     assert math.isclose(s["theta_achieved_deg"], 12.0)
     rows = failures([dict(s, trial=0, seed=7)])
     assert rows[0]["seed"] == 7 and rows[0]["failure_phase"] == "tilt"
+
+
+def test_the_campaign_table_lists_each_failed_trial_with_reason_phase_and_tilt(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from tiltd.cli.pick import print_campaign_table
+    ok = {"trial": 0, "seed": 3, "success": True, "failure": None, "failure_phase": None,
+          "theta_planned_deg": 44.4, "theta_achieved_deg": 42.0}
+    bad = {"trial": 1, "seed": 4, "success": False,
+           "failure": "lost load: no tangency for the estimate", "failure_phase": "tilt",
+           "theta_planned_deg": 50.0, "theta_achieved_deg": None}
+    res = {"object": "cube", "mode": "motion-force", "support_angle_deg": 90.0,
+           "successes": 1, "trials": 2, "tilt_successes": 1,
+           "max_torque_tilt_nm": {"1": {"mean": 1.0, "sd": 0.1}, "2": {"mean": 6.0, "sd": 0.0}},
+           "tilt_updates": {"mean": 600.0, "sd": 3.0},
+           "eot_error_ms": {"p50": 7.0, "p95": None},
+           "failures": failures([ok, bad]), "speed_x_real_time": None}
+    print_campaign_table(res)
+    out = capsys.readouterr().out
+    assert "| 1 | 4 | tilt | lost load: no tangency for the estimate | 50.0 / - |" in out
+    assert "| 0 | 3 |" not in out and "nan" not in out
+    assert "| cube | motion-force | 90 deg | 1/2 | 1/2 |" in out
