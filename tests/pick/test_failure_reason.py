@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import pytest
-from types import SimpleNamespace
 
 from tiltd_sim.observer import PickObserver, failure_of, failures
 
