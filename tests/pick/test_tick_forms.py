@@ -266,3 +266,13 @@ def test_contact_sensor_sums_are_the_contact_loop() -> None:
         assert plant._sums[:3] == want[:3]
         touched.update(i for i in range(3) if want[i] > 0.0)
     assert touched == {0, 1, 2}                           # table, wall and palm all seen
+
+
+def test_force_from_torques_f_is_the_array_form() -> None:
+    kin = Kinematics(load_robot())
+    for _ in range(20000):
+        q = (float(RNG.uniform(-1.5, 1.5)), float(RNG.uniform(-1.5, 1.5)))
+        px, pz = (float(x) for x in RNG.normal(0.0, 0.08, 2))
+        t1, t2 = (float(x) for x in RNG.normal(0.0, 1.0, 2))
+        want = kin.force_from_torques(q, np.array([px, pz]), np.array([t1, t2]))
+        assert kin.force_from_torques_f(q, px, pz, t1, t2) == tuple(want.tolist())

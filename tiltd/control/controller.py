@@ -319,16 +319,20 @@ class PickController:
         d0 = float((np.array([pose.x_m, pose.z_m]) - d) @ t)
         return c0, d0
 
-    def press_force_n(self, q: np.ndarray, theta: float, tau_nm: tuple[float, float]) -> float:
+    def press_force_n(self, q: tuple[float, float] | np.ndarray, theta: float,
+                      tau_nm: tuple[float, float]) -> float:
         """The palm's push into the object (N) along its normal at the contact for tilt
         ``theta``, from (crank, palm) torques ``tau_nm`` (a pure force at C: tau = J^T f)."""
         nw = self.geom.palm_normal_at(theta)        # palm outward normal at C, into the object
-        p_local = arc_point(self.robot.palm, nw - self.kin.fk(q).phi_rad)
-        try:
-            f = self.kin.force_from_torques(q, p_local, np.array(tau_nm))
-        except np.linalg.LinAlgError:                # C on line OJ: no estimate this tick
+        # arc_point(palm, nw - phi) in plain floats (fk's phi: a2 + mount)
+        d, z = self.kin._d, self.kin._z
+        ang = nw - (d[1] * q[1] + z[1] + self.kin.mount)
+        r = self.robot.palm.arc_radius_m
+        f = self.kin.force_from_torques_f(q, r * math.cos(ang), r * math.sin(ang),
+                                          tau_nm[0], tau_nm[1])
+        if f is None:                                # C on line OJ: no estimate this tick
             return math.inf
-        return float(f[0] * math.cos(nw) + f[1] * math.sin(nw))
+        return f[0] * math.cos(nw) + f[1] * math.sin(nw)
 
     def _pos(self, q: np.ndarray | tuple[float, float], dq: np.ndarray | tuple[float, float],
              kp: float, kd: float) -> dict[int, MotorCommand]:

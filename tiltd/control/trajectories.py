@@ -8,8 +8,16 @@ from __future__ import annotations
 
 from bisect import bisect_left, bisect_right
 from itertools import pairwise
+from math import copysign
 
 from ruckig import InputParameter, OutputParameter, Result, Ruckig
+
+
+# step1's results by their exact inputs (Ruckig is reset before every call: its output is a
+# function of them alone): a campaign's trials run the same free moves, approaches, tucks and
+# lifts from rest with the same limits, tick for tick
+_STEP1_MEMO: dict[tuple[float, ...], tuple[float, float, float, bool]] = {}
+_STEP1_MEMO_MAX = 200_000
 
 
 class TimeLaw:
@@ -18,6 +26,7 @@ class TimeLaw:
     def __init__(self, dofs: int, dt_s: float) -> None:
         self.dofs = dofs
         self._otg = Ruckig(dofs, dt_s)
+        self._dt = float(dt_s)
         self._inp = InputParameter(dofs)
         self._out = OutputParameter(dofs)
         self._limits1: tuple[float, float, float] | None = None   # step1's limits, as set
@@ -52,7 +61,14 @@ class TimeLaw:
               a_max: float, j_max: float) -> tuple[float, float, float, bool]:
         """:meth:`step` of a one-coordinate law in plain floats: the same Ruckig input, so the
         same numbers (the zero target velocity and acceleration and the limits are set only
-        when they change: the input parameter keeps them between calls)."""
+        when they change: the input parameter keeps them between calls); results kept by their
+        exact inputs."""
+        key: tuple[float, ...] = (self._dt, pos, vel, acc, target, v_max, a_max, j_max)
+        if not (pos and vel and acc):        # a zero among them: keys tell 0.0 from -0.0
+            key += (copysign(1.0, pos), copysign(1.0, vel), copysign(1.0, acc))
+        hit = _STEP1_MEMO.get(key)
+        if hit is not None:
+            return hit
         inp = self._inp
         if self._limits1 != (v_max, a_max, j_max):
             inp.target_velocity = [0.0]
@@ -68,10 +84,15 @@ class TimeLaw:
         self._otg.reset()
         res = self._otg.update(inp, self._out)
         if res not in (Result.Working, Result.Finished):
-            return pos, 0.0, 0.0, True
-        out = self._out
-        return (out.new_position[0], out.new_velocity[0], out.new_acceleration[0],
-                res == Result.Finished)
+            got = (pos, 0.0, 0.0, True)
+        else:
+            out = self._out
+            got = (out.new_position[0], out.new_velocity[0], out.new_acceleration[0],
+                   res == Result.Finished)
+        if len(_STEP1_MEMO) >= _STEP1_MEMO_MAX:
+            _STEP1_MEMO.clear()
+        _STEP1_MEMO[key] = got
+        return got
 
 
 class PathTable:

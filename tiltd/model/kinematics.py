@@ -178,6 +178,34 @@ class Kinematics:
         jac = self.jacobian(q, p_local)[:2, :]
         return np.linalg.solve(jac.T, np.asarray(tau_nm, dtype=float))
 
+    def force_from_torques_f(self, q: tuple[float, float] | np.ndarray, px: float, pz: float,
+                             tau1: float, tau2: float) -> tuple[float, float] | None:
+        """:meth:`force_from_torques` at palm point (``px``, ``pz``) in plain floats, the same
+        numbers (the Jacobian's entries as :meth:`jacobian` computes them; the 2x2 system by
+        LU with partial pivoting as LAPACK's ``dgesv`` does it, the multiplier by the pivot's
+        reciprocal); None where the system is singular (``np.linalg.solve`` raises)."""
+        d, z = self._d, self._z
+        a1 = d[0] * q[0] + z[0]
+        phi = d[1] * q[1] + z[1] + self.mount
+        # rot(phi) @ (p - pin) by numpy, as jacobian() (its product is not the plain sum)
+        r0, r1 = (rot(phi) @ np.array([px - self._pin_f[0], pz - self._pin_f[1]])).tolist()
+        # J_xz^T = [[j00, j10], [j01, j11]]
+        a = -self.l1 * math.sin(a1) * d[0]
+        c = -r1 * d[1]
+        b = self.l1 * math.cos(a1) * d[0]
+        e = r0 * d[1]
+        x, y = tau1, tau2
+        if abs(c) > abs(a):                           # the pivot: the larger first column
+            a, b, c, e, x, y = c, e, a, b, y, x
+        if a == 0.0:
+            return None
+        m = c * (1.0 / a)
+        u = e - m * b
+        if u == 0.0:
+            return None
+        f1 = (y - m * x) / u
+        return (x - b * f1) / a, f1
+
     # inverse ----------------------------------------------------------------------------------
     def ik_pose(self, phi_rad: float, p_local: tuple[float, float] | np.ndarray,
                 p_world: tuple[float, float] | np.ndarray) -> tuple[np.ndarray, float]:
