@@ -98,12 +98,13 @@ def main() -> int:
     sim_s = cpu_s = 0.0
     runs: list[tuple[Any, list[tuple[float, float]]]] = []
     base = resolve_object(sc)
+    memo: dict[Any, Any] = {}          # the time-law memo a campaign shares between its trials
     try:
         for i in range(args.trials):
             tr, _ = campaign.randomize(sc, base, args.seed + i, campaign.CAMPAIGN_SPREAD)
             taus: list[tuple[float, float]] = []
             t0 = pt()
-            r = campaign.run_pick(robot, tr, params, obj=base,
+            r = campaign.run_pick(robot, tr, params, obj=base, time_law_memo=memo,
                                   on_tick=lambda t, d, taus=taus: taus.append(tuple(d["tau"])))
             cpu_s += pt() - t0
             sim_s += r["sim_s"]

@@ -101,9 +101,13 @@ def _inputs(t_ns: int, motors: dict[int, MotorSample]) -> ControllerInputs:
 
 def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | None = None,
              *, obj: Any = None, max_s: float = 30.0, hold_s: float = 1.0,
-             on_tick: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
+             on_tick: Callable[[int, dict[str, Any]], None] | None = None,
+             time_law_memo: dict[tuple[float, ...], tuple[float, float, float, bool]] | None
+             = None) -> dict[str, Any]:
     """One autonomous pick in lockstep. Returns the summary (success, phase times, torques,
-    end-of-tilt detection time against ground truth, events)."""
+    end-of-tilt detection time against ground truth, events). ``time_law_memo``: the
+    controller's time-law memo (``PickController``; the same numbers), shared by a
+    campaign's trials."""
     # the trial's time from here: building the scene and planning the pick count with it
     wall0 = time.perf_counter()
     cpu0 = time.process_time()
@@ -112,7 +116,8 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     plant = PalmPlant(robot, scenario, obj)
     firmware = default_firmware()
     limit_nm, encoder_rad = firmware.torque_limit_nm, firmware.mechanics.encoder_step_rad
-    ctl = PickController(robot, obj, scenario.support_angle_rad, params)
+    ctl = PickController(robot, obj, scenario.support_angle_rad, params,
+                         time_law_memo=time_law_memo)
     home = ctl.home_q()
     plant.set_motor_angles((float(home[0]), float(home[1])))
     ids = (ctl.crank_id, ctl.palm_id)
@@ -265,10 +270,11 @@ def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams
     spread = spread or CAMPAIGN_SPREAD
     base_obj = resolve_object(scenario, obj)
     records = []
+    memo: dict[tuple[float, ...], tuple[float, float, float, bool]] = {}
     for i in range(trials):
         s = seed + i
         sc, draw = randomize(scenario, base_obj, s, spread)
-        r = run_pick(robot, sc, params, obj=base_obj)
+        r = run_pick(robot, sc, params, obj=base_obj, time_law_memo=memo)
         th_eot = r["truth_at_eot"].get("theta_rad", float("nan"))
         tilted = bool(r["eot_reason"] and not math.isnan(th_eot)
                       and th_eot > 0.9 * math.radians(r["theta_target_deg"]))

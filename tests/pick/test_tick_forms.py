@@ -72,6 +72,25 @@ def test_time_law_step1_is_step() -> None:
     assert s[0] == pytest.approx(1.0)
 
 
+def test_time_law_memo_gives_the_computed_steps() -> None:
+    memo: dict[tuple[float, ...], tuple[float, float, float, bool]] = {}
+    plain, kept, again = TimeLaw(1, 0.001), TimeLaw(1, 0.001, memo), TimeLaw(1, 0.001, memo)
+    for law in (kept, again):                       # the second run reads the first's steps
+        s = (0.0, 0.0, 0.0)
+        for k in range(3000):
+            v = 1.0 / (2.5 if k < 1500 else 4.0)
+            want = plain.step1(s[0], s[1], s[2], 1.0, v, 4 * v, 40 * v)
+            got = law.step1(s[0], s[1], s[2], 1.0, v, 4 * v, 40 * v)
+            assert repr(got) == repr(want)
+            s = got[:3]
+    assert 0 < len(memo) <= 3000
+    # zeros of either sign are told apart: the start from rest (0.0, 0.0, 0.0) is kept, and
+    # -0.0 for the speed gets its own entry
+    assert kept.step1(0.0, -0.0, 0.0, 1.0, 0.4, 1.6, 16.0) == \
+        plain.step1(0.0, -0.0, 0.0, 1.0, 0.4, 1.6, 16.0)
+    assert len({k for k in memo if k[1:4] == (0.0, 0.0, 0.0) and k[5] == 0.4}) == 2
+
+
 @pytest.mark.parametrize(("name", "angle_deg", "pivot"), [
     ("yoga-block", 90.0, "A"), ("beverage-container", 90.0, "B"), ("beverage-container", 80.0, "A"),
     ("steel-box-4", 61.0, "A")])

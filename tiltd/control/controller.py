@@ -123,7 +123,12 @@ class PickController:
     """Pick by tilting, for one robot, object and support angle."""
 
     def __init__(self, robot: RobotDescription, obj: ObjectLike, support_angle_rad: float,
-                 params: PickParams | None = None, dt_s: float = 0.001) -> None:
+                 params: PickParams | None = None, dt_s: float = 0.001, *,
+                 time_law_memo: dict[tuple[float, ...], tuple[float, float, float, bool]]
+                 | None = None) -> None:
+        """``time_law_memo``: a dict the path parameter's time law keeps its steps in
+        (:class:`tiltd.control.trajectories.TimeLaw`; a campaign shares one between its
+        trials), None for none."""
         # the robot description's own [pick] tuning where the caller kept a default, then
         # the object's plan over it (press point, tilt model and end, press, tuck, lift)
         base = tuning.apply_tuning(params or PickParams(), robot)
@@ -171,7 +176,7 @@ class PickController:
         _, _, nf = self.geom.side_frame(0.0)
         tau = self.kin.torques_from_wrench(q0, x_local, -nf)
         self.press_sign = 1.0 if tau[0] >= 0 else -1.0
-        self._law1 = TimeLaw(1, dt_s)
+        self._law1 = TimeLaw(1, dt_s, memo=time_law_memo)
         # the tilt's tracking (the plan's tilt along sigma) and margin watch (the paper's
         # force-closure margin over (theta, delta), tabulated at plan time)
         self._tilt_theta = Interp1(self.tilt_path.sigma, self.tilt_path.theta_rad)

@@ -13,18 +13,22 @@ from math import copysign
 from ruckig import InputParameter, OutputParameter, Result, Ruckig
 
 
-# step1's results by their exact inputs (Ruckig is reset before every call: its output is a
-# function of them alone): a campaign's trials run the same free moves, approaches, tucks and
-# lifts from rest with the same limits, tick for tick
-_STEP1_MEMO: dict[tuple[float, ...], tuple[float, float, float, bool]] = {}
-_STEP1_MEMO_MAX = 200_000
+STEP1_MEMO_MAX = 50_000      # entries of a step1 memo (cleared when full)
 
 
 class TimeLaw:
     """Jerk-limited motion of ``dofs`` coordinates towards a target, one tick at a time."""
 
-    def __init__(self, dofs: int, dt_s: float) -> None:
+    def __init__(self, dofs: int, dt_s: float,
+                 memo: dict[tuple[float, ...], tuple[float, float, float, bool]] | None = None
+                 ) -> None:
+        """``memo``: where :meth:`step1` keeps its results by their exact inputs (Ruckig is
+        reset before every call: its output is a function of them alone), shared by the laws
+        given the same dict: a campaign's trials run the same free moves, approaches, tucks
+        and lifts from rest with the same limits, tick for tick. None (the daemon's): no
+        memo (a dict growing on the real-time tick would resize there)."""
         self.dofs = dofs
+        self._memo = memo
         self._otg = Ruckig(dofs, dt_s)
         self._dt = float(dt_s)
         self._inp = InputParameter(dofs)
@@ -61,14 +65,16 @@ class TimeLaw:
               a_max: float, j_max: float) -> tuple[float, float, float, bool]:
         """:meth:`step` of a one-coordinate law in plain floats: the same Ruckig input, so the
         same numbers (the zero target velocity and acceleration and the limits are set only
-        when they change: the input parameter keeps them between calls); results kept by their
-        exact inputs."""
-        key: tuple[float, ...] = (self._dt, pos, vel, acc, target, v_max, a_max, j_max)
-        if not (pos and vel and acc):        # a zero among them: keys tell 0.0 from -0.0
-            key += (copysign(1.0, pos), copysign(1.0, vel), copysign(1.0, acc))
-        hit = _STEP1_MEMO.get(key)
-        if hit is not None:
-            return hit
+        when they change: the input parameter keeps them between calls); with a memo, results
+        kept by their exact inputs."""
+        memo = self._memo
+        if memo is not None:
+            key: tuple[float, ...] = (self._dt, pos, vel, acc, target, v_max, a_max, j_max)
+            if not (pos and vel and acc):        # a zero among them: keys tell 0.0 from -0.0
+                key += (copysign(1.0, pos), copysign(1.0, vel), copysign(1.0, acc))
+            hit = memo.get(key)
+            if hit is not None:
+                return hit
         inp = self._inp
         if self._limits1 != (v_max, a_max, j_max):
             inp.target_velocity = [0.0]
@@ -89,9 +95,10 @@ class TimeLaw:
             out = self._out
             got = (out.new_position[0], out.new_velocity[0], out.new_acceleration[0],
                    res == Result.Finished)
-        if len(_STEP1_MEMO) >= _STEP1_MEMO_MAX:
-            _STEP1_MEMO.clear()
-        _STEP1_MEMO[key] = got
+        if memo is not None:
+            if len(memo) >= STEP1_MEMO_MAX:
+                memo.clear()
+            memo[key] = got
         return got
 
 
