@@ -138,3 +138,11 @@ def test_a_press_height_the_caller_fixes_is_named_in_the_friction_limit() -> Non
                        delta0_m=0.05)
     assert rep.limits[0]["limit"] == "friction_cone"
     assert "pressed 50 mm up the side" in rep.limits[0]["detail"]
+
+
+def test_the_refusal_names_the_check_to_run_with_the_users_catalogue() -> None:
+    with pytest.raises(NotPickable) as err:
+        require_pickable(load_robot("default"), get_object("cube-120", catalogues=[USER]),
+                         math.radians(61.0))
+    assert f"[tiltd robot check --object cube-120 --catalogue {USER} --support-angle 61 " \
+        "for the whole report]" in str(err.value)

@@ -177,8 +177,24 @@ def require_pickable(robot: RobotDescription, obj: ObjectLike,
             f"{obj.name} is not pickable by robot {robot.name} at "
             f"{math.degrees(support_angle_rad):g} deg: {first['limit']}: {first['detail']}"
             + (f" ({figs})" if figs else "")
-            + f" [tiltd robot check --object {obj.name} for the whole report]")
+            + f" [{check_command(robot, obj, support_angle_rad)} for the whole report]")
     return rep
+
+
+def check_command(robot: RobotDescription, obj: ObjectLike, support_angle_rad: float) -> str:
+    """The ``tiltd robot check`` command line that reports on this object (its catalogue
+    file, the robot and the support angle when they are not the defaults)."""
+    from tiltd.model.objects import _DEFAULT_SOURCE
+    cmd = f"tiltd robot check --object {obj.name}"
+    src = getattr(obj, "source_file", "")
+    if src and src != _DEFAULT_SOURCE:
+        cmd += f" --catalogue {src}"
+    packaged = robot.source in ("", f"tiltd/data/robots/{robot.name}.toml")
+    if not (packaged and robot.name == "default"):
+        cmd += f" --robot {robot.name if packaged else robot.source}"
+    if abs(math.degrees(support_angle_rad) - 90.0) > 1e-9:
+        cmd += f" --support-angle {math.degrees(support_angle_rad):g}"
+    return cmd
 
 
 # figures of the report that back each kind of limit
