@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+from collections import deque
 from typing import Any
 
 import can
@@ -45,6 +46,46 @@ def test_lockstep_with_the_emulated_firmware_is_bit_for_bit_repeatable() -> None
     assert len(a) >= 350                              # 0.3 s, then the 0.05 s ramp
     assert a == b
     assert len({row[3] for row in a}) == len(a)       # reply times advance every tick
+
+
+def test_the_lockstep_link_delivers_in_order_copies_what_the_daemon_sends_and_closes() -> None:
+    from tiltd_sim.deploy import LockstepLink
+
+    link = LockstepLink("test-link")
+    msg = can.Message(arbitration_id=0x001, data=b"\x01\x02", is_extended_id=False)
+    link.daemon.send(msg)
+    msg.data = bytearray(b"\x09")           # the motor bus refills its message objects
+    link.daemon.send(msg)
+    got = [link.sim.recv(timeout=0), link.sim.recv(timeout=0.5), link.sim.recv(timeout=0)]
+    assert [bytes(m.data) for m in got[:2]] == [b"\x01\x02", b"\x09"] and got[2] is None
+    assert got[0] is not msg and got[0].arbitration_id == 0x001 and not got[0].is_extended_id
+    reply = can.Message(arbitration_id=0x000, data=b"\x01" * 6, is_extended_id=False)
+    link.sim.send(reply)
+    assert link.daemon.recv(timeout=0) is reply and link.daemon.recv(timeout=0) is None
+    assert link.daemon.inbox == deque() and link.sim.inbox == deque()
+    link.sim.shutdown()
+    with pytest.raises(can.CanOperationError, match="closed"):
+        link.daemon.send(msg)
+    link.daemon.shutdown()
+    with pytest.raises(can.CanOperationError, match="closed"):
+        link.daemon.recv(timeout=0)
+
+
+def test_lockstep_runs_on_the_lockstep_link() -> None:
+    from tiltd_sim.deploy import LockstepLink
+
+    cfg = load_config(environ={}, overrides=["sim.lockstep=true", 'sim.plant="inertia"'])
+    dep = build_motors(cfg, VirtualClock())
+    try:
+        assert dep.bus.receive == "poll"
+        assert type(dep.bus.can_bus).__name__ == "_LockstepBus"
+        assert dep.bus.can_bus.peer is dep.sim.bus and dep.sim.bus.peer is dep.bus.can_bus
+        assert isinstance(LockstepLink("x").daemon, can.BusABC)
+    finally:
+        for close in dep.closers:
+            result = close()
+            if asyncio.iscoroutine(result):
+                asyncio.run(result)
 
 
 def test_socketcan_is_chosen_by_config(monkeypatch: pytest.MonkeyPatch) -> None:

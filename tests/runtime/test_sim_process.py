@@ -268,11 +268,13 @@ def test_socketcand_server_listens_on_loopback_only() -> None:
         SocketcandServerBus(host="0.0.0.0")
 
 
-@pytest.mark.parametrize("transport", ["shm", "socketcand"])
-def test_daemon_with_the_process_responder_on_the_wall_clock(transport: str) -> None:
+@pytest.mark.parametrize(("transport", "spin_us"), [("shm", 300), ("shm", 0),
+                                                   ("socketcand", 300)])
+def test_daemon_with_the_process_responder_on_the_wall_clock(transport: str,
+                                                              spin_us: int) -> None:
     cfg = load_config(environ={}, overrides=[
         'sim.plant="palm"', "record.enabled=false",
-        "zenoh.enabled=false", "control.stop_ramp_s=0.05", "can.reply_spin_us=300",
+        "zenoh.enabled=false", "control.stop_ramp_s=0.05", f"can.reply_spin_us={spin_us}",
         # a loaded 2-core machine may answer late; this test is about the wiring, not timing
         "can.max_missed=100000", "sim.max_consecutive_overruns=100000",
         *(['can.interface="socketcand"'] if transport == "socketcand" else [])])
@@ -316,7 +318,9 @@ def test_daemon_with_the_process_responder_on_the_wall_clock(transport: str) -> 
     assert truth["object_m"] == [x, z] and truth["theta_rad"] == theta
     assert len(sim.load.obj.corners_body_m()) >= 3
     assert sim.snapshots > 1000       # one snapshot per physics step
-    assert dep.bus.receive == "loop" and dep.bus.reply_spin_ns == 300_000
+    # the shared-memory link waits for replies in select; a busy tail keeps the loop's reader
+    assert dep.bus.receive == ("select" if transport == "shm" and spin_us == 0 else "loop")
+    assert dep.bus.reply_spin_ns == spin_us * 1000
     assert sim.transport == transport
     if transport == "shm":
         assert isinstance(dep.bus.can_bus, ShmCanBus) and sim.link is None   # closed
