@@ -5,8 +5,9 @@ a planar body (slide x, slide z, hinge), and the palm on its closed parallelogra
 (two coaxial motor hinges at O, the loops closed by ``equality connect``: the palm motor's
 crank has two arms 90 deg apart, each with a coupler, so the linkage has no dead point). The palm's arc is
 a row of y-axis capsules whose envelope is the arc (ripple < 0.05 mm), its tail a box, so flat
-faces meet flat faces with box-box contacts. Every contact is an explicit pair (condim 3,
-elliptic cones). Settings that mattered in the prototype: 1 ms step, implicitfast, Newton,
+faces meet flat faces with box-box contacts. The supports' contacts are explicit pairs, the
+object's with the palm MuJoCo's own collision of the two (the same contacts: see
+``build_mjcf``); condim 3, elliptic cones. Settings that mattered in the prototype: 1 ms step, implicitfast, Newton,
 elliptic cones, solimp dmin 0.5 (no chatter), noslip iterations 10 (no creep).
 
 Scene plane x-z; every hinge turns about -y so positive angles are counter-clockwise seen with
@@ -64,8 +65,11 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
                object_x_m: float, mu_support: float, mu_palm: float, mass_kg: float,
                mech: tuple[MotorMechanics, MotorMechanics], timestep_s: float = 0.001,
                noslip_iterations: int = 10, solimp_dmin: float = 0.5,
-               solref_s: float = 0.005, solref_damping: float = 2.0) -> str:
-    """The MJCF text of the scene (object standing untilted ``object_x_m`` from the origin)."""
+               solref_s: float = 0.005, solref_damping: float = 2.0,
+               object_palm_pairs: bool = False) -> str:
+    """The MJCF text of the scene (object standing untilted ``object_x_m`` from the origin).
+    ``object_palm_pairs``: the object's contacts with the palm as explicit pairs too (the
+    form the scene's own collision of the two stands in for: the same contacts)."""
     rb = kin.robot
     palm = rb.palm
     a1_0, a2_0 = kin.crank_angles((0.0, 0.0))
@@ -84,6 +88,20 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
     w = 0.5 * palm.width_m
     solimp = f"{solimp_dmin} 0.95 0.001 0.5 2"
     solref = f"{solref_s} {solref_damping}"   # stiff, over-damped: no chatter, ~0.1 mm sink
+    # object against the palm's arc and tail: MuJoCo's own collision (contype / conaffinity:
+    # object 2 -> palm 2, nothing else), so its midphase tests only the palm geoms whose boxes
+    # reach the object (explicit pairs run the narrow phase on every arc capsule near it,
+    # ~60 a step). The contacts, their parameters and their order are those of the explicit
+    # pairs they replace: condim 3 both; friction the larger of the two geoms' (the object's
+    # 0: the palm's mu_palm, 0.005, 0.0001); solref and solimp mixed half and half from equal
+    # values; no margin or gap; the palm's contacts after every pair's, in geom order.
+    fr_palm_geom = f"{mu_palm} 0.005 0.0001"
+    palm_contact = (f'contype="0" conaffinity="2" condim="3" friction="{fr_palm_geom}" '
+                    f'solref="{solref_s} {solref_damping}"')
+    object_contact = (f'contype="2" conaffinity="0" condim="3" friction="0 0 0" '
+                      f'solref="{solref_s} {solref_damping}"')
+    if object_palm_pairs:
+        palm_contact = object_contact = ""
     geoms_palm: list[str] = []
     names_palm: list[str] = []
     a = palm.arc_from_rad
@@ -93,7 +111,8 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
         x, z = rr * math.cos(a), rr * math.sin(a)
         name = f"arc{i}"
         geoms_palm.append(f'<geom name="{name}" type="capsule" size="{CAPSULE_R_M}" '
-                          f'fromto="{_v(x, z, -w)} {_v(x, z, w)}" mass="0" rgba=".2 .5 .8 1"/>')
+                          f'fromto="{_v(x, z, -w)} {_v(x, z, w)}" mass="0" rgba=".2 .5 .8 1" '
+                          f'{palm_contact}/>')
         names_palm.append(name)
         a += ARC_STEP_RAD
         i += 1
@@ -105,7 +124,7 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
     tail_ang = math.atan2(t[1], t[0])
     geoms_palm.append(f'<geom name="tail" type="box" size="{0.5 * palm.tail_length_m:.6f} {w} '
                       f'{0.5 * th:.6f}" pos="{_v(*centre)}" quat="{_quat_y(tail_ang)}" mass="0" '
-                      f'rgba=".2 .5 .8 1"/>')
+                      f'rgba=".2 .5 .8 1" {palm_contact}/>')
     names_palm.append("tail")
     geoms_palm.append(f'<geom name="palm_mass" type="sphere" size="0.01" pos="{_v(0, 0)}" '
                       f'mass="{palm.mass_kg}" contype="0" conaffinity="0" rgba="0 0 0 0"/>')
@@ -114,13 +133,14 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
     wall_n = np.array([math.sin(support_angle_rad), -math.cos(support_angle_rad)])
     pairs: list[str] = []
     fr_s = f"{mu_support} {mu_support} 0.005 0.0001 0.0001"
-    fr_p = f"{mu_palm} {mu_palm} 0.005 0.0001 0.0001"
     for g in ("floor", "wall"):
         pairs.append(f'<pair geom1="object" geom2="{g}" condim="3" friction="{fr_s}" '
                      f'solimp="{solimp}" solref="{solref}"/>')
     for g in names_palm:
-        pairs.append(f'<pair geom1="object" geom2="{g}" condim="3" friction="{fr_p}" '
-                     f'solimp="{solimp}" solref="{solref}"/>')
+        if object_palm_pairs:
+            pairs.append(f'<pair geom1="object" geom2="{g}" condim="3" '
+                         f'friction="{mu_palm} {mu_palm} 0.005 0.0001 0.0001" '
+                         f'solimp="{solimp}" solref="{solref}"/>')
         pairs.append(f'<pair geom1="floor" geom2="{g}" condim="3" friction="{fr_s}" '
                      f'solimp="{solimp}" solref="{solref}"/>')
         pairs.append(f'<pair geom1="wall" geom2="{g}" condim="3" friction="{fr_s}" '
@@ -155,7 +175,8 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
       <joint name="obj_x" type="slide" axis="1 0 0"/>
       <joint name="obj_z" type="slide" axis="0 0 1"/>
       <joint name="obj_th" type="hinge" axis="0 -1 0"/>
-      <geom name="object" type="mesh" mesh="object_mesh" mass="{mass_kg}" rgba=".9 .5 .2 1"/>
+      <geom name="object" type="mesh" mesh="object_mesh" mass="{mass_kg}" rgba=".9 .5 .2 1"
+            {object_contact}/>
     </body>
     <body name="crank" pos="{_v(*o)}" quat="{_quat_y(a1_0)}">
       <joint name="m1" type="hinge" axis="{ax1}" armature="{m1.armature_kg_m2:.6g}"

@@ -20,6 +20,7 @@ from tiltd.model.scenario import load_scenario
 from tiltd.motor.codec.types import MotorCommand
 from tiltd_sim.campaign import default_firmware, mit_torque
 from tiltd_sim.plant import PalmPlant
+from tiltd_sim.scene import MotorMechanics
 
 RNG = np.random.default_rng(7)
 
@@ -295,3 +296,51 @@ def test_force_from_torques_f_is_the_array_form() -> None:
         t1, t2 = (float(x) for x in RNG.normal(0.0, 1.0, 2))
         want = kin.force_from_torques(q, np.array([px, pz]), np.array([t1, t2]))
         assert kin.force_from_torques_f(q, px, pz, t1, t2) == tuple(want.tolist())
+
+
+@pytest.mark.parametrize("name", ["yoga-block", "beverage-container"])
+def test_scene_collision_is_the_explicit_pairs(name: str) -> None:
+    """The object-palm contacts from MuJoCo's collision of the two: the very contacts (and
+    physics) of an explicit pair per palm geom."""
+    import mujoco
+
+    from tiltd_sim.scene import build_mjcf
+
+    robot = load_robot()
+    sc = load_scenario("yoga-90")
+    obj = get_object(name)
+    plants = [PalmPlant(robot, sc, obj) for _ in range(2)]
+    ref = plants[1]
+    xml = build_mjcf(ref.kin, ref.obj, support_angle_rad=sc.support_angle_rad,
+                     object_x_m=ref._x0, mu_support=ref.obj.mu_support, mu_palm=ref.obj.mu_palm,
+                     mass_kg=ref.obj.mass_kg, mech=(MotorMechanics(), MotorMechanics()),
+                     timestep_s=sc.timestep_s, object_palm_pairs=True)
+    assert xml.count("<pair ") > plants[0].xml.count("<pair ")
+    ref.model = mujoco.MjModel.from_xml_string(xml)
+    ref.data = mujoco.MjData(ref.model)
+    ctl = PickController(robot, obj, sc.support_angle_rad)
+    home = ctl.home_q()
+    for pl in plants:
+        pl.set_motor_angles((float(home[0]), float(home[1])))
+    limit = default_firmware().torque_limit_nm
+    target = ctl.approach.q[-1]                               # the approach's end: pressing
+    palm_contacts = 0
+    for _ in range(1500):
+        for pl in plants:
+            d = pl.data
+            q1, dq1 = float(d.qpos[pl._q1]), float(d.qvel[pl._v1])
+            q2, dq2 = float(d.qpos[pl._q2]), float(d.qvel[pl._v2])
+            d.ctrl[0] = mit_torque(MotorCommand(float(target[0]), 0.0, 40.0, 1.5, 0.0), q1,
+                                   dq1, limit)
+            d.ctrl[1] = mit_torque(MotorCommand(float(target[1]), 0.0, 40.0, 1.5, 0.0), q2,
+                                   dq2, limit)
+            mujoco.mj_step(pl.model, pl.data)
+        a, b = plants[0].data, ref.data
+        assert a.ncon == b.ncon
+        assert a.qpos.tobytes() == b.qpos.tobytes() and a.qvel.tobytes() == b.qvel.tobytes()
+        assert a.efc_force[:a.nefc].tobytes() == b.efc_force[:b.nefc].tobytes()
+        g = a.contact.geom
+        on_obj = (g[:, 0] == plants[0]._g_obj) | (g[:, 1] == plants[0]._g_obj)
+        support = np.isin(g, (plants[0]._g_floor, plants[0]._g_wall)).any(axis=1)
+        palm_contacts += int(np.sum(on_obj & ~support))
+    assert palm_contacts > 0                                  # the palm touched the object
