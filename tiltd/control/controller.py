@@ -60,6 +60,26 @@ _ZERO2 = (0.0, 0.0)
 _SLOT_SETTERS = tuple(getattr(ControllerState, f).__set__ for f in _FIELDS)
 
 
+_OUT_SETTERS = tuple(getattr(ControllerOutputs, f).__set__ for f in (
+    "commands", "phase", "theta_rad", "delta_m", "estimate_valid", "events"))
+
+
+def _make_outputs(commands: dict[int, MotorCommand], phase: str, theta_rad: float,
+                  delta_m: float, estimate_valid: bool, events: tuple[Event, ...]
+                  ) -> ControllerOutputs:
+    """``ControllerOutputs(...)`` with its slots set through their descriptors (as
+    :func:`_make_state`)."""
+    out = object.__new__(ControllerOutputs)
+    a, b, c, d, e, f = _OUT_SETTERS
+    a(out, commands)
+    b(out, phase)
+    c(out, theta_rad)
+    d(out, delta_m)
+    e(out, estimate_valid)
+    f(out, events)
+    return out
+
+
 def _make_state(fields: dict[str, Any]) -> ControllerState:
     """The :class:`ControllerState` holding ``fields`` (the work's field dict): the slots set
     through their descriptors (the dataclass's ``__init__`` sets each one through the frozen
@@ -183,6 +203,8 @@ class PickController:
         self._margins = self.plan.margins
         self._work = _Work()
         self._made: ControllerState | None = None   # the state the last step returned
+        self._held: tuple[object, dict[int, MotorCommand]] | None = None   # hold commands
+        self._press_cmd: tuple[PickParams, MotorCommand] | None = None  # the tilt's press
         self._tables: dict[int, PathTable | JointPath] = {}
         self._press_table: Interp1 | None = None
         self._limits = {self.crank_id: (self.kin.q_min[0], self.kin.q_max[0]),
@@ -409,8 +431,8 @@ class PickController:
             m = motors[k]
             cmds[k] = clip_command(c, lo, hi, p, m.q_rad, m.dq_rad_s)
         st = self._made = _make_state(w.__dict__)
-        return st, ControllerOutputs(cmds, w.phase, w.theta_est, w.delta_est, valid,
-                                     tuple(events))
+        return st, _make_outputs(cmds, w.phase, w.theta_est, w.delta_est, valid,
+                                 tuple(events))
 
     def _phase(self, w: _Work, inp: ControllerInputs, q: np.ndarray,
                events: list[Event]) -> dict[int, MotorCommand]:
@@ -419,7 +441,12 @@ class PickController:
         elapsed = (t - w.t_phase_ns) / NS
         ph = w.phase
         if ph in ("idle", "hold", "stopped"):
-            return self._pos(w.q_hold, _ZERO2, p.kp_hold, p.kd_hold)
+            # the same commands every tick while q_hold stays: made once (immutable records)
+            qh = w.q_hold
+            held = self._held
+            if held is None or held[0] is not qh:
+                held = self._held = (qh, self._pos(qh, _ZERO2, p.kp_hold, p.kd_hold))
+            return dict(held[1])
         if ph == "estop":
             return {i: MotorCommand(0.0, 0.0, 0.0, p.kd_estop, 0.0)
                     for i in (self.crank_id, self.palm_id)}
@@ -596,7 +623,11 @@ class PickController:
             ref = (ref[0] + self.press_sign * p.press_tau_nm / p.kp_hold, ref[1] + 0.0)
             return self._pos(ref, dref, p.kp_hold, p.kd_hold)
         cmds = self._pos(ref, dref, p.kp_hold, p.kd_hold)
-        cmds[self.crank_id] = MotorCommand(0.0, 0.0, 0.0, 0.0, self.press_sign * p.press_tau_nm)
+        press = self._press_cmd
+        if press is None or press[0] is not p:
+            press = self._press_cmd = (p, MotorCommand(0.0, 0.0, 0.0, 0.0,
+                                                       self.press_sign * p.press_tau_nm))
+        cmds[self.crank_id] = press[1]
         return cmds
 
     def _carry(self, w: _Work, inp: ControllerInputs, q: np.ndarray,
