@@ -1,12 +1,14 @@
 """A teleop flood against a running ``tiltd run``, with teleop inline and in its own process.
 
 For each ``--services`` value (``teleop.service``), one after the other: ``tiltd run`` on the
-simulator for ``--duration`` seconds (zenoh on a free loopback port, the recorder on as in
-``tiltd run``, off with ``--no-record``), and after ``--warmup`` seconds a flooder in another process (its own zenoh
+simulator (zenoh on a free loopback port, the recorder on as in ``tiltd run``, off with
+``--no-record``), and after ``--warmup`` seconds a flooder in another process (its own zenoh
 session, peer on loopback) sends on ``tiltd/<robot>/cmd`` 20,000 malformed queries and 100
 queries of 10 MB, spread over 20 s. Then this process takes control and sends one valid jog
-and times its ack. Printed per run: ticks, ticks on time (not late by more than 1 ms, over
-the ticks the run's wall time should have had), overruns and skipped slots, stale-command
+and times its ack, then stops the daemon (SIGTERM: its controlled stop; ``--duration`` only
+bounds the run, so a flooder slowed by a busy machine still ends before it). Printed per
+run: ticks, ticks on time (not late by more than 1 ms, over the ticks the run's wall time
+should have had), overruns and skipped slots, stale-command
 events, protective stops, the core's RSS before the flood and at its end (and the service
 process's, when there is one), the valid command's ack and round trip.
 
@@ -19,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -167,7 +170,8 @@ def one_run(service: str, args: argparse.Namespace) -> dict[str, Any]:
                 raise SystemExit(f"flooder failed: {flood.stderr[-2000:]}")
             sent_small, sent_big, elapsed, replies = flood.stdout.split()
             after = valid_command(endpoint)
-            _, err = daemon.communicate(timeout=args.duration + 60)
+            daemon.send_signal(signal.SIGTERM)   # the controlled stop, once the command is in
+            _, err = daemon.communicate(timeout=60)
         finally:
             if daemon.poll() is None:
                 daemon.kill()
@@ -203,7 +207,9 @@ def one_run(service: str, args: argparse.Namespace) -> dict[str, Any]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--services", default="process,inline")
-    ap.add_argument("--duration", type=float, default=75.0)
+    ap.add_argument("--duration", type=float, default=600.0,
+                    help="the daemon's longest run; it is stopped (SIGTERM) once the valid "
+                         "command after the flood is answered")
     ap.add_argument("--warmup", type=float, default=4.0)
     ap.add_argument("--flood-s", type=float, default=20.0)
     ap.add_argument("--small", type=int, default=20000)
@@ -224,7 +230,7 @@ def main() -> int:
         ap.error("--duration must cover the warm-up, the flood and the valid command")
     print(f"teleop flood: {args.small} malformed + {args.big} x {args.big_mb} MB queries in "
           f"{args.flood_s:g} s on tiltd/{ROBOT}/cmd from another process; tiltd run "
-          f"{args.duration:g} s; overrides {args.sets}; load avg {os.getloadavg()[0]:.1f}")
+          f"until the valid command after it (at most {args.duration:g} s); overrides {args.sets}; load avg {os.getloadavg()[0]:.1f}")
     results = []
     for service in args.services.split(","):
         r = one_run(service.strip(), args)
