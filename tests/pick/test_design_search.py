@@ -66,6 +66,19 @@ def test_a_changed_tail_is_in_the_variant() -> None:
         build_variant(base, {**x, "arc_to_deg": 270.0}, get_object("yoga-block"))
 
 
+def test_a_smaller_arc_presses_lower_and_keeps_the_slam_pose() -> None:
+    from tiltd.control.pickplan import x_delta_m
+    base = load_robot("default")
+    x = {**start_params(base), "arc_radius_m": 0.025}
+    robot = build_variant(base, x, get_object("yoga-block"))
+    assert robot.palm.arc_radius_m == 0.025
+    # X and Y keep their angles: the arc from X to Y, X's height up the side, scales
+    assert x_delta_m(robot) == pytest.approx(x_delta_m(base) * 0.025 / base.palm.arc_radius_m)
+    assert robot.crank_m != pytest.approx(base.crank_m, abs=1e-4)   # refitted to the slam
+    with pytest.raises(DesignSearchError, match="thickness"):
+        build_variant(base, {**x, "arc_radius_m": 0.01}, get_object("yoga-block"))
+
+
 def test_the_screen_keeps_the_heaviest_of_each_shape() -> None:
     objs = Family(bottom_m=(0.15, 0.23), height_m=(0.076,), mass_kg=(0.2, 0.5, 0.3)).objects()
     screen = screen_objects(objs)

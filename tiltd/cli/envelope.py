@@ -154,8 +154,8 @@ def register(subparsers: Any) -> None:
     des.add_argument("--vary", type=_names, default=None, metavar="P,P,...",
                      help="the numbers to search (default "
                           "base_x,base_z,pin_r,pin_deg,tail_m,arc_to_deg,turn_deg,lower_deg,"
-                          "bump_rad; also mount_deg, x_deg, flush_deg); the others stay the "
-                          "start robot's")
+                          "bump_rad; also arc_radius_m, mount_deg, x_deg, flush_deg); the others "
+                          "stay the start robot's")
     des.add_argument("--box", action="append", default=[], type=_box, metavar="P=LO:HI",
                      help="search P within [LO, HI] instead of its default range "
                           "(repeatable)")

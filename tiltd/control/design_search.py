@@ -2,13 +2,14 @@
 
 A variant is the start robot with some of its numbers changed (:data:`BOX` names them): the
 motor axes O (``base_x``, ``base_z``), the pin J in the palm frame (``pin_r`` at ``pin_deg``),
-the palm's mount, the tail's length, where the palm's arc ends (``arc_to_deg``, the tail leaves
-it there), point X on the arc (``x_deg``: with Y fixed, how high up the side the palm first
-presses) and the robot's tuck tuning (``turn_deg``, ``lower_deg``, ``bump_rad``,
-``flush_deg``: the ``[pick]`` fields ``corner_turn_rad``, ``corner_lower_rad``,
-``corner_bump_rad``, ``flush_theta_rad``). The crank's length follows from O and J: its circle
-passes through the pin at the slam pose on a reference object (X on its side); the motors'
-zero offsets put q = 0 at that pose, as in the packaged robots.
+the palm's mount, the tail's length, the palm's arc: its radius (``arc_radius_m``; X and Y keep
+their angles on it, so X's height up the side scales with it) and where it ends
+(``arc_to_deg``, the tail leaves it there), point X on the arc (``x_deg``: with Y fixed, how
+high up the side the palm first presses) and the robot's tuck tuning (``turn_deg``,
+``lower_deg``, ``bump_rad``, ``flush_deg``: the ``[pick]`` fields ``corner_turn_rad``,
+``corner_lower_rad``, ``corner_bump_rad``, ``flush_theta_rad``). The crank's length follows
+from O and J: its circle passes through the pin at the slam pose on a reference object (X on
+its side); the motors' zero offsets put q = 0 at that pose, as in the packaged robots.
 
 Each variant is scored by the verdict alone (:func:`tiltd.control.design.check_design`, no
 physics): ``accepted``, the number of the family's objects it accepts, and ``objective`` =
@@ -53,6 +54,7 @@ BOX: dict[str, tuple[float, float]] = {
     "pin_r": (0.03, 0.16), "pin_deg": (-60.0, 100.0),
     "mount_deg": (-200.0, -100.0),
     "tail_m": (0.15, 0.28),
+    "arc_radius_m": (0.02, 0.05),
     "arc_to_deg": (282.0, 330.0),
     "x_deg": (150.0, 178.0),
     "turn_deg": (90.0, 150.0), "lower_deg": (-26.0, 6.0), "bump_rad": (-0.05, 0.30),
@@ -97,6 +99,7 @@ def start_params(robot: RobotDescription) -> dict[str, float]:
             "pin_deg": math.degrees(math.atan2(robot.pin_m[1], robot.pin_m[0])),
             "mount_deg": math.degrees(robot.mount_rad),
             "tail_m": robot.palm.tail_length_m,
+            "arc_radius_m": robot.palm.arc_radius_m,
             "arc_to_deg": math.degrees(robot.palm.arc_to_rad),
             "x_deg": math.degrees(robot.palm.x_normal_rad),
             "turn_deg": math.degrees(p.corner_turn_rad),
@@ -115,8 +118,12 @@ def build_variant(base: RobotDescription, x: dict[str, float], reference: Object
             would be shorter than 2 cm.
     """
     palm: PalmProfile = replace(base.palm, tail_length_m=x["tail_m"],
+                                arc_radius_m=x["arc_radius_m"],
                                 arc_to_rad=math.radians(x["arc_to_deg"]),
                                 x_normal_rad=math.radians(x["x_deg"]))
+    if palm.arc_radius_m <= palm.thickness_m:
+        raise DesignSearchError(f"the arc's radius ({1000 * palm.arc_radius_m:.1f} mm) must "
+                                f"exceed the palm's thickness ({1000 * palm.thickness_m:.1f} mm)")
     if not palm.arc_from_rad <= palm.x_normal_rad < palm.y_normal_rad <= palm.arc_to_rad:
         raise DesignSearchError(f"X ({x['x_deg']:.1f} deg) and Y "
                                 f"({math.degrees(palm.y_normal_rad):.1f} deg) must lie on the "
@@ -432,7 +439,7 @@ def describe_change(base: dict[str, float], x: dict[str, float],
                     vary: Sequence[str]) -> list[str]:
     """The variant's changes from the start, one line per changed number."""
     units = {"base_x": ("mm", 1000), "base_z": ("mm", 1000), "pin_r": ("mm", 1000),
-             "tail_m": ("mm", 1000)}
+             "tail_m": ("mm", 1000), "arc_radius_m": ("mm", 1000)}
     out = []
     for p in vary:
         u, f = units.get(p, ("deg" if p.endswith("_deg") else "rad", 1))
