@@ -35,6 +35,7 @@ from tiltd.runtime.daemon import Daemon, Extras
 from tiltd.runtime.scheduler import TickRecord
 from tiltd.runtime.sdnotify import Notifier
 from tiltd_sim.deploy import build_motors
+from tiltd_sim.faults import fault_parts
 
 log = logging.getLogger(__name__)
 
@@ -257,8 +258,9 @@ async def run_demo_async(cfg: DaemonConfig, *, mode: str | None = None, hold_s: 
     watch = DemoWatch(hold_s, timeout_s, max_pick_s)
     daemon = DemoDaemon(cfg, mode=mode, notifier=Notifier({}),
                         extras=Extras(sinks=[watch.on_tick], tasks=[watch.task]),
-                        install_signals=install_signals, parts=daemon_parts(),
-                        deploy=build_motors)
+                        install_signals=install_signals,
+                        parts=(*daemon_parts(), *fault_parts(cfg)),   # [sim.faults] beyond
+                        deploy=build_motors)                            # the firmware's
     # read by tiltd.record.service (the control plug-in adds object, support angle, mode)
     daemon.run_info = {"job": "demo", "scenario": cfg.sim.scenario}  # type: ignore[attr-defined]
     if mode is not None:

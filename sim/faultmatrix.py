@@ -7,12 +7,13 @@ emulated motors applied (truth, every physics step, any motor), the ticks from t
 to the motors' stop (the ``motor_fault`` event or the end of the loop), which motors the
 emulated firmware left out of motor mode, and the loop's events by kind.
 
-Two cells need more than the emulated firmware (:data:`DRIVERS`): **teleop loss** (zenoh on a
-free loopback port; a :class:`tiltd.teleop.client.TeleopClient` in this process takes control,
-heartbeats, and goes silent at the fault's time: the deadman's protective stop, then its
-controlled stop) and **recorder loss** (the run log on, in a temporary directory; from the
-fault's time every write of the recorder's file fails with ``ENOSPC``, as on a full disk: the
-documented policy, a controlled stop and exit 1).
+Two cells need more than the emulated firmware, both from ``[sim.faults]`` too
+(:func:`tiltd_sim.faults.fault_parts`): **teleop loss** (``teleop_loss_after_s``: zenoh on a
+free loopback port; a simulated operator takes control, heartbeats, and goes silent at the
+fault's time: the deadman's protective stop, then its controlled stop) and **recorder loss**
+(``recorder_loss_after_s``: the run log on, in a temporary directory; from the fault's time
+every write of the recorder's file fails with ``ENOSPC``, as on a full disk: the documented
+policy, a controlled stop and exit 1).
 
 ``run_matrix`` runs the cells (``trials`` seeds each) and returns rows; ``format_table``
 prints them as a Markdown table. ``tiltd sim faults`` is the command line
@@ -23,7 +24,6 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import errno
 import logging
 import shutil
 import socket
@@ -63,13 +63,11 @@ CELLS: tuple[tuple[str, tuple[str, ...], str], ...] = (
                                           "sim.faults.error_after_s=5.5"),
      "error code, output off (the default profile cannot report it)"),
     ("teleop loss in tilt", ("zenoh.enabled=true", "teleop.deadman_s=0.5",
-                             "teleop.deadman_stop_s=2.0"),
-     "the client holding control stops its heartbeats at 5.5 s"),
-    ("recorder loss in tilt", ("record.enabled=true",),
-     "every write of the run log fails from 5.5 s (disk full)"),
+                             "teleop.deadman_stop_s=2.0", "sim.faults.teleop_loss_after_s=5.5"),
+     "the operator holding control stops its heartbeats"),
+    ("recorder loss in tilt", ("record.enabled=true", "sim.faults.recorder_loss_after_s=5.5"),
+     "every write of the run log fails (disk full)"),
 )
-FAULT_AT_S = 5.5        # the drivers' fault time (the tilt), sim time after the start
-
 BASE = ("sim.lockstep=true", "zenoh.enabled=false", "record.enabled=false")
 
 
@@ -88,91 +86,10 @@ class CellResult:
     wall_s: float
 
 
-class _TeleopLoss:
-    """Drives the teleop-loss cell: a client takes control over zenoh (loopback), heartbeats
-    every 0.1 s (wall clock, as the deadman counts), and stops at ``FAULT_AT_S`` sim time."""
-
-    def __init__(self) -> None:
-        self.port = _free_port()
-        self.fault_t: int | None = None
-        self.note = ""
-
-    def overrides(self) -> tuple[str, ...]:
-        return (f'zenoh.listen=["tcp/127.0.0.1:{self.port}"]',)
-
-    def part(self, daemon: Any) -> None:
-        daemon.extras.tasks.append(self.task)
-
-    async def task(self, daemon: Any) -> None:
-        from tiltd.teleop.client import TeleopClient
-        from tiltd.teleop.link import safe_config
-
-        robot = daemon.cfg.robot.name
-        client = await asyncio.to_thread(
-            TeleopClient, safe_config("peer", [], [f"tcp/127.0.0.1:{self.port}"]), robot,
-            client_id="matrix-operator", heartbeat_s=0.0, timeout_s=5.0)
-        try:
-            reply = await asyncio.to_thread(client.take)
-            if not reply.ok:
-                self.note = f"control not taken: {reply.reason}"
-                return
-            start = daemon.clock.now_ns()
-            fault_ns = round(FAULT_AT_S * 1e9)
-            while daemon.clock.now_ns() - start < fault_ns:
-                await asyncio.to_thread(client.heartbeat)
-                await asyncio.sleep(0.1)
-            self.fault_t = daemon.clock.now_ns()
-            log.warning("fault matrix: the teleop client goes silent now")
-            await asyncio.Event().wait()          # silent, session kept (not vanished)
-        finally:
-            await asyncio.to_thread(client.close)
-
-
-class _RecorderLoss:
-    """Drives the recorder-loss cell: the run log in a temporary directory, and from
-    ``FAULT_AT_S`` sim time every write of the recorder's file fails (``ENOSPC``)."""
-
-    def __init__(self) -> None:
-        self.dir = tempfile.mkdtemp(prefix="tiltd-faults-")
-        self.fault_t: int | None = None
-        self.note = ""
-
-    def overrides(self) -> tuple[str, ...]:
-        return (f'record.dir="{self.dir}"',)
-
-    def part(self, daemon: Any) -> None:
-        recorder = getattr(daemon, "recorder", None)
-        if recorder is None:
-            self.note = "no recorder"
-            return
-        clock = daemon.clock
-        fault_ns = clock.now_ns() + round(FAULT_AT_S * 1e9)
-        f = recorder._file
-        add = f.add
-
-        def failing(*args: Any, **kwargs: Any) -> Any:
-            if clock.now_ns() >= fault_ns:
-                if self.fault_t is None:
-                    self.fault_t = fault_ns
-                raise OSError(errno.ENOSPC, "No space left on device (fault matrix)")
-            return add(*args, **kwargs)
-
-        f.add = failing
-
-    def close(self) -> None:
-        shutil.rmtree(self.dir, ignore_errors=True)
-
-
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-DRIVERS: dict[str, Callable[[], Any]] = {
-    "teleop loss in tilt": _TeleopLoss,
-    "recorder loss in tilt": _RecorderLoss,
-}
 
 
 class _Truth:
@@ -199,15 +116,16 @@ class _Truth:
         emu.step = watched
 
 
-async def _run_cell(cfg: DaemonConfig, name: str, seed: int,
-                    driver: Any = None) -> CellResult:
+async def _run_cell(cfg: DaemonConfig, name: str, seed: int) -> CellResult:
     from tiltd.app import daemon_parts
     from tiltd.runtime.daemon import Extras
     from tiltd.runtime.sdnotify import Notifier
     from tiltd_sim.demo import DemoDaemon, DemoWatch, _summary
     from tiltd_sim.deploy import build_motors
+    from tiltd_sim.faults import fault_parts
 
     truth = _Truth()
+    drivers = fault_parts(cfg)      # teleop loss, recorder loss: after the daemon's parts
     watch = DemoWatch(1.0, 600.0, 30.0)
     faults: list[Any] = []         # motor_fault goes to the event sinks, not the loop's list
     daemon = DemoDaemon(cfg, notifier=Notifier({}),
@@ -215,8 +133,7 @@ async def _run_cell(cfg: DaemonConfig, name: str, seed: int,
                                       event_sinks=[lambda e: faults.append(e)
                                                    if e.kind == "motor_fault" else None]),
                         install_signals=False,
-                        parts=(truth, *daemon_parts(),
-                               *(() if driver is None else (driver.part,))),
+                        parts=(truth, *daemon_parts(), *drivers),
                         deploy=build_motors)
     daemon.run_info = {"job": "faults", "scenario": cfg.sim.scenario}  # type: ignore[attr-defined]
     t0 = time.perf_counter()
@@ -239,8 +156,9 @@ async def _run_cell(cfg: DaemonConfig, name: str, seed: int,
     if sched is not None:
         fired = {k: v for k, v in sched.fired.items() if k in ("dead", "error", "bus_off")}
         fault_t = min(fired.values()) if fired else None
-    if driver is not None:
-        fault_t = driver.fault_t
+    for driver in drivers:
+        if driver.fault_t is not None:
+            fault_t = driver.fault_t if fault_t is None else min(fault_t, driver.fault_t)
     if stop_t is None and daemon.loop is not None:
         # the first safe stop: a protective stop (hold) or the controlled stop
         stops = [e.t_ns for e in daemon.loop.events
@@ -269,8 +187,9 @@ async def _run_cell(cfg: DaemonConfig, name: str, seed: int,
     if not success and daemon.stop_reason and daemon.stop_reason != "error" \
             and daemon.stop_reason != f"demo: {summary.get('finished')}":
         outcome += f"; stop: {daemon.stop_reason}"
-    if driver is not None and driver.note:
-        outcome += f" [{driver.note}]"
+    for driver in drivers:
+        if driver.note:
+            outcome += f" [{driver.note}]"
     bus = summary.get("bus") or {}
     return CellResult(name, seed, outcome, success, ticks, truth.max_nm, bound,
                       f"{out}/{len(mode or {})}{note}", events,
@@ -292,16 +211,22 @@ def run_matrix(cells: Sequence[tuple[str, tuple[str, ...], str]] = CELLS, *, tri
     rows = []
     for name, overrides, _ in cells:
         for k in range(trials):
-            driver = DRIVERS[name]() if name in DRIVERS else None
-            extra = () if driver is None else driver.overrides()
-            cfg = cell_config((*overrides, *extra), seed + k, config_path=config_path)
+            cfg = cell_config(overrides, seed + k, config_path=config_path)
+            extra: list[str] = []
+            tmp = None
+            if cfg.zenoh.enabled:           # loopback, a port of its own
+                extra.append(f'zenoh.listen=["tcp/127.0.0.1:{_free_port()}"]')
+            if cfg.record.enabled:          # the run log in a directory of its own
+                tmp = tempfile.mkdtemp(prefix="tiltd-faults-")
+                extra.append(f'record.dir="{tmp}"')
+            if extra:
+                cfg = cell_config((*overrides, *extra), seed + k, config_path=config_path)
             log.info("fault matrix: %s, seed %d", name, seed + k)
             try:
-                row = asyncio.run(_run_cell(cfg, name, seed + k, driver))
+                row = asyncio.run(_run_cell(cfg, name, seed + k))
             finally:
-                close = getattr(driver, "close", None)
-                if close is not None:
-                    close()
+                if tmp is not None:
+                    shutil.rmtree(tmp, ignore_errors=True)
             rows.append(row)
             if on_row is not None:
                 on_row(row)

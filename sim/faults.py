@@ -163,3 +163,89 @@ class FaultSchedule:
                                            is_extended_id=True, data=bytes(8)))
         except can.CanError as exc:
             log.warning("sim: bus-off error frame not sent: %s", exc)
+
+
+class TeleopLoss:
+    """``[sim.faults] teleop_loss_after_s``, a daemon part: a simulated operator
+    (:class:`tiltd.teleop.client.TeleopClient`, on the first ``zenoh.listen`` endpoint) takes
+    control at the start, heartbeats every 0.1 s of wall clock (as the deadman counts), and
+    goes silent ``after_s`` of the daemon's clock into the run, its session kept (silent, not
+    vanished). ``fault_t`` is the daemon clock's time it went silent; ``note`` what went
+    wrong on its side."""
+
+    def __init__(self, cfg: Any) -> None:
+        self.after_ns = round(cfg.sim_faults.teleop_loss_after_s * 1e9)
+        self.endpoint = next((e for e in cfg.zenoh.listen if e.startswith("tcp/")),
+                             cfg.zenoh.listen[0] if cfg.zenoh.listen else "")
+        self.fault_t: int | None = None
+        self.note = ""
+
+    def __call__(self, daemon: Any) -> None:
+        daemon.extras.tasks.append(self.task)
+
+    async def task(self, daemon: Any) -> None:
+        import asyncio
+
+        from tiltd.teleop.client import TeleopClient
+        from tiltd.teleop.link import safe_config
+
+        client = await asyncio.to_thread(
+            TeleopClient, safe_config("peer", [], [self.endpoint]), daemon.cfg.robot.name,
+            client_id="sim-operator", heartbeat_s=0.0, timeout_s=5.0)
+        try:
+            reply = await asyncio.to_thread(client.take)
+            if not reply.ok:
+                self.note = f"control not taken: {reply.reason}"
+                return
+            start = daemon.clock.now_ns()
+            while daemon.clock.now_ns() - start < self.after_ns:
+                await asyncio.to_thread(client.heartbeat)
+                await asyncio.sleep(0.1)
+            self.fault_t = daemon.clock.now_ns()
+            log.warning("sim: the operator holding control goes silent now")
+            await asyncio.Event().wait()
+        finally:
+            await asyncio.to_thread(client.close)
+
+
+class RecorderLoss:
+    """``[sim.faults] recorder_loss_after_s``, a daemon part (after the recorder's): from
+    ``after_s`` of the daemon's clock on, every write of the in-process recorder's file fails
+    with ``ENOSPC``, as on a full disk. ``fault_t`` is when the first write failed."""
+
+    def __init__(self, cfg: Any) -> None:
+        self.after_ns = round(cfg.sim_faults.recorder_loss_after_s * 1e9)
+        self.fault_t: int | None = None
+        self.note = ""
+
+    def __call__(self, daemon: Any) -> None:
+        import errno
+
+        f = getattr(getattr(daemon, "recorder", None), "_file", None)
+        if f is None:
+            self.note = "no in-process recorder"
+            return
+        clock = daemon.clock
+        fault_ns = clock.now_ns() + self.after_ns
+        add = f.add
+
+        def failing(*args: Any, **kwargs: Any) -> Any:
+            if clock.now_ns() >= fault_ns:
+                if self.fault_t is None:
+                    self.fault_t = fault_ns
+                raise OSError(errno.ENOSPC, "No space left on device (sim.faults)")
+            return add(*args, **kwargs)
+
+        f.add = failing
+
+
+def fault_parts(cfg: Any) -> tuple[Any, ...]:
+    """The daemon parts ``[sim.faults]`` asks for beyond the emulated firmware (teleop loss,
+    recorder loss), to attach after the daemon's own parts."""
+    f = cfg.sim_faults
+    parts: list[Any] = []
+    if f.teleop_loss_after_s > 0:
+        parts.append(TeleopLoss(cfg))
+    if f.recorder_loss_after_s > 0:
+        parts.append(RecorderLoss(cfg))
+    return tuple(parts)

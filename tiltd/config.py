@@ -176,6 +176,10 @@ class SimFaultsSection:
     error_after_s: float = 0.0          # ... from this long into the run
     bus_off_after_s: float = 0.0        # >0: from then on nothing answers on the bus (every
                                         # motor silent, as after the controller's bus-off)
+    teleop_loss_after_s: float = 0.0    # >0: a simulated operator takes control at the start,
+                                        # heartbeats, and goes silent this long into the run
+    recorder_loss_after_s: float = 0.0  # >0: from then every write of the run log fails
+                                        # (ENOSPC, a full disk; the in-process recorder)
 
 
 @dataclass(frozen=True, slots=True)
@@ -600,9 +604,17 @@ def _check_sim_faults(cfg: DaemonConfig, ids: list[int], fail: Callable[[str, st
             fail(f"sim_faults.{name}", f"expected a probability in [0, 1], got "
                                        f"{getattr(f, name)!r}")
     for name in ("delay_reply_s", "after_s", "dead_after_s", "error_after_s",
-                 "bus_off_after_s"):
+                 "bus_off_after_s", "teleop_loss_after_s", "recorder_loss_after_s"):
         if getattr(f, name) < 0.0:
             fail(f"sim_faults.{name}", "expected >= 0")
+    if f.teleop_loss_after_s > 0 and not cfg.zenoh.enabled:
+        fail("sim_faults.teleop_loss_after_s", "expected zenoh.enabled = true (the simulated "
+                                               "operator reaches the daemon over zenoh)")
+    if f.recorder_loss_after_s > 0 and not (
+            cfg.record.enabled and (cfg.sim.lockstep or cfg.record.service == "inline")):
+        fail("sim_faults.recorder_loss_after_s", "expected record.enabled = true and the "
+                                                 "in-process recorder (sim.lockstep = true or "
+                                                 "record.service = \"inline\")")
     for name in ("motors", "dead_motors"):
         if any(m not in ids for m in getattr(f, name)):
             fail(f"sim_faults.{name}", f"expected configured motor ids {ids}")

@@ -32,6 +32,7 @@ def test_sim_faults_table_from_toml_and_flags(tmp_path: Path) -> None:
     ("sim.faults.dead_motors=[7]", "sim_faults.dead_motors"),
     ("sim.faults.delay_reply_s=-1.0", "sim_faults.delay_reply_s"),
     ("sim.faults.no_such_key=1", "no_such_key"),
+    ("sim.faults.teleop_loss_after_s=-1", "sim_faults.teleop_loss_after_s"),
 ])
 def test_bad_fault_values_are_refused(override: str, key: str) -> None:
     with pytest.raises(ConfigError, match=key):
@@ -149,9 +150,8 @@ def test_bus_off_silences_every_motor_from_its_time() -> None:
 
 def test_the_matrix_checks_say_what_failed() -> None:
     from tiltd.cli.faults import check_rows
-    from tiltd_sim.faultmatrix import DRIVERS, CellResult
+    from tiltd_sim.faultmatrix import CellResult
 
-    assert set(DRIVERS) <= {c[0] for c in CELLS}
     assert {"teleop loss in tilt", "recorder loss in tilt", "bus-off in tilt"} <= \
         {c[0] for c in CELLS}
 
@@ -168,3 +168,49 @@ def test_the_matrix_checks_say_what_failed() -> None:
     assert check_rows([row("recorder loss in tilt"), row("teleop loss in tilt")]) == [
         "a recorder loss without the recording's error in 1 run(s)",
         "a teleop loss that did not stop the pick in 1 run(s)"]
+
+
+
+@pytest.mark.parametrize(("overrides", "key", "why"), [
+    (["zenoh.enabled=false", "sim.faults.teleop_loss_after_s=1"],
+     "sim_faults.teleop_loss_after_s", "zenoh.enabled"),
+    (["record.enabled=false", "sim.faults.recorder_loss_after_s=1"],
+     "sim_faults.recorder_loss_after_s", "record.enabled"),
+    (["sim.lockstep=false", 'record.service="process"', "sim.faults.recorder_loss_after_s=1"],
+     "sim_faults.recorder_loss_after_s", "in-process recorder"),
+])
+def test_teleop_and_recorder_loss_need_what_they_act_on(overrides: list[str], key: str,
+                                                        why: str) -> None:
+    with pytest.raises(ConfigError, match=key) as err:
+        load_config(environ={}, overrides=overrides)
+    assert why in str(err.value)
+
+
+def test_recorder_loss_from_the_config_ends_the_demo_with_the_error(tmp_path: Path) -> None:
+    """[sim.faults] recorder_loss_after_s on a plain demo run: the recording's error in the
+    summary, exit 1, the motors out of motor mode (the documented policy)."""
+    from tiltd_sim.demo import run_demo
+
+    cfg = load_config(None, environ={}, overrides=[
+        "sim.lockstep=true", "zenoh.enabled=false", "record.enabled=true",
+        f'record.dir="{tmp_path / "logs"}"', "sim.faults.recorder_loss_after_s=1.0"])
+    summary = run_demo(cfg, timeout_s=120.0)
+    assert summary["success"] is False and summary["exit_code"] == 1
+    assert summary["error"].startswith("RecordError") and "No space left" in summary["error"]
+    assert summary["motors_stopped"] is True
+    assert summary["loop"]["ticks"] < 3000          # stopped soon after the fault, not at the end
+
+
+def test_teleop_loss_from_the_config_stops_the_demo() -> None:
+    """[sim.faults] teleop_loss_after_s: the simulated operator takes control and goes
+    silent; the deadman's protective stop ends the pick."""
+    from tests.conftest import free_tcp_port
+    from tiltd_sim.demo import run_demo
+
+    cfg = load_config(None, environ={}, overrides=[
+        "sim.lockstep=true", "zenoh.enabled=true", "record.enabled=false",
+        f'zenoh.listen=["tcp/127.0.0.1:{free_tcp_port()}"]', "teleop.deadman_s=0.5",
+        "teleop.deadman_stop_s=2.0", "sim.faults.teleop_loss_after_s=1.0"])
+    summary = run_demo(cfg, timeout_s=120.0)
+    assert summary["success"] is False
+    assert "teleop deadman: no heartbeat from sim-operator" in summary["finished"]
