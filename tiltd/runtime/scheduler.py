@@ -80,7 +80,7 @@ def _no_excluded() -> int:
     return 0
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class TickRecord:
     """What the sinks get once per tick. References only: sinks convert off the tick."""
 
@@ -94,10 +94,29 @@ class TickRecord:
     outputs: Any
     mode: str
 
+    def __init__(self, tick: int, deadline_ns: int, wake_ns: int, motors: Mapping[int, Any],
+                 sent: Mapping[int, MotorCommand], commands: Mapping[int, MotorCommand],
+                 inputs: Any, outputs: Any, mode: str) -> None:
+        # one per tick: each field stored through its slot descriptor (the generated frozen
+        # __init__ goes through object.__setattr__, about twice the cost)
+        s = _record_set
+        s[0](self, tick)
+        s[1](self, deadline_ns)
+        s[2](self, wake_ns)
+        s[3](self, motors)
+        s[4](self, sent)
+        s[5](self, commands)
+        s[6](self, inputs)
+        s[7](self, outputs)
+        s[8](self, mode)
+
     @property
     def lateness_ns(self) -> int:
         return self.wake_ns - self.deadline_ns
 
+
+_record_set = tuple(TickRecord.__dict__[n].__set__ for n in (
+    "tick", "deadline_ns", "wake_ns", "motors", "sent", "commands", "inputs", "outputs", "mode"))
 
 Sink = Callable[[TickRecord], None]
 
