@@ -631,7 +631,7 @@ def check_startup(cfg: DaemonConfig) -> list[str]:
     design check the pick makes before any motion (``require_pickable``).
     Returns what was checked, one line each; raises a TiltdError naming what is wrong."""
     from tiltd.control.design import require_pickable
-    from tiltd.control.tuning import robot_tuning
+    from tiltd.control.tuning import checked_tuning
     from tiltd.model.robot import load_robot
     from tiltd.model.scenario import nominal_object, pick_scenario, resolve_object
     from tiltd.motor.profiles import load_profile
@@ -639,15 +639,7 @@ def check_startup(cfg: DaemonConfig) -> list[str]:
     profiles = {m.profile: load_profile(m.profile) for m in cfg.motors}
     done = [f"profile {p.name} ({p.source})" for p in profiles.values()]
     robot = load_robot(cfg.robot.description)
-    tuning = robot_tuning(robot)
-    for key, value in tuning.items():         # the gains the pick commands, per profile
-        if key.startswith(("kp_", "kd_")) and key not in ("kp_max", "kd_max"):
-            for p in profiles.values():
-                field = "kp" if key.startswith("kp_") else "kd"
-                if p.family == "mit" and value > p.range_of(field)[1]:
-                    raise ConfigError(robot.source, f"pick.{key}",
-                                      f"expected at most {p.range_of(field)[1]:g}, the {field} "
-                                      f"range of profile {p.name}, got {value!r}")
+    tuning = checked_tuning(robot, [m.profile for m in cfg.motors])
     done.append(f"robot {robot.name} ({len(tuning)} pick tuning values)")
     scenario = pick_scenario(cfg)
     obj = resolve_object(scenario)

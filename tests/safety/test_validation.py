@@ -128,12 +128,15 @@ def test_a_robots_pick_tuning_is_checked_before_start(tmp_path: Path, old: str, 
         check_file(f)
     text = str(err.value)
     assert str(robot) in text and key in text and why in text
-    if why != "kp range of profile ht8108-j6-mit":      # the daemon's pick refuses it too
-        from tiltd.control.tuning import robot_tuning
-        from tiltd.model.robot import load_robot
+    # the daemon's pick refuses it too, when it attaches (before the motors start)
+    from types import SimpleNamespace
 
-        with pytest.raises(ConfigError, match=key):
-            robot_tuning(load_robot(str(robot)))
+    from tiltd.control.pick import attach
+
+    daemon = SimpleNamespace(cfg=load_config(f, environ={}), controller=None)
+    with pytest.raises(ConfigError, match=key):
+        attach(daemon)
+    assert daemon.controller is None
 
 
 def test_config_check_refuses_an_object_the_design_rules_out(tmp_path: Path,

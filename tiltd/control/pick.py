@@ -52,11 +52,15 @@ def attach(daemon: Any) -> None:
     from tiltd.control.controller import PickController
     from tiltd.control.design import require_pickable
     from tiltd.control.phases import PickParams
+    from tiltd.control.tuning import checked_tuning
     from tiltd.model.robot import load_robot
     from tiltd.model.scenario import nominal_object, pick_scenario, resolve_object
 
     cfg = daemon.cfg
     robot = load_robot(cfg.robot.description)
+    # the robot's tuning before any motor is enabled: finite, gains within the profiles'
+    # ranges (refused, not clamped by the host's bound later)
+    checked_tuning(robot, [m.profile for m in getattr(cfg, "motors", ())])
     scenario = pick_scenario(cfg)
     obj = resolve_object(scenario)
     # the design check before any motion: an object it rules out is refused with the reason

@@ -14,6 +14,7 @@ import tomllib
 from dataclasses import fields, replace
 from importlib import resources
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 from tiltd.control.phases import PickParams
@@ -103,3 +104,23 @@ def apply_tuning(params: PickParams, robot: RobotDescription,
     tune = {k: v for k, v in robot_tuning(robot).items()
             if getattr(params, k) == getattr(base, k)}
     return replace(params, **tune) if tune else params
+
+
+def checked_tuning(robot: RobotDescription, profiles: Sequence[str]) -> dict[str, Any]:
+    """:func:`robot_tuning` with the gains the pick commands (``kp_*``, ``kd_*`` but the
+    clips ``kp_max``/``kd_max``) within the kp/kd range of every named firmware profile
+    (the motors'): refused, not clamped by the host's bound later. Raises ConfigError
+    naming the robot file and the key."""
+    from tiltd.motor.profiles import load_profile
+
+    tuning = robot_tuning(robot)
+    loaded = {name: load_profile(name) for name in profiles}
+    for key, value in tuning.items():
+        if key.startswith(("kp_", "kd_")) and key not in ("kp_max", "kd_max"):
+            field_name = "kp" if key.startswith("kp_") else "kd"
+            for p in loaded.values():
+                if p.family == "mit" and value > p.range_of(field_name)[1]:
+                    raise ConfigError(robot.source, f"pick.{key}",
+                                      f"expected at most {p.range_of(field_name)[1]:g}, the "
+                                      f"{field_name} range of profile {p.name}, got {value!r}")
+    return tuning
