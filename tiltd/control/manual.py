@@ -105,6 +105,21 @@ class ManualState:
         return cls(inner=ControllerState.from_dict(dict(d["inner"])), **kw)
 
 
+_STATE_FIELDS = tuple(ManualState.__dataclass_fields__)  # type: ignore[attr-defined]
+_STATE_SLOTS = tuple((f, getattr(ManualState, f)) for f in _STATE_FIELDS if f != "inner")
+_SET_INNER = ManualState.inner.__set__  # type: ignore[attr-defined]
+
+
+def _with_inner(st: ManualState, inner: ControllerState) -> ManualState:
+    """``replace(st, inner=inner)`` (every tick): the other slots copied through their
+    descriptors, not through the frozen ``__init__`` (the same object, a third of the cost)."""
+    out = object.__new__(ManualState)
+    _SET_INNER(out, inner)
+    for _, slot in _STATE_SLOTS:
+        slot.__set__(out, slot.__get__(st))
+    return out
+
+
 @dataclass(frozen=True, slots=True)
 class ManualOutputs:
     """The pick's outputs plus the jog mode (``jog_mode`` goes out in telemetry)."""
@@ -216,13 +231,14 @@ class ManualController:
             st, mout = self._teleop(st, inp, events)
             if mout is not None:
                 return st, mout
-        st, out = self._inner_step(st, replace(
+        st, out = self._inner_step(st, inp if pass_on is None and op is None else replace(
             inp, command=None if pass_on is None else OperatorCommand(pass_on)))
         inner = st.inner
         events.extend(out.events)
         if out.phase == "tuck":
-            st = replace(st, tucked=True)
-        elif out.phase in _UNTUCKED:
+            if not st.tucked:
+                st = replace(st, tucked=True)
+        elif out.phase in _UNTUCKED and st.tucked:
             st = replace(st, tucked=False)
         if st.hand_slam and out.phase == "tilt":
             # contact found by a hand slam: the operator tilts (both motors held where they are)
@@ -251,7 +267,7 @@ class ManualController:
         off = st.lift_offset
         if off == (0.0, 0.0):
             inner, out = self.inner.step(st.inner, inp)
-            return replace(st, inner=inner), out
+            return _with_inner(st, inner), out
         by_id = {self.inner.crank_id: off[0], self.inner.palm_id: off[1]}
         seen = {k: replace(m, q_rad=m.q_rad - by_id[k]) for k, m in inp.motors.items()}
         inner, out = self.inner.step(st.inner, replace(inp, motors=seen))
