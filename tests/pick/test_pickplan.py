@@ -5,6 +5,7 @@ from the paper's planner, and the searched tuck's clearance. No physics simulati
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -102,3 +103,21 @@ def test_the_searched_tuck_clears_table_wall_and_the_leaning_object() -> None:
     assert abs(f["tail_angle_deg"]) <= 5.0
     com = get_object(BEV).com_m[0] * 1000
     assert f["support_from_mm"] <= com <= f["support_to_mm"]
+
+
+def test_the_press_goes_up_the_side_until_the_palm_clears_the_table() -> None:
+    from tiltd.control.plan import PickPlanner
+    from tiltd.model.objects import make_profile
+    robot = load_robot("default")
+    low = make_profile("low-box", 0.19, 0.19, 0.05, depth_m=0.15, mass_kg=0.5,
+                       mu_support=0.4, mu_palm=0.8)
+    p = tuning.apply_tuning(PickParams(), robot)
+    plan = plan_pick(robot, low, math.pi / 2, p)
+    # the lowest secure press (20 mm) would put the arc, 33.5 mm in radius, into the table
+    assert plan.delta0_m > robot.palm.arc_radius_m
+    planner = PickPlanner(Kinematics(robot), SceneGeometry(low, math.pi / 2, pivot=plan.pivot))
+    approach = planner.approach(plan.delta0_m, p.standoff_m, p.overtravel_m, plan.tilt.q[0])
+    assert not [m for m in planner.check(approach, skip_object=True) if "table" in m]
+    # pressed where the caller says, it stays there
+    at20 = plan_pick(robot, low, math.pi / 2, replace(p, delta0_m=0.02))
+    assert at20.delta0_m == pytest.approx(0.02)

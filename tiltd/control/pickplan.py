@@ -10,7 +10,10 @@ planned (:class:`PickPlan`):
   planner (:func:`tiltd.mechanics.planning.best_plan` with the initial contact fixed there)
   finds a straight tilt path with a force-closure margin of at least ``fc_margin_min``;
   else the lowest height up the side, on a 5 mm grid, where it does and the linkage can roll
-  the object from there (the rolling tilt plans). None: the object is not pickable.
+  the object from there (the rolling tilt plans) with the palm clear of the table on the
+  approach and the tilt (the arc reaches its radius below the contact; a press that puts it
+  into the table is kept only when no higher one clears it). None: the object is not
+  pickable.
 - **The tilt model** (``tilt_pivot``): the paper's initial tilting mode at that contact. When
   C lies in the wedge band ``{B'1 C B'2}`` and that band starts above D (``B'2 > 0``: the
   side below it is the sticky mode, so the press had to go high), the object is squeezed
@@ -263,6 +266,12 @@ def _searched_tuck(kin: Kinematics, obj: ObjectLike, alpha: float, theta_end: fl
     return got
 
 
+def _into_table(planner: Any, *paths: JointPath) -> bool:
+    """Whether the palm comes nearer the table than the planner's clearance on ``paths``."""
+    return any("from the table" in prob for path in paths
+               for prob in planner.check(path, skip_object=True))
+
+
 def _plan(robot: RobotDescription, obj: ObjectLike, alpha: float, p: PickParams) -> PickPlan:
     from tiltd.control.plan import PickPlanner
     kin = Kinematics(robot)
@@ -286,7 +295,7 @@ def _plan(robot: RobotDescription, obj: ObjectLike, alpha: float, p: PickParams)
         candidates)
     secure: list[float] = []             # press heights with a secure straight tilt
     best_seen, why = -math.inf, ""
-    chosen = None
+    chosen = fallback = None
     for d0, (score, theta1) in zip(candidates, scores, strict=True):
         best_seen = max(best_seen, score)
         if d0 > side + robot.palm.arc_radius_m or score < p.fc_margin_min:
@@ -303,12 +312,20 @@ def _plan(robot: RobotDescription, obj: ObjectLike, alpha: float, p: PickParams)
             # the target) fires on the path, not at its end
             tilt = planner.tilt_rolling(d0, None, theta_end + p.tilt_overshoot_rad
                                         if theta_end > 0.0 else None)
-            planner.approach(d0, p.standoff_m, p.overtravel_m, tilt.q[0])
+            approach = planner.approach(d0, p.standoff_m, p.overtravel_m, tilt.q[0])
         except PlanningError as exc:
             why = why or f"{1000 * d0:.0f} mm: {exc}"
             continue
-        chosen = (d0, margin, theta1, piv, md, planner, theta_end, lean, tilt)
+        cand = (d0, margin, theta1, piv, md, planner, theta_end, lean, tilt)
+        if len(candidates) > 1 and _into_table(planner, approach, tilt):
+            # the arc reaches its radius below the contact: a press this low puts the palm
+            # into the table; kept only when no higher press clears it
+            fallback = fallback or cand
+            continue
+        chosen = cand
         break
+    if chosen is None:
+        chosen = fallback
     if chosen is None:
         where = (f"pressed {1000 * candidates[0]:.0f} mm up the side of {obj.name}"
                  if len(candidates) == 1 else f"pressed anywhere up the side of {obj.name}")
