@@ -171,3 +171,18 @@ def test_parity_with_inline_teleop_protective_refusal_live_queries_bus_counters(
             daemon.loop.request_stop("test over")
             await asyncio.wait_for(run, 10.0)
     asyncio.run(asyncio.wait_for(body(), 90))
+
+
+def test_the_service_takes_the_daemons_switch_interval() -> None:
+    import sys
+
+    before = sys.getswitchinterval()
+    try:
+        process._switch_interval({"realtime": {"switch_interval_us": 100}})
+        assert sys.getswitchinterval() == pytest.approx(100e-6, rel=0.05)
+        process._switch_interval({"realtime": {"switch_interval_us": 0}})   # 0: left as is
+        assert sys.getswitchinterval() == pytest.approx(100e-6, rel=0.05)
+        process._switch_interval({})
+        assert sys.getswitchinterval() == pytest.approx(100e-6, rel=0.05)
+    finally:
+        sys.setswitchinterval(before)

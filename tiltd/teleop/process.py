@@ -44,6 +44,7 @@ import json
 import logging
 import math
 import struct
+import sys
 import threading
 import time
 from typing import Any
@@ -665,6 +666,15 @@ def _json_or_empty(text: str) -> dict[str, Any]:
         return {}
 
 
+def _switch_interval(config: dict[str, Any]) -> None:
+    """The daemon's ``realtime.switch_interval_us`` in this interpreter too: a query's zenoh
+    callback thread waits for the GIL behind the service's event loop up to the switch
+    interval (Python's default 5 ms), on its way in and its reply's way out."""
+    us = (config.get("realtime") or {}).get("switch_interval_us") or 0
+    if isinstance(us, (int, float)) and us > 0:
+        sys.setswitchinterval(us * 1e-6)
+
+
 def service_main(fd: int) -> None:
     """The service process's entry point (``tiltd.runtime.supervisor.start_service``)."""
     conn, args = child_handshake(fd)
@@ -680,6 +690,7 @@ def service_main(fd: int) -> None:
     except Exception as exc:  # noqa: BLE001 - reported to the parent, which decides
         child_failed(conn, f"{type(exc).__name__}: {exc}")
         return
+    _switch_interval(svc.config_doc)
     try:
         asyncio.run(_serve(conn, svc))
     finally:
