@@ -400,10 +400,14 @@ class PickController:
         self._made = None           # the copy changes from here on
         w.ticks += 1
         mt = w.max_tau
-        w.max_tau = (max(mt[0], abs(mc.tau_nm)), max(mt[1], abs(mp.tau_nm)))
+        a0, a1 = abs(mc.tau_nm), abs(mp.tau_nm)
+        if a0 > mt[0] or a1 > mt[1]:        # (max(mt[0], a0), max(mt[1], a1)): a new peak
+            w.max_tau = (max(mt[0], a0), max(mt[1], a1))
         # operator commands ------------------------------------------------------------
         cmd = None if inp.command is None else str(inp.command)
-        if cmd == "estop":
+        if cmd is None:
+            pass
+        elif cmd == "estop":
             self._go(w, t, "estop", "operator emergency stop", events)
         elif cmd == "abort" and w.phase in MOVING:
             self._go(w, t, "stopping", "operator abort", events, q_from=q)
