@@ -94,8 +94,8 @@ class PalmPlant:
                            if self._obj_adr == list(range(self._obj_adr[0], self._obj_adr[0] + 3))
                            else None)
         self.t_s = 0.0
-        self._state = {"A": False, "B": False, "C": False}
-        self._toggles = {"A": 0, "B": 0, "C": 0}
+        self._on = [False, False, False]        # per support A, B, C: in contact (> 0.05 N)
+        self._toggles = [0, 0, 0]               # ... and its on/off changes so far
         self._steps = 0
         self._sums: list[float] = [0.0, 0.0, 0.0, 0.0]   # the last step's sums per support
         self._sums_at = -1                   # ... valid while _steps equals this
@@ -219,26 +219,31 @@ class PalmPlant:
         sd = self._sensordata
         a = self._found_adr
         sums = [0.0, 0.0, 0.0, 0.0]
+        was = self._on
         for i, n in enumerate(sd[a:a + 3].tolist()):
             if n:
                 # this support's normal forces in contact order (the sums of _contacts, added
                 # in the same order)
-                total = 0.0
                 f0 = self._force_adr[i]
-                for f in sd[f0:f0 + 3 * int(n):3].tolist():
-                    total += abs(f)
+                if n == 1.0:
+                    total = abs(float(sd[f0]))        # 0.0 + |f|: the same number
+                else:
+                    total = 0.0
+                    for f in sd[f0:f0 + 3 * int(n):3].tolist():
+                        total += abs(f)
                 sums[i] = total
+                on = total > 0.05
+            else:
+                on = False
+            if on is not was[i]:
+                self._toggles[i] += 1
+                was[i] = on
         self._sums, self._sums_at = sums, self._steps
-        for k, total in zip(("A", "B", "C"), sums):
-            on = total > 0.05
-            if on != self._state[k]:
-                self._toggles[k] += 1
-                self._state[k] = on
 
     def contact_toggles(self) -> dict[str, float]:
         """Contact on/off changes per second of simulated time, per support (A, B, C)."""
         t = max(self._steps * self.dt, 1e-9)
-        return {k: v / t for k, v in self._toggles.items()}
+        return {k: v / t for k, v in zip(("A", "B", "C"), self._toggles, strict=True)}
 
     def tilt_truth(self) -> dict[str, float]:
         """The ``theta_rad`` and ``delta_m`` of :meth:`truth` alone (the same numbers), for the
