@@ -2,7 +2,8 @@
 
 Runs ``tiltd_sim.campaign.run_campaign`` as ``tiltd sim campaign`` does and prints its own
 figure (simulated time over the trials' CPU time: scene, plan and ticks), then the same
-trials again with timers around the parts:
+trials again with timers around the parts (the process's plan memos are warm by then, and the
+trials share a time-law memo as a campaign's do: set-up is cheaper than in the first pass):
 
 - setup: building the MuJoCo scene (``PalmPlant``) and planning the pick (``PickController``);
 - controller: ``PickController.step`` (the pure tick: estimate, phase logic, command limits);
