@@ -137,6 +137,7 @@ def envelope_job(args: tuple[str, ObjectProfile, float, int, int, Sequence[str]]
     """One object: the verdict and, when pickable, ``trials`` picks per mode (worker side)."""
     from tiltd.control.design import check_design
     from tiltd.control.phases import PickParams
+    from tiltd.errors import ControlError, PlanningError
     from tiltd.model.robot import load_robot
     from tiltd.model.scenario import Scenario
     from tiltd_sim.campaign import run_campaign
@@ -153,13 +154,28 @@ def envelope_job(args: tuple[str, ObjectProfile, float, int, int, Sequence[str]]
     if rep["pickable"] and trials > 0:
         sc = Scenario(f"{obj.name}-{math.degrees(alpha_rad):g}", obj.name, alpha_rad)
         for mode in modes:
-            res = run_campaign(robot, sc, PickParams(mode=mode), trials, seed, obj=obj)
-            out["picks"][mode] = res["successes"]
-            out["failures"][mode] = res["failures"]
-            out["failure_kinds"][mode] = failure_kinds(res["failures"])
-            out["sim_s"] += res["sim_s"]
-            out["wall_s"] += res["wall_s"]
-            out["cpu_s"] += res["cpu_s"]
+            picks, fails = 0, []
+            for i in range(trials):
+                # one trial at a time: a draw (mass, frictions) the planner finds no plan
+                # for is that trial's failure, not the object's
+                try:
+                    res = run_campaign(robot, sc, PickParams(mode=mode), 1, seed + i, obj=obj)
+                except ControlError as exc:
+                    if not isinstance(exc.__cause__, PlanningError):
+                        raise
+                    fails.append({"trial": i, "seed": seed + i,
+                                  "failure": f"no plan for this draw: {exc}",
+                                  "failure_phase": "plan", "theta_planned_deg": None,
+                                  "theta_achieved_deg": None, "theta_estimated_deg": None})
+                    continue
+                picks += res["successes"]
+                fails += [{**f, "trial": i} for f in res["failures"]]
+                out["sim_s"] += res["sim_s"]
+                out["wall_s"] += res["wall_s"]
+                out["cpu_s"] += res["cpu_s"]
+            out["picks"][mode] = picks
+            out["failures"][mode] = fails
+            out["failure_kinds"][mode] = failure_kinds(fails)
     out["job_s"] = time.perf_counter() - t0
     return out
 
