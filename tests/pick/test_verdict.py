@@ -146,3 +146,18 @@ def test_the_refusal_names_the_check_to_run_with_the_users_catalogue() -> None:
                          math.radians(61.0))
     assert f"[tiltd robot check --object cube-120 --catalogue {USER} --support-angle 61 " \
         "for the whole report]" in str(err.value)
+
+
+def test_a_wedged_tilt_rolled_to_d_is_refused_and_a_short_one_is_not() -> None:
+    # a 0.19 x 0.10 m box pressed at X is wedged (A off the table) and would roll to D: its
+    # height on the wall is unobserved, so no press height is accepted for it
+    box = replace(get_object("yoga-block"), name="box-19x10", bottom_m=0.19, top_m=0.19,
+                  height_m=0.10, com_m=(0.095, 0.05), mass_kg=0.5)
+    rep = check_design(load_robot("default"), box).to_dict()
+    assert rep["pickable"] is False and rep["limit"] == "wedge"
+    assert "rolls the contact to D" in rep["reason"] and "45-75 mm" in rep["reason"]
+    figs = rep["limits"][0]["figures"]
+    assert figs["side_mm"] == pytest.approx(100.0) and figs["secure_press_from_mm"] > 0
+    # the container's wedge ends early, where it leans by itself: accepted, about B
+    bev = check_design(load_robot("default"), get_object("beverage-container")).to_dict()
+    assert bev["pickable"] is True and bev["plan"]["tilt_pivot"] == "B"

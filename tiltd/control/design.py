@@ -209,6 +209,7 @@ _FIGURES = {
     "collision_wall": (),
     "collision_object": (),
     "tuck_gap": ("tuck_reach_deg", "tuck_turn_deg", "y_gap_mm"),
+    "wedge": ("secure_press_from_mm", "secure_press_to_mm", "side_mm"),
     "lift_support": ("tail_under_mm", "com_from_d_mm", "lift_margin_mm",
                      "lift_margin_worst_mm"),
 }
@@ -229,6 +230,8 @@ def _kind(problem: str) -> str:
         return "friction_cone"
     if p.startswith("torque"):
         return "torque_rating"
+    if p.startswith("no rolling tilt: wedge:"):
+        return "wedge"
     if p.startswith("no rolling tilt"):
         return "reach"
     if "face leaves corner d" in p or "contact ends" in p:
@@ -247,7 +250,7 @@ def _kind(problem: str) -> str:
 def limits_of(rep: DesignReport) -> list[dict[str, Any]]:
     """The report's problems as physical limits: ``limit`` (reach, torque_rating,
     friction_cone, collision_table, collision_wall, collision_object, tuck_gap,
-    lift_support), ``detail`` (the problem, with its figures) and ``figures`` (the report's
+    lift_support, wedge), ``detail`` (the problem, with its figures) and ``figures`` (the report's
     numbers behind it; none NaN). The friction cone and the torque come first (they rule the
     object out for any linkage), then the linkage's own in the order the pick meets them."""
     out = []

@@ -294,6 +294,7 @@ def _plan(robot: RobotDescription, obj: ObjectLike, alpha: float, p: PickParams)
     scores = fc_scores(obj, alpha, candidates, field) if profile else [(math.inf, 0.0)] * len(
         candidates)
     secure: list[float] = []             # press heights with a secure straight tilt
+    wedged_to_d: list[float] = []        # ... where the tilt is about B and rolls to D
     best_seen, why = -math.inf, ""
     chosen = fallback = None
     for d0, (score, theta1) in zip(candidates, scores, strict=True):
@@ -316,6 +317,12 @@ def _plan(robot: RobotDescription, obj: ObjectLike, alpha: float, p: PickParams)
         except PlanningError as exc:
             why = why or f"{1000 * d0:.0f} mm: {exc}"
             continue
+        if piv == "B" and theta_end == 0.0:
+            # wedged with A off the table, the object's height on the wall is a degree of
+            # freedom of its own; the estimate takes B as fixed, which holds for a short tilt
+            # that ends where the object leans by itself, not for one rolled down to D
+            wedged_to_d.append(d0)
+            continue
         cand = (d0, margin, theta1, piv, md, planner, theta_end, lean, tilt)
         if len(candidates) > 1 and _into_table(planner, approach, tilt):
             # the arc reaches its radius below the contact: a press this low puts the palm
@@ -334,6 +341,16 @@ def _plan(robot: RobotDescription, obj: ObjectLike, alpha: float, p: PickParams)
                 f"friction cone: {where}, the paper's planner finds no straight tilt path "
                 f"with a force-closure margin of {p.fc_margin_min:.2f} (the best: "
                 f"{max(best_seen, 0.0):.3f})", secure)
+        if wedged_to_d:
+            raise NoSecurePress(
+                f"wedge: pressed {_span_mm(wedged_to_d)} up the {1000 * side:.0f} mm side "
+                f"of {obj.name}, where the paper's planner finds a secure tilt, the object is "
+                "wedged between wall and palm with A off the table, and its tilt rolls the "
+                "contact to D: the object's height on the wall is then free, and the "
+                "encoders do not see it (the estimate holds B fixed, which only a tilt ending "
+                "where the object leans by itself keeps)"
+                + (f"; elsewhere the linkage does not roll it (at {why})" if why else ""),
+                secure)
         raise NoSecurePress(
             f"the paper's planner finds a secure tilt only pressed {_span_mm(secure)} up the "
             f"{1000 * side:.0f} mm side of {obj.name}, and the linkage rolls the object from "
