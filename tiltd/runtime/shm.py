@@ -62,8 +62,42 @@ def _attach(name: str) -> shared_memory.SharedMemory:
     return shm
 
 
-class SpscRing:
+class _Block:
+    """A mapped shared-memory block: its views are released, then the mapping is closed, and
+    the owner unlinks the block."""
+
+    shm: shared_memory.SharedMemory
+    owner: bool
+    _closed: bool
+    _VIEWS: tuple[str, ...] = ()        # views cast from the block, released first
+    _BUF = ""                            # the block's own view, dropped (the mapping's)
+
+    def _release(self) -> None:
+        for view in self._VIEWS:
+            v = getattr(self, view, None)
+            if v is not None:
+                v.release()
+        if self._BUF:
+            setattr(self, self._BUF, None)
+        self.shm.close()
+
+    def close(self) -> None:
+        """Detach; the owner also unlinks the block."""
+        if self._closed:
+            return
+        self._closed = True
+        self._release()
+        if self.owner:
+            try:
+                self.shm.unlink()
+            except FileNotFoundError:
+                pass
+
+
+class SpscRing(_Block):
     """One producer, one consumer, ``n_slots`` messages of at most ``slot_bytes`` each."""
+
+    _VIEWS, _BUF = ("_w", "_drops", "_r"), "_buf"
 
     def __init__(self, shm: shared_memory.SharedMemory, owner: bool) -> None:
         self.shm = shm
@@ -162,35 +196,14 @@ class SpscRing:
         self._r[0] = r + 1
         return values
 
-    # ---------------------------------------------------------------- life cycle
-
-    def _release(self) -> None:
-        for view in ("_w", "_drops", "_r"):
-            v = getattr(self, view, None)
-            if v is not None:
-                v.release()
-        self._buf = None  # type: ignore[assignment]
-        self.shm.close()
-
-    def close(self) -> None:
-        """Detach; the owner also unlinks the block."""
-        if self._closed:
-            return
-        self._closed = True
-        self._release()
-        if self.owner:
-            try:
-                self.shm.unlink()
-            except FileNotFoundError:
-                pass
-
-
 _WRAP = 0xFFFFFFFF
 _BMAGIC = 0x7417B71E
 
 
-class ByteRing:
+class ByteRing(_Block):
     """One producer, one consumer, variable-length records in ``capacity`` bytes."""
+
+    _VIEWS, _BUF = ("_w", "_drops", "_r"), "buf"
 
     def __init__(self, shm: shared_memory.SharedMemory, owner: bool) -> None:
         self.shm = shm
@@ -299,30 +312,10 @@ class ByteRing:
         self._r[0] = r + ((4 + size + 7) & ~7)       # free it after copying it out
         return data
 
-    # ---------------------------------------------------------------- life cycle
-
-    def _release(self) -> None:
-        for view in ("_w", "_drops", "_r"):
-            v = getattr(self, view, None)
-            if v is not None:
-                v.release()
-        self.buf = None  # type: ignore[assignment]
-        self.shm.close()
-
-    def close(self) -> None:
-        if self._closed:
-            return
-        self._closed = True
-        self._release()
-        if self.owner:
-            try:
-                self.shm.unlink()
-            except FileNotFoundError:
-                pass
-
-
-class Counters:
+class Counters(_Block):
     """``n`` shared 64-bit words (heartbeats, flags); each word has one writer."""
+
+    _VIEWS = ("words",)
 
     def __init__(self, shm: shared_memory.SharedMemory, n: int, owner: bool) -> None:
         if n * 8 > shm.size:
@@ -354,14 +347,3 @@ class Counters:
     def __setitem__(self, i: int, value: int) -> None:
         self.words[i] = value
 
-    def close(self) -> None:
-        if self._closed:
-            return
-        self._closed = True
-        self.words.release()
-        self.shm.close()
-        if self.owner:
-            try:
-                self.shm.unlink()
-            except FileNotFoundError:
-                pass
