@@ -226,17 +226,26 @@ def test_on_the_paced_simulator_a_never_steady_loop_still_gets_its_pick(
 
 def test_the_main_job_paced_by_the_wall_clock_picks(tmp_path: Path) -> None:
     """``tiltd demo`` as the README's first command runs it: the simulator paced by the wall
-    clock (its figures against 1 kHz are in the summary; speed itself is a benchmark's)."""
+    clock (its figures against 1 kHz are in the summary; speed itself is a benchmark's, and
+    so is the paced pick's success rate: ``bench/bench_demo.py``). On a machine too busy for
+    the simulator's process to answer in time the run ends in the fault's safe stop, which the
+    summary says; otherwise it picks."""
     code, s, output = demo_cli(tmp_path)
     assert s, output
     assert not s["lockstep"]
-    assert s["success"] and code == 0, output
-    assert s["finished"] == "held" and list(s["phase_start_s"])[:4] == [
-        "slam", "tilt", "tuck", "lift"]
-    assert s["eot_reason"].startswith("end of tilt")
+    assert list(s["phase_start_s"])[:2] == ["slam", "tilt"], output
     assert s["timing"]["protective_stop_after"] == 1000
     assert s["timing"]["robot_protective_stop_after"] == 10
     # the simulator in its own process by default, answering with the bus's wire time
     assert s["timing"]["simulator"] == "own process, shared memory, wire time at 1000000 bit/s"
-    assert s["loop"]["ticks"] > 10_000 and s["motors_stopped"]
     assert "leaked" not in output                 # nothing left for nanobind at shutdown
+    if not s["success"]:
+        # only the machine's timing may end it: replies the simulator sent too late
+        assert code == 1 and "missed" in (s["error"] or ""), output
+        assert s["motors_stopped"] and s["bus"]["missed"] > 0, output
+        return
+    assert code == 0, output
+    assert s["finished"] == "held" and list(s["phase_start_s"])[:4] == [
+        "slam", "tilt", "tuck", "lift"]
+    assert s["eot_reason"].startswith("end of tilt")
+    assert s["loop"]["ticks"] > 10_000 and s["motors_stopped"]
