@@ -184,6 +184,24 @@ def test_operator_commands_reach_the_controller_once() -> None:
     assert seen[6] == "jog" and seen.count("jog") == 1
 
 
+def test_a_command_source_hands_its_command_to_the_same_ticks_step() -> None:
+    clock = VirtualClock()
+    motors = FakeMotors(clock, {1: 0.0, 2: 0.0})
+    polled: list[int] = []
+    seen: list[object] = []
+
+    def source() -> None:
+        polled.append(len(seen))              # the tick being made
+        if len(seen) == 5:
+            loop.submit_command("jog")
+
+    loop = make_loop(clock, motors, sources=(source,))
+    loop.add_sink(lambda record: seen.append(record.inputs.command))
+    run(loop, 0.02)
+    assert polled[:8] == list(range(8))      # once a tick, before its step
+    assert seen[5] == "jog" and seen.count("jog") == 1
+
+
 def test_sink_errors_end_the_run() -> None:
     clock = VirtualClock()
     loop = make_loop(clock, FakeMotors(clock, {1: 0.0, 2: 0.0}))

@@ -70,9 +70,12 @@ class MotorInterface(Protocol):
 
 @dataclass
 class Extras:
-    """What other parts plug into a run: sinks on the tick, tasks beside the loop, closers."""
+    """What other parts plug into a run: sinks on the tick, command sources polled before the
+    step, tasks beside the loop, closers."""
 
     sinks: list[Sink] = field(default_factory=list)
+    # polled on the tick just before the controller's step (operator commands in)
+    sources: list[Callable[[], None]] = field(default_factory=list)
     event_sinks: list[Callable[[LoopEvent], None]] = field(default_factory=list)
     tasks: list[Callable[[Daemon], Coroutine[Any, Any, None]]] = field(default_factory=list)
     closers: list[Callable[[], Any]] = field(default_factory=list)
@@ -217,6 +220,7 @@ class Daemon:
                 stop_ramp_s=cfg.control.stop_ramp_s,
                 gc_in_slack=cfg.realtime.gc_freeze,
                 sinks=tuple(self.extras.sinks),
+                sources=tuple(self.extras.sources),
                 event_sink=self._on_event,
                 slack_gate=self.slack_gate,
                 stale_command_ns=getattr(self.motors, "limp_after_ns", 0),

@@ -147,6 +147,7 @@ class ControlLoop:
         stop_ramp_s: float = 0.5,
         gc_in_slack: bool = False,
         sinks: tuple[Sink, ...] = (),
+        sources: tuple[Callable[[], None], ...] = (),
         event_sink: Callable[[LoopEvent], None] | None = None,
         slack_gate: SlackGate | None = None,
         stale_command_ns: int = 0,
@@ -165,6 +166,9 @@ class ControlLoop:
         self.stop_ramp_ns = round(stop_ramp_s * 1e9)
         self._gc_in_slack = gc_in_slack
         self._sinks: list[Sink] = list(sinks)
+        # called on each tick after the exchange, just before the controller's step: a
+        # source that hands over an operator command (submit_command) has it in this step
+        self._sources: tuple[Callable[[], None], ...] = tuple(sources)
         self._event_sink = event_sink
         self.slack_gate = slack_gate          # helper threads do their Python in the slack
         self.stale_command_ns = stale_command_ns    # 0: never replace the decided commands
@@ -295,6 +299,8 @@ class ControlLoop:
                 self.last_motors = motors
                 self.last_sent = sent
 
+                for source in self._sources:
+                    source()
                 command, self._pending_command = self._pending_command, None
                 inputs = controller.make_inputs(wake, motors, command)
                 if state is None:

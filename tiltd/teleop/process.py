@@ -17,8 +17,10 @@ only through fixed-layout shared memory (:mod:`tiltd.runtime.shm`):
   interpreter freezes), the time its event loop last ran, the core's tick counter and its
   flags (stopping, protective).
 
-On the tick, :meth:`CoreTeleop.on_tick` costs a few counter reads and, when there is
-something to do, a few ``struct`` packs: no JSON, no zenoh, no logging. It also watches the
+On the tick, :meth:`CoreTeleop.poll` (the loop's command source, just before the controller's
+step) pops the service's messages, and :meth:`CoreTeleop.on_tick` (a sink) costs a few counter
+reads and, when there is something to do, a few ``struct`` packs: no JSON, no zenoh, no
+logging. It also watches the
 service's heartbeat: a service that is dead or frozen for ``teleop.deadman_s`` gets the
 teleop-loss policy, the same as an operator's deadman: the protective stop (hold), then after
 ``teleop.deadman_stop_s`` the controlled stop. A service whose event loop is only slow (a
@@ -165,14 +167,18 @@ class CoreTeleop:
             self._consumed(record, str(command))
         if self.started:
             self._watch_heartbeat(loop)
-        inbox = self.inbox
-        for _ in range(4):                 # at most 4 messages a tick
+        if self.every_ticks and record.tick % self.every_ticks == 0:
+            self._telemetry(record)
+
+    def poll(self) -> None:
+        """The loop's command source: the service's messages (at most 4 a tick), applied just
+        before the controller's step, so a command is in the step of the tick that reads it."""
+        loop, inbox = self.daemon.loop, self.inbox
+        for _ in range(4):
             msg = inbox.pop_struct(IN)
             if msg is None:
                 break
             self._apply(loop, *msg)        # type: ignore[arg-type]
-        if self.every_ticks and record.tick % self.every_ticks == 0:
-            self._telemetry(record)
 
     def _consumed(self, record: Any, text: str) -> None:
         out = record.outputs
@@ -369,6 +375,7 @@ def attach(daemon: Any) -> None:
     daemon.teleop = adapter
     daemon.extras.tasks.append(adapter.serve)
     daemon.extras.sinks.append(adapter.on_tick)
+    daemon.extras.sources.append(adapter.poll)
     daemon.extras.event_sinks.append(adapter.on_loop_event)
     daemon.extras.closers.append(adapter.close)
 
