@@ -254,36 +254,31 @@ class TickPacker:
         return True
 
 
-def pack_event(ring: ByteRing, t_ns: int, kind: str, detail: str) -> bool:
-    """A loop event (``LoopEvent``) into the ring."""
-    k = kind.encode("utf-8", "replace")
-    d = detail.encode("utf-8", "replace")
-    off = ring.reserve(EVENT.size + len(k) + len(d))
+def _pack_record(ring: ByteRing, head: struct.Struct, kind: int, t_ns: int, name: bytes,
+                 body: bytes) -> bool:
+    """One record: ``head`` (kind, time, len(name)), then ``name`` and ``body``."""
+    off = ring.reserve(head.size + len(name) + len(body))
     if off < 0:
         return False
     buf = ring.buf
-    EVENT.pack_into(buf, off, R_EVENT, t_ns, len(k))
-    pos = off + EVENT.size
-    buf[pos:pos + len(k)] = k
-    buf[pos + len(k):pos + len(k) + len(d)] = d
+    head.pack_into(buf, off, kind, t_ns, len(name))
+    pos = off + head.size
+    buf[pos:pos + len(name)] = name
+    buf[pos + len(name):pos + len(name) + len(body)] = body
     ring.commit()
     return True
+
+
+def pack_event(ring: ByteRing, t_ns: int, kind: str, detail: str) -> bool:
+    """A loop event (``LoopEvent``) into the ring."""
+    return _pack_record(ring, EVENT, R_EVENT, t_ns, kind.encode("utf-8", "replace"),
+                        detail.encode("utf-8", "replace"))
 
 
 def pack_message(ring: ByteRing, topic: str, t_ns: int, data: bytes, kind: int = R_MESSAGE
                  ) -> bool:
     """A message for ``topic`` as JSON bytes (or the outcome, ``kind = R_OUTCOME``)."""
-    tb = topic.encode("utf-8", "replace")
-    off = ring.reserve(MESSAGE.size + len(tb) + len(data))
-    if off < 0:
-        return False
-    buf = ring.buf
-    MESSAGE.pack_into(buf, off, kind, t_ns, len(tb))
-    pos = off + MESSAGE.size
-    buf[pos:pos + len(tb)] = tb
-    buf[pos + len(tb):pos + len(tb) + len(data)] = data
-    ring.commit()
-    return True
+    return _pack_record(ring, MESSAGE, kind, t_ns, topic.encode("utf-8", "replace"), data)
 
 
 # ---------------------------------------------------------------------- the recorder's side
