@@ -344,3 +344,22 @@ def test_scene_collision_is_the_explicit_pairs(name: str) -> None:
         support = np.isin(g, (plants[0]._g_floor, plants[0]._g_wall)).any(axis=1)
         palm_contacts += int(np.sum(on_obj & ~support))
     assert palm_contacts > 0                                  # the palm touched the object
+
+
+def test_make_state_is_the_dataclass() -> None:
+    """The tick's state maker stores every field of ControllerState (each a distinct value
+    here) and gives an equal, frozen ControllerState."""
+    from dataclasses import FrozenInstanceError, fields
+
+    from tiltd.control import controller
+    from tiltd.control.types import ControllerState
+
+    values = {f.name: (f"v{i}", i) for i, f in enumerate(fields(ControllerState))}
+    w = controller._Work()
+    w.__dict__.update(values)
+    st = controller._make_state(w)
+    assert type(st) is ControllerState
+    assert st == ControllerState(**values)
+    assert {f.name: getattr(st, f.name) for f in fields(ControllerState)} == values
+    with pytest.raises(FrozenInstanceError):
+        st.phase = "tilt"  # type: ignore[misc]

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import replace
-from operator import attrgetter, itemgetter
+from operator import attrgetter
 from typing import Any
 
 import numpy as np
@@ -53,11 +53,7 @@ _ALIASES = {"autonomous_pick": "pick", "start_pick": "pick", "stop": "abort",
             "emergency_stop": "estop", "e-stop": "estop"}
 _FIELDS = tuple(ControllerState.__dataclass_fields__)  # type: ignore[attr-defined]
 _state_values = attrgetter(*_FIELDS)
-_work_values = itemgetter(*_FIELDS)
 _ZERO2 = (0.0, 0.0)
-
-
-_SLOT_SETTERS = tuple(getattr(ControllerState, f).__set__ for f in _FIELDS)
 
 
 _OUT_SETTERS = tuple(getattr(ControllerOutputs, f).__set__ for f in (
@@ -67,8 +63,9 @@ _OUT_SETTERS = tuple(getattr(ControllerOutputs, f).__set__ for f in (
 def _make_outputs(commands: dict[int, MotorCommand], phase: str, theta_rad: float,
                   delta_m: float, estimate_valid: bool, events: tuple[Event, ...]
                   ) -> ControllerOutputs:
-    """``ControllerOutputs(...)`` with its slots set through their descriptors (as
-    :func:`_make_state`)."""
+    """``ControllerOutputs(...)`` with its slots set through their descriptors (the frozen
+    dataclass's ``__init__`` sets each one through ``object.__setattr__``: the same object,
+    cheaper)."""
     out = object.__new__(ControllerOutputs)
     a, b, c, d, e, f = _OUT_SETTERS
     a(out, commands)
@@ -80,13 +77,47 @@ def _make_outputs(commands: dict[int, MotorCommand], phase: str, theta_rad: floa
     return out
 
 
-def _make_state(fields: dict[str, Any]) -> ControllerState:
-    """The :class:`ControllerState` holding ``fields`` (the work's field dict): the slots set
-    through their descriptors (the dataclass's ``__init__`` sets each one through the frozen
-    class's ``object.__setattr__``: the same object, at two thirds of the cost)."""
-    st = object.__new__(ControllerState)
-    for put, v in zip(_SLOT_SETTERS, _work_values(fields)):
-        put(st, v)
+class _StateSlots:
+    """:class:`ControllerState`'s slots, writable: :func:`_make_state` fills one with plain
+    attribute stores and then makes it a ``ControllerState`` (the same layout, so CPython
+    allows the class change; the frozen class's ``__setattr__`` is never called)."""
+
+    __slots__ = _FIELDS
+
+
+_new = object.__new__
+
+
+def _make_state(w: _Work) -> ControllerState:
+    """The :class:`ControllerState` holding the work's fields: the same object the
+    dataclass's ``__init__`` makes, at about a third of the cost (that ``__init__`` stores each
+    field through ``object.__setattr__``). Every field of ``ControllerState`` is written out
+    here (a test checks it against the dataclass)."""
+    st = _new(_StateSlots)
+    st.phase = w.phase
+    st.stage = w.stage
+    st.t_phase_ns = w.t_phase_ns
+    st.sigma = w.sigma
+    st.sigma_v = w.sigma_v
+    st.sigma_a = w.sigma_a
+    st.q_hold = w.q_hold
+    st.q_from = w.q_from
+    st.theta_est = w.theta_est
+    st.delta_est = w.delta_est
+    st.invalid_ticks = w.invalid_ticks
+    st.contact_ticks = w.contact_ticks
+    st.tau_base = w.tau_base
+    st.stall_t_ns = w.stall_t_ns
+    st.stall_q = w.stall_q
+    st.tilt_end = w.tilt_end
+    st.eot_t_ns = w.eot_t_ns
+    st.eot_reason = w.eot_reason
+    st.contact0 = w.contact0
+    st.ticks = w.ticks
+    st.max_tau = w.max_tau
+    st.unloaded_ticks = w.unloaded_ticks
+    st.fc_low_ticks = w.fc_low_ticks
+    st.__class__ = ControllerState
     return st
 
 
@@ -434,7 +465,7 @@ class PickController:
             lo, hi = lim[k]
             m = motors[k]
             cmds[k] = clip_command(c, lo, hi, p, m.q_rad, m.dq_rad_s)
-        st = self._made = _make_state(w.__dict__)
+        st = self._made = _make_state(w)
         return st, _make_outputs(cmds, w.phase, w.theta_est, w.delta_est, valid,
                                  tuple(events))
 
