@@ -363,3 +363,18 @@ def test_make_state_is_the_dataclass() -> None:
     assert {f.name: getattr(st, f.name) for f in fields(ControllerState)} == values
     with pytest.raises(FrozenInstanceError):
         st.phase = "tilt"  # type: ignore[misc]
+
+
+def test_command_is_motor_command() -> None:
+    from dataclasses import FrozenInstanceError
+
+    from tiltd.control.phases import command
+
+    c = command(0.25, -1.5, 100.0, 2.4, -0.0)
+    assert type(c) is MotorCommand
+    assert c == MotorCommand(0.25, -1.5, 100.0, 2.4, -0.0)
+    assert hash(c) == hash(MotorCommand(0.25, -1.5, 100.0, 2.4, -0.0))
+    assert c.to_dict() == {"p_rad": 0.25, "v_rad_s": -1.5, "kp": 100.0, "kd": 2.4,
+                           "t_ff_nm": -0.0}
+    with pytest.raises(FrozenInstanceError):
+        c.kp = 1.0  # type: ignore[misc]

@@ -31,6 +31,7 @@ from tiltd.control import scoop, tuning
 from tiltd.control.estimator import estimate_tilt
 from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.control.phases import MODES, MOVING, PickParams, clip_command
+from tiltd.control.phases import command as _command
 from tiltd.control.pickplan import plan_pick
 from tiltd.control.plan import JointPath, PickPlanner
 from tiltd.control.press import hold_torque_nm, scaled_press
@@ -394,8 +395,8 @@ class PickController:
 
     def _pos(self, q: np.ndarray | tuple[float, float], dq: np.ndarray | tuple[float, float],
              kp: float, kd: float) -> dict[int, MotorCommand]:
-        return {self.crank_id: MotorCommand(float(q[0]), float(dq[0]), kp, kd, 0.0),
-                self.palm_id: MotorCommand(float(q[1]), float(dq[1]), kp, kd, 0.0)}
+        return {self.crank_id: _command(float(q[0]), float(dq[0]), kp, kd, 0.0),
+                self.palm_id: _command(float(q[1]), float(dq[1]), kp, kd, 0.0)}
 
     def _sigma(self, st: _Work, duration_s: float) -> tuple[float, float, float, bool]:
         v = 1.0 / duration_s
@@ -705,13 +706,13 @@ class PickController:
             # keeps the face on D with about corner_press_tau_nm
             sign = self._corner_sign(path, s)
             c = cmds[self.crank_id]
-            cmds[self.crank_id] = MotorCommand(c.p_rad + sign * p.corner_press_tau_nm / p.kp_hold,
-                                               c.v_rad_s, c.kp, c.kd, c.t_ff_nm)
+            cmds[self.crank_id] = _command(c.p_rad + sign * p.corner_press_tau_nm / p.kp_hold,
+                                           c.v_rad_s, c.kp, c.kd, c.t_ff_nm)
         if w.phase == "tuck" and w.stage == "y":
             # keep pressing with the crank (as in the motion-force tilt) while the palm turns,
             # so the palm stays on the object as its contact slides round the corner
-            cmds[self.crank_id] = MotorCommand(0.0, 0.0, 0.0, 0.0,
-                                               self.press_sign * p.tuck_press_tau_nm)
+            cmds[self.crank_id] = _command(0.0, 0.0, 0.0, 0.0,
+                                           self.press_sign * p.tuck_press_tau_nm)
         if done:
             if w.phase == "tuck" and w.stage == "y":
                 qe = (round(float(q[0]), 4), round(float(q[1]), 4))

@@ -17,6 +17,30 @@ MOVING = ("slam", "tilt", "tuck", "lift", "release")
 MODES = ("motion-force", "motion")
 
 
+class _CommandSlots:
+    """:class:`MotorCommand`'s slots, writable (see :func:`command`)."""
+
+    __slots__ = ("p_rad", "v_rad_s", "kp", "kd", "t_ff_nm")
+
+
+_new = object.__new__
+
+
+def command(p_rad: float, v_rad_s: float, kp: float, kd: float, t_ff_nm: float
+            ) -> MotorCommand:
+    """``MotorCommand(p_rad, v_rad_s, kp, kd, t_ff_nm)`` for the tick: the fields stored on a
+    writable twin of its slots, which is then given the class (the same frozen object, at
+    about half the cost of its ``__init__``'s descriptor calls)."""
+    c = _new(_CommandSlots)
+    c.p_rad = p_rad
+    c.v_rad_s = v_rad_s
+    c.kp = kp
+    c.kd = kd
+    c.t_ff_nm = t_ff_nm
+    c.__class__ = MotorCommand
+    return c
+
+
 @dataclass(frozen=True, slots=True)
 class PickParams:
     """Tuning of one pick. Angles rad, torques Nm, times s, lengths m."""
@@ -152,4 +176,4 @@ def clip_command(cmd: MotorCommand, q_min: float, q_max: float, p: PickParams,
     if (pos is cmd.p_rad and v is cmd.v_rad_s and kp is cmd.kp and kd is cmd.kd
             and t_ff is cmd.t_ff_nm):
         return cmd
-    return MotorCommand(p_rad=pos, v_rad_s=v, kp=kp, kd=kd, t_ff_nm=t_ff)
+    return command(pos, v, kp, kd, t_ff)
