@@ -162,6 +162,7 @@ class MotorBus:
         if set(self._route_id) & set(self._route_payload):
             self._route_slow = True
         self._tx: dict[int, can.Message] = {}     # one message object per motor, reused
+        self._what_command = {m: f"command to motor {m}" for m in self.trackers}  # send errors
         self._notifier: can.Notifier | None = None
         self._reader_fd = -1                     # receive "loop": the watched descriptor
         self._reader_error: BaseException | None = None
@@ -281,33 +282,42 @@ class MotorBus:
             return
         if msg.is_remote_frame:
             return
-        frame = Frame(msg.arbitration_id, bytes(msg.data))
+        arb = msg.arbitration_id
+        data = bytes(msg.data)
         now = self.clock.now_ns()
+        frame: Frame | None = None
         if self.frame_hook is not None:
+            frame = Frame(arb, data)
             self.frame_hook("rx", now, frame)
-        t = self._route(frame)
+        # the common case first: a profile that adds the motor id to the reply id
+        t = None if self._route_slow else self._route_id.get(arb)
+        if t is None:
+            t = self._route(frame or Frame(arb, data))
         if t is not None:
-            if self.disabled and not self._stopping and t.motor_id in self.disabled:
+            m = t.motor_id
+            if self.disabled and not self._stopping and m in self.disabled:
                 return          # a faulted motor's replies are not used until stop()
             try:
-                reply = t.codec.decode_reply(frame, t.motor_id)
+                # decode_reply's values, no MotorReply built; then check_reply, on_reply
+                p, v, tau, temp, err = t.codec.reply_values(data, m)
             except CodecError as exc:
                 t.malformed += 1
-                log.debug("motor %d: malformed reply %s: %s", t.motor_id, frame.cansend(), exc)
+                log.debug("motor %d: malformed reply %s: %s", m,
+                          (frame or Frame(arb, data)).cansend(), exc)
                 return
-            reason = t.check_reply(reply, now)
+            reason = t.check_values(p, v, tau, now)
             if reason is not None:      # treated as missed: the motor stays pending
                 t.on_implausible(reason)
-                if now - self._logged_ns.get(t.motor_id, -LOG_EVERY_NS) >= LOG_EVERY_NS:
-                    self._logged_ns[t.motor_id] = now
+                if now - self._logged_ns.get(m, -LOG_EVERY_NS) >= LOG_EVERY_NS:
+                    self._logged_ns[m] = now
                     log.warning("motor %d: implausible reply (%s), %d so far; taken as missed",
-                                t.motor_id, reason, t.implausible)
+                                m, reason, t.implausible)
                 return
-            t.on_reply(reply, now)
-            if pending is None or t.motor_id not in pending:
+            t.take_values(p, v, tau, temp, err, now)
+            if pending is None or m not in pending:
                 t.late += 1
             else:
-                pending.discard(t.motor_id)
+                pending.discard(m)
 
     def _route(self, frame: Frame) -> MotorTracker | None:
         """The tracker a received frame is a reply of (None: no motor's)."""
@@ -328,8 +338,15 @@ class MotorBus:
 
     def _drain(self, pending: set[int] | None) -> None:
         if self.receive == "poll" or self.receive == "select":
-            while (msg := self._recv_nowait()) is not None:
-                self._handle(msg, pending)
+            recv, handle = self.can_bus.recv, self._handle
+            try:
+                msg = recv(timeout=0)
+                while msg is not None:
+                    handle(msg, pending)
+                    msg = recv(timeout=0)
+            except can.CanError as exc:     # from recv: _handle raises no CanError
+                raise BusError(f"CAN receive failed on {self.can_bus.channel_info}: {exc}"
+                               ) from exc
         else:
             if self._reader_error is not None:
                 raise BusError(f"CAN receive failed on {self.can_bus.channel_info}: "
@@ -338,12 +355,6 @@ class MotorBus:
             q = self._reader.buffer
             while not q.empty():
                 self._handle(q.get_nowait(), pending)
-
-    def _recv_nowait(self) -> can.Message | None:
-        try:
-            return self.can_bus.recv(timeout=0)
-        except can.CanError as exc:
-            raise BusError(f"CAN receive failed on {self.can_bus.channel_info}: {exc}") from exc
 
     async def _collect(self, pending: set[int], deadline_ns: int) -> None:
         """Take replies until every pending motor answered or the deadline passed."""
@@ -452,8 +463,9 @@ class MotorBus:
             deadline_ns = self.clock.now_ns() + self.reply_timeout_ns
         pending = self._send_commands(commands)
         await self._collect(pending, deadline_ns)
+        trackers = self.trackers
         for m in commands:
-            t = self.trackers[m]
+            t = trackers[m]
             missed = m in pending
             t.record_exchange(missed)
             if missed:
@@ -465,8 +477,9 @@ class MotorBus:
     def _send_commands(self, commands: Mapping[int, MotorCommand]) -> set[int]:
         pending: set[int] = set()
         now = self.clock.now_ns()
+        trackers, what, send = self.trackers, self._what_command, self._send
         for m, cmd in commands.items():
-            t = self.trackers.get(m)
+            t = trackers.get(m)
             if t is None:
                 raise MotorFault(f"no motor {m} on this bus (motors {sorted(self.trackers)})")
             try:
@@ -474,7 +487,7 @@ class MotorBus:
             except CodecError as exc:
                 raise MotorFault(f"motor {m}: command {cmd} not encodable: {exc}", motor=m,
                                  reason="command") from exc
-            self._send(frame, f"command to motor {m}", t)
+            send(frame, what[m], t)
             pending.add(m)
         return pending
 
@@ -509,18 +522,24 @@ class MotorBus:
             reason, message = self._bus_fault
             raise MotorFault(message, motor=0, reason=reason, t_ns=self.clock.now_ns())
         first: MotorFault | None = None
+        disabled, trackers, fault_of = self.disabled, self.trackers, self._fault_of
         for m in motor_ids:
-            if m in self.disabled:
+            if m in disabled:
                 continue
-            fault = self._fault_of(self.trackers[m])
+            fault = fault_of(trackers[m])
             if fault is not None:
-                self._disable(self.trackers[m])
+                self._disable(trackers[m])
                 first = first or fault
         if first is not None:
             first.healthy = tuple(m for m in self.trackers if m not in self.disabled)
             raise first
 
     def _fault_of(self, t: MotorTracker) -> MotorFault | None:
+        w, thermal, s = t.torque_watch, t.thermal, t.state
+        if t.missed < self.max_missed and (w is None or not w.lost) and (
+                thermal is None or not thermal.tripped) and (
+                    not self.fault_on_error_code or s is None or not s.error_code):
+            return None         # the tick's case: none of the checks below faults
         m, now = t.motor_id, self.clock.now_ns()
         if t.missed >= self.max_missed and t.missed >= t.miss_limit(self.max_missed):
             if t.torque_run >= t.missed:     # every one a reply whose torque is not the law's

@@ -48,30 +48,40 @@ def bound_command(cmd: MotorCommand, q: float, dq: float, bound_nm: float, *,
     whole law is within the budget. Returns ``cmd`` itself when nothing had to change.
     ``cmd``, ``q`` and ``dq`` must be finite.
     """
-    budget = max(0.0, bound_nm - margin_nm)
-    kp = cmd.kp if 0.0 <= cmd.kp <= kp_max else min(kp_max, max(0.0, cmd.kp))
-    kd = cmd.kd if 0.0 <= cmd.kd <= kd_max else min(kd_max, max(0.0, cmd.kd))
-    t_ff = cmd.t_ff_nm if -budget <= cmd.t_ff_nm <= budget else min(budget, max(-budget,
-                                                                               cmd.t_ff_nm))
+    # min/max written as comparisons (the same floats, signed zeros included: min(a, b) is b
+    # only if b < a, max(a, b) only if b > a); a builtin call costs more than the test
+    budget = bound_nm - margin_nm
+    if not budget > 0.0:
+        budget = 0.0
+    p0, v0, kp0, kd0, t0 = cmd.p_rad, cmd.v_rad_s, cmd.kp, cmd.kd, cmd.t_ff_nm
+    kp = kp0 if 0.0 <= kp0 <= kp_max else _clamp(kp0, 0.0, kp_max)
+    kd = kd0 if 0.0 <= kd0 <= kd_max else _clamp(kd0, 0.0, kd_max)
+    t_ff = t0 if -budget <= t0 <= budget else _clamp(t0, -budget, budget)
     if kp < 1e-9:           # a gain that small acts as none (and would overflow the window)
         kp = 0.0
     if kd < 1e-9:
         kd = 0.0
-    v = cmd.v_rad_s if -v_max <= cmd.v_rad_s <= v_max else min(v_max, max(-v_max, cmd.v_rad_s))
+    v = v0 if -v_max <= v0 <= v_max else _clamp(v0, -v_max, v_max)
     c = kd * (v - dq) + t_ff
     if not -budget <= c <= budget:
         target = budget if c > 0 else -budget
         v = dq + (target - t_ff) / kd            # kd > 0 here: |t_ff| <= budget
         if not -v_max <= v <= v_max:             # dq beyond the window: lower the damping
-            v = min(v_max, max(-v_max, v))
+            v = _clamp(v, -v_max, v_max)
             kd = (target - t_ff) / (v - dq) if v != dq else 0.0
         c = kd * (v - dq) + t_ff
-    p = cmd.p_rad
+    p = p0
     if kp > 0.0:
         lo, hi = q + (-budget - c) / kp, q + (budget - c) / kp
         if not lo <= p <= hi:
-            p = min(hi, max(lo, p))
-    if (p == cmd.p_rad and v == cmd.v_rad_s and kp == cmd.kp and kd == cmd.kd
-            and t_ff == cmd.t_ff_nm):
+            p = _clamp(p, lo, hi)
+    if p == p0 and v == v0 and kp == kp0 and kd == kd0 and t_ff == t0:
         return cmd
     return MotorCommand(p, v, kp, kd, t_ff)
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    """``min(hi, max(lo, x))``, the same float (signed zeros included)."""
+    if not x > lo:
+        x = lo
+    return x if x < hi else hi

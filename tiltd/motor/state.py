@@ -168,9 +168,9 @@ class ThermalGuard:
         self.tripped = False
 
     def add(self, tau_nm: float, dt_s: float) -> None:
-        self.integral = max(0.0, self.integral + (tau_nm * tau_nm
-                                                   - self.continuous * self.continuous) * dt_s)
-        self.fraction = self.integral / self.budget
+        x = self.integral + (tau_nm * tau_nm - self.continuous * self.continuous) * dt_s
+        self.integral = x = x if x > 0.0 else 0.0       # max(0.0, x)
+        self.fraction = x / self.budget
         if self.fraction >= 1.0:
             self.tripped = True
 
@@ -204,8 +204,8 @@ class TorqueWatch:
     ``e`` large) weighs one period, not the window.
     """
 
-    __slots__ = ("_t_ns", "asked", "fraction", "lost", "lost_asked_nm", "lost_ratio",
-                 "min_impulse", "n_short", "n_weighed", "short", "window")
+    __slots__ = ("_dt", "_k", "_t_ns", "asked", "fraction", "lost", "lost_asked_nm",
+                 "lost_ratio", "min_impulse", "n_short", "n_weighed", "short", "window")
 
     def __init__(self, window_s: float, min_nm: float, fraction: float) -> None:
         self.window = window_s
@@ -219,6 +219,8 @@ class TorqueWatch:
         self.lost_asked_nm = 0.0    # when lost: the mean torque the law asked for ...
         self.lost_ratio = 0.0       # ... and the part of it the motor gave
         self._t_ns = -1
+        self._dt = -1.0             # the last reply's dt and its decay exp(-dt / window)
+        self._k = 1.0
 
     def add(self, expected_nm: float, reply_nm: float, slack_nm: float, t_ns: int,
             period_s: float) -> None:
@@ -226,13 +228,20 @@ class TorqueWatch:
         if last < 0 or t_ns <= last:
             return
         dt = (t_ns - last) * 1e-9
-        k = math.exp(-dt / self.window)
-        w = min(period_s, dt)
+        if dt == self._dt:          # the same period as the last reply's: the same decay
+            k = self._k
+        else:
+            k = self._k = math.exp(-dt / self.window)
+            self._dt = dt
+        w = dt if dt < period_s else period_s       # min(period_s, dt)
         if expected_nm >= 0.0:
             a, short = expected_nm, expected_nm - reply_nm - slack_nm
         else:
             a, short = -expected_nm, reply_nm - expected_nm - slack_nm
-        short = min(a, max(0.0, short))
+        if not short > 0.0:         # min(a, max(0.0, short))
+            short = 0.0
+        if not short < a:
+            short = a
         self.asked = self.asked * k + a * w
         self.short = self.short * k + short * w
         self.n_weighed *= k
@@ -270,6 +279,8 @@ class MotorTracker:
         self._margin = 0.0      # ... and the margin it left
         self._period_s = 0.001  # time between the last two commands (the exchange period)
         self.host_zero_rad = 0.0  # extra offset when the firmware cannot zero itself
+        self._direction = spec.direction          # the spec's, read on every command
+        self._zero_offset = spec.zero_offset_rad
         self.state: MotorState | None = None
         self.missed = 0
         self.torque_run = 0     # replies in a row refused as torque_vs_command only
@@ -334,24 +345,30 @@ class MotorTracker:
         trusted state (NC: the MIT law computed here). Raises CodecError on a non-finite
         command."""
         # finite: x - x is 0.0 for every finite number, nan for inf and nan
-        if (cmd.p_rad - cmd.p_rad) + (cmd.v_rad_s - cmd.v_rad_s) + (cmd.kp - cmd.kp) \
-                + (cmd.kd - cmd.kd) + (cmd.t_ff_nm - cmd.t_ff_nm) != 0.0:
+        p, v, kp, kd, t_ff = cmd.p_rad, cmd.v_rad_s, cmd.kp, cmd.kd, cmd.t_ff_nm
+        if (p - p) + (v - v) + (kp - kp) + (kd - kd) + (t_ff - t_ff) != 0.0:
             raise CodecError(f"not a finite command: {cmd}")
-        d = self.spec.direction
-        off = self.spec.zero_offset_rad + self.host_zero_rad
+        d = self._direction
+        off = self._zero_offset + self.host_zero_rad
         if d == 1 and off == 0.0:
             m_cmd = cmd                       # joint frame is the motor frame
         else:
-            m_cmd = MotorCommand(d * cmd.p_rad + off, d * cmd.v_rad_s, cmd.kp, cmd.kd,
-                                 d * cmd.t_ff_nm)
+            m_cmd = MotorCommand(d * p + off, d * v, kp, kd, d * t_ff)
         bound = self.bound_nm
         guard = self.thermal
-        if guard is not None and self._t_sent_ns and now_ns > self._t_sent_ns:
-            ask = self._estimate(m_cmd)
-            guard.add(min(bound, abs(ask)), (now_ns - self._t_sent_ns) * 1e-9)
-            bound = guard.bound(bound)
-        if self._t_sent_ns and now_ns > self._t_sent_ns:
-            self._period_s = min(0.025, (now_ns - self._t_sent_ns) * 1e-9)
+        t_sent = self._t_sent_ns
+        if t_sent and now_ns > t_sent:
+            dt = (now_ns - t_sent) * 1e-9
+            if guard is not None:
+                if self.state is None:
+                    ask = m_cmd.t_ff_nm
+                else:           # the MIT law at the last trusted state (mit_torque)
+                    ask = m_cmd.kp * (m_cmd.p_rad - self._q_motor) \
+                        + m_cmd.kd * (m_cmd.v_rad_s - self._dq_motor) + m_cmd.t_ff_nm
+                ask = abs(ask)
+                guard.add(ask if ask < bound else bound, dt)        # min(bound, |ask|)
+                bound = guard.bound(bound)
+            self._period_s = dt if dt < 0.025 else 0.025            # min(0.025, dt)
         self._t_sent_ns = now_ns
         self._t_frame_ns = now_ns
         if self.torque_only:
@@ -367,9 +384,10 @@ class MotorTracker:
         frame = self.codec.encode_command(self.motor_id, out)
         q, dq = self._q_c, self._dq_motor
         limit = bound - self._margin
-        if self.state is not None and abs(mit_torque(out, q, dq)) > limit - (
-                out.kp * self._p_step + out.kd * self._v_step + self._c_t_step
-                + self._kp_step * abs(out.p_rad - q) + self._kd_step * abs(out.v_rad_s - dq)):
+        p, v, kp, kd = out.p_rad, out.v_rad_s, out.kp, out.kd
+        if self.state is not None and abs(kp * (p - q) + kd * (v - dq) + out.t_ff_nm) > limit - (
+                kp * self._p_step + kd * self._v_step + self._c_t_step
+                + self._kp_step * abs(p - q) + self._kd_step * abs(v - dq)):
             # near the bound: check what the firmware will decode, tighten until within
             target = bound
             for _ in range(8):
@@ -386,7 +404,8 @@ class MotorTracker:
                 frame = self.codec.encode_command(self.motor_id, out)
         if out is not m_cmd:
             self.bounded += 1
-        self._remember(out)
+        self._sent_before, self._sent = self._sent, out       # _remember(out)
+        self._commanded = True
         return frame
 
     def _bound(self, m_cmd: MotorCommand, bound: float, now_ns: int) -> MotorCommand:
@@ -399,31 +418,55 @@ class MotorTracker:
         # where the motor is while this command acts: extrapolated from the trusted reply
         # (sampled between _t_trusted_ns, when the frame it answers went out, and _t_rx_ns)
         # to the middle of the coming period; dq_pos is how far off that can be
+        # (min and max written as comparisons: the same floats, signed zeros included)
         q, dq = self._q_motor, self._dq_motor
-        half = 0.5 * self._period_s
-        sampled_ns = 0.5 * (self._t_trusted_ns + self._t_rx_ns)
-        age = max(0.0, (now_ns - self._t_trusted_ns) * 1e-9)          # upper bound
-        q_c = self._q_c = q + dq * (max(0.0, (now_ns - sampled_ns) * 1e-9) + half)
+        period = self._period_s
+        half = 0.5 * period
+        t_trusted, t_rx = self._t_trusted_ns, self._t_rx_ns
+        sampled_ns = 0.5 * (t_trusted + t_rx)
+        age = (now_ns - t_trusted) * 1e-9                  # upper bound
+        if not age > 0.0:
+            age = 0.0
+        ahead = (now_ns - sampled_ns) * 1e-9
+        if not ahead > 0.0:
+            ahead = 0.0
+        q_c = self._q_c = q + dq * (ahead + half)
         reach = age + 2.0 * half
-        if self.missed or age > 3.0 * self._period_s:
+        missed = self.missed
+        if missed or age > 3.0 * period:
             # replies missing, or a state older than a few periods (a start-up's delays):
             # it may have accelerated since, more the longer
-            a = self._a_max if age > 3.0 * self._period_s else min(
-                self._a_max, self._a_obs * (1 + self.missed))
+            a_max = self._a_max
+            if age > 3.0 * period:
+                a = a_max
+            else:
+                a = self._a_obs * (1 + missed)
+                if not a < a_max:
+                    a = a_max
         else:
             a = self._a_obs
-        d_pos = abs(dq) * (half + max(0.0, (self._t_rx_ns - self._t_trusted_ns) * 0.5e-9)) \
-            + 0.5 * a * reach * reach + self._q_res
+        spread = (t_rx - t_trusted) * 0.5e-9
+        if not spread > 0.0:
+            spread = 0.0
+        d_pos = abs(dq) * (half + spread) + 0.5 * a * reach * reach + self._q_res
         d_vel = a * reach + self._v_res
-        kp = min(self._kp_max, max(0.0, m_cmd.kp))
-        kd = min(self._kd_max, max(0.0, m_cmd.kd))
+        kp_max, kd_max = self._kp_max, self._kd_max
+        kp, kd = m_cmd.kp, m_cmd.kd
+        if not kp > 0.0:
+            kp = 0.0
+        if not kp < kp_max:
+            kp = kp_max
+        if not kd > 0.0:
+            kd = 0.0
+        if not kd < kd_max:
+            kd = kd_max
         margin = kp * d_pos + kd * d_vel
         if margin > 0.5 * bound:       # too uncertain for these gains: soften them
             f = 0.5 * bound / margin
             kp, kd, margin = kp * f, kd * f, 0.5 * bound
             m_cmd = MotorCommand(m_cmd.p_rad, m_cmd.v_rad_s, kp, kd, m_cmd.t_ff_nm)
         self._margin = margin
-        return bound_command(m_cmd, q_c, dq, bound, kp_max=self._kp_max, kd_max=self._kd_max,
+        return bound_command(m_cmd, q_c, dq, bound, kp_max=kp_max, kd_max=kd_max,
                              v_max=self._v_max, margin_nm=margin)
 
     def _estimate(self, m_cmd: MotorCommand) -> float:
@@ -443,46 +486,58 @@ class MotorTracker:
     # ---- replies -------------------------------------------------------------------------
     def check_reply(self, reply: MotorReply, t_ns: int) -> str | None:
         """The reason a reply cannot be true given physics and the trusted history, or None."""
-        v, tau = reply.v_rad_s, reply.tau_nm
-        if not -self._v_max <= v <= self._v_max:
+        return self.check_values(reply.p_rad, reply.v_rad_s, reply.tau_nm, t_ns)
+
+    def check_values(self, p: float, v: float, tau: float, t_ns: int) -> str | None:
+        """:meth:`check_reply` of a reply given by its position, velocity and torque (the
+        bus's tick path: no :class:`MotorReply` built)."""
+        v_max = self._v_max
+        if not -v_max <= v <= v_max:
             return "speed"
         if not -self._tau_reply_max <= tau <= self._tau_reply_max:
             return "torque"
-        if self._last_raw is None:
+        last_raw = self._last_raw
+        if last_raw is None:
             return None
         # elapsed: an upper bound of the time between the two samples (the trusted one was
         # taken after its command was sent, this one before it came); the samples are at
-        # most jitter_s closer together than that
-        dt = max(0.0, (t_ns - self._t_trusted_ns) * 1e-9)
-        delta = reply.p_rad - self._last_raw
-        if self._span:
-            delta -= self._span * round(delta / self._span)
-        if abs(delta) > self._v_max * dt + self._q_tol:
+        # most jitter_s closer together than that (max and min written as comparisons)
+        dt = (t_ns - self._t_trusted_ns) * 1e-9
+        if not dt > 0.0:
+            dt = 0.0
+        delta = p - last_raw
+        span = self._span
+        if span:
+            delta -= span * round(delta / span)
+        q_tol = self._q_tol
+        if abs(delta) > v_max * dt + q_tol:
             return "position_step"
-        dv = v - self._dq_motor
+        dq_last = self._dq_motor
         a_dt = self._a_max * dt
-        if abs(dv) > a_dt + self._v_tol:
+        v_tol = self._v_tol
+        if abs(v - dq_last) > a_dt + v_tol:
             return "velocity_step"
-        u = 0.5 * min(dt, self.jitter_s)
-        mean_v = 0.5 * (v + self._dq_motor)
-        if abs(delta - mean_v * (dt - u)) > self._q_tol + 0.5 * a_dt * dt + self._v_tol * dt \
+        jitter = self.jitter_s
+        u = 0.5 * (jitter if jitter < dt else dt)        # min(dt, jitter_s)
+        mean_v = 0.5 * (v + dq_last)
+        if abs(delta - mean_v * (dt - u)) > q_tol + 0.5 * a_dt * dt + v_tol * dt \
                 + (abs(mean_v) + a_dt) * u:
             return "velocity_vs_position"
         if self._commanded:
-            explained, expected, slack = self._torque_explained(reply, delta)
+            explained, expected, slack = self._torque_explained(v, tau, delta)
             if self.torque_watch is not None:
-                self.torque_watch.add(expected, reply.tau_nm, slack, t_ns, self._period_s)
+                self.torque_watch.add(expected, tau, slack, t_ns, self._period_s)
             if not explained:
                 return "torque_vs_command"
         return None
 
-    def _torque_explained(self, reply: MotorReply, delta: float) -> tuple[bool, float, float]:
-        """Whether the reply's torque is the law of one of the last two commands (within the
+    def _torque_explained(self, dq: float, tau: float, delta: float
+                          ) -> tuple[bool, float, float]:
+        """Whether the reply's torque ``tau`` (at velocity ``dq``, ``delta`` from the last
+        trusted position) is the law of one of the last two commands (within the
         tolerances); the law's torque of the one closest to it, and what the motion since the
         last trusted reply and the fields' quantization explain of it (no flat tolerance)."""
-        tau = reply.tau_nm
         q = self._q_motor + delta
-        dq = reply.v_rad_s
         # the firmware's torque was made between the last trusted sample and this one
         moved = self._q_tol + (delta if delta >= 0.0 else -delta) \
             + (dq if dq >= 0.0 else -dq) * self.jitter_s
@@ -492,13 +547,17 @@ class MotorTracker:
         base = self._tau_tol + 2.0 * self._t_step
         best = 0.0
         best_err = math.inf
-        best_c = self._sent
-        for c in (self._sent, self._sent_before):
-            if self.torque_only:
+        best_c = sent = self._sent
+        torque_only = self.torque_only
+        for c in (sent, self._sent_before):
+            if torque_only:
                 exp = c.t_ff_nm
             else:
                 exp = c.kp * (c.p_rad - q) + c.kd * (c.v_rad_s - dq) + c.t_ff_nm
-            exp = min(lim, max(-lim, exp))
+            if not exp > -lim:          # min(lim, max(-lim, exp)), as comparisons
+                exp = -lim
+            if not exp < lim:
+                exp = lim
             err = tau - exp
             err = err if err >= 0.0 else -err
             if err <= base + 0.1 * (exp if exp >= 0.0 else -exp) + c.kp * moved + c.kd * dv:
@@ -517,27 +576,39 @@ class MotorTracker:
 
     def on_reply(self, reply: MotorReply, t_ns: int) -> MotorState:
         """Fold a decoded (plausible) reply in; returns the new state (missed count reset)."""
-        raw = reply.p_rad
-        if self._last_raw is None:
+        return self.take_values(reply.p_rad, reply.v_rad_s, reply.tau_nm, reply.temperature_c,
+                                reply.error_code, t_ns)
+
+    def take_values(self, raw: float, v: float, tau: float, temperature_c: float | None,
+                    error_code: int | None, t_ns: int) -> MotorState:
+        """:meth:`on_reply` of a reply given by its fields (the bus's tick path)."""
+        last_raw = self._last_raw
+        if last_raw is None:
             self._q_motor = raw
-        else:
-            self._q_motor += self._unwrapped_delta(raw)
+        else:                           # self._unwrapped_delta(raw)
+            delta = raw - last_raw
+            span = self._span
+            if span:
+                delta -= span * round(delta / span)
+            self._q_motor += delta
         self._last_raw = raw
-        if self._t_rx_ns and t_ns > self._t_rx_ns:
-            self._a_obs = min(self._a_max, abs(reply.v_rad_s - self._dq_motor)
-                              / ((t_ns - self._t_rx_ns) * 1e-9))
-        self._dq_motor = reply.v_rad_s
+        t_rx = self._t_rx_ns
+        if t_rx and t_ns > t_rx:
+            a = abs(v - self._dq_motor) / ((t_ns - t_rx) * 1e-9)
+            a_max = self._a_max
+            self._a_obs = a if a < a_max else a_max         # min(a_max, a)
+        self._dq_motor = v
         # sampled after the last frame was sent (a reply answers it) and before it came
         self._t_trusted_ns = self._t_frame_ns if 0 <= self._t_frame_ns <= t_ns else t_ns
         self._t_rx_ns = t_ns
-        d = self.spec.direction
+        d = self._direction
         self.missed = 0
         self.torque_run = 0
         self.replies += 1
-        self.state = MotorState(
-            self.motor_id, d * (self._q_motor - self.spec.zero_offset_rad - self.host_zero_rad),
-            d * reply.v_rad_s, d * reply.tau_nm, reply.temperature_c, reply.error_code, t_ns, 0)
-        return self.state
+        self.state = state = MotorState(
+            self.motor_id, d * (self._q_motor - self._zero_offset - self.host_zero_rad),
+            d * v, d * tau, temperature_c, error_code, t_ns, 0)
+        return state
 
     def on_implausible(self, reason: str) -> None:
         self.implausible += 1
@@ -546,6 +617,8 @@ class MotorTracker:
 
     def record_exchange(self, missed: bool) -> None:
         """One exchange into the sliding window of the last ``WINDOW`` (O(1), no allocation)."""
+        if not missed and not self._window:
+            return              # a clean window stays clean
         old = (self._window >> (WINDOW - 1)) & 1
         self._window = ((self._window << 1) | int(missed)) & _WINDOW_MASK
         self.window_missed += int(missed) - old

@@ -282,6 +282,23 @@ class MotorCodec:
                           None if err is None else int(err), volt,
                           None if op is None else int(op))
 
+    def reply_values(self, data: bytes, motor_id: int) -> tuple[
+            float, float, float, float | None, int | None]:
+        """What :meth:`decode_reply` gives of a reply from ``motor_id`` (its data bytes):
+        position, velocity, torque, temperature and error code (None where the profile has
+        none), without building a :class:`MotorReply` (the bus's tick path). The same values
+        and the same CodecErrors."""
+        ri = self._reply_index
+        if ri is None:
+            r = self.decode_reply(Frame(self.profile.ids.reply_id(motor_id), data), motor_id)
+            return r.p_rad, r.v_rad_s, r.tau_nm, r.temperature_c, r.error_code
+        vals = self._reply.unpack_seq(data)
+        i_id, i_p, i_v, i_t, i_temp, i_err, _i_volt, _i_op = ri
+        if i_id >= 0 and int(vals[i_id]) != motor_id:
+            raise CodecError(f"reply on id of motor {motor_id} names motor {int(vals[i_id])}")
+        return (vals[i_p], vals[i_v], vals[i_t], vals[i_temp] if i_temp >= 0 else None,
+                int(vals[i_err]) if i_err >= 0 else None)
+
     # ---- firmware side (the simulator) ---------------------------------------------------
     def command_motor_id(self, frame: Frame) -> int | None:
         """The motor a command frame is addressed to, or None if it is none of this profile's."""
