@@ -73,30 +73,21 @@ def randomize(scenario: Scenario, obj: Any, seed: int, spread: Randomization
 
 _PICK_PHASES = ("slam", "tilt", "tuck", "lift", "hold")
 _END_PHASES = ("stopped", "estop", "idle")
-_SAMPLE_SLOTS = tuple(getattr(MotorSample, f).__set__ for f in ("q_rad", "dq_rad_s", "tau_nm"))
-_INPUT_SLOTS = tuple(getattr(ControllerInputs, f).__set__ for f in ("t_ns", "motors", "command"))
+class _SampleSlots:
+    """:class:`MotorSample`'s slots, writable: the tick fills one with plain attribute stores
+    and gives it the class (the same frozen record; its ``__init__`` stores each field through
+    ``object.__setattr__``, at about twice the cost)."""
+
+    __slots__ = ("q_rad", "dq_rad_s", "tau_nm")
 
 
-def _sample(q_rad: float, dq_rad_s: float, tau_nm: float) -> MotorSample:
-    """``MotorSample(q_rad, dq_rad_s, tau_nm)`` with its slots set through their descriptors
-    (the frozen dataclass's ``__init__`` goes through ``object.__setattr__``: the same object,
-    cheaper)."""
-    m = object.__new__(MotorSample)
-    a, b, c = _SAMPLE_SLOTS
-    a(m, q_rad)
-    b(m, dq_rad_s)
-    c(m, tau_nm)
-    return m
+class _InputSlots:
+    """:class:`ControllerInputs`'s slots, writable (as :class:`_SampleSlots`)."""
+
+    __slots__ = ("t_ns", "motors", "command")
 
 
-def _inputs(t_ns: int, motors: dict[int, MotorSample]) -> ControllerInputs:
-    """``ControllerInputs(t_ns, motors)`` (no command), made as :func:`_sample` is."""
-    x = object.__new__(ControllerInputs)
-    a, b, c = _INPUT_SLOTS
-    a(x, t_ns)
-    b(x, motors)
-    c(x, None)
-    return x
+_new = object.__new__
 
 
 def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | None = None,
@@ -122,7 +113,6 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     plant.set_motor_angles((float(home[0]), float(home[1])))
     ids = (ctl.crank_id, ctl.palm_id)
     st = ctl.initial_state(0, (float(home[0]), float(home[1])))
-    tau = {i: 0.0 for i in ids}
     dt_ns = 1_000_000
     events: list[dict[str, Any]] = []
     phase_t: dict[str, float] = {}
@@ -132,8 +122,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     truth_at_eot: dict[str, float] = {}
     toggles_eot: dict[str, float] = {}
     theta_tilt_exit = float("nan")           # truth as the tilt ended (any next phase)
-    max_tau = {i: 0.0 for i in ids}
-    max_tau_tilt = {i: 0.0 for i in ids}
+    mx1 = mx2 = mxt1 = mxt2 = 0.0        # peak |tau| per motor (pick phases, tilt)
     tilt_ticks = 0
     hold_since = -1
     command: str | None = "pick"
@@ -141,21 +130,41 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     if tuple(plant.motor_ids) != ids:
         raise ValueError(f"plant motors {plant.motor_ids} are not the controller's {ids}")
     i1, i2 = ids
+    t1 = t2 = 0.0                        # the torques applied, per motor (none yet)
+    new = _new
     hold_ns = int(hold_s * 1e9)
     step, joint_states, step_torques = ctl.step, plant.joint_states, plant.step_torques
     if max(1, round(0.001 / plant.dt)) != 1:          # a finer physics step: several a tick
         def step_torques(t1: float, t2: float) -> None:
-            plant.step(tau, 0.001)                     # tau holds t1, t2
+            plant.step({i1: t1, i2: t2}, 0.001)
     needs_tilt_truth = False           # from the tilt's start while the truth's EOT is open
     cpu_setup = time.process_time() - cpu0
     for k in range(int(max_s * 1000)):
         t_ns = k * dt_ns
         # the plant does not move between here and its step: one read serves both
         q1, dq1, q2, dq2 = joint_states()
-        samples = {i1: _sample(round(q1 / encoder_rad) * encoder_rad, dq1, tau[i1]),
-                   i2: _sample(round(q2 / encoder_rad) * encoder_rad, dq2, tau[i2])}
-        st, out = step(st, ControllerInputs(t_ns, samples, command) if command is not None
-                       else _inputs(t_ns, samples))
+        # the motor samples and the inputs (MotorSample(...), ControllerInputs(t_ns, samples))
+        # made through their writable twins
+        m1 = new(_SampleSlots)
+        m1.q_rad = round(q1 / encoder_rad) * encoder_rad
+        m1.dq_rad_s = dq1
+        m1.tau_nm = t1
+        m1.__class__ = MotorSample
+        m2 = new(_SampleSlots)
+        m2.q_rad = round(q2 / encoder_rad) * encoder_rad
+        m2.dq_rad_s = dq2
+        m2.tau_nm = t2
+        m2.__class__ = MotorSample
+        samples = {i1: m1, i2: m2}
+        if command is None:
+            inp = new(_InputSlots)
+            inp.t_ns = t_ns
+            inp.motors = samples
+            inp.command = None
+            inp.__class__ = ControllerInputs
+        else:
+            inp = ControllerInputs(t_ns, samples, command)
+        st, out = step(st, inp)
         command = None
         if st.eot_t_ns == t_ns:
             tr_eot = plant.truth()
@@ -182,18 +191,24 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
         c = cmds[i1]
         t1 = c.kp * (c.p_rad - q1) + c.kd * (c.v_rad_s - dq1) + c.t_ff_nm
         t1 = t1 if t1 > -limit_nm else -limit_nm
-        tau[i1] = t1 = t1 if t1 < limit_nm else limit_nm
+        t1 = t1 if t1 < limit_nm else limit_nm
         c = cmds[i2]
         t2 = c.kp * (c.p_rad - q2) + c.kd * (c.v_rad_s - dq2) + c.t_ff_nm
         t2 = t2 if t2 > -limit_nm else -limit_nm
-        tau[i2] = t2 = t2 if t2 < limit_nm else limit_nm
+        t2 = t2 if t2 < limit_nm else limit_nm
         phase = out.phase
         if phase in _PICK_PHASES:
-            max_tau[i1] = max(max_tau[i1], abs(t1))
-            max_tau[i2] = max(max_tau[i2], abs(t2))
+            # max(peak, |tau|) as the comparison max() makes
+            a1, a2 = abs(t1), abs(t2)
+            if a1 > mx1:
+                mx1 = a1
+            if a2 > mx2:
+                mx2 = a2
             if phase == "tilt":
-                max_tau_tilt[i1] = max(max_tau_tilt[i1], abs(t1))
-                max_tau_tilt[i2] = max(max_tau_tilt[i2], abs(t2))
+                if a1 > mxt1:
+                    mxt1 = a1
+                if a2 > mxt2:
+                    mxt2 = a2
                 tilt_ticks += 1
         step_torques(t1, t2)
         if needs_tilt_truth:
@@ -204,7 +219,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
             needs_tilt_truth = eot.needs_truth
         if on_tick is not None:
             on_tick(t_ns, {"phase": out.phase, "theta": out.theta_rad, "delta": out.delta_m,
-                           "q": [samples[i].q_rad for i in ids], "tau": [tau[i] for i in ids]})
+                           "q": [samples[i].q_rad for i in ids], "tau": [t1, t2]})
         if phase == "hold" and hold_since < 0:
             hold_since = t_ns
         if phase in _END_PHASES and k > 10:
@@ -228,8 +243,8 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
         "phase_start_s": phase_t, "truth_at_phase_start": truth_at_phase, "sim_s": t_ns / 1e9,
         "wall_s": time.perf_counter() - wall0, "cpu_s": time.process_time() - cpu0,
         "cpu_setup_s": cpu_setup,
-        "max_torque_nm": {str(i): max_tau[i] for i in ids},
-        "max_torque_tilt_nm": {str(i): max_tau_tilt[i] for i in ids},
+        "max_torque_nm": {str(i1): mx1, str(i2): mx2},
+        "max_torque_tilt_nm": {str(i1): mxt1, str(i2): mxt2},
         "eot_detected_s": st.eot_t_ns / 1e9 if st.eot_t_ns >= 0 else None,
         "eot_truth_s": truth_eot_ns / 1e9 if truth_eot_ns >= 0 else None,
         "eot_error_ms": eot_err_ms, "eot_reason": st.eot_reason,

@@ -220,11 +220,13 @@ class PalmPlant:
         a = self._found_adr
         sums = [0.0, 0.0, 0.0, 0.0]
         was = self._on
-        for i, n in enumerate(sd[a:a + 3].tolist()):
+        fadr = self._force_adr
+        i = 0
+        for n in sd[a:a + 3].tolist():
             if n:
                 # this support's normal forces in contact order (the sums of _contacts, added
                 # in the same order)
-                f0 = self._force_adr[i]
+                f0 = fadr[i]
                 if n == 1.0:
                     total = abs(float(sd[f0]))        # 0.0 + |f|: the same number
                 else:
@@ -232,12 +234,13 @@ class PalmPlant:
                     for f in sd[f0:f0 + 3 * int(n):3].tolist():
                         total += abs(f)
                 sums[i] = total
-                on = total > 0.05
-            else:
-                on = False
-            if on is not was[i]:
+                if (total > 0.05) is not was[i]:
+                    self._toggles[i] += 1
+                    was[i] = not was[i]
+            elif was[i]:
                 self._toggles[i] += 1
-                was[i] = on
+                was[i] = False
+            i += 1
         self._sums, self._sums_at = sums, self._steps
 
     def contact_toggles(self) -> dict[str, float]:
