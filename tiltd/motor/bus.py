@@ -161,7 +161,8 @@ class MotorBus:
             by_motor[t.motor_id] = t
         if set(self._route_id) & set(self._route_payload):
             self._route_slow = True
-        self._tx: dict[int, can.Message] = {}     # one message object per motor, reused
+        self._tx: dict[int, can.Message] = {}     # one message object per motor, reused ...
+        self._tx_frame: dict[int, Frame] = {}     # ... and the frame it holds
         self._what_command = {m: f"command to motor {m}" for m in self.trackers}  # send errors
         self._notifier: can.Notifier | None = None
         self._reader_fd = -1                     # receive "loop": the watched descriptor
@@ -226,15 +227,19 @@ class MotorBus:
     def _send(self, frame: Frame, what: str, t: MotorTracker) -> None:
         # python-can's send takes the frame's fields before it returns (socketcan, socketcand,
         # virtual), so one message object per motor is refilled instead of built each tick
-        msg = self._tx.get(t.motor_id)
+        # (a frame that is the last one sent to this motor is in the message already)
+        m = t.motor_id
+        msg = self._tx.get(m)
         if msg is None:
-            msg = self._tx[t.motor_id] = can.Message(
+            msg = self._tx[m] = can.Message(
                 arbitration_id=frame.arbitration_id, data=frame.data,
                 is_extended_id=t.spec.profile.ids.extended)
-        else:
+            self._tx_frame[m] = frame
+        elif self._tx_frame.get(m) is not frame:
             msg.arbitration_id = frame.arbitration_id
             msg.data = bytearray(frame.data)
             msg.dlc = len(frame.data)
+            self._tx_frame[m] = frame
         try:
             self.can_bus.send(msg)
         except (can.CanError, OSError) as exc:  # OSError: a TCP transport (socketcand) lost

@@ -59,9 +59,13 @@ class Packer:
     ``pack_seq`` / ``unpack_seq`` are the tick's paths for layouts whose fields are all
     big-endian fixed point or unsigned integers (:attr:`simple`): values in field order, no
     dict, the same arithmetic (the same bytes and values as ``pack`` / ``unpack``).
+    ``pack_seq`` keeps each field's last value and bits: a field whose value is the last one
+    (most fields of most commands: gains, feed-forward, a position within one step) takes
+    its bits again instead of computing them.
     """
 
-    __slots__ = ("_fields", "_simple", "_truncate", "layout", "length", "names", "simple")
+    __slots__ = ("_fields", "_last_u", "_last_x", "_simple", "_truncate", "layout", "length",
+                 "names", "simple")
 
     def __init__(self, layout: Layout, rounding: str = "truncate") -> None:
         self.layout = layout
@@ -76,11 +80,13 @@ class Packer:
         self.names = tuple(f.name for f in layout.fields)
         self.simple = all(f.kind in ("fixed", "uint") and f.byte_order == "big"
                           for f in layout.fields)
-        # (shift, mask, fixed?, lo, hi, span, scale, offset) per field
+        # (index, shift, mask, fixed?, lo, hi, span, scale, offset) per field
         self._simple = tuple(
-            (total - f.bit - f.bits, (1 << f.bits) - 1, f.kind == "fixed", f.min, f.max,
+            (i, total - f.bit - f.bits, (1 << f.bits) - 1, f.kind == "fixed", f.min, f.max,
              f.max - f.min, f.scale, f.offset)
-            for f in layout.fields) if self.simple else ()
+            for i, f in enumerate(layout.fields)) if self.simple else ()
+        self._last_x: list[object] = [None] * len(self._simple)   # pack_seq: last values ...
+        self._last_u = [0] * len(self._simple)                    # ... and their bits
 
     def pack_seq(self, xs: tuple[float, ...]) -> bytes:
         """Pack values given in field order (a :attr:`simple` layout). Raises CodecError."""
@@ -88,8 +94,12 @@ class Packer:
             raise CodecError(f"expected {len(self._simple)} values, got {len(xs)}")
         n = 0
         trunc = self._truncate
+        last_x, last_u = self._last_x, self._last_u
         try:
-            for (shift, mask, fixed, lo, hi, span, scale, offset), x in zip(self._simple, xs):
+            for (i, shift, mask, fixed, lo, hi, span, scale, offset), x in zip(self._simple, xs):
+                if x == last_x[i]:          # the field's last value (finite): its last bits
+                    n |= last_u[i]
+                    continue
                 if x - x != 0.0:            # inf or nan (a non-number raises TypeError)
                     raise ValueError
                 if fixed:
@@ -97,10 +107,12 @@ class Packer:
                     v = lo if v < lo else (hi if v > hi else v)
                     u_f = (v - lo) * mask / span
                     u = int(u_f) if trunc else int(u_f + 0.5)
-                    n |= (mask if u > mask else u) << shift
+                    u = (mask if u > mask else u) << shift
                 else:
                     u = round((x - offset) / scale)
-                    n |= (0 if u < 0 else (mask if u > mask else u)) << shift
+                    u = (0 if u < 0 else (mask if u > mask else u)) << shift
+                n |= u
+                last_x[i], last_u[i] = x, u
         except (TypeError, ValueError):
             for name, x in zip(self.names, xs):
                 try:
@@ -119,7 +131,7 @@ class Packer:
             raise CodecError(f"expected {self.length} data bytes, got {len(data)}")
         n = int.from_bytes(data, "big")
         out = []
-        for shift, mask, fixed, lo, _hi, span, scale, offset in self._simple:
+        for _i, shift, mask, fixed, lo, _hi, span, scale, offset in self._simple:
             u = (n >> shift) & mask
             if fixed:
                 x = u * span / mask + lo
@@ -192,6 +204,7 @@ class MotorCodec:
         self._cmd_index: tuple[int, ...] | None = (
             tuple(order.index(n) for n in names)
             if self._cmd.simple and set(names) <= set(order) else None)
+        self._cmd_identity = self._cmd_index == tuple(range(len(order)))   # fields in order
         rnames = self._reply.names
         self._reply_index: tuple[int, ...] | None = (
             tuple(rnames.index(n) if n in rnames else -1
