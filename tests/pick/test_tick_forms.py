@@ -378,3 +378,38 @@ def test_command_is_motor_command() -> None:
                            "t_ff_nm": -0.0}
     with pytest.raises(FrozenInstanceError):
         c.kp = 1.0  # type: ignore[misc]
+
+
+def test_sample_and_inputs_are_the_dataclasses() -> None:
+    from tiltd.control.types import (
+        ControllerInputs,
+        MotorSample,
+        OperatorCommand,
+        inputs,
+        sample,
+    )
+
+    m = sample(0.5, -0.25, 1.0)
+    assert type(m) is MotorSample and m == MotorSample(0.5, -0.25, 1.0)
+    for cmd in (None, OperatorCommand("pick")):
+        x = inputs(7, {1: m}, cmd)
+        assert type(x) is ControllerInputs and x == ControllerInputs(7, {1: m}, cmd)
+
+
+def test_manual_state_with_inner_is_replace() -> None:
+    """Every field of ManualState (each a distinct value here) is copied; the new inner set."""
+    from dataclasses import FrozenInstanceError, fields, replace
+
+    from tiltd.control import manual
+    from tiltd.control.types import ControllerState
+
+    values = {f.name: (f"v{i}", i) for i, f in enumerate(fields(manual.ManualState))}
+    st = manual.ManualState(**values)
+    inner = ControllerState(phase="tilt")
+    got = manual._with_inner(st, inner)
+    assert type(got) is manual.ManualState
+    assert got == replace(st, inner=inner)
+    with pytest.raises(FrozenInstanceError):
+        got.jogs = 1  # type: ignore[misc]
+    out = manual._outputs({}, "tilt", 0.1, 0.02, True, (), "pos_t")
+    assert out == manual.ManualOutputs({}, "tilt", 0.1, 0.02, True, (), "pos_t")

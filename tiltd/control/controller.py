@@ -41,8 +41,9 @@ from tiltd.control.types import (
     ControllerOutputs,
     ControllerState,
     Event,
-    MotorSample,
     OperatorCommand,
+    inputs,
+    sample,
 )
 from tiltd.errors import ControlError, PlanningError
 from tiltd.model.kinematics import Kinematics, arc_point
@@ -325,9 +326,9 @@ class PickController:
                     ) -> ControllerInputs:
         """Pack one daemon tick: motor states (anything with q_rad, dq_rad_s, tau_nm) and the
         pending operator command (a name, or a dict/object carrying one)."""
-        samples = {int(i): MotorSample(float(s.q_rad), float(s.dq_rad_s), float(s.tau_nm))
+        samples = {int(i): sample(float(s.q_rad), float(s.dq_rad_s), float(s.tau_nm))
                    for i, s in motors.items()}
-        return ControllerInputs(int(t_ns), samples, operator_command(command))
+        return inputs(int(t_ns), samples, operator_command(command))
 
     def tuck_plan(self, theta: float, q_crank: float, q_palm: float) -> JointPath:
         """First tuck segment from an end-of-tilt state: the palm turns outwards about Y while

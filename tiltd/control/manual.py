@@ -105,18 +105,37 @@ class ManualState:
         return cls(inner=ControllerState.from_dict(dict(d["inner"])), **kw)
 
 
-_STATE_FIELDS = tuple(ManualState.__dataclass_fields__)  # type: ignore[attr-defined]
-_STATE_SLOTS = tuple((f, getattr(ManualState, f)) for f in _STATE_FIELDS if f != "inner")
-_SET_INNER = ManualState.inner.__set__  # type: ignore[attr-defined]
+class _StateSlots:
+    """:class:`ManualState`'s slots, writable: :func:`_with_inner` fills one with plain
+    attribute stores and then gives it the class (the same layout, so CPython allows the
+    class change; the frozen class's ``__setattr__`` is never called)."""
+
+    __slots__ = ManualState.__slots__  # type: ignore[attr-defined]
+
+
+_new = object.__new__
 
 
 def _with_inner(st: ManualState, inner: ControllerState) -> ManualState:
-    """``replace(st, inner=inner)`` (every tick): the other slots copied through their
-    descriptors, not through the frozen ``__init__`` (the same object, a third of the cost)."""
-    out = object.__new__(ManualState)
-    _SET_INNER(out, inner)
-    for _, slot in _STATE_SLOTS:
-        slot.__set__(out, slot.__get__(st))
+    """``replace(st, inner=inner)`` (every tick): the same object, the other fields copied by
+    plain attribute stores (every field of ``ManualState`` written out; a test checks it)."""
+    out = _new(_StateSlots)
+    out.inner = inner
+    out.manual = st.manual
+    out.jog_mode = st.jog_mode
+    out.m1_ref_rad = st.m1_ref_rad
+    out.m2_ref_rad = st.m2_ref_rad
+    out.m2_tau_nm = st.m2_tau_nm
+    out.hand_slam = st.hand_slam
+    out.hand_tuck = st.hand_tuck
+    out.has_contact = st.has_contact
+    out.contact0 = st.contact0
+    out.theta_est = st.theta_est
+    out.delta_est = st.delta_est
+    out.jogs = st.jogs
+    out.tucked = st.tucked
+    out.lift_offset = st.lift_offset
+    out.__class__ = ManualState
     return out
 
 
@@ -143,6 +162,27 @@ class ManualOutputs:
         return cls({int(k): MotorCommand(**v) for k, v in d["commands"].items()}, d["phase"],
                    float(d["theta_rad"]), float(d["delta_m"]), bool(d["estimate_valid"]),
                    tuple(Event.from_dict(e) for e in d["events"]), str(d["jog_mode"]))
+
+
+class _OutputSlots:
+    """:class:`ManualOutputs`'s slots, writable (as :class:`_StateSlots`)."""
+
+    __slots__ = ManualOutputs.__slots__  # type: ignore[attr-defined]
+
+
+def _outputs(commands: dict[int, MotorCommand], phase: str, theta_rad: float, delta_m: float,
+             estimate_valid: bool, events: tuple[Event, ...], jog_mode: str) -> ManualOutputs:
+    """``ManualOutputs(...)`` for the tick, made as :func:`_with_inner` makes the state."""
+    out = _new(_OutputSlots)
+    out.commands = commands
+    out.phase = phase
+    out.theta_rad = theta_rad
+    out.delta_m = delta_m
+    out.estimate_valid = estimate_valid
+    out.events = events
+    out.jog_mode = jog_mode
+    out.__class__ = ManualOutputs
+    return out
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
@@ -257,9 +297,9 @@ class ManualController:
                                            *self.q_range[self.m2_id]))
         if st.hand_tuck and out.phase != "tuck":
             st = replace(st, hand_tuck=False)
-        return st, ManualOutputs(out.commands, TELEOP if st.manual else out.phase,
-                                 out.theta_rad, out.delta_m, out.estimate_valid,
-                                 tuple(events), st.jog_mode)
+        return st, _outputs(out.commands, TELEOP if st.manual else out.phase,
+                            out.theta_rad, out.delta_m, out.estimate_valid,
+                            tuple(events), st.jog_mode)
 
     def _inner_step(self, st: ManualState, inp: ControllerInputs
                     ) -> tuple[ManualState, Any]:

@@ -111,6 +111,47 @@ class ControllerInputs:
                    None if cmd is None else OperatorCommand.from_dict(cmd))
 
 
+class _SampleSlots:
+    """:class:`MotorSample`'s slots, writable: :func:`sample` fills one with plain attribute
+    stores and then gives it the class (the same layout, so CPython allows the class change;
+    the frozen class's ``__setattr__`` is never called)."""
+
+    __slots__ = ("q_rad", "dq_rad_s", "tau_nm")
+
+
+class _InputSlots:
+    """:class:`ControllerInputs`'s slots, writable (as :class:`_SampleSlots`)."""
+
+    __slots__ = ("t_ns", "motors", "command")
+
+
+_new = object.__new__
+
+
+def sample(q_rad: float, dq_rad_s: float, tau_nm: float) -> MotorSample:
+    """``MotorSample(q_rad, dq_rad_s, tau_nm)`` for the tick: the same frozen record, at
+    about half the cost of its ``__init__`` (which stores each field through
+    ``object.__setattr__``)."""
+    m = _new(_SampleSlots)
+    m.q_rad = q_rad
+    m.dq_rad_s = dq_rad_s
+    m.tau_nm = tau_nm
+    m.__class__ = MotorSample
+    return m
+
+
+def inputs(t_ns: int, motors: dict[int, MotorSample], command: OperatorCommand | None
+           ) -> ControllerInputs:
+    """``ControllerInputs(t_ns, motors, command)`` for a typed command (or None), made as
+    :func:`sample` makes a sample."""
+    x = _new(_InputSlots)
+    x.t_ns = t_ns
+    x.motors = motors
+    x.command = command
+    x.__class__ = ControllerInputs
+    return x
+
+
 @dataclass(frozen=True, slots=True)
 class ControllerState:
     """Everything the step carries from one tick to the next (plain data)."""
