@@ -331,3 +331,58 @@ def test_heartbeats_under_the_holders_name_without_its_token_keep_nothing_alive(
                 await call(impostor.close)
                 await call(holder.close)
     run(body())
+
+
+def test_direct_commands_run_on_the_zenoh_thread_and_await_on_the_loop() -> None:
+    """direct_commands: on_command is called on the thread that delivered the query (not the
+    event loop's) and under the server's lock; a coroutine it returns is awaited on the loop
+    and its reply reaches the client; admission (holder, order) works as on the loop."""
+    import threading
+
+    import zenoh
+
+    from tests.conftest import free_tcp_port
+    from tiltd.teleop.link import safe_config
+    from tiltd.teleop.schemas import Command, Reply
+    from tiltd.teleop.server import TeleopServer
+
+    loop_thread = threading.get_ident()
+    seen: list[tuple[str, bool, bool]] = []
+    server_box: list[TeleopServer] = []
+
+    async def later(op: str) -> Reply:
+        assert threading.get_ident() == loop_thread
+        await asyncio.sleep(0.01)
+        return Reply.ack({"later": op})
+
+    def on_command(cmd: Command) -> object:
+        owned = server_box[0].lock._is_owned()    # type: ignore[attr-defined]
+        seen.append((cmd.op, threading.get_ident() != loop_thread, owned))
+        if cmd.op == "estop":
+            return Reply.ack({"estop": True})
+        return later(cmd.op)
+
+    async def body() -> None:
+        ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+        ses = zenoh.open(safe_config("peer", [ep]))
+        server = TeleopServer(ses, "palm", asyncio.get_running_loop(), on_command,  # type: ignore[arg-type]
+                              direct_commands=True)
+        server_box.append(server)
+        c = await call(make_client, ep)
+        try:
+            r = await call(c.jog, "m1_pos", 1)
+            assert not r.ok and r.code == schemas.NOT_HOLDER and not seen
+            assert (await call(c.take)).ok
+            r = await call(c.jog, "m1_pos", 1)
+            assert r.ok and r.data == {"later": "jog"}
+            r = await call(c.estop)
+            assert r.ok and r.data == {"estop": True}
+            assert [op for op, _, _ in seen] == ["jog", "estop"]
+            assert all(off_loop and owned for _, off_loop, owned in seen), seen
+            with server.lock:
+                assert server.counters["acked"] >= 3
+        finally:
+            await call(c.close)
+            server.close()
+            ses.close()
+    run(body())

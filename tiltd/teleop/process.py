@@ -3,8 +3,11 @@
 The service process owns everything of teleop: the zenoh session, decoding, validation, rate
 limits (also for senders that send garbage: oversized payloads are dropped before they are
 copied, malformed ones share one bucket of replies), arbitration, the operator deadman and
-the telemetry JSON. The core (the daemon's process, where the 1 kHz loop ticks) talks to it
-only through fixed-layout shared memory (:mod:`tiltd.runtime.shm`):
+the telemetry JSON. Commands and e-stops are handled on the zenoh thread that delivers them
+(``TeleopServer(direct_commands=True)``): decoded, admitted and in the core's ring without a
+hop to the service's event loop, which only waits for the core's answer and replies. The
+core (the daemon's process, where the 1 kHz loop ticks) talks to it only through
+fixed-layout shared memory (:mod:`tiltd.runtime.shm`):
 
 - ``in`` ring (service -> core, 128-byte slots): operator commands as the controller's
   command text with a request id, e-stops, and the deadman's protective/controlled stops.
@@ -41,6 +44,7 @@ core answers it on the tick that reads it; the motors are held and would not mov
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import json
 import logging
@@ -49,6 +53,7 @@ import struct
 import sys
 import threading
 import time
+from collections.abc import Coroutine
 from typing import Any
 
 import zenoh
@@ -463,7 +468,9 @@ class TeleopService:
         self._anonymous_records = _Bucket(ANONYMOUS_RECORDS_HZ, ANONYMOUS_RECORDS_HZ)
         self.server: Any = None
         self._req = 0
-        self._pending: dict[int, asyncio.Future[Reply]] = {}
+        # request id -> the reply to come from the core (thread-safe futures: set on the
+        # event loop by drain, superseded on the zenoh thread that delivers the next command)
+        self._pending: dict[int, concurrent.futures.Future[Reply]] = {}
         self._latest: int | None = None
         self._estop_from: str | None = None
         self._deadman_hold = False
@@ -471,7 +478,10 @@ class TeleopService:
                                        "protective": False}
 
     # ---- TeleopServer callbacks ------------------------------------------------------
-    def on_command(self, cmd: Command) -> Reply | asyncio.Future[Reply]:
+    def on_command(self, cmd: Command) -> Reply | Coroutine[Any, Any, Reply]:
+        """A command from the server (on the zenoh thread that delivered it, under the
+        server's lock): into the core's ring at once; the reply when a tick has consumed it
+        (a coroutine the server awaits on the event loop)."""
         from tiltd.teleop.service import controller_command
 
         words = self.words
@@ -494,22 +504,24 @@ class TeleopService:
             self._deadman_hold = False
         if self._latest is not None:
             old = self._pending.pop(self._latest, None)
-            if old is not None and not old.done():
-                old.set_result(Reply.refuse(f"superseded by {text}"))
+            if old is not None:
+                _resolve(old, Reply.refuse(f"superseded by {text}"))
         self._req += 1
         req = self._req
+        fut: concurrent.futures.Future[Reply] = concurrent.futures.Future()
+        self._pending[req] = fut           # before the push: the core may answer at once
         if not self.inbox.push_struct(IN, K_CMD, req, _b(text, 112)):
-            return Reply.refuse("the core's command ring is full")
-        fut: asyncio.Future[Reply] = asyncio.get_running_loop().create_future()
-        self._pending[req] = fut
-        self._latest = req
-        return asyncio.ensure_future(self._wait(req, fut, text))
-
-    async def _wait(self, req: int, fut: asyncio.Future[Reply], text: str) -> Reply:
-        try:
-            return await asyncio.wait_for(asyncio.shield(fut), CONSUME_TIMEOUT_S)
-        except TimeoutError:
             self._pending.pop(req, None)
+            return Reply.refuse("the core's command ring is full")
+        self._latest = req
+        return self._wait(req, fut, text)
+
+    async def _wait(self, req: int, fut: concurrent.futures.Future[Reply], text: str) -> Reply:
+        try:
+            return await asyncio.wait_for(asyncio.wrap_future(fut), CONSUME_TIMEOUT_S)
+        except TimeoutError:
+            with self.server.lock if self.server is not None else contextlib.nullcontext():
+                self._pending.pop(req, None)
             return Reply.refuse(f"{text} was not consumed by the loop within "
                                 f"{CONSUME_TIMEOUT_S:g} s")
 
@@ -566,10 +578,10 @@ class TeleopService:
             if kind == K_ACK:
                 _, req, refused, phase, mode, reason = ACK.unpack_from(raw)
                 fut = self._pending.pop(req, None)
-                if fut is not None and not fut.done():
-                    fut.set_result(Reply.refuse(_s(reason)) if refused else
-                                   Reply.ack({"phase": _s(phase) or None,
-                                              "mode": _s(mode) or None}))
+                if fut is not None:
+                    _resolve(fut, Reply.refuse(_s(reason)) if refused else
+                             Reply.ack({"phase": _s(phase) or None,
+                                        "mode": _s(mode) or None}))
             elif kind == K_ESTOP_DONE:
                 self._estop_from = None
             elif kind == K_TELEMETRY:
@@ -612,6 +624,12 @@ class TeleopService:
                 res.close()
 
 
+def _resolve(fut: concurrent.futures.Future[Reply], reply: Reply) -> None:
+    """Set a pending command's reply unless it is settled (answered, or timed out)."""
+    with contextlib.suppress(concurrent.futures.InvalidStateError):
+        fut.set_result(reply)
+
+
 def _rebuild(cls: Any, d: dict[str, Any]) -> Any:
     fields = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
     return cls(**fields)
@@ -632,7 +650,7 @@ async def _serve(conn: Any, svc: TeleopService) -> None:
                     on_controlled_stop=svc._controlled, status=svc.status_now,
                     config=lambda: dict(svc.config_doc), plan=lambda: dict(svc.plan),
                     recorder=svc if svc.records is not None else None,
-                    stamp_ns=time.monotonic_ns)
+                    stamp_ns=time.monotonic_ns, direct_commands=True)
     svc.server = server
     child_ready(conn, {"robot": svc.robot})
     words = svc.words
@@ -645,8 +663,9 @@ async def _serve(conn: Any, svc: TeleopService) -> None:
         while True:
             now = time.monotonic()
             words[W_SVC_LOOP_MONO] = time.monotonic_ns()
-            svc.drain()
-            svc.drain_docs()
+            with server.lock:          # the zenoh threads handle commands under it too
+                svc.drain()
+                svc.drain_docs()
             if now >= next_hangup:
                 if hang_up_seen(conn):
                     return

@@ -13,6 +13,14 @@ daemon's ``on_command`` all run on the event loop. ``on_command(cmd)`` returns a
 or an awaitable of one; it is called only for schema-valid, in-order, rate-allowed commands,
 and for motion commands only from the control holder (``estop`` from anyone who reaches the
 queryable: access control decides who that is).
+
+With ``direct_commands=True`` the ``cmd`` and ``estop`` queries are handled on the zenoh
+thread that delivers them (decoding, admission and ``on_command``), without the hop to the
+event loop; an awaitable that ``on_command`` returns is then awaited on the loop. Every
+handler, on either thread, runs under :attr:`TeleopServer.lock` (an ``RLock``), and so must
+the owner's own calls into the server from the loop (``publish_telemetry``,
+``publish_event``, ``stats``). ``on_command`` must then be safe to call off the loop: it
+must not touch asyncio objects (return a coroutine, not a future).
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ import asyncio
 import inspect
 import json
 import logging
+import threading
 import time
 from collections import Counter, OrderedDict
 from collections.abc import Awaitable, Callable
@@ -63,7 +72,8 @@ class TeleopServer:
                  plan: Provider | None = None,
                  clock_ns: Callable[[], int] = time.monotonic_ns,
                  recorder: Any | None = None,
-                 stamp_ns: Callable[[], int] | None = None) -> None:
+                 stamp_ns: Callable[[], int] | None = None,
+                 direct_commands: bool = False) -> None:
         self._owns_session = isinstance(session, zenoh.Config)
         self.session = open_session(session) if isinstance(session, zenoh.Config) else session
         self.robot = robot
@@ -87,6 +97,9 @@ class TeleopServer:
         self._telemetry_period_ns = int(1e9 / s.telemetry_hz) if s.telemetry_hz > 0 else 0
         self._last_telemetry_ns: int | None = None
         self._closed = False
+        self._direct = direct_commands
+        self._loop_thread = threading.get_ident()
+        self.lock = threading.RLock()       # every handler runs under it (see the module doc)
         self._tasks: set[asyncio.Task[None]] = set()
         self._poll_handle: asyncio.TimerHandle | None = None
 
@@ -116,11 +129,17 @@ class TeleopServer:
     # ---- zenoh threads: hand off only -------------------------------------------------
     def _zcb_cmd(self, query: zenoh.Query) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
-        self._handoff(self._handle_cmd, query, payload, self._now_ns())
+        if self._direct:
+            self._guarded(self._handle_cmd, (query, payload, self._now_ns()))
+        else:
+            self._handoff(self._handle_cmd, query, payload, self._now_ns())
 
     def _zcb_estop(self, query: zenoh.Query) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
-        self._handoff(self._handle_estop, query, payload, self._now_ns())
+        if self._direct:
+            self._guarded(self._handle_estop, (query, payload, self._now_ns()))
+        else:
+            self._handoff(self._handle_estop, query, payload, self._now_ns())
 
     def _zcb_heartbeat(self, sample: zenoh.Sample) -> None:
         self._handoff(self._handle_heartbeat, sample.payload.to_bytes(), self._now_ns())
@@ -142,13 +161,14 @@ class TeleopServer:
             pass
 
     def _guarded(self, fn: Callable[..., None], args: tuple[Any, ...]) -> None:
-        if self._closed:
-            return
-        try:
-            fn(*args)
-        except Exception:  # never let one message take the server down
-            self.counters["handler_errors"] += 1
-            log.exception("teleop handler %s failed", getattr(fn, "__name__", fn))
+        with self.lock:
+            if self._closed:
+                return
+            try:
+                fn(*args)
+            except Exception:  # never let one message take the server down
+                self.counters["handler_errors"] += 1
+                log.exception("teleop handler %s failed", getattr(fn, "__name__", fn))
 
     # ---- event loop -------------------------------------------------------------------
     def _handle_cmd(self, query: zenoh.Query, payload: bytes, t_ns: int) -> None:
@@ -177,11 +197,24 @@ class TeleopServer:
             log.exception("on_command raised for %s", cmd)
             result = Reply.refuse(f"handler error: {exc}", schemas.INTERNAL)
         if inspect.isawaitable(result):
-            task = self.loop.create_task(self._finish(query, cmd, result, reply_key))
-            self._tasks.add(task)               # keep a reference until it is done
-            task.add_done_callback(self._tasks.discard)
+            if threading.get_ident() == self._loop_thread:
+                self._start_finish(query, cmd, result, reply_key)
+            else:                               # direct_commands: on a zenoh thread
+                try:
+                    self.loop.call_soon_threadsafe(self._start_finish, query, cmd, result,
+                                                   reply_key)
+                except RuntimeError:            # loop closed: the daemon is going down
+                    close = getattr(result, "close", None)
+                    if close is not None:
+                        close()
         else:
             self._complete(query, cmd, result, reply_key)
+
+    def _start_finish(self, query: zenoh.Query, cmd: Command, pending: Awaitable[Reply],
+                      reply_key: str) -> None:
+        task = self.loop.create_task(self._finish(query, cmd, pending, reply_key))
+        self._tasks.add(task)                   # keep a reference until it is done
+        task.add_done_callback(self._tasks.discard)
 
     def _handle_estop(self, query: zenoh.Query, payload: bytes, t_ns: int) -> None:
         """The e-stop key: any client the ACL lets query it, holder or not, never rate-limited
@@ -207,7 +240,8 @@ class TeleopServer:
         except Exception as exc:
             log.exception("on_command raised for %s", cmd)
             reply = Reply.refuse(f"handler error: {exc}", schemas.INTERNAL)
-        self._complete(query, cmd, reply, reply_key)
+        with self.lock:
+            self._complete(query, cmd, reply, reply_key)
 
     def _complete(self, query: zenoh.Query, cmd: Command, reply: Any,
                   reply_key: str | None = None) -> None:
@@ -334,6 +368,11 @@ class TeleopServer:
             self._poll_handle = self.loop.call_later(period_s, self._poll)
 
     def _poll(self) -> None:
+        with self.lock:
+            self._poll_locked()
+        self._schedule_poll()
+
+    def _poll_locked(self) -> None:
         t_ns = self._now_ns()
         if self.deadman.client is not None and self.arbiter.holder(t_ns) is None \
                 and self.deadman.state is DeadmanState.ARMED:
@@ -353,7 +392,6 @@ class TeleopServer:
                                 "reason": reason})
             self._call_action(self._on_controlled, reason)
             self.deadman.disarm()
-        self._schedule_poll()
 
     def _protective(self, reason: str) -> None:
         self.counters["protective_stops"] += 1
