@@ -123,6 +123,10 @@ class MotorBus:
         self.reply_timeout_ns = reply_timeout_ns
         self.max_missed = max_missed
         self.receive = receive
+        # replies taken without awaiting: lockstep's poll (the clock advances in the hooks)
+        # and select (blocking on the descriptor)
+        self._sync_collect = receive == "select" or (
+            receive == "poll" and hasattr(clock, "advance_to"))
         self.reply_spin_ns = reply_spin_ns        # receive "loop": busy-poll replies this long
         self.pipeline = pipeline                  # replies taken at the next exchange
         self._awaiting: set[int] = set()          # pipeline: sent to, reply not yet taken
@@ -366,16 +370,12 @@ class MotorBus:
         self._drain(pending)
         if not pending:
             return
-        if self.receive == "poll":
-            advance = getattr(self.clock, "advance_to", None)
-            if advance is not None:
-                advance(deadline_ns)       # VirtualClock: the firmware answers in its hooks
-            else:
-                await self.clock.sleep_until(deadline_ns)
-            self._drain(pending)
+        if self._sync_collect:
+            self._collect_now(pending, deadline_ns)
             return
-        if self.receive == "select":
-            self._select_replies(pending, deadline_ns)
+        if self.receive == "poll":      # on a clock without advance_to
+            await self.clock.sleep_until(deadline_ns)
+            self._drain(pending)
             return
         assert self._reader is not None
         q = self._reader.buffer
@@ -402,6 +402,18 @@ class MotorBus:
             # back after the deadline are this exchange's, not misses
             self._on_readable()
             self._drain(pending)
+
+    def _collect_now(self, pending: set[int], deadline_ns: int) -> None:
+        """:meth:`_collect` without the event loop: receive "poll" on a clock with
+        ``advance_to`` (a VirtualClock: the firmware answers in its hooks) and "select"."""
+        self._drain(pending)
+        if not pending:
+            return
+        if self.receive == "select":
+            self._select_replies(pending, deadline_ns)
+            return
+        self.clock.advance_to(deadline_ns)  # type: ignore[attr-defined]
+        self._drain(pending)
 
     def _select_replies(self, pending: set[int], deadline_ns: int) -> None:
         """receive "select": wait on the bus's descriptor until every pending motor answered
@@ -457,6 +469,8 @@ class MotorBus:
         try:
             if self.pipeline:
                 return self._exchange_pipelined(commands)
+            if self._sync_collect:          # no await inside: no coroutine to build
+                return self._exchange_now(commands, deadline_ns)
             return await self._exchange(commands, deadline_ns)
         except BusError as exc:
             raise self._bus_failure(exc) from exc
@@ -468,6 +482,21 @@ class MotorBus:
             deadline_ns = self.clock.now_ns() + self.reply_timeout_ns
         pending = self._send_commands(commands)
         await self._collect(pending, deadline_ns)
+        return self._exchanged(commands, pending)
+
+    def _exchange_now(self, commands: Mapping[int, MotorCommand],
+                      deadline_ns: int | None) -> dict[int, MotorState]:
+        """:meth:`_exchange` where the replies are taken without awaiting (``_sync_collect``)."""
+        self._drain(None)  # replies that came after the last deadline: late, still data
+        if deadline_ns is None:
+            deadline_ns = self.clock.now_ns() + self.reply_timeout_ns
+        pending = self._send_commands(commands)
+        self._collect_now(pending, deadline_ns)
+        return self._exchanged(commands, pending)
+
+    def _exchanged(self, commands: Mapping[int, MotorCommand],
+                   pending: set[int]) -> dict[int, MotorState]:
+        """After the replies: misses counted, faults raised, the states."""
         trackers = self.trackers
         for m in commands:
             t = trackers[m]

@@ -168,11 +168,19 @@ class ThermalGuard:
         self.tripped = False
 
     def add(self, tau_nm: float, dt_s: float) -> None:
+        """Heat ``tau_nm`` for ``dt_s`` into the integral (and ``fraction``, ``tripped``)."""
+        self.add_bound(tau_nm, dt_s, self.continuous)   # a bound at continuous: no derating
+
+    def add_bound(self, tau_nm: float, dt_s: float, bound_nm: float) -> float:
+        """:meth:`add`, then :meth:`bound` of ``bound_nm`` (the tick's path: one call)."""
         x = self.integral + (tau_nm * tau_nm - self.continuous * self.continuous) * dt_s
         self.integral = x = x if x > 0.0 else 0.0       # max(0.0, x)
-        self.fraction = x / self.budget
-        if self.fraction >= 1.0:
+        self.fraction = f = x / self.budget
+        if f >= 1.0:
             self.tripped = True
+        if f <= self.derate_from or bound_nm <= self.continuous:
+            return bound_nm
+        return self.bound(bound_nm)
 
     def bound(self, bound_nm: float) -> float:
         """The derated bound (``bound_nm`` until the derating starts)."""
@@ -366,8 +374,8 @@ class MotorTracker:
                     ask = m_cmd.kp * (m_cmd.p_rad - self._q_motor) \
                         + m_cmd.kd * (m_cmd.v_rad_s - self._dq_motor) + m_cmd.t_ff_nm
                 ask = abs(ask)
-                guard.add(ask if ask < bound else bound, dt)        # min(bound, |ask|)
-                bound = guard.bound(bound)
+                bound = guard.add_bound(ask if ask < bound else bound, dt,   # min(bound, |ask|)
+                                        bound)
             self._period_s = dt if dt < 0.025 else 0.025            # min(0.025, dt)
         self._t_sent_ns = now_ns
         self._t_frame_ns = now_ns
