@@ -45,6 +45,7 @@ def test_path_table_is_joint_path_bit_for_bit(path: JointPath) -> None:
         assert (a[0], a[1]) == b
         k, m = path.slope(s), tb.slope(s)
         assert (k[0], k[1]) == m
+        assert tb.at_slope(s) == (*b, *m) == path.at_slope(s)
 
 
 def test_path_table_refuses_a_repeated_parameter() -> None:

@@ -58,24 +58,27 @@ _state_values = attrgetter(*_FIELDS)
 _ZERO2 = (0.0, 0.0)
 
 
-_OUT_SETTERS = tuple(getattr(ControllerOutputs, f).__set__ for f in (
-    "commands", "phase", "theta_rad", "delta_m", "estimate_valid", "events"))
+_new = object.__new__
+
+
+class _OutputSlots:
+    """:class:`ControllerOutputs`'s slots, writable (as :class:`_StateSlots`)."""
+
+    __slots__ = ("commands", "phase", "theta_rad", "delta_m", "estimate_valid", "events")
 
 
 def _make_outputs(commands: dict[int, MotorCommand], phase: str, theta_rad: float,
                   delta_m: float, estimate_valid: bool, events: tuple[Event, ...]
                   ) -> ControllerOutputs:
-    """``ControllerOutputs(...)`` with its slots set through their descriptors (the frozen
-    dataclass's ``__init__`` sets each one through ``object.__setattr__``: the same object,
-    cheaper)."""
-    out = object.__new__(ControllerOutputs)
-    a, b, c, d, e, f = _OUT_SETTERS
-    a(out, commands)
-    b(out, phase)
-    c(out, theta_rad)
-    d(out, delta_m)
-    e(out, estimate_valid)
-    f(out, events)
+    """``ControllerOutputs(...)`` made as :func:`_make_state` makes the state."""
+    out = _new(_OutputSlots)
+    out.commands = commands
+    out.phase = phase
+    out.theta_rad = theta_rad
+    out.delta_m = delta_m
+    out.estimate_valid = estimate_valid
+    out.events = events
+    out.__class__ = ControllerOutputs
     return out
 
 
@@ -85,9 +88,6 @@ class _StateSlots:
     allows the class change; the frozen class's ``__setattr__`` is never called)."""
 
     __slots__ = _FIELDS
-
-
-_new = object.__new__
 
 
 def _make_state(w: _Work) -> ControllerState:
@@ -462,11 +462,12 @@ class PickController:
             w.delta_est = de
             w.invalid_ticks = 0 if valid else w.invalid_ticks + 1
         cmds = self._phase(w, inp, q, events)
-        lim = self._limits
-        for k, c in cmds.items():
-            lo, hi = lim[k]
-            m = motors[k]
-            cmds[k] = clip_command(c, lo, hi, p, m.q_rad, m.dq_rad_s)
+        # every phase commands both motors: each clipped to its limits
+        ci, pi = self.crank_id, self.palm_id
+        lo, hi = self._limits[ci]
+        cmds[ci] = clip_command(cmds[ci], lo, hi, p, mc.q_rad, mc.dq_rad_s)
+        lo, hi = self._limits[pi]
+        cmds[pi] = clip_command(cmds[pi], lo, hi, p, mp.q_rad, mp.dq_rad_s)
         st = self._made = _make_state(w)
         return st, _make_outputs(cmds, w.phase, w.theta_est, w.delta_est, valid,
                                  tuple(events))
@@ -528,9 +529,8 @@ class PickController:
             return self._pos(ref, dref, p.kp_hold, p.kd_hold)
         # approach: slow and soft; contact = torque residual against the free-motion torque
         s, sv, sa, done = self._sigma(w, p.approach_s)
-        tb = self._table(self.approach)
-        ref = tb.at(s)
-        k0, k1 = tb.slope(s)
+        r0, r1, k0, k1 = self._table(self.approach).at_slope(s)
+        ref = (r0, r1)
         dref = (k0 * sv, k1 * sv)
         settle = (t - w.stall_t_ns) / NS > 0.3
         if not settle:
@@ -574,11 +574,9 @@ class PickController:
             events.append(Event(t, "tracking", "tilt", "tilt",
                                 "tracking: the object caught up, the ramp goes on"))
         wt = min(1.0, s / 0.1)
-        tb = self._table(self.tilt_path)
         f0, f1 = w.q_from
-        a0, a1 = tb.at(s)
+        a0, a1, k0, k1 = self._table(self.tilt_path).at_slope(s)
         ref = ((1.0 - wt) * f0 + wt * a0, (1.0 - wt) * f1 + wt * a1)
-        k0, k1 = tb.slope(s)
         dref = (k0 * sv, k1 * sv)
         invalid = w.invalid_ticks
         # motion mode: the palm follows its plan whatever the object does, so the encoders
@@ -687,13 +685,12 @@ class PickController:
         s, sv, sa, done = self._sigma(w, dur)
         tb = self._table(path)
         if w.phase == "release":
-            ref = tb.at(1.0 - s)
-            k0, k1 = tb.slope(1.0 - s)
+            r0, r1, k0, k1 = tb.at_slope(1.0 - s)
             dref = (-k0 * sv, -k1 * sv)
         else:
-            ref = tb.at(s)
-            k0, k1 = tb.slope(s)
+            r0, r1, k0, k1 = tb.at_slope(s)
             dref = (k0 * sv, k1 * sv)
+        ref = (r0, r1)
         if w.phase == "tuck" and w.stage == "tip":
             # blend from where the first segment really ended onto the planned path
             wt = min(1.0, s / 0.2)

@@ -76,6 +76,11 @@ class JointPath:
         ds = self.sigma[i + 1] - self.sigma[i]
         return (self.q[i + 1] - self.q[i]) / ds
 
+    def at_slope(self, s: float) -> tuple[float, float, float, float]:
+        """``(*at(s), *slope(s))`` (the form of ``trajectories.PathTable.at_slope``)."""
+        a, k = self.at(s), self.slope(s)
+        return a[0], a[1], k[0], k[1]
+
     def theta_at(self, s: float) -> float:
         return float(np.interp(min(1.0, max(0.0, s)), self.sigma, self.theta_rad))
 

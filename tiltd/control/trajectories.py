@@ -144,6 +144,31 @@ class PathTable:
         ds = self._s[i + 1] - self._s[i]
         return (self._q0[i + 1] - self._q0[i]) / ds, (self._q1[i + 1] - self._q1[i]) / ds
 
+    def at_slope(self, s: float) -> tuple[float, float, float, float]:
+        """``(*at(s), *slope(s))`` in one call (the tick's reference and its slope on the same
+        parameter): the same numbers."""
+        xs = self._s
+        q0, q1 = self._q0, self._q1
+        last = self._last
+        i = bisect_left(xs, s) - 1
+        i = i if i > 0 else 0                      # min(last - 1, max(0, i))
+        i = i if i < last - 1 else last - 1
+        ds = xs[i + 1] - xs[i]
+        k0 = (q0[i + 1] - q0[i]) / ds
+        k1 = (q1[i + 1] - q1[i]) / ds
+        s = min(1.0, max(0.0, s))
+        if s > xs[-1]:
+            return q0[-1], q1[-1], k0, k1
+        if s < xs[0]:
+            return q0[0], q1[0], k0, k1
+        j = bisect_right(xs, s) - 1
+        if j == last or xs[j] == s:
+            return q0[j], q1[j], k0, k1
+        x0 = xs[j]
+        dx = xs[j + 1] - x0
+        return ((q0[j + 1] - q0[j]) / dx * (s - x0) + q0[j],
+                (q1[j + 1] - q1[j]) / dx * (s - x0) + q1[j], k0, k1)
+
 
 class Interp1:
     """``np.interp(x, xs, ys)`` for one scalar ``x`` on a fixed table, in plain floats (the
