@@ -414,3 +414,19 @@ def test_manual_state_with_inner_is_replace() -> None:
         got.jogs = 1  # type: ignore[misc]
     out = manual._outputs({}, "tilt", 0.1, 0.02, True, (), "pos_t")
     assert out == manual.ManualOutputs({}, "tilt", 0.1, 0.02, True, (), "pos_t")
+
+
+def test_into_table_memo_is_the_check() -> None:
+    from tiltd.control import pickplan
+
+    ctl = PickController(load_robot(), get_object("yoga-block"), math.pi / 2)
+    low = JointPath("low", ctl.approach.sigma, ctl.approach.q + np.array([0.0, 0.6]),
+                    ctl.approach.theta_rad)                  # the palm into the table
+    answers = []
+    for paths in ((ctl.approach, ctl.tilt_path), (low,), (ctl.lift_path, low)):
+        want = any("from the table" in prob for path in paths
+                   for prob in ctl.planner.check(path, skip_object=True))
+        assert pickplan._into_table(ctl.planner, *paths) is want
+        assert pickplan._into_table(ctl.planner, *paths) is want     # from the memo
+        answers.append(want)
+    assert answers == [False, True, True]

@@ -266,10 +266,25 @@ def _searched_tuck(kin: Kinematics, obj: ObjectLike, alpha: float, theta_end: fl
     return got
 
 
+# _into_table's answers by what they depend on (the robot, the wall, the clearance and the
+# paths' tables): a campaign's trials differ in mass and friction, and mostly plan the same
+# approach and tilt
+_INTO_TABLE: dict[tuple[Any, ...], bool] = {}
+_INTO_TABLE_MAX = 256
+
+
 def _into_table(planner: Any, *paths: JointPath) -> bool:
-    """Whether the palm comes nearer the table than the planner's clearance on ``paths``."""
-    return any("from the table" in prob for path in paths
-               for prob in planner.check(path, skip_object=True))
+    """Whether the palm comes nearer the table than the planner's clearance on ``paths``
+    (kept by their exact inputs)."""
+    key = (planner.kin.robot, tuple(planner.geom.wall_normal.tolist()), planner.clear,
+           *((path.sigma.tobytes(), path.q.tobytes(), path.q.shape) for path in paths))
+    hit = _INTO_TABLE.get(key)
+    if hit is None:
+        if len(_INTO_TABLE) >= _INTO_TABLE_MAX:
+            _INTO_TABLE.clear()
+        hit = _INTO_TABLE[key] = any("from the table" in prob for path in paths
+                                     for prob in planner.check(path, skip_object=True))
+    return hit
 
 
 def _plan(robot: RobotDescription, obj: ObjectLike, alpha: float, p: PickParams) -> PickPlan:
