@@ -40,24 +40,30 @@ def estimate_tilt(kin: Kinematics, geom: SceneGeometry, q: np.ndarray | tuple[fl
     delta = delta0 - rho (c - c0). Gauss-Newton on c, from the last estimate. ``valid`` is
     false when the residual (slip or a lost contact) exceeds 6 mm or c leaves the arc.
     """
-    pose = kin.fk(q)
-    pcx, pcz = float(pose.x_m), float(pose.z_m)
+    cos, sin = math.cos, math.sin
+    # the palm centre and angle: Kinematics.fk written out (the same operations)
+    kd, kz = kin._d, kin._z
+    a1 = kd[0] * q[0] + kz[0]
+    phi = kd[1] * q[1] + kz[1] + kin.mount
+    ox, oz = kin._o_f
+    px, pz = kin._pin_f
+    cp, sp = cos(phi), sin(phi)
+    pcx = float((ox + kin.l1 * cos(a1)) - (cp * px - sp * pz))
+    pcz = float((oz + kin.l1 * sin(a1)) - (sp * px + cp * pz))
     palm = kin.robot.palm
     rho = palm.arc_radius_m
     d0 = delta0_m if delta0_m is not None else 0.0
     c0 = palm.x_normal_rad if c0_rad is None else c0_rad
-    phi = pose.phi_rad
     theta_min = geom.theta_min_rad
     side = geom.side_point_dir_fn()   # plain floats: this runs on every tick of the tilt
     gamma = geom.side_normal_angle_body_rad
     pi = math.pi
-    cos, sin = math.cos, math.sin
     # the residual at c (the arc point of normal c + phi minus the side's point at the rolled
     # delta), written out where it is used: a = c + phi, th = a - pi - gamma (the geometry's
     # theta_from_palm_normal), the side at max(th, theta_min), delta = d0 - rho (c - c0);
     # min/max written as comparisons that pick the same operand
 
-    c = geom.palm_normal_at(theta_guess_rad) - phi
+    c = theta_guess_rad + pi + gamma - phi                       # palm_normal_at(guess) - phi
     c = c if c > c0 else c0                                      # max(c0, .)
     h = 1e-6
     for _ in range(iterations):
@@ -84,7 +90,7 @@ def estimate_tilt(kin: Kinematics, geom: SceneGeometry, q: np.ndarray | tuple[fl
         if abs(step) < 1e-8:
             break
     a = c + phi
-    th_est = geom.theta_from_palm_normal(a)
+    th_est = a - pi - gamma                                      # theta_from_palm_normal(a)
     th_est = th_est if th_est > theta_min else theta_min         # max(theta_min, .)
     # delta where C really is along the side (slip included), given theta
     dx, dz, tx, tz = side(th_est)
