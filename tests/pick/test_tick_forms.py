@@ -430,3 +430,27 @@ def test_into_table_memo_is_the_check() -> None:
         assert pickplan._into_table(ctl.planner, *paths) is want     # from the memo
         answers.append(want)
     assert answers == [False, True, True]
+
+
+def test_margin_table_at_is_its_min_max_form() -> None:
+    ctl = PickController(load_robot(), get_object("yoga-block"), math.pi / 2)
+    m = ctl._margins
+    assert m is not None
+
+    def ref(theta: float, delta: float) -> float:
+        v = m.values
+        ni, nj = len(v) - 1, len(v[0]) - 1
+        fi = min(max((theta - m.theta0) / m.dtheta, 0.0), ni - 1e-9)
+        fj = min(max((delta - m.delta0) / m.ddelta, 0.0), nj - 1e-9)
+        i, j = int(fi), int(fj)
+        wi, wj = fi - i, fj - j
+        return ((1 - wi) * (1 - wj) * v[i][j] + wi * (1 - wj) * v[i + 1][j]
+                + (1 - wi) * wj * v[i][j + 1] + wi * wj * v[i + 1][j + 1])
+
+    th = RNG.uniform(m.theta0 - 0.3, m.theta0 + len(m.values) * m.dtheta + 0.3, 2000)
+    de = RNG.uniform(m.delta0 - 0.05, m.delta0 + len(m.values[0]) * m.ddelta + 0.05, 2000)
+    for a, b in [*zip(th.tolist(), de.tolist(), strict=True), (m.theta0, m.delta0),
+                 (-0.0, -0.0)]:
+        assert repr(m.at(a, b)) == repr(ref(a, b))
+    with pytest.raises(ValueError):
+        m.at(math.nan, 0.0)

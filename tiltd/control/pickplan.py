@@ -178,8 +178,15 @@ class MarginTable:
         """The margin at (theta, delta), clamped to the grid (plain floats)."""
         v = self.values
         ni, nj = len(v) - 1, len(v[0]) - 1
-        fi = min(max((theta - self.theta0) / self.dtheta, 0.0), ni - 1e-9)
-        fj = min(max((delta - self.delta0) / self.ddelta, 0.0), nj - 1e-9)
+        # min(max(x, 0.0), n - 1e-9) as the comparisons min and max make (NaN kept)
+        fi = (theta - self.theta0) / self.dtheta
+        fi = 0.0 if 0.0 > fi else fi
+        hi = ni - 1e-9
+        fi = hi if hi < fi else fi
+        fj = (delta - self.delta0) / self.ddelta
+        fj = 0.0 if 0.0 > fj else fj
+        hi = nj - 1e-9
+        fj = hi if hi < fj else fj
         i, j = int(fi), int(fj)
         wi, wj = fi - i, fj - j
         return ((1 - wi) * (1 - wj) * v[i][j] + wi * (1 - wj) * v[i + 1][j]
