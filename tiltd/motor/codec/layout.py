@@ -80,11 +80,11 @@ class Packer:
         self.names = tuple(f.name for f in layout.fields)
         self.simple = all(f.kind in ("fixed", "uint") and f.byte_order == "big"
                           for f in layout.fields)
-        # (index, shift, mask, fixed?, lo, hi, span, scale, offset) per field
+        # (shift, mask, fixed?, lo, hi, span, scale, offset) per field
         self._simple = tuple(
-            (i, total - f.bit - f.bits, (1 << f.bits) - 1, f.kind == "fixed", f.min, f.max,
+            (total - f.bit - f.bits, (1 << f.bits) - 1, f.kind == "fixed", f.min, f.max,
              f.max - f.min, f.scale, f.offset)
-            for i, f in enumerate(layout.fields)) if self.simple else ()
+            for f in layout.fields) if self.simple else ()
         self._last_x: list[object] = [None] * len(self._simple)   # pack_seq: last values ...
         self._last_u = [0] * len(self._simple)                    # ... and their bits
 
@@ -94,12 +94,13 @@ class Packer:
             raise CodecError(f"expected {len(self._simple)} values, got {len(xs)}")
         n = 0
         trunc = self._truncate
-        last_x, last_u = self._last_x, self._last_u
+        last_x, last_u, simple = self._last_x, self._last_u, self._simple
         try:
-            for (i, shift, mask, fixed, lo, hi, span, scale, offset), x in zip(self._simple, xs):
+            for i, x in enumerate(xs):
                 if x == last_x[i]:          # the field's last value (finite): its last bits
                     n |= last_u[i]
                     continue
+                shift, mask, fixed, lo, hi, span, scale, offset = simple[i]
                 if x - x != 0.0:            # inf or nan (a non-number raises TypeError)
                     raise ValueError
                 if fixed:
@@ -131,7 +132,7 @@ class Packer:
             raise CodecError(f"expected {self.length} data bytes, got {len(data)}")
         n = int.from_bytes(data, "big")
         out = []
-        for _i, shift, mask, fixed, lo, _hi, span, scale, offset in self._simple:
+        for shift, mask, fixed, lo, _hi, span, scale, offset in self._simple:
             u = (n >> shift) & mask
             if fixed:
                 x = u * span / mask + lo
