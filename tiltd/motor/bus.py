@@ -298,10 +298,16 @@ class MotorBus:
         if self.frame_hook is not None:
             frame = Frame(arb, data)
             self.frame_hook("rx", now, frame)
-        # the common case first: a profile that adds the motor id to the reply id
-        t = None if self._route_slow else self._route_id.get(arb)
-        if t is None:
+        # _route without its calls: by reply id, else by reply id and the payload's motor id
+        if self._route_slow:
             t = self._route(frame or Frame(arb, data))
+        else:
+            t = self._route_id.get(arb)
+            if t is None:
+                group = self._route_payload.get(arb)
+                if group is not None:
+                    m = group[0].codec.payload_motor_id(data)
+                    t = None if m is None else group[1].get(m)
         if t is not None:
             m = t.motor_id
             if self.disabled and not self._stopping and m in self.disabled:

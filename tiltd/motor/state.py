@@ -250,19 +250,19 @@ class TorqueWatch:
             short = 0.0
         if not short < a:
             short = a
-        self.asked = self.asked * k + a * w
-        self.short = self.short * k + short * w
-        self.n_weighed *= k
-        self.n_short *= k
+        self.asked = asked = self.asked * k + a * w
+        self.short = short_sum = self.short * k + short * w
+        self.n_weighed = n_weighed = self.n_weighed * k + w
+        n_short = self.n_short * k
         off = 1.0 - self.fraction
-        self.n_weighed += w
         if a > slack_nm and short > off * a:
-            self.n_short += w
-        if self.asked >= self.min_impulse and self.short > off * self.asked \
-                and self.n_short > off * self.n_weighed and not self.lost:
+            n_short += w
+        self.n_short = n_short
+        if asked >= self.min_impulse and short_sum > off * asked \
+                and n_short > off * n_weighed and not self.lost:
             self.lost = True
-            self.lost_asked_nm = self.asked / self.window
-            self.lost_ratio = 1.0 - self.short / self.asked
+            self.lost_asked_nm = asked / self.window
+            self.lost_ratio = 1.0 - short_sum / asked
 
 
 class MotorTracker:

@@ -257,8 +257,14 @@ class MotorCodec:
         if ids.reply_adds_motor_id:
             m = frame.arbitration_id - ids.reply_base
             return m if 0 <= m <= 0xFF else None
-        data = frame.data
-        if frame.arbitration_id != ids.reply_base or not data:
+        if frame.arbitration_id != ids.reply_base:
+            return None
+        return self.payload_motor_id(frame.data)
+
+    def payload_motor_id(self, data: bytes) -> int | None:
+        """The motor id field of a reply's data (a profile with one reply id for all its
+        motors), or None if the data is too short to hold it."""
+        if not data:
             return None
         assert self._reply_id_end is not None  # validated by the loader
         end, mask = self._reply_id_end
