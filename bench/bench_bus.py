@@ -5,6 +5,9 @@ Prints, for two emulated motors:
   ``MotorBus.exchange`` (send both commands, await both replies), median / p99 / max;
 - lockstep mode (VirtualClock, poll receive): host CPU time of one exchange including the
   emulated firmware's work and one 1 ms physics step;
+- the same on the lockstep link ``tiltd demo --lockstep`` runs on (``tiltd_sim.deploy
+  .LockstepLink``): the core's own thread CPU of the exchange alone, the firmware's and the
+  load's CPU in the clock's hook subtracted (what ``tick_cpu_parts_us.exchange`` measures);
 - a baseline measured in the same run: a bare python-can virtual round trip (send one frame,
   a thread answers it, receive), no asyncio, no codec;
 - bits per frame (CAN 2.0A, worst-case bit stuffing) and the bus load of that traffic at the
@@ -28,6 +31,8 @@ from tiltd.motor.clock import VirtualClock, WallClock
 from tiltd.motor.codec import MotorCommand
 from tiltd.motor.profiles import FirmwareProfile, load_profile
 from tiltd.motor.state import MotorSpec
+from tiltd.runtime.budget import CpuExcluder
+from tiltd_sim.deploy import LockstepLink
 from tiltd_sim.firmware import EmulatedMotors
 from tiltd_sim.loads import InertiaLoad
 
@@ -78,23 +83,38 @@ async def wall(prof: FirmwareProfile, n: int, rate_hz: float) -> tuple[list[floa
     return us, stats
 
 
-async def lockstep(prof: FirmwareProfile, n: int) -> list[float]:
-    sim_bus, host_bus, sim = _setup(prof, "bench-lockstep")
+async def lockstep(prof: FirmwareProfile, n: int, link: bool = False
+                   ) -> tuple[list[float], list[float]]:
+    """Per exchange: wall time with the firmware and a 1 ms step, and the core's thread CPU
+    (the exchange alone, the simulator's CPU in the clock's hook subtracted). ``link``: on a
+    LockstepLink instead of two python-can virtual buses."""
+    if link:
+        ends = LockstepLink("bench-link")
+        sim_bus, host_bus = ends.sim, ends.daemon
+        load = InertiaLoad({1: prof.mechanics, 2: prof.mechanics}, 0.01)
+        sim = EmulatedMotors(sim_bus, {1: prof, 2: prof}, load, seed=0)
+    else:
+        sim_bus, host_bus, sim = _setup(prof, "bench-lockstep")
     clock = VirtualClock()
-    clock.add_advance_hook(sim.advance_to)
+    budget = CpuExcluder()
+    clock.add_advance_hook(budget.wrap(sim.advance_to))
     bus = MotorBus(host_bus, [MotorSpec(1, prof), MotorSpec(2, prof)], clock)
     await bus.start()
-    us = []
+    cpu = time.thread_time_ns
+    us, core_us = [], []
     for _ in range(n):
         t_next = clock.now_ns() + 1_000_000
         t0 = time.perf_counter_ns()
+        c0, e0 = cpu(), budget.excluded_ns
         await bus.exchange(CMDS)
+        c1, e1 = cpu(), budget.excluded_ns
         await clock.sleep_until(t_next)
         us.append((time.perf_counter_ns() - t0) / 1e3)
+        core_us.append((c1 - c0 - (e1 - e0)) / 1e3)
     await bus.stop()
     host_bus.shutdown()
     sim_bus.shutdown()
-    return us
+    return us, core_us
 
 
 def baseline(n: int) -> list[float]:
@@ -136,11 +156,13 @@ def main() -> None:
 
     base = baseline(args.n)
     w, stats = asyncio.run(wall(prof, args.n, args.rate_hz))
-    ls = asyncio.run(lockstep(prof, args.n))
+    ls, _ = asyncio.run(lockstep(prof, args.n))
+    _, link_core = asyncio.run(lockstep(prof, args.n, link=True))
     print(f"profile {prof.name}, 2 motors, python-can virtual bus, {args.n} exchanges/mode")
     print(summary("baseline: bare virtual round trip (1 frame)", base))
     print(summary(f"wall clock: exchange (paced {args.rate_hz:g} Hz)", w))
     print(summary("lockstep: exchange + 1 ms sim step (CPU)", ls))
+    print(summary("lockstep link: exchange, core CPU (no sim)", link_core))
     print(f"ratio wall exchange / baseline round trip (median): "
           f"{statistics.median(w) / statistics.median(base):.2f}")
     missed = sum(s["missed_total"] for s in stats.values())
