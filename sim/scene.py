@@ -5,9 +5,9 @@ a planar body (slide x, slide z, hinge), and the palm on its closed parallelogra
 (two coaxial motor hinges at O, the loops closed by ``equality connect``: the palm motor's
 crank has two arms 90 deg apart, each with a coupler, so the linkage has no dead point). The palm's arc is
 a row of y-axis capsules whose envelope is the arc (ripple < 0.05 mm), its tail a box, so flat
-faces meet flat faces with box-box contacts. The supports' contacts are explicit pairs, the
-object's with the palm MuJoCo's own collision of the two (the same contacts: see
-``build_mjcf``); condim 3, elliptic cones. Settings that mattered in the prototype: 1 ms step, implicitfast, Newton,
+faces meet flat faces with box-box contacts. The object's contacts with the supports are
+explicit pairs; the palm's with the object, the table and the wall MuJoCo's own collision (the
+same contacts as explicit pairs: see ``build_mjcf``); condim 3, elliptic cones. Settings that mattered in the prototype: 1 ms step, implicitfast, Newton,
 elliptic cones, solimp dmin 0.5 (no chatter), noslip iterations 10 (no creep).
 
 Scene plane x-z; every hinge turns about -y so positive angles are counter-clockwise seen with
@@ -66,10 +66,12 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
                mech: tuple[MotorMechanics, MotorMechanics], timestep_s: float = 0.001,
                noslip_iterations: int = 10, solimp_dmin: float = 0.5,
                solref_s: float = 0.005, solref_damping: float = 2.0,
-               object_palm_pairs: bool = False) -> str:
+               object_palm_pairs: bool = False, support_palm_pairs: bool = False) -> str:
     """The MJCF text of the scene (object standing untilted ``object_x_m`` from the origin).
     ``object_palm_pairs``: the object's contacts with the palm as explicit pairs too (the
-    form the scene's own collision of the two stands in for: the same contacts)."""
+    form the scene's own collision of the two stands in for: the same contacts);
+    ``support_palm_pairs``: the palm's contacts with the table and the wall as explicit pairs
+    (the same stand-in)."""
     rb = kin.robot
     palm = rb.palm
     a1_0, a2_0 = kin.crank_angles((0.0, 0.0))
@@ -100,8 +102,24 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
                     f'solref="{solref_s} {solref_damping}"')
     object_contact = (f'contype="2" conaffinity="0" condim="3" friction="0 0 0" '
                       f'solref="{solref_s} {solref_damping}"')
+    # the palm against the table and the wall: MuJoCo's own collision too (table and wall 4 ->
+    # palm 4), so the midphase skips the palm geoms far from them (explicit pairs ran the
+    # narrow phase on all ~120 every step). Table and wall take priority over the palm, so
+    # those contacts have the supports' parameters, as the pairs gave them: condim 3,
+    # friction mu_support (both tangents), 0.005, 0.0001 (both rolls), the supports' solref
+    # and solimp, no margin or gap
+    fr_support_geom = f"{mu_support} 0.005 0.0001"
+    support_contact = (f'contype="4" conaffinity="0" priority="1" condim="3" '
+                       f'friction="{fr_support_geom}" solimp="{solimp}" '
+                       f'solref="{solref_s} {solref_damping}"')
+    if support_palm_pairs:
+        support_contact = ""
+    else:
+        palm_contact = palm_contact.replace('conaffinity="2"', 'conaffinity="6"')
     if object_palm_pairs:
         palm_contact = object_contact = ""
+        if not support_palm_pairs:
+            palm_contact = 'contype="0" conaffinity="4"'
     geoms_palm: list[str] = []
     names_palm: list[str] = []
     a = palm.arc_from_rad
@@ -141,10 +159,11 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
             pairs.append(f'<pair geom1="object" geom2="{g}" condim="3" '
                          f'friction="{mu_palm} {mu_palm} 0.005 0.0001 0.0001" '
                          f'solimp="{solimp}" solref="{solref}"/>')
-        pairs.append(f'<pair geom1="floor" geom2="{g}" condim="3" friction="{fr_s}" '
-                     f'solimp="{solimp}" solref="{solref}"/>')
-        pairs.append(f'<pair geom1="wall" geom2="{g}" condim="3" friction="{fr_s}" '
-                     f'solimp="{solimp}" solref="{solref}"/>')
+        if support_palm_pairs:
+            pairs.append(f'<pair geom1="floor" geom2="{g}" condim="3" friction="{fr_s}" '
+                         f'solimp="{solimp}" solref="{solref}"/>')
+            pairs.append(f'<pair geom1="wall" geom2="{g}" condim="3" friction="{fr_s}" '
+                         f'solimp="{solimp}" solref="{solref}"/>')
     m1, m2 = mech
     mc, mp = rb.motor("crank"), rb.motor("palm")
     ax1 = "0 -1 0" if mc.direction > 0 else "0 1 0"
@@ -168,9 +187,9 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
   </asset>
   <worldbody>
     <light pos="0.3 -1 1" dir="0 1 -1"/>
-    <geom name="floor" type="plane" size="2 2 0.01" rgba=".8 .8 .8 1"/>
+    <geom name="floor" type="plane" size="2 2 0.01" rgba=".8 .8 .8 1" {support_contact}/>
     <geom name="wall" type="plane" size="1 1 0.01" zaxis="{wall_n[0]:.9f} 0 {wall_n[1]:.9f}"
-          rgba=".7 .7 .6 1"/>
+          rgba=".7 .7 .6 1" {support_contact}/>
     <body name="object" pos="{_v(object_x_m, 0.0)}">
       <joint name="obj_x" type="slide" axis="1 0 0"/>
       <joint name="obj_z" type="slide" axis="0 0 1"/>

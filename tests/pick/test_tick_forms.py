@@ -299,10 +299,13 @@ def test_force_from_torques_f_is_the_array_form() -> None:
         assert kin.force_from_torques_f(q, px, pz, t1, t2) == tuple(want.tolist())
 
 
-@pytest.mark.parametrize("name", ["yoga-block", "beverage-container"])
-def test_scene_collision_is_the_explicit_pairs(name: str) -> None:
-    """The object-palm contacts from MuJoCo's collision of the two: the very contacts (and
-    physics) of an explicit pair per palm geom."""
+@pytest.mark.parametrize(("name", "press"), [("yoga-block", "object"),
+                                            ("beverage-container", "object"),
+                                            ("yoga-block", "table")])
+def test_scene_collision_is_the_explicit_pairs(name: str, press: str) -> None:
+    """The palm's contacts from MuJoCo's collision (with the object; with the table and the
+    wall): the very contacts (and physics) of an explicit pair per palm geom, the palm pressing
+    the object or the table."""
     import mujoco
 
     from tiltd_sim.scene import build_mjcf
@@ -315,8 +318,8 @@ def test_scene_collision_is_the_explicit_pairs(name: str) -> None:
     xml = build_mjcf(ref.kin, ref.obj, support_angle_rad=sc.support_angle_rad,
                      object_x_m=ref._x0, mu_support=ref.obj.mu_support, mu_palm=ref.obj.mu_palm,
                      mass_kg=ref.obj.mass_kg, mech=(MotorMechanics(), MotorMechanics()),
-                     timestep_s=sc.timestep_s, object_palm_pairs=True)
-    assert xml.count("<pair ") > plants[0].xml.count("<pair ")
+                     timestep_s=sc.timestep_s, object_palm_pairs=True, support_palm_pairs=True)
+    assert xml.count("<pair ") > plants[0].xml.count("<pair ") + 100
     ref.model = mujoco.MjModel.from_xml_string(xml)
     ref.data = mujoco.MjData(ref.model)
     ctl = PickController(robot, obj, sc.support_angle_rad)
@@ -324,7 +327,8 @@ def test_scene_collision_is_the_explicit_pairs(name: str) -> None:
     for pl in plants:
         pl.set_motor_angles((float(home[0]), float(home[1])))
     limit = default_firmware().torque_limit_nm
-    target = ctl.approach.q[-1]                               # the approach's end: pressing
+    # the approach's end: pressing the object; the palm turned down: its arc on the table
+    target = ctl.approach.q[-1] if press == "object" else home + np.array([0.0, 0.5])
     palm_contacts = 0
     for _ in range(1500):
         for pl in plants:
@@ -343,8 +347,9 @@ def test_scene_collision_is_the_explicit_pairs(name: str) -> None:
         g = a.contact.geom
         on_obj = (g[:, 0] == plants[0]._g_obj) | (g[:, 1] == plants[0]._g_obj)
         support = np.isin(g, (plants[0]._g_floor, plants[0]._g_wall)).any(axis=1)
-        palm_contacts += int(np.sum(on_obj & ~support))
-    assert palm_contacts > 0                                  # the palm touched the object
+        palm_contacts += int(np.sum(on_obj & ~support if press == "object"
+                                    else support & ~on_obj))
+    assert palm_contacts > 0                       # the palm touched the object (the table)
 
 
 def test_make_state_is_the_dataclass() -> None:
