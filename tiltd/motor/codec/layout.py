@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Mapping
+from typing import Any
 
 from tiltd.errors import CodecError
 from tiltd.motor.codec.types import FirmwareCommand, Frame, MotorCommand, MotorReply
@@ -212,10 +213,33 @@ class MotorCodec:
                   for n in ("motor_id", "p_rad", "v_rad_s", "tau_nm", "temperature_c",
                             "error_code", "voltage_v", "opcode"))
             if self._reply.simple and {"p_rad", "v_rad_s", "tau_nm"} <= set(rnames) else None)
+        self._reply_pvt = self._straight_reply_plan()
         # the reply's motor id field (profiles with one reply id): bits to its end, mask
         f = profile.reply.field("motor_id")
         self._reply_id_end = (f.bit + f.bits, (1 << f.bits) - 1) if f is not None else None
         self._command_ids: dict[int, int] = {}    # motor id -> command id, checked once
+
+    def _straight_reply_plan(self) -> tuple[Any, ...] | None:
+        """For :meth:`reply_values` without the field loop: (id shift, id mask, then shift,
+        mask, min, span of p, v and tau) when the reply holds no temperature or error code,
+        p, v and tau are fixed point with scale 1 and the motor id (if any) an unsigned
+        integer with scale 1 and offset 0 (the MIT layouts); else None."""
+        ri = self._reply_index
+        if ri is None or ri[4] >= 0 or ri[5] >= 0:
+            return None
+        simple = self._reply._simple   # (shift, mask, fixed?, lo, hi, span, scale, offset)
+        plan: list[Any] = [0, 0]
+        if ri[0] >= 0:
+            shift, mask, fixed, _lo, _hi, _span, scale, offset = simple[ri[0]]
+            if fixed or scale != 1.0 or offset != 0.0:
+                return None
+            plan = [shift, mask]
+        for i in ri[1:4]:
+            shift, mask, fixed, lo, _hi, span, scale, _offset = simple[i]
+            if not fixed or scale != 1.0:
+                return None
+            plan += [shift, mask, lo, span]
+        return tuple(plan)
 
     # ---- host side -----------------------------------------------------------------------
     def _check_id(self, motor_id: int) -> None:
@@ -308,6 +332,19 @@ class MotorCodec:
         position, velocity, torque, temperature and error code (None where the profile has
         none), without building a :class:`MotorReply` (the bus's tick path). The same values
         and the same CodecErrors."""
+        plan = self._reply_pvt
+        if plan is not None:    # unpack_seq's arithmetic for the three fields and the id
+            if len(data) != self._reply.length:
+                raise CodecError(f"expected {self._reply.length} data bytes, got {len(data)}")
+            n = int.from_bytes(data, "big")
+            i_s, i_m, p_s, p_m, p_lo, p_span, v_s, v_m, v_lo, v_span, t_s, t_m, t_lo, t_span \
+                = plan
+            if i_m and (n >> i_s) & i_m != motor_id:
+                raise CodecError(f"reply on id of motor {motor_id} names motor "
+                                 f"{(n >> i_s) & i_m}")
+            return (((n >> p_s) & p_m) * p_span / p_m + p_lo,
+                    ((n >> v_s) & v_m) * v_span / v_m + v_lo,
+                    ((n >> t_s) & t_m) * t_span / t_m + t_lo, None, None)
         ri = self._reply_index
         if ri is None:
             r = self.decode_reply(Frame(self.profile.ids.reply_id(motor_id), data), motor_id)
