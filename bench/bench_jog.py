@@ -4,13 +4,15 @@ A ``Daemon`` in this process with the defaults of ``tiltd run`` on the paced sim
 plant, the recorder and teleop in their own processes, unless ``--set`` says otherwise); an
 operator client in a child process (``TeleopClient``, its own zenoh session on loopback) takes
 control and sends ``-n`` jogs on ``cmd`` (m1_pos, alternating +-1, at random phases of the
-period, under the 100 Hz rate limit). The core's tick sink arms on the tick that consumed a
-jog; the bus's ``frame_hook`` stamps (``time.monotonic_ns``, system-wide) the first frame to
-motor 1 sent after it, the one carrying the jog's result. Printed: query sent -> that frame
-(p50, p99, max), the ack round trip, the daemon's ticks and overruns, and the issue's target
-(p99 <= 1.5 ms). The frame leaves on the exchange of the tick after the one that consumed the
-jog (the loop sends on each tick what the previous tick decided), so the floor is the wait for
-the next tick plus one period.
+period, under the 100 Hz rate limit). The bus's ``frame_hook`` stamps
+(``time.monotonic_ns``, system-wide) each frame to motor 1; the core's tick sink takes, on
+the tick whose step consumed a jog, that tick's wake and the stamp of the frame its exchange
+sent (the one carrying the jog's result: a tick steps, then sends). Printed: query sent ->
+that frame and -> that tick's wake (p50, p99, max), the ack round trip, the daemon's ticks and
+overruns, the issue's target (p99 <= 1.5 ms), and the same run's floor: between the jogs the
+client sends bare zenoh queries from the same session to a queryable in another process that
+answers at once; a jog cannot beat that floor plus the wait for the next tick (up to one
+period).
 
     python bench/bench_jog.py [-n 1000] [--set realtime.sched_fifo=true] [--json FILE]
 """
@@ -130,7 +132,7 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
                  f'record.dir="{args.logs}"', *args.sets]
     cfg = load_config(None, environ={}, overrides=overrides)
     daemon = build_daemon(cfg, install_signals=False, deploy=build_motors)
-    armed = [False]
+    last_tx = [0]
     frames: list[int] = []
     consumed: list[int] = []
     floor_stamps: list[int] = []
@@ -140,13 +142,12 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     def sink(record: Any) -> None:
         cmd = getattr(record.inputs, "command", None)
         if cmd is not None and getattr(cmd, "name", str(cmd)).startswith("jog"):
-            armed[0] = True
-            consumed.append(time.monotonic_ns())
+            consumed.append(record.wake_ns)       # WallClock: CLOCK_MONOTONIC, system-wide
+            frames.append(last_tx[0])             # this tick's exchange sent its result
 
     def hook(direction: str, _t: int, frame: Any) -> None:
-        if armed[0] and direction == "tx" and frame.arbitration_id == m1[0]:
-            frames.append(time.monotonic_ns())
-            armed[0] = False
+        if direction == "tx" and frame.arbitration_id == m1[0]:
+            last_tx[0] = time.monotonic_ns()
 
     async def driver(d: Any) -> None:
         while d.loop is None:
@@ -184,7 +185,7 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     data = results[0] if results else {"sends": [], "rtts": []}
     sends = [s for s in data["sends"] if s is not None]
     lat, dropped = pair(sends, frames)
-    to_step, _ = pair(sends, consumed)
+    to_step, _ = pair(sends, consumed)      # the wake of the tick whose step took it
     floor = [(a - b) / 1e3 for a, b in zip(floor_stamps, data.get("floor_sends", []))]
     rep = daemon.report()
     out = {"n": args.n, "acked": len(sends), "frames": len(frames), "ambiguous": dropped,
@@ -194,7 +195,8 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
                               "max": max(to_step)} if to_step else None,
            "ack_rtt_us": {"p50": statistics.median(data["rtts"]) / 1e3,
                           "p99": pct(data["rtts"], 99) / 1e3} if data["rtts"] else None,
-           "daemon": {"exit": code, "ticks": rep.get("ticks"), "overruns": rep.get("overruns"),
+           "daemon": {"exit": code, "error": str(daemon.error) if daemon.error else None,
+                      "ticks": rep.get("ticks"), "overruns": rep.get("overruns"),
                       "lateness_us": rep.get("lateness_us")},
            "floor_put_to_callback_us": {"p50": statistics.median(floor), "p99": pct(floor, 99),
                                         "max": max(floor), "n": len(floor)} if floor else None,
@@ -233,7 +235,7 @@ def main() -> int:
               f"1500 us: {'met' if lat['p99'] <= 1500 else 'not met'}")
     if out["put_to_step_us"]:
         st = out["put_to_step_us"]
-        print(f"jog: query sent -> the controller step that has it: p50 {st['p50']:.0f} us, "
+        print(f"jog: query sent -> the wake of the tick that steps it: p50 {st['p50']:.0f} us, "
               f"p99 {st['p99']:.0f} us, max {st['max']:.0f} us")
     if out["ack_rtt_us"]:
         print(f"ack round trip: p50 {out['ack_rtt_us']['p50']:.0f} us, p99 "

@@ -37,8 +37,8 @@ def test_lockstep_run_is_exact_and_holds_position() -> None:
     records: list[TickRecord] = []
     loop.add_sink(records.append)
     run(loop, 0.5)
-    # Ticks at 1..500 ms, the ramp from 500 ms to 550 ms (where zero is decided), then the
-    # zero command is sent once more outside the tick count.
+    # Ticks at 1..550 ms: the ramp from 500 ms, whose last tick sends the zero command; one
+    # exchange of zero commands before the first tick.
     assert loop.stats.ticks == 550
     assert len(motors.sent) == 551
     assert loop.stats.lateness.max_ns == 0
@@ -99,7 +99,8 @@ def test_overruns_are_counted_and_latch_a_protective_stop() -> None:
     assert loop.protective
     assert PROTECTIVE_STOP in modes
     # the tick after the 10th overrun: with the 2 slots their drift dropped, 12 missed in a row
-    assert modes.index(PROTECTIVE_STOP) == 50 + 10
+    # (exchange 0 is the one before the first tick: exchange 50 is tick 49's)
+    assert modes.index(PROTECTIVE_STOP) == 49 + 10
     assert [e.detail for e in loop.events if e.kind == "protective_stop"] == [
         "12 missed periods in a row (overruns and the slots a stall dropped)"]
     assert loop.clear_protective_stop() and not loop.protective
@@ -138,7 +139,7 @@ def test_one_stall_longer_than_the_limit_latches_the_protective_stop() -> None:
 
 def test_commands_decided_before_a_gap_longer_than_the_watchdog_are_not_sent() -> None:
     # The firmware goes limp 25 ms without a command; the exchange after a 30 ms gap would
-    # send what was decided before it, at where the motors were then. It and the next send
+    # send what was decided on the replies from before it, at where the motors were then. It and the next send
     # zero commands instead; then the controller's step on replies to a command sent after
     # the gap.
     clock = VirtualClock()
@@ -150,9 +151,11 @@ def test_commands_decided_before_a_gap_longer_than_the_watchdog_are_not_sent() -
     loop.add_sink(records.append)
     run(loop, 0.1)
     zero = {1: MotorCommand(), 2: MotorCommand()}
+    # exchange 0 is the one before the first tick: exchange k is tick k - 1's
     assert motors.sent[21] == motors.sent[22] == zero
-    assert records[21].sent == records[22].sent == zero
-    assert motors.sent[23] == records[22].commands          # decided on the fresh replies
+    assert records[20].sent == records[21].sent == zero
+    assert records[20].commands[1].kp == 20.0               # decided, replaced by zero
+    assert motors.sent[23] == records[22].commands == records[22].sent  # on fresh replies
     assert motors.sent[23][1].kp == 20.0
     assert all(m[1].kp == 20.0 for m in motors.sent[1:21] + motors.sent[23:40])
     assert loop.stats.stale_exchanges == 1
@@ -256,3 +259,37 @@ def test_histogram_percentiles_and_counts() -> None:
     assert h.summary()["max"] == 5000.0
     big = Histogram.bin_of(10**9)              # 1000 s: the last bin, no overflow
     assert big == len(h.counts) - 1
+
+
+def test_a_command_read_at_a_wake_is_sent_in_that_ticks_exchange() -> None:
+    """A tick steps on the previous exchange's replies and sends at once: the command a
+    source hands over at tick 5 is in the frames of tick 5's exchange (exchange 6: exchange 0
+    is the one before the first tick), and tick 5's step saw the replies of tick 4's."""
+    from types import SimpleNamespace
+
+    class Echo:
+        def make_inputs(self, t_ns, motors, command):
+            return SimpleNamespace(t_ns=t_ns, motors=motors, command=command)
+
+        def initial_state(self, inputs):
+            return 0
+
+        def step(self, state, inputs):
+            kp = 7.0 if inputs.command == "jog" else 0.0
+            cmds = {1: MotorCommand(kp=kp), 2: MotorCommand()}
+            return state + 1, SimpleNamespace(commands=cmds, phase="idle")
+
+    clock = VirtualClock()
+    motors = FakeMotors(clock, {1: 0.0, 2: 0.0})
+    records: list[TickRecord] = []
+
+    def source() -> None:
+        if len(records) == 5:
+            loop.submit_command("jog")
+
+    loop = make_loop(clock, motors, controller=Echo(), sources=(source,))
+    loop.add_sink(records.append)
+    run(loop, 0.02)
+    assert [i for i, sent in enumerate(motors.sent) if sent[1].kp == 7.0] == [6]
+    assert records[5].sent[1].kp == 7.0 and records[5].inputs.command == "jog"
+    assert records[5].inputs.motors is records[4].motors

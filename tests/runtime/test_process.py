@@ -168,7 +168,8 @@ def test_lockstep_runs_are_identical(tmp_path: Path) -> None:
         return json.loads((tmp_path / name).read_text())
 
     a, b = once("a.json"), once("b.json")
-    assert a["ticks"] == b["ticks"] == 2501           # 2 s, the 0.5 s ramp, the zero tick
+    assert a["ticks"] == b["ticks"] == 2500           # 2 s, the 0.5 s ramp (its last tick
+    #                                                   sends the zero command)
     assert a["lateness_us"]["max"] == 0.0
     assert a["exit"]["sim_motor_mode"] == {"1": False, "2": False}
 

@@ -1,10 +1,14 @@
 """The control loop: one task ticking on absolute deadlines at ``control.rate_hz``.
 
 Each tick: wake at the deadline (``tiltd.runtime.wake`` on wall time, ``Clock.sleep_until`` on
-virtual time), one batched motor exchange sending the commands decided on the previous tick,
-one pure controller step, hand-off of a :class:`TickRecord` to every sink (non-blocking
-callables: the recorder's and teleop's adapters). Nothing on the tick awaits anything but the
-wake and the exchange.
+virtual time), the command sources (an operator's command from teleop's ring), one pure
+controller step on the replies of the previous tick's exchange, one batched motor exchange
+that sends the commands just decided and takes their replies (the next tick steps on them),
+hand-off of a :class:`TickRecord` to every sink (non-blocking callables: the recorder's and
+teleop's adapters). Nothing on the tick awaits anything but the wake and the exchange. An
+operator's command read at a wake is on the wire in that tick; the replies the step uses are
+one period old, as the commands were when they were decided after the exchange. Before the
+first tick one exchange of zero commands gives the first step its replies.
 
 Timing policy: a tick whose work ends after the next deadline is an *overrun*. The next tick
 then runs at once, but a stall longer than a period drops the missed grid slots (counted as
@@ -13,10 +17,10 @@ then runs at once, but a stall longer than a period drops the missed grid slots 
 stall dropped: a 157 ms stall is 157 in a row) latch a *protective stop*: the loop holds the
 motors where they are (hold controller) until :meth:`ControlLoop.clear_protective_stop`.
 
-Stale commands: the commands a tick sends were decided on the previous tick. When more than
-``stale_command_ns`` passed since the previous exchange (the motors' firmware watchdog: they
-have gone limp and moved), those commands are stale: applied at where the motors are now they
-can ask for far more than the controller's torque bound (a lift reference re-applied a
+Stale commands: a tick's commands are decided on the replies of the previous tick's exchange.
+When more than ``stale_command_ns`` passed since that exchange (the motors' firmware watchdog:
+they have gone limp and moved), those commands are stale: applied at where the motors are now
+they can ask for far more than the controller's torque bound (a lift reference re-applied a
 fraction of a radian from where the limp palm fell). That exchange and the next send zero
 commands instead (the motors stay limp for two more periods): the replies the first one takes
 may still be from before the gap (late answers to the last commands, or, with ``can.pipeline``,
@@ -89,7 +93,8 @@ class TickRecord:
     wake_ns: int
     motors: Mapping[int, Any]               # motor id -> MotorState from this tick's exchange
     sent: Mapping[int, MotorCommand]        # the commands this tick's exchange sent
-    commands: Mapping[int, MotorCommand]    # the commands decided now (sent next tick)
+    commands: Mapping[int, MotorCommand]    # the commands this tick decided (``sent`` but
+    #                                         where a stale gap sent zero commands instead)
     inputs: Any
     outputs: Any
     mode: str
@@ -258,46 +263,33 @@ class ControlLoop:
         measure = self._measure_cpu
         cpu = time.thread_time_ns if measure else _no_excluded
         excluded = self._cpu_excluded or _no_excluded
-        stop_at = None if duration_s is None else now() + round(duration_s * 1e9)
         zero: Mapping[int, MotorCommand] = {i: ZERO_COMMAND for i in self.motor_ids}
         sent: Mapping[int, MotorCommand] = zero
         state: Any = None
         stale_ns = self.stale_command_ns
-        last_exchange = 0
         zero_left = 0
-        deadline = now() + period
         gate = self.slack_gate
         stats.start()
         self.mode = RUNNING
         if gate is not None:
             gate.shut()
         try:
+            # the first step's replies: one exchange of zero commands before the first tick
+            last_exchange = now()
+            try:
+                motors = await exchange(zero, last_exchange + self.reply_timeout_ns)
+            except MotorFault as exc:
+                motors = self._on_motor_fault(exc)
+            self.last_motors, self.last_sent = motors, zero
+            start = now()
+            stop_at = None if duration_s is None else start + round(duration_s * 1e9)
+            deadline = start + period
             while True:
                 await self._wait(deadline)
                 wake = now()
                 cpu0, excl0 = cpu(), excluded()
                 self.last_tick_mono_ns = mono()
                 stats.lateness.add(wake - deadline)
-                if stale_ns and last_exchange and wake - last_exchange > stale_ns:
-                    stats.stale_exchanges += 1
-                    zero_left = STALE_ZERO_EXCHANGES
-                    self._event(STALE_COMMANDS, f"{(wake - last_exchange) / 1e6:.1f} ms since "
-                                f"the last exchange: zero commands for {zero_left} exchanges, "
-                                "then commands decided on fresh replies")
-                if zero_left:
-                    zero_left -= 1
-                    sent = zero
-                last_exchange = wake
-
-                try:
-                    motors = await exchange(sent, wake + self.reply_timeout_ns)
-                except MotorFault as exc:
-                    motors = self._on_motor_fault(exc)
-                t_ex = now()
-                cpu_ex, excl_ex = cpu(), excluded()
-                stats.exchange.add(t_ex - wake)
-                self.last_motors = motors
-                self.last_sent = sent
 
                 for source in self._sources:
                     source()
@@ -316,7 +308,7 @@ class ControlLoop:
                     self.mode = STOPPING
                     left = 1.0 - (wake - self._stop_requested_ns) / self.stop_ramp_ns
                     if left <= 0.0:
-                        commands = {i: ZERO_COMMAND for i in self.motor_ids}
+                        commands = zero
                     else:
                         if self._ramp_base is None:
                             self._ramp_base = dict(sent)
@@ -328,6 +320,28 @@ class ControlLoop:
                 else:
                     self.mode = RUNNING
 
+                sent = commands
+                t_send = now()
+                if stale_ns and t_send - last_exchange > stale_ns:
+                    stats.stale_exchanges += 1
+                    zero_left = STALE_ZERO_EXCHANGES
+                    self._event(STALE_COMMANDS, f"{(t_send - last_exchange) / 1e6:.1f} ms since "
+                                f"the last exchange: zero commands for {zero_left} exchanges, "
+                                "then commands decided on fresh replies")
+                if zero_left:
+                    zero_left -= 1
+                    sent = zero
+                last_exchange = t_send
+                try:
+                    motors = await exchange(sent, t_send + self.reply_timeout_ns)
+                except MotorFault as exc:
+                    motors = self._on_motor_fault(exc)
+                t_ex = now()
+                cpu_ex, excl_ex = cpu(), excluded()
+                stats.exchange.add(t_ex - t_send)
+                self.last_motors = motors
+                self.last_sent = sent
+
                 record = TickRecord(stats.ticks, deadline, wake, motors, sent, commands,
                                     inputs, outputs, self.mode)
                 for sink in self._sinks:
@@ -336,21 +350,17 @@ class ControlLoop:
                 if measure:
                     cpu_end, excl_end = cpu(), excluded()
                     stats.add_tick_cpu(self.phase, cpu_end - cpu0 - (excl_end - excl0))
-                    stats.add_tick_cpu_parts(cpu_ex - cpu0 - (excl_ex - excl0),
-                                             cpu_step - cpu_ex,
-                                             cpu_end - cpu_step - (excl_end - excl_ex))
-                stats.compute.add(end - t_ex)
+                    stats.add_tick_cpu_parts(cpu_ex - cpu_step - (excl_ex - excl0),
+                                             cpu_step - cpu0,
+                                             cpu_end - cpu_ex - (excl_end - excl_ex))
+                stats.compute.add(end - wake - (t_ex - t_send))
                 stats.tick.add(end - wake)
                 stats.ticks += 1
-                sent = commands
 
                 if self._stop_requested_ns is not None and commands and all(
                     c is ZERO_COMMAND for c in commands.values()
                 ):
-                    # Send the zero command once, then hand back to the daemon.
-                    self.last_motors = await exchange(commands, now() + self.reply_timeout_ns)
-                    self.last_sent = commands
-                    break
+                    break          # the zero command has gone out: hand back to the daemon
 
                 deadline += period
                 missed = (end - deadline) // period if end >= deadline else 0
