@@ -465,6 +465,7 @@ class TeleopService:
         self.config_doc: dict[str, Any] = _json_or_empty(self.config_json)
         self.bus: dict[str, Any] | None = None
         self.records_dropped = 0
+        self._records_lock = threading.Lock()
         self._anonymous_records = _Bucket(ANONYMOUS_RECORDS_HZ, ANONYMOUS_RECORDS_HZ)
         self.server: Any = None
         self._req = 0
@@ -543,8 +544,9 @@ class TeleopService:
             return
         data = REC_HEAD.pack(t_ns, _b(topic, 32)) + json.dumps(
             message, separators=(",", ":"), default=str).encode()
-        if len(data) > ring.slot_bytes or not ring.push(data):
-            self.records_dropped += 1
+        with self._records_lock:           # producers: the zenoh threads and the event loop
+            if len(data) > ring.slot_bytes or not ring.push(data):
+                self.records_dropped += 1
 
     def status_now(self) -> dict[str, Any]:
         return {**self.status, "protective": bool(self.words[W_CORE_FLAGS] & F_PROTECTIVE),
@@ -663,9 +665,11 @@ async def _serve(conn: Any, svc: TeleopService) -> None:
         while True:
             now = time.monotonic()
             words[W_SVC_LOOP_MONO] = time.monotonic_ns()
-            with server.lock:          # the zenoh threads handle commands under it too
-                svc.drain()
-                svc.drain_docs()
+            # not under the server's lock: a command on a zenoh thread never waits behind the
+            # telemetry's encoding (drain's shared state: atomic dict pops and assignments,
+            # thread-safe futures, the records ring's own lock)
+            svc.drain()
+            svc.drain_docs()
             if now >= next_hangup:
                 if hang_up_seen(conn):
                     return
