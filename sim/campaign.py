@@ -9,6 +9,7 @@ trial reruns alone. The daemon path (real bus, emulated firmware) uses the same 
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -32,9 +33,11 @@ from tiltd_sim.observer import EotTruth, failure_of, failures
 from tiltd_sim.plant import PalmPlant
 
 
+@functools.cache
 def default_firmware() -> FirmwareProfile:
     """The firmware profile of the default deployment's motors: its torque limit and encoder
-    step are what the direct harness applies and reads."""
+    step are what the direct harness applies and reads (read once per process: a frozen
+    record, the same for every trial)."""
     from tiltd.config import MotorSection
 
     return load_profile(MotorSection().profile)
