@@ -81,13 +81,13 @@ class _SampleSlots:
     and gives it the class (the same frozen record; its ``__init__`` stores each field through
     ``object.__setattr__``, at about twice the cost)."""
 
-    __slots__ = ("q_rad", "dq_rad_s", "tau_nm")
+    __slots__ = MotorSample.__slots__  # type: ignore[attr-defined]
 
 
 class _InputSlots:
     """:class:`ControllerInputs`'s slots, writable (as :class:`_SampleSlots`)."""
 
-    __slots__ = ("t_ns", "motors", "command")
+    __slots__ = ControllerInputs.__slots__  # type: ignore[attr-defined]
 
 
 _new = object.__new__

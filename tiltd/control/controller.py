@@ -64,7 +64,7 @@ _new = object.__new__
 class _OutputSlots:
     """:class:`ControllerOutputs`'s slots, writable (as :class:`_StateSlots`)."""
 
-    __slots__ = ("commands", "phase", "theta_rad", "delta_m", "estimate_valid", "events")
+    __slots__ = ControllerOutputs.__slots__  # type: ignore[attr-defined]
 
 
 def _make_outputs(commands: dict[int, MotorCommand], phase: str, theta_rad: float,

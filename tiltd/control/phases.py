@@ -20,7 +20,7 @@ MODES = ("motion-force", "motion")
 class _CommandSlots:
     """:class:`MotorCommand`'s slots, writable (see :func:`command`)."""
 
-    __slots__ = ("p_rad", "v_rad_s", "kp", "kd", "t_ff_nm")
+    __slots__ = MotorCommand.__slots__  # type: ignore[attr-defined]
 
 
 _new = object.__new__

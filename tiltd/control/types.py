@@ -116,13 +116,13 @@ class _SampleSlots:
     stores and then gives it the class (the same layout, so CPython allows the class change;
     the frozen class's ``__setattr__`` is never called)."""
 
-    __slots__ = ("q_rad", "dq_rad_s", "tau_nm")
+    __slots__ = MotorSample.__slots__  # type: ignore[attr-defined]
 
 
 class _InputSlots:
     """:class:`ControllerInputs`'s slots, writable (as :class:`_SampleSlots`)."""
 
-    __slots__ = ("t_ns", "motors", "command")
+    __slots__ = ControllerInputs.__slots__  # type: ignore[attr-defined]
 
 
 _new = object.__new__
