@@ -84,6 +84,8 @@ profile = "ht8108-j6-nc"
         ("[control]\nwake = \"later\"\n", "control.wake", "expected one of"),
         ("[control]\nspin_us = 5000\n", "control.spin_us", "less than the period"),
         ("[realtime]\npriority = 120\n", "realtime.priority", "1..99"),
+        ("[teleop]\nrt_priority = 80\n", "teleop.rt_priority", "below realtime.priority"),
+        ("[teleop]\nrt_priority = -1\n", "teleop.rt_priority", "0 (ordinary policy)"),
         ("[realtime]\ncpu_affinity = [\"a\"]\n", "realtime.cpu_affinity[0]", "integer"),
         ("[realtime]\nmlockall = 1\n", "realtime.mlockall", "true or false"),
         ("[[motors]]\nid = 1\n[[motors]]\nid = 1\n", "motors", "duplicate"),

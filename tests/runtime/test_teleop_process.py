@@ -186,3 +186,45 @@ def test_the_service_takes_the_daemons_switch_interval() -> None:
         assert sys.getswitchinterval() == pytest.approx(100e-6, rel=0.05)
     finally:
         sys.setswitchinterval(before)
+
+
+_SCHEDULING_CHILD = """
+import json, os, sys, threading
+from tiltd.teleop.process import _scheduling
+_scheduling(json.loads(sys.argv[1]), int(sys.argv[2]))
+seen = {}
+def look():
+    seen["later"] = os.sched_getscheduler(0)
+t = threading.Thread(target=look)
+t.start(); t.join()
+print(json.dumps({"main": os.sched_getscheduler(0), "later": seen["later"],
+                  "prio": os.sched_getparam(0).sched_priority}))
+"""
+
+
+@pytest.mark.parametrize(("sched_fifo", "rt_priority"), [(True, 7), (False, 7), (True, 0)])
+def test_the_service_runs_sched_fifo_below_the_loop_only_when_the_loop_does(
+        sched_fifo: bool, rt_priority: int) -> None:
+    """realtime.sched_fifo with teleop.rt_priority > 0: the service's threads, and those it
+    starts later (zenoh's), run SCHED_FIFO at that priority; otherwise the ordinary policy.
+    Without the permission (an unprivileged CI user) the ordinary policy too."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    config = json.dumps({"realtime": {"sched_fifo": sched_fifo}})
+    out = subprocess.run([sys.executable, "-c", _SCHEDULING_CHILD, config, str(rt_priority)],
+                         capture_output=True, text=True, timeout=60, check=True)
+    got = json.loads(out.stdout)
+    try:                                   # may this user use SCHED_FIFO at all?
+        probe = subprocess.run([sys.executable, "-c", "import os; os.sched_setscheduler(0, "
+                                "os.SCHED_FIFO, os.sched_param(1))"], capture_output=True,
+                               timeout=60)
+        permitted = probe.returncode == 0
+    except OSError:
+        permitted = False
+    if sched_fifo and rt_priority and permitted:
+        assert got == {"main": os.SCHED_FIFO, "later": os.SCHED_FIFO, "prio": rt_priority}
+    else:
+        assert got == {"main": os.SCHED_OTHER, "later": os.SCHED_OTHER, "prio": 0}

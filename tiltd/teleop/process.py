@@ -705,6 +705,27 @@ def _switch_interval(config: dict[str, Any]) -> None:
         sys.setswitchinterval(us * 1e-6)
 
 
+def _scheduling(config: dict[str, Any], rt_priority: int) -> None:
+    """With the daemon's ``realtime.sched_fifo`` on and ``teleop.rt_priority`` > 0: every
+    thread of this process (and every thread started later: they inherit it) runs SCHED_FIFO
+    at that priority, below the loop's, so that a command's path through this process does not
+    wait for a CPU behind the ordinary processes (the recorder, the shell) while the loop
+    still preempts it. Without the permission the ordinary policy, logged."""
+    if rt_priority <= 0 or not (config.get("realtime") or {}).get("sched_fifo"):
+        return
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+        for tid in os.listdir("/proc/self/task"):
+            with contextlib.suppress(ProcessLookupError):
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(rt_priority))
+    except PermissionError:
+        log.info("teleop service: no permission for SCHED_FIFO: ordinary scheduling")
+    except (AttributeError, OSError) as exc:
+        log.warning("teleop service: scheduling policy not set (%s)", exc)
+
+
 def service_main(fd: int) -> None:
     """The service process's entry point (``tiltd.runtime.supervisor.start_service``)."""
     conn, args = child_handshake(fd)
@@ -721,6 +742,7 @@ def service_main(fd: int) -> None:
         child_failed(conn, f"{type(exc).__name__}: {exc}")
         return
     _switch_interval(svc.config_doc)
+    _scheduling(svc.config_doc, svc.teleop_section.rt_priority)
     try:
         asyncio.run(_serve(conn, svc))
     finally:
