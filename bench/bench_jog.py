@@ -11,8 +11,8 @@ sent (the one carrying the jog's result: a tick steps, then sends). Printed: que
 that frame and -> that tick's wake (p50, p99, max), the ack round trip, the daemon's ticks and
 overruns, the issue's target (p99 <= 1.5 ms), and the same run's floor: between the jogs the
 client sends bare zenoh queries from the same session to a queryable in another process that
-answers at once; a jog cannot beat that floor plus the wait for the next tick (up to one
-period).
+answers at once, on the teleop service's scheduling policy; a jog cannot beat that floor plus
+the wait for the next tick (up to one period).
 
     python bench/bench_jog.py [-n 1000] [--set realtime.sched_fifo=true] [--json FILE]
 """
@@ -54,12 +54,16 @@ FLOOR_KEY = "bench/floor"
 FLOOR_PAYLOAD = b'{"v":1,"client":"bench-jog","seq":1,"op":"jog","axis":"m1_pos","steps":1}'
 
 
-def floor_server(endpoint: str) -> None:
+def floor_server(endpoint: str, rt_priority: int) -> None:
     """The floor (child process): a bare zenoh queryable that stamps each query's arrival and
-    answers at once; prints the stamps as JSON when its stdin closes."""
+    answers at once, on the teleop service's scheduling policy (SCHED_FIFO at ``rt_priority``
+    when > 0); prints the stamps as JSON when its stdin closes."""
     import zenoh
 
     from tiltd.teleop.link import safe_config
+    from tiltd.teleop.process import _scheduling
+
+    _scheduling({"realtime": {"sched_fifo": rt_priority > 0}}, rt_priority)
 
     stamps: list[int] = []
 
@@ -132,6 +136,7 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
                  f'record.dir="{args.logs}"', *args.sets]
     cfg = load_config(None, environ={}, overrides=overrides)
     daemon = build_daemon(cfg, install_signals=False, deploy=build_motors)
+    floor_rt = cfg.teleop.rt_priority if cfg.realtime.sched_fifo else 0
     last_tx = [0]
     frames: list[int] = []
     consumed: list[int] = []
@@ -162,7 +167,8 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
                 prev(direction, t_ns, frame)
         bus.frame_hook = chained
         floor = await asyncio.create_subprocess_exec(
-            sys.executable, __file__, "--floor", floor_ep, stdin=subprocess.PIPE,
+            sys.executable, __file__, "--floor", floor_ep, "--floor-rt", str(floor_rt),
+            stdin=subprocess.PIPE,
             stdout=subprocess.PIPE)
         try:
             assert floor.stdin is not None and floor.stdout is not None
@@ -213,6 +219,7 @@ def main() -> int:
     ap.add_argument("--client", metavar="ENDPOINT", help=argparse.SUPPRESS)
     ap.add_argument("--floor-endpoint", metavar="ENDPOINT", help=argparse.SUPPRESS)
     ap.add_argument("--floor", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    ap.add_argument("--floor-rt", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--robot", default="palm", help=argparse.SUPPRESS)
     ap.add_argument("--ordinary-policy", action="store_true",
                     help="the config's real-time settings instead of the robot's (SCHED_FIFO, "
@@ -221,7 +228,7 @@ def main() -> int:
     if not args.ordinary_policy:
         args.sets = [*ROBOT_REALTIME, *args.sets]       # --set still overrides them
     if args.floor:
-        floor_server(args.floor)
+        floor_server(args.floor, args.floor_rt)
         return 0
     if args.client:
         client(args.client, args.floor_endpoint, args.robot, args.n)
