@@ -136,7 +136,8 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
                  f'record.dir="{args.logs}"', *args.sets]
     cfg = load_config(None, environ={}, overrides=overrides)
     daemon = build_daemon(cfg, install_signals=False, deploy=build_motors)
-    floor_rt = cfg.teleop.rt_priority if cfg.realtime.sched_fifo else 0
+    rt = cfg.realtime
+    floor_rt = min(cfg.teleop.rt_priority, rt.priority - 1) if rt.sched_fifo else 0
     last_tx = [0]
     frames: list[int] = []
     consumed: list[int] = []

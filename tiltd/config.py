@@ -118,7 +118,7 @@ class TeleopSection:
     # core (wall clock only; lockstep runs keep "inline"); "inline": on the daemon's loop
     service: str = "process"
     # with realtime.sched_fifo on, the service process's threads run SCHED_FIFO at this
-    # priority (below realtime.priority: the loop preempts them); 0: the ordinary policy
+    # priority, at most realtime.priority - 1 (the loop preempts them); 0: ordinary policy
     rt_priority: int = 50
 
 
@@ -530,9 +530,9 @@ def _check(cfg: DaemonConfig, source: Mapping[str, str]) -> None:
         fail("teleop.deadman_stop_s", "expected >= teleop.deadman_s")
     if t.service not in ("inline", "process"):
         fail("teleop.service", f"expected inline or process, got {t.service!r}")
-    if not 0 <= t.rt_priority < r.priority:
+    if not 0 <= t.rt_priority <= 99:
         fail("teleop.rt_priority", f"expected 0 (ordinary policy) or a SCHED_FIFO priority "
-                                   f"below realtime.priority ({r.priority}), got {t.rt_priority}")
+                                   f"1..99, got {t.rt_priority}")
     rec = cfg.record
     for name in ("chunk_size", "flush_interval_s", "rotate_mb", "rotate_s", "queue_size"):
         positive(rec, name, "record")

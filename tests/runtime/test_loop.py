@@ -139,9 +139,9 @@ def test_one_stall_longer_than_the_limit_latches_the_protective_stop() -> None:
 
 def test_commands_decided_before_a_gap_longer_than_the_watchdog_are_not_sent() -> None:
     # The firmware goes limp 25 ms without a command; the exchange after a 30 ms gap would
-    # send what was decided on the replies from before it, at where the motors were then. It and the next send
-    # zero commands instead; then the controller's step on replies to a command sent after
-    # the gap.
+    # send what was decided on the replies from before it, at where the motors were then.
+    # It and the next send zero commands instead; then the controller's step on replies to
+    # a command sent after the gap.
     clock = VirtualClock()
     motors = FakeMotors(clock, {1: 0.3, 2: -0.2})
     motors.slow = {20: 30_000_000}

@@ -202,18 +202,21 @@ print(json.dumps({"main": os.sched_getscheduler(0), "later": seen["later"],
 """
 
 
-@pytest.mark.parametrize(("sched_fifo", "rt_priority"), [(True, 7), (False, 7), (True, 0)])
+@pytest.mark.parametrize(("sched_fifo", "rt_priority", "loop", "expect"),
+                         [(True, 7, 80, 7), (True, 50, 10, 9), (True, 5, 1, 0), (False, 7, 80, 0),
+                          (True, 0, 80, 0)])
 def test_the_service_runs_sched_fifo_below_the_loop_only_when_the_loop_does(
-        sched_fifo: bool, rt_priority: int) -> None:
+        sched_fifo: bool, rt_priority: int, loop: int, expect: int) -> None:
     """realtime.sched_fifo with teleop.rt_priority > 0: the service's threads, and those it
-    starts later (zenoh's), run SCHED_FIFO at that priority; otherwise the ordinary policy.
-    Without the permission (an unprivileged CI user) the ordinary policy too."""
+    starts later (zenoh's), run SCHED_FIFO at that priority, at most the loop's - 1;
+    otherwise the ordinary policy. Without the permission (an unprivileged CI user) the
+    ordinary policy too."""
     import json
     import os
     import subprocess
     import sys
 
-    config = json.dumps({"realtime": {"sched_fifo": sched_fifo}})
+    config = json.dumps({"realtime": {"sched_fifo": sched_fifo, "priority": loop}})
     out = subprocess.run([sys.executable, "-c", _SCHEDULING_CHILD, config, str(rt_priority)],
                          capture_output=True, text=True, timeout=60, check=True)
     got = json.loads(out.stdout)
@@ -224,7 +227,7 @@ def test_the_service_runs_sched_fifo_below_the_loop_only_when_the_loop_does(
         permitted = probe.returncode == 0
     except OSError:
         permitted = False
-    if sched_fifo and rt_priority and permitted:
-        assert got == {"main": os.SCHED_FIFO, "later": os.SCHED_FIFO, "prio": rt_priority}
+    if expect and permitted:
+        assert got == {"main": os.SCHED_FIFO, "later": os.SCHED_FIFO, "prio": expect}
     else:
         assert got == {"main": os.SCHED_OTHER, "later": os.SCHED_OTHER, "prio": 0}

@@ -708,10 +708,16 @@ def _switch_interval(config: dict[str, Any]) -> None:
 def _scheduling(config: dict[str, Any], rt_priority: int) -> None:
     """With the daemon's ``realtime.sched_fifo`` on and ``teleop.rt_priority`` > 0: every
     thread of this process (and every thread started later: they inherit it) runs SCHED_FIFO
-    at that priority, below the loop's, so that a command's path through this process does not
+    at that priority, at most ``realtime.priority - 1`` (none when that is 0), so that a command's path through this process does not
     wait for a CPU behind the ordinary processes (the recorder, the shell) while the loop
     still preempts it. Without the permission the ordinary policy, logged."""
-    if rt_priority <= 0 or not (config.get("realtime") or {}).get("sched_fifo"):
+    realtime = config.get("realtime") or {}
+    if not realtime.get("sched_fifo"):
+        return
+    loop_priority = realtime.get("priority")
+    if isinstance(loop_priority, int):
+        rt_priority = min(rt_priority, loop_priority - 1)
+    if rt_priority <= 0:
         return
     import os
 
