@@ -274,16 +274,16 @@ class ControlLoop:
         if gate is not None:
             gate.shut()
         try:
-            # the first step's replies: one exchange of zero commands before the first tick
-            last_exchange = now()
+            # the first step's replies: one exchange of zero commands in the period before
+            # the first tick (the tick grid starts where the run starts, not after it)
+            start = last_exchange = now()
+            stop_at = None if duration_s is None else start + round(duration_s * 1e9)
+            deadline = start + period
             try:
-                motors = await exchange(zero, last_exchange + self.reply_timeout_ns)
+                motors = await exchange(zero, start + self.reply_timeout_ns)
             except MotorFault as exc:
                 motors = self._on_motor_fault(exc)
             self.last_motors, self.last_sent = motors, zero
-            start = now()
-            stop_at = None if duration_s is None else start + round(duration_s * 1e9)
-            deadline = start + period
             while True:
                 await self._wait(deadline)
                 wake = now()
