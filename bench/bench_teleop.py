@@ -12,13 +12,14 @@ queryable answering a bare query (no JSON, no schema, no event-loop hand-off).
     python bench/bench_teleop.py --daemon [-n 500] [--seconds 1.0] [--process]
 
 ``--against`` measures a running ``tiltd run``: there the reply comes after the tick that
-consumed the command, so the round trip spans put -> loop -> controller step (the frame
-carrying the result leaves on the next tick's exchange, one period later).
+consumed the command, so the round trip spans put -> loop -> controller step -> the frame
+carrying the result (a tick steps, then sends, in the same tick).
 
 ``--daemon`` measures the whole path to the wire: a ``Daemon`` in this process (simulator,
 paced at 1 kHz, ``control.wake = sleep``, the pick in its teleop wrapper, teleop attached,
-recording off) whose ``MotorBus.frame_hook`` stamps (``time.monotonic_ns``) the first frame to
-motor 1 sent after the tick that consumed a command, i.e. the frame carrying its result. The
+recording off) whose ``MotorBus.frame_hook`` stamps (``time.monotonic_ns``) each frame to
+motor 1; the tick that consumed a command takes the stamp of the frame its own exchange sent,
+the one carrying the result. The
 client (a thread here, or a child process with ``--process``: CLOCK_MONOTONIC is system-wide)
 sends jogs on ``cmd`` (m1_pos, alternating +-1, under the 100 Hz rate limit) and e-stops on the
 ``estop`` key (each followed by ``phase reset``). Printed: query sent -> frame, median and p99,
@@ -175,19 +176,20 @@ async def wire(args: argparse.Namespace) -> None:
         f'zenoh.listen=["{endpoint}"]', "record.enabled=false", "control.wake=sleep",
         "control.max_consecutive_overruns=1000000000"])
     daemon = build_daemon(cfg, install_signals=False, deploy=sim_deploy)
-    armed: list[str | None] = [None]
+    last_tx = [0]
     frames: dict[str, list[int]] = {"jog": [], "estop": []}
     m1_id = [1]
 
     def sink(record: Any) -> None:      # tick sink: the tick that consumed a command
         cmd = getattr(record.inputs, "command", None)
-        if cmd is not None and (cmd.startswith("jog:") or cmd == "estop"):
-            armed[0] = "jog" if cmd.startswith("jog:") else "estop"
+        text = str(cmd) if cmd is not None else ""      # OperatorCommand: its command text
+        if text.startswith("jog:") or text == "estop":
+            # this tick's exchange sent the frame with its result (a tick steps, then sends)
+            frames["jog" if text.startswith("jog:") else "estop"].append(last_tx[0])
 
     def hook(direction: str, _t_ns: int, frame: Any) -> None:   # MotorBus.frame_hook
-        if direction == "tx" and armed[0] is not None and frame.arbitration_id == m1_id[0]:
-            frames[armed[0]].append(time.monotonic_ns())
-            armed[0] = None
+        if direction == "tx" and frame.arbitration_id == m1_id[0]:
+            last_tx[0] = time.monotonic_ns()
 
     async def driver(d: Any) -> None:
         while d.loop is None:
