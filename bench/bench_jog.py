@@ -61,9 +61,9 @@ def floor_server(endpoint: str, rt_priority: int) -> None:
     import zenoh
 
     from tiltd.teleop.link import safe_config
-    from tiltd.teleop.process import _scheduling
+    from tiltd.teleop.process import service_scheduling
 
-    _scheduling({"realtime": {"sched_fifo": rt_priority > 0}}, rt_priority)
+    service_scheduling({"realtime": {"sched_fifo": rt_priority > 0}}, rt_priority)
 
     stamps: list[int] = []
 

@@ -190,8 +190,8 @@ def test_the_service_takes_the_daemons_switch_interval() -> None:
 
 _SCHEDULING_CHILD = """
 import json, os, sys, threading
-from tiltd.teleop.process import _scheduling
-_scheduling(json.loads(sys.argv[1]), int(sys.argv[2]))
+from tiltd.teleop.process import service_scheduling
+service_scheduling(json.loads(sys.argv[1]), int(sys.argv[2]))
 seen = {}
 def look():
     seen["later"] = os.sched_getscheduler(0)

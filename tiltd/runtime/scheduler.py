@@ -7,8 +7,8 @@ that sends the commands just decided and takes their replies (the next tick step
 hand-off of a :class:`TickRecord` to every sink (non-blocking callables: the recorder's and
 teleop's adapters). Nothing on the tick awaits anything but the wake and the exchange. An
 operator's command read at a wake is on the wire in that tick; the replies the step uses are
-one period old, as the commands were when they were decided after the exchange. Before the
-first tick one exchange of zero commands gives the first step its replies.
+one period old. In the period before the first tick one exchange of zero commands gives the
+first step its replies.
 
 Timing policy: a tick whose work ends after the next deadline is an *overrun*. The next tick
 then runs at once, but a stall longer than a period drops the missed grid slots (counted as

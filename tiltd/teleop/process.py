@@ -521,8 +521,7 @@ class TeleopService:
         try:
             return await asyncio.wait_for(asyncio.wrap_future(fut), CONSUME_TIMEOUT_S)
         except TimeoutError:
-            with self.server.lock if self.server is not None else contextlib.nullcontext():
-                self._pending.pop(req, None)
+            self._pending.pop(req, None)
             return Reply.refuse(f"{text} was not consumed by the loop within "
                                 f"{CONSUME_TIMEOUT_S:g} s")
 
@@ -705,7 +704,7 @@ def _switch_interval(config: dict[str, Any]) -> None:
         sys.setswitchinterval(us * 1e-6)
 
 
-def _scheduling(config: dict[str, Any], rt_priority: int) -> None:
+def service_scheduling(config: dict[str, Any], rt_priority: int) -> None:
     """With the daemon's ``realtime.sched_fifo`` on and ``teleop.rt_priority`` > 0: every
     thread of this process (and every thread started later: they inherit it) runs SCHED_FIFO
     at that priority, at most ``realtime.priority - 1`` (none when that is 0), so that a command's path through this process does not
@@ -748,7 +747,7 @@ def service_main(fd: int) -> None:
         child_failed(conn, f"{type(exc).__name__}: {exc}")
         return
     _switch_interval(svc.config_doc)
-    _scheduling(svc.config_doc, svc.teleop_section.rt_priority)
+    service_scheduling(svc.config_doc, svc.teleop_section.rt_priority)
     try:
         asyncio.run(_serve(conn, svc))
     finally:
