@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -130,7 +131,9 @@ def test_rolling_poses_are_the_same_when_asked_again() -> None:
     assert q2[0] == q[0] - 1.0 and th2 == th
 
 
-def test_tilt_truth_is_truth() -> None:
+def _pressing(ticks: int = 2500) -> Iterator[tuple[int, PalmPlant]]:
+    """The yoga block's plant, its palm driven from home to the approach's last pose (a stiff
+    MIT law), one physics step of 1 ms per item: (step index, plant)."""
     robot = load_robot()
     sc = load_scenario("yoga-90")
     plant = PalmPlant(robot, sc)
@@ -139,14 +142,19 @@ def test_tilt_truth_is_truth() -> None:
     plant.set_motor_angles((float(home[0]), float(home[1])))
     limit = default_firmware().torque_limit_nm
     target = ctl.approach.q[-1]
-    seen_palm = False
-    for k in range(2500):
+    for k in range(ticks):
         tau = {}
         for i, mid in enumerate(plant.motor_ids):
             q, dq = plant.joint_state(mid)
             tau[mid] = mit_torque(MotorCommand(float(target[i]), 0.0, 40.0, 1.5, 0.0), q, dq,
                                   limit)
         plant.step(tau, 0.001)
+        yield k, plant
+
+
+def test_tilt_truth_is_truth() -> None:
+    seen_palm = False
+    for k, plant in _pressing():
         if k % 50 == 0:
             full, quick = plant.truth(), plant.tilt_truth()
             assert quick["theta_rad"] == full["theta_rad"]
@@ -263,22 +271,8 @@ def test_estimate_is_its_reference_form(name: str, pivot: str) -> None:
 
 
 def test_contact_sensor_sums_are_the_contact_loop() -> None:
-    robot = load_robot()
-    sc = load_scenario("yoga-90")
-    plant = PalmPlant(robot, sc)
-    ctl = PickController(robot, plant.obj, sc.support_angle_rad)
-    home = ctl.home_q()
-    plant.set_motor_angles((float(home[0]), float(home[1])))
-    limit = default_firmware().torque_limit_nm
-    target = ctl.approach.q[-1]
     touched = set()
-    for _ in range(2500):
-        tau = {}
-        for i, mid in enumerate(plant.motor_ids):
-            q, dq = plant.joint_state(mid)
-            tau[mid] = mit_torque(MotorCommand(float(target[i]), 0.0, 40.0, 1.5, 0.0), q, dq,
-                                  limit)
-        plant.step(tau, 0.001)
+    for _, plant in _pressing():
         want = [0.0, 0.0, 0.0, 0.0]
         found = plant._object_forces()
         if found is not None:
