@@ -151,3 +151,41 @@ def test_simulator_commands_without_the_sim_extra_say_what_to_install() -> None:
         out = res.stdout + res.stderr
         assert res.returncode == 1, (argv, out)
         assert "pip install 'tiltd[sim]'" in out and "Traceback" not in out, (argv, out)
+
+
+def _module_graph() -> dict[str, set[str]]:
+    """Module -> the modules of this tree it imports, at module level or inside a function
+    (a package's ``__init__`` is not a node: importing a module through it is importing the
+    module)."""
+    modules = {_module_name(p) for p in _files() if p.name != "__init__.py"}
+    graph: dict[str, set[str]] = defaultdict(set)
+    for path in _files():
+        src = _module_name(path)
+        if path.name == "__init__.py":
+            continue
+        for mod, _ in _imports(path):
+            if mod in modules and mod != src:
+                graph[src].add(mod)
+    return graph
+
+
+def test_no_import_cycle_between_modules() -> None:
+    """No two modules import each other, directly or round a loop, even from inside a
+    function: a cycle hidden in a function-level import is still a cycle of the design."""
+    graph = _module_graph()
+    state: dict[str, int] = {}          # 1: on the current path, 2: done
+    cycles: list[list[str]] = []
+
+    def visit(node: str, path: list[str]) -> None:
+        state[node] = 1
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                cycles.append(path[path.index(nxt):] + [nxt])
+            elif nxt not in state:
+                visit(nxt, path + [nxt])
+        state[node] = 2
+
+    for start in sorted(graph):
+        if start not in state:
+            visit(start, [start])
+    assert not cycles, f"import cycles between modules: {cycles[:5]}"

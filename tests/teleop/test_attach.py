@@ -13,8 +13,9 @@ from tiltd.config import load_config
 from tiltd.motor.clock import WallClock
 from tiltd.runtime.daemon import Daemon
 from tiltd.runtime.sdnotify import Notifier
+from tiltd.teleop.commands import controller_command
 from tiltd.teleop.schemas import Command
-from tiltd.teleop.service import attach, controller_command
+from tiltd.teleop.service import attach
 
 
 def test_controller_commands_are_typed() -> None:

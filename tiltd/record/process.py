@@ -38,6 +38,7 @@ import logging
 import signal
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -78,6 +79,16 @@ STOP_GRACE_S = 20.0            # the recorder's drain and close at the end of a 
 N_WORDS = 8
 
 
+def truth_reader(plant: Any, daemon: Any) -> Callable[[], Any]:
+    """``(plant.truth(), plant.object_pose())``, through the deployment's CPU excluder when it
+    has one (``tiltd.runtime.budget``: the simulator's work is not the core's)."""
+    def read() -> Any:
+        return (plant.truth(), plant.object_pose())
+
+    budget = getattr(getattr(daemon, "deployment", None), "cpu_budget", None)
+    return budget.wrap(read) if budget is not None and plant is not None else read
+
+
 @dataclasses.dataclass
 class LogSpec:
     """What every file of the run's log starts with, and the scene's inputs."""
@@ -106,9 +117,7 @@ class CoreRecorder:
         self.frames = frames                # FrameTap or None
         self.truth = truth                  # the simulated plant or None
         self.truth_every = truth_every
-        from tiltd.record.service import _truth_reader
-
-        self._read_truth = _truth_reader(truth, daemon)
+        self._read_truth = truth_reader(truth, daemon)
         self.ring = ByteRing.create(RING_BYTES)
         self.words = Counters.create(N_WORDS)
         self.packer = TickPacker(self.ring)

@@ -46,6 +46,7 @@ from tiltd.record.convert import (
     loop_event_message,
     to_jsonable,
 )
+from tiltd.record.process import truth_reader
 from tiltd.record.runlog import open_run_log
 from tiltd.record.writer import Recorder
 
@@ -145,7 +146,7 @@ class RecordingSink:
         self._converter = TickConverter(scene)
         self._failed = False
         # the plant's truth is the simulator's work: left out of the tick's CPU budget
-        self._read_truth = _truth_reader(truth, daemon)
+        self._read_truth = truth_reader(truth, daemon)
 
     def on_tick(self, record: Any) -> None:
         """Tick sink: defer the conversion to the writer thread. A writer that failed (disk
@@ -212,16 +213,6 @@ class RecordingSink:
         stats = self.recorder.close(metadata=metadata)
         log.info("recorded %d messages (%d dropped) to %s", stats.written, stats.dropped,
                  ", ".join(str(p) for p in stats.files))
-
-
-def _truth_reader(plant: Any, daemon: Any) -> Callable[[], Any]:
-    """``(plant.truth(), plant.object_pose())``, through the deployment's CPU excluder when it
-    has one (``tiltd.runtime.budget``: the simulator's work is not the core's)."""
-    def read() -> Any:
-        return (plant.truth(), plant.object_pose())
-
-    budget = getattr(getattr(daemon, "deployment", None), "cpu_budget", None)
-    return budget.wrap(read) if budget is not None and plant is not None else read
 
 
 def _run_facts(cfg: Any, controller: Any) -> dict[str, Any]:

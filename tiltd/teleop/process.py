@@ -69,6 +69,7 @@ from tiltd.runtime.supervisor import (
     hang_up_seen,
     start_service,
 )
+from tiltd.teleop.commands import controller_command, plain
 from tiltd.teleop.schemas import Command, Reply
 
 log = logging.getLogger(__name__)
@@ -328,10 +329,8 @@ class CoreTeleop:
                 pass
         plan = getattr(daemon.controller, "plan", None)
         if DOC_PLAN not in self._docs_sent or self._docs_sent[DOC_PLAN] is not plan:
-            from tiltd.teleop.service import _plain
-
             to_dict = getattr(plan, "to_dict", None)
-            doc = {"plan": to_dict() if callable(to_dict) else _plain(plan)}
+            doc = {"plan": to_dict() if callable(to_dict) else plain(plan)}
             self._push_doc(DOC_PLAN, json.dumps(doc, default=str).encode())
             self._docs_sent[DOC_PLAN] = plan
         counters = getattr(getattr(daemon, "_motors", None), "counters", None)
@@ -483,8 +482,6 @@ class TeleopService:
         """A command from the server (on the zenoh thread that delivered it, under the
         server's lock): into the core's ring at once; the reply when a tick has consumed it
         (a coroutine the server awaits on the event loop)."""
-        from tiltd.teleop.service import controller_command
-
         words = self.words
         if words[W_CORE_TICK] == 0:
             return Reply.refuse("the daemon is starting")

@@ -20,12 +20,11 @@ holder's next motion command once its heartbeats are back.
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import json
 import logging
 from typing import Any
 
-from tiltd.control.types import OperatorCommand
+from tiltd.teleop.commands import controller_command, plain
 from tiltd.teleop.link import LinkError, config_from_section, open_session
 from tiltd.teleop.schemas import Command, Reply
 from tiltd.teleop.server import TeleopServer
@@ -34,34 +33,6 @@ log = logging.getLogger(__name__)
 
 CONSUME_TIMEOUT_S = 0.5   # a command not consumed by a tick within this is refused
 BUS_EVERY = 50            # telemetry messages between two reads of the bus counters
-
-
-def controller_command(cmd: Command) -> OperatorCommand:
-    """The typed command the controller's step reads for one teleop command.
-
-    ``pick_start`` -> ``pick``; ``abort``/``estop``/``release`` as is; ``phase NAME`` -> NAME
-    (``reset``, or a phase the controller accepts by hand); ``jog`` -> ``jog`` with the axis
-    and the delta (rad or N m, already scaled by the configured step); ``mode`` -> ``mode``.
-    """
-    if cmd.op == "pick_start":
-        return OperatorCommand("pick")
-    if cmd.op == "phase":
-        return OperatorCommand(str(cmd.phase))
-    if cmd.op == "jog":
-        return OperatorCommand("jog", axis=str(cmd.axis), delta=float(cmd.delta))
-    if cmd.op == "mode":
-        return OperatorCommand("mode", mode=cmd.mode or "toggle")
-    return OperatorCommand(cmd.op)
-
-
-def _plain(x: Any) -> Any:
-    if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return {f.name: _plain(getattr(x, f.name)) for f in dataclasses.fields(x)}
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    return x if isinstance(x, (str, int, float, bool)) or x is None else str(x)
 
 
 # operator commands that would move the robot and that a protective stop does not execute
@@ -234,14 +205,14 @@ class DaemonTeleop:
             from tiltd.config import to_json
             return dict(json.loads(to_json(self.daemon.cfg)))
         except (TypeError, ValueError, ImportError):  # a config to_json cannot handle
-            return {"config": _plain(self.daemon.cfg)}
+            return {"config": plain(self.daemon.cfg)}
 
     def _plan(self) -> dict[str, Any]:
         plan = getattr(self.daemon.controller, "plan", None)
         if plan is None:
             return {"plan": None}
         to_dict = getattr(plan, "to_dict", None)
-        return {"plan": to_dict() if callable(to_dict) else _plain(plan)}
+        return {"plan": to_dict() if callable(to_dict) else plain(plan)}
 
 
 def attach(daemon: Any) -> None:
