@@ -136,16 +136,18 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     t1 = t2 = 0.0                        # the torques applied, per motor (none yet)
     new = _new
     hold_ns = int(hold_s * 1e9)
-    step, joint_states, step_torques = ctl.step, plant.joint_states, plant.step_torques
+    step, step_torques = ctl.step, plant.step_torques
     if max(1, round(0.001 / plant.dt)) != 1:          # a finer physics step: several a tick
-        def step_torques(t1: float, t2: float) -> None:
+        def step_torques(t1: float, t2: float) -> tuple[float, float, float, float]:
             plant.step({i1: t1, i2: t2}, 0.001)
+            return plant.joint_states()
     needs_tilt_truth = False           # from the tilt's start while the truth's EOT is open
+    # the joint states the tick reads: the plant does not move between a step (which returns
+    # them) and the next tick's step, so one read serves the samples and the MIT law
+    q1, dq1, q2, dq2 = plant.joint_states()
     cpu_setup = time.process_time() - cpu0
     for k in range(int(max_s * 1000)):
         t_ns = k * dt_ns
-        # the plant does not move between here and its step: one read serves both
-        q1, dq1, q2, dq2 = joint_states()
         # the motor samples and the inputs (MotorSample(...), ControllerInputs(t_ns, samples))
         # made through their writable twins
         m1 = new(_SampleSlots)
@@ -213,12 +215,14 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
                 if a2 > mxt2:
                     mxt2 = a2
                 tilt_ticks += 1
-        step_torques(t1, t2)
+        q1, dq1, q2, dq2 = step_torques(t1, t2)
         if needs_tilt_truth:
             # the truth's end of tilt by the controller's own rule (its params carry the
             # robot's tuning); detected first: extrapolated (tiltd_sim.observer.EotTruth)
-            eot.update(t_ns, plant.tilt_truth() if st.eot_t_ns < 0 else None, True,
-                       st.eot_t_ns)
+            if st.eot_t_ns < 0:
+                eot.sample(t_ns, *plant.tilt_truth())
+            else:
+                eot.update(t_ns, None, True, st.eot_t_ns)
             needs_tilt_truth = eot.needs_truth
         if on_tick is not None:
             on_tick(t_ns, {"phase": out.phase, "theta": out.theta_rad, "delta": out.delta_m,

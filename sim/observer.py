@@ -36,9 +36,15 @@ LIFT_HEIGHT_M = 0.06          # object COM above this (and no support contact): 
 def truth_eot_reached(truth: Mapping[str, Any], theta_target_rad: float, eot_delta_m: float,
                       eot_theta_margin_rad: float) -> bool:
     """The harness's ground-truth end-of-tilt condition on one truth sample."""
-    delta, theta = float(truth["delta_m"]), float(truth["theta_rad"])
-    return bool((delta <= eot_delta_m and theta > 0.5 * theta_target_rad)
-                or theta >= theta_target_rad + eot_theta_margin_rad)
+    return eot_reached(float(truth["delta_m"]), float(truth["theta_rad"]), theta_target_rad,
+                       eot_delta_m, eot_theta_margin_rad)
+
+
+def eot_reached(delta_m: float, theta_rad: float, theta_target_rad: float, eot_delta_m: float,
+                eot_theta_margin_rad: float) -> bool:
+    """:func:`truth_eot_reached` on the sample's true delta and theta as floats."""
+    return bool((delta_m <= eot_delta_m and theta_rad > 0.5 * theta_target_rad)
+                or theta_rad >= theta_target_rad + eot_theta_margin_rad)
 
 
 def lifted(phase: str, truth: Mapping[str, Any]) -> bool:
@@ -108,6 +114,16 @@ class EotTruth:
     def needs_truth(self) -> bool:
         return self.t_ns < 0 and not self.unmeasured
 
+    def sample(self, t_ns: int, theta_rad: float, delta_m: float) -> None:
+        """:meth:`update` for a tick after the tilt began and before the controller's
+        detection, with its truth sample's theta and delta (floats)."""
+        if self.t_ns >= 0 or self.unmeasured:
+            return
+        self._samples.append((t_ns, delta_m, theta_rad))
+        if eot_reached(delta_m, theta_rad, self.theta_target_rad, self.eot_delta_m,
+                       self.eot_theta_margin_rad):
+            self.t_ns = t_ns
+
     def update(self, t_ns: int, truth: Mapping[str, Any] | None, tilt_started: bool,
                detected_t_ns: int) -> None:
         """One tick: ``truth`` (None when not sampled), whether the tilt has begun, and the
@@ -115,12 +131,8 @@ class EotTruth:
         if self.t_ns >= 0 or self.unmeasured or not tilt_started:
             return
         if detected_t_ns < 0:
-            if truth is None:
-                return
-            self._samples.append((t_ns, float(truth["delta_m"]), float(truth["theta_rad"])))
-            if truth_eot_reached(truth, self.theta_target_rad, self.eot_delta_m,
-                                 self.eot_theta_margin_rad):
-                self.t_ns = t_ns
+            if truth is not None:
+                self.sample(t_ns, float(truth["theta_rad"]), float(truth["delta_m"]))
             return
         # detected before the truth crossed: when would it, at the truth's current rate?
         self.unmeasured = True

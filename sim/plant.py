@@ -62,6 +62,7 @@ class PalmPlant:
         gid = lambda n: int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n))
         self._g_obj, self._g_floor, self._g_wall = gid("object"), gid("floor"), gid("wall")
         self._x0 = x0
+        self._side_dir = tuple(self.geom.side_dir_body.tolist())   # D -> top, body frame
         # (geom1, geom2) -> the object's support code (0 A floor, 1 B wall, 2 C palm, 3 none)
         ng = self.model.ngeom
         self._support_lut = np.full((ng, ng), 3, dtype=np.intp)
@@ -83,22 +84,25 @@ class PalmPlant:
             raise ValueError("the palm plant reads contact forces for elliptic cones "
                              "(sim/scene.py's option)")
         self._palm_body = int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "palm"))
-        # views on MjData's fixed buffers (the constraint arrays move every step: not these)
+        # views on MjData's fixed buffers (the constraint arrays move every step: not these),
+        # and memoryviews on the same memory: indexing one gives (or stores) a plain float
+        # without making a numpy scalar
         self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
+        self._qpos_f, self._qvel_f = memoryview(self._qpos), memoryview(self._qvel)
+        self._ctrl_f: Any = memoryview(self._ctrl)     # (typeshed's stores take ints only)
+        self._sensordata_f = memoryview(self._sensordata)
+        self._xpos = self.data.xpos
+        self._xpos_f = memoryview(self._xpos.reshape(-1))      # (nbody, 3) row after row
         self._m1, self._m2 = self.kin.ids
         self._q1, self._q2 = self._qadr[self._m1], self._qadr[self._m2]
         self._v1, self._v2 = self._vadr[self._m1], self._vadr[self._m2]
         self._act1, self._act2 = self._act[self._m1], self._act[self._m2]
-        # the object's three joints (x, z, theta) are consecutive in qpos: one slice reads them
-        self._obj_slice = (slice(self._obj_adr[0], self._obj_adr[0] + 3)
-                           if self._obj_adr == list(range(self._obj_adr[0], self._obj_adr[0] + 3))
-                           else None)
         self.t_s = 0.0
         self._on = [False, False, False]        # per support A, B, C: in contact (> 0.05 N)
         self._toggles = [0, 0, 0]               # ... and its on/off changes so far
         self._steps = 0
-        self._sums: list[float] = [0.0, 0.0, 0.0, 0.0]   # the last step's sums per support
-        self._sums_at = -1                   # ... valid while _steps equals this
+        self._palm_loaded = False               # the last step's palm force sum > 0
+        self._palm_loaded_at = -1               # ... valid while _steps equals this
         if q0 != (0.0, 0.0):
             self.set_motor_angles(q0)
         mujoco.mj_forward(self.model, self.data)
@@ -106,9 +110,9 @@ class PalmPlant:
     # --- Load protocol -----------------------------------------------------------------------
     def step(self, tau_nm: Mapping[int, float], dt_s: float) -> None:
         """Apply output-shaft torques for ``dt_s`` (whole physics steps)."""
-        ctrl = self._ctrl
+        ctrl, act = self._ctrl_f, self._act
         for mid, tau in tau_nm.items():
-            ctrl[self._act[mid]] = float(tau)
+            ctrl[act[mid]] = float(tau)
         n = max(1, round(dt_s / self.dt))
         model, data, step, track = self.model, self.data, mujoco.mj_step, self._track_contacts
         for _ in range(n):
@@ -117,26 +121,27 @@ class PalmPlant:
             track()
         self.t_s += n * self.dt
 
-    def step_torques(self, tau1: float, tau2: float) -> None:
-        """:meth:`step` for one physics step with torques ``tau1``, ``tau2`` of the motors in
-        ``motor_ids`` order (the harness's tick: no mapping; the same step)."""
-        ctrl = self._ctrl
+    def step_torques(self, tau1: float, tau2: float) -> tuple[float, float, float, float]:
+        """:meth:`step` for one physics step with torques ``tau1``, ``tau2`` (floats) of the
+        motors in ``motor_ids`` order (the harness's tick: no mapping; the same step).
+        Returns :meth:`joint_states` after the step."""
+        ctrl = self._ctrl_f
         ctrl[self._act1] = tau1
         ctrl[self._act2] = tau2
         mujoco.mj_step(self.model, self.data)
         self._steps += 1
         self._track_contacts()
         self.t_s += self.dt                # step: n * dt with n = 1
+        qp, qv = self._qpos_f, self._qvel_f
+        return qp[self._q1], qv[self._v1], qp[self._q2], qv[self._v2]
 
     def joint_state(self, motor_id: int) -> tuple[float, float]:
-        return (float(self._qpos[self._qadr[motor_id]]),
-                float(self._qvel[self._vadr[motor_id]]))
+        return self._qpos_f[self._qadr[motor_id]], self._qvel_f[self._vadr[motor_id]]
 
     def joint_states(self) -> tuple[float, float, float, float]:
         """(q, dq) of both motors in ``motor_ids`` order: (q1, dq1, q2, dq2)."""
-        qp, qv = self._qpos, self._qvel
-        return (float(qp[self._q1]), float(qv[self._v1]), float(qp[self._q2]),
-                float(qv[self._v2]))
+        qp, qv = self._qpos_f, self._qvel_f
+        return qp[self._q1], qv[self._v1], qp[self._q2], qv[self._v2]
 
     # --- set-up --------------------------------------------------------------------------------
     def set_motor_angles(self, q: tuple[float, float]) -> None:
@@ -152,17 +157,13 @@ class PalmPlant:
         self.data.qpos[jp("kjoint")] = (a1 - a1_0) - (a2 - a2_0)
         self.data.qpos[jp("kjoint2")] = (a1 - a1_0) - (a2 - a2_0)
         mujoco.mj_forward(self.model, self.data)
-        self._sums_at = -1
+        self._palm_loaded_at = -1
 
     # --- ground truth --------------------------------------------------------------------------
     def object_pose(self) -> tuple[float, float, float]:
         """(x of corner A, z of corner A, theta) of the object."""
-        if self._obj_slice is not None:
-            x, z, th = self._qpos[self._obj_slice].tolist()
-            return self._x0 + x, z, th
-        q = self.data.qpos
-        return (self._x0 + float(q[self._obj_adr[0]]), float(q[self._obj_adr[1]]),
-                float(q[self._obj_adr[2]]))
+        q, (ax, az, ath) = self._qpos_f, self._obj_adr
+        return self._x0 + q[ax], q[az], q[ath]
 
     def palm_centre(self) -> np.ndarray:
         """The palm arc's centre (palm frame origin) in the scene, from the simulation."""
@@ -216,57 +217,67 @@ class PalmPlant:
         return key, fn
 
     def _track_contacts(self) -> None:
-        sd = self._sensordata
+        """After a step, per support from the contact sensors: whether it is in contact (the
+        sum of its normal forces in contact order above 0.05 N: ``_on``) and its on/off changes
+        (``_toggles``); whether the palm's sum is above 0 (``_palm_loaded``)."""
+        sd = self._sensordata_f
         a = self._found_adr
-        sums = [0.0, 0.0, 0.0, 0.0]
         was = self._on
         fadr = self._force_adr
-        i = 0
-        for n in sd[a:a + 3].tolist():
+        palm = False
+        for i in (0, 1, 2):
+            n = sd[a + i]
             if n:
-                # this support's normal forces in contact order (the sums of _contacts, added
-                # in the same order)
+                # the sum of |normal force| in contact order (0.0 + the first: the first);
+                # partial sums of magnitudes only grow, so once one is past 0.05 the rest
+                # cannot change either answer
                 f0 = fadr[i]
-                if n == 1.0:
-                    total = abs(float(sd[f0]))        # 0.0 + |f|: the same number
-                else:
-                    total = 0.0
-                    for f in sd[f0:f0 + 3 * int(n):3].tolist():
+                total = abs(sd[f0])
+                if total <= 0.05 and n != 1.0:
+                    for f in sd[f0 + 3:f0 + 3 * int(n):3]:
                         total += abs(f)
-                sums[i] = total
-                if (total > 0.05) is not was[i]:
-                    self._toggles[i] += 1
-                    was[i] = not was[i]
-            elif was[i]:
+                        if total > 0.05:
+                            break
+                on = total > 0.05
+                if i == 2:
+                    palm = total > 0.0
+            else:
+                on = False
+            if on is not was[i]:
                 self._toggles[i] += 1
-                was[i] = False
-            i += 1
-        self._sums, self._sums_at = sums, self._steps
+                was[i] = on
+        self._palm_loaded, self._palm_loaded_at = palm, self._steps
 
     def contact_toggles(self) -> dict[str, float]:
         """Contact on/off changes per second of simulated time, per support (A, B, C)."""
         t = max(self._steps * self.dt, 1e-9)
         return {k: v / t for k, v in zip(("A", "B", "C"), self._toggles, strict=True)}
 
-    def tilt_truth(self) -> dict[str, float]:
-        """The ``theta_rad`` and ``delta_m`` of :meth:`truth` alone (the same numbers), for the
+    def tilt_truth(self) -> tuple[float, float]:
+        """(``theta_rad``, ``delta_m``) of :meth:`truth` alone (the same numbers), for the
         harness's tick-by-tick end-of-tilt truth."""
-        ax, az, th = self.object_pose()
-        if self._sums_at == self._steps:
-            on_palm = self._sums[2] > 0.0     # a sum of magnitudes: > 0 iff one of them is
+        q, (ax_adr, az_adr, th_adr) = self._qpos_f, self._obj_adr
+        th = q[th_adr]
+        if self._palm_loaded_at == self._steps:
+            on_palm = self._palm_loaded       # a sum of magnitudes: > 0 iff one of them is
         else:
             found = self._object_forces()
             on_palm = found is not None and bool(np.any(found[1][found[0] == 2] > 0.0))
         if not on_palm:
-            return {"theta_rad": th, "delta_m": float("nan")}
-        _, _, tx, tz, _, _ = self.geom.side_frame_f(th)
+            return th, math.nan
+        ax, az = self._x0 + q[ax_adr], q[az_adr]
         c, s = math.cos(th), math.sin(th)
+        # the side's direction at theta, D and the palm centre as truth() takes them: the
+        # products of SceneGeometry.side_frame_f and of its own D on the same values
+        t0, t1 = self._side_dir
+        tx, tz = c * t0 - s * t1, s * t0 + c * t1
         b = self.obj.bottom_m
-        px, _, pz = self.data.xpos[self._palm_body].tolist()
+        xp, i = self._xpos_f, 3 * self._palm_body
+        px, pz = xp[i], xp[i + 2]
         # (palm centre - D) . t as truth() computes it (the same products and sum as numpy's
         # two-element dot on the same values)
         v0, v1 = px - (ax + c * b), pz - (az + s * b)
-        return {"theta_rad": th, "delta_m": v0 * tx + v1 * tz}
+        return th, v0 * tx + v1 * tz
 
     def truth(self) -> dict[str, Any]:
         """Ground truth for tests and logs (never for the controller)."""

@@ -156,13 +156,13 @@ def test_tilt_truth_is_truth() -> None:
     seen_palm = False
     for k, plant in _pressing():
         if k % 50 == 0:
-            full, quick = plant.truth(), plant.tilt_truth()
-            assert quick["theta_rad"] == full["theta_rad"]
+            full, (theta, delta) = plant.truth(), plant.tilt_truth()
+            assert theta == full["theta_rad"]
             if math.isnan(full["delta_m"]):
-                assert math.isnan(quick["delta_m"])
+                assert math.isnan(delta)
             else:
                 seen_palm = True
-                assert quick["delta_m"] == full["delta_m"]
+                assert delta == full["delta_m"]
     assert seen_palm                                     # the approach pressed the object
 
 
@@ -270,17 +270,26 @@ def test_estimate_is_its_reference_form(name: str, pivot: str) -> None:
     assert n_valid > 50                                   # poses on the tilt, mostly valid
 
 
-def test_contact_sensor_sums_are_the_contact_loop() -> None:
-    touched = set()
+def test_contact_sensor_states_are_the_contact_loop() -> None:
+    """The plant's per-step contact states from its sensors (the sums cut short once past
+    the threshold) are those of the contact loop's sums: on (> 0.05 N) per support, the palm
+    loaded (> 0); the on/off changes counted from them."""
+    touched, toggles, was = set(), [0, 0, 0], [False, False, False]
     for _, plant in _pressing():
         want = [0.0, 0.0, 0.0, 0.0]
         found = plant._object_forces()
         if found is not None:
             for key, f in zip(found[0].tolist(), found[1].tolist(), strict=True):
                 want[key] += f
-        assert plant._sums[:3] == want[:3]
+        on = [w > 0.05 for w in want[:3]]
+        toggles = [n + (a != b) for n, a, b in zip(toggles, on, was, strict=True)]
+        was = on
+        assert plant._on == on
+        assert plant._palm_loaded == (want[2] > 0.0)
+        assert plant._toggles == toggles
         touched.update(i for i in range(3) if want[i] > 0.0)
     assert touched == {0, 1, 2}                           # table, wall and palm all seen
+    assert all(toggles)                                   # each support came and went
 
 
 def test_force_from_torques_f_is_the_array_form() -> None:
