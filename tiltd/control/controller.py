@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from tiltd.control import scoop, tuning
-from tiltd.control.estimator import estimate_tilt
+from tiltd.control.estimator import tilt_estimator
 from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.control.phases import MODES, MOVING, PickParams, clip_command
 from tiltd.control.phases import command as _command
@@ -200,6 +200,7 @@ class PickController:
         self.kin = Kinematics(robot)
         self.geom = SceneGeometry(obj, support_angle_rad, pivot=self.p.tilt_pivot)
         self.planner = PickPlanner(self.kin, self.geom)
+        self._estimate = tilt_estimator(self.kin, self.geom)   # the tilt's, on every tick
         self.dt = dt_s
         self.crank_id, self.palm_id = self.kin.ids
         early = self.p.ends_early
@@ -238,7 +239,10 @@ class PickController:
         self._made: ControllerState | None = None   # the state the last step returned
         self._held: tuple[object, dict[int, MotorCommand]] | None = None   # hold commands
         self._press_cmd: tuple[PickParams, MotorCommand] | None = None  # the tilt's press
+        self._tuck_press: tuple[PickParams, MotorCommand] | None = None  # the tuck's (about Y)
+        self._kept: tuple[object, ...] = (None, None, None)   # a crank command, p, its clip
         self._tables: dict[int, PathTable | JointPath] = {}
+        self._tilt_table = self._table(self.tilt_path)
         self._press_table: Interp1 | None = None
         self._limits = {self.crank_id: (self.kin.q_min[0], self.kin.q_max[0]),
                         self.palm_id: (self.kin.q_min[1], self.kin.q_max[1])}
@@ -456,16 +460,25 @@ class PickController:
         # estimate (tilt only: before contact and after the tilt the model does not apply) --
         valid = False
         if w.phase == "tilt":
-            th, de, valid = estimate_tilt(self.kin, self.geom, q, w.theta_est, w.contact0[1],
-                                          w.contact0[0])
+            c0 = w.contact0
+            th, de, valid = self._estimate(q, w.theta_est, c0[1], c0[0])
             w.theta_est = th
             w.delta_est = de
             w.invalid_ticks = 0 if valid else w.invalid_ticks + 1
         cmds = self._phase(w, inp, q, events)
         # every phase commands both motors: each clipped to its limits
         ci, pi = self.crank_id, self.palm_id
-        lo, hi = self._limits[ci]
-        cmds[ci] = clip_command(cmds[ci], lo, hi, p, mc.q_rad, mc.dq_rad_s)
+        c = cmds[ci]
+        kept = self._kept
+        if c is kept[0] and p is kept[1]:
+            cmds[ci] = kept[2]
+        else:
+            lo, hi = self._limits[ci]
+            k = cmds[ci] = clip_command(c, lo, hi, p, mc.q_rad, mc.dq_rad_s)
+            if not k.kp > 0.0:
+                # no position gain (the press): the clip did not read q, and the same command
+                # (made once) clips to the same one on the ticks after
+                self._kept = (c, p, k)
         lo, hi = self._limits[pi]
         cmds[pi] = clip_command(cmds[pi], lo, hi, p, mp.q_rad, mp.dq_rad_s)
         st = self._made = _make_state(w)
@@ -575,7 +588,7 @@ class PickController:
                                 "tracking: the object caught up, the ramp goes on"))
         wt = min(1.0, s / 0.1)
         f0, f1 = w.q_from
-        a0, a1, k0, k1 = self._table(self.tilt_path).at_slope(s)
+        a0, a1, k0, k1 = self._tilt_table.at_slope(s)
         ref = ((1.0 - wt) * f0 + wt * a0, (1.0 - wt) * f1 + wt * a1)
         dref = (k0 * sv, k1 * sv)
         invalid = w.invalid_ticks
@@ -657,13 +670,14 @@ class PickController:
             # the position loop presses with about press_tau_nm when the palm is blocked
             ref = (ref[0] + self.press_sign * p.press_tau_nm / p.kp_hold, ref[1] + 0.0)
             return self._pos(ref, dref, p.kp_hold, p.kd_hold)
-        cmds = self._pos(ref, dref, p.kp_hold, p.kd_hold)
         press = self._press_cmd
         if press is None or press[0] is not p:
             press = self._press_cmd = (p, MotorCommand(0.0, 0.0, 0.0, 0.0,
                                                        self.press_sign * p.press_tau_nm))
-        cmds[self.crank_id] = press[1]
-        return cmds
+        # the crank presses; the palm on its ramp (_pos's palm command)
+        return {self.crank_id: press[1],
+                self.palm_id: _command(float(ref[1]), float(dref[1]), p.kp_hold, p.kd_hold,
+                                       0.0)}
 
     def _carry(self, w: _Work, inp: ControllerInputs, q: np.ndarray,
                events: list[Event], elapsed: float) -> dict[int, MotorCommand]:
@@ -709,8 +723,11 @@ class PickController:
         if w.phase == "tuck" and w.stage == "y":
             # keep pressing with the crank (as in the motion-force tilt) while the palm turns,
             # so the palm stays on the object as its contact slides round the corner
-            cmds[self.crank_id] = _command(0.0, 0.0, 0.0, 0.0,
-                                           self.press_sign * p.tuck_press_tau_nm)
+            press = self._tuck_press
+            if press is None or press[0] is not p:
+                press = self._tuck_press = (p, _command(0.0, 0.0, 0.0, 0.0,
+                                                        self.press_sign * p.tuck_press_tau_nm))
+            cmds[self.crank_id] = press[1]
         if done:
             if w.phase == "tuck" and w.stage == "y":
                 qe = (round(float(q[0]), 4), round(float(q[1]), 4))

@@ -14,6 +14,7 @@ on the wall, A rising off the table: the wedge of a tall object pushed high up i
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -187,7 +188,9 @@ class SceneGeometry:
     def side_point_dir_fn(self) -> Callable[[float], tuple[float, float, float, float]]:
         """A function of theta giving D and the side's direction (the first four numbers of
         :meth:`side_frame_f` at ``lift_m`` 0, the same numbers) with this geometry's constants
-        bound once: the form the per-tick estimate calls a dozen times a tick (made once)."""
+        bound once: the form the per-tick estimate calls a dozen times a tick (made once).
+        Where :func:`corner_winners` knows which corners are the lowest and the nearest the
+        wall, it computes those two corners' numbers only (the ones the loop keeps)."""
         made = getattr(self, "_side_fn", None)
         if made is not None:
             return made  # type: ignore[no-any-return]
@@ -197,21 +200,33 @@ class SceneGeometry:
         bx, bz = corners[1]
         t0, t1 = self._side_dir_f
         cos, sin, inf = math.cos, math.sin, math.inf
-        pose = self._pose_f if self._b_rest is not None else None
+        b_rest = self._b_rest
+        # _pose_f's turn about B at lift 0: B's rest, B's body corner
+        rx, rz = (b_rest[0], b_rest[1] + 0.0) if b_rest is not None else (0.0, 0.0)
+        cx3, cz3 = corners[3]
+        bounds, winners = corner_winners(corners, self._wall_normal_f)
 
         def side(theta_rad: float) -> tuple[float, float, float, float]:
             c, s = cos(theta_rad), sin(theta_rad)
-            if pose is not None and theta_rad > 0.0:
-                ax, az, _, _ = pose(theta_rad, 0.0)
+            if b_rest is not None and theta_rad > 0.0:
+                ax = rx - (c * cx3 - s * cz3)            # _pose_f (its cos and sin are these)
+                az = rz - (s * cx3 + c * cz3)
             else:
-                zmin = best = inf
-                for px, pz in corners:
-                    z = s * px + c * pz
-                    if z < zmin:  # noqa: PLR1730
-                        zmin = z
-                    v = (c * px - s * pz) * wn0 + z * wn1
-                    if v < best:  # noqa: PLR1730
-                        best = v
+                k = bisect_right(bounds, theta_rad)
+                if k & 1:                                # in a run of known winners
+                    zx, zz, vx, vz = winners[k >> 1]
+                    zmin = s * zx + c * zz
+                    z = s * vx + c * vz
+                    best = (c * vx - s * vz) * wn0 + z * wn1
+                else:
+                    zmin = best = inf
+                    for px, pz in corners:
+                        z = s * px + c * pz
+                        if z < zmin:  # noqa: PLR1730
+                            zmin = z
+                        v = (c * px - s * pz) * wn0 + z * wn1
+                        if v < best:  # noqa: PLR1730
+                            best = v
                 az = 0.0 - zmin
                 ax = (gap - best - az * wn1) / wn0
             return (ax + c * bx - s * bz, az + s * bx + c * bz, c * t0 - s * t1,
@@ -244,3 +259,55 @@ class SceneGeometry:
 
     def theta_from_pose(self, pose: ObjectPose) -> float:
         return pose.theta_rad
+
+
+_WINNER_GAP_RAD = 1e-6      # runs of known winners keep this far from a tie
+_WINNER_MIN_M = 1e-4        # ... between corners at least this far apart
+
+
+def corner_winners(corners: tuple[tuple[float, float], ...], wall_normal: tuple[float, float]
+                   ) -> tuple[list[float], list[tuple[float, float, float, float]]]:
+    """Runs of tilt in [-pi, pi] over which the same corner is the lowest (least
+    ``s px + c pz``, the first of equal ones) and the same the nearest the wall (least
+    ``(c px - s pz) n0 + z n1``): ``bounds`` [lo0, hi0, lo1, hi1, ...] (increasing) and, per
+    run, (px, pz) of the lowest corner and of the nearest one.
+
+    Two corners' difference in either number is R sin(theta - theta0) (R their distance):
+    a run keeps ``_WINNER_GAP_RAD`` from every such zero, where the difference is above
+    R 1e-6, far above the few 1e-16 m by which the rounded sums can differ from the exact
+    ones, so the loop's comparisons pick the same corners anywhere in the run. Corners
+    closer than ``_WINNER_MIN_M`` (but not equal): no runs (the loop decides)."""
+    n0, n1 = wall_normal
+    zeros: list[float] = []
+    for i, (xi, zi) in enumerate(corners):
+        for xj, zj in corners[i + 1:]:
+            a, b = xi - xj, zi - zj
+            r = math.hypot(a, b)
+            if r == 0.0:
+                continue                       # the same corner twice: the first wins both
+            if r < _WINNER_MIN_M:
+                return [], []
+            # z: a sin + b cos; v: (a n1 - b n0) sin + (a n0 + b n1) cos
+            for u, w in ((a, b), (a * n1 - b * n0, a * n0 + b * n1)):
+                t = math.atan2(-w, u)
+                zeros.extend((t - math.pi, t, t + math.pi))
+    zeros.sort()
+    edges = [-math.pi]
+    for t in zeros:
+        if -math.pi - 1.0 < t < math.pi + 1.0:
+            edges.extend((t - _WINNER_GAP_RAD, t + _WINNER_GAP_RAD))
+    edges.append(math.pi)
+    bounds: list[float] = []
+    winners: list[tuple[float, float, float, float]] = []
+    for lo, hi in zip(edges[::2], edges[1::2], strict=True):
+        lo, hi = max(lo, -math.pi), min(hi, math.pi)
+        if hi - lo <= 4.0 * _WINNER_GAP_RAD:
+            continue
+        mid = 0.5 * (lo + hi)
+        c, s = math.cos(mid), math.sin(mid)
+        zs = [s * px + c * pz for px, pz in corners]
+        vs = [(c * px - s * pz) * n0 + z * n1 for (px, pz), z in zip(corners, zs, strict=True)]
+        iz, iv = zs.index(min(zs)), vs.index(min(vs))
+        bounds.extend((lo, hi))
+        winners.append((*corners[iz], *corners[iv]))
+    return bounds, winners

@@ -44,7 +44,6 @@ from typing import Any
 import numpy as np
 
 from tiltd.control.controller import PickController
-from tiltd.control.estimator import estimate_tilt
 from tiltd.control.phases import PickParams, clip_command
 from tiltd.control.plan import JointPath, PickPlanner
 from tiltd.control.types import ControllerInputs, ControllerState, Event, OperatorCommand
@@ -404,8 +403,7 @@ class ManualController:
             return st, None                 # the caller steps the pick's controlled stop
         valid = False
         if st.has_contact:
-            th, de, valid = estimate_tilt(inner.kin, inner.geom, q, st.theta_est,
-                                          st.contact0[1], st.contact0[0])
+            th, de, valid = inner._estimate(q, st.theta_est, st.contact0[1], st.contact0[0])
             st = replace(st, theta_est=th, delta_est=de)
         cmds = {self.m1_id: MotorCommand(st.m1_ref_rad, 0.0, p.kp_hold, p.kd_hold, 0.0)}
         if st.jog_mode == "pos_t":

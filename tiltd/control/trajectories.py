@@ -14,6 +14,7 @@ from ruckig import InputParameter, OutputParameter, Result, Ruckig
 
 
 STEP1_MEMO_MAX = 50_000      # entries of a step1 memo (cleared when full)
+_WORKING, _FINISHED = Result.Working, Result.Finished   # (an Enum member's lookup: ~0.15 us)
 
 
 class TimeLaw:
@@ -34,13 +35,17 @@ class TimeLaw:
         self._inp = InputParameter(dofs)
         self._out = OutputParameter(dofs)
         self._limits1: tuple[float, float, float] | None = None   # step1's limits, as set
+        self._target1: float | None = None                          # step1's target, as set
+        # step1's last computed (position, velocity, acceleration, finished), which the input
+        # parameter holds as its current state (OutputParameter.pass_to_input)
+        self._passed: tuple[float, float, float, bool] | None = None
 
     def step(self, pos: list[float], vel: list[float], acc: list[float], target: list[float],
              v_max: list[float], a_max: list[float], j_max: list[float]
              ) -> tuple[list[float], list[float], list[float], bool]:
         """(position, velocity, acceleration, finished) one tick later."""
         inp = self._inp
-        self._limits1 = None
+        self._limits1 = self._target1 = self._passed = None
         inp.current_position = pos
         inp.current_velocity = vel
         inp.current_acceleration = acc
@@ -54,19 +59,20 @@ class TimeLaw:
         # unchanged; reset so every call computes from its arguments alone (bit-exact replay)
         self._otg.reset()
         res = self._otg.update(inp, self._out)
-        if res not in (Result.Working, Result.Finished):
+        if res != _WORKING and res != _FINISHED:
             # invalid input (e.g. a state outside the limits): hold where we are
             return list(pos), [0.0] * self.dofs, [0.0] * self.dofs, True
         out = self._out
         return (list(out.new_position), list(out.new_velocity), list(out.new_acceleration),
-                res == Result.Finished)
+                res == _FINISHED)
 
     def step1(self, pos: float, vel: float, acc: float, target: float, v_max: float,
               a_max: float, j_max: float) -> tuple[float, float, float, bool]:
         """:meth:`step` of a one-coordinate law in plain floats: the same Ruckig input, so the
-        same numbers (the zero target velocity and acceleration and the limits are set only
-        when they change: the input parameter keeps them between calls); with a memo, results
-        kept by their exact inputs."""
+        same numbers (the zero target velocity and acceleration, the limits and the target
+        are set only when they change: the input parameter keeps them between calls; so is the
+        current state, which is the last result's when the caller passes that result's very
+        floats back); with a memo, results kept by their exact inputs."""
         memo = self._memo
         if memo is not None:
             key: tuple[float, ...] = (self._dt, pos, vel, acc, target, v_max, a_max, j_max)
@@ -83,18 +89,25 @@ class TimeLaw:
             inp.max_acceleration = [a_max]
             inp.max_jerk = [j_max]
             self._limits1 = (v_max, a_max, j_max)
-        inp.current_position = [pos]
-        inp.current_velocity = [vel]
-        inp.current_acceleration = [acc]
-        inp.target_position = [target]
+        if self._target1 != target or not target:      # (0.0 and -0.0 set apart)
+            inp.target_position = [target]
+            self._target1 = target
+        last = self._passed
+        if last is None or pos is not last[0] or vel is not last[1] or acc is not last[2]:
+            inp.current_position = [pos]
+            inp.current_velocity = [vel]
+            inp.current_acceleration = [acc]
         self._otg.reset()
-        res = self._otg.update(inp, self._out)
-        if res not in (Result.Working, Result.Finished):
+        out = self._out
+        res = self._otg.update(inp, out)
+        if res != _WORKING and res != _FINISHED:
             got = (pos, 0.0, 0.0, True)
+            self._passed = None
         else:
-            out = self._out
             got = (out.new_position[0], out.new_velocity[0], out.new_acceleration[0],
-                   res == Result.Finished)
+                   res == _FINISHED)
+            out.pass_to_input(inp)
+            self._passed = got
         if memo is not None:
             if len(memo) >= STEP1_MEMO_MAX:
                 memo.clear()
