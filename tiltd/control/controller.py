@@ -501,8 +501,10 @@ class PickController:
         if ph == "estop":
             return {i: MotorCommand(0.0, 0.0, 0.0, p.kd_estop, 0.0)
                     for i in (self.crank_id, self.palm_id)}
-        speed = max(abs(inp.motors[self.crank_id].dq_rad_s),
-                    abs(inp.motors[self.palm_id].dq_rad_s))
+        motors = inp.motors
+        speed = abs(motors[self.crank_id].dq_rad_s)
+        v = abs(motors[self.palm_id].dq_rad_s)
+        speed = v if v > speed else speed                # max(crank, palm)
         if ph in MOVING and speed > p.guard_speed_rad_s:
             self._go(w, t, "stopping", f"guard: motor speed {speed:.1f} rad/s "
                      "(runaway or lost load)", events, q_from=q)
@@ -683,53 +685,59 @@ class PickController:
                events: list[Event], elapsed: float) -> dict[int, MotorCommand]:
         """tuck, lift and release: follow planned paths (the first tuck segment pressing)."""
         p, t = self.p, inp.t_ns
-        if w.phase == "tuck" and w.stage == "y":
+        phase = w.phase
+        tuck_y = phase == "tuck" and w.stage == "y"
+        tuck_tip = phase == "tuck" and w.stage == "tip"
+        if tuck_y:
             path, dur, timeout = self.tuck_plan(*w.tilt_end), p.tuck_s, p.timeout_tuck_s
         else:
             tt, lf = self.tip_plan(*w.q_from)
-            if w.phase == "tuck":
+            if phase == "tuck":
                 dur = p.corner_tuck_s if self.tuck_style in ("corner", "waypoints") \
                     else p.tuck_tip_s
                 path, timeout = tt, p.timeout_tuck_s
             else:
                 path, dur, timeout = lf, p.lift_s, p.timeout_lift_s
         if elapsed > timeout:
-            self._go(w, t, "stopping", f"{w.phase} timeout", events, q_from=q)
+            self._go(w, t, "stopping", f"{phase} timeout", events, q_from=q)
             return self._pos(q, _ZERO2, p.kp_hold, p.kd_hold)
         s, sv, sa, done = self._sigma(w, dur)
         tb = self._table(path)
-        if w.phase == "release":
+        if phase == "release":
             r0, r1, k0, k1 = tb.at_slope(1.0 - s)
             dref = (-k0 * sv, -k1 * sv)
         else:
             r0, r1, k0, k1 = tb.at_slope(s)
             dref = (k0 * sv, k1 * sv)
         ref = (r0, r1)
-        if w.phase == "tuck" and w.stage == "tip":
+        if tuck_tip:
             # blend from where the first segment really ended onto the planned path
             wt = min(1.0, s / 0.2)
             f0, f1 = w.q_from
             ref = ((1.0 - wt) * f0 + wt * ref[0], (1.0 - wt) * f1 + wt * ref[1])
         w.sigma, w.sigma_v, w.sigma_a = s, sv, sa
-        cmds = self._pos(ref, dref, p.kp_hold, p.kd_hold)
-        if w.phase == "tuck" and w.stage == "tip" and self.tuck_style == "corner" \
-                and p.corner_press_tau_nm > 0.0:
-            # corner tuck: the crank's reference a little into the object, so the position loop
-            # keeps the face on D with about corner_press_tau_nm
-            sign = self._corner_sign(path, s)
-            c = cmds[self.crank_id]
-            cmds[self.crank_id] = _command(c.p_rad + sign * p.corner_press_tau_nm / p.kp_hold,
-                                           c.v_rad_s, c.kp, c.kd, c.t_ff_nm)
-        if w.phase == "tuck" and w.stage == "y":
+        # _pos's two commands, the crank's made as the phase wants it
+        kp, kd = p.kp_hold, p.kd_hold
+        if tuck_y:
             # keep pressing with the crank (as in the motion-force tilt) while the palm turns,
             # so the palm stays on the object as its contact slides round the corner
             press = self._tuck_press
             if press is None or press[0] is not p:
                 press = self._tuck_press = (p, _command(0.0, 0.0, 0.0, 0.0,
                                                         self.press_sign * p.tuck_press_tau_nm))
-            cmds[self.crank_id] = press[1]
+            crank = press[1]
+        elif tuck_tip and self.tuck_style == "corner" and p.corner_press_tau_nm > 0.0:
+            # corner tuck: the crank's reference a little into the object, so the position loop
+            # keeps the face on D with about corner_press_tau_nm
+            sign = self._corner_sign(path, s)
+            crank = _command(float(ref[0]) + sign * p.corner_press_tau_nm / kp,
+                             float(dref[0]), kp, kd, 0.0)
+        else:
+            crank = _command(float(ref[0]), float(dref[0]), kp, kd, 0.0)
+        cmds = {self.crank_id: crank,
+                self.palm_id: _command(float(ref[1]), float(dref[1]), kp, kd, 0.0)}
         if done:
-            if w.phase == "tuck" and w.stage == "y":
+            if tuck_y:
                 qe = (round(float(q[0]), 4), round(float(q[1]), 4))
                 w.stage = "tip"
                 w.sigma = w.sigma_v = w.sigma_a = 0.0
@@ -737,9 +745,9 @@ class PickController:
                 w.t_phase_ns = t
                 events.append(Event(t, "transition", "tuck", "tuck", "turned about Y; now "
                                     "about the tip"))
-            elif w.phase == "tuck":
+            elif phase == "tuck":
                 self._go(w, t, "lift", "tuck complete", events, q_from=w.q_from)
-            elif w.phase == "lift":
+            elif phase == "lift":
                 self._go(w, t, "hold", "lift complete: holding the object", events,
                          q_hold=tuple(ref), q_from=w.q_from)
             else:

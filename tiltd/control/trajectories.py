@@ -163,18 +163,25 @@ class PathTable:
         xs = self._s
         q0, q1 = self._q0, self._q1
         last = self._last
-        i = bisect_left(xs, s) - 1
+        b = bisect_left(xs, s)
+        i = b - 1
         i = i if i > 0 else 0                      # min(last - 1, max(0, i))
         i = i if i < last - 1 else last - 1
         ds = xs[i + 1] - xs[i]
         k0 = (q0[i + 1] - q0[i]) / ds
         k1 = (q1[i + 1] - q1[i]) / ds
-        s = min(1.0, max(0.0, s))
-        if s > xs[-1]:
+        c = s if s > 0.0 else 0.0                  # min(1.0, max(0.0, s)) as its comparisons
+        c = c if c < 1.0 else 1.0
+        if c > xs[-1]:
             return q0[-1], q1[-1], k0, k1
-        if s < xs[0]:
+        if c < xs[0]:
             return q0[0], q1[0], k0, k1
-        j = bisect_right(xs, s) - 1
+        if c is s:
+            # bisect_right(xs, s) - 1 from bisect_left's b (xs[0] <= s <= xs[-1], so b <= last)
+            j = b if xs[b] == s else b - 1
+        else:
+            j = bisect_right(xs, c) - 1
+        s = c
         if j == last or xs[j] == s:
             return q0[j], q1[j], k0, k1
         x0 = xs[j]
