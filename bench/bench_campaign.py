@@ -9,7 +9,9 @@ trials share a time-law memo as a campaign's do: set-up is cheaper than in the f
 - controller: ``PickController.step`` (the pure tick: estimate, phase logic, command limits);
 - plant: ``PalmPlant.step_torques`` (the harness's tick: ``mj_step`` plus the contact
   bookkeeping; ``PalmPlant.step`` where the harness uses it), and, separately, bare
-  ``mj_step`` replaying the trial's own torques (the same trajectory: the floor of the physics);
+  ``mj_step`` replaying the trial's own torques (the same trajectory: the floor of the physics)
+  and ``step_torques`` replaying them (no timers inside: the plant's own bookkeeping is the
+  difference of the two);
 - harness: the rest of the loop (encoder samples, the MIT law, ground truth, summaries);
 - start-up: importing the campaign's modules in a fresh interpreter (once per process).
 
@@ -77,7 +79,8 @@ def main() -> int:
              "trials": res["trials"]}
 
     # 2. the same trials with timers around the parts
-    acc = {"setup": 0.0, "controller": 0.0, "plant": 0.0, "mj_step_floor": 0.0}
+    acc = {"setup": 0.0, "controller": 0.0, "plant": 0.0, "mj_step_floor": 0.0,
+           "plant_replay": 0.0}
     pt = time.process_time
     c_init, c_step = PickController.__init__, PickController.step
     p_init, p_step, p_tick = PalmPlant.__init__, PalmPlant.step, PalmPlant.step_torques
@@ -129,6 +132,13 @@ def main() -> int:
             d.ctrl[a2] = u2
             mujoco.mj_step(m, d)
         acc["mj_step_floor"] += pt() - t0
+        pl = PalmPlant(robot, tr, base)
+        pl.set_motor_angles((float(home[0]), float(home[1])))
+        step_torques = pl.step_torques
+        t0 = pt()
+        for u1, u2 in taus:
+            step_torques(u1, u2)
+        acc["plant_replay"] += pt() - t0
     ticks = sim_s * 1000.0
     split = {
         "cpu_s": cpu_s,
@@ -137,6 +147,7 @@ def main() -> int:
         "plant_s": acc["plant"],
         "harness_s": cpu_s - acc["controller"] - acc["plant"] - acc["setup"],
         "mj_step_floor_s": acc["mj_step_floor"],
+        "plant_replay_s": acc["plant_replay"],
     }
     per_tick = {k[:-2] + "_us_per_tick": 1e6 * v / ticks for k, v in split.items()
                 if k not in ("cpu_s", "setup_s")}
@@ -163,7 +174,8 @@ def main() -> int:
         tick = "" if k == "setup_s" else f", {1e6 * v / ticks:.1f} us a tick"
         print(f"  {k[:-2]:10s} {v:6.2f} s ({100 * v / split['cpu_s']:4.1f} %{tick})")
     print(f"  (of the plant: bare mj_step {split['mj_step_floor_s']:.2f} s, "
-          f"{1e6 * split['mj_step_floor_s'] / ticks:.1f} us a tick)")
+          f"{1e6 * split['mj_step_floor_s'] / ticks:.1f} us a tick; replayed alone, "
+          f"step_torques {1e6 * split['plant_replay_s'] / ticks:.1f} us a tick)")
     print(f"ceilings: the plant alone would run {out['speed_if']['plant_alone_x']:.1f}x, "
           f"bare mj_step {out['speed_if']['mj_step_alone_x']:.1f}x real time per core")
     print(f"start-up: importing the campaign path {out['import_cpu_s']:.2f} s of CPU per "
