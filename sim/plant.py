@@ -253,6 +253,32 @@ class PalmPlant:
         t = max(self._steps * self.dt, 1e-9)
         return {k: v / t for k, v in zip(("A", "B", "C"), self._toggles, strict=True)}
 
+    def _force_sums(self) -> tuple[float, float, float]:
+        """The sum of |normal force| of the object's contacts per support (A, B, C) in contact
+        order, from the contact sensors: the sums of :meth:`_contacts`."""
+        sd, a = self._sensordata_f, self._found_adr
+        sums = [0.0, 0.0, 0.0]
+        for i, f0 in enumerate(self._force_adr):
+            total = 0.0
+            for f in sd[f0:f0 + 3 * int(sd[a + i]):3]:
+                total += abs(f)
+            sums[i] = total
+        return sums[0], sums[1], sums[2]
+
+    def _delta(self, ax: float, az: float, c: float, s: float) -> float:
+        """The true delta (where the side is tangent to the palm's arc, from the true palm
+        pose) of the object with corner A at (``ax``, ``az``) and cos, sin of its theta:
+        (palm centre - D) . t, D from the real pose (the side frame assumes A on the table
+        touching the wall), t the side's direction (the products of
+        ``SceneGeometry.side_frame_f``; the sum as numpy's two-element dot makes it)."""
+        t0, t1 = self._side_dir
+        tx, tz = c * t0 - s * t1, s * t0 + c * t1
+        b = self.obj.bottom_m
+        xp, i = self._xpos_f, 3 * self._palm_body
+        px, pz = xp[i], xp[i + 2]
+        v0, v1 = px - (ax + c * b), pz - (az + s * b)
+        return v0 * tx + v1 * tz
+
     def tilt_truth(self) -> tuple[float, float]:
         """(``theta_rad``, ``delta_m``) of :meth:`truth` alone (the same numbers), for the
         harness's tick-by-tick end-of-tilt truth."""
@@ -261,44 +287,23 @@ class PalmPlant:
         if self._palm_loaded_at == self._steps:
             on_palm = self._palm_loaded       # a sum of magnitudes: > 0 iff one of them is
         else:
-            found = self._object_forces()
-            on_palm = found is not None and bool(np.any(found[1][found[0] == 2] > 0.0))
+            on_palm = self._force_sums()[2] > 0.0
         if not on_palm:
             return th, math.nan
-        ax, az = self._x0 + q[ax_adr], q[az_adr]
-        c, s = math.cos(th), math.sin(th)
-        # the side's direction at theta, D and the palm centre as truth() takes them: the
-        # products of SceneGeometry.side_frame_f and of its own D on the same values
-        t0, t1 = self._side_dir
-        tx, tz = c * t0 - s * t1, s * t0 + c * t1
-        b = self.obj.bottom_m
-        xp, i = self._xpos_f, 3 * self._palm_body
-        px, pz = xp[i], xp[i + 2]
-        # (palm centre - D) . t as truth() computes it (the same products and sum as numpy's
-        # two-element dot on the same values)
-        v0, v1 = px - (ax + c * b), pz - (az + s * b)
-        return th, v0 * tx + v1 * tz
+        return th, self._delta(self._x0 + q[ax_adr], q[az_adr], math.cos(th), math.sin(th))
 
     def truth(self) -> dict[str, Any]:
         """Ground truth for tests and logs (never for the controller)."""
         ax, az, th = self.object_pose()
-        cons = self._contacts()
-        d, t, _ = self.geom.side_frame(th)
-        # the side frame assumes A on the table touching the wall; use the real pose instead
+        fa, fb, fc = self._force_sums()
         c, s = math.cos(th), math.sin(th)
-        d = np.array([ax + c * self.obj.bottom_m, az + s * self.obj.bottom_m])
-        fc, _ = cons["C"]
-        # delta: where the side is tangent to the palm's arc, from the true palm pose
-        pc = self.palm_centre()
-        delta = float((pc - d) @ t) if fc > 0.0 else float("nan")
-        com_b = np.array(self.obj.com_m)
-        com = np.array([ax + c * com_b[0] - s * com_b[1], az + s * com_b[0] + c * com_b[1]])
+        delta = self._delta(ax, az, c, s) if fc > 0.0 else math.nan
+        cx, cz = self.obj.com_m
         return {
             "t_s": self.t_s, "theta_rad": th, "delta_m": delta,
-            "object_m": [ax, az], "object_com_m": com.tolist(),
-            "force_a_n": cons["A"][0], "force_b_n": cons["B"][0], "force_c_n": fc,
-            "on_table": cons["A"][0] > 0.0, "on_wall": cons["B"][0] > 0.0,
-            "on_palm": fc > 0.0,
+            "object_m": [ax, az], "object_com_m": [ax + c * cx - s * cz, az + s * cx + c * cz],
+            "force_a_n": fa, "force_b_n": fb, "force_c_n": fc,
+            "on_table": fa > 0.0, "on_wall": fb > 0.0, "on_palm": fc > 0.0,
             "q_rad": [self.joint_state(m)[0] for m in self.motor_ids],
         }
 

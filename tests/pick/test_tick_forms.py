@@ -152,6 +152,38 @@ def _pressing(ticks: int = 2500) -> Iterator[tuple[int, PalmPlant]]:
         yield k, plant
 
 
+def _truth_reference(plant: PalmPlant) -> dict[str, object]:
+    """PalmPlant.truth as numpy arrays and the contact loop (the form it stands in for)."""
+    ax, az, th = plant.object_pose()
+    cons = plant._contacts()
+    _, t, _ = plant.geom.side_frame(th)
+    c, s = math.cos(th), math.sin(th)
+    d = np.array([ax + c * plant.obj.bottom_m, az + s * plant.obj.bottom_m])
+    fc, _ = cons["C"]
+    pc = plant.palm_centre()
+    delta = float((pc - d) @ t) if fc > 0.0 else float("nan")
+    com_b = np.array(plant.obj.com_m)
+    com = np.array([ax + c * com_b[0] - s * com_b[1], az + s * com_b[0] + c * com_b[1]])
+    return {
+        "t_s": plant.t_s, "theta_rad": th, "delta_m": delta,
+        "object_m": [ax, az], "object_com_m": com.tolist(),
+        "force_a_n": cons["A"][0], "force_b_n": cons["B"][0], "force_c_n": fc,
+        "on_table": cons["A"][0] > 0.0, "on_wall": cons["B"][0] > 0.0,
+        "on_palm": fc > 0.0,
+        "q_rad": [float(plant.data.qpos[plant._qadr[m]]) for m in plant.motor_ids],
+    }
+
+
+def test_truth_is_its_reference_form() -> None:
+    seen = set()
+    for k, plant in _pressing():
+        if k % 10 == 0:
+            got, want = plant.truth(), _truth_reference(plant)
+            assert repr(got) == repr(want)                # nan-safe, types and -0.0 too
+            seen.update(key for key in ("on_table", "on_wall", "on_palm") if want[key])
+    assert seen == {"on_table", "on_wall", "on_palm"}
+
+
 def test_tilt_truth_is_truth() -> None:
     seen_palm = False
     for k, plant in _pressing():
@@ -284,6 +316,7 @@ def test_contact_sensor_states_are_the_contact_loop() -> None:
         on = [w > 0.05 for w in want[:3]]
         toggles = [n + (a != b) for n, a, b in zip(toggles, on, was, strict=True)]
         was = on
+        assert plant._force_sums() == tuple(want[:3])
         assert plant._on == on
         assert plant._palm_loaded == (want[2] > 0.0)
         assert plant._toggles == toggles
