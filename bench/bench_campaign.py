@@ -11,7 +11,8 @@ trials share a time-law memo as a campaign's do: set-up is cheaper than in the f
   bookkeeping; ``PalmPlant.step`` where the harness uses it), and, separately, bare
   ``mj_step`` replaying the trial's own torques (the same trajectory: the floor of the physics)
   and ``step_torques`` replaying them (no timers inside: the plant's own bookkeeping is the
-  difference of the two);
+  difference of the two); and ``mj_step`` timed alone in the trials' loop (a third pass, no
+  other timers: against the bare replay, what the Python work between steps costs it);
 - harness: the rest of the loop (encoder samples, the MIT law, ground truth, summaries);
 - start-up: importing the campaign's modules in a fresh interpreter (once per process).
 
@@ -80,7 +81,7 @@ def main() -> int:
 
     # 2. the same trials with timers around the parts
     acc = {"setup": 0.0, "controller": 0.0, "plant": 0.0, "mj_step_floor": 0.0,
-           "plant_replay": 0.0}
+           "plant_replay": 0.0, "mj_step_in_loop": 0.0}
     pt = time.process_time
     c_init, c_step = PickController.__init__, PickController.step
     p_init, p_step, p_tick = PalmPlant.__init__, PalmPlant.step, PalmPlant.step_torques
@@ -139,6 +140,20 @@ def main() -> int:
         for u1, u2 in taus:
             step_torques(u1, u2)
         acc["plant_replay"] += pt() - t0
+    # 3. mj_step alone timed in the loop of the same trials (the plant looks it up per call)
+    bare_step = mujoco.mj_step
+
+    def timed_step(m: Any, d: Any) -> None:
+        t0 = pt()
+        bare_step(m, d)
+        acc["mj_step_in_loop"] += pt() - t0
+
+    mujoco.mj_step = timed_step
+    try:
+        for tr, _ in runs:
+            campaign.run_pick(robot, tr, params, obj=base, time_law_memo=memo)
+    finally:
+        mujoco.mj_step = bare_step
     ticks = sim_s * 1000.0
     split = {
         "cpu_s": cpu_s,
@@ -148,6 +163,7 @@ def main() -> int:
         "harness_s": cpu_s - acc["controller"] - acc["plant"] - acc["setup"],
         "mj_step_floor_s": acc["mj_step_floor"],
         "plant_replay_s": acc["plant_replay"],
+        "mj_step_in_loop_s": acc["mj_step_in_loop"],
     }
     per_tick = {k[:-2] + "_us_per_tick": 1e6 * v / ticks for k, v in split.items()
                 if k not in ("cpu_s", "setup_s")}
@@ -175,7 +191,8 @@ def main() -> int:
         print(f"  {k[:-2]:10s} {v:6.2f} s ({100 * v / split['cpu_s']:4.1f} %{tick})")
     print(f"  (of the plant: bare mj_step {split['mj_step_floor_s']:.2f} s, "
           f"{1e6 * split['mj_step_floor_s'] / ticks:.1f} us a tick; replayed alone, "
-          f"step_torques {1e6 * split['plant_replay_s'] / ticks:.1f} us a tick)")
+          f"step_torques {1e6 * split['plant_replay_s'] / ticks:.1f} us a tick; mj_step in "
+          f"the loop {1e6 * split['mj_step_in_loop_s'] / ticks:.1f} us a tick)")
     print(f"ceilings: the plant alone would run {out['speed_if']['plant_alone_x']:.1f}x, "
           f"bare mj_step {out['speed_if']['mj_step_alone_x']:.1f}x real time per core")
     print(f"start-up: importing the campaign path {out['import_cpu_s']:.2f} s of CPU per "
