@@ -104,3 +104,29 @@ def test_motion_force_press_is_clipped_as_made() -> None:
     ctl.p = PickParams(mode="motion-force", torque_limit_nm=0.3)
     st, out = ctl.step(st, ControllerInputs(99_000_000, inp.motors))
     assert out.commands[ctl.crank_id].t_ff_nm == pytest.approx(math.copysign(0.3, ctl.press_sign))
+
+
+def test_time_law_table_gives_the_computed_steps_and_stays_fixed() -> None:
+    law, plain = TimeLaw(1, 0.001), TimeLaw(1, 0.001)
+    n = law.prefill([(0.25, 1.0, 10.0), (0.4, 1.6, 16.0)])
+    assert 3000 < n == len(law._memo or {}) < 8000          # two paths from rest, to the end
+    for v in (0.25, 0.4, 0.5):                              # 0.5: not in the table
+        s = (0.0, 0.0, 0.0)
+        for k in range(5000):
+            if k == 1000:
+                s = (s[0], 0.0, 0.0)                         # off the path (a wait)
+            got = law.step1(s[0], s[1], s[2], 1.0, v, 4 * v, 40 * v)
+            assert repr(got) == repr(plain.step1(s[0], s[1], s[2], 1.0, v, 4 * v, 40 * v))
+            s = got[:3]
+    assert len(law._memo or {}) == n                         # nothing added on the ticks
+
+
+def test_controller_time_law_table_holds_every_phase_from_rest() -> None:
+    ctl = PickController(load_robot(), get_object("yoga-block"), math.pi / 2,
+                         time_law_table=True)
+    memo = ctl._law1._memo or {}
+    p = ctl.p
+    for d in (1.5, p.approach_s, p.tilt_s, p.tuck_s, p.corner_tuck_s, p.tuck_tip_s, p.lift_s):
+        v = 1.0 / d
+        assert ctl._law1.step1(0.0, 0.0, 0.0, 1.0, v, 4.0 * v, 40.0 * v) is \
+            memo[(0.001, 0.0, 0.0, 0.0, 1.0, v, 4.0 * v, 40.0 * v, 1.0, 1.0, 1.0)]

@@ -59,6 +59,14 @@ _ZERO2 = (0.0, 0.0)
 
 
 _new = object.__new__
+_MOVE_S = 1.5                   # the free move's duration (to the pre-contact pose)
+
+
+def _sigma_limits(duration_s: float) -> tuple[float, float, float]:
+    """The path parameter's speed, acceleration and jerk bounds for a phase of
+    ``duration_s`` (as ``PickController._sigma`` computes them)."""
+    v = 1.0 / duration_s
+    return v, 4.0 * v, 40.0 * v
 
 
 class _OutputSlots:
@@ -178,10 +186,12 @@ class PickController:
     def __init__(self, robot: RobotDescription, obj: ObjectLike, support_angle_rad: float,
                  params: PickParams | None = None, dt_s: float = 0.001, *,
                  time_law_memo: dict[tuple[float, ...], tuple[float, float, float, bool]]
-                 | None = None) -> None:
+                 | None = None, time_law_table: bool = False) -> None:
         """``time_law_memo``: a dict the path parameter's time law keeps its steps in
         (:class:`tiltd.control.trajectories.TimeLaw`; a campaign shares one between its
-        trials), None for none."""
+        trials), None for none. ``time_law_table``: the law's steps from rest for every phase's
+        duration made here and fixed (``TimeLaw.prefill``: the daemon's; ~15000 steps, about
+        50 ms), so a tick on a phase's path reads its step instead of computing it."""
         # the robot description's own [pick] tuning where the caller kept a default, then
         # the object's plan over it (press point, tilt model and end, press, tuck, lift)
         base = tuning.apply_tuning(params or PickParams(), robot)
@@ -231,6 +241,11 @@ class PickController:
         tau = self.kin.torques_from_wrench(q0, x_local, -nf)
         self.press_sign = 1.0 if tau[0] >= 0 else -1.0
         self._law1 = TimeLaw(1, dt_s, memo=time_law_memo)
+        if time_law_table:
+            p = self.p
+            durations = dict.fromkeys((_MOVE_S, p.approach_s, p.tilt_s, p.tuck_s,
+                                       p.corner_tuck_s, p.tuck_tip_s, p.lift_s))
+            self._law1.prefill([_sigma_limits(d) for d in durations])
         # the tilt's tracking (the plan's tilt along sigma) and margin watch (the paper's
         # force-closure margin over (theta, delta), tabulated at plan time)
         self._tilt_theta = Interp1(self.tilt_path.sigma, self.tilt_path.theta_rad)
@@ -404,7 +419,7 @@ class PickController:
                 self.palm_id: _command(float(q[1]), float(dq[1]), kp, kd, 0.0)}
 
     def _sigma(self, st: _Work, duration_s: float) -> tuple[float, float, float, bool]:
-        v = 1.0 / duration_s
+        v = 1.0 / duration_s                        # (_sigma_limits, written out)
         return self._law1.step1(st.sigma, st.sigma_v, st.sigma_a, 1.0, v, 4.0 * v, 40.0 * v)
 
     @staticmethod
@@ -529,7 +544,7 @@ class PickController:
         if w.stage == "move":
             g0, g1 = self._table(self.approach).at(0.0)
             # free move: the time law's own state lives in sigma fields (scalar progress)
-            s, sv, sa, done = self._sigma(w, 1.5)
+            s, sv, sa, done = self._sigma(w, _MOVE_S)
             f0, f1 = w.q_from
             ref = (f0 + s * (g0 - f0), f1 + s * (g1 - f1))
             dref = (sv * (g0 - f0), sv * (g1 - f1))

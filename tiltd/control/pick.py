@@ -67,8 +67,10 @@ def attach(daemon: Any) -> None:
     # (on the catalogue's object: a scenario's overrides are the simulated world's draw)
     require_pickable(robot, nominal_object(scenario), scenario.support_angle_rad)
     params = PickParams(torque_limit_nm=_torque_limit_nm(cfg, PickParams().torque_limit_nm))
+    # the time law's steps from rest made here, before the loop (fixed: nothing grows on the
+    # tick)
     daemon.controller = PickController(robot, obj, scenario.support_angle_rad, params,
-                                       dt_s=1.0 / cfg.control.rate_hz)
+                                       dt_s=1.0 / cfg.control.rate_hz, time_law_table=True)
     # read back: a daemon may swap the pick on assignment (tiltd demo's tilt mode)
     daemon.controller = _manual(daemon.controller, cfg)
     info = dict(getattr(daemon, "run_info", None) or {})

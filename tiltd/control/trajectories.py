@@ -26,10 +26,12 @@ class TimeLaw:
         """``memo``: where :meth:`step1` keeps its results by their exact inputs (Ruckig is
         reset before every call: its output is a function of them alone), shared by the laws
         given the same dict: a campaign's trials run the same free moves, approaches, tucks
-        and lifts from rest with the same limits, tick for tick. None (the daemon's): no
-        memo (a dict growing on the real-time tick would resize there)."""
+        and lifts from rest with the same limits, tick for tick. None: no memo (a dict
+        growing on the real-time tick would resize there; the daemon's law has a fixed one,
+        :meth:`prefill`)."""
         self.dofs = dofs
         self._memo = memo
+        self._fixed = False                  # the memo is read, not added to (prefill)
         self._otg = Ruckig(dofs, dt_s)
         self._dt = float(dt_s)
         self._inp = InputParameter(dofs)
@@ -108,11 +110,29 @@ class TimeLaw:
                    res == _FINISHED)
             out.pass_to_input(inp)
             self._passed = got
-        if memo is not None:
+        if memo is not None and not self._fixed:
             if len(memo) >= STEP1_MEMO_MAX:
                 memo.clear()
             memo[key] = got
         return got
+
+    def prefill(self, limits: list[tuple[float, float, float]], target: float = 1.0) -> int:
+        """A memo of :meth:`step1`'s steps from rest (0.0, 0.0, 0.0) to ``target`` under each
+        of ``limits`` (v_max, a_max, j_max), tick by tick until finished, made now and fixed:
+        later calls read it and add nothing (made before a real-time loop, it does not grow
+        on the tick; a step off these paths, e.g. after a wait, is computed). Returns its
+        size."""
+        self._memo = memo = {} if self._memo is None else self._memo
+        self._fixed = False
+        for v, a, j in limits:
+            s = (0.0, 0.0, 0.0)
+            for _ in range(STEP1_MEMO_MAX):
+                got = self.step1(s[0], s[1], s[2], target, v, a, j)
+                if got[3]:
+                    break
+                s = got[:3]
+        self._fixed = True
+        return len(memo)
 
 
 class PathTable:
