@@ -398,7 +398,8 @@ def test_make_state_is_the_dataclass() -> None:
 
     values = {f.name: (f"v{i}", i) for i, f in enumerate(fields(ControllerState))}
     w = controller._Work()
-    w.__dict__.update(values)
+    for k, v in values.items():
+        setattr(w, k, v)
     st = controller._make_state(w)
     assert type(st) is ControllerState
     assert st == ControllerState(**values)

@@ -160,7 +160,10 @@ def _corner_tuck(planner: PickPlanner, q_start: np.ndarray, theta0: float, theta
 class _Work:
     """The tick's mutable copy of :class:`ControllerState`'s fields (one per controller,
     reloaded from the state passed in at every step): the phase code sets fields on it, and
-    the step makes one new state from it at its end."""
+    the step makes one new state from it at its end (slots: the tick reads and writes them
+    fifty-odd times)."""
+
+    __slots__ = _FIELDS
 
 
 def operator_command(command: Any | None) -> OperatorCommand | None:
@@ -430,7 +433,8 @@ class PickController:
         w.stage = str(kw.pop("stage", ""))
         w.t_phase_ns = t_ns
         w.sigma = w.sigma_v = w.sigma_a = 0.0
-        w.__dict__.update(kw)
+        for k, v in kw.items():
+            setattr(w, k, v)
 
     # ------------------------------------------------------------------ the step
     def step(self, st: ControllerState, inp: ControllerInputs
@@ -448,7 +452,8 @@ class PickController:
         events: list[Event] = []
         w = self._work
         if st is not self._made:
-            w.__dict__.update(zip(_FIELDS, _state_values(st)))
+            for k, v in zip(_FIELDS, _state_values(st), strict=True):
+                setattr(w, k, v)
         self._made = None           # the copy changes from here on
         w.ticks += 1
         mt = w.max_tau
