@@ -594,9 +594,12 @@ class PickController:
         # tilt leads the estimated one by more than track_lead_rad (the object lags the palm)
         # (stage "wait"; it goes on once the lead is back under three quarters of the bound)
         s, sv, sa, done = self._sigma(w, p.tilt_s)
-        lead = self._tilt_theta(s) - w.theta_est
-        if s > 0.1 and (lead > p.track_lead_rad
-                        or (w.stage == "wait" and lead > 0.75 * p.track_lead_rad)):
+        waits = False
+        if s > 0.1:
+            lead = self._tilt_theta(s) - w.theta_est
+            waits = lead > p.track_lead_rad or (w.stage == "wait"
+                                                and lead > 0.75 * p.track_lead_rad)
+        if waits:
             if w.stage != "wait":
                 w.stage = "wait"
                 events.append(Event(t, "tracking", "tilt", "tilt", (
@@ -608,7 +611,8 @@ class PickController:
             w.stage = ""
             events.append(Event(t, "tracking", "tilt", "tilt",
                                 "tracking: the object caught up, the ramp goes on"))
-        wt = min(1.0, s / 0.1)
+        wt = s / 0.1
+        wt = wt if wt < 1.0 else 1.0                     # min(1.0, s / 0.1)
         f0, f1 = w.q_from
         a0, a1, k0, k1 = self._tilt_table.at_slope(s)
         ref = ((1.0 - wt) * f0 + wt * a0, (1.0 - wt) * f1 + wt * a1)
