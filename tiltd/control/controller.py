@@ -193,7 +193,7 @@ class PickController:
         """``time_law_memo``: a dict the path parameter's time law keeps its steps in
         (:class:`tiltd.control.trajectories.TimeLaw`; a campaign shares one between its
         trials), None for none. ``time_law_table``: the law's steps from rest for every phase's
-        duration made here and fixed (``TimeLaw.prefill``: the daemon's; ~15000 steps, about
+        duration made here and fixed (``TimeLaw.prefill``: the daemon's; ~12000 steps, about
         50 ms), so a tick on a phase's path reads its step instead of computing it."""
         # the robot description's own [pick] tuning where the caller kept a default, then
         # the object's plan over it (press point, tilt model and end, press, tuck, lift)
