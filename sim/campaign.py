@@ -25,7 +25,7 @@ from tiltd.control.pickplan import plan_pick
 from tiltd.control.types import ControllerInputs, MotorSample
 from tiltd.model.objects import ObjectProfile
 from tiltd.model.robot import RobotDescription
-from tiltd.model.scenario import Scenario, resolve_object
+from tiltd.model.scenario import Scenario, nominal_object, resolve_object
 from tiltd.motor.codec.types import MotorCommand
 from tiltd.motor.mit import mit_torque_clamped
 from tiltd.motor.profiles import FirmwareProfile, load_profile
@@ -106,11 +106,14 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     wall0 = time.perf_counter()
     cpu0 = time.process_time()
     params = params or PickParams()
+    # the plan's object is what the robot knows (the catalogue's, or the one given); the
+    # simulated world's has the scenario's mass and frictions (a campaign's draw) on top
+    known = obj if obj is not None else nominal_object(scenario)
     obj = resolve_object(scenario, obj)
     plant = PalmPlant(robot, scenario, obj)
     firmware = default_firmware()
     limit_nm, encoder_rad = firmware.torque_limit_nm, firmware.mechanics.encoder_step_rad
-    ctl = PickController(robot, obj, scenario.support_angle_rad, params,
+    ctl = PickController(robot, known, scenario.support_angle_rad, params,
                          time_law_memo=time_law_memo)
     home = ctl.home_q()
     plant.set_motor_angles((float(home[0]), float(home[1])))
@@ -290,13 +293,14 @@ def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams
     """``trials`` randomized picks; trial i uses seed ``seed + i`` (rerun one alone with
     ``--trials 1 --seed <that seed>``). Returns the aggregate and one record per trial."""
     spread = spread or CAMPAIGN_SPREAD
-    base_obj = resolve_object(scenario, obj)
+    base_obj = resolve_object(scenario, obj)          # the draws' centre: the world's object
+    known = obj if obj is not None else nominal_object(scenario)    # the plan's
     records = []
     memo: dict[tuple[float, ...], tuple[float, float, float, bool]] = {}
     for i in range(trials):
         s = seed + i
         sc, draw = randomize(scenario, base_obj, s, spread)
-        r = run_pick(robot, sc, params, obj=base_obj, time_law_memo=memo)
+        r = run_pick(robot, sc, params, obj=known, time_law_memo=memo)
         th_eot = r["truth_at_eot"].get("theta_rad", float("nan"))
         tilted = bool(r["eot_reason"] and not math.isnan(th_eot)
                       and th_eot > 0.9 * math.radians(r["theta_target_deg"]))

@@ -54,7 +54,7 @@ def attach(daemon: Any) -> None:
     from tiltd.control.phases import PickParams
     from tiltd.control.tuning import checked_tuning
     from tiltd.model.robot import load_robot
-    from tiltd.model.scenario import nominal_object, pick_scenario, resolve_object
+    from tiltd.model.scenario import nominal_object, pick_scenario
 
     cfg = daemon.cfg
     robot = load_robot(cfg.robot.description)
@@ -62,10 +62,12 @@ def attach(daemon: Any) -> None:
     # ranges (refused, not clamped by the host's bound later)
     checked_tuning(robot, [m.profile for m in getattr(cfg, "motors", ())])
     scenario = pick_scenario(cfg)
-    obj = resolve_object(scenario)
+    # the object as the catalogue describes it: what the robot knows, the design check's and
+    # the plan's input (a scenario's mass and friction overrides are the simulated world's
+    # draw, which the controller does not know)
+    obj = nominal_object(scenario)
     # the design check before any motion: an object it rules out is refused with the reason
-    # (on the catalogue's object: a scenario's overrides are the simulated world's draw)
-    require_pickable(robot, nominal_object(scenario), scenario.support_angle_rad)
+    require_pickable(robot, obj, scenario.support_angle_rad)
     params = PickParams(torque_limit_nm=_torque_limit_nm(cfg, PickParams().torque_limit_nm))
     # the time law's steps from rest made here, before the loop (fixed: nothing grows on the
     # tick)
