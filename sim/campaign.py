@@ -99,7 +99,9 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
              time_law_memo: dict[tuple[float, ...], tuple[float, float, float, bool]] | None
              = None) -> dict[str, Any]:
     """One autonomous pick in lockstep. Returns the summary (success, phase times, torques,
-    end-of-tilt detection time against ground truth, events). ``time_law_memo``: the
+    end-of-tilt detection time against ground truth, events). ``obj``: the object as the
+    robot knows it, the plan's (default: the scenario's, as its catalogue describes it); the
+    scenario's mass and frictions are the simulated world's. ``time_law_memo``: the
     controller's time-law memo (``PickController``; the same numbers), shared by a
     campaign's trials."""
     # the trial's time from here: building the scene and planning the pick count with it
