@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -69,6 +69,22 @@ class ObjectPose:
         p = np.asarray(p_body, dtype=float)
         return np.array([self.ax_m + c * p[..., 0] - s * p[..., 1],
                          self.az_m + s * p[..., 0] + c * p[..., 1]]).T
+
+
+def _lowest_and_nearest(corners: Sequence[tuple[float, float]], c: float, s: float,
+                        n0: float, n1: float) -> tuple[float, float]:
+    """Over the body ``corners`` turned by the tilt whose cosine and sine are ``c``, ``s``: the
+    lowest height, and the smallest distance along the wall normal ``(n0, n1)`` (before the
+    translation; min written as comparisons that keep the same operand)."""
+    zmin = best = math.inf
+    for px, pz in corners:
+        z = s * px + c * pz
+        if z < zmin:  # noqa: PLR1730
+            zmin = z
+        v = (c * px - s * pz) * n0 + z * n1
+        if v < best:  # noqa: PLR1730
+            best = v
+    return zmin, best
 
 
 class SceneGeometry:
@@ -131,14 +147,7 @@ class SceneGeometry:
                     self._b_rest[1] + lift_m - (s * bx + c * bz), c, s)
         n0, n1 = self._wall_normal_f
         # the lowest corner and the one nearest the wall, corners in order (as min() would)
-        zmin = best = math.inf
-        for px, pz in self._corners_f:
-            z = s * px + c * pz
-            if z < zmin:  # noqa: PLR1730 (no call: this runs ~15 times a tick)
-                zmin = z
-            v = (c * px - s * pz) * n0 + z * n1
-            if v < best:  # noqa: PLR1730
-                best = v
+        zmin, best = _lowest_and_nearest(self._corners_f, c, s, n0, n1)
         az = lift_m - zmin
         return (self.gap - best - az * n1) / n0, az, c, s
 
@@ -169,14 +178,7 @@ class SceneGeometry:
             ax, az, _, _ = self._pose_f(theta_rad, lift_m)
         else:
             n0, n1 = self._wall_normal_f
-            zmin = best = math.inf
-            for px, pz in self._corners_f:
-                z = s * px + c * pz
-                if z < zmin:  # noqa: PLR1730
-                    zmin = z
-                v = (c * px - s * pz) * n0 + z * n1
-                if v < best:  # noqa: PLR1730
-                    best = v
+            zmin, best = _lowest_and_nearest(self._corners_f, c, s, n0, n1)
             az = lift_m - zmin
             ax = (self.gap - best - az * n1) / n0
         bx, bz = self._corners_f[1]
@@ -199,7 +201,7 @@ class SceneGeometry:
         gap = self.gap
         bx, bz = corners[1]
         t0, t1 = self._side_dir_f
-        cos, sin, inf = math.cos, math.sin, math.inf
+        cos, sin = math.cos, math.sin
         b_rest = self._b_rest
         # _pose_f's turn about B at lift 0: B's rest, B's body corner
         rx, rz = (b_rest[0], b_rest[1] + 0.0) if b_rest is not None else (0.0, 0.0)
@@ -219,14 +221,7 @@ class SceneGeometry:
                     z = s * vx + c * vz
                     best = (c * vx - s * vz) * wn0 + z * wn1
                 else:
-                    zmin = best = inf
-                    for px, pz in corners:
-                        z = s * px + c * pz
-                        if z < zmin:  # noqa: PLR1730
-                            zmin = z
-                        v = (c * px - s * pz) * wn0 + z * wn1
-                        if v < best:  # noqa: PLR1730
-                            best = v
+                    zmin, best = _lowest_and_nearest(corners, c, s, wn0, wn1)
                 az = 0.0 - zmin
                 ax = (gap - best - az * wn1) / wn0
             return (ax + c * bx - s * bz, az + s * bx + c * bz, c * t0 - s * t1,
