@@ -193,6 +193,11 @@ class TeleopLoss:
             TeleopClient, safe_config("peer", [], [self.endpoint]), daemon.cfg.robot.name,
             client_id="sim-operator", heartbeat_s=0.0, timeout_s=5.0)
         try:
+            # the teleop service is a process of its own: its queryables are known once its
+            # liveliness token is (as `tiltd teleop` waits for it)
+            if not await asyncio.to_thread(client.wait_for_daemon, 20.0):
+                self.note = "the daemon's teleop service did not appear within 20 s"
+                return
             reply = await asyncio.to_thread(client.take)
             if not reply.ok:
                 self.note = f"control not taken: {reply.reason}"
