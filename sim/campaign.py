@@ -31,6 +31,7 @@ from tiltd.motor.mit import mit_torque_clamped
 from tiltd.motor.profiles import FirmwareProfile, load_profile
 from tiltd_sim.observer import EotTruth, failure_of, failures
 from tiltd_sim.plant import PalmPlant
+from tiltd_sim.scene import ScenePhysics
 
 
 @functools.cache
@@ -97,13 +98,14 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
              *, obj: Any = None, max_s: float = 30.0, hold_s: float = 1.0,
              on_tick: Callable[[int, dict[str, Any]], None] | None = None,
              time_law_memo: dict[tuple[float, ...], tuple[float, float, float, bool]] | None
-             = None) -> dict[str, Any]:
+             = None, physics: ScenePhysics = ScenePhysics()) -> dict[str, Any]:
     """One autonomous pick in lockstep. Returns the summary (success, phase times, torques,
     end-of-tilt detection time against ground truth, events). ``obj``: the object as the
     robot knows it, the plan's (default: the scenario's, as its catalogue describes it); the
     scenario's mass and frictions are the simulated world's. ``time_law_memo``: the
     controller's time-law memo (``PickController``; the same numbers), shared by a
-    campaign's trials."""
+    campaign's trials. ``physics``: the scene's solver settings (the default: the documented
+    ones)."""
     # the trial's time from here: building the scene and planning the pick count with it
     wall0 = time.perf_counter()
     cpu0 = time.process_time()
@@ -112,7 +114,7 @@ def run_pick(robot: RobotDescription, scenario: Scenario, params: PickParams | N
     # simulated world's has the scenario's mass and frictions (a campaign's draw) on top
     known = obj if obj is not None else nominal_object(scenario)
     obj = resolve_object(scenario, obj)
-    plant = PalmPlant(robot, scenario, obj)
+    plant = PalmPlant(robot, scenario, obj, physics=physics)
     firmware = default_firmware()
     limit_nm, encoder_rad = firmware.torque_limit_nm, firmware.mechanics.encoder_step_rad
     ctl = PickController(robot, known, scenario.support_angle_rad, params,
@@ -290,8 +292,8 @@ def initial_tilt_mode(obj: Any, support_angle_rad: float, delta_m: float) -> dic
 
 def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams, trials: int,
                  seed: int, spread: Randomization | None = None, obj: Any = None,
-                 progress: Callable[[int, dict[str, Any]], None] | None = None
-                 ) -> dict[str, Any]:
+                 progress: Callable[[int, dict[str, Any]], None] | None = None,
+                 physics: ScenePhysics = ScenePhysics()) -> dict[str, Any]:
     """``trials`` randomized picks; trial i uses seed ``seed + i`` (rerun one alone with
     ``--trials 1 --seed <that seed>``). Returns the aggregate and one record per trial."""
     spread = spread or CAMPAIGN_SPREAD
@@ -302,7 +304,7 @@ def run_campaign(robot: RobotDescription, scenario: Scenario, params: PickParams
     for i in range(trials):
         s = seed + i
         sc, draw = randomize(scenario, base_obj, s, spread)
-        r = run_pick(robot, sc, params, obj=known, time_law_memo=memo)
+        r = run_pick(robot, sc, params, obj=known, time_law_memo=memo, physics=physics)
         th_eot = r["truth_at_eot"].get("theta_rad", float("nan"))
         tilted = bool(r["eot_reason"] and not math.isnan(th_eot)
                       and th_eot > 0.9 * math.radians(r["theta_target_deg"]))

@@ -24,7 +24,7 @@ from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.model.kinematics import Kinematics
 from tiltd.model.robot import RobotDescription
 from tiltd.model.scenario import Scenario, pick_scenario, resolve_object
-from tiltd_sim.scene import MotorMechanics, build_mjcf
+from tiltd_sim.scene import MotorMechanics, ScenePhysics, build_mjcf
 
 
 class PalmPlant:
@@ -33,7 +33,8 @@ class PalmPlant:
     def __init__(self, robot: RobotDescription, scenario: Scenario,
                  obj: ObjectLike | None = None,
                  mechanics: Mapping[int, MotorMechanics] | None = None,
-                 q0: tuple[float, float] = (0.0, 0.0)) -> None:
+                 q0: tuple[float, float] = (0.0, 0.0),
+                 physics: ScenePhysics = ScenePhysics()) -> None:
         self.robot = robot
         self.kin = Kinematics(robot)
         self.scenario = scenario
@@ -48,7 +49,7 @@ class PalmPlant:
         self.xml = build_mjcf(self.kin, self.obj, support_angle_rad=scenario.support_angle_rad,
                               object_x_m=x0, mu_support=self.obj.mu_support,
                               mu_palm=self.obj.mu_palm, mass_kg=self.obj.mass_kg, mech=m,
-                              timestep_s=scenario.timestep_s)
+                              timestep_s=scenario.timestep_s, physics=physics)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         self.dt = float(self.model.opt.timestep)

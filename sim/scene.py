@@ -8,7 +8,8 @@ a row of y-axis capsules whose envelope is the arc (ripple < 0.05 mm), its tail 
 faces meet flat faces with box-box contacts. The object's contacts with the supports are
 explicit pairs; the palm's with the object, the table and the wall MuJoCo's own collision (the
 same contacts as explicit pairs: see ``build_mjcf``); condim 3, elliptic cones. Settings that mattered in the prototype: 1 ms step, implicitfast, Newton,
-elliptic cones, solimp dmin 0.5 (no chatter), noslip iterations 10 (no creep).
+elliptic cones, solimp dmin 0.5 (no chatter), a noslip pass (no creep); the solver's settings
+and the arc's spacing are :class:`ScenePhysics`.
 
 Scene plane x-z; every hinge turns about -y so positive angles are counter-clockwise seen with
 x to the right and z up, as everywhere in tiltd. The scenario is plain data
@@ -26,8 +27,22 @@ from tiltd.control.geometry import ObjectLike, SceneGeometry
 from tiltd.model.kinematics import Kinematics, arc_point, tail_direction
 
 CAPSULE_R_M = 0.008
-ARC_STEP_RAD = math.radians(3.0)
 CONTACT_SLOTS_FLAT = 50       # MuJoCo's mjMAXCONPAIR: the most contacts one geom pair makes
+
+
+@dataclass(frozen=True, slots=True)
+class ScenePhysics:
+    """The solver and discretization settings of the scene (not of the robot or the object).
+
+    ``arc_step_rad``: the spacing of the capsules that make the palm's arc (envelope ripple
+    ``(r - capsule) (1 - cos(step / 2))``, 0.009 mm at 3 deg); ``noslip_iterations``: MuJoCo's
+    noslip pass after the main solve (0 lets resting contacts creep); ``solver_tolerance``:
+    the Newton solver's. The defaults are where a campaign's results stop changing against a
+    finer reference (``bench/bench_physics.py``; figures in docs/results/pick.md)."""
+
+    arc_step_rad: float = math.radians(3.0)
+    noslip_iterations: int = 1
+    solver_tolerance: float = 1e-6
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,7 +79,7 @@ def object_mesh_vertices(obj: ObjectLike) -> np.ndarray:
 def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
                object_x_m: float, mu_support: float, mu_palm: float, mass_kg: float,
                mech: tuple[MotorMechanics, MotorMechanics], timestep_s: float = 0.001,
-               noslip_iterations: int = 10, solimp_dmin: float = 0.5,
+               physics: ScenePhysics = ScenePhysics(), solimp_dmin: float = 0.5,
                solref_s: float = 0.005, solref_damping: float = 2.0,
                object_palm_pairs: bool = False, support_palm_pairs: bool = False) -> str:
     """The MJCF text of the scene (object standing untilted ``object_x_m`` from the origin).
@@ -132,7 +147,7 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
                           f'fromto="{_v(x, z, -w)} {_v(x, z, w)}" mass="0" rgba=".2 .5 .8 1" '
                           f'{palm_contact}/>')
         names_palm.append(name)
-        a += ARC_STEP_RAD
+        a += physics.arc_step_rad
         i += 1
     junction = arc_point(palm, palm.arc_to_rad)
     t = tail_direction(palm)
@@ -178,7 +193,8 @@ def build_mjcf(kin: Kinematics, obj: ObjectLike, *, support_angle_rad: float,
     return f"""<mujoco model="tiltd-pick">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{timestep_s}" integrator="implicitfast" solver="Newton" cone="elliptic"
-          noslip_iterations="{noslip_iterations}" gravity="0 0 -9.81"/>
+          tolerance="{physics.solver_tolerance}" noslip_iterations="{physics.noslip_iterations}"
+          gravity="0 0 -9.81"/>
   <default>
     <geom contype="0" conaffinity="0" solimp="{solimp}"/>
   </default>

@@ -29,8 +29,8 @@ def test_a_trial_plans_from_the_catalogue_object_and_simulates_the_draw(
     seen: dict[str, Any] = {}
     real_plant = campaign.PalmPlant
 
-    def plant(robot: Any, scenario: Any, obj: Any = None) -> Any:
-        p = real_plant(robot, scenario, obj)
+    def plant(robot: Any, scenario: Any, obj: Any = None, **kwargs: Any) -> Any:
+        p = real_plant(robot, scenario, obj, **kwargs)
         seen["world"] = p.obj
         return p
 
