@@ -12,8 +12,8 @@ peak torques (tilt and whole pick) and the pick's duration. Prints figures only.
         [--mode motion-force] [--trials 10] [--seed 0] [--support-angle 90]
         [--try NOSLIP,TOLERANCE,ARC_DEG ...] [--json]
 
-``--try 10,1e-8,3`` is the scene's settings before 22 Dec 2026; ``--try 0,1e-6,3`` shows what
-the noslip pass is for.
+``--try 10,1e-8,3``: ten noslip iterations at MuJoCo's default Newton tolerance;
+``--try 0,1e-6,3``: no noslip pass (what it is for: resting contacts creep without it).
 """
 
 from __future__ import annotations
