@@ -383,8 +383,7 @@ def _check_linkage(robot: RobotDescription, obj: ObjectLike, support_angle_rad: 
     from tiltd.model.kinematics import outline
     out = outline(palm)
     for q in np.vstack([approach.q, tilt.q]):
-        pose_q = kin.fk(q)
-        zs.append(min(pose_q.point(v)[1] for v in out))
+        zs.append(kin.fk(q).lowest_z(out))
         margins.append(kin.parallelogram_angle(q))
     rep.min_table_clearance_mm = 1000 * float(min(zs))
     rep.min_linkage_margin_deg = math.degrees(float(min(margins)))
@@ -501,7 +500,7 @@ def _searched_tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndar
     path = planner.waypoints(q_end, p.tuck_waypoints)
     lean = PickPlanner(planner.kin, SceneGeometry(planner.geom.obj, planner.geom.alpha))
     out = outline(robot.palm)
-    lowest = [min(float(planner.kin.fk(q).point(v)[1]) for v in out) for q in path.q]
+    lowest = [planner.kin.fk(q).lowest_z(out) for q in path.q]
     rep.tuck_min_table_clearance_mm = 1000 * min(lowest)
     rep.tuck_end_theta_deg = math.degrees(th_end)
     for i, q in enumerate(path.q):
@@ -517,7 +516,7 @@ def _searched_tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndar
         skip_object=True)
     lift = scoop.turn_lift(planner.kin, path.q[-1], p.lift_crank_rad, p.lift_turn_rad)
     rep.lift_min_table_clearance_mm = 1000 * min(
-        min(float(planner.kin.fk(q).point(v)[1]) for v in out) for q in lift.q)
+        planner.kin.fk(q).lowest_z(out) for q in lift.q)
     # the searched path runs within a millimetre or two of the table by design: only contact
     # (or worse) is a problem; limits, dead points and the wall count as the planner says
     rep.problems.extend(x for x in found if "table" not in x)
@@ -581,7 +580,7 @@ def _tuck_check(rep: DesignReport, planner: PickPlanner, q_end: np.ndarray, th_e
     from tiltd.model.kinematics import outline
     out = outline(palm)
     rep.tuck_min_table_clearance_mm = 1000 * min(
-        float(min(planner.kin.fk(q).point(v)[1] for v in out)) for q in path.q)
+        planner.kin.fk(q).lowest_z(out) for q in path.q)
     arc_len = palm.arc_radius_m * (palm.arc_to_rad - palm.arc_from_rad)
     rep.tail_under_mm = 1000 * (palm.tail_length_m - max(0.0, float(sig[-1]) - arc_len))
     found = planner.check(path, skip_object=True)

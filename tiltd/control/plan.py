@@ -248,13 +248,17 @@ class PickPlanner:
         if hit is not None:
             return hit
         p_local = arc_point(self.palm, c)
+        arm = self.pin - p_local                   # C to the pin, palm frame
+        side = self.geom.side_frame_f
+        (ox, oz), l1 = self.kin.o, self.kin.l1
+        atan2, hypot = math.atan2, np.hypot
 
         def resid(th: float) -> float:
-            c_pt = self.geom.contact_c(th, delta)
-            _, _, nf = self.geom.side_frame(th)
-            phi = math.atan2(-nf[1], -nf[0]) - c
-            j = c_pt + rot(phi) @ (self.pin - p_local)
-            return float(np.hypot(*(j - self.kin.o))) - self.kin.l1
+            # the pin's distance from O minus the crank: contact_c and side_frame's numbers
+            # from one side_frame_f (the same sums, element by element)
+            dx, dz, tx, tz, nx, nz = side(th)
+            r = rot(atan2(-nz, -nx) - c) @ arm
+            return float(hypot(dx + delta * tx + r[0] - ox, dz + delta * tz + r[1] - oz)) - l1
 
         th = _scan_root(resid, -0.3, 1.5, theta_guess, 48)
         _, _, nf = self.geom.side_frame(th)
@@ -510,7 +514,7 @@ class PickPlanner:
                 problems.append(f"{where}: parallelogram near singular "
                                 f"({math.degrees(self.kin.parallelogram_angle(q)):.1f} deg)")
             pose = self.kin.fk(q)
-            pts = np.array([pose.point(p) for p in self._outline])
+            pts = pose.points(self._outline)
             if pts[:, 1].min() < self.clear:
                 problems.append(f"{where}: palm {1000 * pts[:, 1].min():.1f} mm from the table")
             wall = pts @ self.geom.wall_normal
@@ -525,7 +529,7 @@ class PickPlanner:
     def penetration_m(self, pose: PalmPose, theta: float) -> float:
         """Deepest palm outline point inside the object polygon (0 if none)."""
         poly = self.geom.polygon(theta)
-        pts = np.array([pose.point(p) for p in self._outline])
+        pts = pose.points(self._outline)
         worst = 0.0
         edges = np.roll(poly, -1, axis=0) - poly
         normals = np.c_[edges[:, 1], -edges[:, 0]] / np.hypot(edges[:, 0], edges[:, 1])[:, None]

@@ -49,6 +49,18 @@ class PalmPose:
         return np.array([self.x_m + c * p_local[0] - s * p_local[1],
                          self.z_m + s * p_local[0] + c * p_local[1]])
 
+    def points(self, p_local: np.ndarray) -> np.ndarray:
+        """Palm-frame points (N, 2) in the scene frame: :meth:`point` of each row, the same
+        sums element by element."""
+        c, s = math.cos(self.phi_rad), math.sin(self.phi_rad)
+        px, pz = p_local[:, 0], p_local[:, 1]
+        return np.stack((self.x_m + c * px - s * pz, self.z_m + s * px + c * pz), axis=1)
+
+    def lowest_z(self, p_local: np.ndarray) -> float:
+        """The least scene height of palm-frame points (N, 2): the least z of :meth:`points`."""
+        c, s = math.cos(self.phi_rad), math.sin(self.phi_rad)
+        return float((self.z_m + s * p_local[:, 0] + c * p_local[:, 1]).min())
+
     def local(self, p_world: np.ndarray) -> np.ndarray:
         """A scene point in the palm frame."""
         c, s = math.cos(self.phi_rad), math.sin(self.phi_rad)
