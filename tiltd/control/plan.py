@@ -533,8 +533,11 @@ class PickPlanner:
         worst = 0.0
         edges = np.roll(poly, -1, axis=0) - poly
         normals = np.c_[edges[:, 1], -edges[:, 0]] / np.hypot(edges[:, 0], edges[:, 1])[:, None]
-        for p in pts:
-            d = np.einsum("ij,ij->i", p[None, :] - poly, normals)
-            if np.all(d < 0):
-                worst = max(worst, float(-d.max()))
+        # every outline point against every edge at once: (point - vertex) . normal, the
+        # einsum's two products summed in order
+        d = ((pts[:, 0, None] - poly[None, :, 0]) * normals[None, :, 0]
+             + (pts[:, 1, None] - poly[None, :, 1]) * normals[None, :, 1])
+        inside = (d < 0).all(axis=1)
+        if inside.any():
+            worst = max(worst, float(-d[inside].max(axis=1).min()))
         return worst

@@ -115,6 +115,8 @@ class Kinematics:
         self.ids = (mc.motor_id, mp.motor_id)
         self.q_min = np.array([mc.q_min_rad, mp.q_min_rad])
         self.q_max = np.array([mc.q_max_rad, mp.q_max_rad])
+        self._q_min_f = (float(self.q_min[0]), float(self.q_min[1]))
+        self._q_max_f = (float(self.q_max[0]), float(self.q_max[1]))
         # plain floats for fk (every tick): the same numbers as the arrays' elements
         self._o_f = (float(self.o[0]), float(self.o[1]))
         self._pin_f = (float(self.pin[0]), float(self.pin[1]))
@@ -268,8 +270,13 @@ class Kinematics:
         """Shift each motor angle by whole turns to be nearest ``q_ref``."""
         return q_ref + np.remainder(q - q_ref + math.pi, 2 * math.pi) - math.pi
 
-    def within_limits(self, q: np.ndarray, margin_rad: float = 0.0) -> bool:
-        return bool(np.all(q >= self.q_min + margin_rad) and np.all(q <= self.q_max - margin_rad))
+    def within_limits(self, q: np.ndarray | tuple[float, float], margin_rad: float = 0.0
+                      ) -> bool:
+        """Both motor angles within their limits less ``margin_rad`` (False for nan)."""
+        (lo0, lo1), (hi0, hi1) = self._q_min_f, self._q_max_f
+        q0, q1 = q[0], q[1]
+        return bool(lo0 + margin_rad <= q0 <= hi0 - margin_rad
+                    and lo1 + margin_rad <= q1 <= hi1 - margin_rad)
 
     def icr_offset_m(self, q: tuple[float, float] | np.ndarray, point_world: np.ndarray) -> float:
         """Distance from a scene point to the line OJ: how far the palm is from being able to
