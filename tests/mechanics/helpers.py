@@ -38,12 +38,17 @@ def edge_wrenches(g: ContactGeometry, mu: np.ndarray) -> np.ndarray:
 
 
 def closed_by_edges(g: ContactGeometry, mu: np.ndarray) -> bool:
-    """Force closure as Lynch & Park's LP: exists k >= 1 with W k = 0 (needs mu > 0)."""
+    """Force closure as Lynch & Park's LP: exists k >= 1 with W k = 0 (needs mu > 0).
+    HiGHS's simplex, then its interior-point method where the simplex ends undecided (two
+    contacts a fraction of a micrometre apart make the LP nearly degenerate)."""
     w = edge_wrenches(g, mu)
-    res = linprog(np.zeros(6), A_eq=w, b_eq=np.zeros(3), bounds=[(1.0, None)] * 6,
-                  method="highs")
-    assert res.status in (0, 2), res.message
-    return res.status == 0
+    res = None
+    for method in ("highs", "highs-ipm"):
+        res = linprog(np.zeros(6), A_eq=w, b_eq=np.zeros(3), bounds=[(1.0, None)] * 6,
+                      method=method)
+        if res.status in (0, 2):
+            return bool(res.status == 0)
+    raise AssertionError(f"the reference LP is undecided: {res.message if res else ''}")
 
 
 def margin_by_linprog(g: ContactGeometry, mu: np.ndarray) -> float:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from tiltd.mechanics.force_closure import (
@@ -150,6 +150,8 @@ def test_margin_does_not_depend_on_size_or_mass(bottom: float, extra: float, hei
 
 
 @settings(max_examples=300, deadline=None)
+@example(bottom=0.125, extra=0.015625, height=0.125, alpha_deg=64.0, theta_deg=0.0, s=5e-10,
+         mu=(1.0, 0.25, 0.5))          # C 0.1 nm from D: the reference LP's simplex is undecided
 @given(bottom=st.floats(0.04, 0.3), extra=st.floats(0.0, 0.08), height=st.floats(0.03, 0.3),
        alpha_deg=st.floats(50.0, 90.0), theta_deg=st.floats(0.0, 90.0), s=st.floats(0.0, 1.0),
        mu=st.tuples(*[st.floats(0.01, 1.0)] * 3))
