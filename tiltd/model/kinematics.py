@@ -58,8 +58,7 @@ class PalmPose:
 
     def lowest_z(self, p_local: np.ndarray) -> float:
         """The least scene height of palm-frame points (N, 2): the least z of :meth:`points`."""
-        c, s = math.cos(self.phi_rad), math.sin(self.phi_rad)
-        return float((self.z_m + s * p_local[:, 0] + c * p_local[:, 1]).min())
+        return float(self.points(p_local)[:, 1].min())
 
     def local(self, p_world: np.ndarray) -> np.ndarray:
         """A scene point in the palm frame."""
